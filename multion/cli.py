@@ -1,0 +1,57 @@
+"""``multion <command> [hydra overrides...]``: one console script, one Hydra app per command.
+
+Each command has ``configs/<command>.yaml`` (installed as ``multion.configs``) and a function
+in ``multion.core.commands``.  Everything after the command name is passed to Hydra, so
+overrides, ``--cfg job``, ``--help`` and multirun ``-m`` work as in any Hydra app.
+"""
+
+from __future__ import annotations
+
+import difflib
+import sys
+from typing import Callable, Dict, List, Optional
+
+CONFIG_PATH = "pkg://multion.configs"
+
+#: command -> (module, function, one-line help)
+COMMANDS: Dict[str, tuple] = {
+    "render": ("multion.core.commands", "render", "write a PNG of a scene (RGB, depth, top-down map)"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: multion <command> [key=value ...]", "", "commands:"]
+    for name, (_, _, text) in COMMANDS.items():
+        lines.append(f"  {name:<10} {text}")
+    lines += ["", "Show a command's composed config: multion <command> --cfg job"]
+    return "\n".join(lines)
+
+
+def main(argv: Optional[List[str]] = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage())
+        return
+    cmd = argv[0]
+    if cmd not in COMMANDS:
+        close = difflib.get_close_matches(cmd, COMMANDS, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        print(f"multion: unknown command {cmd!r}.{hint}\n\n{usage()}", file=sys.stderr)
+        raise SystemExit(2)
+
+    import importlib
+
+    import hydra
+
+    from multion.plugins import load_all
+
+    load_all()
+    module, func, _ = COMMANDS[cmd]
+    fn: Callable = getattr(importlib.import_module(module), func)
+    sys.argv = [f"multion {cmd}"] + argv[1:]
+    app = hydra.main(config_path=CONFIG_PATH, config_name=cmd, version_base=None)(fn)
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

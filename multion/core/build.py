@@ -1,0 +1,36 @@
+"""Config -> objects, by registry name (STYLE.md rule 5)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Type, TypeVar
+
+from multion.core.registry import Registry, config_to_dict
+
+T = TypeVar("T")
+
+
+def build_plugin(registry: Registry, cfg: Any, *args: Any, **kwargs: Any) -> Any:
+    """Instantiate the plugin named by ``cfg.name`` with its typed config (checked keys)."""
+    d = config_to_dict(cfg)
+    if "name" not in d:
+        raise ValueError(f"{registry.kind} config has no 'name' key; known names: {', '.join(registry.names())}")
+    name = d["name"]
+    return registry.get(name)(registry.make_config(name, d), *args, **kwargs)
+
+
+def to_dataclass(cls: Type[T], cfg: Any, where: str = "") -> T:
+    """A plain config dataclass from a mapping / DictConfig, naming unknown keys."""
+    d = config_to_dict(cfg)
+    fields = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(d) - fields)
+    if unknown:
+        raise ValueError(f"unknown key(s) {unknown} in {where or cls.__name__}; valid keys: {sorted(fields)}")
+    return cls(**d)
+
+
+def build_scene_source(cfg: Any):
+    """The ``SceneSource`` picked by ``cfg`` (``cfg.name`` = procedural, mesh, ...)."""
+    from multion.sim.scene import SCENE_SOURCES
+
+    return build_plugin(SCENE_SOURCES, cfg)

@@ -1,0 +1,159 @@
+"""The batched world: N agents in one or more scenes, their motion and their sensors.
+
+One ``Simulator`` holds every env's pose and goal objects as arrays and steps them together:
+motion is vectorised per scene (``NavGrid.try_forward``), and all envs are rendered with one
+``cast_rays`` call (``Renderer.render``).  It knows nothing of the Multi-ON rules: action 0
+(FOUND) does not move the agent here; the task decides what it means.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+from multion.core.registry import config_to_dict
+from multion.sim.navigation import NavGrid, NavigationConfig, turn
+from multion.sim.renderer import RENDERERS, RenderOutput
+from multion.sim.scene import GOAL_CLASSES, GoalObject, Scene
+from multion.sim.sensors import SensorContext, SensorInput, build_sensors
+
+
+class Action(IntEnum):
+    """Multi-ON's discrete actions (the challenge's ids)."""
+
+    FOUND = 0
+    FORWARD = 1
+    LEFT = 2
+    RIGHT = 3
+
+
+class Simulator:
+    """N agents, each in one of ``scenes``; batched motion, collision and rendering.
+
+    Args:
+        scenes: the scenes the envs may live in.
+        num_envs: N.
+        navigation: a ``NavigationConfig``.
+        renderer: the renderer's config (its ``name`` picks the plugin).
+        sensors: mapping sensor name -> config (``cfg.sensors``).
+        max_objects: object slots per env (K).
+        navgrids: prebuilt grids, one per scene (else built here).
+    """
+
+    def __init__(
+        self,
+        scenes: Sequence[Scene],
+        num_envs: int,
+        navigation: Optional[NavigationConfig] = None,
+        renderer: Any = None,
+        sensors: Any = None,
+        max_objects: int = len(GOAL_CLASSES),
+        navgrids: Optional[Sequence[NavGrid]] = None,
+    ):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if not scenes:
+            raise ValueError("Simulator needs at least one scene")
+        self.scenes = list(scenes)
+        self.nav_cfg = navigation if navigation is not None else NavigationConfig()
+        self.navgrids = list(navgrids) if navgrids is not None else [
+            NavGrid.from_scene(s, self.nav_cfg) for s in self.scenes
+        ]
+        rcfg = config_to_dict(renderer) or {"name": "open3d"}
+        name = rcfg.get("name", "open3d")
+        self.renderer = RENDERERS.get(name)(RENDERERS.make_config(name, rcfg), self.scenes)
+        self.sensors = build_sensors(sensors, SensorContext(self.renderer.width, self.renderer.height))
+        n = self.num_envs = int(num_envs)
+        self.scene_index = np.zeros(n, dtype=np.int64)
+        self.positions = np.zeros((n, 3), dtype=np.float64)
+        self.headings = np.zeros(n, dtype=np.float64)
+        self.start_positions = np.zeros((n, 3), dtype=np.float64)
+        self.start_headings = np.zeros(n, dtype=np.float64)
+        self.object_positions = np.zeros((n, max_objects, 3), dtype=np.float64)
+        self.object_classes = np.full((n, max_objects), -1, dtype=np.int64)
+        self.collided = np.zeros(n, dtype=bool)
+        self.last_render: Optional[RenderOutput] = None
+
+    # -- episode setup ------------------------------------------------------------------------
+    def set_agent(self, env: int, scene_index: int, position: Sequence[float], heading: float) -> None:
+        """Place env ``env``'s agent (also its episode origin for GPS / compass)."""
+        if not 0 <= scene_index < len(self.scenes):
+            raise ValueError(f"scene_index {scene_index} out of range 0..{len(self.scenes) - 1}")
+        pos = np.asarray(position, dtype=np.float64).reshape(3)
+        self.navgrids[scene_index].check_start(pos)
+        self.scene_index[env] = scene_index
+        self.positions[env] = pos
+        self.headings[env] = float(heading)
+        self.start_positions[env] = pos
+        self.start_headings[env] = float(heading)
+        self.collided[env] = False
+
+    def set_objects(self, env: int, objects: Sequence[GoalObject]) -> None:
+        """Put ``objects`` into env ``env`` (replacing its previous ones; no mesh is rebuilt)."""
+        k = self.object_classes.shape[1]
+        if len(objects) > k:
+            raise ValueError(f"{len(objects)} objects given, env has {k} object slots")
+        grid = self.navgrids[self.scene_index[env]]
+        for obj in objects:
+            if not grid.is_navigable(obj.position[None])[0]:
+                raise ValueError(
+                    f"cannot place {obj.name} at {np.round(obj.position, 3).tolist()}: "
+                    f"not a navigable point of scene {self.scenes[self.scene_index[env]].scene_id}"
+                )
+        self.object_classes[env] = -1
+        for i, obj in enumerate(objects):
+            self.object_classes[env, i] = obj.class_id
+            self.object_positions[env, i] = obj.position
+            self.object_positions[env, i, 1] = grid.floor_height
+
+    def clear_objects(self, env: int) -> None:
+        """Remove env ``env``'s objects."""
+        self.object_classes[env] = -1
+
+    # -- stepping -----------------------------------------------------------------------------
+    def step(self, actions: Sequence[int]) -> np.ndarray:
+        """Apply one action per env; returns the (N,) collision flags of this step."""
+        a = np.asarray(actions).reshape(self.num_envs)
+        bad = (a < 0) | (a > int(Action.RIGHT))
+        if bad.any():
+            raise ValueError(f"actions must be in 0..3 (FOUND, FORWARD, LEFT, RIGHT), got {a[bad].tolist()}")
+        self.collided[:] = False
+        fwd = a == Action.FORWARD
+        if fwd.any():
+            for s in np.unique(self.scene_index[fwd]):
+                idx = np.flatnonzero(fwd & (self.scene_index == s))
+                new, hit = self.navgrids[s].try_forward(
+                    self.positions[idx], self.headings[idx], self.nav_cfg.forward_step
+                )
+                self.positions[idx] = new
+                self.collided[idx] = hit
+        turning = (a == Action.LEFT) | (a == Action.RIGHT)
+        if turning.any():
+            direction = np.where(a == Action.LEFT, 1.0, -1.0)
+            self.headings[turning] = turn(self.headings[turning], direction[turning], self.nav_cfg.turn_angle)
+        return self.collided.copy()
+
+    def render(self) -> RenderOutput:
+        """Render all envs in one batched call."""
+        self.last_render = self.renderer.render(
+            self.scene_index, self.positions, self.headings, self.object_positions, self.object_classes
+        )
+        return self.last_render
+
+    def observe(self, extra: Optional[Dict[str, Any]] = None) -> Dict[str, np.ndarray]:
+        """Render and read every sensor: a dict name -> (N, ...) array."""
+        inp = SensorInput(
+            render=self.render(),
+            positions=self.positions,
+            headings=self.headings,
+            start_positions=self.start_positions,
+            start_headings=self.start_headings,
+            extra=extra,
+        )
+        return {name: s.get(inp) for name, s in self.sensors.items()}
+
+    def observation_spaces(self) -> Dict[str, Any]:
+        """Gymnasium space of each sensor (one env)."""
+        return {name: s.observation_space() for name, s in self.sensors.items()}
