@@ -126,6 +126,7 @@ class NavGrid:
         origin: (2,) world (x, z) of the centre of cell (0, 0).
         cell_size: cell edge in metres.
         navigable: (H, W) bool, True where the agent's centre may stand.
+        free: (H, W) bool free floor before erosion (no wall or obstacle in the cell).
         floor_height: y of the walkable floor.
         shape: (H, W); rows along +z, columns along +x.
     """
@@ -137,8 +138,11 @@ class NavGrid:
         cell_size: float,
         floor_height: float = 0.0,
         scene_id: str = "",
+        free: Optional[np.ndarray] = None,
     ):
         self.navigable = np.asarray(navigable, dtype=bool)
+        #: (H, W) bool free floor before erosion by the agent radius (what a view can cross).
+        self.free = self.navigable.copy() if free is None else np.asarray(free, dtype=bool)
         self.origin = np.asarray(origin, dtype=np.float64).reshape(2)
         self.cell_size = float(cell_size)
         self.floor_height = float(floor_height)
@@ -246,7 +250,7 @@ class NavGrid:
                 f"(free floor cells before erosion by agent_radius={cfg.agent_radius}: {int(free.sum())}); "
                 f"check floor_height and that faces point outward / up"
             )
-        return cls(navigable, origin, cs, floor, scene_id=scene.scene_id)
+        return cls(navigable, origin, cs, floor, scene_id=scene.scene_id, free=free)
 
     # -- coordinates --------------------------------------------------------------------------
     def world_to_cell(self, points) -> Tuple[np.ndarray, np.ndarray]:
