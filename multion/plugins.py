@@ -15,6 +15,9 @@ BUILTIN_MODULES = (
     "multion.sim.mesh_scene",
     "multion.sim.renderer",
     "multion.sim.sensors",
+    "multion.sim.task_sensors",
+    "multion.metrics",
+    "multion.agents.reference",
     "multion.core.schema",
 )
 

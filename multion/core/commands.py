@@ -69,3 +69,29 @@ def render(cfg: DictConfig) -> None:
     if geo is not None:
         print(f"first goal   {objects[0].name}: geodesic {geo[0]:.2f} m, straight line {geo[1]:.2f} m (field {1e3 * geo[2]:.0f} ms)")
     print(f"wrote        {cfg.out}")
+
+
+def evaluate(cfg: DictConfig) -> None:
+    """Run ``cfg.agent`` over ``cfg.dataset.num_episodes`` episodes; print the table, write JSON."""
+    from multion.agents import AGENTS
+    from multion.core.build import build_plugin
+    from multion.core.evaluate import evaluate as run_eval
+    from multion.core.evaluate import format_table, summarize, write_json
+    from multion.core.registry import config_to_dict
+    from multion.sim.env import make_vector_env
+
+    agent = build_plugin(AGENTS, cfg.agent, seed=cfg.seed)
+    t0 = time.perf_counter()
+    env = make_vector_env(cfg, progress=cfg.progress)
+    t1 = time.perf_counter()
+    rows = run_eval(env, agent, cfg.dataset.num_episodes, seed=cfg.seed, progress=cfg.progress)
+    t2 = time.perf_counter()
+    summary = summarize(rows)
+    name = cfg.agent.name
+    print(f"\n{len(rows)} {cfg.dataset.num_goals}-ON episodes of split {cfg.dataset.split!r} "
+          f"({len(env.sim.scenes)} scenes), agent {name}, seed {cfg.seed}")
+    print(format_table({name: summary}))
+    steps = sum(r["episode_length"] for r in rows)
+    print(f"setup {t1 - t0:.1f} s, {steps} steps in {t2 - t1:.1f} s ({steps / max(t2 - t1, 1e-9):.0f} env-steps/s)")
+    write_json(cfg.out, {"agent": name, "config": config_to_dict(cfg), "summary": summary, "episodes": rows})
+    print(f"wrote {cfg.out}")

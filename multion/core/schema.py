@@ -13,7 +13,10 @@ from typing import Any, Dict
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from multion.sim.dataset import DatasetConfig
 from multion.sim.navigation import NavigationConfig
+from multion.sim.oracle import OracleMapConfig
+from multion.sim.task import TaskConfig
 
 
 @dataclass
@@ -38,4 +41,43 @@ class RenderCommandConfig:
     """PNG to write."""
 
 
+@dataclass
+class EnvSchema:
+    """Everything a Multi-ON env is built from (shared by eval, train, ...)."""
+
+    scene: Any = MISSING
+    """Scene source (procedural apartments by default)."""
+    renderer: Any = MISSING
+    """Renderer plugin and camera."""
+    sensors: Dict[str, Any] = field(default_factory=dict)
+    """Sensor set: ``sensors=[rgb,depth,target_class,previous_action]``."""
+    metrics: Dict[str, Any] = field(default_factory=dict)
+    """Metric set: ``metrics=[success,progress,spl,ppl]``."""
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
+    """Navigable grid and motion."""
+    task: TaskConfig = field(default_factory=TaskConfig)
+    """Multi-ON rules and reward."""
+    oracle: OracleMapConfig = field(default_factory=OracleMapConfig)
+    """Oracle top-down maps, seen mask and auxiliary labels."""
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    """Episodes: generated on procedural scenes, or read from a json.gz file."""
+    num_envs: int = 4
+    """Environments stepped together (one batched render per step)."""
+
+
+@dataclass
+class EvalCommandConfig(EnvSchema):
+    """``multion eval``: run an agent over N episodes of a split and print the metric table."""
+
+    agent: Any = MISSING
+    """Agent to evaluate (``agent=follower``, ``agent=random``)."""
+    seed: int = 0
+    """Seed of the agent (random actions) and of the episode order."""
+    out: str = "eval.json"
+    """Per-episode metrics and the summary are written here."""
+    progress: bool = True
+    """Show progress bars."""
+
+
 ConfigStore.instance().store(name="render_schema", node=RenderCommandConfig)
+ConfigStore.instance().store(name="eval_schema", node=EvalCommandConfig)

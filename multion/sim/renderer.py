@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
+from numba import njit, prange
 
 from multion.core.registry import Registry
 from multion.sim.scene import (
@@ -35,6 +36,7 @@ from multion.sim.scene import (
 #: Gap (metres) left between neighbouring scenes in the shared raycasting scene.
 SCENE_GAP = 100.0
 _GOAL_COLORS_F = GOAL_COLORS_U8.astype(np.float32) / np.float32(255.0)
+_BACKENDS = ("numba", "numpy")
 
 
 @dataclass
@@ -130,8 +132,11 @@ class Open3DRendererConfig:
     ambient: float = 0.45
     #: direction towards the light (world frame, normalised by the renderer)
     light_direction: List[float] = field(default_factory=lambda: [0.3, 1.0, 0.5])
-    #: threads for open3d's ray casting (0 = all cores)
+    #: threads for open3d's ray casting and the numba post-processing (0 = all cores)
     num_threads: int = 0
+    #: post-processing implementation: "numba" (fused parallel kernels, the default) or
+    #: "numpy" (the vectorised reference, kept to check the kernels against)
+    backend: str = "numba"
 
 
 def _check_config(cfg: Open3DRendererConfig) -> None:
@@ -153,6 +158,8 @@ def _check_config(cfg: Open3DRendererConfig) -> None:
         raise bad("light_direction", list(cfg.light_direction), "a non-zero 3-vector")
     if not isinstance(cfg.num_threads, (int, np.integer)) or cfg.num_threads < 0:
         raise bad("num_threads", cfg.num_threads, "an integer >= 0 (0 = all cores)")
+    if cfg.backend not in _BACKENDS:
+        raise bad("backend", cfg.backend, " or ".join(repr(b) for b in _BACKENDS))
 
 
 def _hash01(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray) -> np.ndarray:
@@ -196,6 +203,200 @@ def _pattern_xyz(x, y, z, patterns, scales) -> np.ndarray:
             cx, cy, cz = (np.floor(c[m] * inv).astype(np.int64) for c in (x, y, z))
             out[m] = 0.7 + 0.3 * _hash01(cx, cy, cz)
     return out
+
+
+# -- numba kernels ------------------------------------------------------------------------------
+# The numba backend fuses all per-pixel work (ray directions; depth, face lookup, pattern,
+# shading, the analytic goal cylinders and compositing) into two parallel loops over image rows,
+# in float32 like the numpy reference.  ``fastmath`` leaves out "nnan" / "ninf": misses are
+# inf and are tested with isfinite / comparisons.
+_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+_F0 = np.float32(0.0)
+_F1 = np.float32(1.0)
+
+
+@njit(parallel=True, cache=True, fastmath=_FASTMATH)
+def _nb_build_rays(origins, cos_t, sin_t, u, w, height, width, out):  # pragma: no cover - jitted
+    """out (N, H*W, 6) <- origin and direction of every camera ray (shared frame)."""
+    n = origins.shape[0]
+    for job in prange(n * height):
+        i = job // height
+        row = job - i * height
+        c = cos_t[i]
+        s = sin_t[i]
+        ox, oy, oz = origins[i, 0], origins[i, 1], origins[i, 2]
+        base = row * width
+        for col in range(width):
+            j = base + col
+            uj = u[j]
+            out[i, j, 0] = ox
+            out[i, j, 1] = oy
+            out[i, j, 2] = oz
+            out[i, j, 3] = uj * c - s
+            out[i, j, 4] = w[j]
+            out[i, j, 5] = -uj * s - c
+
+
+@njit(inline="always", cache=True, fastmath=_FASTMATH)
+def _nb_pattern(x, y, z, pattern, inv):  # pragma: no cover - jitted
+    """Brightness of one surface point (same cells and values as ``_pattern_xyz``)."""
+    if pattern == 1:  # PATTERN_CHECKER
+        cell = np.int64(np.floor(x * inv)) + np.int64(np.floor(y * inv)) + np.int64(np.floor(z * inv))
+        return _F1 if (cell & 1) == 0 else np.float32(0.75)
+    if pattern == 2:  # PATTERN_STRIPES
+        cell = np.int64(np.floor((x + z) * inv))
+        return _F1 if (cell & 1) == 0 else np.float32(0.8)
+    if pattern == 3:  # PATTERN_NOISE: _hash01 on int64 with 32-bit wrap-around
+        m32 = np.int64(0xFFFFFFFF)
+        ix = np.int64(np.floor(x * inv))
+        iy = np.int64(np.floor(y * inv))
+        iz = np.int64(np.floor(z * inv))
+        h = ((ix * np.int64(73856093)) ^ (iy * np.int64(19349663)) ^ (iz * np.int64(83492791))) & m32
+        h ^= h >> 16
+        h = (h * np.int64(0x7FEB352D)) & m32
+        h ^= h >> 15
+        h = (h * np.int64(0x846CA68B)) & m32
+        h ^= h >> 16
+        return np.float32(0.7) + np.float32(0.3) * (np.float32(h & 0xFFFF) / np.float32(65535.0))
+    return _F1
+
+
+@njit(parallel=True, cache=True, fastmath=_FASTMATH)
+def _nb_shade(
+    t_hit, geometry_ids, primitive_ids, normals,  # cast_rays results (N, R[, 3])
+    origins, cos_t, sin_t, u, w, height, width,  # scene-local cameras and camera-frame rays
+    geom_face_offset, face_colors, face_patterns, face_inv_scales,
+    light, ambient,
+    obj_pos, obj_cls, slots, n_slots,  # goals: (N, K, 3), (N, K), compact valid slots per env
+    goal_colors, goal_radius, goal_height,
+    rgb, depth, class_id, object_index,  # outputs (N, R, 3) u8, (N, R) f32, i16, i16
+):  # pragma: no cover - jitted
+    n = origins.shape[0]
+    n_gid = geom_face_offset.shape[0]
+    r2 = goal_radius * goal_radius
+    lx, ly, lz = light[0], light[1], light[2]
+    diffuse = _F1 - ambient
+    eps = np.float32(1e-3)
+    inf = np.float32(np.inf)
+    for job in prange(n * height):
+        i = job // height
+        row = job - i * height
+        c = cos_t[i]
+        s = sin_t[i]
+        ox, oy, oz = origins[i, 0], origins[i, 1], origins[i, 2]
+        ns = n_slots[i]
+        base = row * width
+        for col in range(width):
+            j = base + col
+            uj = u[j]
+            dx = uj * c - s
+            dy = w[j]
+            dz = -uj * s - c
+            # -- goal cylinders: the nearest (lowest slot on ties) -----------------------------
+            obj_t = inf
+            obj_k = -1
+            obj_cap = False
+            if ns > 0:
+                a = uj * uj + _F1
+                for q in range(ns):
+                    k = slots[i, q]
+                    rx = ox - obj_pos[i, k, 0]
+                    ry = oy - obj_pos[i, k, 1]
+                    rz = oz - obj_pos[i, k, 2]
+                    b = rx * dx + rz * dz
+                    cc = rx * rx + rz * rz - r2
+                    disc = b * b - a * cc
+                    tk = inf
+                    if disc >= _F0 and cc > _F0:
+                        ts = (-b - np.sqrt(disc)) / a
+                        ys = ry + ts * dy
+                        if ts > _F0 and ys >= _F0 and ys <= goal_height:
+                            tk = ts
+                    cap = False
+                    if ry > goal_height and dy < _F0:  # the top cap, seen only from above
+                        tc = (goal_height - ry) / dy
+                        px = rx + tc * dx
+                        pz = rz + tc * dz
+                        if tc > _F0 and px * px + pz * pz <= r2 and tc < tk:
+                            tk = tc
+                            cap = True
+                    if tk < obj_t:
+                        obj_t = tk
+                        obj_k = k
+                        obj_cap = cap
+            # -- composite with the mesh ---------------------------------------------------
+            t = t_hit[i, j]
+            goal = obj_t < t
+            d = obj_t if goal else t
+            if not np.isfinite(d):
+                depth[i, j] = _F0
+                class_id[i, j] = -1
+                object_index[i, j] = -1
+                rgb[i, j, 0] = 0
+                rgb[i, j, 1] = 0
+                rgb[i, j, 2] = 0
+                continue
+            depth[i, j] = d
+            px = ox + d * dx
+            py = oy + d * dy
+            pz = oz + d * dz
+            if goal:
+                g = obj_cls[i, obj_k]
+                if obj_cap:
+                    nx, ny, nz = _F0, _F1, _F0
+                else:
+                    gx = px - obj_pos[i, obj_k, 0]
+                    gz = pz - obj_pos[i, obj_k, 2]
+                    nrm = max(np.sqrt(gx * gx + gz * gz), np.float32(1e-9))
+                    nx, ny, nz = gx / nrm, _F0, gz / nrm
+                br = goal_colors[g, 0]
+                bg = goal_colors[g, 1]
+                bb = goal_colors[g, 2]
+                bright = _F1
+                class_id[i, j] = g
+                object_index[i, j] = obj_k
+            else:
+                gid = min(np.int64(geometry_ids[i, j]), n_gid - 1)
+                f = geom_face_offset[gid] + np.int64(primitive_ids[i, j])
+                nx = normals[i, j, 0]
+                ny = normals[i, j, 1]
+                nz = normals[i, j, 2]
+                if nx * dx + ny * dy + nz * dz > _F0:  # face the camera
+                    nx, ny, nz = -nx, -ny, -nz
+                br = face_colors[f, 0]
+                bg = face_colors[f, 1]
+                bb = face_colors[f, 2]
+                bright = _nb_pattern(px - eps * nx, py - eps * ny, pz - eps * nz, face_patterns[f], face_inv_scales[f])
+                class_id[i, j] = -1
+                object_index[i, j] = -1
+            shade = ambient + diffuse * max(nx * lx + ny * ly + nz * lz, _F0)
+            lit = shade * bright
+            rgb[i, j, 0] = np.uint8(min(max(br * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
+            rgb[i, j, 1] = np.uint8(min(max(bg * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
+            rgb[i, j, 2] = np.uint8(min(max(bb * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
+
+
+class _NumbaThreads:
+    """Sets numba's thread count for a block (and restores it); 0 keeps numba's default."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.prev = 0
+
+    def __enter__(self):
+        if self.n > 0:
+            import numba
+
+            self.prev = numba.get_num_threads()
+            numba.set_num_threads(min(self.n, numba.config.NUMBA_NUM_THREADS))
+        return self
+
+    def __exit__(self, *exc):
+        if self.n > 0:
+            import numba
+
+            numba.set_num_threads(self.prev)
+        return False
 
 
 @RENDERERS.register("open3d", Open3DRendererConfig)
@@ -281,6 +482,13 @@ class Open3DRenderer(Renderer):
         light = np.asarray(list(cfg.light_direction), dtype=np.float32)
         self._light = light / np.linalg.norm(light)
         self._ambient = np.float32(cfg.ambient)
+        self._face_inv_scales = np.ascontiguousarray(
+            1.0 / np.maximum(self._face_scales.astype(np.float32), np.float32(1e-6)), dtype=np.float32
+        )
+        self._face_colors = np.ascontiguousarray(self._face_colors)
+        self._rays_buf: Optional[np.ndarray] = None
+        if cfg.backend == "numba":
+            self._warm_up()
 
     # -- helpers ------------------------------------------------------------------------------
     def scene_offsets(self) -> np.ndarray:
@@ -331,6 +539,94 @@ class Open3DRenderer(Renderer):
         n = len(scene_index)
         if n and (scene_index.min() < 0 or scene_index.max() >= len(self.scenes)):
             raise IndexError(f"scene_index out of range 0..{len(self.scenes) - 1}: {scene_index}")
+        if self.cfg.backend == "numpy":
+            return self._render_numpy(scene_index, positions, headings, object_positions, object_classes)
+        return self._render_numba(scene_index, positions, headings, object_positions, object_classes)
+
+    def _objects(self, n: int, object_positions, object_classes):
+        """(N, K, 3) float32 base centres and (N, K) int64 classes (K = 0 without objects)."""
+        if object_positions is not None and object_classes is not None:
+            opos = np.ascontiguousarray(np.asarray(object_positions, dtype=np.float32).reshape(n, -1, 3))
+            ocls = np.ascontiguousarray(np.asarray(object_classes, dtype=np.int64).reshape(n, -1))
+        else:
+            opos = np.zeros((n, 0, 3), dtype=np.float32)
+            ocls = np.zeros((n, 0), dtype=np.int64)
+        return opos, ocls
+
+    def _camera(self, positions, headings):
+        """Scene-local camera origins (N, 3) and cos / sin of the headings (N,), float32."""
+        th = np.asarray(headings, dtype=np.float64).reshape(-1)
+        origins = np.asarray(positions, dtype=np.float32).reshape(-1, 3).copy()
+        origins[:, 1] += np.float32(self.cfg.camera_height)
+        return origins, np.cos(th).astype(np.float32), np.sin(th).astype(np.float32)
+
+    def _ray_buffer(self, n: int) -> np.ndarray:
+        """A reused (N, H*W, 6) float32 ray buffer (open3d reads it during ``cast`` only)."""
+        buf = self._rays_buf
+        if buf is None or buf.shape[0] != n:
+            buf = self._rays_buf = np.empty((n, self.height * self.width, 6), dtype=np.float32)
+        return buf
+
+    def _numba_threads(self):
+        """Context for the numba kernels' thread count (``num_threads``; 0 leaves numba's)."""
+        return _NumbaThreads(int(self.cfg.num_threads))
+
+    def _render_numba(self, scene_index, positions, headings, object_positions, object_classes) -> RenderOutput:
+        """``render`` by the fused numba kernels (pixel for pixel the numpy reference's result)."""
+        n = len(scene_index)
+        H, W = self.height, self.width
+        R = H * W
+        origins, cos_t, sin_t = self._camera(positions, headings)
+        shifted = origins + self._offsets[scene_index].astype(np.float32)
+        opos, ocls = self._objects(n, object_positions, object_classes)
+        valid = ocls >= 0
+        n_slots = valid.sum(axis=1).astype(np.int64)
+        # valid slots first, in ascending order (ties go to the lower slot, as in numpy)
+        slots = np.ascontiguousarray(np.argsort(~valid, axis=1, kind="stable").astype(np.int64))
+        rgb = np.empty((n, R, 3), dtype=np.uint8)
+        depth = np.empty((n, R), dtype=np.float32)
+        class_id = np.empty((n, R), dtype=np.int16)
+        object_index = np.empty((n, R), dtype=np.int16)
+        with self._numba_threads():
+            rays = self._ray_buffer(n)
+            _nb_build_rays(shifted, cos_t, sin_t, self._u, self._w, H, W, rays)
+            res = self.cast(rays)
+            self._shade(res, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots, rgb, depth, class_id, object_index)
+        return RenderOutput(
+            rgb=rgb.reshape(n, H, W, 3),
+            depth=depth.reshape(n, H, W),
+            class_id=class_id.reshape(n, H, W),
+            object_index=object_index.reshape(n, H, W),
+        )
+
+    def _shade(self, res, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots, rgb, depth, class_id, object_index):
+        _nb_shade(
+            res["t_hit"], res["geometry_ids"], res["primitive_ids"], res["primitive_normals"],
+            origins, cos_t, sin_t, self._u, self._w, H, W,
+            self._geom_face_offset, self._face_colors, self._face_patterns, self._face_inv_scales,
+            self._light, self._ambient,
+            opos, ocls, slots, n_slots,
+            _GOAL_COLORS_F, np.float32(GOAL_RADIUS), np.float32(GOAL_HEIGHT),
+            rgb, depth, class_id, object_index,
+        )
+
+    def _warm_up(self) -> None:
+        """Compile (or load from numba's cache) the kernels on a one-ray input."""
+        rays = np.zeros((1, 1, 6), dtype=np.float32)
+        origins = np.zeros((1, 3), dtype=np.float32)
+        cs = np.ones(1, dtype=np.float32)
+        with self._numba_threads():
+            _nb_build_rays(origins, cs, cs * 0, self._u[:1], self._w[:1], 1, 1, rays)
+            res = self.cast(rays)
+            self._shade(
+                res, origins, cs, cs * 0, 1, 1, np.zeros((1, 1, 3), np.float32), np.zeros((1, 1), np.int64),
+                np.zeros((1, 1), np.int64), np.ones(1, np.int64), np.empty((1, 1, 3), np.uint8),
+                np.empty((1, 1), np.float32), np.empty((1, 1), np.int16), np.empty((1, 1), np.int16),
+            )
+
+    def _render_numpy(self, scene_index, positions, headings, object_positions, object_classes) -> RenderOutput:
+        """``render`` in vectorised numpy: the reference the numba kernels are tested against."""
+        n = len(scene_index)
         H, W = self.height, self.width
         R = H * W
         origins, (dx, dy, dz) = self._rays_local(positions, headings)  # scene-local

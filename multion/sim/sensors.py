@@ -44,6 +44,8 @@ class SensorContext:
 
     width: int
     height: int
+    oracle: Any = None
+    """The ``OracleMapConfig`` when the env has oracle maps (oracle sensors need it)."""
 
 
 class Sensor:

@@ -40,6 +40,7 @@ class Simulator:
         sensors: mapping sensor name -> config (``cfg.sensors``).
         max_objects: object slots per env (K).
         navgrids: prebuilt grids, one per scene (else built here).
+        oracle: ``OracleMapConfig`` when the task provides oracle maps (for the oracle sensors).
     """
 
     def __init__(
@@ -51,6 +52,7 @@ class Simulator:
         sensors: Any = None,
         max_objects: int = len(GOAL_CLASSES),
         navgrids: Optional[Sequence[NavGrid]] = None,
+        oracle: Any = None,
     ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -64,7 +66,7 @@ class Simulator:
         rcfg = config_to_dict(renderer) or {"name": "open3d"}
         name = rcfg.get("name", "open3d")
         self.renderer = RENDERERS.get(name)(RENDERERS.make_config(name, rcfg), self.scenes)
-        self.sensors = build_sensors(sensors, SensorContext(self.renderer.width, self.renderer.height))
+        self.sensors = build_sensors(sensors, SensorContext(self.renderer.width, self.renderer.height, oracle))
         n = self.num_envs = int(num_envs)
         self.scene_index = np.zeros(n, dtype=np.int64)
         self.positions = np.zeros((n, 3), dtype=np.float64)

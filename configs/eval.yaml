@@ -1,0 +1,18 @@
+# multion eval: an agent over N episodes of a split -> Success / Progress / SPL / PPL table and
+# per-episode JSON.
+#   multion eval agent=follower dataset.split=val dataset.num_episodes=100
+#   multion eval agent=random preset=paper
+defaults:
+  - eval_schema
+  - scene: procedural
+  - renderer: open3d
+  - sensors: [rgb, depth, target_class, previous_action]
+  - metrics: [success, progress, spl, ppl, distance_to_goal, episode_length, collisions]
+  - agent: follower
+  - preset: null
+  - _self_
+
+hydra:
+  output_subdir: null
+  run:
+    dir: .

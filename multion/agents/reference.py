@@ -1,0 +1,90 @@
+"""Non-learned reference agents: a uniform random policy and a shortest-path follower.
+
+The follower walks down the geodesic field of the current goal (privileged information from
+the task) and calls FOUND once within reach: on the default 3-ON config it must score Success
+>= 0.95 and SPL >= 0.8, a check that the task and the metrics agree with each other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Dict, Optional
+
+import numpy as np
+
+from multion.agents.base import AGENTS
+from multion.sim.simulator import Action
+
+
+class ReferenceAgent:
+    """A non-learned policy over a batch of envs: ``act`` returns one action per env."""
+
+    learned = False
+
+    def __init__(self, cfg: Any = None, seed: int = 0):
+        self.cfg = cfg
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, done: Optional[np.ndarray] = None) -> None:
+        """Called with the mask of envs whose episode just started (None: all)."""
+
+    def act(self, observations: Dict[str, np.ndarray], task: Any) -> np.ndarray:
+        """(N,) actions for the current observations; ``task`` is the ``MultiONTask``."""
+        raise NotImplementedError
+
+
+@dataclass
+class RandomAgentConfig:
+    name: str = "random"
+    found_probability: float = 0.25
+    """Probability of FOUND per step (the rest is split evenly over the three motions)."""
+
+
+@AGENTS.register("random", RandomAgentConfig)
+class RandomAgent(ReferenceAgent):
+    """Uniform random actions (FOUND with ``found_probability``)."""
+
+    def act(self, observations, task) -> np.ndarray:
+        p_found = float(getattr(self.cfg, "found_probability", 0.25))
+        p = np.array([p_found] + [(1 - p_found) / 3] * 3)
+        return self.rng.choice(4, size=task.num_envs, p=p)
+
+
+@dataclass
+class ShortestPathFollowerConfig:
+    name: str = "follower"
+    found_distance: float = 1.4
+    """Call FOUND once the geodesic distance to the goal is below this (< task's 1.5 m)."""
+
+
+@AGENTS.register("follower", ShortestPathFollowerConfig)
+class ShortestPathFollower(ReferenceAgent):
+    """Greedy descent of the current goal's geodesic field over the reachable headings.
+
+    Of the 360/turn_angle headings, it picks the one whose forward step lands lowest in the
+    field without a collision; it turns towards it (the shorter way) or steps forward.
+    """
+
+    def act(self, observations, task) -> np.ndarray:
+        sim = task.sim
+        n = task.num_envs
+        step = sim.nav_cfg.forward_step
+        turn = np.deg2rad(sim.nav_cfg.turn_angle)
+        m = int(round(2 * np.pi / turn))
+        offsets = np.arange(m) - (np.arange(m) > m // 2) * m  # 0, 1, ..., -2, -1 turns
+        actions = np.full(n, int(Action.FORWARD))
+        found_distance = float(getattr(self.cfg, "found_distance", 1.4))
+        for e in range(n):
+            f = task.current_field(e)
+            pos = sim.positions[e]
+            if f.lookup(pos) <= found_distance:
+                actions[e] = int(Action.FOUND)
+                continue
+            headings = sim.headings[e] + offsets * turn
+            grid = sim.navgrids[sim.scene_index[e]]
+            new, hit = grid.try_forward(np.repeat(pos[None], m, 0), headings, step)
+            value = np.where(hit, np.inf, f.lookup(new))
+            best = int(np.argmin(value + 1e-3 * np.abs(offsets)))  # ties: fewest turns
+            k = offsets[best]
+            actions[e] = int(Action.FORWARD) if k == 0 else int(Action.LEFT) if k > 0 else int(Action.RIGHT)
+        return actions

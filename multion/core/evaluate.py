@@ -1,0 +1,70 @@
+"""Evaluation: run an agent over N episodes of a split and average the metrics.
+
+Each episode of the schedule is played exactly once (env ``i`` plays episodes ``i, i + E, ...``
+with E envs), so the result does not depend on which episodes happen to finish first.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+from tqdm.auto import tqdm
+
+TABLE_METRICS = ("success", "progress", "spl", "ppl")
+
+
+def evaluate(env: Any, agent: Any, num_episodes: Optional[int] = None, seed: int = 0, progress: bool = True) -> List[Dict[str, Any]]:
+    """Per-episode metrics of ``agent`` on the first ``num_episodes`` episodes of ``env``."""
+    e = env.num_envs
+    total = len(env.episodes) if num_episodes is None else int(num_episodes)
+    if not 1 <= total <= len(env.episodes):
+        raise ValueError(f"num_episodes={num_episodes}: the dataset has {len(env.episodes)} episodes")
+    needed = np.array([len(range(i, total, e)) for i in range(e)])
+    done_count = np.zeros(e, np.int64)
+    results: List[Dict[str, Any]] = []
+    obs, _ = env.reset(seed=seed)
+    agent.reset(None)
+    bar = tqdm(total=total, desc="eval", unit="ep", disable=not progress, dynamic_ncols=True)
+    while (done_count < needed).any():
+        actions = agent.act(obs, env.task)
+        obs, _, _, _, infos = env.step(actions)
+        if "final_info" in infos:
+            mask = infos["_final_info"]
+            fin = infos["final_info"]
+            for i in np.flatnonzero(mask):
+                if done_count[i] < needed[i]:
+                    row = {k: (v[i].item() if hasattr(v[i], "item") else v[i]) for k, v in fin.items()}
+                    row["order"] = int(i + done_count[i] * e)
+                    results.append(row)
+                    done_count[i] += 1
+                    bar.update(1)
+                    s = summarize(results)
+                    bar.set_postfix(success=f"{s['success']:.2f}", spl=f"{s['spl']:.2f}")
+            agent.reset(mask)
+    bar.close()
+    return sorted(results, key=lambda r: r["order"])
+
+
+def summarize(rows: Sequence[Dict[str, Any]]) -> Dict[str, float]:
+    """Mean of every numeric metric over episodes."""
+    keys = [k for k, v in rows[0].items() if isinstance(v, (int, float, np.floating)) and k != "order"]
+    return {k: float(np.mean([r[k] for r in rows])) for k in keys}
+
+
+def format_table(summaries: Dict[str, Dict[str, float]], metrics: Sequence[str] = TABLE_METRICS, n: Optional[int] = None) -> str:
+    """A Markdown table, one row per agent, metrics in percent as in the paper."""
+    head = "| agent | " + " | ".join(m.upper() if len(m) <= 3 else m.capitalize() for m in metrics) + " |"
+    if n is not None:
+        head = head[:-1] + "| episodes |"
+    lines = [head, "|" + "---|" * (len(metrics) + 1 + (n is not None))]
+    for name, s in summaries.items():
+        cells = " | ".join(f"{100 * s[m]:.1f}" for m in metrics)
+        lines.append(f"| {name} | {cells} |" + (f" {n} |" if n is not None else ""))
+    return "\n".join(lines)
+
+
+def write_json(path: str, payload: Dict[str, Any]) -> None:
+    with open(path, "w") as f:
+        json.dump(payload, f, indent=1, default=lambda o: o.item() if hasattr(o, "item") else str(o))

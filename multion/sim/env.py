@@ -1,0 +1,237 @@
+"""Gymnasium environments for Multi-ON: a vectorised env over N episodes and a single env.
+
+``MultiONVectorEnv`` follows gymnasium's vector API with ``autoreset_mode = SAME_STEP``: when
+an episode ends, ``step`` returns the first observation of the env's next episode, and
+``infos["final_info"]`` (masked by ``infos["_final_info"]``) carries the finished episode's
+metrics.  ``infos["final_obs"]`` (the last observation before the reset) costs a second render
+of every env, so it is only filled when ``final_obs=True``.  All envs are stepped together and
+rendered in one batched ray cast.
+
+``MultiONEnv`` (``gymnasium.make("multion/MultiON-v0", ...)``) is one env: its ``info`` carries
+the metrics at episode end, and it is reset by the caller, as any gymnasium env.
+
+Episode schedule: env ``i`` plays episodes ``i, i + N, i + 2N, ...`` of the dataset (after a
+seeded shuffle when ``shuffle=True``), so an evaluation is deterministic whatever the episode
+lengths.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Dict, List, Optional, Sequence
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from multion.core.registry import config_to_dict
+from multion.metrics import build_metrics, compute_metrics
+from multion.sim.episodes import Episode
+from multion.sim.navigation import NavigationConfig
+from multion.sim.oracle import OracleMapConfig
+from multion.sim.scene import Scene
+from multion.sim.simulator import Simulator
+from multion.sim.task import MultiONTask, TaskConfig
+
+DEFAULT_SENSORS = ("rgb", "depth", "target_class", "previous_action")
+DEFAULT_METRICS = ("success", "progress", "spl", "ppl", "distance_to_goal", "episode_length", "collisions")
+
+
+def _dc(cls, value, where):
+    from multion.core.build import to_dataclass
+
+    if value is None:
+        return cls()
+    if isinstance(value, cls):
+        return value
+    return to_dataclass(cls, value, where)
+
+
+class MultiONVectorEnv(VectorEnv):
+    """N Multi-ON episodes stepped together.
+
+    Args:
+        episodes: the episodes to play (their scenes must be in ``scenes``).
+        scenes: the scenes, loaded.
+        num_envs: N.
+        renderer, sensors, navigation, task, oracle, metrics: configs (mappings or dataclasses)
+            as composed by Hydra; sensors and metrics are mappings name -> config.
+        shuffle: shuffle the episode order (seeded by ``reset(seed=...)``).
+        final_obs: fill ``infos["final_obs"]`` (one extra render of all envs at episode ends).
+        autoreset: reset finished episodes inside ``step`` (False: the caller resets).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        episodes: Sequence[Episode],
+        scenes: Sequence[Scene],
+        num_envs: int,
+        renderer: Any = None,
+        sensors: Any = None,
+        navigation: Any = None,
+        task: Any = None,
+        oracle: Any = None,
+        metrics: Any = None,
+        shuffle: bool = False,
+        final_obs: bool = False,
+        autoreset: bool = True,
+        navgrids: Any = None,
+    ):
+        if not episodes:
+            raise ValueError("MultiONVectorEnv needs at least one episode")
+        self.episodes = list(episodes)
+        self.num_envs = int(num_envs)
+        sensors = config_to_dict(sensors) if sensors is not None else {k: {"name": k} for k in DEFAULT_SENSORS}
+        metrics = config_to_dict(metrics) if metrics is not None else {k: {"name": k} for k in DEFAULT_METRICS}
+        self.oracle_cfg = None if oracle is False else _dc(OracleMapConfig, oracle, "oracle")
+        self.sim = Simulator(
+            scenes,
+            self.num_envs,
+            navigation=_dc(NavigationConfig, navigation, "navigation"),
+            renderer=renderer,
+            sensors=sensors,
+            navgrids=navgrids,
+            oracle=self.oracle_cfg,
+        )
+        self.task = MultiONTask(_dc(TaskConfig, task, "task"), self.sim, self.oracle_cfg)
+        self.metrics = build_metrics(metrics)
+        self.shuffle = shuffle
+        self.final_obs = final_obs
+        self.autoreset = autoreset
+        self._order = np.arange(len(self.episodes))
+        self._played = np.zeros(self.num_envs, np.int64)
+
+        self.single_observation_space = spaces.Dict(self.sim.observation_spaces())
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.single_action_space = spaces.Discrete(4)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+
+    # -- schedule -----------------------------------------------------------------------------
+    def episode_for(self, env: int, j: int) -> Episode:
+        """The ``j``-th episode env ``env`` plays."""
+        return self.episodes[self._order[(env + j * self.num_envs) % len(self.episodes)]]
+
+    def _start_next(self, env: int) -> None:
+        self.task.reset_env(env, self.episode_for(env, int(self._played[env])))
+        self._played[env] += 1
+
+    @property
+    def current_episodes(self) -> List[Episode]:
+        return list(self.task.episodes)  # type: ignore[arg-type]
+
+    # -- gymnasium API ------------------------------------------------------------------------
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        """Reset every env (or those in ``options["reset_mask"]``) to its next episode."""
+        if seed is not None:
+            self._np_random_seed = seed
+            self._order = (
+                np.random.default_rng(seed).permutation(len(self.episodes))
+                if self.shuffle
+                else np.arange(len(self.episodes))
+            )
+            self._played[:] = 0
+        mask = np.ones(self.num_envs, bool) if not options or "reset_mask" not in options else np.asarray(options["reset_mask"], bool)
+        for env in np.flatnonzero(mask):
+            self._start_next(int(env))
+        return self.task.observe(), {"episode_id": np.array([e.episode_id for e in self.task.episodes], dtype=object)}
+
+    def step(self, actions):
+        reward, done = self.task.step(actions)
+        st = self.task.stats
+        truncated = st.timed_out.copy()
+        terminated = done & ~truncated
+        infos: Dict[str, Any] = {}
+        if done.any():
+            values = compute_metrics(self.metrics, st)
+            infos["final_info"] = {
+                **values,
+                "episode_id": np.array([e.episode_id for e in self.task.episodes], dtype=object),
+                "scene_id": np.array([e.scene_id for e in self.task.episodes], dtype=object),
+            }
+            infos["_final_info"] = done.copy()
+            if self.autoreset:
+                if self.final_obs:
+                    infos["final_obs"] = self.task.observe()
+                    infos["_final_obs"] = done.copy()
+                for env in np.flatnonzero(done):
+                    self._start_next(int(env))
+        return self.task.observe(), reward.astype(np.float32), terminated, truncated, infos
+
+    def close(self, **kwargs: Any) -> None:  # nothing to release: open3d frees its scene
+        pass
+
+
+class MultiONEnv(gymnasium.Env):
+    """One Multi-ON env (``gymnasium.make("multion/MultiON-v0", config=...)``).
+
+    ``config`` is the mapping a Hydra env config gives (scene, dataset, renderer, sensors,
+    navigation, task, oracle, metrics keys; missing keys take the defaults).  ``info`` carries
+    the episode's metrics (``info["metrics"]``) when it ends.
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, config: Any = None, split: Optional[str] = None, render_mode: Optional[str] = None):
+        self.vec = make_vector_env(config, num_envs=1, split=split, autoreset=False)
+        self.observation_space = self.vec.single_observation_space
+        self.action_space = self.vec.single_action_space
+        self.render_mode = render_mode
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        obs, info = self.vec.reset(seed=seed, options=options)
+        return {k: v[0] for k, v in obs.items()}, {"episode_id": info["episode_id"][0]}
+
+    def step(self, action):
+        obs, reward, term, trunc, infos = self.vec.step(np.asarray([action]))
+        info: Dict[str, Any] = {}
+        if "final_info" in infos:
+            info["metrics"] = {k: float(v[0]) for k, v in infos["final_info"].items() if k in self.vec.metrics}
+            info["episode_id"] = infos["final_info"]["episode_id"][0]
+        return {k: v[0] for k, v in obs.items()}, float(reward[0]), bool(term[0]), bool(trunc[0]), info
+
+    def render(self):
+        r = self.vec.sim.last_render
+        return None if r is None else r.rgb[0]
+
+
+def make_vector_env(
+    config: Any = None,
+    num_envs: Optional[int] = None,
+    split: Optional[str] = None,
+    autoreset: bool = True,
+    progress: bool = False,
+    **kwargs: Any,
+) -> MultiONVectorEnv:
+    """Build a vectorised env from a config mapping (as composed by Hydra).
+
+    Reads ``scene`` (scene source), ``dataset`` (episodes: generated or from a json.gz file),
+    ``renderer``, ``sensors``, ``navigation``, ``task``, ``oracle`` and ``metrics``; ``num_envs``
+    and ``split`` override the config's.
+    """
+    from multion.sim.dataset import DatasetConfig, load_dataset
+
+    cfg = config_to_dict(config)
+    dataset_cfg = _dc(DatasetConfig, cfg.get("dataset"), "dataset")
+    if split is not None:
+        dataset_cfg = dataclasses.replace(dataset_cfg, split=split)
+    nav = _dc(NavigationConfig, cfg.get("navigation"), "navigation")
+    episodes, scenes, grids = load_dataset(dataset_cfg, cfg.get("scene"), nav, progress=progress)
+    return MultiONVectorEnv(
+        episodes,
+        scenes,
+        num_envs if num_envs is not None else int(cfg.get("num_envs", 1)),
+        renderer=cfg.get("renderer"),
+        sensors=cfg.get("sensors"),
+        navigation=nav,
+        task=cfg.get("task"),
+        oracle=cfg.get("oracle"),
+        metrics=cfg.get("metrics"),
+        autoreset=autoreset,
+        navgrids=grids,
+        **kwargs,
+    )

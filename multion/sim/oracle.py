@@ -1,0 +1,447 @@
+"""Oracle top-down maps, the "seen" mask, egocentric crops and auxiliary-loss labels.
+
+Marza et al. 2022 ("Teaching Agents how to Map"), Sec. III-IV:
+
+* **OracleMap** reads an egocentric, heading-up crop of the ground-truth top-down map of the
+  scene: occupancy (0 outside the map, 1 free, 2 obstacle) and goal objects (0 none,
+  ``1 + class id``), at the reference's 0.8 m cells, 50 x 50 cells.
+* **OracleEgoMap** reads the same object channel, masked by the cells that have been inside
+  its field of view this episode (an 80 degree cone, 6 m).  The reference code lets the cone
+  see through walls (the bug the paper mentions); here walls block the view unless
+  ``OracleMapConfig.see_through_walls`` is set.
+* The **auxiliary labels** come from that masked crop: *observed* (some cell of the current
+  target is visible in the crop), *direction* (12 bins of 30 degrees of ``-atan2(x, y)`` of the
+  mean visible target cell, ahead = bin 0, counter-clockwise, i.e. to the left) and *distance*
+  (floor of its Euclidean distance in cells).  The paper uses 36 distance bins; the reference
+  code has 35 and overflows in the crop's corner, so ``num_distance_bins`` covers the diagonal.
+
+Everything on the per-step path (``update_seen``, ``egocentric``, ``labels``) is vectorised over
+the batch of envs: the scenes' coarse maps and fine free-floor grids are stacked into padded
+arrays so that one fancy-index gather serves all envs whatever their scene.
+
+World frame: metres, y up; heading ``theta`` about +y, ``theta = 0`` looks along -z,
+forward ``(-sin theta, 0, -cos theta)``, right ``(cos theta, 0, -sin theta)``, positive
+``theta`` turns left.  Coarse grids follow ``NavGrid``: rows along +z, columns along +x.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from multion.sim.navigation import NavGrid
+from multion.sim.scene import GoalObject
+
+#: Occupancy codes of the coarse map.
+OCC_OUTSIDE = 0
+OCC_FREE = 1
+OCC_OBSTACLE = 2
+
+# Line-of-sight samples are spaced at most this fraction of a fine cell apart.
+_LOS_STEP_FRACTION = 0.5
+# Tolerance of the range / cone / bin-edge comparisons (floating point of rotated offsets).
+_EPS = 1e-9
+
+
+@dataclass
+class OracleMapConfig:
+    """Geometry of the oracle maps, of the view cone that marks cells as seen, and of the labels."""
+
+    cell_size: float = 0.8
+    """Edge of one coarse map cell in metres (the reference's 0.8 m); >= the NavGrid's cell size."""
+    crop_size: int = 50
+    """Edge of the egocentric crop in cells; the agent sits at cell crop_size // 2, heading up."""
+    fov: float = 80.0
+    """Full angle in degrees of the view cone that marks cells as seen, in (0, 360]."""
+    view_range: float = 6.0
+    """Cells whose centre is farther than this (metres) from the agent are not seen."""
+    see_through_walls: bool = False
+    """Reproduce the reference code's bug: the view cone ignores walls (opt-in)."""
+    num_direction_bins: int = 12
+    """Number of direction classes: bins of 360 / n degrees, bin 0 starting straight ahead, counter-clockwise."""
+
+
+def validate_oracle_config(cfg: OracleMapConfig) -> None:
+    """Raise ``ValueError`` naming the field, its value and the valid range if ``cfg`` is unusable."""
+    if not cfg.cell_size > 0:
+        raise ValueError(f"cell_size must be > 0 (metres), got {cfg.cell_size}")
+    if not (isinstance(cfg.crop_size, (int, np.integer)) and cfg.crop_size >= 3):
+        raise ValueError(f"crop_size must be an integer >= 3 (cells), got {cfg.crop_size!r}")
+    if not 0 < cfg.fov <= 360:
+        raise ValueError(f"fov must be in (0, 360] degrees, got {cfg.fov}")
+    if not cfg.view_range > 0:
+        raise ValueError(f"view_range must be > 0 (metres), got {cfg.view_range}")
+    if not (isinstance(cfg.num_direction_bins, (int, np.integer)) and cfg.num_direction_bins >= 2):
+        raise ValueError(f"num_direction_bins must be an integer >= 2, got {cfg.num_direction_bins!r}")
+
+
+def num_distance_bins(crop_size: int) -> int:
+    """Distance classes needed for a ``crop_size`` crop: ``floor(hypot(c, c)) + 1``, c = crop_size // 2.
+
+    36 for the paper's 50 x 50 crop (the centre-to-corner distance is 35.36 cells).
+    """
+    c = int(crop_size) // 2
+    return int(math.floor(math.hypot(c, c))) + 1
+
+
+def _as_envs(envs, num_envs: int) -> np.ndarray:
+    if envs is None:
+        return np.arange(num_envs)
+    idx = np.atleast_1d(np.asarray(envs, dtype=np.int64))
+    if idx.size and (idx.min() < 0 or idx.max() >= num_envs):
+        raise ValueError(f"env indices must be in [0, {num_envs}), got {idx.tolist()}")
+    return idx
+
+
+class OracleMaps:
+    """Ground-truth coarse maps of a set of scenes plus per-env objects and seen masks.
+
+    Args:
+        cfg: map geometry (validated).
+        navgrids: one ``NavGrid`` per scene; envs refer to scenes by index into this list.
+        num_envs: batch size N.
+
+    Coarse map of a scene: it covers the NavGrid's extent, its cell (0, 0) has its lower
+    edges on the fine grid's lower edges (``navgrid.origin - fine_cell / 2``).  A coarse cell
+    is ``OCC_FREE`` iff at least half of the fine cells whose centres fall in it are ``free``
+    (un-eroded free floor), ``OCC_OBSTACLE`` otherwise; cells beyond the grid (and the padding
+    of the stacked arrays) are ``OCC_OUTSIDE``.
+
+    Attributes:
+        occupancy: (num_scenes, Hc, Wc) uint8 stacked coarse occupancy, padded with 0.
+        coarse_shape: (num_scenes, 2) int64 true (rows, cols) of each scene's coarse map.
+        coarse_origin: (num_scenes, 2) world (x, z) of each scene's coarse cell (0, 0) centre.
+        scene_of: (N,) int64 scene index of each env (-1 before its first ``reset``).
+        objects: (N, Hc, Wc) uint8 object channel of each env (0 none, 1 + class id).
+        seen: (N, Hc, Wc) bool cells seen this episode.
+    """
+
+    def __init__(self, cfg: OracleMapConfig, navgrids: Sequence[NavGrid], num_envs: int):
+        validate_oracle_config(cfg)
+        if len(navgrids) == 0:
+            raise ValueError("OracleMaps needs at least one NavGrid (one per scene), got none")
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.cfg = cfg
+        self.num_envs = int(num_envs)
+        self.num_scenes = len(navgrids)
+        self.num_distance_bins = num_distance_bins(cfg.crop_size)
+        cs = float(cfg.cell_size)
+
+        occs: List[np.ndarray] = []
+        self.coarse_origin = np.zeros((self.num_scenes, 2), dtype=np.float64)
+        self.fine_origin = np.zeros((self.num_scenes, 2), dtype=np.float64)
+        self.fine_cell = np.zeros(self.num_scenes, dtype=np.float64)
+        self.fine_shape = np.zeros((self.num_scenes, 2), dtype=np.int64)
+        for s, g in enumerate(navgrids):
+            fcs = float(g.cell_size)
+            if cs < fcs - 1e-12:
+                raise ValueError(
+                    f"cell_size={cs} m is finer than scene {s} ({g.scene_id!r})'s NavGrid cell size "
+                    f"{fcs} m; the coarse map cell_size must be >= the NavGrid cell size"
+                )
+            h, w = g.shape
+            lower = g.origin - 0.5 * fcs  # world (x, z) of the fine grid's lower edges
+            # Coarse index of each fine cell, by the position of the fine cell's centre.
+            rows_c = np.floor((np.arange(h) * fcs + 0.5 * fcs) / cs).astype(np.int64)
+            cols_c = np.floor((np.arange(w) * fcs + 0.5 * fcs) / cs).astype(np.int64)
+            hc, wc = int(rows_c[-1]) + 1, int(cols_c[-1]) + 1
+            flat = (rows_c[:, None] * wc + cols_c[None, :]).ravel()
+            total = np.bincount(flat, minlength=hc * wc)
+            nfree = np.bincount(flat, weights=g.free.ravel().astype(np.float64), minlength=hc * wc)
+            occ = np.where(2 * nfree >= total, OCC_FREE, OCC_OBSTACLE).astype(np.uint8)
+            occ[total == 0] = OCC_OUTSIDE
+            occs.append(occ.reshape(hc, wc))
+            self.coarse_origin[s] = lower + 0.5 * cs
+            self.fine_origin[s] = g.origin
+            self.fine_cell[s] = fcs
+            self.fine_shape[s] = (h, w)
+
+        self.coarse_shape = np.array([o.shape for o in occs], dtype=np.int64)
+        hmax, wmax = self.coarse_shape.max(axis=0)
+        self.occupancy = np.zeros((self.num_scenes, hmax, wmax), dtype=np.uint8)
+        for s, o in enumerate(occs):
+            self.occupancy[s, : o.shape[0], : o.shape[1]] = o
+        fh, fw = self.fine_shape.max(axis=0)
+        self.free = np.zeros((self.num_scenes, fh, fw), dtype=bool)
+        for s, g in enumerate(navgrids):
+            self.free[s, : g.shape[0], : g.shape[1]] = g.free
+
+        self.scene_of = np.full(self.num_envs, -1, dtype=np.int64)
+        self.objects = np.zeros((self.num_envs, hmax, wmax), dtype=np.uint8)
+        self.seen = np.zeros((self.num_envs, hmax, wmax), dtype=bool)
+
+        # Fixed window of candidate coarse offsets around the agent's cell for update_seen.
+        rad = int(math.ceil(cfg.view_range / cs)) + 1
+        dr, dc = np.meshgrid(np.arange(-rad, rad + 1), np.arange(-rad, rad + 1), indexing="ij")
+        keep = (np.hypot(dr, dc) - 1.5) * cs <= cfg.view_range  # centres that can be in range
+        self._win_dr = dr[keep].astype(np.int64)
+        self._win_dc = dc[keep].astype(np.int64)
+        self._win_own = (self._win_dr == 0) & (self._win_dc == 0)
+
+        # Egocentric crop offsets: crop (i, j) -> (ahead, right) = ((c - i), (j - c)) cells.
+        s_ = int(cfg.crop_size)
+        c = s_ // 2
+        ii, jj = np.meshgrid(np.arange(s_), np.arange(s_), indexing="ij")
+        self._crop_ahead = (c - ii).astype(np.float64) * cs
+        self._crop_right = (jj - c).astype(np.float64) * cs
+
+    # -- coordinates --------------------------------------------------------------------------
+    def coarse_world_to_cell(self, scene, points) -> Tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) int64 of the coarse cells of ``scene`` (int or (N,) array) holding (N, 3) points."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        org = self.coarse_origin[np.broadcast_to(np.asarray(scene, dtype=np.int64), (len(pts),))]
+        cs = self.cfg.cell_size
+        cols = np.floor((pts[:, 0] - org[:, 0]) / cs + 0.5).astype(np.int64)
+        rows = np.floor((pts[:, 2] - org[:, 1]) / cs + 0.5).astype(np.int64)
+        return rows, cols
+
+    def coarse_cell_to_world(self, scene: int, rows, cols, y: float = 0.0) -> np.ndarray:
+        """(N, 3) world points at the centres of coarse cells (rows, cols) of ``scene``, at height ``y``."""
+        r = np.atleast_1d(np.asarray(rows, dtype=np.float64))
+        c = np.atleast_1d(np.asarray(cols, dtype=np.float64))
+        org = self.coarse_origin[int(scene)]
+        cs = self.cfg.cell_size
+        return np.stack([org[0] + c * cs, np.full_like(r, y), org[1] + r * cs], axis=-1)
+
+    def _in_coarse(self, scenes: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        shp = self.coarse_shape[scenes]
+        h = shp[..., 0].reshape(shp.shape[:-1] + (1,) * (rows.ndim - scenes.ndim))
+        w = shp[..., 1].reshape(h.shape)
+        return (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+
+    # -- episodes -----------------------------------------------------------------------------
+    def reset(self, env: int, scene_index: int, objects: Sequence[GoalObject], position, heading: float) -> None:
+        """Start an episode in ``env``: scene, goal objects, empty seen mask, then the initial view.
+
+        Each object marks the coarse cell of its centre with ``1 + class_id`` (when two objects
+        share a cell, the later one in ``objects`` wins).  Raises ``ValueError`` for an object
+        outside the scene's map.
+        """
+        env = int(env)
+        if not 0 <= env < self.num_envs:
+            raise ValueError(f"env must be in [0, {self.num_envs}), got {env}")
+        scene_index = int(scene_index)
+        if not 0 <= scene_index < self.num_scenes:
+            raise ValueError(f"scene_index must be in [0, {self.num_scenes}), got {scene_index}")
+        self.scene_of[env] = scene_index
+        self.objects[env] = 0
+        self.seen[env] = False
+        if len(objects):
+            pts = np.stack([np.asarray(o.position, dtype=np.float64).reshape(3) for o in objects])
+            rows, cols = self.coarse_world_to_cell(scene_index, pts)
+            inside = self._in_coarse(np.full(len(rows), scene_index), rows, cols)
+            if not inside.all():
+                bad = objects[int(np.flatnonzero(~inside)[0])]
+                raise ValueError(
+                    f"goal object {bad.name} at {np.round(bad.position, 3).tolist()} is outside the map "
+                    f"of scene {scene_index} (coarse shape {self.coarse_shape[scene_index].tolist()})"
+                )
+            self.objects[env, rows, cols] = np.array([1 + o.class_id for o in objects], dtype=np.uint8)
+        self.update_seen(np.asarray(position, dtype=np.float64).reshape(1, 3), np.array([heading], dtype=np.float64), envs=[env])
+
+    def _check_reset(self, idx: np.ndarray) -> np.ndarray:
+        scenes = self.scene_of[idx]
+        if (scenes < 0).any():
+            raise ValueError(f"envs {idx[scenes < 0].tolist()} have not been reset() yet (no scene)")
+        return scenes
+
+    def update_seen(self, positions, headings, envs=None) -> None:
+        """Mark the coarse cells in view of each agent as seen.
+
+        ``positions`` (M, 3) and ``headings`` (M,) have one row per env in ``envs`` (all N envs
+        if ``None``).  A coarse cell is seen iff it is in the map and either the agent stands
+        in it, or all of:
+
+        * its centre is within ``view_range`` of the agent (x, z distance);
+        * the direction to its centre is within ``fov / 2`` of the heading;
+        * (unless ``see_through_walls``) line of sight: with ``L`` the distance from the agent
+          to the cell centre, the segment from the agent towards the centre, over
+          ``[0, L - cell_size / 2]``, is sampled at a spacing of at most half a fine cell (both
+          ends included) and every sample must lie on a ``free`` fine cell (off the fine grid
+          counts as blocked).  The last half coarse cell before the centre is not checked, so a
+          cell whose centre lies just inside a wall is still seen from its free side; a cell
+          whose checked segment crosses a wall is not.
+        """
+        idx = _as_envs(envs, self.num_envs)
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        head = np.atleast_1d(np.asarray(headings, dtype=np.float64)).reshape(-1)
+        if len(pos) != len(idx) or len(head) != len(idx):
+            raise ValueError(
+                f"positions {pos.shape} and headings {head.shape} need one row per env ({len(idx)})"
+            )
+        if len(idx) == 0:
+            return
+        scenes = self._check_reset(idx)
+        cfg, cs = self.cfg, self.cfg.cell_size
+        ar, ac = self.coarse_world_to_cell(scenes, pos)
+        rows = ar[:, None] + self._win_dr[None, :]  # (M, K)
+        cols = ac[:, None] + self._win_dc[None, :]
+        org = self.coarse_origin[scenes]
+        dx = org[:, 0, None] + cols * cs - pos[:, 0, None]
+        dz = org[:, 1, None] + rows * cs - pos[:, 2, None]
+        dist = np.hypot(dx, dz)
+        sin, cos = np.sin(head)[:, None], np.cos(head)[:, None]
+        ahead = -dx * sin - dz * cos
+        right = dx * cos - dz * sin
+        visible = self._in_coarse(scenes, rows, cols) & (dist <= cfg.view_range + _EPS)
+        if cfg.fov < 360:
+            off_axis = np.abs(np.arctan2(right, ahead))
+            visible &= off_axis <= math.radians(cfg.fov) / 2 + _EPS
+        own = np.broadcast_to(self._win_own[None, :], rows.shape)
+        visible |= own & self._in_coarse(scenes, rows, cols)
+
+        if not cfg.see_through_walls:
+            m, k = np.nonzero(visible & ~own)
+            if m.size:
+                visible[m, k] = self._line_of_sight(scenes[m], pos[m], dx[m, k], dz[m, k], dist[m, k])
+
+        m, k = np.nonzero(visible)
+        self.seen[idx[m], rows[m, k], cols[m, k]] = True
+
+    def _line_of_sight(self, scenes, origins, dx, dz, dist) -> np.ndarray:
+        """(R,) bool: the rays from (R, 3) ``origins`` along (dx, dz) are clear over [0, dist - cs/2]."""
+        cs = self.cfg.cell_size
+        check = np.maximum(dist - 0.5 * cs, 0.0)
+        fcs = self.fine_cell[scenes]
+        step = _LOS_STEP_FRACTION * float(fcs.min())
+        n = int(math.ceil(float(check.max()) / step)) + 1
+        t = np.linspace(0.0, 1.0, max(n, 2))[None, :]
+        scale = (check / np.maximum(dist, 1e-12))[:, None] * t  # (R, n) fraction of (dx, dz)
+        sx = origins[:, 0, None] + dx[:, None] * scale
+        sz = origins[:, 2, None] + dz[:, None] * scale
+        forg = self.fine_origin[scenes]
+        fc = np.floor((sx - forg[:, 0, None]) / fcs[:, None] + 0.5).astype(np.int64)
+        fr = np.floor((sz - forg[:, 1, None]) / fcs[:, None] + 0.5).astype(np.int64)
+        fshape = self.fine_shape[scenes]
+        inside = (fr >= 0) & (fr < fshape[:, 0, None]) & (fc >= 0) & (fc < fshape[:, 1, None])
+        s2 = np.broadcast_to(scenes[:, None], fr.shape)
+        free = self.free[s2, np.where(inside, fr, 0), np.where(inside, fc, 0)] & inside
+        return free.all(axis=1)
+
+    # -- egocentric crops and labels ---------------------------------------------------------
+    def egocentric(self, positions, headings, envs=None) -> Dict[str, np.ndarray]:
+        """Heading-up S x S crops (S = crop_size, agent at c = S // 2) for the envs in ``envs``.
+
+        Crop cell (i, j) (row i from the top, column j from the left) samples, nearest
+        neighbour, the world point ``agent + (c - i) * cs * forward + (j - c) * cs * right``.
+
+        Returns:
+            ``occupancy`` (M, S, S) uint8, ``objects`` (M, S, S) uint8, ``seen`` (M, S, S) bool;
+            outside the map: 0 / 0 / False.
+        """
+        idx = _as_envs(envs, self.num_envs)
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        head = np.atleast_1d(np.asarray(headings, dtype=np.float64)).reshape(-1)
+        if len(pos) != len(idx) or len(head) != len(idx):
+            raise ValueError(
+                f"positions {pos.shape} and headings {head.shape} need one row per env ({len(idx)})"
+            )
+        scenes = self._check_reset(idx)
+        cs = self.cfg.cell_size
+        sin, cos = np.sin(head)[:, None, None], np.cos(head)[:, None, None]
+        a, r = self._crop_ahead[None], self._crop_right[None]
+        x = pos[:, 0, None, None] - a * sin + r * cos
+        z = pos[:, 2, None, None] - a * cos - r * sin
+        org = self.coarse_origin[scenes]
+        cols = np.floor((x - org[:, 0, None, None]) / cs + 0.5).astype(np.int64)
+        rows = np.floor((z - org[:, 1, None, None]) / cs + 0.5).astype(np.int64)
+        inside = self._in_coarse(scenes, rows, cols)
+        rr, cc = np.where(inside, rows, 0), np.where(inside, cols, 0)
+        s3 = np.broadcast_to(scenes[:, None, None], rr.shape)
+        e3 = np.broadcast_to(idx[:, None, None], rr.shape)
+        return {
+            "occupancy": np.where(inside, self.occupancy[s3, rr, cc], 0).astype(np.uint8),
+            "objects": np.where(inside, self.objects[e3, rr, cc], 0).astype(np.uint8),
+            "seen": self.seen[e3, rr, cc] & inside,
+        }
+
+    def labels(self, positions, headings, target_class, envs=None) -> Dict[str, np.ndarray]:
+        """Auxiliary labels and the oracle agents' map inputs, from one ``egocentric`` call.
+
+        Visible target cells = crop cells with ``objects == target_class + 1`` and ``seen``
+        (a negative ``target_class`` has none).  With (x, y) = (j - c, c - i) the mean of the
+        visible target cells (x to the right, y ahead, in cells):
+
+        * ``observed`` = 1 if there is any visible target cell, else 0;
+        * ``direction`` = ``floor(((-atan2(x, y)) mod 2 pi) / (2 pi / K))`` (K =
+          ``num_direction_bins``; ahead 0, 90 degrees left K / 4, behind K / 2); an angle
+          within 1e-9 of a bin's lower edge counts in that bin (exact edges despite rounding);
+        * ``distance`` = ``min(floor(hypot(x, y)), num_distance_bins - 1)``;
+
+        both -1 where not observed.
+
+        Returns:
+            ``observed``, ``direction``, ``distance`` (M,) int64; ``oracle_map`` (M, S, S, 2)
+            uint8 (occupancy, objects: OracleMap's input); ``oracle_ego_map`` (M, S, S) uint8
+            (objects where seen, else 0: OracleEgoMap's input); and the crops ``occupancy``,
+            ``objects``, ``seen``.
+        """
+        crop = self.egocentric(positions, headings, envs)
+        objects, seen = crop["objects"], crop["seen"]
+        n = len(objects)
+        tgt = np.broadcast_to(np.asarray(target_class, dtype=np.int64).reshape(-1), (n,))
+        s_ = self.cfg.crop_size
+        c = s_ // 2
+        vis = seen & (objects.astype(np.int64) == (tgt + 1)[:, None, None]) & (tgt >= 0)[:, None, None]
+        count = vis.sum(axis=(1, 2))
+        observed = count > 0
+        safe = np.maximum(count, 1)
+        ii = np.arange(s_, dtype=np.float64)
+        mean_i = (vis.sum(axis=2) * ii[None, :]).sum(axis=1) / safe
+        mean_j = (vis.sum(axis=1) * ii[None, :]).sum(axis=1) / safe
+        x, y = mean_j - c, c - mean_i
+        k = self.cfg.num_direction_bins
+        angle = np.mod(-np.arctan2(x, y), 2.0 * np.pi)
+        direction = np.floor(angle / (2.0 * np.pi / k) + _EPS).astype(np.int64) % k
+        distance = np.minimum(np.floor(np.hypot(x, y)).astype(np.int64), self.num_distance_bins - 1)
+        return {
+            "observed": observed.astype(np.int64),
+            "direction": np.where(observed, direction, -1).astype(np.int64),
+            "distance": np.where(observed, distance, -1).astype(np.int64),
+            "oracle_map": np.stack([crop["occupancy"], objects], axis=-1),
+            "oracle_ego_map": np.where(seen, objects, 0).astype(np.uint8),
+            **crop,
+        }
+
+    def step_outputs(self, positions, headings, target_class, envs=None) -> Dict[str, np.ndarray]:
+        """One env step: ``update_seen`` at the new poses, then ``labels`` (same arguments)."""
+        self.update_seen(positions, headings, envs)
+        return self.labels(positions, headings, target_class, envs)
+
+    # -- accessors for pictures ---------------------------------------------------------------
+    def global_maps(self, scene: int) -> Dict[str, object]:
+        """Scene ``scene``'s coarse map: ``occupancy`` (h, w) uint8 copy, ``origin`` (x, z) of
+        cell (0, 0)'s centre, ``cell_size``."""
+        h, w = self.coarse_shape[int(scene)]
+        return {
+            "occupancy": self.occupancy[int(scene), :h, :w].copy(),
+            "origin": self.coarse_origin[int(scene)].copy(),
+            "cell_size": float(self.cfg.cell_size),
+        }
+
+    def global_seen(self, env: int) -> np.ndarray:
+        """(h, w) bool copy of ``env``'s seen mask over its scene's coarse map."""
+        s = self._check_reset(np.array([int(env)]))[0]
+        h, w = self.coarse_shape[s]
+        return self.seen[int(env), :h, :w].copy()
+
+    def global_objects(self, env: int) -> np.ndarray:
+        """(h, w) uint8 copy of ``env``'s object channel over its scene's coarse map."""
+        s = self._check_reset(np.array([int(env)]))[0]
+        h, w = self.coarse_shape[s]
+        return self.objects[int(env), :h, :w].copy()
+
+
+__all__ = [
+    "OCC_FREE",
+    "OCC_OBSTACLE",
+    "OCC_OUTSIDE",
+    "OracleMapConfig",
+    "OracleMaps",
+    "num_distance_bins",
+    "validate_oracle_config",
+]

@@ -1,0 +1,208 @@
+"""The Multi-ON task: episode rules, reward and goal advancement over a batch of envs.
+
+Rules (Wani et al. 2020, as in the CVPR 2021 challenge and Marza et al. 2022, Sec. III):
+actions 0 FOUND, 1 FORWARD 0.25 m, 2 LEFT 30 deg, 3 RIGHT 30 deg.  FOUND within
+``success_distance`` (1.5 m) geodesic of the current goal advances to the next goal; a FOUND
+farther away ends the episode (no extra penalty); the episode also ends when the last goal is
+found or after ``max_steps`` actions.  Reward per step:
+
+    slack_reward (-0.01) + (previous - current geodesic distance to the current goal)
+    + success_reward (3.0) when a goal is found.
+
+When the goal switches, the previous distance is re-based on the new goal, so there is no
+negative jump.  The task is the only writer of episode state (``EpisodeStats``); metrics and
+sensors only read it.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from multion.metrics.base import EpisodeStats
+from multion.sim.episodes import Episode
+from multion.sim.navigation import GeodesicField
+from multion.sim.oracle import OracleMapConfig, OracleMaps
+from multion.sim.scene import GOAL_CLASSES
+from multion.sim.simulator import Action, Simulator
+
+
+@dataclass
+class TaskConfig:
+    """Multi-ON rules and reward (reference values; the paper's time limit is 2500)."""
+
+    success_distance: float = 1.5
+    """FOUND succeeds within this geodesic distance (m) of the current goal."""
+    max_steps: int = 500
+    """Time limit in actions per episode (2500 in the paper)."""
+    slack_reward: float = -0.01
+    """Reward added at every step."""
+    success_reward: float = 3.0
+    """Reward for each goal found (the last one too)."""
+    distance_reward_scale: float = 1.0
+    """Weight of the decrease of geodesic distance to the current goal."""
+    reset_previous_action: bool = True
+    """Reset the previous-action observation at episode start (the reference code does not:
+    set False to reproduce that bug)."""
+    field_cache_size: int = 256
+    """Geodesic fields kept in memory (one per goal position), so repeated episodes reset fast."""
+
+
+class MultiONTask:
+    """Batched Multi-ON episodes on top of a ``Simulator``.
+
+    Args:
+        cfg: ``TaskConfig``.
+        sim: the world (its scenes, grids, renderer and sensors).
+        oracle_cfg: ``OracleMapConfig`` for oracle maps and auxiliary labels; ``None`` turns
+            them off (no oracle sensor may then be used).
+    """
+
+    def __init__(self, cfg: TaskConfig, sim: Simulator, oracle_cfg: Optional[OracleMapConfig] = None):
+        if cfg.success_distance <= 0:
+            raise ValueError(f"task.success_distance must be > 0, got {cfg.success_distance}")
+        if cfg.max_steps < 1:
+            raise ValueError(f"task.max_steps must be >= 1, got {cfg.max_steps}")
+        self.cfg = cfg
+        self.sim = sim
+        n, k = sim.num_envs, len(GOAL_CLASSES)
+        self.num_envs = n
+        self.stats = EpisodeStats.empty(n, k)
+        self.goal_classes = np.full((n, k), -1, np.int64)
+        self.previous_action = np.zeros(n, np.int64)  # 0 = none yet, else action + 1
+        self.episodes: List[Optional[Episode]] = [None] * n
+        self._fields: List[List[GeodesicField]] = [[] for _ in range(n)]
+        self._cache: "OrderedDict[Tuple, GeodesicField]" = OrderedDict()
+        self._scene_index = {s.scene_id: i for i, s in enumerate(sim.scenes)}
+        self.oracle = OracleMaps(oracle_cfg, sim.navgrids, n) if oracle_cfg is not None else None
+
+    # -- geodesic fields ----------------------------------------------------------------------
+    def field(self, scene_index: int, point: np.ndarray) -> GeodesicField:
+        """The geodesic field to ``point`` in scene ``scene_index`` (cached, LRU)."""
+        key = (scene_index, *np.round(np.asarray(point, float), 4).tolist())
+        f = self._cache.get(key)
+        if f is None:
+            f = self.sim.navgrids[scene_index].geodesic_field(point)
+            self._cache[key] = f
+            while len(self._cache) > self.cfg.field_cache_size:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(key)
+        return f
+
+    def current_field(self, env: int) -> GeodesicField:
+        """Geodesic field of env ``env``'s current goal (the last goal once all are found)."""
+        k = int(self.stats.num_goals[env])
+        return self._fields[env][min(int(self.stats.goals_found[env]), k - 1)]
+
+    def _current_distances(self, envs: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        return np.array([self.current_field(e).lookup(p) for e, p in zip(envs, positions)], dtype=np.float64)
+
+    # -- episodes -----------------------------------------------------------------------------
+    def reset_env(self, env: int, episode: Episode) -> None:
+        """Start ``episode`` in env ``env``: place agent and goals, compute geodesic fields."""
+        if episode.scene_id not in self._scene_index:
+            raise ValueError(
+                f"episode {episode.episode_id}: scene {episode.scene_id!r} is not loaded; "
+                f"loaded scenes: {sorted(self._scene_index)[:10]}"
+            )
+        k = episode.num_goals
+        if not 1 <= k <= len(GOAL_CLASSES):
+            raise ValueError(f"episode {episode.episode_id}: {k} goals; valid 1..{len(GOAL_CLASSES)}")
+        s = self._scene_index[episode.scene_id]
+        self.sim.set_agent(env, s, episode.start_position, episode.start_heading)
+        self.sim.set_objects(env, episode.goals)
+        fields = [self.field(s, g.position) for g in episode.goals]
+        points = [np.asarray(episode.start_position, float)] + [g.position for g in episode.goals]
+        legs = [float(f.lookup(p)) for f, p in zip(fields, points[:-1])]
+        for j, leg in enumerate(legs):
+            if not np.isfinite(leg):
+                raise ValueError(
+                    f"episode {episode.episode_id}: goal {j + 1} ({episode.goals[j].name} at "
+                    f"{np.round(episode.goals[j].position, 2).tolist()}) is unreachable from the previous point"
+                )
+        self._fields[env] = fields
+        self.episodes[env] = episode
+        self.goal_classes[env] = -1
+        self.goal_classes[env, :k] = [g.class_id for g in episode.goals]
+        self.stats.reset_env(env, k, legs, legs[0])
+        if self.cfg.reset_previous_action:
+            self.previous_action[env] = 0
+        if self.oracle is not None:
+            self.oracle.reset(env, s, episode.goals, self.sim.positions[env], self.sim.headings[env])
+
+    @property
+    def target_class(self) -> np.ndarray:
+        """(N,) class id of each env's current goal (the last goal once all are found)."""
+        idx = np.minimum(self.stats.goals_found, np.maximum(self.stats.num_goals - 1, 0))
+        return self.goal_classes[np.arange(self.num_envs), idx]
+
+    # -- stepping -----------------------------------------------------------------------------
+    def step(self, actions: Sequence[int]) -> Tuple[np.ndarray, np.ndarray]:
+        """Apply one action per env; returns (reward (N,), done (N,)).
+
+        Envs whose episode has already ended must be reset before stepping again.
+        """
+        a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        st = self.stats
+        if st.done.any():
+            raise RuntimeError(f"envs {np.flatnonzero(st.done).tolist()} are done: reset them before stepping")
+        envs = np.arange(self.num_envs)
+        old = self.sim.positions.copy()
+        prev_d = st.distance_to_goal.copy()
+
+        found = a == Action.FOUND
+        if found.any():
+            near = self._current_distances(envs[found], old[found]) <= self.cfg.success_distance
+            hit = np.zeros(self.num_envs, bool)
+            hit[np.flatnonzero(found)[near]] = True
+            miss = found & ~hit
+        else:
+            hit = miss = np.zeros(self.num_envs, bool)
+
+        collided = self.sim.step(np.where(found, Action.FOUND, a))  # FOUND does not move the agent
+        st.path_length += np.linalg.norm(self.sim.positions - old, axis=1)
+        st.collisions += collided
+        st.steps += 1
+
+        reward = np.full(self.num_envs, self.cfg.slack_reward, dtype=np.float64)
+        if hit.any():
+            idx = np.flatnonzero(hit)
+            st.path_length_at_found[idx, st.goals_found[idx]] = st.path_length[idx]
+            st.goals_found[idx] += 1
+            reward[idx] += self.cfg.success_reward
+        # Distance to the (possibly new) current goal.  A goal switch re-bases the previous
+        # distance on the new goal (no negative jump): the shaping term is 0 on that step.
+        new_d = self._current_distances(envs, self.sim.positions)
+        moved = ~hit
+        reward[moved] += self.cfg.distance_reward_scale * (prev_d[moved] - new_d[moved])
+        st.distance_to_goal[:] = new_d
+
+        success = st.goals_found >= st.num_goals
+        st.wrong_found |= miss
+        st.timed_out |= (st.steps >= self.cfg.max_steps) & ~success & ~miss
+        st.done[:] = success | miss | st.timed_out
+        self.previous_action[:] = a + 1
+        if self.oracle is not None:
+            self.oracle.update_seen(self.sim.positions, self.sim.headings)
+        return reward, st.done.copy()
+
+    def extra_observations(self) -> Dict[str, Any]:
+        """Task-level inputs for the task sensors (target, previous action, oracle outputs)."""
+        extra: Dict[str, Any] = {
+            "target_class": self.target_class,
+            "previous_action": self.previous_action,
+        }
+        if self.oracle is not None and self._needs_oracle():
+            extra["oracle"] = self.oracle.labels(self.sim.positions, self.sim.headings, self.target_class)
+        return extra
+
+    def _needs_oracle(self) -> bool:
+        return any(getattr(s, "needs_oracle", False) for s in self.sim.sensors.values())
+
+    def observe(self) -> Dict[str, np.ndarray]:
+        """All sensors' observations for all envs (one batched render)."""
+        return self.sim.observe(self.extra_observations())

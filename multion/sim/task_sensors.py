@@ -1,0 +1,152 @@
+"""Task-level sensors: current target, previous action, oracle maps and auxiliary labels.
+
+They read what ``MultiONTask.extra_observations`` puts into ``SensorInput.extra``.  The oracle
+sensors (``needs_oracle = True``) make the task compute the egocentric oracle crop and the
+labels once per step for all envs (Marza et al. 2022, Sec. IV-C and V).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from multion.sim.oracle import OracleMapConfig, num_distance_bins
+from multion.sim.scene import GOAL_CLASSES
+from multion.sim.sensors import SENSORS, Sensor, SensorInput
+
+
+def _extra(inp: SensorInput, key: str, sensor: str):
+    if not inp.extra or key not in inp.extra:
+        raise RuntimeError(f"sensor {sensor!r} needs the Multi-ON task ({key!r} missing): use it in a MultiON env")
+    return inp.extra[key]
+
+
+@dataclass
+class TargetClassSensorConfig:
+    name: str = "target_class"
+
+
+@SENSORS.register("target_class", TargetClassSensorConfig)
+class TargetClassSensor(Sensor):
+    """Class id (0..7) of the current goal, (1,) int64."""
+
+    def observation_space(self):
+        return spaces.Box(0, len(GOAL_CLASSES) - 1, (1,), np.int64)
+
+    def get(self, inp: SensorInput) -> np.ndarray:
+        return np.asarray(_extra(inp, "target_class", self.uuid), np.int64)[:, None]
+
+
+@dataclass
+class PreviousActionSensorConfig:
+    name: str = "previous_action"
+
+
+@SENSORS.register("previous_action", PreviousActionSensorConfig)
+class PreviousActionSensor(Sensor):
+    """Previous action + 1, (1,) int64; 0 at episode start (no action yet)."""
+
+    def observation_space(self):
+        return spaces.Box(0, 4, (1,), np.int64)
+
+    def get(self, inp: SensorInput) -> np.ndarray:
+        return np.asarray(_extra(inp, "previous_action", self.uuid), np.int64)[:, None]
+
+
+class OracleSensor(Sensor):
+    """Base of the sensors that read the task's oracle outputs (crop size from the config)."""
+
+    needs_oracle = True
+    key = ""
+
+    def __init__(self, cfg, ctx):
+        super().__init__(cfg, ctx)
+        if ctx.oracle is None:
+            raise ValueError(f"sensor {type(self).registry_name!r} needs the oracle maps: configure `oracle` in the env")
+        self.oracle_cfg: OracleMapConfig = ctx.oracle
+
+    @property
+    def crop(self) -> int:
+        return int(self.oracle_cfg.crop_size)
+
+    def get(self, inp: SensorInput) -> np.ndarray:
+        out = _extra(inp, "oracle", self.uuid)[self.key]
+        return out[..., None] if out.ndim in (1, 3) else out
+
+
+@dataclass
+class OracleMapSensorConfig:
+    name: str = "oracle_map"
+
+
+@SENSORS.register("oracle_map", OracleMapSensorConfig)
+class OracleMapSensor(OracleSensor):
+    """Egocentric ground-truth map, (S, S, 2) uint8: occupancy (0 out, 1 free, 2 obstacle) and
+    objects (0 none, 1 + class id). OracleMap's input."""
+
+    key = "oracle_map"
+
+    def observation_space(self):
+        return spaces.Box(0, len(GOAL_CLASSES), (self.crop, self.crop, 2), np.uint8)
+
+
+@dataclass
+class OracleEgoMapSensorConfig:
+    name: str = "oracle_ego_map"
+
+
+@SENSORS.register("oracle_ego_map", OracleEgoMapSensorConfig)
+class OracleEgoMapSensor(OracleSensor):
+    """Egocentric object map revealed only where seen this episode, (S, S, 1) uint8. OracleEgoMap's input."""
+
+    key = "oracle_ego_map"
+
+    def observation_space(self):
+        return spaces.Box(0, len(GOAL_CLASSES), (self.crop, self.crop, 1), np.uint8)
+
+
+@dataclass
+class ObservedLabelSensorConfig:
+    name: str = "observed_label"
+
+
+@SENSORS.register("observed_label", ObservedLabelSensorConfig)
+class ObservedLabelSensor(OracleSensor):
+    """1 if the current target has been seen this episode (in the crop), else 0; (1,) int64."""
+
+    key = "observed"
+
+    def observation_space(self):
+        return spaces.Box(0, 1, (1,), np.int64)
+
+
+@dataclass
+class DirectionLabelSensorConfig:
+    name: str = "direction_label"
+
+
+@SENSORS.register("direction_label", DirectionLabelSensorConfig)
+class DirectionLabelSensor(OracleSensor):
+    """Direction bin of the seen target (0 ahead, counter-clockwise), -1 if not observed; (1,) int64."""
+
+    key = "direction"
+
+    def observation_space(self):
+        return spaces.Box(-1, self.oracle_cfg.num_direction_bins - 1, (1,), np.int64)
+
+
+@dataclass
+class DistanceLabelSensorConfig:
+    name: str = "distance_label"
+
+
+@SENSORS.register("distance_label", DistanceLabelSensorConfig)
+class DistanceLabelSensor(OracleSensor):
+    """Distance bin (crop cells) of the seen target, -1 if not observed; (1,) int64."""
+
+    key = "distance"
+
+    def observation_space(self):
+        return spaces.Box(-1, num_distance_bins(self.crop) - 1, (1,), np.int64)
