@@ -4,3 +4,16 @@ Importing a subpackage registers its plugins; ``multion.plugins.load_all()`` imp
 """
 
 __version__ = "0.1.0"
+
+
+def _register_gymnasium_envs() -> None:
+    """``gymnasium.make("multion/MultiON-v0", config=...)`` after ``import multion``."""
+    try:
+        import gymnasium
+    except ImportError:  # pragma: no cover - gymnasium is a dependency
+        return
+    if "multion/MultiON-v0" not in gymnasium.registry:
+        gymnasium.register(id="multion/MultiON-v0", entry_point="multion.sim.env:MultiONEnv")
+
+
+_register_gymnasium_envs()

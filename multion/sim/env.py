@@ -213,8 +213,10 @@ def make_vector_env(
     ``renderer``, ``sensors``, ``navigation``, ``task``, ``oracle`` and ``metrics``; ``num_envs``
     and ``split`` override the config's.
     """
+    from multion.plugins import load_all
     from multion.sim.dataset import DatasetConfig, load_dataset
 
+    load_all()
     cfg = config_to_dict(config)
     dataset_cfg = _dc(DatasetConfig, cfg.get("dataset"), "dataset")
     if split is not None:

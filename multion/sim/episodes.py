@@ -381,7 +381,7 @@ def validate_episode(episode: Episode, grid: NavGrid, nav_cfg: Optional[Navigati
                 f"from {prev_name} in scene {episode.scene_id!r} (no navigable path connects them)"
             )
         lengths.append(d)
-        prev, prev_name = g.position, f"goal {i} ({g.name} at {_fmt(g.position)})"
+        prev, prev_name = g.position, f"goal {i + 1} ({g.name} at {_fmt(g.position)})"
     return lengths
 
 

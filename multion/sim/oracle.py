@@ -161,18 +161,25 @@ class OracleMaps:
             self.fine_shape[s] = (h, w)
 
         self.coarse_shape = np.array([o.shape for o in occs], dtype=np.int64)
-        hmax, wmax = self.coarse_shape.max(axis=0)
-        self.occupancy = np.zeros((self.num_scenes, hmax, wmax), dtype=np.uint8)
+        hmax, wmax = (int(v) for v in self.coarse_shape.max(axis=0))
+        # Internal arrays carry a 1-cell border of zeros (and zero padding beyond each scene's
+        # shape): indices clipped into the border read "outside", so crops and rays gather with
+        # one flat take and no bounds masks.  The public arrays are views of their interiors.
+        self._chw = (hmax + 2, wmax + 2)
+        self._occ_pad = np.zeros((self.num_scenes,) + self._chw, dtype=np.uint8)
         for s, o in enumerate(occs):
-            self.occupancy[s, : o.shape[0], : o.shape[1]] = o
-        fh, fw = self.fine_shape.max(axis=0)
-        self.free = np.zeros((self.num_scenes, fh, fw), dtype=bool)
+            self._occ_pad[s, 1 : o.shape[0] + 1, 1 : o.shape[1] + 1] = o
+        fh, fw = (int(v) for v in self.fine_shape.max(axis=0))
+        self._fhw = (fh + 2, fw + 2)
+        self._free_pad = np.zeros((self.num_scenes,) + self._fhw, dtype=bool)
         for s, g in enumerate(navgrids):
-            self.free[s, : g.shape[0], : g.shape[1]] = g.free
-
+            self._free_pad[s, 1 : g.shape[0] + 1, 1 : g.shape[1] + 1] = g.free
+        self._objects_pad = np.zeros((self.num_envs,) + self._chw, dtype=np.uint8)
+        self._seen_pad = np.zeros((self.num_envs,) + self._chw, dtype=bool)
+        self.occupancy = self._occ_pad[:, 1:-1, 1:-1]
+        self.objects = self._objects_pad[:, 1:-1, 1:-1]
+        self.seen = self._seen_pad[:, 1:-1, 1:-1]
         self.scene_of = np.full(self.num_envs, -1, dtype=np.int64)
-        self.objects = np.zeros((self.num_envs, hmax, wmax), dtype=np.uint8)
-        self.seen = np.zeros((self.num_envs, hmax, wmax), dtype=bool)
 
         # Fixed window of candidate coarse offsets around the agent's cell for update_seen.
         rad = int(math.ceil(cfg.view_range / cs)) + 1
@@ -186,8 +193,8 @@ class OracleMaps:
         s_ = int(cfg.crop_size)
         c = s_ // 2
         ii, jj = np.meshgrid(np.arange(s_), np.arange(s_), indexing="ij")
-        self._crop_ahead = (c - ii).astype(np.float64) * cs
-        self._crop_right = (jj - c).astype(np.float64) * cs
+        self._crop_ahead = (c - ii).astype(np.float64)
+        self._crop_right = (jj - c).astype(np.float64)
 
     # -- coordinates --------------------------------------------------------------------------
     def coarse_world_to_cell(self, scene, points) -> Tuple[np.ndarray, np.ndarray]:
@@ -308,19 +315,20 @@ class OracleMaps:
         check = np.maximum(dist - 0.5 * cs, 0.0)
         fcs = self.fine_cell[scenes]
         step = _LOS_STEP_FRACTION * float(fcs.min())
-        n = int(math.ceil(float(check.max()) / step)) + 1
-        t = np.linspace(0.0, 1.0, max(n, 2))[None, :]
-        scale = (check / np.maximum(dist, 1e-12))[:, None] * t  # (R, n) fraction of (dx, dz)
-        sx = origins[:, 0, None] + dx[:, None] * scale
-        sz = origins[:, 2, None] + dz[:, None] * scale
+        n = max(int(math.ceil(float(check.max()) / step)) + 1, 2)
+        t = np.linspace(0.0, 1.0, n)[None, :]
         forg = self.fine_origin[scenes]
-        fc = np.floor((sx - forg[:, 0, None]) / fcs[:, None] + 0.5).astype(np.int64)
-        fr = np.floor((sz - forg[:, 1, None]) / fcs[:, None] + 0.5).astype(np.int64)
-        fshape = self.fine_shape[scenes]
-        inside = (fr >= 0) & (fr < fshape[:, 0, None]) & (fc >= 0) & (fc < fshape[:, 1, None])
-        s2 = np.broadcast_to(scenes[:, None], fr.shape)
-        free = self.free[s2, np.where(inside, fr, 0), np.where(inside, fc, 0)] & inside
-        return free.all(axis=1)
+        # Continuous padded fine-cell coordinates: cell k (1-based after the border) spans
+        # [k, k + 1), so truncation is the nearest-cell lookup; anything below 1 or beyond the
+        # scene reads the zero border / padding (blocked).
+        u0 = (origins[:, 0] - forg[:, 0]) / fcs + 1.5
+        v0 = (origins[:, 2] - forg[:, 1]) / fcs + 1.5
+        k = check / np.maximum(dist, 1e-12) / fcs
+        hp, wp = self._fhw
+        cols = np.clip((u0[:, None] + (dx * k)[:, None] * t).astype(np.intp), 0, wp - 1)
+        rows = np.clip((v0[:, None] + (dz * k)[:, None] * t).astype(np.intp), 0, hp - 1)
+        flat = (scenes.astype(np.intp) * (hp * wp))[:, None] + rows * wp + cols
+        return self._free_pad.reshape(-1)[flat].all(axis=1)
 
     # -- egocentric crops and labels ---------------------------------------------------------
     def egocentric(self, positions, headings, envs=None) -> Dict[str, np.ndarray]:
@@ -343,20 +351,22 @@ class OracleMaps:
         scenes = self._check_reset(idx)
         cs = self.cfg.cell_size
         sin, cos = np.sin(head)[:, None, None], np.cos(head)[:, None, None]
-        a, r = self._crop_ahead[None], self._crop_right[None]
-        x = pos[:, 0, None, None] - a * sin + r * cos
-        z = pos[:, 2, None, None] - a * cos - r * sin
+        a, r = self._crop_ahead[None], self._crop_right[None]  # in cells
         org = self.coarse_origin[scenes]
-        cols = np.floor((x - org[:, 0, None, None]) / cs + 0.5).astype(np.int64)
-        rows = np.floor((z - org[:, 1, None, None]) / cs + 0.5).astype(np.int64)
-        inside = self._in_coarse(scenes, rows, cols)
-        rr, cc = np.where(inside, rows, 0), np.where(inside, cols, 0)
-        s3 = np.broadcast_to(scenes[:, None, None], rr.shape)
-        e3 = np.broadcast_to(idx[:, None, None], rr.shape)
+        # Padded coarse coordinates (see _line_of_sight): truncation = nearest cell.
+        u0 = ((pos[:, 0] - org[:, 0]) / cs + 1.5)[:, None, None]
+        v0 = ((pos[:, 2] - org[:, 1]) / cs + 1.5)[:, None, None]
+        hp, wp = self._chw
+        cols = np.clip((u0 - a * sin + r * cos).astype(np.intp), 0, wp - 1)
+        rows = np.clip((v0 - a * cos - r * sin).astype(np.intp), 0, hp - 1)
+        cell = rows * wp + cols
+        size = hp * wp
+        at_scene = cell + (scenes.astype(np.intp) * size)[:, None, None]
+        at_env = cell + (idx.astype(np.intp) * size)[:, None, None]
         return {
-            "occupancy": np.where(inside, self.occupancy[s3, rr, cc], 0).astype(np.uint8),
-            "objects": np.where(inside, self.objects[e3, rr, cc], 0).astype(np.uint8),
-            "seen": self.seen[e3, rr, cc] & inside,
+            "occupancy": self._occ_pad.reshape(-1)[at_scene],
+            "objects": self._objects_pad.reshape(-1)[at_env],
+            "seen": self._seen_pad.reshape(-1)[at_env],
         }
 
     def labels(self, positions, headings, target_class, envs=None) -> Dict[str, np.ndarray]:

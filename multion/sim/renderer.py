@@ -206,16 +206,17 @@ def _pattern_xyz(x, y, z, patterns, scales) -> np.ndarray:
 
 
 # -- numba kernels ------------------------------------------------------------------------------
-# The numba backend fuses all per-pixel work (ray directions; depth, face lookup, pattern,
-# shading, the analytic goal cylinders and compositing) into two parallel loops over image rows,
-# in float32 like the numpy reference.  ``fastmath`` leaves out "nnan" / "ninf": misses are
-# inf and are tested with isfinite / comparisons.
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+# The numba backend fuses all per-pixel work (depth, face lookup, pattern, shading, the analytic
+# goal cylinders and compositing) into one parallel loop over image rows, in float32 like the
+# numpy reference.  No fastmath: its "nnan" / "ninf" would break the inf tests of misses, and
+# FMA contraction changes results (the cylinders' b^2 - a c cancels); the loops are bound by
+# memory, not arithmetic, so it buys nothing measurable here.
+_FASTMATH = False
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
 
 
-@njit(parallel=True, cache=True, fastmath=_FASTMATH)
+@njit(parallel=True, cache=True)  # no FMA contraction: the same float32 rays as numpy's
 def _nb_build_rays(origins, cos_t, sin_t, u, w, height, width, out):  # pragma: no cover - jitted
     """out (N, H*W, 6) <- origin and direction of every camera ray (shared frame)."""
     n = origins.shape[0]
@@ -261,13 +262,42 @@ def _nb_pattern(x, y, z, pattern, inv):  # pragma: no cover - jitted
     return _F1
 
 
+@njit(cache=True, fastmath=_FASTMATH)
+def _nb_cylinder_sides(origins, cos_t, sin_t, u_col, obj_pos, slots, n_slots, goal_radius, out):  # pragma: no cover
+    """out (N, K, W) <- ray length to the side of each valid slot's (infinite) cylinder, inf if
+    missed.  It depends on the image column only: dx, dz (and dx^2 + dz^2) do not vary by row."""
+    r2 = goal_radius * goal_radius
+    inf = np.float32(np.inf)
+    for i in range(origins.shape[0]):
+        c = cos_t[i]
+        s = sin_t[i]
+        for q in range(n_slots[i]):
+            k = slots[i, q]
+            rx = origins[i, 0] - obj_pos[i, k, 0]
+            rz = origins[i, 2] - obj_pos[i, k, 2]
+            cc = rx * rx + rz * rz - r2  # > 0: camera outside the cylinder (inside sees nothing)
+            for col in range(u_col.shape[0]):
+                uj = u_col[col]
+                dx = uj * c - s
+                dz = -uj * s - c
+                a = uj * uj + _F1
+                b = rx * dx + rz * dz
+                disc = b * b - a * cc
+                tk = inf
+                if disc >= _F0 and cc > _F0:
+                    ts = (-b - np.sqrt(disc)) / a
+                    if ts > _F0:
+                        tk = ts
+                out[i, q, col] = tk
+
+
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
 def _nb_shade(
     t_hit, geometry_ids, primitive_ids, normals,  # cast_rays results (N, R[, 3])
     origins, cos_t, sin_t, u, w, height, width,  # scene-local cameras and camera-frame rays
     geom_face_offset, face_colors, face_patterns, face_inv_scales,
     light, ambient,
-    obj_pos, obj_cls, slots, n_slots,  # goals: (N, K, 3), (N, K), compact valid slots per env
+    obj_pos, obj_cls, slots, n_slots, side_t,  # goals: (N, K, 3), (N, K), valid slots, side hits
     goal_colors, goal_radius, goal_height,
     rgb, depth, class_id, object_index,  # outputs (N, R, 3) u8, (N, R) f32, i16, i16
 ):  # pragma: no cover - jitted
@@ -296,34 +326,26 @@ def _nb_shade(
             obj_t = inf
             obj_k = -1
             obj_cap = False
-            if ns > 0:
-                a = uj * uj + _F1
-                for q in range(ns):
-                    k = slots[i, q]
-                    rx = ox - obj_pos[i, k, 0]
-                    ry = oy - obj_pos[i, k, 1]
-                    rz = oz - obj_pos[i, k, 2]
-                    b = rx * dx + rz * dz
-                    cc = rx * rx + rz * rz - r2
-                    disc = b * b - a * cc
-                    tk = inf
-                    if disc >= _F0 and cc > _F0:
-                        ts = (-b - np.sqrt(disc)) / a
-                        ys = ry + ts * dy
-                        if ts > _F0 and ys >= _F0 and ys <= goal_height:
-                            tk = ts
-                    cap = False
-                    if ry > goal_height and dy < _F0:  # the top cap, seen only from above
-                        tc = (goal_height - ry) / dy
-                        px = rx + tc * dx
-                        pz = rz + tc * dz
-                        if tc > _F0 and px * px + pz * pz <= r2 and tc < tk:
-                            tk = tc
-                            cap = True
-                    if tk < obj_t:
-                        obj_t = tk
-                        obj_k = k
-                        obj_cap = cap
+            for q in range(ns):
+                tk = side_t[i, q, col]
+                k = slots[i, q]
+                ry = oy - obj_pos[i, k, 1]
+                if tk < inf:
+                    ys = ry + tk * dy
+                    if not (ys >= _F0 and ys <= goal_height):
+                        tk = inf
+                cap = False
+                if ry > goal_height and dy < _F0:  # the top cap, seen only from above
+                    tc = (goal_height - ry) / dy
+                    px = (ox - obj_pos[i, k, 0]) + tc * dx
+                    pz = (oz - obj_pos[i, k, 2]) + tc * dz
+                    if tc > _F0 and px * px + pz * pz <= r2 and tc < tk:
+                        tk = tc
+                        cap = True
+                if tk < obj_t:
+                    obj_t = tk
+                    obj_k = k
+                    obj_cap = cap
             # -- composite with the mesh ---------------------------------------------------
             t = t_hit[i, j]
             goal = obj_t < t
@@ -479,6 +501,7 @@ class Open3DRenderer(Renderer):
         self._dirs_cam = np.stack([uu, -vv, -np.ones_like(uu)], -1).reshape(-1, 3).astype(np.float32)
         self._u = np.ascontiguousarray(self._dirs_cam[:, 0])
         self._w = np.ascontiguousarray(self._dirs_cam[:, 1])
+        self._u_col = np.ascontiguousarray(self._u[: self.width])  # u varies by column only
         light = np.asarray(list(cfg.light_direction), dtype=np.float32)
         self._light = light / np.linalg.norm(light)
         self._ambient = np.float32(cfg.ambient)
@@ -498,6 +521,15 @@ class Open3DRenderer(Renderer):
     def build_rays(self, scene_index: np.ndarray, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
         """(N, H*W, 6) float32 rays in the shared (offset) frame, as passed to ``cast_rays``."""
         scene_index = np.asarray(scene_index, dtype=np.int64).reshape(-1)
+        if self.cfg.backend == "numba":  # the very rays ``render`` casts
+            origins, cos_t, sin_t = self._camera(positions, headings)
+            rays = np.empty((len(origins), self.height * self.width, 6), dtype=np.float32)
+            with self._numba_threads():
+                _nb_build_rays(
+                    origins + self._offsets[scene_index].astype(np.float32), cos_t, sin_t, self._u, self._w,
+                    self.height, self.width, rays,
+                )
+            return rays
         origins, (dx, dy, dz) = self._rays_local(positions, headings)
         return self._pack_rays(origins + self._offsets[scene_index].astype(np.float32), dx, dy, dz)
 
@@ -600,12 +632,14 @@ class Open3DRenderer(Renderer):
         )
 
     def _shade(self, res, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots, rgb, depth, class_id, object_index):
+        side_t = np.empty((len(origins), max(int(n_slots.max(initial=0)), 1), W), dtype=np.float32)
+        _nb_cylinder_sides(origins, cos_t, sin_t, self._u_col[:W], opos, slots, n_slots, np.float32(GOAL_RADIUS), side_t)
         _nb_shade(
             res["t_hit"], res["geometry_ids"], res["primitive_ids"], res["primitive_normals"],
             origins, cos_t, sin_t, self._u, self._w, H, W,
             self._geom_face_offset, self._face_colors, self._face_patterns, self._face_inv_scales,
             self._light, self._ambient,
-            opos, ocls, slots, n_slots,
+            opos, ocls, slots, n_slots, side_t,
             _GOAL_COLORS_F, np.float32(GOAL_RADIUS), np.float32(GOAL_HEIGHT),
             rgb, depth, class_id, object_index,
         )

@@ -1,0 +1,130 @@
+"""Multi-ON rules, reward and metrics on scripted trajectories worked out by hand.
+
+Room 12 x 4 m; the agent starts at (1, 0, 2) facing +x (heading -90 deg); goals on the line
+z = 2 at x = 4.5 (red), 8 (green), 11 (blue): legs 3.5, 3.5, 3.0 m, L* = 10 m.  Geodesic =
+straight line here (fast marching is within a few cm of it).
+"""
+
+import numpy as np
+import pytest
+
+from multion.metrics import build_metrics, compute_metrics
+from multion.sim.episodes import Episode, heading_to_quaternion
+from multion.sim.oracle import OracleMapConfig
+from multion.sim.scene import GoalObject
+from multion.sim.simulator import Simulator
+from multion.sim.task import MultiONTask, TaskConfig
+from tests.sim.world_fixtures import room_scene
+
+F, FWD, L, R = 0, 1, 2, 3
+METRICS = build_metrics({k: {"name": k} for k in ["success", "progress", "spl", "ppl", "episode_length", "collisions"]})
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return Simulator([room_scene(12.0, 4.0)], 1, renderer={"name": "open3d", "width": 16, "height": 16})
+
+
+def episode(num_goals=3, heading=-np.pi / 2, start=(1.0, 0.0, 2.0)):
+    goals = [GoalObject(0, (4.5, 0, 2)), GoalObject(1, (8.0, 0, 2)), GoalObject(2, (11.0, 0, 2))][:num_goals]
+    return Episode("e0", "test/room", np.array(start), heading_to_quaternion(heading), goals, [], {})
+
+
+def run(sim, actions, num_goals=3, max_steps=500, heading=-np.pi / 2, **kw):
+    task = MultiONTask(TaskConfig(max_steps=max_steps, **kw), sim, None)
+    task.reset_env(0, episode(num_goals, heading))
+    rewards = []
+    for a in actions:
+        r, done = task.step([a])
+        rewards.append(float(r[0]))
+        if done[0]:
+            break
+    return task, np.array(rewards), {k: float(v[0]) for k, v in compute_metrics(METRICS, task.stats).items()}
+
+
+PERFECT = [FWD] * 9 + [F] + [FWD] * 14 + [F] + [FWD] * 12 + [F]
+
+
+def test_perfect_run_rewards_and_metrics(sim):
+    task, rew, m = run(sim, PERFECT)
+    st = task.stats
+    assert st.done[0] and not st.wrong_found[0] and not st.timed_out[0]
+    assert m == {"success": 1.0, "progress": 1.0, "spl": 1.0, "ppl": 1.0, "episode_length": 38.0, "collisions": 0.0}
+    np.testing.assert_allclose(st.reference_lengths[0, :3], [3.5, 3.5, 3.0], atol=0.05)
+    np.testing.assert_allclose(st.path_length_at_found[0, :3], [2.25, 5.75, 8.75])
+    found_steps = [9, 24, 37]
+    # FOUND steps: slack + 3.0 exactly (no jump when the goal switches); forward: slack + 0.25.
+    np.testing.assert_allclose(rew[found_steps], 3.0 - 0.01)
+    fwd = np.delete(rew, found_steps)
+    np.testing.assert_allclose(fwd, 0.25 - 0.01, atol=0.03)
+    # the sum telescopes: each leg's shaping = start distance - distance at FOUND
+    np.testing.assert_allclose(fwd.sum() + 0.01 * len(fwd), (3.5 - 1.25) + (4.75 - 1.25) + (4.25 - 1.25), atol=0.08)
+
+
+def test_wrong_found_ends_episode(sim):
+    task, rew, m = run(sim, [FWD, FWD, F, FWD])
+    assert task.stats.wrong_found[0] and task.stats.done[0] and len(rew) == 3
+    assert m["success"] == 0 and m["progress"] == 0 and m["ppl"] == 0 and m["spl"] == 0
+    assert rew[2] == pytest.approx(-0.01)  # no extra penalty
+
+
+def test_wrong_found_after_first_goal(sim):
+    task, _, m = run(sim, [FWD] * 9 + [F] + [FWD] * 3 + [F])
+    # progress 1/3; PPL = 1/3 * L*_1 / max(L_1, L*_1) = 1/3 * 3.5 / max(2.25, 3.5) = 1/3
+    assert m["progress"] == pytest.approx(1 / 3) and m["success"] == 0
+    assert m["ppl"] == pytest.approx(1 / 3, abs=0.01)
+
+
+def test_timeout_after_two_goals_and_wandering(sim):
+    acts = [FWD] * 9 + [F] + [FWD] * 14 + [F] + [FWD] * 20
+    task, _, m = run(sim, acts, max_steps=45)
+    st = task.stats
+    assert st.timed_out[0] and not st.wrong_found[0] and st.steps[0] == 45
+    # path at the 2nd FOUND: 23 * 0.25 = 5.75 < L*_2 = 7 -> PPL = 2/3; the 20 steps of wandering
+    # after it (path 10.75 m at the end) must not count (it would give 2/3 * 7 / 10.75).
+    assert st.path_length[0] == pytest.approx(10.75)
+    assert m["progress"] == pytest.approx(2 / 3) and m["ppl"] == pytest.approx(2 / 3, abs=0.01)
+    assert m["spl"] == 0
+
+
+def test_path_twice_optimal_one_on(sim):
+    turn_around = [L] * 6
+    acts = [FWD] * 9 + turn_around + [FWD] * 9 + turn_around + [FWD] * 9 + [F]
+    task, _, m = run(sim, acts, num_goals=1)
+    # L = 27 * 0.25 = 6.75 m against L* = 3.5 m
+    assert m["success"] == 1
+    assert m["spl"] == pytest.approx(3.5 / 6.75, abs=0.01)
+    assert m["ppl"] == pytest.approx(3.5 / 6.75, abs=0.01)
+
+
+def test_collision_does_not_move(sim):
+    # facing -x from x = 1: steps to 0.75, 0.5, 0.25, then the wall (clearance 0.15 m)
+    task, rew, m = run(sim, [FWD] * 5, heading=np.pi / 2)
+    assert task.sim.positions[0, 0] == pytest.approx(0.25)
+    assert m["collisions"] == 2 and task.stats.path_length[0] == pytest.approx(0.75)
+    np.testing.assert_allclose(rew[3:], -0.01, atol=1e-9)  # blocked: only the slack
+
+
+def test_previous_action_reset_and_bug_flag(sim):
+    for flag, expected in [(True, 0), (False, FWD + 1)]:
+        task = MultiONTask(TaskConfig(reset_previous_action=flag), sim, None)
+        task.reset_env(0, episode())
+        task.step([FWD])
+        assert task.previous_action[0] == FWD + 1
+        task.reset_env(0, episode())
+        assert task.previous_action[0] == expected
+
+
+def test_stepping_a_done_env_is_an_error(sim):
+    task, _, _ = run(sim, [F])
+    with pytest.raises(RuntimeError, match="reset them"):
+        task.step([FWD])
+
+
+def test_target_class_follows_goal(sim):
+    task = MultiONTask(TaskConfig(), sim, OracleMapConfig())
+    task.reset_env(0, episode())
+    assert task.target_class[0] == 0
+    for a in [FWD] * 9 + [F]:
+        task.step([a])
+    assert task.target_class[0] == 1
