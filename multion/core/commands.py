@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -9,6 +10,22 @@ from omegaconf import DictConfig
 
 from multion.core.build import build_scene_source, to_dataclass
 from multion.sim.scene import GOAL_CLASSES, GoalObject
+
+
+def _overridden_keys(prefix: str) -> list:
+    """Keys under ``prefix`` that the command line set (``dataset.num_episodes=50`` -> num_episodes)."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        overrides = HydraConfig.get().overrides.task
+    except Exception:  # noqa: BLE001 - not running under Hydra
+        return []
+    keys = []
+    for o in overrides:
+        key = o.split("=", 1)[0].lstrip("+~")
+        if key.startswith(prefix + "."):
+            keys.append(key[len(prefix) + 1 :].split(".")[0])
+    return keys
 
 
 def render(cfg: DictConfig) -> None:
@@ -80,18 +97,69 @@ def evaluate(cfg: DictConfig) -> None:
     from multion.core.registry import config_to_dict
     from multion.sim.env import make_vector_env
 
-    agent = build_plugin(AGENTS, cfg.agent, seed=cfg.seed)
-    t0 = time.perf_counter()
-    env = make_vector_env(cfg, progress=cfg.progress)
+    env_cfg = config_to_dict(cfg)
+    if cfg.checkpoint:
+        # The checkpoint fixes the agent and what it perceives (sensors, camera, task rules);
+        # the command line picks the episodes (dataset.*), the envs and the output.
+        from multion.core.trainer import build_agent, load_checkpoint_file, resolve_device, PolicyActor
+
+        ckpt = load_checkpoint_file(cfg.checkpoint)
+        train_cfg = ckpt["config"]
+        for key in ("sensors", "renderer", "navigation", "task", "oracle", "scene"):
+            env_cfg[key] = train_cfg[key]
+        # Episodes like the training ones (k, distances), on the split asked for; dataset.* keys
+        # given on the command line win.
+        env_cfg["dataset"] = dict(train_cfg["dataset"], split=cfg.dataset.split)
+        for key in _overridden_keys("dataset"):
+            env_cfg["dataset"][key] = cfg.dataset[key]
+        t0 = time.perf_counter()
+        env = make_vector_env(env_cfg, progress=cfg.progress)
+        device = resolve_device(cfg.device)
+        policy = build_agent(train_cfg["agent"], env.single_observation_space).to(device)
+        policy.load_state_dict(ckpt["model"])
+        agent = PolicyActor(policy, env.num_envs, device, deterministic=cfg.deterministic)
+        name = f"{ckpt['agent_name']} ({os.path.basename(cfg.checkpoint)}, {ckpt['env_steps']} steps)"
+    else:
+        agent = build_plugin(AGENTS, cfg.agent, seed=cfg.seed)
+        t0 = time.perf_counter()
+        env = make_vector_env(env_cfg, progress=cfg.progress)
+        name = cfg.agent.name
     t1 = time.perf_counter()
-    rows = run_eval(env, agent, cfg.dataset.num_episodes, seed=cfg.seed, progress=cfg.progress)
+    n = min(int(env_cfg["dataset"]["num_episodes"]), len(env.episodes))
+    rows = run_eval(env, agent, n, seed=cfg.seed, progress=cfg.progress)
     t2 = time.perf_counter()
     summary = summarize(rows)
-    name = cfg.agent.name
-    print(f"\n{len(rows)} {cfg.dataset.num_goals}-ON episodes of split {cfg.dataset.split!r} "
+    print(f"\n{len(rows)} {env.episodes[0].num_goals}-ON episodes of split {cfg.dataset.split!r} "
           f"({len(env.sim.scenes)} scenes), agent {name}, seed {cfg.seed}")
     print(format_table({name: summary}))
     steps = sum(r["episode_length"] for r in rows)
     print(f"setup {t1 - t0:.1f} s, {steps} steps in {t2 - t1:.1f} s ({steps / max(t2 - t1, 1e-9):.0f} env-steps/s)")
     write_json(cfg.out, {"agent": name, "config": config_to_dict(cfg), "summary": summary, "episodes": rows})
     print(f"wrote {cfg.out}")
+
+
+def train(cfg: DictConfig) -> None:
+    """Train ``cfg.agent`` with PPO + ``cfg.loss.aux``; evaluate it (and the random agent) on val."""
+    from multion.agents import AGENTS
+    from multion.core.evaluate import evaluate as run_eval
+    from multion.core.evaluate import format_table, summarize
+    from multion.core.registry import config_to_dict
+    from multion.core.trainer import Trainer
+    from multion.sim.env import make_vector_env
+
+    trainer = Trainer(cfg)
+    result = trainer.train(resume=cfg.resume)
+    print(f"\ntrained {trainer.env_steps} env steps in {trainer.update} updates; checkpoint {result['checkpoint']}")
+    if result.get("run_id"):
+        print(f"mlflow run {result['run_id']} ({config_to_dict(cfg.tracking).get('uri') or 'local ./mlruns'})")
+    if "eval" in result:
+        rows = {config_to_dict(cfg.agent)["name"] + " + aux " + (",".join(cfg.loss.aux) if cfg.loss.aux else "none"):
+                result["eval"]["summary"]}
+        if cfg.compare_random:
+            env = make_vector_env(config_to_dict(cfg), num_envs=cfg.eval_envs, split=cfg.eval_split)
+            rnd = AGENTS.get("random")(AGENTS.make_config("random"), seed=cfg.seed)
+            n = min(cfg.eval_episodes, len(env.episodes))
+            rows["random"] = summarize(run_eval(env, rnd, n, seed=cfg.seed, progress=cfg.progress))
+        print(f"\n{cfg.eval_episodes} {cfg.dataset.num_goals}-ON episodes of split {cfg.eval_split!r}:")
+        print(format_table(rows))
+        print(f"per-episode metrics: {result['eval']['path']}")

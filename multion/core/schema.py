@@ -8,11 +8,12 @@ Plugin configs (scene, renderer, sensors, ...) are stored by their registries.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Dict
+from typing import Any, Dict, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from multion.core.trainer import LossConfig, PPOConfig
 from multion.sim.dataset import DatasetConfig
 from multion.sim.navigation import NavigationConfig
 from multion.sim.oracle import OracleMapConfig
@@ -77,7 +78,58 @@ class EvalCommandConfig(EnvSchema):
     """Per-episode metrics and the summary are written here."""
     progress: bool = True
     """Show progress bars."""
+    checkpoint: Optional[str] = None
+    """Evaluate a trained checkpoint (its agent and env config) instead of ``agent``."""
+    deterministic: bool = True
+    """Learned agents act by argmax (the paper's evaluation); False samples."""
+    device: str = "cpu"
+    """Torch device for a learned agent: cpu, cuda, auto."""
+
+
+@dataclass
+class TrainCommandConfig(EnvSchema):
+    """``multion train``: PPO (+ auxiliary losses) on the train split, evaluation on val."""
+
+    agent: Any = MISSING
+    """Learned agent (no_map, proj_neural_map, oracle_map, oracle_ego_map)."""
+    loss: LossConfig = field(default_factory=LossConfig)
+    """RL loss, auxiliary losses and their schedule."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO optimisation."""
+    tracking: Any = MISSING
+    """Experiment tracking: mlflow (local ./mlruns by default, tracking.uri=...) or none."""
+    total_steps: int = 20_000
+    """Environment steps to train for (all envs together)."""
+    seed: int = 0
+    """Seed of everything (torch, numpy, the episode order)."""
+    device: str = "cpu"
+    """Torch device: cpu, cuda, cuda:1 or auto (CUDA when there is one)."""
+    threads: int = 0
+    """torch CPU threads (0: torch's default)."""
+    train_split: str = "train"
+    """Split the agent trains on."""
+    checkpoint_dir: str = "checkpoints/${now:%Y-%m-%d_%H-%M-%S}"
+    """Where checkpoints (and the final evaluation JSON) go."""
+    checkpoint_every: int = 10
+    """Write a checkpoint every N updates (and at the end)."""
+    resume: Optional[str] = None
+    """Continue exactly from this checkpoint (step count, optimizer, lr schedule, RNG, envs)."""
+    eval_episodes: int = 20
+    """Episodes of eval_split evaluated at the end (0: none)."""
+    eval_split: str = "val"
+    """Split of the final evaluation."""
+    eval_envs: int = 4
+    """Envs of the final evaluation."""
+    compare_random: bool = True
+    """Also evaluate the random agent on the same episodes and print both rows."""
+    run_name: Optional[str] = None
+    """mlflow run name."""
+    stats_window: int = 50
+    """Episodes averaged in the train/* statistics."""
+    progress: bool = True
+    """Show progress bars."""
 
 
 ConfigStore.instance().store(name="render_schema", node=RenderCommandConfig)
+ConfigStore.instance().store(name="train_schema", node=TrainCommandConfig)
 ConfigStore.instance().store(name="eval_schema", node=EvalCommandConfig)

@@ -164,6 +164,42 @@ class MultiONVectorEnv(VectorEnv):
     def close(self, **kwargs: Any) -> None:  # nothing to release: open3d frees its scene
         pass
 
+    # -- exact resume -------------------------------------------------------------------------
+    def get_state(self) -> Dict[str, Any]:
+        """Everything needed to continue these episodes exactly (arrays only, picklable)."""
+        sim, task = self.sim, self.task
+        state = {
+            "order": self._order.copy(),
+            "played": self._played.copy(),
+            "positions": sim.positions.copy(),
+            "headings": sim.headings.copy(),
+            "stats": {f: getattr(task.stats, f).copy() for f in task.stats.__dataclass_fields__},
+            "previous_action": task.previous_action.copy(),
+        }
+        if task.oracle is not None:
+            state["seen"] = task.oracle.seen.copy()
+        return state
+
+    def set_state(self, state: Dict[str, Any]) -> None:
+        """Restore ``get_state()``: the same episodes at the same step, bit for bit."""
+        if len(state["played"]) != self.num_envs:
+            raise ValueError(f"saved env state has {len(state['played'])} envs, this env has {self.num_envs}")
+        if len(state["order"]) != len(self.episodes):
+            raise ValueError(
+                f"saved env state covers {len(state['order'])} episodes, this dataset has {len(self.episodes)}"
+            )
+        self._order = np.asarray(state["order"]).copy()
+        self._played = np.asarray(state["played"]).copy()
+        for env in range(self.num_envs):
+            self.task.reset_env(env, self.episode_for(env, int(self._played[env]) - 1))
+        self.sim.positions[:] = state["positions"]
+        self.sim.headings[:] = state["headings"]
+        for f, v in state["stats"].items():
+            getattr(self.task.stats, f)[...] = v
+        self.task.previous_action[:] = state["previous_action"]
+        if "seen" in state and self.task.oracle is not None:
+            self.task.oracle.seen[...] = state["seen"]
+
 
 class MultiONEnv(gymnasium.Env):
     """One Multi-ON env (``gymnasium.make("multion/MultiON-v0", config=...)``).

@@ -16,6 +16,7 @@ optical axis (not the ray length), 0 where nothing is hit.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Tuple
 
@@ -263,9 +264,10 @@ def _nb_pattern(x, y, z, pattern, inv):  # pragma: no cover - jitted
 
 
 @njit(cache=True, fastmath=_FASTMATH)
-def _nb_cylinder_sides(origins, cos_t, sin_t, u_col, obj_pos, slots, n_slots, goal_radius, out):  # pragma: no cover
-    """out (N, K, W) <- ray length to the side of each valid slot's (infinite) cylinder, inf if
-    missed.  It depends on the image column only: dx, dz (and dx^2 + dz^2) do not vary by row."""
+def _nb_cylinder_sides(origins, cos_t, sin_t, u_col, obj_pos, slots, n_slots, goal_radius, side_t, span):  # pragma: no cover
+    """side_t (N, K, W) <- ray length to the side of each valid slot's infinite cylinder (inf if
+    missed or behind) and span (N, K, 2) <- the columns [first, last + 1) where it is finite.
+    Both depend on the image column only: dx, dz (and dx^2 + dz^2) do not vary by row."""
     r2 = goal_radius * goal_radius
     inf = np.float32(np.inf)
     for i in range(origins.shape[0]):
@@ -276,6 +278,8 @@ def _nb_cylinder_sides(origins, cos_t, sin_t, u_col, obj_pos, slots, n_slots, go
             rx = origins[i, 0] - obj_pos[i, k, 0]
             rz = origins[i, 2] - obj_pos[i, k, 2]
             cc = rx * rx + rz * rz - r2  # > 0: camera outside the cylinder (inside sees nothing)
+            first = u_col.shape[0]
+            last = -1
             for col in range(u_col.shape[0]):
                 uj = u_col[col]
                 dx = uj * c - s
@@ -288,115 +292,139 @@ def _nb_cylinder_sides(origins, cos_t, sin_t, u_col, obj_pos, slots, n_slots, go
                     ts = (-b - np.sqrt(disc)) / a
                     if ts > _F0:
                         tk = ts
-                out[i, q, col] = tk
+                        first = min(first, col)
+                        last = col
+                side_t[i, q, col] = tk
+            span[i, q, 0] = first
+            span[i, q, 1] = max(last + 1, first)
+
+
+@njit(inline="always", cache=True, fastmath=_FASTMATH)
+def _nb_write(rgb, depth, i, j, d, br, bg, bb, nx, ny, nz, bright, lx, ly, lz, ambient):  # pragma: no cover
+    """Lambert-shade one pixel of colour (br, bg, bb) and store it with its depth."""
+    shade = ambient + (_F1 - ambient) * max(nx * lx + ny * ly + nz * lz, _F0)
+    lit = shade * bright
+    depth[i, j] = d
+    rgb[i, j, 0] = np.uint8(min(max(br * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
+    rgb[i, j, 1] = np.uint8(min(max(bg * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
+    rgb[i, j, 2] = np.uint8(min(max(bb * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
 
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
-def _nb_shade(
+def _nb_shade_mesh(
     t_hit, geometry_ids, primitive_ids, normals,  # cast_rays results (N, R[, 3])
     origins, cos_t, sin_t, u, w, height, width,  # scene-local cameras and camera-frame rays
-    geom_face_offset, face_colors, face_patterns, face_inv_scales,
-    light, ambient,
-    obj_pos, obj_cls, slots, n_slots, side_t,  # goals: (N, K, 3), (N, K), valid slots, side hits
-    goal_colors, goal_radius, goal_height,
+    geom_face_offset, face_colors, face_patterns, face_inv_scales, light, ambient,
     rgb, depth, class_id, object_index,  # outputs (N, R, 3) u8, (N, R) f32, i16, i16
 ):  # pragma: no cover - jitted
+    """Pass 1: every pixel as the mesh (or the void) shows it."""
     n = origins.shape[0]
     n_gid = geom_face_offset.shape[0]
-    r2 = goal_radius * goal_radius
     lx, ly, lz = light[0], light[1], light[2]
-    diffuse = _F1 - ambient
     eps = np.float32(1e-3)
-    inf = np.float32(np.inf)
     for job in prange(n * height):
         i = job // height
         row = job - i * height
         c = cos_t[i]
         s = sin_t[i]
         ox, oy, oz = origins[i, 0], origins[i, 1], origins[i, 2]
-        ns = n_slots[i]
         base = row * width
         for col in range(width):
             j = base + col
-            uj = u[j]
-            dx = uj * c - s
-            dy = w[j]
-            dz = -uj * s - c
-            # -- goal cylinders: the nearest (lowest slot on ties) -----------------------------
-            obj_t = inf
-            obj_k = -1
-            obj_cap = False
-            for q in range(ns):
-                tk = side_t[i, q, col]
-                k = slots[i, q]
-                ry = oy - obj_pos[i, k, 1]
-                if tk < inf:
-                    ys = ry + tk * dy
-                    if not (ys >= _F0 and ys <= goal_height):
-                        tk = inf
-                cap = False
-                if ry > goal_height and dy < _F0:  # the top cap, seen only from above
-                    tc = (goal_height - ry) / dy
-                    px = (ox - obj_pos[i, k, 0]) + tc * dx
-                    pz = (oz - obj_pos[i, k, 2]) + tc * dz
-                    if tc > _F0 and px * px + pz * pz <= r2 and tc < tk:
-                        tk = tc
-                        cap = True
-                if tk < obj_t:
-                    obj_t = tk
-                    obj_k = k
-                    obj_cap = cap
-            # -- composite with the mesh ---------------------------------------------------
+            class_id[i, j] = -1
+            object_index[i, j] = -1
             t = t_hit[i, j]
-            goal = obj_t < t
-            d = obj_t if goal else t
-            if not np.isfinite(d):
+            if not np.isfinite(t):
                 depth[i, j] = _F0
-                class_id[i, j] = -1
-                object_index[i, j] = -1
                 rgb[i, j, 0] = 0
                 rgb[i, j, 1] = 0
                 rgb[i, j, 2] = 0
                 continue
-            depth[i, j] = d
-            px = ox + d * dx
-            py = oy + d * dy
-            pz = oz + d * dz
-            if goal:
-                g = obj_cls[i, obj_k]
-                if obj_cap:
-                    nx, ny, nz = _F0, _F1, _F0
-                else:
-                    gx = px - obj_pos[i, obj_k, 0]
-                    gz = pz - obj_pos[i, obj_k, 2]
-                    nrm = max(np.sqrt(gx * gx + gz * gz), np.float32(1e-9))
-                    nx, ny, nz = gx / nrm, _F0, gz / nrm
-                br = goal_colors[g, 0]
-                bg = goal_colors[g, 1]
-                bb = goal_colors[g, 2]
-                bright = _F1
-                class_id[i, j] = g
-                object_index[i, j] = obj_k
-            else:
-                gid = min(np.int64(geometry_ids[i, j]), n_gid - 1)
-                f = geom_face_offset[gid] + np.int64(primitive_ids[i, j])
-                nx = normals[i, j, 0]
-                ny = normals[i, j, 1]
-                nz = normals[i, j, 2]
-                if nx * dx + ny * dy + nz * dz > _F0:  # face the camera
-                    nx, ny, nz = -nx, -ny, -nz
-                br = face_colors[f, 0]
-                bg = face_colors[f, 1]
-                bb = face_colors[f, 2]
-                bright = _nb_pattern(px - eps * nx, py - eps * ny, pz - eps * nz, face_patterns[f], face_inv_scales[f])
-                class_id[i, j] = -1
-                object_index[i, j] = -1
-            shade = ambient + diffuse * max(nx * lx + ny * ly + nz * lz, _F0)
-            lit = shade * bright
-            rgb[i, j, 0] = np.uint8(min(max(br * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
-            rgb[i, j, 1] = np.uint8(min(max(bg * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
-            rgb[i, j, 2] = np.uint8(min(max(bb * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
+            uj = u[j]
+            dx = uj * c - s
+            dy = w[j]
+            dz = -uj * s - c
+            gid = min(np.int64(geometry_ids[i, j]), n_gid - 1)
+            f = geom_face_offset[gid] + np.int64(primitive_ids[i, j])
+            nx = normals[i, j, 0]
+            ny = normals[i, j, 1]
+            nz = normals[i, j, 2]
+            if nx * dx + ny * dy + nz * dz > _F0:  # face the camera
+                nx, ny, nz = -nx, -ny, -nz
+            # pattern at the hit point pushed just inside the surface (no flicker between cells)
+            bright = _nb_pattern(
+                (ox + t * dx) - eps * nx, (oy + t * dy) - eps * ny, (oz + t * dz) - eps * nz,
+                face_patterns[f], face_inv_scales[f],
+            )
+            _nb_write(rgb, depth, i, j, t, face_colors[f, 0], face_colors[f, 1], face_colors[f, 2],
+                      nx, ny, nz, bright, lx, ly, lz, ambient)
 
+
+@njit(parallel=True, cache=True, fastmath=_FASTMATH)
+def _nb_shade_goals(
+    t_hit, origins, cos_t, sin_t, u, w, height, width, light, ambient,
+    obj_pos, obj_cls, slots, n_slots, side_t, span, goal_colors, goal_radius, goal_height,
+    rgb, depth, class_id, object_index,
+):  # pragma: no cover - jitted
+    """Pass 2: overwrite the pixels where a goal cylinder is nearer than the mesh.
+
+    Visits only the columns where a slot's side can be hit (all of them when the camera is above
+    the cylinder and may see its cap).  Slots go in ascending order and must be strictly nearer
+    than the mesh and than the goals before them: the numpy reference's argmin and composite."""
+    n = origins.shape[0]
+    r2 = goal_radius * goal_radius
+    lx, ly, lz = light[0], light[1], light[2]
+    inf = np.float32(np.inf)
+    for i in prange(n):
+        c = cos_t[i]
+        s = sin_t[i]
+        ox, oy, oz = origins[i, 0], origins[i, 1], origins[i, 2]
+        for q in range(n_slots[i]):
+            k = slots[i, q]
+            rx = ox - obj_pos[i, k, 0]
+            ry = oy - obj_pos[i, k, 1]
+            rz = oz - obj_pos[i, k, 2]
+            above = ry > goal_height  # the top cap is seen only from above it
+            c0, c1 = (0, width) if above else (span[i, q, 0], span[i, q, 1])
+            g = obj_cls[i, k]
+            br, bg, bb = goal_colors[g, 0], goal_colors[g, 1], goal_colors[g, 2]
+            for row in range(height):
+                dy = w[row * width]
+                cap_row = above and dy < _F0
+                for col in range(c0, c1):
+                    j = row * width + col
+                    tk = side_t[i, q, col]
+                    if tk < inf:
+                        ys = ry + tk * dy
+                        if not (ys >= _F0 and ys <= goal_height):
+                            tk = inf
+                    cap = False
+                    uj = u[j]
+                    dx = uj * c - s
+                    dz = -uj * s - c
+                    if cap_row:
+                        tc = (goal_height - ry) / dy
+                        px = rx + tc * dx
+                        pz = rz + tc * dz
+                        if tc > _F0 and px * px + pz * pz <= r2 and tc < tk:
+                            tk = tc
+                            cap = True
+                    if not tk < inf:
+                        continue
+                    current = depth[i, j] if object_index[i, j] >= 0 else t_hit[i, j]
+                    if not tk < current:
+                        continue
+                    if cap:
+                        nx, nz = _F0, _F0
+                        ny = _F1
+                    else:
+                        gx = (ox + tk * dx) - obj_pos[i, k, 0]
+                        gz = (oz + tk * dz) - obj_pos[i, k, 2]
+                        nrm = max(np.sqrt(gx * gx + gz * gz), np.float32(1e-9))
+                        nx, ny, nz = gx / nrm, _F0, gz / nrm
+                    class_id[i, j] = g
+                    object_index[i, j] = k
+                    _nb_write(rgb, depth, i, j, tk, br, bg, bb, nx, ny, nz, _F1, lx, ly, lz, ambient)
 
 class _NumbaThreads:
     """Sets numba's thread count for a block (and restores it); 0 keeps numba's default."""
@@ -632,15 +660,21 @@ class Open3DRenderer(Renderer):
         )
 
     def _shade(self, res, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots, rgb, depth, class_id, object_index):
-        side_t = np.empty((len(origins), max(int(n_slots.max(initial=0)), 1), W), dtype=np.float32)
-        _nb_cylinder_sides(origins, cos_t, sin_t, self._u_col[:W], opos, slots, n_slots, np.float32(GOAL_RADIUS), side_t)
-        _nb_shade(
+        """Both shading passes on ``cast``'s results ``res`` into the output arrays."""
+        _nb_shade_mesh(
             res["t_hit"], res["geometry_ids"], res["primitive_ids"], res["primitive_normals"],
             origins, cos_t, sin_t, self._u, self._w, H, W,
             self._geom_face_offset, self._face_colors, self._face_patterns, self._face_inv_scales,
-            self._light, self._ambient,
-            opos, ocls, slots, n_slots, side_t,
-            _GOAL_COLORS_F, np.float32(GOAL_RADIUS), np.float32(GOAL_HEIGHT),
+            self._light, self._ambient, rgb, depth, class_id, object_index,
+        )
+        k = max(int(n_slots.max(initial=0)), 1)
+        side_t = np.empty((len(origins), k, W), dtype=np.float32)
+        span = np.zeros((len(origins), k, 2), dtype=np.int64)
+        radius, height = np.float32(GOAL_RADIUS), np.float32(GOAL_HEIGHT)
+        _nb_cylinder_sides(origins, cos_t, sin_t, self._u_col[:W], opos, slots, n_slots, radius, side_t, span)
+        _nb_shade_goals(
+            res["t_hit"], origins, cos_t, sin_t, self._u, self._w, H, W, self._light, self._ambient,
+            opos, ocls, slots, n_slots, side_t, span, _GOAL_COLORS_F, radius, height,
             rgb, depth, class_id, object_index,
         )
 
@@ -649,7 +683,9 @@ class Open3DRenderer(Renderer):
         rays = np.zeros((1, 1, 6), dtype=np.float32)
         origins = np.zeros((1, 3), dtype=np.float32)
         cs = np.ones(1, dtype=np.float32)
-        with self._numba_threads():
+        with self._numba_threads(), warnings.catch_warnings():
+            # numba probes its TBB layer first and warns when TBB is too old; it then uses OpenMP
+            warnings.filterwarnings("ignore", message=".*TBB threading layer")
             _nb_build_rays(origins, cs, cs * 0, self._u[:1], self._w[:1], 1, 1, rays)
             res = self.cast(rays)
             self._shade(

@@ -1,0 +1,152 @@
+"""Throughput of the batched world: raw open3d ``cast_rays`` vs ``render()`` vs a full world step.
+
+For each image size it builds one default procedural house, a ``Simulator`` with N agents
+(3 goal cylinders each) and the rgb / depth / semantic / gps / compass sensors, and measures
+
+* raw:    ``cast_rays`` alone on the rays of the current poses (``build_rays`` + ``cast``),
+* render: ``Renderer.render`` (rays, cast, colour / depth / goal semantics),
+* full:   one world step, ``Simulator.step`` (random actions 1..3) + ``observe``,
+
+interleaved (every repetition runs all three, in a rotating order) so that the noise of a
+shared machine hits them alike; it reports medians.  ``full / raw`` is the full step's rate
+as a fraction of the raw cast rate (the project's target: >= 0.75 at 128x128, 16 agents).
+
+Usage::
+
+    python benchmarks/sim_throughput.py --envs 16 --sizes 64 128 256 --steps 50 --seed 0
+    python benchmarks/sim_throughput.py --backends numba numpy   # the numpy reference too
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from typing import Dict, List
+
+import numpy as np
+
+from multion.sim.navigation import NavigationConfig
+from multion.sim.procedural import ProceduralSceneConfig, ProceduralSceneSource
+from multion.sim.scene import GOAL_CLASSES, GoalObject
+from multion.sim.simulator import Simulator
+
+SENSORS = ["rgb", "depth", "semantic", "gps", "compass"]
+GOALS_PER_ENV = 3
+
+
+def build_sim(scene, navgrid, num_envs: int, size: int, backend: str, seed: int) -> Simulator:
+    sim = Simulator(
+        [scene],
+        num_envs,
+        navigation=NavigationConfig(),
+        renderer={"name": "open3d", "width": size, "height": size, "backend": backend},
+        sensors={name: {"name": name} for name in SENSORS},
+        navgrids=[navgrid] if navgrid is not None else None,
+    )
+    rng = np.random.default_rng(seed)
+    grid = sim.navgrids[0]
+    mask = grid.largest_component_mask()
+    starts = grid.sample_navigable(rng, num_envs, mask=mask)
+    for env in range(num_envs):
+        sim.set_agent(env, 0, starts[env], float(rng.uniform(-np.pi, np.pi)))
+        where = grid.sample_navigable(rng, GOALS_PER_ENV, mask=mask)
+        classes = rng.choice(len(GOAL_CLASSES), GOALS_PER_ENV, replace=False)
+        sim.set_objects(env, [GoalObject(int(c), p) for c, p in zip(classes, where)])
+    return sim
+
+
+def measure(sim: Simulator, steps: int, seed: int) -> Dict[str, float]:
+    """Median seconds per call of raw cast / render / full step, interleaved over ``steps``."""
+    rng = np.random.default_rng(seed + 1)
+    r = sim.renderer
+    n = sim.num_envs
+
+    def raw() -> None:
+        r.cast(rays)
+
+    def render() -> None:
+        sim.render()
+
+    def full() -> None:
+        sim.step(rng.integers(1, 4, n))
+        sim.observe()
+
+    jobs = {"raw": raw, "render": render, "full": full}
+    order = list(jobs)
+    times: Dict[str, List[float]] = {k: [] for k in jobs}
+    # warm-up: JIT / caches / open3d's thread pool
+    rays = r.build_rays(sim.scene_index, sim.positions, sim.headings)
+    for f in jobs.values():
+        f()
+    for it in range(steps):
+        rays = r.build_rays(sim.scene_index, sim.positions, sim.headings)  # the current poses
+        k = it % len(order)
+        for name in order[k:] + order[:k]:  # rotate who goes first
+            t0 = time.perf_counter()
+            jobs[name]()
+            times[name].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def thread_info() -> str:
+    import numba
+    import open3d  # noqa: F401  (its ray casting uses all cores: num_threads=0)
+
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        affinity = os.cpu_count()
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel kernel has run yet
+        layer = "n/a"
+    return (
+        f"cores: os.cpu_count()={os.cpu_count()}, usable (affinity)={affinity}; "
+        f"open3d cast_rays threads: all cores (num_threads=0); "
+        f"numba threads: {numba.get_num_threads()} (layer {layer}); "
+        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '<unset>')}"
+    )
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--envs", type=int, default=16)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[64, 128, 256])
+    ap.add_argument("--steps", type=int, default=50, help="interleaved repetitions per size")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--backends", nargs="+", default=["numba"], choices=["numba", "numpy"],
+                    help="renderer post-processing backends to measure (each against its own raw cast)")
+    args = ap.parse_args(argv)
+
+    source = ProceduralSceneSource(ProceduralSceneConfig())
+    scene_id = source.scene_ids("val")[0]
+    scene = source.load(scene_id)
+    print(f"scene {scene_id}: {scene.num_faces} triangles; {args.envs} envs, {GOALS_PER_ENV} goals each, "
+          f"{args.steps} interleaved repetitions per size (medians)")
+
+    rows = []
+    navgrid = None
+    for size in args.sizes:
+        for backend in args.backends:
+            sim = build_sim(scene, navgrid, args.envs, size, backend, args.seed)
+            navgrid = sim.navgrids[0]
+            t = measure(sim, args.steps, args.seed)
+            n = args.envs
+            rows.append((size, backend, n / t["raw"], n / t["render"], n / t["full"], t["raw"] / t["full"],
+                         t["raw"] / t["render"]))
+            print(f"  {size}x{size} [{backend}]: raw {t['raw'] * 1e3:.2f} ms, render {t['render'] * 1e3:.2f} ms, "
+                  f"full step {t['full'] * 1e3:.2f} ms", flush=True)
+
+    print()
+    print(thread_info())
+    print()
+    print("| size | backend | raw cast_rays frames/s | render() frames/s | full step env-steps/s | full / raw | render / raw |")
+    print("|---|---|---:|---:|---:|---:|---:|")
+    for size, backend, raw, ren, full, ratio, rratio in rows:
+        print(f"| {size}x{size} | {backend} | {raw:,.0f} | {ren:,.0f} | {full:,.0f} | {ratio:.2f} | {rratio:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

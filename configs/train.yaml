@@ -1,0 +1,39 @@
+# multion train: PPO with auxiliary losses on the train split, then an evaluation on val.
+# The defaults fit a laptop CPU (small houses, 1-ON, 64x64, a few minutes); preset=paper has
+# the paper's sizes.
+#   multion train agent=no_map 'loss/aux=[direction,distance,observed]' total_steps=50000
+#   multion train resume=checkpoints/<run>/latest.pt
+defaults:
+  - train_schema
+  - scene: procedural
+  - renderer: open3d
+  - sensors: [rgb, depth, target_class, previous_action, gps, compass, oracle_map, oracle_ego_map, observed_label, direction_label, distance_label]
+  - metrics: [success, progress, spl, ppl, distance_to_goal, episode_length, collisions]
+  - agent: no_map
+  - loss/rl: ppo
+  - loss/aux: [direction, distance, observed]
+  - tracking: mlflow
+  - preset: null
+  - _self_
+
+num_envs: 8
+total_steps: 20000
+scene:
+  min_rooms: 2
+  max_rooms: 4
+  min_area: 30.0
+  max_area: 60.0
+dataset:
+  num_goals: 1
+  num_episodes: 200
+  max_distance: 10.0
+task:
+  max_steps: 250
+ppo:
+  num_steps: 64
+  num_minibatches: 2
+
+hydra:
+  output_subdir: null
+  run:
+    dir: .

@@ -1,0 +1,292 @@
+"""Shared building blocks of the learned agents (Marza et al. 2022, Sec. III and IV-B).
+
+* ``RgbdEncoder`` (f_o): the habitat "SimpleCNN" on RGB-D, Conv(4->32, k8 s4) + ReLU ->
+  Conv(32->64, k4 s2) + ReLU -> Conv(64->32, k3 s1) + ReLU -> flatten -> Linear(->512) + ReLU,
+  sized for any input resolution. It also returns the 32 x h x w conv feature map, which
+  ProjNeuralMap projects to the ground plane (the ReLU keeps it non-negative, so a map that
+  starts at zero and is merged by max is well defined).
+* ``MapEncoder`` (f_m): the same pattern on a top-down map crop; ``MapEncoder.oracle`` has
+  the oracle agents' kernels (k4 s2, k3 s1, k2 s1 on 50 x 50), ``MapEncoder.neural`` the
+  ProjNeuralMap ones (k6 s3, k4 s2, k2 s1 on 51 x 51). As in habitat's SimpleCNN the last
+  conv has no ReLU before the linear layer.
+* ``RecurrentActorCritic``: the base of all learned agents: target-class and previous-action
+  embeddings (32 each), a one-layer GRU, a linear actor (4 actions) and critic. Subclasses add
+  their inputs through the ``embed`` hook.
+* ``check_sensors``: the sensor check made when an experiment is built (STYLE.md, rule 7).
+
+Observations are the env's numpy dtypes converted to tensors as they are (uint8 rgb and maps,
+float32 depth / gps / compass, int64 ids); the agents convert inside (rgb / 255, maps and ids
+to long for the embeddings), so the rollout storage can keep the compact dtypes.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Dict, Iterable, Mapping, Optional, Sequence, Tuple
+
+import torch
+from torch import nn
+
+from multion.agents.policy import Policy, PolicyOutput, State
+
+#: Number of goal classes (target-class embedding size) and of previous-action ids (0 = none).
+NUM_CLASSES = 8
+NUM_PREV_ACTIONS = 5
+NUM_ACTIONS = 4
+
+#: Default observation shapes (one env, no batch dim) when the builder passes none.
+DEFAULT_OBS_SHAPES: Dict[str, Tuple[int, ...]] = {
+    "rgb": (64, 64, 3),
+    "depth": (64, 64, 1),
+    "oracle_map": (50, 50, 2),
+    "oracle_ego_map": (50, 50, 1),
+}
+
+ConvSpec = Sequence[Tuple[int, int, int]]  # (out_channels, kernel, stride) per layer
+
+
+def conv_output_size(size: int, spec: ConvSpec) -> int:
+    """Spatial size after the (unpadded) convs of ``spec``; <= 0 if too small."""
+    for _, k, s in spec:
+        size = (size - k) // s + 1 if size >= k else 0
+    return size
+
+
+def min_input_size(spec: ConvSpec) -> int:
+    """The smallest input edge for which every conv of ``spec`` outputs at least one cell."""
+    size = 1
+    for _, k, s in reversed(spec):
+        size = (size - 1) * s + k
+    return size
+
+
+def layer_init(layer: nn.Module, gain: float = math.sqrt(2.0)) -> nn.Module:
+    """Orthogonal weights with ``gain``, zero bias (cleanrl / habitat)."""
+    nn.init.orthogonal_(layer.weight, gain)
+    if getattr(layer, "bias", None) is not None:
+        nn.init.zeros_(layer.bias)
+    return layer
+
+
+class ConvEncoder(nn.Module):
+    """Unpadded convs -> flatten -> Linear + ReLU, sized from the input resolution.
+
+    Args:
+        in_channels: input channels.
+        size: input (height, width).
+        spec: (out_channels, kernel, stride) per conv; ReLU between convs.
+        out_dim: output features.
+        relu_last: ReLU after the last conv too (and on the returned feature map).
+        what: name used in the error for a too-small input.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        size: Tuple[int, int],
+        spec: ConvSpec,
+        out_dim: int,
+        relu_last: bool,
+        what: str = "input",
+    ):
+        super().__init__()
+        h, w = int(size[0]), int(size[1])
+        oh, ow = conv_output_size(h, spec), conv_output_size(w, spec)
+        if oh < 1 or ow < 1:
+            m = min_input_size(spec)
+            raise ValueError(
+                f"{what} resolution {h}x{w} is too small for the convs "
+                f"{[(k, s) for _, k, s in spec]} (kernel, stride): the minimum is {m}x{m}"
+            )
+        layers = []
+        c = in_channels
+        for n, (out_c, k, s) in enumerate(spec):
+            layers.append(layer_init(nn.Conv2d(c, out_c, k, s)))
+            if n < len(spec) - 1 or relu_last:
+                layers.append(nn.ReLU(inplace=True))
+            c = out_c
+        self.convs = nn.Sequential(*layers)
+        self.feature_shape = (c, oh, ow)
+        """(channels, h, w) of the conv feature map."""
+        self.fc = layer_init(nn.Linear(c * oh * ow, out_dim))
+        self.out_dim = out_dim
+
+    def forward_features(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """(embedding (N, out_dim), conv feature map (N, C, h, w))."""
+        f = self.convs(x)
+        return torch.relu(self.fc(f.flatten(1))), f
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_features(x)[0]
+
+
+RGBD_SPEC: ConvSpec = ((32, 8, 4), (64, 4, 2), (32, 3, 1))
+ORACLE_MAP_SPEC: ConvSpec = ((32, 4, 2), (64, 3, 1), (32, 2, 1))
+NEURAL_MAP_SPEC: ConvSpec = ((32, 6, 3), (64, 4, 2), (32, 2, 1))
+
+
+class RgbdEncoder(ConvEncoder):
+    """f_o: RGB-D (rgb / 255 and depth as 4 channels) -> 512, plus the 32 x h x w feature map."""
+
+    def __init__(self, size: Tuple[int, int] = (64, 64), out_dim: int = 512):
+        super().__init__(4, size, RGBD_SPEC, out_dim, relu_last=True, what="rgb/depth")
+
+    @staticmethod
+    def prepare(rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+        """(N, H, W, 3) uint8 rgb and (N, H, W, 1) float depth -> (N, 4, H, W) float32."""
+        x = torch.cat([rgb.float() / 255.0, depth.float()], dim=-1)
+        return x.permute(0, 3, 1, 2)
+
+
+class MapEncoder(ConvEncoder):
+    """f_m: a (N, C, S, S) top-down map crop -> 256."""
+
+    @classmethod
+    def oracle(cls, in_channels: int, crop_size: int = 50, out_dim: int = 256) -> "MapEncoder":
+        """The oracle agents' f_m (k4 s2, k3 s1, k2 s1)."""
+        return cls(in_channels, (crop_size, crop_size), ORACLE_MAP_SPEC, out_dim, relu_last=False, what="map crop")
+
+    @classmethod
+    def neural(cls, in_channels: int, crop_size: int = 51, out_dim: int = 256) -> "MapEncoder":
+        """ProjNeuralMap's f_m (k6 s3, k4 s2, k2 s1)."""
+        return cls(in_channels, (crop_size, crop_size), NEURAL_MAP_SPEC, out_dim, relu_last=False, what="map crop")
+
+
+def obs_shape(obs_shapes: Optional[Mapping[str, Any]], key: str) -> Tuple[int, ...]:
+    """One env's shape of observation ``key`` (a tuple or a gymnasium space), or the default."""
+    if obs_shapes is not None and key in obs_shapes:
+        v = obs_shapes[key]
+        return tuple(int(s) for s in getattr(v, "shape", v))
+    return DEFAULT_OBS_SHAPES[key]
+
+
+def flat_ids(x: torch.Tensor, n: int) -> torch.Tensor:
+    """(T, B[, 1]) integer ids -> (T * B,) long."""
+    return x.reshape(n, -1)[:, 0].long()
+
+
+class RecurrentActorCritic(Policy):
+    """Base of the learned agents: f_o + target + previous action (+ ``embed``) -> GRU -> actor, critic.
+
+    ``forward`` batches every CNN over the T * B steps, then runs the GRU with ``nn.GRU`` over
+    the spans between the time steps where some env starts an episode, zeroing those envs'
+    hidden state first; this equals stepping one step at a time.
+
+    Args:
+        cfg: the agent's config dataclass (needs ``hidden_size``).
+        obs_shapes: one env's observation shapes by key (tuples or gymnasium spaces), e.g.
+            ``{k: s.shape for k, s in env.single_observation_space.items()}``; missing keys take
+            ``DEFAULT_OBS_SHAPES`` (64 x 64 images, 50 x 50 oracle maps).
+        seed: if given, the parameters are initialised from this seed (the global RNG is left
+            untouched).
+    """
+
+    required_sensors = ("rgb", "depth", "target_class", "previous_action")
+
+    def __init__(self, cfg: Any, obs_shapes: Optional[Mapping[str, Any]] = None, seed: Optional[int] = None):
+        super().__init__()
+        self.cfg = cfg
+        self.hidden_size = int(cfg.hidden_size)
+        if self.hidden_size < 1:
+            raise ValueError(f"hidden_size must be >= 1, got {cfg.hidden_size}")
+        if seed is None:
+            self._build(obs_shapes)
+        else:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(int(seed))
+                self._build(obs_shapes)
+
+    def _build(self, obs_shapes: Optional[Mapping[str, Any]]) -> None:
+        h, w = obs_shape(obs_shapes, "rgb")[:2]
+        dh, dw = obs_shape(obs_shapes, "depth")[:2]
+        if (h, w) != (dh, dw):
+            raise ValueError(f"rgb ({h}x{w}) and depth ({dh}x{dw}) need the same resolution")
+        self.image_size = (h, w)
+        self.visual = RgbdEncoder((h, w))
+        self.target_embedding = nn.Embedding(NUM_CLASSES, 32)
+        self.action_embedding = nn.Embedding(NUM_PREV_ACTIONS, 32)
+        extra = self.build_inputs(obs_shapes)
+        self.gru = nn.GRU(self.visual.out_dim + 64 + extra, self.hidden_size)
+        for name, p in self.gru.named_parameters():
+            if "weight" in name:
+                nn.init.orthogonal_(p)
+            else:
+                nn.init.zeros_(p)
+        self.actor = layer_init(nn.Linear(self.hidden_size, NUM_ACTIONS), 0.01)
+        self.critic = layer_init(nn.Linear(self.hidden_size, 1), 1.0)
+
+    # -- hooks for subclasses ------------------------------------------------------------------
+    def build_inputs(self, obs_shapes: Optional[Mapping[str, Any]]) -> int:
+        """Create the subclass's extra input modules; return their embedding size (0: none)."""
+        return 0
+
+    def embed(
+        self, obs: Dict[str, torch.Tensor], visual_features: torch.Tensor, state: State,
+        episode_start: torch.Tensor,
+    ) -> Tuple[Optional[torch.Tensor], State]:
+        """Extra GRU inputs (T * B, D) and the updated non-GRU state entries.
+
+        ``obs`` holds (T * B, ...) tensors, ``visual_features`` is f_o's (T * B, 32, h, w) feature
+        map, ``state`` the incoming state, ``episode_start`` the (T, B) resets.
+        """
+        return None, {}
+
+    def extra_state(self, batch_size: int, device: torch.device) -> State:
+        """Zero non-GRU recurrent state (e.g. ProjNeuralMap's map)."""
+        return {}
+
+    # -- Policy ---------------------------------------------------------------------------------
+    def initial_state(self, batch_size: int, device: torch.device = torch.device("cpu")) -> State:
+        state = {"hidden": torch.zeros(1, batch_size, self.hidden_size, device=device)}
+        state.update(self.extra_state(batch_size, device))
+        return state
+
+    def forward(self, obs: Dict[str, torch.Tensor], state: State, episode_start: torch.Tensor) -> PolicyOutput:
+        T, B = episode_start.shape[:2]
+        n = T * B
+        starts = episode_start.bool()
+        flat = {k: v.reshape(n, *v.shape[2:]) for k, v in obs.items() if k in self.required_sensors}
+        vis, vis_features = self.visual.forward_features(RgbdEncoder.prepare(flat["rgb"], flat["depth"]))
+        parts = [
+            vis,
+            self.target_embedding(flat_ids(flat["target_class"], n)),
+            self.action_embedding(flat_ids(flat["previous_action"], n)),
+        ]
+        extra, new_state = self.embed(flat, vis_features, state, starts)
+        if extra is not None:
+            parts.append(extra)
+        x = torch.cat(parts, dim=1).view(T, B, -1)
+        out, hidden = self._run_gru(x, state["hidden"], starts)
+        new_state = {**new_state, "hidden": hidden}
+        return PolicyOutput(
+            logits=self.actor(out), value=self.critic(out).squeeze(-1), features=out, state=new_state
+        )
+
+    def _run_gru(self, x: torch.Tensor, h: torch.Tensor, starts: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """GRU over (T, B, D) with the hidden state zeroed where ``starts`` (T, B)."""
+        T = x.shape[0]
+        # Spans begin at t = 0 and at every later step where some env starts an episode.
+        cut = [0] + (torch.nonzero(starts[1:].any(dim=1)).flatten() + 1).tolist() + [T]
+        outs = []
+        for t0, t1 in zip(cut[:-1], cut[1:]):
+            h = h * (~starts[t0]).to(h.dtype).view(1, -1, 1)
+            o, h = self.gru(x[t0:t1], h)
+            outs.append(o)
+        return (outs[0] if len(outs) == 1 else torch.cat(outs, 0)), h
+
+
+def check_sensors(agent_cls: Any, available: Iterable[str]) -> None:
+    """Raise ``ValueError`` naming the agent and the sensors it needs that ``available`` lacks.
+
+    ``agent_cls`` is an agent class or instance (its ``required_sensors`` are read).
+    """
+    cls = agent_cls if isinstance(agent_cls, type) else type(agent_cls)
+    have = set(available)
+    missing = [s for s in getattr(cls, "required_sensors", ()) if s not in have]
+    if missing:
+        name = getattr(cls, "registry_name", cls.__name__)
+        raise ValueError(
+            f"agent {name!r} needs sensor(s) {', '.join(missing)} that the env does not provide "
+            f"(it has: {', '.join(sorted(have)) or 'none'}); add them, e.g. "
+            f"sensors=[{','.join(sorted(have | set(missing)))}]"
+        )

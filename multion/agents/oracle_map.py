@@ -1,0 +1,85 @@
+"""OracleMap and OracleEgoMap: agents reading an oracle egocentric top-down map (Marza et al.
+2022, Sec. IV-B).
+
+Both read the task's heading-up crop (``oracle_map`` / ``oracle_ego_map`` sensors, S x S cells
+of 0.8 m, agent at cell S // 2; 50 x 50 by default), embed each cell's codes, and pass the
+result through f_m (k4 s2, k3 s1, k2 s1 -> Linear 256) into a GRU of hidden 768.
+
+* OracleMap: occupancy (0 outside, 1 free, 2 obstacle) through Embedding(3, e) and objects
+  (0 none, 1 + class id) through Embedding(9, e), concatenated: 2e = 32 channels.
+* OracleEgoMap: the objects channel only, already masked by the cells seen this episode.
+
+The crop arrives as uint8 (T, B, S, S, C); it is converted to long indices inside.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from multion.agents.base import AGENTS
+from multion.agents.nets import NUM_CLASSES, MapEncoder, RecurrentActorCritic, obs_shape
+
+
+@dataclass
+class OracleMapAgentConfig:
+    name: str = "oracle_map"
+    hidden_size: int = 768
+    """Hidden size of the one-layer GRU (the reference's 768 for the oracle agents)."""
+    map_embedding: int = 16
+    """Embedding size of each map channel's codes (occupancy and objects: 2 x 16 = 32 channels)."""
+
+
+@dataclass
+class OracleEgoMapAgentConfig:
+    name: str = "oracle_ego_map"
+    hidden_size: int = 768
+    """Hidden size of the one-layer GRU (the reference's 768 for the oracle agents)."""
+    map_embedding: int = 16
+    """Embedding size of the object codes (the f_m input channels)."""
+
+
+def _square_crop(shape, key: str) -> int:
+    if len(shape) < 2 or shape[0] != shape[1]:
+        raise ValueError(f"{key} must be a square (S, S, C) crop, got shape {tuple(shape)}")
+    return int(shape[0])
+
+
+@AGENTS.register("oracle_map", OracleMapAgentConfig)
+class OracleMapAgent(RecurrentActorCritic):
+    """f_o + f_m(occupancy, objects of the full oracle crop) + target + previous action -> GRU."""
+
+    required_sensors = ("rgb", "depth", "target_class", "previous_action", "oracle_map")
+
+    def build_inputs(self, obs_shapes) -> int:
+        e = int(self.cfg.map_embedding)
+        size = _square_crop(obs_shape(obs_shapes, "oracle_map"), "oracle_map")
+        self.occupancy_embedding = nn.Embedding(3, e)
+        self.object_embedding = nn.Embedding(NUM_CLASSES + 1, e)
+        self.map_encoder = MapEncoder.oracle(2 * e, size)
+        return self.map_encoder.out_dim
+
+    def embed(self, obs, visual_features, state, episode_start):
+        m = obs["oracle_map"].long()  # (N, S, S, 2)
+        x = torch.cat([self.occupancy_embedding(m[..., 0]), self.object_embedding(m[..., 1])], dim=-1)
+        return self.map_encoder(x.permute(0, 3, 1, 2)), {}
+
+
+@AGENTS.register("oracle_ego_map", OracleEgoMapAgentConfig)
+class OracleEgoMapAgent(RecurrentActorCritic):
+    """f_o + f_m(objects seen so far) + target + previous action -> GRU."""
+
+    required_sensors = ("rgb", "depth", "target_class", "previous_action", "oracle_ego_map")
+
+    def build_inputs(self, obs_shapes) -> int:
+        e = int(self.cfg.map_embedding)
+        size = _square_crop(obs_shape(obs_shapes, "oracle_ego_map"), "oracle_ego_map")
+        self.object_embedding = nn.Embedding(NUM_CLASSES + 1, e)
+        self.map_encoder = MapEncoder.oracle(e, size)
+        return self.map_encoder.out_dim
+
+    def embed(self, obs, visual_features, state, episode_start):
+        m = obs["oracle_ego_map"].long()[..., 0]  # (N, S, S)
+        return self.map_encoder(self.object_embedding(m).permute(0, 3, 1, 2)), {}

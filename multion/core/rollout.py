@@ -1,0 +1,270 @@
+"""Rollout storage, GAE and the linear schedules of the PPO loop.
+
+GAE is Schulman et al. 2016 ("High-Dimensional Continuous Control Using Generalized Advantage
+Estimation"); the recurrent minibatches follow habitat-lab / DD-PPO: each minibatch holds WHOLE
+env sequences (all T steps of a subset of envs, in order, with each env's recurrent state at
+the start of the rollout), so the policy replays them exactly as they were acted.
+
+Time layout: ``obs[t]`` is what the agent saw before acting ``actions[t]``; ``rewards[t]`` and
+``dones[t]`` are the outcome of that action; ``obs[T]`` (and ``values[T]``, the bootstrap
+value) belong to the first step of the next rollout.  ``episode_start[t]`` marks ``obs[t]`` as
+the first observation of an episode (the policy then zeroes the env's state before step t);
+with auto-resetting envs ``episode_start[t + 1] == dones[t]``.
+
+Recurrent state and its batch dimension (one rule, documented in ``multion.agents.policy``):
+the batch of envs is on dim 0 of every state tensor, except GRU hidden states
+``(layers, B, H)`` which have it on dim 1.  ``state_batch_dim`` decides by name: a key that
+starts with ``"h"`` (``"h"``, ``"hidden"``, ``"h_gru"``) is a hidden state (dim 1), any other
+key has the batch on dim 0; a ``batch_dims`` mapping ``{key: dim}`` overrides the rule per key.
+The storage checks that the chosen dim has size ``num_envs`` and says so when it does not.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Iterator, Mapping, Optional, Tuple, Union
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+Array = Union[np.ndarray, torch.Tensor]
+State = Dict[str, torch.Tensor]
+
+ADV_EPS = 1e-5
+"""Added to the std when normalising advantages (habitat's EPS_PPO)."""
+
+
+# -- schedules and GAE --------------------------------------------------------------------------
+def linear_decay(initial: float, step: float, total_steps: float) -> float:
+    """``initial * (1 - step / total_steps)`` (habitat's linear lr / clip decay), floored at 0."""
+    if total_steps <= 0:
+        raise ValueError(f"total_steps must be > 0, got {total_steps}")
+    return float(initial) * max(0.0, 1.0 - float(step) / float(total_steps))
+
+
+def gae(rewards: Array, values: Array, dones: Array, gamma: float, lam: float) -> Tuple[Array, Array]:
+    """Generalised advantage estimation over a rollout (numpy or torch in, the same out).
+
+    Args:
+        rewards: (T, N) rewards of the T actions.
+        values: (T + 1, N) value estimates; ``values[T]`` bootstraps the last step.
+        dones: (T, N) the episode ended at step t: no bootstrap from ``values[t + 1]`` and no
+            advantage flows back across the boundary.
+        gamma, lam: discount and GAE lambda.
+
+    Returns:
+        ``(advantages, returns)``, both (T, N), with ``returns = advantages + values[:T]``.
+    """
+    T = rewards.shape[0]
+    if values.shape[0] != T + 1 or dones.shape[0] != T:
+        raise ValueError(
+            f"gae needs rewards (T, N), values (T + 1, N), dones (T, N); got {tuple(rewards.shape)}, "
+            f"{tuple(values.shape)}, {tuple(dones.shape)}"
+        )
+    if isinstance(values, torch.Tensor):
+        rewards = torch.as_tensor(rewards, dtype=values.dtype, device=values.device)
+        not_done = 1.0 - torch.as_tensor(dones, device=values.device).to(values.dtype)
+        advantages = torch.zeros_like(rewards)
+        last = torch.zeros_like(values[0])
+    else:
+        values = np.asarray(values, dtype=np.result_type(values, np.float32))
+        rewards = np.asarray(rewards, dtype=values.dtype)
+        not_done = 1.0 - np.asarray(dones).astype(values.dtype)
+        advantages = np.zeros_like(rewards)
+        last = np.zeros_like(values[0])
+    for t in reversed(range(T)):
+        delta = rewards[t] + gamma * values[t + 1] * not_done[t] - values[t]
+        last = delta + gamma * lam * not_done[t] * last
+        advantages[t] = last
+    return advantages, advantages + values[:T]
+
+
+# -- recurrent state helpers ----------------------------------------------------------------
+def state_batch_dim(key: str, batch_dims: Optional[Mapping[str, int]] = None) -> int:
+    """The dim holding the envs in state tensor ``key`` (see the module docstring)."""
+    if batch_dims is not None and key in batch_dims:
+        return int(batch_dims[key])
+    return 1 if key.startswith("h") else 0
+
+
+def select_state(state: Mapping[str, torch.Tensor], envs: torch.Tensor, batch_dims: Optional[Mapping[str, int]] = None) -> State:
+    """The state of the envs ``envs`` (an index tensor), each entry indexed on its batch dim."""
+    return {k: v.index_select(state_batch_dim(k, batch_dims), envs.to(v.device)) for k, v in state.items()}
+
+
+def _torch_dtype(np_dtype) -> torch.dtype:
+    return torch.from_numpy(np.zeros(0, dtype=np_dtype)).dtype
+
+
+def _as_tensor(x) -> torch.Tensor:
+    """A tensor view of ``x`` (``torch.from_numpy`` shares memory; ``copy_`` does the rest)."""
+    if isinstance(x, torch.Tensor):
+        return x
+    arr = np.asarray(x)
+    if not arr.flags.writeable or arr.dtype == object:  # from_numpy warns on read-only arrays
+        arr = np.array(arr)
+    return torch.from_numpy(arr)
+
+
+class RolloutStorage:
+    """Fixed-size buffers of one rollout of T steps of N envs, on ``device``.
+
+    Args:
+        num_steps: T, steps per env per rollout.
+        num_envs: N.
+        observation_space: the env's ``gymnasium.spaces.Dict`` (per-env spaces); each key gets
+            a buffer (T + 1, N, *shape) of the space's dtype (uint8 images stay uint8).
+        state: the policy's ``initial_state(num_envs)``; cloned, it is the state at t = 0.
+        device: where the buffers live.
+        batch_dims: per-key override of the state batch-dim rule (``state_batch_dim``).
+
+    Buffers: ``obs[k]`` (T+1, N, ...), ``actions`` (T, N) long, ``log_probs`` (T, N),
+    ``values`` (T+1, N), ``rewards`` (T, N), ``dones`` (T, N) bool, ``episode_start``
+    (T+1, N) bool, ``advantages`` and ``returns`` (T, N) after ``compute``, ``initial_state``.
+    """
+
+    def __init__(
+        self,
+        num_steps: int,
+        num_envs: int,
+        observation_space: spaces.Dict,
+        state: Mapping[str, torch.Tensor],
+        device: Union[str, torch.device] = "cpu",
+        batch_dims: Optional[Mapping[str, int]] = None,
+    ):
+        if num_steps < 1 or num_envs < 1:
+            raise ValueError(f"num_steps and num_envs must be >= 1, got {num_steps} and {num_envs}")
+        self.num_steps, self.num_envs = int(num_steps), int(num_envs)
+        self.device = torch.device(device)
+        self.batch_dims = dict(batch_dims or {})
+        T, N, dev = self.num_steps, self.num_envs, self.device
+        self.obs: Dict[str, torch.Tensor] = {}
+        for key, space in observation_space.spaces.items():
+            if space.dtype is None:
+                raise TypeError(f"observation {key!r}: space {space} has no dtype to store")
+            self.obs[key] = torch.zeros((T + 1, N, *space.shape), dtype=_torch_dtype(space.dtype), device=dev)
+        self.actions = torch.zeros(T, N, dtype=torch.long, device=dev)
+        self.log_probs = torch.zeros(T, N, device=dev)
+        self.values = torch.zeros(T + 1, N, device=dev)
+        self.rewards = torch.zeros(T, N, device=dev)
+        self.dones = torch.zeros(T, N, dtype=torch.bool, device=dev)
+        self.episode_start = torch.ones(T + 1, N, dtype=torch.bool, device=dev)
+        self.advantages: Optional[torch.Tensor] = None
+        self.returns: Optional[torch.Tensor] = None
+        self.initial_state: State = {}
+        self._set_state(state)
+
+    # -- filling ------------------------------------------------------------------------------
+    def _set_state(self, state: Mapping[str, torch.Tensor]) -> None:
+        new = {}
+        for k, v in state.items():
+            dim = state_batch_dim(k, self.batch_dims)
+            if v.dim() <= dim or v.shape[dim] != self.num_envs:
+                raise ValueError(
+                    f"state {k!r} of shape {tuple(v.shape)} should hold {self.num_envs} envs on dim {dim} "
+                    f"(keys starting with 'h' are GRU hidden states (layers, B, H) with the batch on dim 1, "
+                    f"others have it on dim 0; pass batch_dims={{{k!r}: d}} to override)"
+                )
+            new[k] = v.detach().to(self.device).clone()
+        self.initial_state = new
+
+    def _put(self, buf: torch.Tensor, t: int, x) -> None:
+        src = _as_tensor(x)
+        buf[t].copy_(src.reshape(buf[t].shape) if src.numel() == buf[t].numel() else src)
+
+    def set_first(self, obs: Mapping[str, Array], episode_start: Optional[Array] = None) -> None:
+        """Store the first observation (``obs[0]``); ``episode_start`` defaults to all True."""
+        self._check_keys(obs)
+        for k, buf in self.obs.items():
+            self._put(buf, 0, obs[k])
+        self._put(self.episode_start, 0, True if episode_start is None else episode_start)
+
+    def insert(
+        self,
+        t: int,
+        actions: Array,
+        log_probs: Array,
+        values: Array,
+        rewards: Array,
+        dones: Array,
+        next_obs: Mapping[str, Array],
+        next_episode_start: Optional[Array] = None,
+    ) -> None:
+        """Store step t (action, its log-prob, V(obs[t]), reward, done) and ``obs[t + 1]``.
+
+        ``next_episode_start`` (does ``next_obs`` start an episode?) defaults to ``dones``.
+        """
+        if not 0 <= t < self.num_steps:
+            raise IndexError(f"step {t} outside the rollout of {self.num_steps} steps")
+        self._put(self.actions, t, actions)
+        self._put(self.log_probs, t, log_probs)
+        self._put(self.values, t, values)
+        self._put(self.rewards, t, rewards)
+        self._put(self.dones, t, dones)
+        self._check_keys(next_obs)
+        for k, buf in self.obs.items():
+            self._put(buf, t + 1, next_obs[k])
+        self._put(self.episode_start, t + 1, dones if next_episode_start is None else next_episode_start)
+
+    def _check_keys(self, obs: Mapping[str, Array]) -> None:
+        missing = sorted(set(self.obs) - set(obs))
+        if missing:
+            raise KeyError(f"observation keys {missing} missing (storage holds {sorted(self.obs)}, got {sorted(obs)})")
+
+    # -- returns ------------------------------------------------------------------------------
+    def compute(self, next_value: Array, gamma: float, lam: float) -> None:
+        """Set ``values[T] = next_value`` (V(obs[T])) and fill ``advantages`` and ``returns``."""
+        self._put(self.values, self.num_steps, next_value)
+        self.advantages, self.returns = gae(self.rewards, self.values, self.dones, gamma, lam)
+
+    def normalized_advantages(self) -> torch.Tensor:
+        """Advantages normalised over the whole rollout: (A - mean) / (std + 1e-5)."""
+        if self.advantages is None:
+            raise RuntimeError("call compute(next_value, gamma, lam) before asking for advantages")
+        adv = self.advantages
+        return (adv - adv.mean()) / (adv.std() + ADV_EPS)
+
+    def recurrent_minibatches(
+        self, num_minibatches: int, generator: Optional[torch.Generator] = None
+    ) -> Iterator[Dict[str, object]]:
+        """One epoch of minibatches, each holding whole env sequences.
+
+        The envs are randomly permuted (``generator``, a CPU ``torch.Generator``) and split
+        into ``num_minibatches`` groups of ``num_envs // num_minibatches``.  Each minibatch is
+        a dict: ``obs`` {k: (T, B, ...)}, ``state`` (those envs' state at t = 0),
+        ``episode_start`` (T, B), ``actions``, ``old_log_probs``, ``old_values``,
+        ``advantages`` (normalised over the whole rollout), ``returns`` (all (T, B)) and
+        ``env_indices`` (B,).
+        """
+        if num_minibatches < 1 or self.num_envs % num_minibatches != 0:
+            raise ValueError(
+                f"num_envs ({self.num_envs}) must be divisible by num_minibatches ({num_minibatches}) "
+                f"for recurrent minibatches of whole env sequences"
+            )
+        advantages = self.normalized_advantages()
+        assert self.returns is not None
+        T = self.num_steps
+        perm = torch.randperm(self.num_envs, generator=generator)
+        for envs in perm.chunk(num_minibatches):
+            idx = envs.to(self.device)
+            yield {
+                "obs": {k: v[:T].index_select(1, idx) for k, v in self.obs.items()},
+                "state": select_state(self.initial_state, idx, self.batch_dims),
+                "episode_start": self.episode_start[:T].index_select(1, idx),
+                "actions": self.actions.index_select(1, idx),
+                "old_log_probs": self.log_probs.index_select(1, idx),
+                "old_values": self.values[:T].index_select(1, idx),
+                "advantages": advantages.index_select(1, idx),
+                "returns": self.returns.index_select(1, idx),
+                "env_indices": idx,
+            }
+
+    def after_update(self, final_state: Mapping[str, torch.Tensor]) -> None:
+        """Start the next rollout: ``obs[T] -> obs[0]``, ``episode_start[T] -> [0]`` and
+        ``final_state`` (the state after acting the last step) becomes the state at t = 0."""
+        T = self.num_steps
+        for buf in self.obs.values():
+            buf[0].copy_(buf[T])
+        self.episode_start[0].copy_(self.episode_start[T])
+        self._set_state(final_state)
+        self.advantages = self.returns = None

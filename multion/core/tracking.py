@@ -1,0 +1,557 @@
+"""Experiment tracking: every training run is an mlflow run (STYLE.md, rule 1: one registry).
+
+``TRACKERS`` holds the tracker plugins, picked by ``tracking=<name>``:
+
+- ``none`` (:class:`NullTracker`): every method is a no-op; ``tracking=none`` turns tracking off.
+- ``mlflow`` (:class:`MlflowTracker`): logs to an mlflow tracking store through an explicit
+  ``mlflow.MlflowClient`` and run id, never through mlflow's global "active run", so that two
+  trackers (two runs) can live side by side in one process.
+
+Store format.  mlflow 3.x refuses the plain file store (``file:///.../mlruns``: "the filesystem
+tracking backend is in maintenance mode", an ``MlflowException`` unless
+``MLFLOW_ALLOW_FILE_STORE=true``), so the local default is a SQLite database inside a folder:
+
+    uri=""            -> ./mlruns/mlflow.db (sqlite, resolved against the current directory at
+                         ``start``) with artifacts under ./mlruns/artifacts/<exp id>/<run id>/
+    uri="some/dir"    -> the same layout inside that folder (a bare path, no ``scheme://``)
+    uri="sqlite:///abs/path/x.db"
+                      -> that database, artifacts under ``<db folder>/artifacts``
+    uri="http://host:port" (or any other URI mlflow accepts)
+                      -> passed through; the server decides where artifacts go
+
+Works offline, needs no server; ``mlflow ui --backend-store-uri sqlite:///mlruns/mlflow.db``
+browses it.  ``MLFLOW_TRACKING_URI`` is not consulted: the config's ``uri`` says where runs go.
+
+Logged per run: the nested config flattened to params (``flatten_config``: ``{"ppo.clip": 0.2}``),
+the nested config as the artifact ``config.yaml``, tags (always ``git_commit`` and
+``multion_version``), namespaced metrics (``train/reward``, ``loss/value``, ``eval/success``;
+non-finite values are skipped with a warning) and any artifacts.
+
+mlflow itself is imported lazily (it takes ~2 s), so ``tracking=none`` costs nothing.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple
+
+import yaml
+
+from multion.core.registry import Registry, config_to_dict
+
+__all__ = [
+    "TRACKERS",
+    "Tracker",
+    "NullTracker",
+    "NullTrackerConfig",
+    "MlflowTracker",
+    "MlflowTrackerConfig",
+    "build_tracker",
+    "flatten_config",
+    "git_commit",
+    "resolve_tracking_uri",
+    "read_runs",
+    "metric_history",
+    "RUN_STATUSES",
+]
+
+# mlflow's limits (mlflow.utils.validation); repeated here so that no import of mlflow is needed.
+MAX_PARAM_VAL_LENGTH = 6000
+MAX_TAG_VAL_LENGTH = 8000
+MAX_PARAMS_TAGS_PER_BATCH = 100
+MAX_METRICS_PER_BATCH = 1000
+
+RUN_STATUSES = ("FINISHED", "FAILED", "KILLED")
+DEFAULT_STORE_DIR = "mlruns"
+DB_FILE = "mlflow.db"
+ARTIFACT_DIR = "artifacts"
+
+
+# -- helpers ----------------------------------------------------------------------------------
+def _is_scalar(value: Any) -> bool:
+    return value is None or isinstance(value, (str, bool, int, float))
+
+
+def _plain(obj: Any) -> Any:
+    """``obj`` as plain YAML-safe types (dicts, lists, scalars; anything else as ``str``)."""
+    if isinstance(obj, Mapping):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if _is_scalar(obj):
+        return obj
+    if hasattr(obj, "item") and callable(obj.item):  # numpy / torch scalars
+        try:
+            return obj.item()
+        except (TypeError, ValueError):
+            pass
+    return str(obj)
+
+
+def _nested(cfg: Any) -> dict:
+    """A plain nested dict from a mapping, dataclass or OmegaConf node."""
+    return _plain(config_to_dict(cfg))
+
+
+def flatten_config(nested: Any, prefix: str = "", sep: str = ".") -> Dict[str, Any]:
+    """``{"a": {"b": {"c": 1}}}`` -> ``{"a.b.c": 1}``.
+
+    Scalars keep their type; a list (or tuple) of scalars becomes one string joined with ``","``
+    (``[1, 2]`` -> ``"1,2"``, ``[]`` -> ``""``); a list holding mappings or lists is flattened by
+    index (``a.0.b``).  An empty mapping is kept as ``"{}"`` so that the key still shows.
+    Accepts a mapping, a dataclass instance or an OmegaConf node.
+    """
+    data = _nested(nested)
+    out: Dict[str, Any] = {}
+
+    def walk(value: Any, key: str) -> None:
+        if isinstance(value, Mapping):
+            if not value and key:
+                out[key] = "{}"
+            for k, v in value.items():
+                walk(v, f"{key}{sep}{k}" if key else str(k))
+        elif isinstance(value, (list, tuple)):
+            if all(_is_scalar(v) for v in value):
+                out[key] = ",".join(str(v) for v in value)
+            else:
+                for i, v in enumerate(value):
+                    walk(v, f"{key}{sep}{i}")
+        else:
+            out[key] = value
+
+    walk(data, prefix)
+    return out
+
+
+_GIT_COMMIT: Optional[str] = None
+
+
+def git_commit() -> str:
+    """HEAD sha of the git repository holding the ``multion`` sources, else ``"unknown"``.
+
+    Falls back to the current directory's repository when the package is not in one
+    (an installed wheel).  Cached per process.
+    """
+    global _GIT_COMMIT
+    if _GIT_COMMIT is not None:
+        return _GIT_COMMIT
+    sha = "unknown"
+    for where in (Path(__file__).resolve().parent, Path.cwd()):
+        try:
+            res = subprocess.run(
+                ["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=10
+            )
+        except (OSError, subprocess.SubprocessError):
+            continue
+        if res.returncode == 0 and res.stdout.strip():
+            sha = res.stdout.strip()
+            break
+    _GIT_COMMIT = sha
+    return sha
+
+
+def _multion_version() -> str:
+    try:
+        import multion
+
+        return str(multion.__version__)
+    except Exception:  # pragma: no cover - the package always has a version
+        return "unknown"
+
+
+def resolve_tracking_uri(uri: str = "") -> Tuple[str, Optional[str]]:
+    """``(tracking_uri, artifact_location)`` for a config's ``uri`` (see the module doc).
+
+    ``artifact_location`` is the root given to a newly created experiment, or ``None`` to let
+    mlflow / the server decide.  Local folders are made absolute (against the current directory)
+    and created.
+    """
+    uri = (uri or "").strip()
+    if not uri or "://" not in uri:
+        folder = Path(uri or DEFAULT_STORE_DIR).expanduser().resolve()
+        folder.mkdir(parents=True, exist_ok=True)
+        return f"sqlite:///{folder / DB_FILE}", (folder / ARTIFACT_DIR).as_uri()
+    if uri.startswith("sqlite:///"):
+        path, sep, query = uri[len("sqlite:///"):].partition("?")
+        if path and path != ":memory:":
+            db = Path(path).expanduser().resolve()  # a relative path is against the current dir
+            db.parent.mkdir(parents=True, exist_ok=True)
+            return f"sqlite:///{db}{sep}{query}", (db.parent / ARTIFACT_DIR).as_uri()
+    return uri, None
+
+
+def _client(tracking_uri: str):
+    from mlflow import MlflowClient
+
+    return MlflowClient(tracking_uri=tracking_uri)
+
+
+def _chunks(items: List[Any], size: int) -> Iterable[List[Any]]:
+    for i in range(0, len(items), size):
+        yield items[i : i + size]
+
+
+def _to_float(value: Any) -> Optional[float]:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
+
+
+# -- trackers ---------------------------------------------------------------------------------
+class Tracker:
+    """Base tracker: every method is a safe no-op (the ``none`` tracker uses it as is).
+
+    Usage::
+
+        tracker = build_tracker(cfg.tracking)
+        with tracker:                      # ends FINISHED, or FAILED / KILLED on an exception
+            tracker.start(params=cfg_dict, tags={"agent": "ppo", "seed": "0"})
+            tracker.log_metrics({"train/reward": 1.0}, step=128)
+    """
+
+    registry_name = "none"
+
+    def __init__(self, config: Any = None):
+        self.config = config
+
+    @property
+    def run_id(self) -> Optional[str]:
+        """Id of the current run (``None`` when not tracking)."""
+        return None
+
+    @property
+    def enabled(self) -> bool:
+        """Whether anything is recorded."""
+        return False
+
+    def start(
+        self,
+        params: Any = None,
+        tags: Optional[Mapping[str, Any]] = None,
+        run_name: Optional[str] = None,
+        parent_run_id: Optional[str] = None,
+        run_id: Optional[str] = None,
+    ) -> Optional[str]:
+        """Start (or with ``run_id`` resume) a run logging the nested config ``params``."""
+        return None
+
+    def log_metrics(self, metrics: Mapping[str, Any], step: int) -> None:
+        """Log namespaced metrics (``train/reward``) at ``step``; non-finite values are skipped."""
+
+    def log_artifact(self, local_path: str, artifact_path: Optional[str] = None) -> None:
+        """Copy a file (or a folder's contents) into the run's artifacts."""
+
+    def log_dict(self, obj: Any, artifact_file: str) -> None:
+        """Write ``obj`` as JSON or YAML (by the extension of ``artifact_file``) into the run."""
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        """Set string tags on the run."""
+
+    def end(self, status: str = "FINISHED") -> None:
+        """End the run with ``status`` (``FINISHED``, ``FAILED`` or ``KILLED``)."""
+
+    def __enter__(self) -> "Tracker":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.end("FINISHED")
+        elif issubclass(exc_type, KeyboardInterrupt):
+            self.end("KILLED")
+        else:
+            self.end("FAILED")
+
+
+TRACKERS: Registry[Tracker] = Registry("tracker", group="tracking", base=Tracker)
+
+
+@dataclass
+class NullTrackerConfig:
+    name: str = "none"
+    """Registry name (picks the tracker that records nothing)."""
+
+
+@TRACKERS.register("none", NullTrackerConfig)
+class NullTracker(Tracker):
+    """Records nothing: ``tracking=none``."""
+
+
+@dataclass
+class MlflowTrackerConfig:
+    name: str = "mlflow"
+    """Registry name (picks the mlflow tracker)."""
+    uri: str = ""
+    """Tracking URI; "" = ./mlruns (sqlite + artifacts), a bare path = that folder, else any mlflow URI."""
+    experiment: str = "multion"
+    """mlflow experiment name (created when missing)."""
+    run_name: Optional[str] = None
+    """Run name; None = the name given to start(), else mlflow's generated one."""
+
+
+@TRACKERS.register("mlflow", MlflowTrackerConfig)
+class MlflowTracker(Tracker):
+    """Logs one run to an mlflow store through ``MlflowClient`` and an explicit run id."""
+
+    def __init__(self, config: Optional[MlflowTrackerConfig] = None):
+        super().__init__(config if config is not None else MlflowTrackerConfig())
+        self._client = None
+        self._run_id: Optional[str] = None
+        self._ended = False
+        self._warned_nonfinite: set = set()
+        self.tracking_uri: Optional[str] = None
+
+    # -- properties -------------------------------------------------------------------------
+    @property
+    def run_id(self) -> Optional[str]:
+        return self._run_id
+
+    @property
+    def enabled(self) -> bool:
+        return True
+
+    @property
+    def client(self):
+        """The ``MlflowClient`` (after ``start``)."""
+        return self._client
+
+    @property
+    def active(self) -> bool:
+        """Started and not yet ended."""
+        return self._run_id is not None and not self._ended
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def start(
+        self,
+        params: Any = None,
+        tags: Optional[Mapping[str, Any]] = None,
+        run_name: Optional[str] = None,
+        parent_run_id: Optional[str] = None,
+        run_id: Optional[str] = None,
+    ) -> str:
+        if self.active:
+            raise RuntimeError(f"tracker already has an active run {self._run_id}; call end() first")
+        cfg = self.config
+        self.tracking_uri, artifact_location = resolve_tracking_uri(cfg.uri)
+        self._client = client = _client(self.tracking_uri)
+        nested = _nested(params) if params is not None else {}
+
+        all_tags = {str(k): str(v) for k, v in (tags or {}).items()}
+        sha = git_commit()
+        all_tags.setdefault("git_commit", sha)
+        all_tags.setdefault("multion_version", _multion_version())
+        if sha != "unknown":
+            all_tags.setdefault("mlflow.source.git.commit", sha)
+        if parent_run_id:
+            all_tags["mlflow.parentRunId"] = parent_run_id
+
+        if run_id:  # resume an earlier run
+            try:
+                run = client.get_run(run_id)
+            except Exception as e:
+                raise RuntimeError(f"cannot resume mlflow run {run_id!r} at {self.tracking_uri}: {e}") from e
+            self._run_id = run.info.run_id
+            self._ended = False
+            client.update_run(self._run_id, status="RUNNING")
+            existing = dict(run.data.params)
+            new_params = self._param_strings(nested)
+            changed = sorted(k for k, v in new_params.items() if k in existing and existing[k] != v)
+            if changed:
+                warnings.warn(
+                    f"resuming run {run_id}: params {changed[:10]}{'...' if len(changed) > 10 else ''} "
+                    "differ from the logged values (mlflow params are immutable); the resumed config "
+                    "is saved as resume/config.yaml",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            self._log_params({k: v for k, v in new_params.items() if k not in existing})
+            # Keep the tags that describe the original code version; record the resuming one.
+            for key in ("git_commit", "multion_version", "mlflow.source.git.commit"):
+                if key in run.data.tags and key not in (tags or {}):
+                    value = all_tags.pop(key, None)
+                    if value not in (None, run.data.tags[key]) and not key.startswith("mlflow."):
+                        all_tags[f"resumed_{key}"] = value
+            all_tags["resumed"] = "true"
+            self.set_tags(all_tags)
+            if params is not None:
+                self._log_yaml(nested, "resume/config.yaml" if changed else None)
+            return self._run_id
+
+        experiment_id = self._experiment_id(cfg.experiment, artifact_location)
+        name = cfg.run_name or run_name
+        run = client.create_run(experiment_id, tags=self._tag_strings(all_tags), run_name=name)
+        self._run_id = run.info.run_id
+        self._ended = False
+        self._log_params(self._param_strings(nested))
+        self._log_yaml(nested, "config.yaml")
+        return self._run_id
+
+    def end(self, status: str = "FINISHED") -> None:
+        if not self.active:
+            return
+        status = status.upper()
+        if status not in RUN_STATUSES:
+            raise ValueError(f"run status must be one of {RUN_STATUSES}, got {status!r}")
+        self._client.set_terminated(self._run_id, status=status)
+        self._ended = True
+
+    # -- logging ----------------------------------------------------------------------------
+    def log_metrics(self, metrics: Mapping[str, Any], step: int) -> None:
+        if not self.active:
+            return
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        entities, skipped = [], []
+        for key, value in metrics.items():
+            val = _to_float(value)
+            if val is None or not math.isfinite(val):
+                skipped.append(str(key))
+                continue
+            entities.append(Metric(key=str(key), value=val, timestamp=now, step=int(step)))
+        new_skipped = sorted(set(skipped) - self._warned_nonfinite)
+        if new_skipped:
+            self._warned_nonfinite.update(new_skipped)
+            warnings.warn(
+                f"skipping non-finite or non-numeric metric(s) {new_skipped} at step {step} "
+                "(warned once per key)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+        for batch in _chunks(entities, MAX_METRICS_PER_BATCH):
+            self._client.log_batch(self._run_id, metrics=batch)
+
+    def log_artifact(self, local_path: str, artifact_path: Optional[str] = None) -> None:
+        if not self.active:
+            return
+        if os.path.isdir(local_path):
+            self._client.log_artifacts(self._run_id, str(local_path), artifact_path)
+        else:
+            self._client.log_artifact(self._run_id, str(local_path), artifact_path)
+
+    def log_dict(self, obj: Any, artifact_file: str) -> None:
+        if not self.active:
+            return
+        self._client.log_dict(self._run_id, _plain(obj), artifact_file)
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        if not self.active or not tags:
+            return
+        from mlflow.entities import RunTag
+
+        items = [RunTag(k, v) for k, v in self._tag_strings(tags).items()]
+        for batch in _chunks(items, MAX_PARAMS_TAGS_PER_BATCH):
+            self._client.log_batch(self._run_id, tags=batch)
+
+    # -- internals --------------------------------------------------------------------------
+    def _experiment_id(self, name: str, artifact_location: Optional[str]) -> str:
+        client = self._client
+        exp = client.get_experiment_by_name(name)
+        if exp is None:
+            try:
+                return client.create_experiment(name, artifact_location=artifact_location)
+            except Exception:  # created concurrently by another process
+                exp = client.get_experiment_by_name(name)
+                if exp is None:
+                    raise
+        if exp.lifecycle_stage == "deleted":
+            client.restore_experiment(exp.experiment_id)
+        return exp.experiment_id
+
+    @staticmethod
+    def _param_strings(nested: Mapping[str, Any]) -> Dict[str, str]:
+        return {k: str(v)[:MAX_PARAM_VAL_LENGTH] for k, v in flatten_config(nested).items()}
+
+    @staticmethod
+    def _tag_strings(tags: Mapping[str, Any]) -> Dict[str, str]:
+        return {str(k): str(v)[:MAX_TAG_VAL_LENGTH] for k, v in tags.items()}
+
+    def _log_params(self, params: Mapping[str, str]) -> None:
+        from mlflow.entities import Param
+
+        items = [Param(k, v) for k, v in params.items()]
+        for batch in _chunks(items, MAX_PARAMS_TAGS_PER_BATCH):
+            self._client.log_batch(self._run_id, params=batch)
+
+    def _log_yaml(self, nested: Mapping[str, Any], artifact_file: Optional[str]) -> None:
+        if artifact_file is None:
+            return
+        text = yaml.safe_dump(nested, sort_keys=False, default_flow_style=False)
+        self._client.log_text(self._run_id, text, artifact_file)
+
+
+def build_tracker(cfg: Any = None) -> Tracker:
+    """A tracker from its config: a mapping / dataclass / OmegaConf node with ``name``, a plain
+    name (``"mlflow"``), or ``None`` (the null tracker)."""
+    if cfg is None:
+        return NullTracker(NullTrackerConfig())
+    if isinstance(cfg, str):
+        name, overrides = cfg, {}
+    else:
+        overrides = config_to_dict(cfg)
+        if "name" not in overrides:
+            raise ValueError(f"tracker config needs a 'name' ({', '.join(TRACKERS.names())}); got {overrides}")
+        name = overrides["name"]
+    return TRACKERS.build(name, TRACKERS.make_config(name, overrides))
+
+
+# -- reading back -----------------------------------------------------------------------------
+def _reader(uri: str) -> Optional[Any]:
+    """A client for ``uri``, or ``None`` when a local store folder does not exist yet."""
+    raw = (uri or "").strip()
+    if not raw or "://" not in raw:
+        if not (Path(raw or DEFAULT_STORE_DIR).expanduser() / DB_FILE).exists():
+            return None
+    tracking_uri, _ = resolve_tracking_uri(raw)
+    return _client(tracking_uri)
+
+
+def read_runs(uri: str, experiment: str, filter_string: str = "") -> List[Dict[str, Any]]:
+    """All runs of ``experiment`` (newest first) as dicts with keys ``run_id``, ``run_name``,
+    ``status``, ``start_time``, ``end_time`` (ms), ``params``, ``tags`` and ``metrics`` (latest
+    value per key).  ``filter_string`` is mlflow's search syntax (``"tags.agent = 'ppo'"``).
+    A missing store or experiment gives ``[]``."""
+    client = _reader(uri)
+    if client is None:
+        return []
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return []
+    out: List[Dict[str, Any]] = []
+    token = None
+    while True:
+        page = client.search_runs(
+            [exp.experiment_id], filter_string=filter_string, max_results=1000, page_token=token
+        )
+        for run in page:
+            out.append(
+                {
+                    "run_id": run.info.run_id,
+                    "run_name": run.info.run_name,
+                    "status": run.info.status,
+                    "start_time": run.info.start_time,
+                    "end_time": run.info.end_time,
+                    "params": dict(run.data.params),
+                    "tags": {k: v for k, v in run.data.tags.items()},
+                    "metrics": dict(run.data.metrics),
+                }
+            )
+        token = page.token
+        if not token:
+            break
+    return out
+
+
+def metric_history(uri: str, run_id: str, key: str) -> List[Tuple[int, float]]:
+    """``[(step, value), ...]`` of one metric of one run, sorted by step (then log time)."""
+    client = _reader(uri)
+    if client is None:
+        return []
+    hist = client.get_metric_history(run_id, key)
+    return [(m.step, m.value) for m in sorted(hist, key=lambda m: (m.step, m.timestamp))]

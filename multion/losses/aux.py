@@ -1,0 +1,139 @@
+'''The paper's three auxiliary losses (Marza et al. 2022, Sec. IV-C, "Teaching Agents how to Map").
+
+Each is ONE linear layer on the GRU features, trained with cross-entropy against a label sensor
+computed from the oracle egocentric map masked by what has been seen this episode:
+
+- ``observed``  (``ObservedLoss``): has the current target been seen? 2 classes, every step.
+- ``direction`` (``DirectionLoss``): direction bin of the seen target (12 bins of 30 degrees),
+  only on steps where it has been observed (label >= 0).
+- ``distance``  (``DistanceLoss``): distance bin (crop cells) of the seen target (36 bins for
+  the 50 x 50 crop), only on observed steps.
+
+Each config has ``weight = 0.25`` (the paper's value).  The heads are used in training only.
+
+Adding an auxiliary loss: one file, one decorator.  For example, a head predicting how many
+goals have been found so far, from a label sensor ``progress_label`` ((1,) int64)::
+
+    # my_project/progress_loss.py  (imported by a plugin entry point or the run's config)
+    from dataclasses import dataclass
+    from torch import nn
+    from multion.losses.base import AUX_LOSSES, AuxLoss, label_vector, masked_cross_entropy
+
+    @dataclass
+    class ProgressLossConfig:
+        name: str = "progress"
+        weight: float = 0.1
+        """Weight of this loss in the total loss."""
+        max_goals: int = 3
+        """Goals per episode (the head predicts 0..max_goals - 1 goals found)."""
+
+    @AUX_LOSSES.register("progress", ProgressLossConfig)
+    class ProgressLoss(AuxLoss):
+        """Goals found so far, from the GRU features."""
+
+        required_sensors = ("progress_label",)
+
+        def __init__(self, cfg, hidden_size):
+            super().__init__(cfg, hidden_size)
+            self.head = nn.Linear(hidden_size, cfg.max_goals)
+
+        def forward(self, features, obs):
+            labels = label_vector(obs, "progress_label", features.shape[0])
+            return masked_cross_entropy(self.head(features), labels)
+
+It is then selected like the others: ``loss/aux=[direction,distance,progress]``.
+'''
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, Tuple
+
+import torch
+from torch import nn
+
+from multion.losses.base import AUX_LOSSES, AuxLoss, Logs, label_vector, masked_cross_entropy
+
+__all__ = [
+    "ObservedLoss",
+    "ObservedLossConfig",
+    "DirectionLoss",
+    "DirectionLossConfig",
+    "DistanceLoss",
+    "DistanceLossConfig",
+]
+
+
+class _LinearHeadLoss(AuxLoss):
+    """One linear head on the features; cross-entropy on the steps ``mask`` selects."""
+
+    label_key: str = ""
+    only_observed: bool = True
+    """Count only steps whose label is >= 0 (the target has been observed)."""
+
+    def __init__(self, cfg, hidden_size: int):
+        super().__init__(cfg, hidden_size)
+        self.head = nn.Linear(self.hidden_size, self.num_classes)
+
+    @property
+    def num_classes(self) -> int:
+        return int(self.cfg.num_bins)
+
+    def forward(self, features: torch.Tensor, obs: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Logs]:
+        labels = label_vector(obs, self.label_key, features.shape[0])
+        mask = labels >= 0 if self.only_observed else None
+        return masked_cross_entropy(self.head(features), labels, mask)
+
+
+@dataclass
+class ObservedLossConfig:
+    name: str = "observed"
+    weight: float = 0.25
+    """Weight of this loss in the total loss."""
+
+
+@AUX_LOSSES.register("observed", ObservedLossConfig)
+class ObservedLoss(_LinearHeadLoss):
+    """Has the current target been seen this episode (2 classes), on every step."""
+
+    required_sensors = ("observed_label",)
+    label_key = "observed_label"
+    only_observed = False
+
+    @property
+    def num_classes(self) -> int:
+        return 2
+
+
+@dataclass
+class DirectionLossConfig:
+    name: str = "direction"
+    weight: float = 0.25
+    """Weight of this loss in the total loss."""
+    num_bins: int = 12
+    """Direction classes (the oracle's ``num_direction_bins``; 12 bins of 30 degrees)."""
+
+
+@AUX_LOSSES.register("direction", DirectionLossConfig)
+class DirectionLoss(_LinearHeadLoss):
+    """Direction bin of the seen current target, on steps where it has been observed."""
+
+    required_sensors = ("direction_label",)
+    label_key = "direction_label"
+
+
+@dataclass
+class DistanceLossConfig:
+    name: str = "distance"
+    weight: float = 0.25
+    """Weight of this loss in the total loss."""
+    num_bins: int = 36
+    """Distance classes in crop cells (36 for the 50 x 50 crop: floor(hypot(25, 25)) + 1)."""
+
+
+@AUX_LOSSES.register("distance", DistanceLossConfig)
+class DistanceLoss(_LinearHeadLoss):
+    """Distance bin of the seen current target, on steps where it has been observed."""
+
+    required_sensors = ("distance_label",)
+    label_key = "distance_label"
