@@ -17,7 +17,9 @@ BUILTIN_MODULES = (
     "multion.sim.sensors",
     "multion.sim.task_sensors",
     "multion.metrics",
-    "multion.agents.reference",
+    "multion.agents",
+    "multion.losses",
+    "multion.core.tracking",
     "multion.core.schema",
 )
 

@@ -1,5 +1,36 @@
-"""multion.agents: the agent registry and the agents (learned and reference)."""
+"""multion.agents: the agent registry and the agents (learned and reference).
 
+Importing the package registers every agent: ``random`` and ``follower`` (non-learned,
+``reference``), and the learned ``no_map``, ``oracle_map``, ``oracle_ego_map`` and
+``proj_neural_map`` (``Policy`` subclasses built on ``nets.RecurrentActorCritic``).
+"""
+
+from multion.agents import base, policy, reference  # noqa: F401  (registration)
+from multion.agents import no_map, oracle_map, proj_neural_map  # noqa: F401  (registration)
 from multion.agents.base import AGENTS
+from multion.agents.nets import RecurrentActorCritic, check_sensors
+from multion.agents.no_map import NoMapAgent, NoMapAgentConfig
+from multion.agents.oracle_map import (
+    OracleEgoMapAgent,
+    OracleEgoMapAgentConfig,
+    OracleMapAgent,
+    OracleMapAgentConfig,
+)
+from multion.agents.policy import Policy, PolicyOutput
+from multion.agents.proj_neural_map import ProjNeuralMapAgent, ProjNeuralMapAgentConfig
 
-__all__ = ["AGENTS"]
+__all__ = [
+    "AGENTS",
+    "NoMapAgent",
+    "NoMapAgentConfig",
+    "OracleEgoMapAgent",
+    "OracleEgoMapAgentConfig",
+    "OracleMapAgent",
+    "OracleMapAgentConfig",
+    "Policy",
+    "PolicyOutput",
+    "ProjNeuralMapAgent",
+    "ProjNeuralMapAgentConfig",
+    "RecurrentActorCritic",
+    "check_sensors",
+]

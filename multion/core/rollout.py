@@ -268,3 +268,33 @@ class RolloutStorage:
         self.episode_start[0].copy_(self.episode_start[T])
         self._set_state(final_state)
         self.advantages = self.returns = None
+
+    # -- checkpoints --------------------------------------------------------------------------
+    def state_dict(self) -> Dict[str, object]:
+        """What the next rollout reads: ``obs[0]``, ``episode_start[0]`` and ``initial_state``.
+
+        Meant for checkpoints taken between updates (after ``after_update``); the rest of the
+        buffers is rewritten by the next rollout, so it is not saved (it can be large).
+        Tensors are cloned to the CPU.
+        """
+        return {
+            "obs": {k: v[0].detach().cpu().clone() for k, v in self.obs.items()},
+            "episode_start": self.episode_start[0].cpu().clone(),
+            "initial_state": {k: v.detach().cpu().clone() for k, v in self.initial_state.items()},
+        }
+
+    def load_state_dict(self, sd: Mapping[str, object]) -> None:
+        """Restore ``state_dict``'s output; keys and shapes must fit this storage."""
+        obs = sd["obs"]
+        if set(obs) != set(self.obs):
+            raise ValueError(f"stored observation keys {sorted(obs)} differ from this storage's {sorted(self.obs)}")
+        for k, buf in self.obs.items():
+            if tuple(obs[k].shape) != tuple(buf[0].shape):
+                raise ValueError(f"stored observation {k!r} has shape {tuple(obs[k].shape)}, expected {tuple(buf[0].shape)}")
+            buf[0].copy_(obs[k])
+        self.episode_start[0].copy_(sd["episode_start"])
+        state = sd["initial_state"]
+        if set(state) != set(self.initial_state):
+            raise ValueError(f"stored state keys {sorted(state)} differ from this storage's {sorted(self.initial_state)}")
+        self._set_state(state)
+        self.advantages = self.returns = None

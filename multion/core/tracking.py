@@ -27,11 +27,16 @@ the nested config as the artifact ``config.yaml``, tags (always ``git_commit`` a
 ``multion_version``), namespaced metrics (``train/reward``, ``loss/value``, ``eval/success``;
 non-finite values are skipped with a warning) and any artifacts.
 
-mlflow itself is imported lazily (it takes ~2 s), so ``tracking=none`` costs nothing.
+Costs (mlflow 3.18, sqlite, CPU): ``import mlflow`` 2-4 s, so it is imported lazily and
+``tracking=none`` costs nothing; the first ``start`` on a *new* store runs mlflow's ~70 alembic
+schema migrations (3 s idle, much longer on a loaded machine); opening an existing store ~1 s
+the first time in a process, then ``start`` ~0.1 s; ``log_metrics`` one small sqlite write
+(~10-30 ms), so log once per update, not per env step.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import subprocess
@@ -55,6 +60,7 @@ __all__ = [
     "build_tracker",
     "flatten_config",
     "git_commit",
+    "run_tags",
     "resolve_tracking_uri",
     "read_runs",
     "metric_history",
@@ -80,6 +86,10 @@ def _is_scalar(value: Any) -> bool:
 
 def _plain(obj: Any) -> Any:
     """``obj`` as plain YAML-safe types (dicts, lists, scalars; anything else as ``str``)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        obj = dataclasses.asdict(obj)
+    elif type(obj).__module__.startswith("omegaconf"):
+        obj = config_to_dict(obj) if isinstance(obj, Mapping) else list(obj)
     if isinstance(obj, Mapping):
         return {str(k): _plain(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -186,10 +196,37 @@ def resolve_tracking_uri(uri: str = "") -> Tuple[str, Optional[str]]:
     return uri, None
 
 
+_DB_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")
+
+
 def _client(tracking_uri: str):
+    """An ``MlflowClient``; for a database store, the store is opened here.
+
+    mlflow 3.x's SQLAlchemy models trigger SQLAlchemy's ``SADeprecationWarning`` ("The
+    ``noload`` loader strategy is deprecated") when the ORM mappers are first configured; under
+    ``-W error`` / ``filterwarnings = error`` that breaks every query.  The mappers are
+    configured once per process, so doing it here with that warning silenced makes the store
+    usable under strict warning filters.
+    """
     from mlflow import MlflowClient
 
-    return MlflowClient(tracking_uri=tracking_uri)
+    if tracking_uri.split(":", 1)[0].split("+", 1)[0] not in _DB_SCHEMES:
+        return MlflowClient(tracking_uri=tracking_uri)
+    with warnings.catch_warnings():
+        try:
+            from sqlalchemy.exc import SADeprecationWarning
+
+            warnings.simplefilter("ignore", SADeprecationWarning)
+        except ImportError:  # pragma: no cover - sqlalchemy ships with mlflow
+            pass
+        client = MlflowClient(tracking_uri=tracking_uri)  # opens (and migrates) the store
+        try:
+            from sqlalchemy.orm import configure_mappers
+
+            configure_mappers()
+        except Exception:  # pragma: no cover - best effort; real errors surface on use
+            pass
+    return client
 
 
 def _chunks(items: List[Any], size: int) -> Iterable[List[Any]]:
@@ -202,6 +239,44 @@ def _to_float(value: Any) -> Optional[float]:
         return float(value)
     except (TypeError, ValueError):
         return None
+
+
+def run_tags(cfg: Any) -> Dict[str, str]:
+    """Searchable tags of a composed ``train`` / ``eval`` config (only the keys it has).
+
+    ``agent`` (agent name), ``seed``, ``rl_loss``, ``aux_losses`` (sorted names joined by ``","``,
+    ``"none"`` for none), ``scene``, ``renderer``, ``num_goals`` (the k of k-ON), ``device``.
+    ``git_commit`` and ``multion_version`` are added by ``Tracker.start`` itself.
+    """
+    c = _nested(cfg) if cfg is not None else {}
+
+    def name_of(node: Any) -> Optional[str]:
+        if isinstance(node, Mapping):
+            return None if node.get("name") is None else str(node["name"])
+        return None if node is None else str(node)
+
+    tags: Dict[str, Optional[str]] = {
+        "agent": name_of(c.get("agent")),
+        "seed": None if c.get("seed") is None else str(c["seed"]),
+        "scene": name_of(c.get("scene")),
+        "renderer": name_of(c.get("renderer")),
+        "device": None if c.get("device") is None else str(c["device"]),
+    }
+    loss = c.get("loss")
+    if isinstance(loss, Mapping):
+        tags["rl_loss"] = name_of(loss.get("rl"))
+        aux = loss.get("aux")
+        if isinstance(aux, Mapping):
+            names = sorted(name_of(v) or str(k) for k, v in aux.items())
+        elif isinstance(aux, (list, tuple)):
+            names = sorted(name_of(v) or "" for v in aux)
+        else:
+            names = []
+        tags["aux_losses"] = ",".join(n for n in names if n) or "none"
+    dataset = c.get("dataset")
+    if isinstance(dataset, Mapping) and dataset.get("num_goals") is not None:
+        tags["num_goals"] = str(dataset["num_goals"])
+    return {k: v for k, v in tags.items() if v is not None}
 
 
 # -- trackers ---------------------------------------------------------------------------------
@@ -394,7 +469,7 @@ class MlflowTracker(Tracker):
 
     def end(self, status: str = "FINISHED") -> None:
         if not self.active:
-            return
+            return  # never started or already ended: idempotent
         status = status.upper()
         if status not in RUN_STATUSES:
             raise ValueError(f"run status must be one of {RUN_STATUSES}, got {status!r}")
@@ -403,8 +478,7 @@ class MlflowTracker(Tracker):
 
     # -- logging ----------------------------------------------------------------------------
     def log_metrics(self, metrics: Mapping[str, Any], step: int) -> None:
-        if not self.active:
-            return
+        self._require_active()
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
@@ -428,20 +502,19 @@ class MlflowTracker(Tracker):
             self._client.log_batch(self._run_id, metrics=batch)
 
     def log_artifact(self, local_path: str, artifact_path: Optional[str] = None) -> None:
-        if not self.active:
-            return
+        self._require_active()
         if os.path.isdir(local_path):
             self._client.log_artifacts(self._run_id, str(local_path), artifact_path)
         else:
             self._client.log_artifact(self._run_id, str(local_path), artifact_path)
 
     def log_dict(self, obj: Any, artifact_file: str) -> None:
-        if not self.active:
-            return
+        self._require_active()
         self._client.log_dict(self._run_id, _plain(obj), artifact_file)
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
-        if not self.active or not tags:
+        self._require_active()
+        if not tags:
             return
         from mlflow.entities import RunTag
 
@@ -450,6 +523,12 @@ class MlflowTracker(Tracker):
             self._client.log_batch(self._run_id, tags=batch)
 
     # -- internals --------------------------------------------------------------------------
+    def _require_active(self) -> None:
+        if self._run_id is None:
+            raise RuntimeError("MlflowTracker: call start() before logging")
+        if self._ended:
+            raise RuntimeError(f"MlflowTracker: run {self._run_id} has ended; start() a new run first")
+
     def _experiment_id(self, name: str, artifact_location: Optional[str]) -> str:
         client = self._client
         exp = client.get_experiment_by_name(name)

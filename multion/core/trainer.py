@@ -243,6 +243,8 @@ class Trainer:
         self.agent.train()
         sums: Dict[str, float] = {}
         count = 0
+        # The weights apply at the step count the rollout started from (the data's age).
+        data_step = self.env_steps - self.steps_per_update
         t0 = time.perf_counter()
         for _ in range(self.ppo.epochs):
             for mb in self.storage.recurrent_minibatches(self.ppo.num_minibatches, self.generator):
@@ -257,7 +259,7 @@ class Trainer:
                 feats = out.features.reshape(T * B, -1)
                 flat_obs = {k: v.reshape(T * B, *v.shape[2:]) for k, v in mb["obs"].items()}
                 for name, aux in self.aux_losses.items():
-                    w = weight_at(aux.weight, self.env_steps, self.aux_until_step)
+                    w = weight_at(aux.weight, data_step, self.aux_until_step)
                     a_loss, a_logs = aux(feats, flat_obs)
                     if w > 0:
                         total = total + w * a_loss
@@ -278,10 +280,20 @@ class Trainer:
                 logs["loss/total"] = float(total)
                 logs["loss/grad_norm"] = float(grad_norm)
                 for k, v in logs.items():
-                    sums[k] = sums.get(k, 0.0) + v
+                    if k.endswith("/accuracy"):  # weighted by the steps each minibatch counted
+                        n = logs[k[: -len("accuracy")] + "count"]
+                        sums[k] = sums.get(k, 0.0) + v * n
+                    else:
+                        sums[k] = sums.get(k, 0.0) + v
                 count += 1
         self.storage.after_update(self._final_state)
-        out = {k: v / count for k, v in sums.items()}
+        out = {}
+        for k, v in sums.items():
+            if k.endswith("/accuracy"):
+                n = sums[k[: -len("accuracy")] + "count"]
+                out[k] = v / n if n > 0 else float("nan")
+            else:
+                out[k] = v / count
         out["update_time"] = time.perf_counter() - t0
         return out
 

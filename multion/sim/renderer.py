@@ -16,6 +16,7 @@ optical axis (not the ray length), 0 where nothing is hit.
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Tuple
@@ -426,6 +427,30 @@ def _nb_shade_goals(
                     object_index[i, j] = k
                     _nb_write(rgb, depth, i, j, tk, br, bg, bb, nx, ny, nz, _F1, lx, ly, lz, ambient)
 
+#: spin iterations of idle libgomp workers after a parallel region (libgomp's default, 300,000,
+#: is milliseconds of busy-waiting that take the cores from open3d's ray casting threads)
+_GOMP_SPINCOUNT = "1000"
+
+
+class _ShortOmpSpin:
+    """Start numba's OpenMP threading layer with a short spin-wait, leaving the environment as it was.
+
+    libgomp reads ``GOMP_SPINCOUNT`` once, when it is loaded: numba's first parallel kernel.  The
+    variable is set only for that moment (unless the user set it or ``OMP_WAIT_POLICY``), so that
+    another OpenMP runtime loaded later (torch's) keeps its defaults.  No effect once loaded.
+    """
+
+    def __enter__(self):
+        self.set = "GOMP_SPINCOUNT" not in os.environ and "OMP_WAIT_POLICY" not in os.environ
+        if self.set:
+            os.environ["GOMP_SPINCOUNT"] = _GOMP_SPINCOUNT
+        return self
+
+    def __exit__(self, *exc):
+        if self.set:
+            os.environ.pop("GOMP_SPINCOUNT", None)
+        return False
+
 class _NumbaThreads:
     """Sets numba's thread count for a block (and restores it); 0 keeps numba's default."""
 
@@ -683,7 +708,7 @@ class Open3DRenderer(Renderer):
         rays = np.zeros((1, 1, 6), dtype=np.float32)
         origins = np.zeros((1, 3), dtype=np.float32)
         cs = np.ones(1, dtype=np.float32)
-        with self._numba_threads(), warnings.catch_warnings():
+        with _ShortOmpSpin(), self._numba_threads(), warnings.catch_warnings():
             # numba probes its TBB layer first and warns when TBB is too old; it then uses OpenMP
             warnings.filterwarnings("ignore", message=".*TBB threading layer")
             _nb_build_rays(origins, cs, cs * 0, self._u[:1], self._w[:1], 1, 1, rays)

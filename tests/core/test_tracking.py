@@ -1,7 +1,8 @@
 """Tests of multion.core.tracking against a temporary local mlflow store (never the real cwd).
 
-Creating a fresh sqlite store costs ~1-3 s (mlflow runs its schema migrations), so most tests
-share one module-scoped store and use their own experiment.
+Creating a fresh sqlite store costs ~3 s on an idle machine (mlflow runs ~70 alembic schema
+migrations; much more on a loaded one), so the tests share one module-scoped store, each with its
+own experiment.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from multion.core.tracking import (
     metric_history,
     read_runs,
     resolve_tracking_uri,
+    run_tags,
 )
 
 NESTED = {
@@ -76,6 +78,22 @@ def test_flatten_config():
     assert flatten_config({"empty": {}, "none": []}) == {"empty": "{}", "none": ""}
 
 
+def test_run_tags():
+    cfg = {
+        "agent": {"name": "no_map", "hidden_size": 512},
+        "seed": 7,
+        "scene": {"name": "procedural"},
+        "loss": {"rl": {"name": "ppo"}, "aux": {"distance": {"name": "distance"}, "direction": {"name": "direction"}}},
+        "dataset": {"num_goals": 3},
+    }
+    assert run_tags(cfg) == {
+        "agent": "no_map", "seed": "7", "scene": "procedural", "rl_loss": "ppo",
+        "aux_losses": "direction,distance", "num_goals": "3",
+    }
+    assert run_tags({"loss": {"aux": {}}}) == {"aux_losses": "none"}
+    assert run_tags(None) == {}
+
+
 def test_registry_and_build():
     assert set(TRACKERS.names()) >= {"mlflow", "none"}
     assert isinstance(build_tracker(None), NullTracker)
@@ -107,10 +125,30 @@ def test_null_tracker_is_a_noop(tmp_path, monkeypatch):
             tracker.set_tags({"x": "y"})
         tracker.end("FAILED")
         assert tracker.run_id is None and not tracker.enabled
+    assert read_runs(str(tmp_path / "no_store"), "multion") == []
+    assert read_runs("", "multion") == []  # no ./mlruns: nothing read, nothing created
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
 
 
 # -- mlflow tracker ---------------------------------------------------------------------------
+def test_default_uri_is_mlruns_in_cwd(store, monkeypatch):
+    # The first mlflow test: it creates the module's store as ``<cwd>/mlruns`` (a store costs a
+    # few seconds of schema migrations, so the later tests reuse it through its explicit path).
+    cwd = store.parent
+    monkeypatch.chdir(cwd)
+    t = build_tracker({"name": "mlflow"})
+    assert t.config.uri == ""
+    t.start(params={"a": {"b": 1}}, tags={"agent": "x"})
+    t.log_metrics({"train/reward": 1.0}, step=0)
+    t.end()
+    assert (cwd / "mlruns" / "mlflow.db").is_file()
+    assert any((cwd / "mlruns" / "artifacts").rglob("config.yaml"))
+    assert sorted(os.listdir(cwd)) == ["mlruns"]
+    rows = read_runs("", "multion")
+    assert [r["run_id"] for r in rows] == [t.run_id]
+    assert rows[0]["params"]["a.b"] == "1"
+
+
 def test_run_logs_params_tags_metrics_artifacts(store, tmp_path):
     tracker = _tracker(store, "basic")
     run_id = tracker.start(params=NESTED, tags={"agent": "ppo", "seed": 3}, run_name="r0")
@@ -147,8 +185,7 @@ def test_run_logs_params_tags_metrics_artifacts(store, tmp_path):
     local = Path(client.download_artifacts(run_id, "config.yaml", str(tmp_path)))
     assert yaml.safe_load(local.read_text()) == NESTED
     # The artifacts live inside the store folder, not in the current directory.
-    assert (store / "artifacts").is_dir()
-    assert not (Path.cwd() / "mlruns").exists() or Path.cwd() == store.parent
+    assert run.info.artifact_uri.startswith((store / "artifacts").as_uri())
 
     rows = read_runs(str(store), "basic")
     assert len(rows) == 1 and rows[0]["run_id"] == run_id
@@ -168,7 +205,10 @@ def test_failed_status_and_context_manager(store):
     t2.start(params={"a": 2})
     t2.end("KILLED")
     t2.end("FINISHED")  # already ended: no-op
-    t2.log_metrics({"x": 1.0}, step=0)  # after end: no-op
+    with pytest.raises(RuntimeError, match="ended"):
+        t2.log_metrics({"x": 1.0}, step=0)
+    with pytest.raises(RuntimeError, match="start"):
+        _tracker(store, "status").log_metrics({"x": 1.0}, step=0)
     client = _client(store)
     assert client.get_run(t.run_id).info.status == "FAILED"
     assert client.get_run(t2.run_id).info.status == "KILLED"
@@ -262,18 +302,3 @@ def test_many_params_and_long_values(store):
     got = _client(store).get_run(t.run_id).data.params
     assert len(got) == 241 and got["group7.k29"] == "29"
     assert len(got["long"]) == 6000
-
-
-def test_default_uri_is_mlruns_in_cwd(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    t = build_tracker({"name": "mlflow"})
-    assert t.config.uri == ""
-    t.start(params={"a": {"b": 1}}, tags={"agent": "x"})
-    t.log_metrics({"train/reward": 1.0}, step=0)
-    t.end()
-    assert (tmp_path / "mlruns" / "mlflow.db").is_file()
-    assert any((tmp_path / "mlruns" / "artifacts").rglob("config.yaml"))
-    assert sorted(os.listdir(tmp_path)) == ["mlruns"]
-    rows = read_runs("", "multion")
-    assert [r["run_id"] for r in rows] == [t.run_id]
-    assert rows[0]["params"]["a.b"] == "1"

@@ -355,3 +355,89 @@ def test_timing_print(size):
     t_cast = (time.perf_counter() - t0) / reps
     print(f"\n{n} envs {size}x{size}: render {t_render * 1e3:.2f} ms ({n / t_render:.0f} frames/s), "
           f"raw cast_rays {t_cast * 1e3:.2f} ms ({n / t_cast:.0f} frames/s)")
+
+
+# -- numba kernels vs the numpy reference ------------------------------------------------------
+def test_bad_backend_raises_naming_it():
+    with pytest.raises(ValueError) as err:
+        renderer([make_scene([floor()])], backend="cuda")
+    assert "backend" in str(err.value) and "'cuda'" in str(err.value)
+
+
+def assert_same_render(a: RenderOutput, b: RenderOutput, max_rgb_off: int = 5):
+    np.testing.assert_allclose(a.depth, b.depth, rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(a.class_id, b.class_id)
+    np.testing.assert_array_equal(a.object_index, b.object_index)
+    diff = np.abs(a.rgb.astype(int) - b.rgb.astype(int)).max(-1)
+    assert diff.max() <= 255 and (diff > 1).sum() <= max_rgb_off, f"{(diff > 1).sum()} pixels off by > 1 level"
+
+
+def both_backends(scenes, **kw):
+    return renderer(scenes, backend="numba", **kw), renderer(scenes, backend="numpy", **kw)
+
+
+def test_numba_matches_numpy_on_procedural_house_with_goals():
+    from multion.sim.navigation import NavGrid, NavigationConfig
+    from multion.sim.procedural import ProceduralSceneSource
+
+    src = ProceduralSceneSource()
+    scenes = [src.load(sid) for sid in src.scene_ids("val", 2)]
+    grids = [NavGrid.from_scene(s, NavigationConfig()) for s in scenes]
+    fast, ref = both_backends(scenes, width=48, height=40)
+    rng = np.random.default_rng(3)
+    n, k = 12, 8
+    idx = np.arange(n) % 2
+    pos = np.stack([grids[i].sample_navigable(rng, 1)[0] for i in idx]).astype(np.float32)
+    hd = rng.uniform(-np.pi, np.pi, n)
+    # goals: some far, some right in front of the camera (wide column spans), empty slots between
+    objs = np.zeros((n, k, 3), np.float32)
+    cls = np.full((n, k), -1)
+    for e in range(n):
+        objs[e, :4] = grids[idx[e]].sample_navigable(rng, 4)
+        fwd = np.array([-np.sin(hd[e]), 0.0, -np.cos(hd[e])])
+        objs[e, 5] = pos[e] + fwd * rng.uniform(0.15, 1.0)
+        cls[e, [0, 2, 3, 5]] = rng.choice(8, 4, replace=False)
+    a, b = fast.render(idx, pos, hd, objs, cls), ref.render(idx, pos, hd, objs, cls)
+    assert (a.class_id >= 0).sum() > 100 and (a.depth > 0).all(axis=(1, 2)).any()
+    assert_same_render(a, b)
+    np.testing.assert_array_equal(fast.build_rays(idx, pos, hd), ref.build_rays(idx, pos, hd))
+    # without objects
+    assert_same_render(fast.render(idx, pos, hd), ref.render(idx, pos, hd))
+
+
+@pytest.mark.parametrize("camera_height", [0.88, 2.0])
+def test_numba_matches_numpy_on_box_scenes_and_caps(camera_height):
+    scenes = two_scenes()
+    fast, ref = both_backends(scenes, width=40, height=30, camera_height=camera_height)
+    rng = np.random.default_rng(1)
+    n = 10
+    idx = np.arange(n) % 2
+    pos = np.c_[rng.uniform(-1, 1, n), np.zeros(n), rng.uniform(-0.5, 1.5, n)].astype(np.float32)
+    hd = rng.uniform(-0.8, 0.8, n)
+    objs = np.c_[rng.uniform(-1.5, 1.5, (n, 3, 1)), np.zeros((n, 3, 1)), rng.uniform(-2.0, 0.5, (n, 3, 1))].astype(np.float32)
+    # a goal 1 m straight ahead of env 0: from 2 m up its top cap is in view
+    objs[0, 0] = pos[0] + np.array([-np.sin(hd[0]), 0.0, -np.cos(hd[0])]) * 1.0
+    cls = rng.integers(-1, 8, (n, 3))
+    cls[0, 0] = 4
+    a, b = fast.render(idx, pos, hd, objs, cls), ref.render(idx, pos, hd, objs, cls)
+    seen = a.class_id[0] == 4
+    assert seen.any()
+    if camera_height > 1.5:  # cap pixels are lit with the normal +y: the brightest of the goal
+        cap_rgb = np.rint(GOAL_COLORS_U8[4] * shade(np.array([0.0, 1.0, 0.0])))
+        assert (np.abs(a.rgb[0][seen].astype(int) - cap_rgb).max(-1) <= 1).sum() >= 3
+    assert_same_render(a, b)
+
+
+def test_numba_render_tolerates_reused_ray_buffer_and_batch_size_changes():
+    scenes = two_scenes()
+    fast, ref = both_backends(scenes, width=24, height=16)
+    for n in (3, 1, 3, 5):
+        idx = np.arange(n) % 2
+        pos = np.c_[np.linspace(-1, 1, n), np.zeros(n), np.zeros(n)].astype(np.float32)
+        hd = np.linspace(-0.5, 0.5, n)
+        objs = np.tile(np.array([[[0.0, 0.0, -1.5]]], np.float32), (n, 1, 1))
+        cls = np.full((n, 1), 2)
+        first = fast.render(idx, pos, hd, objs, cls)
+        assert_same_render(first, ref.render(idx, pos, hd, objs, cls))
+        fast.render(idx[::-1].copy(), pos, hd, objs, cls)  # a later render must not alter the first
+        assert_same_render(first, ref.render(idx, pos, hd, objs, cls))
