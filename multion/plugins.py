@@ -1,13 +1,16 @@
 """Import every built-in plugin module so that its registry entries (and Hydra configs) exist.
 
-Registries fill when the module defining a plugin is imported; the CLI and ``build`` call
-``load_all()`` once before composing a config.  A user's plugin module is imported the same way
-(``multion train +plugins=[my_pkg.my_agent]`` or a plain import before calling the API).
+Registries fill when the module defining a plugin is imported; the CLI calls ``load_all()``
+once before composing a config.  A user's own plugin modules are imported the same way: list
+them in the environment variable ``MULTION_PLUGINS`` (comma-separated module names, e.g.
+``MULTION_PLUGINS=my_lab.my_agent multion train agent=my_agent``), or import them before
+calling the Python API.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Iterable
 
 BUILTIN_MODULES = (
@@ -25,8 +28,9 @@ BUILTIN_MODULES = (
 
 
 def load_all(extra: Iterable[str] = ()) -> None:
-    """Import the built-in plugin modules and any ``extra`` module names."""
-    for name in (*BUILTIN_MODULES, *extra):
+    """Import the built-in plugin modules, those named in ``MULTION_PLUGINS`` and ``extra``."""
+    user = [m.strip() for m in os.environ.get("MULTION_PLUGINS", "").split(",") if m.strip()]
+    for name in (*BUILTIN_MODULES, *user, *extra):
         try:
             importlib.import_module(name)
         except ModuleNotFoundError as e:

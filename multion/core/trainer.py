@@ -277,7 +277,7 @@ class Trainer:
                     [p for g in self.optimizer.param_groups for p in g["params"]], self.ppo.max_grad_norm
                 )
                 self.optimizer.step()
-                logs["loss/total"] = float(total)
+                logs["loss/total"] = float(total.detach())
                 logs["loss/grad_norm"] = float(grad_norm)
                 for k, v in logs.items():
                     if k.endswith("/accuracy"):  # weighted by the steps each minibatch counted

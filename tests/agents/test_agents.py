@@ -332,7 +332,7 @@ def test_registry_configs_match_constructors():
                 after = src.split(f"    {f.name}:", 1)[1].splitlines()[1].strip()
                 assert after.startswith('"""'), f"{name}.{f.name} has no docstring"
             assert cfg_cls().hidden_size > 0
-            agent = cls(AGENTS.make_config(name, {"hidden_size": HIDDEN}), seed=0)  # default obs shapes
+            agent = cls(AGENTS.make_config(name, {"hidden_size": HIDDEN}), obs_shapes=shapes(64), seed=0)
             assert agent.cfg.name == name and agent.hidden_size == HIDDEN
             assert set(cls.required_sensors) >= {"rgb", "depth", "target_class", "previous_action"}
         else:
