@@ -9,8 +9,9 @@ defaults:
   - sensors: [rgb, depth, target_class, previous_action]
   - metrics: [success, progress, spl, ppl, distance_to_goal, episode_length, collisions]
   - agent: follower
-  - preset: null
   - _self_
+  # after _self_: a preset overrides this file's values (command-line overrides still win)
+  - preset: null
 
 hydra:
   output_subdir: null

@@ -13,8 +13,9 @@ defaults:
   - loss/rl: ppo
   - loss/aux: [direction, distance, observed]
   - tracking: mlflow
-  - preset: null
   - _self_
+  # after _self_: a preset overrides this file's values (command-line overrides still win)
+  - preset: null
 
 num_envs: 8
 total_steps: 20000

@@ -1,0 +1,129 @@
+"""Training throughput per agent: where a PPO update's time goes, next to the env-only rate.
+
+For each agent it builds the ``multion train`` experiment (the default train config, all
+eleven sensors, ``tracking=none``) at the given resolution and number of envs, runs one
+warm-up update, then ``--reps`` repetitions of, interleaved:
+
+* env:      the vectorised env alone, ``env.step`` with random FORWARD / LEFT / RIGHT actions
+            (the simulator benchmark's "full step" plus the task's sensors, no policy);
+* act:      the policy alone, ``policy.act`` on the observations of the last rollout
+            (no env, no gradient);
+* rollout:  ``Trainer.collect_rollout`` (env + act + storage, what the agent does in training);
+* update:   ``Trainer.update_policy`` (epochs x minibatches of recurrent PPO + aux losses);
+* e2e:      ``rollout + update`` per training iteration.
+
+All rates are env steps per second (medians over the reps), measured in the same process one
+after the other, so the ratios (rollout / env, e2e / env) are what to compare across machines.
+
+Usage::
+
+    python benchmarks/train_throughput.py                       # 4 agents, 64x64, 16 envs
+    python benchmarks/train_throughput.py --agents no_map --size 128 --threads 2 --reps 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from typing import Dict, List
+
+import numpy as np
+import torch
+
+AGENTS = ["no_map", "proj_neural_map", "oracle_map", "oracle_ego_map"]
+
+
+def build_trainer(agent: str, args) -> "object":
+    from hydra import compose, initialize_config_module
+
+    from multion.core.trainer import Trainer
+    from multion.plugins import load_all
+
+    load_all()
+    overrides = [
+        f"agent={agent}", f"num_envs={args.envs}", f"renderer.width={args.size}", f"renderer.height={args.size}",
+        f"ppo.num_steps={args.steps}", f"ppo.epochs={args.epochs}", f"ppo.num_minibatches={args.minibatches}",
+        "tracking=none", "eval_episodes=0", "progress=false", f"threads={args.threads}",
+        f"renderer.num_threads={args.threads}", f"total_steps={10 ** 9}", f"seed={args.seed}",
+        f"dataset.num_episodes={args.episodes}",
+    ]
+    with initialize_config_module("multion.configs", version_base=None):
+        cfg = compose("train", overrides=overrides)
+    return Trainer(cfg)
+
+
+def time_env(trainer, steps: int, rng: np.random.Generator) -> float:
+    env = trainer.env
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step(rng.integers(1, 4, size=env.num_envs))
+    return steps * env.num_envs / (time.perf_counter() - t0)
+
+
+@torch.no_grad()
+def time_act(trainer) -> float:
+    st, agent = trainer.storage, trainer.agent
+    agent.eval()
+    T = st.num_steps
+    state = agent.initial_state(trainer.num_envs, trainer.device)
+    t0 = time.perf_counter()
+    for t in range(T):
+        _, _, _, state = agent.act({k: v[t] for k, v in st.obs.items()}, state, st.episode_start[t])
+    return T * trainer.num_envs / (time.perf_counter() - t0)
+
+
+def bench_agent(agent: str, args) -> Dict[str, float]:
+    trainer = build_trainer(agent, args)
+    obs, _ = trainer.env.reset(seed=args.seed)
+    trainer.storage.set_first(obs, torch.ones(trainer.num_envs, dtype=torch.bool))
+    rng = np.random.default_rng(args.seed)
+    n = trainer.steps_per_update
+    clip = trainer.rl_loss.cfg.clip
+    trainer.collect_rollout()  # warm-up (numba, allocator, first episodes)
+    trainer.update_policy(clip)
+    rates: Dict[str, List[float]] = {"env": [], "act": [], "rollout": [], "update": [], "e2e": []}
+    for _ in range(args.reps):
+        rates["env"].append(time_env(trainer, args.steps, rng))
+        # The env was stepped outside the trainer: restart its episodes so the rollout is consistent.
+        obs, _ = trainer.env.reset()
+        trainer.storage.set_first(obs, torch.ones(trainer.num_envs, dtype=torch.bool))
+        r = trainer.collect_rollout()["rollout_time"]
+        rates["act"].append(time_act(trainer))
+        u = trainer.update_policy(clip)["update_time"]
+        rates["rollout"].append(n / r)
+        rates["update"].append(n / u)
+        rates["e2e"].append(n / (r + u))
+    out = {k: statistics.median(v) for k, v in rates.items()}
+    out["params"] = sum(p.numel() for p in trainer.agent.parameters())
+    trainer.env.close() if hasattr(trainer.env, "close") else None
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--agents", nargs="+", default=AGENTS)
+    p.add_argument("--envs", type=int, default=16)
+    p.add_argument("--size", type=int, default=64)
+    p.add_argument("--steps", type=int, default=128, help="rollout length (ppo.num_steps)")
+    p.add_argument("--epochs", type=int, default=2)
+    p.add_argument("--minibatches", type=int, default=4)
+    p.add_argument("--episodes", type=int, default=50, help="train episodes to generate")
+    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"# {args.envs} envs, {args.size}x{args.size}, rollout {args.steps}, {args.epochs} epochs x "
+          f"{args.minibatches} minibatches, {args.threads} threads, median of {args.reps} reps; env steps/s")
+    print("| agent | params | env | act | rollout | update | end-to-end | rollout/env | e2e/env |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for agent in args.agents:
+        r = bench_agent(agent, args)
+        print(f"| {agent} | {r['params'] / 1e6:.2f} M | {r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | "
+              f"{r['update']:.0f} | {r['e2e']:.0f} | {r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
