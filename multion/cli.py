@@ -8,6 +8,7 @@ overrides, ``--cfg job``, ``--help`` and multirun ``-m`` work as in any Hydra ap
 from __future__ import annotations
 
 import difflib
+import os
 import sys
 from typing import Callable, Dict, List, Optional
 
@@ -47,7 +48,11 @@ def main(argv: Optional[List[str]] = None) -> None:
 
     from multion.plugins import load_all
 
-    load_all()
+    try:
+        load_all()
+    except ImportError as e:
+        print(f"multion: {e} (MULTION_PLUGINS={os.environ.get('MULTION_PLUGINS', '')!r})", file=sys.stderr)
+        raise SystemExit(2)
     module, func, _ = COMMANDS[cmd]
     fn: Callable = getattr(importlib.import_module(module), func)
     sys.argv = [f"multion {cmd}"] + argv[1:]

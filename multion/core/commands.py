@@ -6,25 +6,62 @@ import os
 import time
 
 import numpy as np
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from multion.core.build import build_scene_source, to_dataclass
 from multion.sim.scene import GOAL_CLASSES, GoalObject
 
 
-def _overridden_keys(prefix: str) -> list:
-    """Keys under ``prefix`` that the command line set (``dataset.num_episodes=50`` -> num_episodes)."""
+def _overrides() -> list:
+    """The command line's ``key=value`` overrides (empty when not running under Hydra)."""
     try:
         from hydra.core.hydra_config import HydraConfig
 
-        overrides = HydraConfig.get().overrides.task
+        return list(HydraConfig.get().overrides.task)
     except Exception:  # noqa: BLE001 - not running under Hydra
         return []
+
+
+def _overridden_paths() -> list:
+    """Dotted config paths the command line set: ``ppo.lr=1e-4`` -> ``ppo.lr``, ``loss/aux=[..]``
+    -> ``loss.aux``, ``agent=oracle_map`` -> ``agent``."""
+    paths = []
+    for o in _overrides():
+        key = o.split("=", 1)[0].lstrip("+~").replace("/", ".")
+        if key and not key.startswith("hydra"):
+            paths.append(key)
+    return paths
+
+
+def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
+    """The config a resumed run continues with: the checkpoint's, with the command line's
+    overrides on top (so ``multion train resume=<ckpt>`` alone continues the same run, and
+    ``total_steps=...`` extends it)."""
+    from multion.core.registry import config_to_dict
+    from multion.core.trainer import load_checkpoint_file
+
+    base = load_checkpoint_file(checkpoint)["config"]
+    new = config_to_dict(cfg)
+    for path in _overridden_paths():
+        keys = path.split(".")
+        src, dst = new, base
+        try:
+            for k in keys[:-1]:
+                src = src[k]
+                dst = dst.setdefault(k, {})
+            dst[keys[-1]] = src[keys[-1]]
+        except (KeyError, TypeError):
+            continue  # a key the config has no node for (Hydra already validated it)
+    base["resume"] = checkpoint
+    return base
+
+
+def _overridden_keys(prefix: str) -> list:
+    """Keys under ``prefix`` that the command line set (``dataset.num_episodes=50`` -> num_episodes)."""
     keys = []
-    for o in overrides:
-        key = o.split("=", 1)[0].lstrip("+~")
-        if key.startswith(prefix + "."):
-            keys.append(key[len(prefix) + 1 :].split(".")[0])
+    for path in _overridden_paths():
+        if path.startswith(prefix + "."):
+            keys.append(path[len(prefix) + 1 :].split(".")[0])
     return keys
 
 
@@ -147,6 +184,9 @@ def train(cfg: DictConfig) -> None:
     from multion.core.trainer import Trainer
     from multion.sim.env import make_vector_env
 
+    if cfg.resume:
+        cfg = OmegaConf.create(resume_config(cfg, cfg.resume))
+        print(f"resuming {cfg.resume} (its config, with the command line's overrides)")
     trainer = Trainer(cfg)
     result = trainer.train(resume=cfg.resume)
     print(f"\ntrained {trainer.env_steps} env steps in {trainer.update} updates; checkpoint {result['checkpoint']}")

@@ -11,37 +11,8 @@ computed from the oracle egocentric map masked by what has been seen this episod
 
 Each config has ``weight = 0.25`` (the paper's value).  The heads are used in training only.
 
-Adding an auxiliary loss: one file, one decorator.  For example, a head predicting how many
-goals have been found so far, from a label sensor ``progress_label`` ((1,) int64)::
-
-    # my_project/progress_loss.py  (imported by a plugin entry point or the run's config)
-    from dataclasses import dataclass
-    from torch import nn
-    from multion.losses.base import AUX_LOSSES, AuxLoss, label_vector, masked_cross_entropy
-
-    @dataclass
-    class ProgressLossConfig:
-        name: str = "progress"
-        weight: float = 0.1
-        """Weight of this loss in the total loss."""
-        max_goals: int = 3
-        """Goals per episode (the head predicts 0..max_goals - 1 goals found)."""
-
-    @AUX_LOSSES.register("progress", ProgressLossConfig)
-    class ProgressLoss(AuxLoss):
-        """Goals found so far, from the GRU features."""
-
-        required_sensors = ("progress_label",)
-
-        def __init__(self, cfg, hidden_size):
-            super().__init__(cfg, hidden_size)
-            self.head = nn.Linear(hidden_size, cfg.max_goals)
-
-        def forward(self, features, obs):
-            labels = label_vector(obs, "progress_label", features.shape[0])
-            return masked_cross_entropy(self.head(features), labels)
-
-It is then selected like the others: ``loss/aux=[direction,distance,progress]``.
+Adding an auxiliary loss is one file and one decorator: ``examples/heading_loss.py`` (shown
+and tested in the README) is a complete one.
 '''
 
 from __future__ import annotations

@@ -94,6 +94,14 @@ def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
     data = json.loads(out_json.read_text())
     assert len(data["episodes"]) == 3 and set(data["summary"]) >= {"success", "spl", "progress", "ppl"}
 
+    # resume= alone continues the run with its own config (tiny sizes, store, checkpoint dir);
+    # the command line's overrides still apply on top (eval_episodes=0).
+    first = tmp_path / "ckpt" / "ckpt_000001.pt"
+    p = run_cli(["train", f"resume={first}", "eval_episodes=0", f"hydra.run.dir={tmp_path}"], tmp_path)
+    assert "trained 32 env steps in 2 updates" in p.stdout and "| random |" not in p.stdout
+    runs = read_runs(str(store), "multion")
+    assert len(runs) == 1 and runs[0]["run_id"] == run["run_id"]  # appended to the same run
+
 
 def test_bad_input_is_named(tmp_path):
     p = run_cli(["train", "agent=no_mapp", f"hydra.run.dir={tmp_path}"], tmp_path, ok=False)

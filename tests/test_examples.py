@@ -1,0 +1,49 @@
+"""The README's plugin examples (examples/*.py) are complete: they register, train through the
+CLI with MULTION_PLUGINS, and the README shows them verbatim."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+
+TINY = [
+    "scene.min_rooms=2", "scene.max_rooms=2", "scene.min_area=30", "scene.max_area=40",
+    "scene.num_train_scenes=1", "scene.num_val_scenes=1", "renderer.width=64", "renderer.height=64",
+    "dataset.num_episodes=2", "dataset.max_distance=4", "task.max_steps=10", "agent.hidden_size=16",
+    "ppo.num_steps=4", "ppo.epochs=1", "ppo.num_minibatches=1", "num_envs=2", "total_steps=8",
+    "eval_episodes=0", "threads=1", "progress=false", "tracking=none",
+]
+
+
+def test_readme_shows_the_examples_verbatim():
+    readme = (ROOT / "README.md").read_text()
+    for name in ["heading_loss.py", "pose_agent.py"]:
+        assert (EXAMPLES / name).read_text().strip() in readme, f"README does not show examples/{name} as it is"
+
+
+def test_plugins_train_through_the_cli(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(EXAMPLES), MULTION_PLUGINS="heading_loss,pose_agent")
+    p = subprocess.run(
+        [sys.executable, "-m", "multion.cli", "train", *TINY, "agent=no_map_pose",
+         "loss/aux=[direction,heading]", f"checkpoint_dir={tmp_path / 'ck'}", f"hydra.run.dir={tmp_path}"],
+        cwd=tmp_path, capture_output=True, text=True, env=env, timeout=600,
+    )
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "trained 8 env steps in 1 updates" in p.stdout
+    import torch
+
+    ck = torch.load(tmp_path / "ck" / "latest.pt", weights_only=False)
+    assert ck["agent_name"] == "no_map_pose"
+    assert any(k.startswith("heading.head") for k in ck["aux"]) and any(k.startswith("pose.") for k in ck["model"])
+
+
+def test_unknown_plugin_module_is_named(tmp_path):
+    env = dict(os.environ, MULTION_PLUGINS="no_such_plugin_module")
+    p = subprocess.run([sys.executable, "-m", "multion.cli", "train", "--cfg", "job"], cwd=tmp_path,
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode != 0 and "no_such_plugin_module" in (p.stdout + p.stderr)
