@@ -17,6 +17,7 @@ CONFIG_PATH = "pkg://multion.configs"
 #: command -> (module, function, one-line help)
 COMMANDS: Dict[str, tuple] = {
     "render": ("multion.core.commands", "render", "write a PNG of a scene (RGB, depth, top-down map)"),
+    "episodes": ("multion.core.commands", "episodes", "generate k-ON episodes on a split and write a MultiON json.gz file"),
     "train": ("multion.core.commands", "train", "train an agent with PPO (+ auxiliary losses), tracked in mlflow"),
     "eval": ("multion.core.commands", "evaluate", "run an agent over N episodes and print Success / Progress / SPL / PPL"),
 }

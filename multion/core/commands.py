@@ -125,6 +125,30 @@ def render(cfg: DictConfig) -> None:
     print(f"wrote        {cfg.out}")
 
 
+def episodes(cfg: DictConfig) -> None:
+    """Generate ``cfg.dataset`` episodes, write them as MultiON json.gz, print their statistics."""
+    from multion.core.registry import config_to_dict
+    from multion.sim.dataset import DatasetConfig, load_dataset
+    from multion.sim.episodes import save_episodes
+    from multion.sim.navigation import NavigationConfig
+
+    c = config_to_dict(cfg)
+    data = to_dataclass(DatasetConfig, c["dataset"], "dataset")
+    if data.path:
+        raise ValueError(f"dataset.path={data.path!r}: multion episodes generates episodes; drop dataset.path")
+    t0 = time.perf_counter()
+    eps, scenes, _ = load_dataset(data, c["scene"], to_dataclass(NavigationConfig, c["navigation"], "navigation"),
+                                  progress=cfg.progress)
+    dt = time.perf_counter() - t0
+    save_episodes(cfg.out, eps)
+    legs = np.array([leg for e in eps for leg in (e.reference_lengths or [])], dtype=float)
+    print(f"{len(eps)} {data.num_goals}-ON episodes of split {data.split!r} on {len(scenes)} scenes "
+          f"in {dt:.1f} s ({1e3 * dt / max(len(eps), 1):.0f} ms per episode)")
+    if legs.size:
+        print(f"geodesic leg length: mean {legs.mean():.2f} m, min {legs.min():.2f} m, max {legs.max():.2f} m")
+    print(f"wrote {cfg.out}  (use it with: multion eval dataset.path={cfg.out} dataset.split={data.split})")
+
+
 def evaluate(cfg: DictConfig) -> None:
     """Run ``cfg.agent`` over ``cfg.dataset.num_episodes`` episodes; print the table, write JSON."""
     from multion.agents import AGENTS
@@ -169,7 +193,7 @@ def evaluate(cfg: DictConfig) -> None:
     print(f"\n{len(rows)} {env.episodes[0].num_goals}-ON episodes of split {cfg.dataset.split!r} "
           f"({len(env.sim.scenes)} scenes), agent {name}, seed {cfg.seed}")
     print(format_table({name: summary}))
-    steps = sum(r["episode_length"] for r in rows)
+    steps = int(sum(r["episode_length"] for r in rows))
     print(f"setup {t1 - t0:.1f} s, {steps} steps in {t2 - t1:.1f} s ({steps / max(t2 - t1, 1e-9):.0f} env-steps/s)")
     write_json(cfg.out, {"agent": name, "config": config_to_dict(cfg), "summary": summary, "episodes": rows})
     print(f"wrote {cfg.out}")

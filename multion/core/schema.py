@@ -43,6 +43,22 @@ class RenderCommandConfig:
 
 
 @dataclass
+class EpisodesCommandConfig:
+    """``multion episodes``: generate k-ON episodes on a split's scenes and write a json.gz file."""
+
+    scene: Any = MISSING
+    """Scene source (procedural apartments by default)."""
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
+    """Navigable grid (episode points must be navigable and mutually reachable)."""
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    """What to generate: ``dataset.split``, ``num_episodes``, ``num_goals``, distances, ``seed``."""
+    out: str = "episodes.json.gz"
+    """MultiON json.gz file to write (read it back with ``dataset.path=<file>``)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+@dataclass
 class EnvSchema:
     """Everything a Multi-ON env is built from (shared by eval, train, ...)."""
 
@@ -131,5 +147,6 @@ class TrainCommandConfig(EnvSchema):
 
 
 ConfigStore.instance().store(name="render_schema", node=RenderCommandConfig)
+ConfigStore.instance().store(name="episodes_schema", node=EpisodesCommandConfig)
 ConfigStore.instance().store(name="train_schema", node=TrainCommandConfig)
 ConfigStore.instance().store(name="eval_schema", node=EvalCommandConfig)

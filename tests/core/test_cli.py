@@ -110,3 +110,19 @@ def test_bad_input_is_named(tmp_path):
     assert p.returncode != 0 and "does not exist" in (p.stdout + p.stderr)
     p = run_cli(["trian"], tmp_path, ok=False)
     assert p.returncode == 2 and "Did you mean 'train'" in p.stderr
+
+
+def test_episodes_command_writes_a_file_that_eval_reads(tmp_path):
+    from multion.sim.episodes import load_episodes
+
+    out = tmp_path / "val.json.gz"
+    p = run_cli(["episodes", "scene.min_rooms=2", "scene.max_rooms=2", "scene.min_area=30", "scene.max_area=40",
+                 "scene.num_val_scenes=1", "dataset.num_episodes=3", "dataset.num_goals=2", "progress=false",
+                 f"out={out}", f"hydra.run.dir={tmp_path}"], tmp_path)
+    assert "3 2-ON episodes of split 'val' on 1 scenes" in p.stdout
+    eps = load_episodes(str(out))
+    assert len(eps) == 3 and all(e.num_goals == 2 and e.scene_id == "procedural/val/0" for e in eps)
+    p = run_cli(["eval", "agent=follower", f"dataset.path={out}", "dataset.num_episodes=3", "scene.min_rooms=2",
+                 "scene.max_rooms=2", "scene.min_area=30", "scene.max_area=40", "scene.num_val_scenes=1",
+                 "progress=false", f"out={tmp_path / 'e.json'}", f"hydra.run.dir={tmp_path}"], tmp_path)
+    assert "| follower | 100.0 | 100.0 |" in p.stdout
