@@ -11,10 +11,19 @@ interleaved (every repetition runs all three, in a rotating order) so that the n
 shared machine hits them alike; it reports medians.  ``full / raw`` is the full step's rate
 as a fraction of the raw cast rate (the project's target: >= 0.75 at 128x128, 16 agents).
 
+With ``--task`` it also measures the full Multi-ON step (issue 3): a ``MultiONVectorEnv`` of
+the same number of envs on one default house, 3-ON episodes, every sensor an agent of the paper
+uses (rgb, depth, target_class, previous_action, gps, compass, oracle_map, oracle_ego_map and the
+three auxiliary labels; the seen mask and labels on), interleaved with the world-only step of the
+same simulator (``sim.step`` + ``sim.observe``); ``task overhead`` is how much longer the Multi-ON
+step takes.  It also times one episode reset with the geodesic-field cache cleared (fields for
+all 3 goals, seen mask, first view).
+
 Usage::
 
     python benchmarks/sim_throughput.py --envs 16 --sizes 64 128 256 --steps 50 --seed 0
     python benchmarks/sim_throughput.py --backends numba numpy   # the numpy reference too
+    python benchmarks/sim_throughput.py --sizes 64 --task        # + the Multi-ON task step
 """
 
 from __future__ import annotations
@@ -90,6 +99,64 @@ def measure(sim: Simulator, steps: int, seed: int) -> Dict[str, float]:
     return {k: statistics.median(v) for k, v in times.items()}
 
 
+TASK_SENSORS = ["rgb", "depth", "target_class", "previous_action", "gps", "compass", "oracle_map",
+                "oracle_ego_map", "observed_label", "direction_label", "distance_label"]
+
+
+def build_task_env(num_envs: int, size: int, seed: int):
+    from multion.sim.env import make_vector_env
+
+    cfg = {
+        "scene": {"name": "procedural", "num_val_scenes": 1},
+        "renderer": {"name": "open3d", "width": size, "height": size},
+        "sensors": {k: {"name": k} for k in TASK_SENSORS},
+        "metrics": {k: {"name": k} for k in ["success", "progress", "spl", "ppl"]},
+        "dataset": {"split": "val", "num_episodes": num_envs, "num_goals": GOALS_PER_ENV, "seed": seed},
+        "task": {"max_steps": 10 ** 6},
+    }
+    return make_vector_env(cfg, num_envs=num_envs)
+
+
+def measure_task(env, steps: int, seed: int) -> Dict[str, float]:
+    """Median seconds of the world-only step vs the Multi-ON step (interleaved), and of a reset."""
+    rng = np.random.default_rng(seed + 2)
+    sim, n = env.sim, env.num_envs
+    env.reset(seed=seed)
+
+    from multion.sim.sensors import SensorInput
+
+    world_sensors = {k: sim.sensors[k] for k in ("rgb", "depth", "gps", "compass")}
+
+    def world() -> None:  # motion + collisions + render + the world's sensors, no task
+        sim.step(rng.integers(1, 4, n))
+        inp = SensorInput(render=sim.render(), positions=sim.positions, headings=sim.headings,
+                          start_positions=sim.start_positions, start_headings=sim.start_headings)
+        for sensor in world_sensors.values():
+            sensor.get(inp)
+
+    def task() -> None:
+        env.step(rng.integers(1, 4, n))  # FORWARD / LEFT / RIGHT: no FOUND, no episode end
+
+    jobs = {"world": world, "task": task}
+    times: Dict[str, List[float]] = {k: [] for k in jobs}
+    for f in jobs.values():
+        f()
+    for it in range(steps):
+        for name in (list(jobs) if it % 2 == 0 else list(jobs)[::-1]):
+            t0 = time.perf_counter()
+            jobs[name]()
+            times[name].append(time.perf_counter() - t0)
+    out = {k: statistics.median(v) for k, v in times.items()}
+    resets = []
+    for i in range(min(n, 8)):
+        env.task._cache.clear()
+        t0 = time.perf_counter()
+        env.task.reset_env(i, env.task.episodes[i])
+        resets.append(time.perf_counter() - t0)
+    out["reset"] = statistics.median(resets)
+    return out
+
+
 def thread_info() -> str:
     import numba
     import open3d  # noqa: F401  (its ray casting uses all cores: num_threads=0)
@@ -118,6 +185,7 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--backends", nargs="+", default=["numba"], choices=["numba", "numpy"],
                     help="renderer post-processing backends to measure (each against its own raw cast)")
+    ap.add_argument("--task", action="store_true", help="also measure the Multi-ON task step and reset")
     args = ap.parse_args(argv)
 
     source = ProceduralSceneSource(ProceduralSceneConfig())
@@ -146,6 +214,18 @@ def main(argv=None) -> None:
     print("|---|---|---:|---:|---:|---:|---:|")
     for size, backend, raw, ren, full, ratio, rratio in rows:
         print(f"| {size}x{size} | {backend} | {raw:,.0f} | {ren:,.0f} | {full:,.0f} | {ratio:.2f} | {rratio:.2f} |")
+
+    if args.task:
+        print()
+        print(f"Multi-ON step: {args.envs} envs, 3-ON, sensors {','.join(TASK_SENSORS)}")
+        print("| size | world step env-steps/s | Multi-ON step env-steps/s | task overhead | reset (3 fields) ms |")
+        print("|---|---:|---:|---:|---:|")
+        for size in args.sizes:
+            env = build_task_env(args.envs, size, args.seed)
+            t = measure_task(env, args.steps, args.seed)
+            n = args.envs
+            print(f"| {size}x{size} | {n / t['world']:,.0f} | {n / t['task']:,.0f} | "
+                  f"{100 * (t['task'] / t['world'] - 1):+.0f} % | {1e3 * t['reset']:.0f} |", flush=True)
 
 
 if __name__ == "__main__":
