@@ -112,17 +112,26 @@ def main() -> None:
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--gru", nargs="+", default=["packed"], choices=["packed", "spans"],
+                   help="GRU over sequences: packed (the agents' own) and/or spans (the older reference)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print(f"# {args.envs} envs, {args.size}x{args.size}, rollout {args.steps}, {args.epochs} epochs x "
           f"{args.minibatches} minibatches, {args.threads} threads, median of {args.reps} reps; env steps/s")
-    print("| agent | params | env | act | rollout | update | end-to-end | rollout/env | e2e/env |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| agent | GRU | params | env | act | rollout | update | end-to-end | rollout/env | e2e/env |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    from multion.agents import nets
+
+    packed = nets.RecurrentActorCritic._run_gru
     for agent in args.agents:
-        r = bench_agent(agent, args)
-        print(f"| {agent} | {r['params'] / 1e6:.2f} M | {r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | "
-              f"{r['update']:.0f} | {r['e2e']:.0f} | {r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |",
-              flush=True)
+        for mode in args.gru:
+            nets.RecurrentActorCritic._run_gru = (
+                packed if mode == "packed" else lambda self, x, h, s: nets.gru_spans(self.gru, x, h, s))
+            r = bench_agent(agent, args)
+            print(f"| {agent} | {mode} | {r['params'] / 1e6:.2f} M | {r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | "
+                  f"{r['update']:.0f} | {r['e2e']:.0f} | {r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |",
+                  flush=True)
+    nets.RecurrentActorCritic._run_gru = packed
 
 
 if __name__ == "__main__":

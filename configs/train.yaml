@@ -16,6 +16,8 @@ defaults:
   - _self_
   # after _self_: a preset overrides this file's values (command-line overrides still win)
   - preset: null
+  # a named sweep (multion train -m ablation=aux_losses): sets hydra.sweeper.params
+  - ablation: null
 
 num_envs: 8
 total_steps: 20000
@@ -38,3 +40,9 @@ hydra:
   output_subdir: null
   run:
     dir: .
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  callbacks:
+    sweep:
+      _target_: multion.core.sweep.SweepCallback

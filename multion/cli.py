@@ -54,6 +54,13 @@ def main(argv: Optional[List[str]] = None) -> None:
     except ImportError as e:
         print(f"multion: {e} (MULTION_PLUGINS={os.environ.get('MULTION_PLUGINS', '')!r})", file=sys.stderr)
         raise SystemExit(2)
+    from multion.core.overrides import check
+
+    try:
+        check(cmd, argv[1:])
+    except ValueError as e:
+        print(f"multion {cmd}: {e}", file=sys.stderr)
+        raise SystemExit(2)
     module, func, _ = COMMANDS[cmd]
     fn: Callable = getattr(importlib.import_module(module), func)
     sys.argv = [f"multion {cmd}"] + argv[1:]

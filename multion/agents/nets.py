@@ -168,9 +168,9 @@ def flat_ids(x: torch.Tensor, n: int) -> torch.Tensor:
 class RecurrentActorCritic(Policy):
     """Base of the learned agents: f_o + target + previous action (+ ``embed``) -> GRU -> actor, critic.
 
-    ``forward`` batches every CNN over the T * B steps, then runs the GRU with ``nn.GRU`` over
-    the spans between the time steps where some env starts an episode, zeroing those envs'
-    hidden state first; this equals stepping one step at a time.
+    ``forward`` batches every CNN over the T * B steps, then runs the GRU once over all episode
+    segments as a packed sequence (each segment starts from a zero state, or from the incoming
+    state if it continues an episode); this equals stepping one step at a time.
 
     Args:
         cfg: the agent's config dataclass (needs ``hidden_size``).
@@ -263,16 +263,54 @@ class RecurrentActorCritic(Policy):
         )
 
     def _run_gru(self, x: torch.Tensor, h: torch.Tensor, starts: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """GRU over (T, B, D) with the hidden state zeroed where ``starts`` (T, B)."""
-        T = x.shape[0]
-        # Spans begin at t = 0 and at every later step where some env starts an episode.
-        cut = [0] + (torch.nonzero(starts[1:].any(dim=1)).flatten() + 1).tolist() + [T]
-        outs = []
-        for t0, t1 in zip(cut[:-1], cut[1:]):
-            h = h * (~starts[t0]).to(h.dtype).view(1, -1, 1)
-            o, h = self.gru(x[t0:t1], h)
-            outs.append(o)
-        return (outs[0] if len(outs) == 1 else torch.cat(outs, 0)), h
+        """GRU over (T, B, D) with the hidden state zeroed where ``starts`` (T, B).
+
+        One step (acting): a plain GRU call.  A sequence (the PPO update): every episode segment
+        of every env becomes its own row of ONE packed-sequence GRU call, so the GRU runs as many
+        sequential steps as the longest segment (not T) on a batch of all segments — the same
+        result as stepping (tested), without a Python loop over the resets.
+        """
+        T, B = x.shape[:2]
+        if T == 1:
+            h = h * (~starts[0]).to(h.dtype).view(1, -1, 1)
+            return self.gru(x, h)
+        if not bool(starts[1:].any()):  # no reset inside: one call over the whole sequence
+            return self.gru(x, h * (~starts[0]).to(h.dtype).view(1, -1, 1))
+        dev = x.device
+        seg = starts.clone()
+        seg[0] = True
+        seg_flat = seg.t().reshape(-1)  # env-major: entry b * T + t
+        seg_id = torch.cumsum(seg_flat.long(), 0) - 1  # segment of each entry
+        t_flat = torch.arange(T, device=dev).repeat(B)
+        seg_t0 = t_flat[seg_flat]  # (S,) first time step of each segment
+        seg_env = torch.arange(B, device=dev).repeat_interleave(T)[seg_flat]  # (S,) its env
+        pos = t_flat - seg_t0[seg_id]  # position of each entry within its segment
+        lengths = torch.bincount(seg_id)
+        S, L = int(lengths.shape[0]), int(lengths.max())
+        padded = x.new_zeros(S, L, x.shape[2])
+        padded = padded.index_put((seg_id, pos), x.transpose(0, 1).reshape(B * T, -1))
+        # Only a segment that continues the previous rollout's episode starts from ``h``.
+        keep = ((seg_t0 == 0) & ~starts[0, seg_env]).to(h.dtype).view(1, -1, 1)
+        packed = nn.utils.rnn.pack_padded_sequence(padded, lengths.cpu(), batch_first=True, enforce_sorted=False)
+        out, hn = self.gru(packed, h[:, seg_env] * keep)
+        out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=L)
+        y = out[seg_id, pos].view(B, T, -1).transpose(0, 1)
+        last = seg_id[torch.arange(B, device=dev) * T + (T - 1)]  # each env's last segment
+        return y, hn[:, last]
+
+
+def gru_spans(gru: nn.GRU, x: torch.Tensor, h: torch.Tensor, starts: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Reference implementation of ``RecurrentActorCritic._run_gru``: one GRU call per span
+    between the time steps where some env resets (slower when episodes are short; kept for the
+    tests and for ``benchmarks/train_throughput.py --gru spans``)."""
+    T = x.shape[0]
+    cut = [0] + (torch.nonzero(starts[1:].any(dim=1)).flatten() + 1).tolist() + [T]
+    outs = []
+    for t0, t1 in zip(cut[:-1], cut[1:]):
+        h = h * (~starts[t0]).to(h.dtype).view(1, -1, 1)
+        o, h = gru(x[t0:t1], h)
+        outs.append(o)
+    return (outs[0] if len(outs) == 1 else torch.cat(outs, 0)), h
 
 
 def check_sensors(agent_cls: Any, available: Iterable[str]) -> None:

@@ -208,11 +208,31 @@ def train(cfg: DictConfig) -> None:
     from multion.core.trainer import Trainer
     from multion.sim.env import make_vector_env
 
+    from multion.core.sweep import job_context, record_job
+
     if cfg.resume:
         cfg = OmegaConf.create(resume_config(cfg, cfg.resume))
         print(f"resuming {cfg.resume} (its config, with the command line's overrides)")
-    trainer = Trainer(cfg)
-    result = trainer.train(resume=cfg.resume)
+    ctx = job_context()  # a job of a sweep (multirun): child of the sweep's parent run
+    if ctx is None:
+        trainer = Trainer(cfg)
+        result = trainer.train(resume=cfg.resume)
+    else:
+        if not cfg.get("run_name"):
+            cfg.run_name = ctx["run_name"]
+        if not cfg.get("checkpoint_dir"):
+            cfg.checkpoint_dir = os.path.join(ctx["sweep_dir"], str(ctx["job"]), "checkpoints")
+        trainer = None
+        try:
+            trainer = Trainer(cfg, tags=ctx["tags"], parent_run_id=ctx["parent_run_id"])
+            result = trainer.train(resume=cfg.resume)
+        except (Exception, SystemExit) as e:  # the grid goes on; the sweep's end names the failure
+            run_id = getattr(getattr(trainer, "tracker", None), "run_id", None)
+            record_job(ctx, "FAILED", run_id=run_id, error=e)
+            print(f"job {ctx['job']} failed: {type(e).__name__}: {e}")
+            return
+        record_job(ctx, result["status"], run_id=result.get("run_id"),
+                   summary=(result.get("eval") or {}).get("summary"))
     print(f"\ntrained {trainer.env_steps} env steps in {trainer.update} updates; checkpoint {result['checkpoint']}")
     if result.get("run_id"):
         print(f"mlflow run {result['run_id']} ({config_to_dict(cfg.tracking).get('uri') or 'local ./mlruns'})")

@@ -124,8 +124,11 @@ class TrainCommandConfig(EnvSchema):
     """torch CPU threads (0: torch's default)."""
     train_split: str = "train"
     """Split the agent trains on."""
-    checkpoint_dir: str = "checkpoints/${now:%Y-%m-%d_%H-%M-%S}"
-    """Where checkpoints (and the final evaluation JSON) go."""
+    checkpoint_dir: Optional[str] = None
+    """Where checkpoints (and the final evaluation JSON) go; None: ``checkpoints/<date>_<time>``,
+    or ``<sweep dir>/<job>/checkpoints`` for a job of a sweep."""
+    sweep_name: Optional[str] = None
+    """Name of a sweep (``-m``): the parent mlflow run's ``sweep`` tag (default: the ablation's name)."""
     checkpoint_every: int = 10
     """Write a checkpoint every N updates (and at the end)."""
     resume: Optional[str] = None

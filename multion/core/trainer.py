@@ -148,7 +148,8 @@ class NonFiniteLossError(RuntimeError):
 class Trainer:
     """One training run: ``Trainer(cfg).train()``; ``cfg`` is the composed ``train`` config."""
 
-    def __init__(self, cfg: Any, tracker: Any = None):
+    def __init__(self, cfg: Any, tracker: Any = None, tags: Optional[Dict[str, str]] = None,
+                 parent_run_id: Optional[str] = None):
         from multion.core.rollout import RolloutStorage
         from multion.core.tracking import NullTracker, build_tracker
         from multion.losses import AUX_LOSSES, RL_LOSSES
@@ -200,8 +201,12 @@ class Trainer:
         self.episode_window: deque = deque(maxlen=int(c.get("stats_window", 50)))
         self.reward_window: deque = deque(maxlen=int(c.get("stats_window", 50)))
         self._episode_reward = np.zeros(self.num_envs)
-        self.checkpoint_dir = c.get("checkpoint_dir", "checkpoints")
+        if not c.get("checkpoint_dir"):
+            c["checkpoint_dir"] = os.path.join("checkpoints", time.strftime("%Y-%m-%d_%H-%M-%S"))
+        self.checkpoint_dir = c["checkpoint_dir"]
         self.tracker = tracker if tracker is not None else build_tracker(c.get("tracking") or {"name": "none"})
+        self.extra_tags = dict(tags or {})
+        self.parent_run_id = parent_run_id
         self.last_checkpoint: Optional[str] = None
         self._null_tracker = isinstance(self.tracker, NullTracker)
 
@@ -369,7 +374,8 @@ class Trainer:
         else:
             obs, _ = self.env.reset(seed=self.seed)
             self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
-        self.tracker.start(params=c, tags=run_tags(c), run_name=c.get("run_name"),
+        self.tracker.start(params=c, tags={**run_tags(c), **self.extra_tags}, run_name=c.get("run_name"),
+                           parent_run_id=self.parent_run_id,
                            run_id=getattr(self, "resumed_run_id", None) if resume else None)
         history: List[Dict[str, float]] = []
         every = int(c.get("checkpoint_every", 10))

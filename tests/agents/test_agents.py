@@ -347,3 +347,60 @@ def test_seed_makes_init_deterministic_without_touching_global_rng():
     assert torch.rand(1) == before
     for pa, pb in zip(a.parameters(), b.parameters()):
         assert torch.equal(pa, pb)
+
+
+@pytest.mark.parametrize("name", ["no_map", "proj_neural_map"])
+def test_packed_gru_equals_stepping_with_many_resets_and_carried_state(name):
+    """Several resets per env, envs that continue the previous rollout's episode (no start at
+    t = 0, non-zero incoming state), an env that never resets: forward, final state and the
+    gradients equal stepping one step at a time."""
+    agent = make(name)
+    T, B = 9, 4
+    obs = random_obs(T, B, seed=3)
+    starts = torch.zeros(T, B, dtype=torch.bool)
+    starts[0, 0] = True
+    starts[[2, 3, 7], 1] = True  # env 1: three resets, one-step segment at t = 2
+    starts[5, 2] = True  # env 2 continues from the incoming state, then resets
+    # env 3: continues from the incoming state for all T steps
+    g = torch.Generator().manual_seed(5)
+    state0 = {k: torch.rand(v.shape, generator=g) for k, v in agent.initial_state(B).items()}
+
+    def run_stepping():
+        state, outs = state0, []
+        for t in range(T):
+            out = agent({k: v[t : t + 1] for k, v in obs.items()}, state, starts[t : t + 1])
+            outs.append(out)
+            state = out.state
+        return torch.cat([o.logits for o in outs]), torch.cat([o.value for o in outs]), state
+
+    agent.zero_grad()
+    seq = agent(obs, state0, starts)
+    (seq.logits.square().sum() + seq.value.sum()).backward()
+    grads = {n: p.grad.clone() for n, p in agent.named_parameters() if p.grad is not None}
+    agent.zero_grad()
+    logits, values, state = run_stepping()
+    (logits.square().sum() + values.sum()).backward()
+    torch.testing.assert_close(logits, seq.logits, atol=1e-5, rtol=0)
+    torch.testing.assert_close(values, seq.value, atol=1e-5, rtol=0)
+    for k in state:
+        torch.testing.assert_close(state[k].detach(), seq.state[k].detach(), atol=1e-5, rtol=0)
+    assert grads.keys() == {n for n, p in agent.named_parameters() if p.grad is not None}
+    for n, p in agent.named_parameters():
+        if p.grad is not None:
+            torch.testing.assert_close(p.grad, grads[n], atol=1e-4, rtol=1e-4, msg=lambda m: f"{n}: {m}")
+
+
+def test_packed_gru_equals_the_span_reference():
+    from multion.agents.nets import gru_spans
+
+    agent = make("no_map")
+    g = torch.Generator().manual_seed(9)
+    T, B = 16, 5
+    x = torch.randn(T, B, agent.gru.input_size, generator=g)
+    h = torch.randn(1, B, HIDDEN, generator=g)
+    starts = torch.rand(T, B, generator=g) < 0.25
+    with torch.no_grad():
+        y1, h1 = agent._run_gru(x, h, starts)
+        y2, h2 = gru_spans(agent.gru, x, h, starts)
+    torch.testing.assert_close(y1, y2, atol=1e-5, rtol=0)
+    torch.testing.assert_close(h1, h2, atol=1e-5, rtol=0)

@@ -105,7 +105,7 @@ def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
 
 def test_bad_input_is_named(tmp_path):
     p = run_cli(["train", "agent=no_mapp", f"hydra.run.dir={tmp_path}"], tmp_path, ok=False)
-    assert p.returncode != 0 and "no_map" in (p.stdout + p.stderr)
+    assert p.returncode == 2 and "valid: follower, no_map, " in p.stderr and "did you mean 'no_map'?" in p.stderr
     p = run_cli(["eval", f"checkpoint={tmp_path / 'nope.pt'}", f"hydra.run.dir={tmp_path}"], tmp_path, ok=False)
     assert p.returncode != 0 and "does not exist" in (p.stdout + p.stderr)
     p = run_cli(["trian"], tmp_path, ok=False)
@@ -126,3 +126,17 @@ def test_episodes_command_writes_a_file_that_eval_reads(tmp_path):
                  "scene.max_rooms=2", "scene.min_area=30", "scene.max_area=40", "scene.num_val_scenes=1",
                  "progress=false", f"out={tmp_path / 'e.json'}", f"hydra.run.dir={tmp_path}"], tmp_path)
     assert "| follower | 100.0 | 100.0 |" in p.stdout
+
+
+def test_group_options_are_checked_before_composition():
+    from multion.core.overrides import check
+
+    check("train", ["agent=oracle_map", "loss/aux=[],[observed]", "seed=1,2", "ppo.lr=1e-4", "loss/aux=null"])
+    with pytest.raises(ValueError, match=r"loss/aux='directoin'.*valid: direction, distance, observed; did you mean 'direction'"):
+        check("train", ["-m", "loss/aux=[observed],[directoin]"])
+    with pytest.raises(ValueError, match=r"agent='nomap'.*did you mean 'no_map'"):
+        check("train", ["agent=no_map,nomap"])
+    with pytest.raises(ValueError, match=r"sensors='dept'"):
+        check("eval", ["sensors=[rgb,dept]"])
+    with pytest.raises(ValueError, match=r"preset='papr'.*learn_1on, paper"):
+        check("train", ["preset=papr"])

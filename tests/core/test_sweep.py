@@ -1,0 +1,69 @@
+"""Sweeps: a two-job grid on a temporary mlflow store (parent run + tagged children), a grid that
+survives a failed job, and a sweep over an option that does not exist failing before any job."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.core.test_cli import TINY
+
+TINY_SWEEP = [o for o in TINY if not o.startswith("eval_episodes")] + ["eval_episodes=2", "compare_random=false",
+                                                                       "total_steps=16"]
+
+
+def run_sweep(args, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "multion.cli", "train", "-m", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=900)
+
+
+def test_two_job_sweep_parent_and_children(tmp_path):
+    from multion.core.tracking import read_runs
+
+    store = tmp_path / "mlruns"
+    args = [*TINY_SWEEP, f"tracking.uri={store}", "loss/aux=[],[observed]", "sweep_name=mini",
+            f"hydra.sweep.dir={tmp_path / 'sweep'}"]
+    p = run_sweep(args, tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "2 of 2 jobs finished" in p.stdout
+    runs = read_runs(str(store), "multion")
+    parents = [r for r in runs if r["tags"].get("multion.role") == "sweep"]
+    children = [r for r in runs if r["tags"].get("mlflow.parentRunId")]
+    assert len(parents) == 1 and len(children) == 2
+    parent = parents[0]
+    assert parent["tags"]["sweep"] == "mini" and parent["status"] == "FINISHED"
+    assert parent["metrics"]["sweep/jobs"] == 2 and parent["metrics"]["sweep/failed"] == 0
+    assert {c["tags"]["mlflow.parentRunId"] for c in children} == {parent["run_id"]}
+    assert {c["tags"]["sweep_id"] for c in children} == {parent["tags"]["sweep_id"]}
+    assert sorted(c["tags"]["factor.loss/aux"] for c in children) == ["[]", "[observed]"]
+    assert sorted(c["tags"]["aux_losses"] for c in children) == ["none", "observed"]
+    assert all("eval/success" in c["metrics"] for c in children)
+    # each job has its own checkpoint folder
+    assert (tmp_path / "sweep" / "0" / "checkpoints" / "latest.pt").is_file()
+    assert (tmp_path / "sweep" / "1" / "checkpoints" / "latest.pt").is_file()
+
+    # the same sweep again is a new sweep id, never mixed with the first
+    p = run_sweep(args[:-1] + [f"hydra.sweep.dir={tmp_path / 'sweep2'}"], tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    runs = read_runs(str(store), "multion")
+    ids = {r["tags"]["sweep_id"] for r in runs if r["tags"].get("multion.role") == "sweep"}
+    assert len(ids) == 2
+
+
+def test_failed_job_does_not_stop_the_grid(tmp_path):
+    args = [*TINY_SWEEP, "tracking=none", "agent.hidden_size=-1,16", f"hydra.sweep.dir={tmp_path / 's'}"]
+    p = run_sweep(args, tmp_path)
+    assert p.returncode != 0
+    assert "1 of 2 jobs finished" in p.stdout
+    assert "FAILED job 0 [" in p.stdout and "hidden_size must be >= 1" in p.stdout
+    assert (tmp_path / "s" / "1" / "checkpoints" / "latest.pt").is_file()  # the other job ran to the end
+
+
+def test_unknown_option_fails_before_any_job(tmp_path):
+    args = [*TINY_SWEEP, "tracking=none", "loss/aux=[observed],[directoin]", f"hydra.sweep.dir={tmp_path / 's'}"]
+    p = run_sweep(args, tmp_path)
+    assert p.returncode != 0
+    err = p.stdout + p.stderr
+    assert "directoin" in err and "direction" in err  # names the bad value and the valid options
+    assert not (tmp_path / "s" / "0" / "checkpoints").exists()
