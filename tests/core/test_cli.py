@@ -132,7 +132,7 @@ def test_group_options_are_checked_before_composition():
     from multion.core.overrides import check
 
     check("train", ["agent=oracle_map", "loss/aux=[],[observed]", "seed=1,2", "ppo.lr=1e-4", "loss/aux=null"])
-    with pytest.raises(ValueError, match=r"loss/aux='directoin'.*valid: direction, distance, observed; did you mean 'direction'"):
+    with pytest.raises(ValueError, match=r"loss/aux='directoin'.*valid: direction, distance, observed.*did you mean 'direction'"):
         check("train", ["-m", "loss/aux=[observed],[directoin]"])
     with pytest.raises(ValueError, match=r"agent='nomap'.*did you mean 'no_map'"):
         check("train", ["agent=no_map,nomap"])
