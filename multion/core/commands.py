@@ -247,3 +247,40 @@ def train(cfg: DictConfig) -> None:
         print(f"\n{cfg.eval_episodes} {cfg.dataset.num_goals}-ON episodes of split {cfg.eval_split!r}:")
         print(format_table(rows))
         print(f"per-episode metrics: {result['eval']['path']}")
+
+
+def table(cfg: DictConfig) -> None:
+    """Print (and save, and log to the parent run) the table of a sweep."""
+    import tempfile
+
+    from multion.core.registry import config_to_dict
+    from multion.core.table import find_sweep, sweep_table, to_csv, to_latex, to_markdown
+
+    if cfg.format not in ("markdown", "latex", "csv"):
+        raise ValueError(f"format={cfg.format!r} is invalid; valid: markdown, latex, csv")
+    tr = config_to_dict(cfg.tracking)
+    if tr.get("name") != "mlflow":
+        raise ValueError("multion table reads mlflow runs: use tracking=mlflow (tracking.uri=<store>)")
+    parent, children = find_sweep(tr.get("uri") or "", tr.get("experiment") or "multion", cfg.sweep, cfg.sweep_id)
+    t = sweep_table(children, sweep=cfg.sweep)
+    texts = {"table.md": to_markdown(t, paper=cfg.sweep if cfg.paper else None), "table.tex": to_latex(t),
+             "table.csv": to_csv(t)}
+    print(f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')}): {sum(r['n'] for r in t['rows'])} finished runs"
+          + (f", not finished: {', '.join(t['unfinished'])}" if t["unfinished"] else ""))
+    print({"markdown": texts["table.md"], "latex": texts["table.tex"], "csv": texts["table.csv"]}[cfg.format])
+    out_dir = cfg.out_dir or (tempfile.mkdtemp(prefix="multion-table-") if cfg.log_artifact else None)
+    if out_dir:
+        os.makedirs(out_dir, exist_ok=True)
+        for name, text in texts.items():
+            with open(os.path.join(out_dir, name), "w") as f:
+                f.write(text + "\n")
+        if cfg.out_dir:
+            print(f"wrote {', '.join(os.path.join(out_dir, n) for n in texts)}")
+    if cfg.log_artifact:
+        from multion.core.tracking import resolve_tracking_uri
+
+        from mlflow.tracking import MlflowClient
+
+        client = MlflowClient(tracking_uri=resolve_tracking_uri(tr.get("uri") or "")[0])
+        for name in texts:
+            client.log_artifact(parent["run_id"], os.path.join(out_dir, name), "table")

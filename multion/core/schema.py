@@ -149,7 +149,28 @@ class TrainCommandConfig(EnvSchema):
     """Show progress bars."""
 
 
+@dataclass
+class TableCommandConfig:
+    """``multion table <sweep>``: the paper-style table of a sweep, read from mlflow."""
+
+    sweep: str = MISSING
+    """Sweep name (the ``sweep`` tag: ``aux_losses``, ``agents``, or a ``sweep_name=``)."""
+    sweep_id: Optional[str] = None
+    """A particular run of the sweep (its ``sweep_id`` tag); None: the newest."""
+    tracking: Any = MISSING
+    """Where the runs are (``tracking.uri``, ``tracking.experiment``)."""
+    format: str = "markdown"
+    """Printed format: markdown, latex or csv."""
+    out_dir: Optional[str] = None
+    """Also write table.md, table.tex and table.csv here."""
+    paper: bool = False
+    """Add the paper's published numbers (for the paper-scale ablations) as a column."""
+    log_artifact: bool = True
+    """Log the three files as artifacts of the sweep's parent run."""
+
+
 ConfigStore.instance().store(name="render_schema", node=RenderCommandConfig)
+ConfigStore.instance().store(name="table_schema", node=TableCommandConfig)
 ConfigStore.instance().store(name="episodes_schema", node=EpisodesCommandConfig)
 ConfigStore.instance().store(name="train_schema", node=TrainCommandConfig)
 ConfigStore.instance().store(name="eval_schema", node=EvalCommandConfig)

@@ -43,6 +43,25 @@ def test_two_job_sweep_parent_and_children(tmp_path):
     assert (tmp_path / "sweep" / "0" / "checkpoints" / "latest.pt").is_file()
     assert (tmp_path / "sweep" / "1" / "checkpoints" / "latest.pt").is_file()
 
+    # the paper-style table of the sweep, printed, written and logged to the parent run
+    p = subprocess.run([sys.executable, "-m", "multion.cli", "table", "mini", f"tracking.uri={store}",
+                        f"out_dir={tmp_path / 'tab'}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("| [")]
+    assert len(lines) == 2 and lines[0].startswith("| [] |") and lines[1].startswith("| [observed] |")
+    assert all(ln.endswith("| 1 |") for ln in lines)
+    assert (tmp_path / "tab" / "table.tex").is_file() and (tmp_path / "tab" / "table.csv").is_file()
+    from mlflow.tracking import MlflowClient
+
+    from multion.core.tracking import resolve_tracking_uri
+
+    client = MlflowClient(tracking_uri=resolve_tracking_uri(str(store))[0])
+    logged = {a.path for a in client.list_artifacts(parent["run_id"], "table")}
+    assert logged == {"table/table.md", "table/table.tex", "table/table.csv"}
+    p = subprocess.run([sys.executable, "-m", "multion.cli", "table", "nosuch", f"tracking.uri={store}"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode != 0 and "no sweep 'nosuch'" in p.stderr and "mini (" in p.stderr
+
     # the same sweep again is a new sweep id, never mixed with the first
     p = run_sweep(args[:-1] + [f"hydra.sweep.dir={tmp_path / 'sweep2'}"], tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
