@@ -118,6 +118,17 @@ class GeodesicField:
         out[inside] = self.distances[rows[inside], cols[inside]]
         return out[0] if single else out
 
+    def lookup_xz(self, x: float, z: float) -> float:
+        """``lookup`` of one point given by its world x and z, without numpy's per-call overhead
+        (the task calls it once per env per step); the same cell arithmetic, the same result."""
+        g = self.grid
+        col = math.floor((x - float(g.origin[0])) / g.cell_size + 0.5)
+        row = math.floor((z - float(g.origin[1])) / g.cell_size + 0.5)
+        h, w = self.distances.shape
+        if 0 <= row < h and 0 <= col < w:
+            return float(self.distances[row, col])
+        return math.inf
+
 
 class NavGrid:
     """Top-down navigability raster of a scene's floor, eroded by the agent radius.

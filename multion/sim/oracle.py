@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
+from numba import njit
 
 from multion.sim.navigation import NavGrid
 from multion.sim.scene import GoalObject
@@ -95,6 +96,46 @@ def _as_envs(envs, num_envs: int) -> np.ndarray:
         raise ValueError(f"env indices must be in [0, {num_envs}), got {idx.tolist()}")
     return idx
 
+
+
+@njit(cache=True)
+def _los_kernel(free_flat, scene_off, hp, wp, u0, v0, du, dv, t):  # pragma: no cover - jitted
+    """Line of sight of each ray (see ``OracleMaps._line_of_sight``), stopping at the first
+    blocked sample; the same float64 operations as the numpy reference, in the same order."""
+    r_count = u0.shape[0]
+    out = np.ones(r_count, dtype=np.bool_)
+    for r in range(r_count):
+        for s in range(t.shape[0]):
+            c = int(u0[r] + du[r] * t[s])
+            w = int(v0[r] + dv[r] * t[s])
+            c = min(max(c, 0), wp - 1)
+            w = min(max(w, 0), hp - 1)
+            if not free_flat[scene_off[r] + w * wp + c]:
+                out[r] = False
+                break
+    return out
+
+
+@njit(cache=True)
+def _crop_kernel(occ_flat, obj_flat, seen_flat, scene_off, env_off, hp, wp, u0, v0, sin, cos, a, rr):  # pragma: no cover
+    """Nearest-cell heading-up crops (see ``OracleMaps.egocentric``), one pass over the cells."""
+    m_count = u0.shape[0]
+    n_i, n_j = a.shape
+    occ = np.empty((m_count, n_i, n_j), dtype=np.uint8)
+    obj = np.empty((m_count, n_i, n_j), dtype=np.uint8)
+    seen = np.empty((m_count, n_i, n_j), dtype=np.bool_)
+    for m in range(m_count):
+        for i in range(n_i):
+            for j in range(n_j):
+                c = int(u0[m] - a[i, j] * sin[m] + rr[i, j] * cos[m])
+                w = int(v0[m] - a[i, j] * cos[m] - rr[i, j] * sin[m])
+                c = min(max(c, 0), wp - 1)
+                w = min(max(w, 0), hp - 1)
+                cell = w * wp + c
+                occ[m, i, j] = occ_flat[scene_off[m] + cell]
+                obj[m, i, j] = obj_flat[env_off[m] + cell]
+                seen[m, i, j] = seen_flat[env_off[m] + cell]
+    return occ, obj, seen
 
 class OracleMaps:
     """Ground-truth coarse maps of a set of scenes plus per-env objects and seen masks.
@@ -302,15 +343,25 @@ class OracleMaps:
         visible |= own & self._in_coarse(scenes, rows, cols)
 
         if not cfg.see_through_walls:
-            m, k = np.nonzero(visible & ~own)
+            # Cells already seen this episode stay seen: only the others need a line of sight.
+            inside = visible & ~own
+            m, k = np.nonzero(inside)
+            if m.size:
+                done = self.seen[idx[m], rows[m, k], cols[m, k]]
+                visible[m[done], k[done]] = False  # already marked; nothing to do
+                m, k = m[~done], k[~done]
             if m.size:
                 visible[m, k] = self._line_of_sight(scenes[m], pos[m], dx[m, k], dz[m, k], dist[m, k])
 
         m, k = np.nonzero(visible)
         self.seen[idx[m], rows[m, k], cols[m, k]] = True
 
-    def _line_of_sight(self, scenes, origins, dx, dz, dist) -> np.ndarray:
-        """(R,) bool: the rays from (R, 3) ``origins`` along (dx, dz) are clear over [0, dist - cs/2]."""
+    def _line_of_sight(self, scenes, origins, dx, dz, dist, reference: bool = False) -> np.ndarray:
+        """(R,) bool: the rays from (R, 3) ``origins`` along (dx, dz) are clear over [0, dist - cs/2].
+
+        A numba kernel that stops each ray at its first blocked sample; ``reference=True`` runs
+        the vectorised numpy version (all samples of all rays), which the tests compare with it.
+        """
         cs = self.cfg.cell_size
         check = np.maximum(dist - 0.5 * cs, 0.0)
         fcs = self.fine_cell[scenes]
@@ -325,13 +376,16 @@ class OracleMaps:
         v0 = (origins[:, 2] - forg[:, 1]) / fcs + 1.5
         k = check / np.maximum(dist, 1e-12) / fcs
         hp, wp = self._fhw
+        if not reference:
+            return _los_kernel(self._free_pad.reshape(-1), scenes.astype(np.intp) * (hp * wp), hp, wp,
+                               u0, v0, dx * k, dz * k, t[0])
         cols = np.clip((u0[:, None] + (dx * k)[:, None] * t).astype(np.intp), 0, wp - 1)
         rows = np.clip((v0[:, None] + (dz * k)[:, None] * t).astype(np.intp), 0, hp - 1)
         flat = (scenes.astype(np.intp) * (hp * wp))[:, None] + rows * wp + cols
         return self._free_pad.reshape(-1)[flat].all(axis=1)
 
     # -- egocentric crops and labels ---------------------------------------------------------
-    def egocentric(self, positions, headings, envs=None) -> Dict[str, np.ndarray]:
+    def egocentric(self, positions, headings, envs=None, reference: bool = False) -> Dict[str, np.ndarray]:
         """Heading-up S x S crops (S = crop_size, agent at c = S // 2) for the envs in ``envs``.
 
         Crop cell (i, j) (row i from the top, column j from the left) samples, nearest
@@ -339,7 +393,8 @@ class OracleMaps:
 
         Returns:
             ``occupancy`` (M, S, S) uint8, ``objects`` (M, S, S) uint8, ``seen`` (M, S, S) bool;
-            outside the map: 0 / 0 / False.
+            outside the map: 0 / 0 / False.  A numba kernel; ``reference=True`` runs the
+            vectorised numpy version the tests compare it with.
         """
         idx = _as_envs(envs, self.num_envs)
         pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
@@ -357,6 +412,14 @@ class OracleMaps:
         u0 = ((pos[:, 0] - org[:, 0]) / cs + 1.5)[:, None, None]
         v0 = ((pos[:, 2] - org[:, 1]) / cs + 1.5)[:, None, None]
         hp, wp = self._chw
+        if not reference:
+            size = hp * wp
+            occ, obj, seen = _crop_kernel(
+                self._occ_pad.reshape(-1), self._objects_pad.reshape(-1), self._seen_pad.reshape(-1),
+                scenes.astype(np.intp) * size, idx.astype(np.intp) * size, hp, wp,
+                u0[:, 0, 0], v0[:, 0, 0], sin[:, 0, 0], cos[:, 0, 0], self._crop_ahead, self._crop_right,
+            )
+            return {"occupancy": occ, "objects": obj, "seen": seen}
         cols = np.clip((u0 - a * sin + r * cos).astype(np.intp), 0, wp - 1)
         rows = np.clip((v0 - a * cos - r * sin).astype(np.intp), 0, hp - 1)
         cell = rows * wp + cols
@@ -396,7 +459,8 @@ class OracleMaps:
         tgt = np.broadcast_to(np.asarray(target_class, dtype=np.int64).reshape(-1), (n,))
         s_ = self.cfg.crop_size
         c = s_ // 2
-        vis = seen & (objects.astype(np.int64) == (tgt + 1)[:, None, None]) & (tgt >= 0)[:, None, None]
+        code = np.where(tgt >= 0, tgt + 1, 0).astype(objects.dtype)  # 0 (no object) never matches below
+        vis = seen & (objects == code[:, None, None]) & (tgt >= 0)[:, None, None]
         count = vis.sum(axis=(1, 2))
         observed = count > 0
         safe = np.maximum(count, 1)

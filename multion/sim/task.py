@@ -99,7 +99,8 @@ class MultiONTask:
         return self._fields[env][min(int(self.stats.goals_found[env]), k - 1)]
 
     def _current_distances(self, envs: np.ndarray, positions: np.ndarray) -> np.ndarray:
-        return np.array([self.current_field(e).lookup(p) for e, p in zip(envs, positions)], dtype=np.float64)
+        return np.array([self.current_field(int(e)).lookup_xz(float(p[0]), float(p[2])) for e, p in zip(envs, positions)],
+                        dtype=np.float64)
 
     # -- episodes -----------------------------------------------------------------------------
     def reset_env(self, env: int, episode: Episode) -> None:

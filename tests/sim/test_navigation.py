@@ -229,6 +229,10 @@ def test_geodesic_through_doorway(door_grid):
     pts = np.stack([a, a2, b2])
     field = g.geodesic_field(b)
     assert np.allclose(field.lookup(pts), [field.lookup(p) for p in pts])
+    # The scalar lookup gives exactly the same, off the grid included.
+    rng = np.random.default_rng(0)
+    more = np.concatenate([pts, rng.uniform(-8, 8, size=(200, 3))])
+    assert np.array_equal(field.lookup(more), [field.lookup_xz(p[0], p[2]) for p in more])
 
 
 def test_closed_room_unreachable_is_inf():

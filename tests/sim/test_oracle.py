@@ -395,3 +395,33 @@ def test_timing_update_seen_and_labels_16_envs():
         f"\noracle maps, N={n}, 300x300 fine grid: update_seen {1e3 * t_seen / steps:.2f} ms, "
         f"labels {1e3 * t_lab / steps:.2f} ms per step"
     )
+
+
+def test_numba_kernels_equal_the_numpy_reference():
+    """Line of sight and crops: the jitted kernels give exactly the vectorised numpy results on
+    random poses in a room with random walls, from off-map poses and headings of every kind."""
+    rng = np.random.default_rng(7)
+    walls = [tuple(int(v) for v in (r, r + rng.integers(2, 40), c, c + rng.integers(2, 40)))
+             for r, c in rng.integers(10, 360, size=(25, 2))]
+    grids = [_grid(400, 400, walls=walls), _grid(300, 420, walls=walls[:10], scene_id="test/other")]
+    maps = OracleMaps(OracleMapConfig(), grids, 6)
+    for env in range(6):
+        scene = env % 2
+        objs = [GoalObject(int(k), _pose(maps, scene, int(rng.integers(2, 18)), int(rng.integers(2, 18))))
+                for k in rng.choice(8, 3, replace=False)]
+        maps.reset(env, scene, objs, _pose(maps, scene, 10, 10), float(rng.uniform(-np.pi, np.pi)))
+    for _ in range(20):
+        pos = np.stack([_pose(maps, e % 2, int(rng.integers(-3, 30)), int(rng.integers(-3, 30))) for e in range(6)])
+        pos += rng.uniform(-0.4, 0.4, size=pos.shape) * np.array([1, 0, 1])
+        head = rng.uniform(-4, 4, size=6)
+        maps.update_seen(pos, head)
+        fast, ref = maps.egocentric(pos, head), maps.egocentric(pos, head, reference=True)
+        for k in ref:
+            assert fast[k].dtype == ref[k].dtype and np.array_equal(fast[k], ref[k]), k
+        r = 200
+        sc = rng.integers(0, 2, r)
+        org = pos[rng.integers(0, 6, r)]
+        dx, dz = rng.uniform(-7, 7, r), rng.uniform(-7, 7, r)
+        dist = np.hypot(dx, dz)
+        assert np.array_equal(maps._line_of_sight(sc, org, dx, dz, dist),
+                              maps._line_of_sight(sc, org, dx, dz, dist, reference=True))
