@@ -20,6 +20,7 @@ COMMANDS: Dict[str, tuple] = {
     "episodes": ("multion.core.commands", "episodes", "generate k-ON episodes on a split and write a MultiON json.gz file"),
     "train": ("multion.core.commands", "train", "train an agent with PPO (+ auxiliary losses), tracked in mlflow"),
     "table": ("multion.core.commands", "table", "the paper-style table of a sweep from mlflow: multion table <sweep>"),
+    "plot": ("multion.core.commands", "plot", "learning curves of a sweep (mean +/- std over seeds) as a PNG: multion plot <sweep>"),
     "eval": ("multion.core.commands", "evaluate", "run an agent over N episodes and print Success / Progress / SPL / PPL"),
 }
 
@@ -55,7 +56,7 @@ def main(argv: Optional[List[str]] = None) -> None:
     except ImportError as e:
         print(f"multion: {e} (MULTION_PLUGINS={os.environ.get('MULTION_PLUGINS', '')!r})", file=sys.stderr)
         raise SystemExit(2)
-    if cmd == "table" and len(argv) > 1 and "=" not in argv[1] and not argv[1].startswith("-"):
+    if cmd in ("table", "plot") and len(argv) > 1 and "=" not in argv[1] and not argv[1].startswith("-"):
         argv[1] = f"sweep={argv[1]}"  # multion table aux_losses
     from multion.core.overrides import check
 

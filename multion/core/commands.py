@@ -284,3 +284,38 @@ def table(cfg: DictConfig) -> None:
         client = MlflowClient(tracking_uri=resolve_tracking_uri(tr.get("uri") or "")[0])
         for name in texts:
             client.log_artifact(parent["run_id"], os.path.join(out_dir, name), "table")
+
+
+def plot(cfg: DictConfig) -> None:
+    """Write the learning curves of a sweep (mean +/- std over seeds per factor combination)."""
+    from multion.core.plots import plot_learning_curves
+    from multion.core.registry import config_to_dict
+    from multion.core.table import TableError, find_sweep, row_label
+    from multion.core.tracking import metric_history
+
+    tr = config_to_dict(cfg.tracking)
+    if tr.get("name") != "mlflow":
+        raise ValueError("multion plot reads mlflow runs: use tracking=mlflow (tracking.uri=<store>)")
+    uri = tr.get("uri") or ""
+    parent, children = find_sweep(uri, tr.get("experiment") or "multion", cfg.sweep, cfg.sweep_id)
+    groups: dict = {}
+    lacking = []
+    for c in children:
+        hist = metric_history(uri, c["run_id"], cfg.metric)
+        if not hist:
+            lacking.append(c["run_name"] or c["run_id"])
+            continue
+        groups.setdefault(row_label(c, children), []).append(hist)
+    if not groups:
+        raise TableError(f"sweep {cfg.sweep!r}: no run has the metric {cfg.metric!r} (runs: {', '.join(lacking)})")
+    if lacking:
+        print(f"runs without {cfg.metric!r} (left out): {', '.join(lacking)}")
+    title = f"sweep {cfg.sweep} ({parent['tags'].get('sweep_id')})"
+    plot_learning_curves(dict(sorted(groups.items())), cfg.metric, cfg.out, window=cfg.window, title=title)
+    print(f"wrote {cfg.out}: {len(groups)} curves, {sum(len(v) for v in groups.values())} runs")
+    if cfg.log_artifact:
+        from mlflow.tracking import MlflowClient
+
+        from multion.core.tracking import resolve_tracking_uri
+
+        MlflowClient(tracking_uri=resolve_tracking_uri(uri)[0]).log_artifact(parent["run_id"], cfg.out, "plots")

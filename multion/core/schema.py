@@ -169,7 +169,29 @@ class TableCommandConfig:
     """Log the three files as artifacts of the sweep's parent run."""
 
 
+@dataclass
+class PlotCommandConfig:
+    """``multion plot <sweep>``: learning curves of a sweep (one line per factor combination,
+    mean +/- std over seeds) as a PNG, also logged to the sweep's parent run."""
+
+    sweep: str = MISSING
+    """Sweep name (the ``sweep`` tag)."""
+    sweep_id: Optional[str] = None
+    """A particular run of the sweep; None: the newest."""
+    tracking: Any = MISSING
+    """Where the runs are (``tracking.uri``, ``tracking.experiment``)."""
+    metric: str = "train/success"
+    """Metric against env steps (train/success, train/reward, train/spl, aux/direction/accuracy, ...)."""
+    window: int = 5
+    """Moving average over this many logged points."""
+    out: str = "learning_curves.png"
+    """PNG to write."""
+    log_artifact: bool = True
+    """Log the PNG to the sweep's parent run."""
+
+
 ConfigStore.instance().store(name="render_schema", node=RenderCommandConfig)
+ConfigStore.instance().store(name="plot_schema", node=PlotCommandConfig)
 ConfigStore.instance().store(name="table_schema", node=TableCommandConfig)
 ConfigStore.instance().store(name="episodes_schema", node=EpisodesCommandConfig)
 ConfigStore.instance().store(name="train_schema", node=TrainCommandConfig)

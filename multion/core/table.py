@@ -72,6 +72,14 @@ def _row_key(run: Dict, factors: Sequence[str]) -> Tuple[str, ...]:
     return (run["tags"].get("agent", "?"), run["tags"].get("aux_losses", "?"))
 
 
+def row_label(run: Dict, runs: Sequence[Dict]) -> str:
+    """The label of ``run``'s row among ``runs`` (its non-seed factors, ``key=value`` joined)."""
+    factors = _factor_keys(runs)
+    if not factors:
+        return f"{run['tags'].get('agent', '?')} + {run['tags'].get('aux_losses', '?')}"
+    return " ".join(f"{k}={v}" for k, v in zip(factors, _row_key(run, factors)))
+
+
 def mean_std(values: Sequence[float]) -> Tuple[float, float]:
     n = len(values)
     mean = sum(values) / n

@@ -62,6 +62,14 @@ def test_two_job_sweep_parent_and_children(tmp_path):
                        cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert p.returncode != 0 and "no sweep 'nosuch'" in p.stderr and "mini (" in p.stderr
 
+    # its learning curves, one per factor combination, written and logged
+    png = tmp_path / "curves.png"
+    p = subprocess.run([sys.executable, "-m", "multion.cli", "plot", "mini", f"tracking.uri={store}",
+                        "metric=loss/value_loss", f"out={png}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "2 curves, 2 runs" in p.stdout and png.read_bytes()[:4] == b"\x89PNG"
+    assert {a.path for a in client.list_artifacts(parent["run_id"], "plots")} == {"plots/curves.png"}
+
     # the same sweep again is a new sweep id, never mixed with the first
     p = run_sweep(args[:-1] + [f"hydra.sweep.dir={tmp_path / 'sweep2'}"], tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
