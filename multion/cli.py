@@ -21,6 +21,7 @@ COMMANDS: Dict[str, tuple] = {
     "train": ("multion.core.commands", "train", "train an agent with PPO (+ auxiliary losses), tracked in mlflow"),
     "table": ("multion.core.commands", "table", "the paper-style table of a sweep from mlflow: multion table <sweep>"),
     "plot": ("multion.core.commands", "plot", "learning curves of a sweep (mean +/- std over seeds) as a PNG: multion plot <sweep>"),
+    "video": ("multion.core.commands", "video", "a GIF / MP4 of one episode: RGB, depth, maps, predicted target"),
     "eval": ("multion.core.commands", "evaluate", "run an agent over N episodes and print Success / Progress / SPL / PPL"),
 }
 

@@ -319,3 +319,23 @@ def plot(cfg: DictConfig) -> None:
         from multion.core.tracking import resolve_tracking_uri
 
         MlflowClient(tracking_uri=resolve_tracking_uri(uri)[0]).log_artifact(parent["run_id"], cfg.out, "plots")
+
+
+def video(cfg: DictConfig) -> None:
+    """Write a video (and a PNG strip) of one episode played by a checkpoint."""
+    from multion.core.video import record, write_strip, write_video
+
+    if os.path.splitext(cfg.out)[1].lower() not in (".gif", ".mp4"):
+        raise ValueError(f"out={cfg.out}: the video must end in .gif or .mp4")
+    t0 = time.perf_counter()
+    rec = record(cfg.checkpoint, cfg)
+    frames = rec["frames"]
+    write_video(cfg.out, frames, int(cfg.fps))
+    metrics = ", ".join(f"{k} {v:.2f}" for k, v in rec["metrics"].items())
+    print(f"episode {rec['episode_id']} of split {cfg.split!r}: {len(frames)} steps, reward {rec['reward']:.2f}"
+          + (f"; {metrics}" if metrics else " (stopped before the end)"))
+    print(f"wrote {cfg.out} ({len(frames)} frames, {time.perf_counter() - t0:.1f} s)")
+    if cfg.strip:
+        steps = list(cfg.strip_steps) if cfg.strip_steps else np.linspace(0, len(frames) - 1, 5).round().astype(int).tolist()
+        chosen = write_strip(cfg.strip, frames, steps)
+        print(f"wrote {cfg.strip} (steps {chosen})")

@@ -8,7 +8,7 @@ Plugin configs (scene, renderer, sensors, ...) are stored by their registries.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Dict, Optional
+from typing import Any, Dict, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -190,7 +190,36 @@ class PlotCommandConfig:
     """Log the PNG to the sweep's parent run."""
 
 
+@dataclass
+class VideoCommandConfig:
+    """``multion video checkpoint=<ckpt> episode=<i>``: a video of one evaluation episode."""
+
+    checkpoint: str = MISSING
+    """The trained checkpoint (its agent, sensors, camera, task and scenes)."""
+    episode: int = 0
+    """Index of the episode in the split (episodes like the checkpoint's training ones)."""
+    split: str = "val"
+    """Split of the episode."""
+    deterministic: bool = True
+    """Argmax actions (the evaluation protocol); False samples."""
+    seed: int = 0
+    """Seed (sampled actions)."""
+    max_steps: Optional[int] = None
+    """Stop the video after this many steps (None: the episode's end)."""
+    out: str = "episode.gif"
+    """The video: .gif, or .mp4 with imageio-ffmpeg installed."""
+    fps: int = 8
+    """Frames per second."""
+    strip: Optional[str] = "episode_strip.png"
+    """PNG of chosen steps (None: none)."""
+    strip_steps: Optional[List[int]] = None
+    """Steps in the strip (None: 5 evenly spaced over the episode)."""
+    device: str = "cpu"
+    """Torch device."""
+
+
 ConfigStore.instance().store(name="render_schema", node=RenderCommandConfig)
+ConfigStore.instance().store(name="video_schema", node=VideoCommandConfig)
 ConfigStore.instance().store(name="plot_schema", node=PlotCommandConfig)
 ConfigStore.instance().store(name="table_schema", node=TableCommandConfig)
 ConfigStore.instance().store(name="episodes_schema", node=EpisodesCommandConfig)
