@@ -22,6 +22,7 @@ COMMANDS: Dict[str, tuple] = {
     "table": ("multion.core.commands", "table", "the paper-style table of a sweep from mlflow: multion table <sweep>"),
     "plot": ("multion.core.commands", "plot", "learning curves of a sweep (mean +/- std over seeds) as a PNG: multion plot <sweep>"),
     "video": ("multion.core.commands", "video", "a GIF / MP4 of one episode: RGB, depth, maps, predicted target"),
+    "probe": ("multion.core.commands", "probe", "linear probes (observed / direction / distance) on checkpoints' GRU state"),
     "eval": ("multion.core.commands", "evaluate", "run an agent over N episodes and print Success / Progress / SPL / PPL"),
 }
 

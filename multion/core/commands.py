@@ -339,3 +339,36 @@ def video(cfg: DictConfig) -> None:
         steps = list(cfg.strip_steps) if cfg.strip_steps else np.linspace(0, len(frames) - 1, 5).round().astype(int).tolist()
         chosen = write_strip(cfg.strip, frames, steps)
         print(f"wrote {cfg.strip} (steps {chosen})")
+
+
+def probe(cfg: DictConfig) -> None:
+    """Fit linear probes (observed / direction / distance) on the GRU state of each checkpoint."""
+    import json
+
+    from multion.core.probe import collect, format_results, plot_confusions
+    from multion.core.probe import probe as fit_probes
+
+    if not cfg.checkpoints:
+        raise ValueError("checkpoints=[...] is empty: give at least one checkpoint")
+    if not 0 < cfg.train_fraction < 1:
+        raise ValueError(f"train_fraction={cfg.train_fraction} must be in (0, 1)")
+    if cfg.num_episodes < 2:
+        raise ValueError(f"num_episodes={cfg.num_episodes}: need at least 2 (probe-train and held-out episodes)")
+    results = {}
+    for path in cfg.checkpoints:
+        data = collect(path, cfg.split, int(cfg.num_episodes), int(cfg.num_envs), int(cfg.seed), cfg.device,
+                       progress=cfg.progress)
+        label = str(path) if str(path) not in results else f"{path} ({len(results) + 1})"
+        results[label] = fit_probes(data, float(cfg.train_fraction), int(cfg.seed))
+    print(f"\nlinear probes on the GRU state, {cfg.num_episodes} episodes of split {cfg.split!r} per checkpoint "
+          f"(held-out accuracy %, majority-class baseline in brackets):")
+    print(format_results(results))
+    plot_confusions(results, cfg.out)
+    print(f"wrote {cfg.out}")
+    if cfg.json_out:
+        payload = {k: {n: {**{m: v for m, v in r.items() if m != "confusion"},
+                           "confusion": None if r["confusion"] is None else r["confusion"].tolist()}
+                       for n, r in res.items()} for k, res in results.items()}
+        with open(cfg.json_out, "w") as f:
+            json.dump(payload, f, indent=1)
+        print(f"wrote {cfg.json_out}")

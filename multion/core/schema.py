@@ -218,7 +218,34 @@ class VideoCommandConfig:
     """Torch device."""
 
 
+@dataclass
+class ProbeCommandConfig:
+    """``multion probe checkpoints=[a.pt,b.pt]``: linear probes on the GRU state."""
+
+    checkpoints: List[str] = MISSING
+    """Checkpoints to compare (e.g. one trained with the auxiliary losses, one without)."""
+    split: str = "val"
+    """Split of the rollout episodes."""
+    num_episodes: int = 50
+    """Episodes rolled out per checkpoint (split by episode into probe-train / held-out)."""
+    num_envs: int = 8
+    """Envs stepped together."""
+    train_fraction: float = 0.7
+    """Fraction of the episodes the probes are fitted on."""
+    seed: int = 0
+    """Seed of the rollout and of the episode split."""
+    out: str = "probes.png"
+    """Confusion matrices (one row per checkpoint)."""
+    json_out: Optional[str] = "probes.json"
+    """Accuracies and confusion matrices as JSON (None: none)."""
+    device: str = "cpu"
+    """Torch device."""
+    progress: bool = True
+    """Show progress bars."""
+
+
 ConfigStore.instance().store(name="render_schema", node=RenderCommandConfig)
+ConfigStore.instance().store(name="probe_schema", node=ProbeCommandConfig)
 ConfigStore.instance().store(name="video_schema", node=VideoCommandConfig)
 ConfigStore.instance().store(name="plot_schema", node=PlotCommandConfig)
 ConfigStore.instance().store(name="table_schema", node=TableCommandConfig)
