@@ -79,7 +79,9 @@ def test_two_job_sweep_parent_and_children(tmp_path):
 
 
 def test_failed_job_does_not_stop_the_grid(tmp_path):
-    args = [*TINY_SWEEP, "tracking=none", "agent.hidden_size=-1,16", f"hydra.sweep.dir={tmp_path / 's'}"]
+    # in parallel worker processes (Hydra's joblib launcher): the failure is reported across processes
+    args = [*TINY_SWEEP, "tracking=none", "agent.hidden_size=-1,16", f"hydra.sweep.dir={tmp_path / 's'}",
+            "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
     p = run_sweep(args, tmp_path)
     assert p.returncode != 0
     assert "1 of 2 jobs finished" in p.stdout
