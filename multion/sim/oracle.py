@@ -137,6 +137,26 @@ def _crop_kernel(occ_flat, obj_flat, seen_flat, scene_off, env_off, hp, wp, u0, 
                 seen[m, i, j] = seen_flat[env_off[m] + cell]
     return occ, obj, seen
 
+
+@njit(cache=True)
+def _target_moments(objects, seen, code):  # pragma: no cover - jitted
+    """Per env: the number of seen crop cells holding object ``code[m]`` and the sums of their
+    row and column indices (the labels' mean position), in one pass."""
+    m_count, n_i, n_j = objects.shape
+    count = np.zeros(m_count, np.int64)
+    sum_i = np.zeros(m_count, np.float64)
+    sum_j = np.zeros(m_count, np.float64)
+    for m in range(m_count):
+        if code[m] == 0:
+            continue
+        for i in range(n_i):
+            for j in range(n_j):
+                if seen[m, i, j] and objects[m, i, j] == code[m]:
+                    count[m] += 1
+                    sum_i[m] += i
+                    sum_j[m] += j
+    return count, sum_i, sum_j
+
 class OracleMaps:
     """Ground-truth coarse maps of a set of scenes plus per-env objects and seen masks.
 
@@ -459,14 +479,11 @@ class OracleMaps:
         tgt = np.broadcast_to(np.asarray(target_class, dtype=np.int64).reshape(-1), (n,))
         s_ = self.cfg.crop_size
         c = s_ // 2
-        code = np.where(tgt >= 0, tgt + 1, 0).astype(objects.dtype)  # 0 (no object) never matches below
-        vis = seen & (objects == code[:, None, None]) & (tgt >= 0)[:, None, None]
-        count = vis.sum(axis=(1, 2))
+        code = np.where(tgt >= 0, tgt + 1, 0).astype(objects.dtype)  # 0: no target, nothing matches
+        count, sum_i, sum_j = _target_moments(objects, seen, code)
         observed = count > 0
         safe = np.maximum(count, 1)
-        ii = np.arange(s_, dtype=np.float64)
-        mean_i = (vis.sum(axis=2) * ii[None, :]).sum(axis=1) / safe
-        mean_j = (vis.sum(axis=1) * ii[None, :]).sum(axis=1) / safe
+        mean_i, mean_j = sum_i / safe, sum_j / safe
         x, y = mean_j - c, c - mean_i
         k = self.cfg.num_direction_bins
         angle = np.mod(-np.arctan2(x, y), 2.0 * np.pi)
