@@ -594,7 +594,7 @@ def resolve_scene_source(scene_id: str, scenes_dir: str = "data/scene_datasets",
             hint = " Matterport3D houses need a licence (https://niessner.github.io/Matterport/) and are not shipped with multion."
         raise SceneError(
             f"scene {scene_id!r} not found: looked for {full} (scenes_dir={scenes_dir!r}). "
-            f"Point scenes_dir= at the folder holding it, or use procedural scenes.{hint}"
+            f"Point dataset.scenes_dir= at the folder holding it, or use procedural scenes.{hint}"
         )
     return load_mesh_scene(full, scene_id=scene_id)
 
