@@ -3,6 +3,7 @@
 # auxiliary losses, x 3 seeds = 24 jobs (the learn_1on preset, 100k steps per job).
 #   multion train -m ablation=agents
 sweep_name: agents
+compare_random: false  # one random-agent evaluation per job would be wasted time
 hydra:
   sweeper:
     params:

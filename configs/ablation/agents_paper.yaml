@@ -2,6 +2,7 @@
 # Table 2 of the paper at its scale: the four agents x {no aux, three aux losses} x 3 seeds.
 #   multion train -m ablation=agents_paper device=auto
 sweep_name: agents_paper
+compare_random: false  # one random-agent evaluation per job would be wasted time
 hydra:
   sweeper:
     params:

@@ -4,6 +4,7 @@
 #   multion train -m ablation=aux_losses
 #   multion train -m ablation=aux_losses hydra/launcher=joblib hydra.launcher.n_jobs=2
 sweep_name: aux_losses
+compare_random: false  # one random-agent evaluation per job would be wasted time
 hydra:
   sweeper:
     params:

@@ -3,6 +3,7 @@
 # ProjNeuralMap with the six auxiliary-loss combinations x 3 seeds. A cluster job.
 #   multion train -m ablation=aux_losses_paper device=auto
 sweep_name: aux_losses_paper
+compare_random: false  # one random-agent evaluation per job would be wasted time
 hydra:
   sweeper:
     params:

@@ -96,3 +96,28 @@ def test_unknown_option_fails_before_any_job(tmp_path):
     err = p.stdout + p.stderr
     assert "directoin" in err and "direction" in err  # names the bad value and the valid options
     assert not (tmp_path / "s" / "0" / "checkpoints").exists()
+
+
+def test_named_ablations_expand_to_the_papers_grids():
+    from hydra import compose, initialize_config_module
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from multion.plugins import load_all
+
+    load_all()
+    sizes = {"aux_losses": 18, "aux_losses_paper": 18, "agents": 24, "agents_paper": 24}
+    with initialize_config_module("multion.configs", version_base=None):
+        for name, n in sizes.items():
+            c = compose("train", overrides=[f"ablation={name}"], return_hydra_config=True)
+            params = [f"{k}={v}" for k, v in c.hydra.sweeper.params.items()]
+            jobs = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(params), None)[0]
+            assert len(jobs) == n, name
+            assert c.sweep_name == name and c.compare_random is False
+            for job in (jobs[0], jobs[-1]):  # every job's overrides compose
+                job_cfg = compose("train", overrides=[f"ablation={name}", *job])
+                assert job_cfg.seed in (1, 2, 3)
+            aux_sets = {tuple(sorted(dict(compose("train", overrides=[f"ablation={name}", *j]).loss.aux)))
+                        for j in jobs[:: 3]}
+            want = 6 if name.startswith("aux") else 2
+            assert len(aux_sets) == want, (name, aux_sets)
