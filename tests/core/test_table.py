@@ -44,3 +44,44 @@ def test_bad_sweeps_are_named():
     del broken["metrics"]["eval/spl"]
     with pytest.raises(TableError, match=r"run 'b1' lacks 'eval/spl'"):
         sweep_table([run("a1", "[]", 1, 0.1), broken], sweep="s")
+
+
+def test_table_command_on_a_store_with_known_metrics(tmp_path):
+    """Runs logged into a temporary mlflow store with known eval metrics: the table's means and
+    stds are the hand-computed ones, the newest sweep of the name wins, unfinished runs are named."""
+    import subprocess
+    import sys
+
+    from multion.core.tracking import build_tracker
+
+    store = str(tmp_path / "mlruns")
+
+    def sweep(sweep_id, values):
+        parent = build_tracker({"name": "mlflow", "uri": store})
+        pid = parent.start(params={"sweep": "known"}, tags={"sweep": "known", "sweep_id": sweep_id,
+                                                             "multion.role": "sweep"})
+        for aux, seed, success, status in values:
+            child = build_tracker({"name": "mlflow", "uri": store})
+            child.start(params={"seed": seed}, parent_run_id=pid, run_name=f"{aux}-{seed}",
+                        tags={"factor.loss/aux": aux, "factor.seed": str(seed), "agent": "no_map",
+                              "aux_losses": aux.strip("[]") or "none"})
+            if status == "FINISHED":
+                child.log_metrics({"eval/success": success, "eval/progress": success, "eval/spl": success / 2,
+                                   "eval/ppl": success / 2}, step=100)
+            child.end(status)
+        parent.end("FINISHED")
+
+    sweep("old", [("[]", 1, 0.9, "FINISHED")])
+    sweep("new", [("[]", 1, 0.1, "FINISHED"), ("[]", 2, 0.3, "FINISHED"), ("[observed]", 1, 0.5, "FINISHED"),
+                  ("[observed]", 2, 0.7, "FINISHED"), ("[observed]", 3, 0.0, "FAILED")])
+    p = subprocess.run([sys.executable, "-m", "multion.cli", "table", "known", f"tracking.uri={store}", "format=csv",
+                        f"hydra.run.dir={tmp_path}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "4 finished runs, not finished: [observed]-3" in p.stdout
+    rows = [ln for ln in p.stdout.splitlines() if ln.startswith("[")]
+    # [] : success 10, 30 -> 20 +/- 14.1421; [observed]: 50, 70 -> 60 +/- 14.1421; SPL half of it
+    assert rows[0].startswith("[],20.0000,14.1421,20.0000,14.1421,10.0000,7.0711")
+    assert rows[1].startswith("[observed],60.0000,14.1421") and rows[1].endswith(",2")
+    p = subprocess.run([sys.executable, "-m", "multion.cli", "table", "known", "sweep_id=old", f"tracking.uri={store}",
+                        f"hydra.run.dir={tmp_path}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert "| [] | 90.0 ± 0.0 | 90.0 ± 0.0 | 45.0 ± 0.0 | 45.0 ± 0.0 | 1 |" in p.stdout
