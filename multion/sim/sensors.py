@@ -124,11 +124,12 @@ class DepthSensor(Sensor):
         lo, hi = self.cfg.min_depth, self.cfg.max_depth
         d = inp.render.depth
         # No hit (0) means "farther than anything": the max, as a real sensor would saturate.
-        d = np.where(d > 0, d, hi)
-        d = np.clip(d, lo, hi)
+        out = np.where(d > 0, d, np.float32(hi)).astype(np.float32, copy=False)
+        np.clip(out, lo, hi, out=out)
         if self.cfg.normalize:
-            d = (d - lo) / (hi - lo)
-        return d[..., None].astype(np.float32, copy=False)
+            out -= np.float32(lo)
+            out /= np.float32(hi - lo)
+        return out[..., None]
 
 
 @dataclass
