@@ -17,6 +17,7 @@ from typing import Any, Dict, Optional
 
 import numpy as np
 from gymnasium import spaces
+from numba import njit, prange
 
 from multion.core.registry import Registry, config_to_dict
 from multion.sim.scene import GOAL_CLASSES
@@ -93,6 +94,24 @@ class RgbSensor(Sensor):
         return inp.render.rgb
 
 
+
+@njit(parallel=True, cache=True)
+def _depth_kernel(d, lo, hi, normalize):  # pragma: no cover - jitted
+    """One pass: no hit (0) means "farther than anything" (the max, as a real sensor saturates),
+    then clip to [lo, hi] and optionally map to [0, 1] (float32, as ``depth_reference``)."""
+    out = np.empty_like(d)
+    for k in prange(d.shape[0]):
+        v = d[k] if d[k] > 0 else hi
+        v = min(max(v, lo), hi)
+        out[k] = (v - lo) / (hi - lo) if normalize else v
+    return out
+
+
+def depth_reference(depth: np.ndarray, lo: float, hi: float, normalize: bool) -> np.ndarray:
+    """The depth sensor's transform in plain numpy (the kernel's test reference)."""
+    d = np.clip(np.where(depth > 0, depth, np.float32(hi)), lo, hi).astype(np.float32)
+    return ((d - np.float32(lo)) / np.float32(hi - lo)).astype(np.float32) if normalize else d
+
 @dataclass
 class DepthSensorConfig:
     name: str = "depth"
@@ -122,14 +141,9 @@ class DepthSensor(Sensor):
 
     def get(self, inp: SensorInput) -> np.ndarray:
         lo, hi = self.cfg.min_depth, self.cfg.max_depth
-        d = inp.render.depth
-        # No hit (0) means "farther than anything": the max, as a real sensor would saturate.
-        out = np.where(d > 0, d, np.float32(hi)).astype(np.float32, copy=False)
-        np.clip(out, lo, hi, out=out)
-        if self.cfg.normalize:
-            out -= np.float32(lo)
-            out /= np.float32(hi - lo)
-        return out[..., None]
+        d = np.ascontiguousarray(inp.render.depth, dtype=np.float32)
+        out = _depth_kernel(d.reshape(-1), np.float32(lo), np.float32(hi), bool(self.cfg.normalize))
+        return out.reshape(d.shape + (1,))
 
 
 @dataclass

@@ -81,3 +81,17 @@ def test_gps_compass_episode_frame():
     np.testing.assert_allclose(gps, [[2, 1], [3, 0], [0, 2]], atol=1e-9)
     comp = s["compass"].get(x)[:, 0]
     np.testing.assert_allclose(comp, [0.3, 2 * np.pi / 3, -np.pi], atol=1e-6)
+
+
+def test_depth_kernel_equals_the_numpy_reference():
+    from multion.sim.sensors import _depth_kernel, depth_reference
+
+    rng = np.random.default_rng(3)
+    d = rng.uniform(-1.0, 12.0, size=(3, 40, 50)).astype(np.float32)
+    d[d < 0.5] = 0.0  # no hits
+    for lo, hi, norm in [(0.0, 10.0, True), (0.5, 5.0, True), (0.5, 5.0, False)]:
+        fast = _depth_kernel(d.reshape(-1), np.float32(lo), np.float32(hi), norm).reshape(d.shape)
+        ref = depth_reference(d, lo, hi, norm)
+        assert fast.dtype == np.float32
+        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-7)
+        assert (fast[d == 0] == (1.0 if norm else hi)).all()
