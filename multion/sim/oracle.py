@@ -157,6 +157,84 @@ def _target_moments(objects, seen, code):  # pragma: no cover - jitted
                     sum_j[m] += j
     return count, sum_i, sum_j
 
+
+@njit(cache=True)
+def _seen_kernel(seen_flat, env_off, scenes, pos, head, ar, ac, win_dr, win_dc, win_own, coarse_origin,
+                 coarse_shape, cs, view_range, half_fov, los, free_flat, fine_origin, fine_cell, fine_off,
+                 fhp, fwp, chp, cwp, step_fraction, eps):  # pragma: no cover - jitted
+    """``OracleMaps.update_seen`` in two passes over the view windows: (1) the cells in range and
+    in the cone (the agent's own cell always), the ones not yet seen becoming line-of-sight
+    candidates; (2) the samples along each candidate's ray, with the same global sample count as
+    the numpy reference, stopping at the first blocked one.  Float operations as the reference."""
+    m_count, k_count = ar.shape[0], win_dr.shape[0]
+    cand_m = np.empty(m_count * k_count, np.int64)
+    cand_k = np.empty(m_count * k_count, np.int64)
+    cand_check = np.empty(m_count * k_count, np.float64)
+    n_cand = 0
+    max_check = 0.0
+    min_fcs = np.inf
+    for m in range(m_count):
+        sc = scenes[m]
+        sn, cs_ = math.sin(head[m]), math.cos(head[m])
+        for k in range(k_count):
+            r = ar[m] + win_dr[k]
+            c = ac[m] + win_dc[k]
+            if r < 0 or r >= coarse_shape[sc, 0] or c < 0 or c >= coarse_shape[sc, 1]:
+                continue
+            cell = env_off[m] + (r + 1) * cwp + (c + 1)
+            if win_own[k]:
+                seen_flat[cell] = True
+                continue
+            dx = coarse_origin[sc, 0] + c * cs - pos[m, 0]
+            dz = coarse_origin[sc, 1] + r * cs - pos[m, 2]
+            dist = math.hypot(dx, dz)
+            if not dist <= view_range + eps:
+                continue
+            if half_fov >= 0.0:
+                ahead = -dx * sn - dz * cs_
+                right = dx * cs_ - dz * sn
+                if not abs(math.atan2(right, ahead)) <= half_fov + eps:
+                    continue
+            if seen_flat[cell]:
+                continue  # already seen this episode: stays seen
+            if not los:
+                seen_flat[cell] = True
+                continue
+            cand_m[n_cand] = m
+            cand_k[n_cand] = k
+            chk = max(dist - 0.5 * cs, 0.0)
+            cand_check[n_cand] = chk
+            max_check = max(max_check, chk)
+            min_fcs = min(min_fcs, fine_cell[sc])
+            n_cand += 1
+    if n_cand == 0:
+        return
+    step = step_fraction * min_fcs
+    n = max(int(math.ceil(max_check / step)) + 1, 2)
+    t = np.linspace(0.0, 1.0, n)
+    for q in range(n_cand):
+        m, k = cand_m[q], cand_k[q]
+        sc = scenes[m]
+        r = ar[m] + win_dr[k]
+        c = ac[m] + win_dc[k]
+        dx = coarse_origin[sc, 0] + c * cs - pos[m, 0]
+        dz = coarse_origin[sc, 1] + r * cs - pos[m, 2]
+        dist = math.hypot(dx, dz)
+        fcs = fine_cell[sc]
+        u0 = (pos[m, 0] - fine_origin[sc, 0]) / fcs + 1.5
+        v0 = (pos[m, 2] - fine_origin[sc, 1]) / fcs + 1.5
+        kk = cand_check[q] / max(dist, 1e-12) / fcs
+        du, dv = dx * kk, dz * kk
+        clear = True
+        for s_ in range(n):
+            cc = min(max(int(u0 + du * t[s_]), 0), fwp - 1)
+            rr = min(max(int(v0 + dv * t[s_]), 0), fhp - 1)
+            if not free_flat[fine_off[sc] + rr * fwp + cc]:
+                clear = False
+                break
+        if clear:
+            seen_flat[env_off[m] + (r + 1) * cwp + (c + 1)] = True
+
 class OracleMaps:
     """Ground-truth coarse maps of a set of scenes plus per-env objects and seen masks.
 
@@ -317,7 +395,7 @@ class OracleMaps:
             raise ValueError(f"envs {idx[scenes < 0].tolist()} have not been reset() yet (no scene)")
         return scenes
 
-    def update_seen(self, positions, headings, envs=None) -> None:
+    def update_seen(self, positions, headings, envs=None, reference: bool = False) -> None:
         """Mark the coarse cells in view of each agent as seen.
 
         ``positions`` (M, 3) and ``headings`` (M,) have one row per env in ``envs`` (all N envs
@@ -346,6 +424,18 @@ class OracleMaps:
         scenes = self._check_reset(idx)
         cfg, cs = self.cfg, self.cfg.cell_size
         ar, ac = self.coarse_world_to_cell(scenes, pos)
+        if not reference:  # the numba kernel; the numpy code below is its tested reference
+            chp, cwp = self._chw
+            fhp, fwp = self._fhw
+            _seen_kernel(
+                self._seen_pad.reshape(-1), idx.astype(np.int64) * (chp * cwp), scenes.astype(np.int64), pos, head,
+                ar, ac, self._win_dr, self._win_dc, self._win_own, self.coarse_origin, self.coarse_shape, float(cs),
+                float(cfg.view_range), math.radians(cfg.fov) / 2 if cfg.fov < 360 else -1.0,
+                not cfg.see_through_walls, self._free_pad.reshape(-1), self.fine_origin, self.fine_cell,
+                np.arange(self.num_scenes, dtype=np.int64) * (fhp * fwp), fhp, fwp, chp, cwp,
+                _LOS_STEP_FRACTION, _EPS,
+            )
+            return
         rows = ar[:, None] + self._win_dr[None, :]  # (M, K)
         cols = ac[:, None] + self._win_dc[None, :]
         org = self.coarse_origin[scenes]

@@ -425,3 +425,25 @@ def test_numba_kernels_equal_the_numpy_reference():
         dist = np.hypot(dx, dz)
         assert np.array_equal(maps._line_of_sight(sc, org, dx, dz, dist),
                               maps._line_of_sight(sc, org, dx, dz, dist, reference=True))
+
+
+@pytest.mark.parametrize("cfg", [OracleMapConfig(), OracleMapConfig(see_through_walls=True),
+                                 OracleMapConfig(fov=360.0, view_range=3.0)])
+def test_seen_kernel_equals_the_numpy_reference(cfg):
+    rng = np.random.default_rng(11)
+    walls = [tuple(int(v) for v in (r, r + rng.integers(2, 40), c, c + rng.integers(2, 40)))
+             for r, c in rng.integers(10, 360, size=(25, 2))]
+    grids = [_grid(400, 400, walls=walls), _grid(300, 420, walls=walls[:10], scene_id="test/other")]
+    fast, ref = OracleMaps(cfg, grids, 5), OracleMaps(cfg, grids, 5)
+    for env in range(5):
+        for maps in (fast, ref):
+            maps.reset(env, env % 2, [], _pose(maps, env % 2, 10, 10), 0.0)
+    for _ in range(30):
+        pos = np.stack([_pose(fast, e % 2, int(rng.integers(-2, 28)), int(rng.integers(-2, 28))) for e in range(5)])
+        pos += rng.uniform(-0.4, 0.4, size=pos.shape) * np.array([1, 0, 1])
+        head = rng.uniform(-4, 4, size=5)
+        envs = np.sort(rng.choice(5, int(rng.integers(1, 6)), replace=False))
+        fast.update_seen(pos[envs], head[envs], envs=envs)
+        ref.update_seen(pos[envs], head[envs], envs=envs, reference=True)
+        assert np.array_equal(fast.seen, ref.seen)
+    assert fast.seen.sum() > 50  # the views did mark cells
