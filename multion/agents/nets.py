@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from multion.agents.policy import Policy, PolicyOutput, State
+from multion.core.build import check_required_sensors
 
 #: Number of goal classes (target-class embedding size) and of previous-action ids (0 = none).
 NUM_CLASSES = 8
@@ -314,17 +315,8 @@ def gru_spans(gru: nn.GRU, x: torch.Tensor, h: torch.Tensor, starts: torch.Tenso
 
 
 def check_sensors(agent_cls: Any, available: Iterable[str]) -> None:
-    """Raise ``ValueError`` naming the agent and the sensors it needs that ``available`` lacks.
-
-    ``agent_cls`` is an agent class or instance (its ``required_sensors`` are read).
-    """
+    """Raise ``ValueError`` naming the agent and the sensors it needs that ``available`` lacks
+    (``agent_cls``: an agent class or instance); the check ``multion train`` makes."""
     cls = agent_cls if isinstance(agent_cls, type) else type(agent_cls)
-    have = set(available)
-    missing = [s for s in getattr(cls, "required_sensors", ()) if s not in have]
-    if missing:
-        name = getattr(cls, "registry_name", cls.__name__)
-        raise ValueError(
-            f"agent {name!r} needs sensor(s) {', '.join(missing)} that the env does not provide "
-            f"(it has: {', '.join(sorted(have)) or 'none'}); add them, e.g. "
-            f"sensors=[{','.join(sorted(have | set(missing)))}]"
-        )
+    check_required_sensors("agent", getattr(cls, "registry_name", cls.__name__),
+                           getattr(cls, "required_sensors", ()), available)

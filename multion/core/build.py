@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Type, TypeVar
+from typing import Any, Iterable, Type, TypeVar
 
 from multion.core.registry import Registry, config_to_dict
 
@@ -34,3 +34,15 @@ def build_scene_source(cfg: Any):
     from multion.sim.scene import SCENE_SOURCES
 
     return build_plugin(SCENE_SOURCES, cfg)
+
+
+def check_required_sensors(kind: str, name: str, required: Iterable[str], available: Iterable[str]) -> None:
+    """Fail before any step when a plugin (agent, auxiliary loss) needs a sensor that is not
+    configured, naming the plugin, the missing sensors and a sensor list that would do."""
+    have = list(available)
+    missing = [s for s in required if s not in have]
+    if missing:
+        raise ValueError(
+            f"{kind} {name!r} needs sensor(s) {missing}, which are not configured. "
+            f"Add them, e.g. sensors=[{','.join(have + missing)}]"
+        )

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from multion.core.build import check_required_sensors
 from multion.core.registry import config_to_dict
 
 CHECKPOINT_FORMAT = "multion-checkpoint-v1"
@@ -89,17 +90,6 @@ def resolve_device(name: str) -> torch.device:
 
 def to_torch(obs: Dict[str, np.ndarray], device: torch.device) -> Dict[str, torch.Tensor]:
     return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in obs.items()}
-
-
-def check_required_sensors(kind: str, name: str, required, available) -> None:
-    """Fail before any step when a plugin needs a sensor that is not configured."""
-    missing = [s for s in required if s not in available]
-    if missing:
-        have = ",".join(available)
-        raise ValueError(
-            f"{kind} {name!r} needs sensor(s) {missing}, which are not configured. "
-            f"Add them, e.g. sensors=[{have},{','.join(missing)}]"
-        )
 
 
 class PolicyActor:
