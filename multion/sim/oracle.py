@@ -99,24 +99,6 @@ def _as_envs(envs, num_envs: int) -> np.ndarray:
 
 
 @njit(cache=True)
-def _los_kernel(free_flat, scene_off, hp, wp, u0, v0, du, dv, t):  # pragma: no cover - jitted
-    """Line of sight of each ray (see ``OracleMaps._line_of_sight``), stopping at the first
-    blocked sample; the same float64 operations as the numpy reference, in the same order."""
-    r_count = u0.shape[0]
-    out = np.ones(r_count, dtype=np.bool_)
-    for r in range(r_count):
-        for s in range(t.shape[0]):
-            c = int(u0[r] + du[r] * t[s])
-            w = int(v0[r] + dv[r] * t[s])
-            c = min(max(c, 0), wp - 1)
-            w = min(max(w, 0), hp - 1)
-            if not free_flat[scene_off[r] + w * wp + c]:
-                out[r] = False
-                break
-    return out
-
-
-@njit(cache=True)
 def _crop_kernel(occ_flat, obj_flat, seen_flat, scene_off, env_off, hp, wp, u0, v0, sin, cos, a, rr):  # pragma: no cover
     """Nearest-cell heading-up crops (see ``OracleMaps.egocentric``), one pass over the cells."""
     m_count = u0.shape[0]
@@ -466,11 +448,11 @@ class OracleMaps:
         m, k = np.nonzero(visible)
         self.seen[idx[m], rows[m, k], cols[m, k]] = True
 
-    def _line_of_sight(self, scenes, origins, dx, dz, dist, reference: bool = False) -> np.ndarray:
+    def _line_of_sight(self, scenes, origins, dx, dz, dist) -> np.ndarray:
         """(R,) bool: the rays from (R, 3) ``origins`` along (dx, dz) are clear over [0, dist - cs/2].
 
-        A numba kernel that stops each ray at its first blocked sample; ``reference=True`` runs
-        the vectorised numpy version (all samples of all rays), which the tests compare with it.
+        The vectorised numpy reference (all samples of all rays) of the line of sight that
+        ``_seen_kernel`` computes ray by ray.
         """
         cs = self.cfg.cell_size
         check = np.maximum(dist - 0.5 * cs, 0.0)
@@ -486,9 +468,6 @@ class OracleMaps:
         v0 = (origins[:, 2] - forg[:, 1]) / fcs + 1.5
         k = check / np.maximum(dist, 1e-12) / fcs
         hp, wp = self._fhw
-        if not reference:
-            return _los_kernel(self._free_pad.reshape(-1), scenes.astype(np.intp) * (hp * wp), hp, wp,
-                               u0, v0, dx * k, dz * k, t[0])
         cols = np.clip((u0[:, None] + (dx * k)[:, None] * t).astype(np.intp), 0, wp - 1)
         rows = np.clip((v0[:, None] + (dz * k)[:, None] * t).astype(np.intp), 0, hp - 1)
         flat = (scenes.astype(np.intp) * (hp * wp))[:, None] + rows * wp + cols

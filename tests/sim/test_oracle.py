@@ -397,9 +397,10 @@ def test_timing_update_seen_and_labels_16_envs():
     )
 
 
-def test_numba_kernels_equal_the_numpy_reference():
-    """Line of sight and crops: the jitted kernels give exactly the vectorised numpy results on
-    random poses in a room with random walls, from off-map poses and headings of every kind."""
+def test_crop_kernel_equals_the_numpy_reference():
+    """Crops: the jitted kernel gives exactly the vectorised numpy result on random poses in rooms
+    with random walls, from off-map poses and headings of every kind (the line of sight is
+    compared through the seen mask, below)."""
     rng = np.random.default_rng(7)
     walls = [tuple(int(v) for v in (r, r + rng.integers(2, 40), c, c + rng.integers(2, 40)))
              for r, c in rng.integers(10, 360, size=(25, 2))]
@@ -418,13 +419,6 @@ def test_numba_kernels_equal_the_numpy_reference():
         fast, ref = maps.egocentric(pos, head), maps.egocentric(pos, head, reference=True)
         for k in ref:
             assert fast[k].dtype == ref[k].dtype and np.array_equal(fast[k], ref[k]), k
-        r = 200
-        sc = rng.integers(0, 2, r)
-        org = pos[rng.integers(0, 6, r)]
-        dx, dz = rng.uniform(-7, 7, r), rng.uniform(-7, 7, r)
-        dist = np.hypot(dx, dz)
-        assert np.array_equal(maps._line_of_sight(sc, org, dx, dz, dist),
-                              maps._line_of_sight(sc, org, dx, dz, dist, reference=True))
 
 
 @pytest.mark.parametrize("cfg", [OracleMapConfig(), OracleMapConfig(see_through_walls=True),
