@@ -249,63 +249,59 @@ def train(cfg: DictConfig) -> None:
         print(f"per-episode metrics: {result['eval']['path']}")
 
 
+def _sweep_store(cfg: DictConfig, command: str) -> tuple:
+    """``(uri, experiment)`` of the mlflow store a sweep command reads."""
+    from multion.core.registry import config_to_dict
+
+    tr = config_to_dict(cfg.tracking)
+    if tr.get("name") != "mlflow":
+        raise ValueError(f"multion {command} reads mlflow runs: use tracking=mlflow (tracking.uri=<store>)")
+    return tr.get("uri") or "", tr.get("experiment") or "multion"
+
+
 def table(cfg: DictConfig) -> None:
     """Print (and save, and log to the parent run) the table of a sweep."""
     import tempfile
 
-    from multion.core.registry import config_to_dict
     from multion.core.table import find_sweep, sweep_table, to_csv, to_latex, to_markdown
+    from multion.core.tracking import log_artifacts_to_run
 
-    if cfg.format not in ("markdown", "latex", "csv"):
-        raise ValueError(f"format={cfg.format!r} is invalid; valid: markdown, latex, csv")
-    tr = config_to_dict(cfg.tracking)
-    if tr.get("name") != "mlflow":
-        raise ValueError("multion table reads mlflow runs: use tracking=mlflow (tracking.uri=<store>)")
-    parent, children = find_sweep(tr.get("uri") or "", tr.get("experiment") or "multion", cfg.sweep, cfg.sweep_id)
+    formats = {"markdown": "table.md", "latex": "table.tex", "csv": "table.csv"}
+    if cfg.format not in formats:
+        raise ValueError(f"format={cfg.format!r} is invalid; valid: {', '.join(formats)}")
+    uri, experiment = _sweep_store(cfg, "table")
+    parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
     t = sweep_table(children, sweep=cfg.sweep)
     texts = {"table.md": to_markdown(t, paper=cfg.sweep if cfg.paper else None), "table.tex": to_latex(t),
              "table.csv": to_csv(t)}
     print(f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')}): {sum(r['n'] for r in t['rows'])} finished runs"
           + (f", not finished: {', '.join(t['unfinished'])}" if t["unfinished"] else ""))
-    print({"markdown": texts["table.md"], "latex": texts["table.tex"], "csv": texts["table.csv"]}[cfg.format])
-    out_dir = cfg.out_dir or (tempfile.mkdtemp(prefix="multion-table-") if cfg.log_artifact else None)
-    if out_dir:
+    print(texts[formats[cfg.format]])
+    if not (cfg.out_dir or cfg.log_artifact):
+        return
+    with tempfile.TemporaryDirectory(prefix="multion-table-") as tmp:
+        out_dir = cfg.out_dir or tmp
         os.makedirs(out_dir, exist_ok=True)
+        paths = []
         for name, text in texts.items():
-            with open(os.path.join(out_dir, name), "w") as f:
+            paths.append(os.path.join(out_dir, name))
+            with open(paths[-1], "w") as f:
                 f.write(text + "\n")
         if cfg.out_dir:
-            print(f"wrote {', '.join(os.path.join(out_dir, n) for n in texts)}")
-    if cfg.log_artifact:
-        from multion.core.tracking import resolve_tracking_uri
-
-        from mlflow.tracking import MlflowClient
-
-        client = MlflowClient(tracking_uri=resolve_tracking_uri(tr.get("uri") or "")[0])
-        for name in texts:
-            client.log_artifact(parent["run_id"], os.path.join(out_dir, name), "table")
+            print(f"wrote {', '.join(paths)}")
+        if cfg.log_artifact:
+            log_artifacts_to_run(uri, parent["run_id"], paths, "table")
 
 
 def plot(cfg: DictConfig) -> None:
     """Write the learning curves of a sweep (mean +/- std over seeds per factor combination)."""
-    from multion.core.plots import plot_learning_curves
-    from multion.core.registry import config_to_dict
+    from multion.core.plots import group_curves, plot_learning_curves
     from multion.core.table import TableError, find_sweep, row_label
-    from multion.core.tracking import metric_history
+    from multion.core.tracking import log_artifacts_to_run
 
-    tr = config_to_dict(cfg.tracking)
-    if tr.get("name") != "mlflow":
-        raise ValueError("multion plot reads mlflow runs: use tracking=mlflow (tracking.uri=<store>)")
-    uri = tr.get("uri") or ""
-    parent, children = find_sweep(uri, tr.get("experiment") or "multion", cfg.sweep, cfg.sweep_id)
-    groups: dict = {}
-    lacking = []
-    for c in children:
-        hist = metric_history(uri, c["run_id"], cfg.metric)
-        if not hist:
-            lacking.append(c["run_name"] or c["run_id"])
-            continue
-        groups.setdefault(row_label(c, children), []).append(hist)
+    uri, experiment = _sweep_store(cfg, "plot")
+    parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
+    groups, lacking = group_curves(uri, children, cfg.metric, lambda run: row_label(run, children))
     if not groups:
         raise TableError(f"sweep {cfg.sweep!r}: no run has the metric {cfg.metric!r} (runs: {', '.join(lacking)})")
     if lacking:
@@ -314,11 +310,7 @@ def plot(cfg: DictConfig) -> None:
     plot_learning_curves(dict(sorted(groups.items())), cfg.metric, cfg.out, window=cfg.window, title=title)
     print(f"wrote {cfg.out}: {len(groups)} curves, {sum(len(v) for v in groups.values())} runs")
     if cfg.log_artifact:
-        from mlflow.tracking import MlflowClient
-
-        from multion.core.tracking import resolve_tracking_uri
-
-        MlflowClient(tracking_uri=resolve_tracking_uri(uri)[0]).log_artifact(parent["run_id"], cfg.out, "plots")
+        log_artifacts_to_run(uri, parent["run_id"], [cfg.out], "plots")
 
 
 def video(cfg: DictConfig) -> None:

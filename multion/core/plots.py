@@ -8,7 +8,7 @@ group: the band is only drawn where every seed has data.
 
 from __future__ import annotations
 
-from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -84,20 +84,35 @@ def plot_learning_curves(
     return out
 
 
+def group_curves(uri: str, runs: Sequence[Dict], metric: str, label: Callable[[Dict], str]
+                 ) -> Tuple[Dict[str, List[Curve]], List[str]]:
+    """``({label(run): [curve per run]}, [names of the runs without the metric])`` for ``runs``
+    (as ``tracking.read_runs`` gives them) of the store ``uri``."""
+    from multion.core.tracking import metric_history
+
+    groups: Dict[str, List[Curve]] = {}
+    lacking: List[str] = []
+    for run in runs:
+        hist = metric_history(uri, run["run_id"], metric)
+        if hist:
+            groups.setdefault(label(run), []).append(hist)
+        else:
+            lacking.append(run["run_name"] or run["run_id"])
+    return groups, lacking
+
+
 def curves_from_mlflow(stores: Sequence[str], metric: str, experiment: str = "multion",
                        group_by: Sequence[str] = ("agent", "aux_losses")) -> Dict[str, List[Curve]]:
     """``{group label: [curve per run]}`` of ``metric`` for every run in ``stores`` (mlflow URIs
     or store folders), grouped by the tags ``group_by``."""
-    from multion.core.tracking import metric_history, read_runs
+    from multion.core.tracking import read_runs
 
     groups: Dict[str, List[Curve]] = {}
     for store in stores:
-        for run in read_runs(store, experiment):
-            hist = metric_history(store, run["run_id"], metric)
-            if not hist:
-                continue
-            label = " + ".join(run["tags"].get(k, "?") for k in group_by)
-            groups.setdefault(label, []).append(hist)
+        found, _ = group_curves(store, read_runs(store, experiment), metric,
+                                lambda run: " + ".join(run["tags"].get(k, "?") for k in group_by))
+        for label, curves in found.items():
+            groups.setdefault(label, []).extend(curves)
     if not groups:
         raise ValueError(f"no run in {list(stores)} (experiment {experiment!r}) has the metric {metric!r}")
     return groups

@@ -44,7 +44,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 import yaml
 
@@ -625,6 +625,13 @@ def read_runs(uri: str, experiment: str, filter_string: str = "") -> List[Dict[s
         if not token:
             break
     return out
+
+
+def log_artifacts_to_run(uri: str, run_id: str, paths: Sequence[str], artifact_path: Optional[str] = None) -> None:
+    """Add files to an existing (possibly finished) run, e.g. a sweep's table to its parent run."""
+    client = _client(resolve_tracking_uri(uri)[0])
+    for path in paths:
+        client.log_artifact(run_id, path, artifact_path)
 
 
 def metric_history(uri: str, run_id: str, key: str) -> List[Tuple[int, float]]:
