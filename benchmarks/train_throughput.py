@@ -96,7 +96,7 @@ def bench_agent(agent: str, args) -> Dict[str, float]:
         rates["e2e"].append(n / (r + u))
     out = {k: statistics.median(v) for k, v in rates.items()}
     out["params"] = sum(p.numel() for p in trainer.agent.parameters())
-    trainer.env.close() if hasattr(trainer.env, "close") else None
+    trainer.env.close()
     return out
 
 

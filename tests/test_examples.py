@@ -8,16 +8,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tests.core.test_cli import TINY as CLI_TINY
+
 ROOT = Path(__file__).resolve().parents[1]
+OVERRIDE = {"scene.num_train_scenes": 1, "dataset.num_episodes": 2, "agent.hidden_size": 16, "ppo.num_steps": 4,
+            "ppo.num_minibatches": 1, "total_steps": 8, "eval_episodes": 0, "tracking": "none"}
 EXAMPLES = ROOT / "examples"
 
-TINY = [
-    "scene.min_rooms=2", "scene.max_rooms=2", "scene.min_area=30", "scene.max_area=40",
-    "scene.num_train_scenes=1", "scene.num_val_scenes=1", "renderer.width=64", "renderer.height=64",
-    "dataset.num_episodes=2", "dataset.max_distance=4", "task.max_steps=10", "agent.hidden_size=16",
-    "ppo.num_steps=4", "ppo.epochs=1", "ppo.num_minibatches=1", "num_envs=2", "total_steps=8",
-    "eval_episodes=0", "threads=1", "progress=false", "tracking=none",
-]
+# the CLI tests' tiny experiment, smaller still, untracked
+TINY = [o for o in CLI_TINY if o.split("=")[0] not in OVERRIDE] + [f"{k}={v}" for k, v in OVERRIDE.items()]
 
 
 def test_readme_shows_the_examples_verbatim():
