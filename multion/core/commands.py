@@ -162,22 +162,18 @@ def evaluate(cfg: DictConfig) -> None:
     if cfg.checkpoint:
         # The checkpoint fixes the agent and what it perceives (sensors, camera, task rules);
         # the command line picks the episodes (dataset.*), the envs and the output.
-        from multion.core.trainer import build_agent, load_checkpoint_file, resolve_device, PolicyActor
+        from multion.core.trainer import PolicyActor, checkpoint_env_config, load_checkpoint_file, load_policy
+        from multion.core.trainer import resolve_device
 
         ckpt = load_checkpoint_file(cfg.checkpoint)
-        train_cfg = ckpt["config"]
-        for key in ("sensors", "renderer", "navigation", "task", "oracle", "scene"):
-            env_cfg[key] = train_cfg[key]
-        # Episodes like the training ones (k, distances), on the split asked for; dataset.* keys
-        # given on the command line win.
-        env_cfg["dataset"] = dict(train_cfg["dataset"], split=cfg.dataset.split)
-        for key in _overridden_keys("dataset"):
-            env_cfg["dataset"][key] = cfg.dataset[key]
+        # Episodes like the training ones, on the split asked for; dataset.* keys given on the
+        # command line win, and so do the metrics and the number of envs of this command.
+        dataset = {"split": cfg.dataset.split, **{k: cfg.dataset[k] for k in _overridden_keys("dataset")}}
+        env_cfg = {**checkpoint_env_config(ckpt, dataset), "metrics": env_cfg["metrics"], "num_envs": cfg.num_envs}
         t0 = time.perf_counter()
         env = make_vector_env(env_cfg, progress=cfg.progress)
         device = resolve_device(cfg.device)
-        policy = build_agent(train_cfg["agent"], env.single_observation_space).to(device)
-        policy.load_state_dict(ckpt["model"])
+        policy = load_policy(ckpt, env.single_observation_space, device)
         agent = PolicyActor(policy, env.num_envs, device, deterministic=cfg.deterministic)
         name = f"{ckpt['agent_name']} ({os.path.basename(cfg.checkpoint)}, {ckpt['env_steps']} steps)"
     else:

@@ -26,21 +26,17 @@ def collect(checkpoint: str, split: str, num_episodes: int, num_envs: int, seed:
     labels ``observed``, ``direction``, ``distance`` (M,) and the ``episode`` index (M,)."""
     from tqdm.auto import tqdm
 
-    from multion.core.trainer import build_agent, load_checkpoint_file, resolve_device, to_torch
+    from multion.core.trainer import checkpoint_env_config, load_checkpoint_file, load_policy, resolve_device
+    from multion.core.trainer import to_torch
     from multion.sim.env import make_vector_env
 
     ckpt = load_checkpoint_file(checkpoint)
-    train_cfg = dict(ckpt["config"])
-    sensors = dict(train_cfg["sensors"])
-    for key, _ in PROBES.values():
-        sensors.setdefault(key, {"name": key})  # the labels, even if the agent trained without them
-    env_cfg = {k: train_cfg[k] for k in ("scene", "renderer", "metrics", "navigation", "task", "oracle") if k in train_cfg}
-    env_cfg["sensors"] = sensors
-    env_cfg["dataset"] = dict(train_cfg["dataset"], split=split, num_episodes=int(num_episodes))
+    # the label sensors too, even if the agent trained without them
+    env_cfg = checkpoint_env_config(ckpt, {"split": split, "num_episodes": int(num_episodes)},
+                                    extra_sensors=[key for key, _ in PROBES.values()])
     env = make_vector_env(env_cfg, num_envs=min(num_envs, num_episodes))
     dev = resolve_device(device)
-    policy = build_agent(train_cfg["agent"], env.single_observation_space).to(dev).eval()
-    policy.load_state_dict(ckpt["model"])
+    policy = load_policy(ckpt, env.single_observation_space, dev)
     obs, _ = env.reset(seed=seed)
     n = env.num_envs
     state = policy.initial_state(n, dev)

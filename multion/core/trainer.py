@@ -21,7 +21,7 @@ import shutil
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
@@ -129,6 +129,31 @@ def build_agent(agent_cfg: Any, observation_space, required_check: bool = True):
     if required_check:
         check_required_sensors("agent", d["name"], cls.required_sensors, list(observation_space.spaces))
     return cls(AGENTS.make_config(d["name"], d), observation_space)
+
+
+#: What a checkpoint fixes about the env it is evaluated in: what the agent perceives and the rules.
+CHECKPOINT_ENV_KEYS = ("scene", "renderer", "sensors", "navigation", "task", "oracle", "metrics")
+
+
+def checkpoint_env_config(ckpt: Dict[str, Any], dataset: Optional[Dict[str, Any]] = None,
+                          extra_sensors: Sequence[str] = ()) -> Dict[str, Any]:
+    """The env config of a checkpoint's training run, for evaluating it: its scene, camera,
+    sensors (plus ``extra_sensors``), navigation, task, oracle and metrics, and episodes like its
+    training ones (k, distances) with the ``dataset`` keys (split, num_episodes, ...) replaced."""
+    train_cfg = ckpt["config"]
+    env_cfg = {k: train_cfg[k] for k in CHECKPOINT_ENV_KEYS if k in train_cfg}
+    env_cfg["sensors"] = dict(env_cfg.get("sensors") or {})
+    for key in extra_sensors:
+        env_cfg["sensors"].setdefault(key, {"name": key})
+    env_cfg["dataset"] = dict(train_cfg["dataset"], **(dataset or {}))
+    return env_cfg
+
+
+def load_policy(ckpt: Dict[str, Any], observation_space, device: torch.device):
+    """The checkpoint's learned agent for ``observation_space``, weights loaded, in eval mode."""
+    policy = build_agent(ckpt["config"]["agent"], observation_space).to(device)
+    policy.load_state_dict(ckpt["model"])
+    return policy.eval()
 
 
 class NonFiniteLossError(RuntimeError):

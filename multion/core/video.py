@@ -129,23 +129,20 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     """Play episode ``cfg.episode`` of ``cfg.split`` with the checkpoint; return frames and stats."""
     import torch
 
-    from multion.core.registry import config_to_dict
-    from multion.core.trainer import build_agent, load_checkpoint_file, resolve_device, to_torch
+    from multion.core.trainer import checkpoint_env_config, load_checkpoint_file, load_policy, resolve_device
+    from multion.core.trainer import to_torch
     from multion.losses import AUX_LOSSES
     from multion.sim.env import make_vector_env
 
     ckpt = load_checkpoint_file(checkpoint)
     train_cfg = ckpt["config"]
-    env_cfg = {k: train_cfg[k] for k in ("scene", "renderer", "sensors", "metrics", "navigation", "task", "oracle")
-               if k in train_cfg}
-    env_cfg["dataset"] = dict(train_cfg["dataset"], split=cfg.split, num_episodes=int(cfg.episode) + 1)
+    env_cfg = checkpoint_env_config(ckpt, {"split": cfg.split, "num_episodes": int(cfg.episode) + 1})
     env = make_vector_env(env_cfg, num_envs=1, progress=False)
     if not 0 <= cfg.episode < len(env.episodes):
         raise ValueError(f"episode={cfg.episode} is out of range: split {cfg.split!r} has {len(env.episodes)} episodes")
     env.episodes = [env.episodes[int(cfg.episode)]]
     device = resolve_device(cfg.device)
-    policy = build_agent(train_cfg["agent"], env.single_observation_space).to(device).eval()
-    policy.load_state_dict(ckpt["model"])
+    policy = load_policy(ckpt, env.single_observation_space, device)
     heads = torch.nn.ModuleDict()
     for key, aux_cfg in (train_cfg.get("loss", {}).get("aux") or {}).items():
         name = aux_cfg.get("name", key)
