@@ -139,6 +139,8 @@ class TrainCommandConfig(EnvSchema):
     """Split of the final evaluation."""
     eval_envs: int = 4
     """Envs of the final evaluation."""
+    eval_deterministic: bool = True
+    """The final evaluation acts by argmax (the paper's protocol); False samples from the policy."""
     compare_random: bool = True
     """Also evaluate the random agent on the same episodes and print both rows."""
     run_name: Optional[str] = None

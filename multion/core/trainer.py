@@ -467,7 +467,8 @@ class Trainer:
 
         c = self.c
         env = make_vector_env(c, num_envs=int(c.get("eval_envs", self.num_envs)), split=c.get("eval_split", "val"))
-        actor = PolicyActor(self.agent, env.num_envs, self.device)
+        actor = PolicyActor(self.agent, env.num_envs, self.device,
+                            deterministic=bool(c.get("eval_deterministic", True)))
         rows = evaluate(env, actor, min(int(c["eval_episodes"]), len(env.episodes)), seed=self.seed,
                         progress=c.get("progress", True))
         summary = summarize(rows)
