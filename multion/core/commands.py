@@ -229,6 +229,8 @@ def train(cfg: DictConfig) -> None:
             return
         record_job(ctx, result["status"], run_id=result.get("run_id"),
                    summary=(result.get("eval") or {}).get("summary"))
+    if not trainer.is_main:  # a data-parallel job reports once, from rank 0
+        return
     print(f"\ntrained {trainer.env_steps} env steps in {trainer.update} updates; checkpoint {result['checkpoint']}")
     if result.get("run_id"):
         print(f"mlflow run {result['run_id']} ({config_to_dict(cfg.tracking).get('uri') or 'local ./mlruns'})")

@@ -135,6 +135,8 @@ class RolloutStorage:
         if num_steps < 1 or num_envs < 1:
             raise ValueError(f"num_steps and num_envs must be >= 1, got {num_steps} and {num_envs}")
         self.num_steps, self.num_envs = int(num_steps), int(num_envs)
+        self.stats_fn = None
+        """Optional ``f(advantages) -> (mean, std)`` for their normalisation (default: this rollout's)."""
         self.device = torch.device(device)
         self.batch_dims = dict(batch_dims or {})
         T, N, dev = self.num_steps, self.num_envs, self.device
@@ -222,7 +224,11 @@ class RolloutStorage:
         if self.advantages is None:
             raise RuntimeError("call compute(next_value, gamma, lam) before asking for advantages")
         adv = self.advantages
-        return (adv - adv.mean()) / (adv.std() + ADV_EPS)
+        if self.stats_fn is not None:  # e.g. the mean and std over all ranks' rollouts
+            mean, std = self.stats_fn(adv)
+        else:
+            mean, std = adv.mean(), adv.std()
+        return (adv - mean) / (std + ADV_EPS)
 
     def recurrent_minibatches(
         self, num_minibatches: int, generator: Optional[torch.Generator] = None

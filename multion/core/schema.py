@@ -13,6 +13,7 @@ from typing import Any, Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from multion.core.distributed import DistributedConfig
 from multion.core.trainer import LossConfig, PPOConfig
 from multion.sim.dataset import DatasetConfig
 from multion.sim.navigation import NavigationConfig
@@ -121,7 +122,9 @@ class TrainCommandConfig(EnvSchema):
     device: str = "cpu"
     """Torch device: cpu, cuda, cuda:1 or auto (CUDA when there is one)."""
     threads: int = 0
-    """torch CPU threads (0: torch's default)."""
+    """torch CPU threads (0: torch's default; under torchrun, the machine's cores / ranks on it)."""
+    distributed: DistributedConfig = field(default_factory=DistributedConfig)
+    """Data-parallel training, active when launched by torchrun or srun with more than one rank."""
     train_split: str = "train"
     """Split the agent trains on."""
     checkpoint_dir: Optional[str] = None

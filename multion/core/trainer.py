@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from multion.core import distributed
 from multion.core.build import check_required_sensors
 from multion.core.registry import config_to_dict
 
@@ -160,6 +161,16 @@ class NonFiniteLossError(RuntimeError):
     pass
 
 
+RANK_SEED_STRIDE = 10_007
+"""Rank r of a data-parallel job seeds its envs, actions and minibatches with seed + r * this."""
+
+
+def share_of_cores() -> int:
+    """CPU threads per rank when ``LOCAL_WORLD_SIZE`` ranks share this machine."""
+    local = int(os.environ.get("LOCAL_WORLD_SIZE", os.environ.get("SLURM_NTASKS_PER_NODE", "1")) or 1)
+    return max(1, (os.cpu_count() or 1) // max(1, local))
+
+
 class Trainer:
     """One training run: ``Trainer(cfg).train()``; ``cfg`` is the composed ``train`` config."""
 
@@ -177,21 +188,37 @@ class Trainer:
         loss = c.get("loss", {}) or {}
         self.aux_until_step = loss.get("aux_until_step")
         self.device = resolve_device(c.get("device", "cpu"))
+        # A launch mode, not a second trainer: with torchrun / srun each rank runs this trainer
+        # on its own envs, and the ranks meet in the gradient all-reduce (core.distributed).
+        self.dist = distributed.setup(c.get("distributed"), self.device)
+        self.device = self.dist.device
+        self.rank = self.dist.rank
         self.seed = int(c.get("seed", 0))
+        self.rank_seed = self.seed + RANK_SEED_STRIDE * self.rank
         self.total_steps = int(c["total_steps"])
         self.num_envs = int(c.get("num_envs", 16))
+        """Envs stepped by this rank (the job steps ``num_envs x world_size``)."""
         if self.num_envs % self.ppo.num_minibatches:
             raise ValueError(
                 f"num_envs={self.num_envs} is not divisible by ppo.num_minibatches={self.ppo.num_minibatches}: "
                 "minibatches hold whole env sequences"
             )
         seed_everything(self.seed)
-        if c.get("threads"):
-            torch.set_num_threads(int(c["threads"]))
+        threads = int(c.get("threads") or 0)
+        if not threads and self.dist.enabled and self.device.type == "cpu":
+            threads = share_of_cores()  # N ranks on one machine: no oversubscription by default
+        if threads:
+            torch.set_num_threads(threads)
+        env_cfg = c
+        if self.dist.enabled and not (c.get("renderer") or {}).get("num_threads"):
+            env_cfg = dict(c, renderer=dict(c.get("renderer") or {}, num_threads=share_of_cores()))
+        self.is_main = self.dist.is_main
+        progress = bool(c.get("progress", True)) and self.is_main
 
         # -- experiment: env, agent, losses (all sensor needs checked before any step) --------
-        self.env = make_vector_env(c, num_envs=self.num_envs, split=c.get("train_split", "train"), shuffle=True,
-                                   progress=c.get("progress", True))
+        self.env = make_vector_env(env_cfg, num_envs=self.num_envs, split=c.get("train_split", "train"),
+                                   shuffle=True, progress=progress,
+                                   shard=(self.rank, self.dist.world_size) if self.dist.enabled else None)
         sensors = list(self.env.single_observation_space.spaces)
         self.agent = build_agent(c["agent"], self.env.single_observation_space).to(self.device)
         rl = loss.get("rl") or {"name": "ppo"}
@@ -202,15 +229,26 @@ class Trainer:
             check_required_sensors("auxiliary loss", key, cls.required_sensors, sensors)
             self.aux_losses[key] = cls(AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg), self.agent.hidden_size)
         self.aux_losses.to(self.device)
-        params = list(self.agent.parameters()) + list(self.aux_losses.parameters())
-        self.optimizer = torch.optim.Adam(params, lr=self.ppo.lr, eps=self.ppo.eps)
+        # Every rank starts from rank 0's weights, then draws its own actions and episodes.
+        self.dist.broadcast_module_(self.agent)
+        self.dist.broadcast_module_(self.aux_losses)
+        if self.dist.enabled:
+            seed_everything(self.rank_seed)
+        self.params = list(self.agent.parameters()) + list(self.aux_losses.parameters())
+        self.optimizer = torch.optim.Adam(self.params, lr=self.ppo.lr, eps=self.ppo.eps)
         self.storage = RolloutStorage(
             self.ppo.num_steps, self.num_envs, self.env.single_observation_space,
             self.agent.initial_state(self.num_envs, self.device), device=self.device,
         )
-        self.generator = torch.Generator().manual_seed(self.seed)
-        self.steps_per_update = self.ppo.num_steps * self.num_envs
+        if self.dist.enabled:  # advantages normalised over all ranks' rollouts
+            self.storage.stats_fn = self.dist.mean_std
+        self.generator = torch.Generator().manual_seed(self.rank_seed)
+        self.steps_per_update = self.ppo.num_steps * self.num_envs * self.dist.world_size
+        """Env steps of one update, all ranks together."""
         self.num_updates = max(1, math.ceil(self.total_steps / self.steps_per_update))
+        self.planned_steps = self.num_updates * self.steps_per_update
+        """Where training stops (and the lr / clip schedules reach 0): whole updates >= total_steps.
+        Counted in env steps, so that a run resumed on another number of ranks keeps its schedule."""
         self.update = 0
         self.env_steps = 0
         self.episode_window: deque = deque(maxlen=int(c.get("stats_window", 50)))
@@ -218,7 +256,10 @@ class Trainer:
         self._episode_reward = np.zeros(self.num_envs)
         if not c.get("checkpoint_dir"):
             c["checkpoint_dir"] = os.path.join("checkpoints", time.strftime("%Y-%m-%d_%H-%M-%S"))
+        c["checkpoint_dir"] = self.dist.broadcast_object(c["checkpoint_dir"])  # rank 0's clock names it
         self.checkpoint_dir = c["checkpoint_dir"]
+        if not self.is_main:  # only rank 0 logs
+            tracker = NullTracker()
         self.tracker = tracker if tracker is not None else build_tracker(c.get("tracking") or {"name": "none"})
         self.extra_tags = dict(tags or {})
         self.parent_run_id = parent_run_id
@@ -253,13 +294,35 @@ class Trainer:
             _, _, next_value, _ = self.agent.act(obs_t, state, st.episode_start[self.ppo.num_steps])
         st.compute(next_value, self.ppo.gamma, self.ppo.gae_lambda)
         self._final_state = state
-        self.env_steps += self.steps_per_update
+        self.env_steps += self.steps_per_update  # all ranks stepped in lockstep
         return {"rollout_time": time.perf_counter() - t0}
+
+    def minibatch_loss(self, mb: Dict[str, Any], clip: float, data_step: int):
+        """The objective on one minibatch (PPO + weighted auxiliary losses) and its logs."""
+        from multion.losses import weight_at
+
+        out = self.agent(mb["obs"], mb["state"], mb["episode_start"])
+        T, B = out.value.shape
+        total, logs = self.rl_loss(
+            out.logits.reshape(T * B, -1), out.value.reshape(-1), mb["actions"].reshape(-1),
+            mb["old_log_probs"].reshape(-1), mb["old_values"].reshape(-1),
+            mb["advantages"].reshape(-1), mb["returns"].reshape(-1), clip,
+        )
+        logs = {f"loss/{k}": float(v) for k, v in logs.items()}
+        feats = out.features.reshape(T * B, -1)
+        flat_obs = {k: v.reshape(T * B, *v.shape[2:]) for k, v in mb["obs"].items()}
+        for name, aux in self.aux_losses.items():
+            w = weight_at(aux.weight, data_step, self.aux_until_step)
+            a_loss, a_logs = aux(feats, flat_obs)
+            if w > 0:
+                total = total + w * a_loss
+            for k, v in a_logs.items():
+                logs[f"aux/{name}/{k}"] = float(v)
+            logs[f"aux/{name}/weight"] = float(w)
+        return total, logs
 
     # -- update -------------------------------------------------------------------------------
     def update_policy(self, clip: float) -> Dict[str, float]:
-        from multion.losses import weight_at
-
         self.agent.train()
         sums: Dict[str, float] = {}
         count = 0
@@ -268,45 +331,30 @@ class Trainer:
         t0 = time.perf_counter()
         for _ in range(self.ppo.epochs):
             for mb in self.storage.recurrent_minibatches(self.ppo.num_minibatches, self.generator):
-                out = self.agent(mb["obs"], mb["state"], mb["episode_start"])
-                T, B = out.value.shape
-                total, logs = self.rl_loss(
-                    out.logits.reshape(T * B, -1), out.value.reshape(-1), mb["actions"].reshape(-1),
-                    mb["old_log_probs"].reshape(-1), mb["old_values"].reshape(-1),
-                    mb["advantages"].reshape(-1), mb["returns"].reshape(-1), clip,
-                )
-                logs = {f"loss/{k}": float(v) for k, v in logs.items()}
-                feats = out.features.reshape(T * B, -1)
-                flat_obs = {k: v.reshape(T * B, *v.shape[2:]) for k, v in mb["obs"].items()}
-                for name, aux in self.aux_losses.items():
-                    w = weight_at(aux.weight, data_step, self.aux_until_step)
-                    a_loss, a_logs = aux(feats, flat_obs)
-                    if w > 0:
-                        total = total + w * a_loss
-                    for k, v in a_logs.items():
-                        logs[f"aux/{name}/{k}"] = float(v)
-                    logs[f"aux/{name}/weight"] = float(w)
-                if not torch.isfinite(total):
+                total, logs = self.minibatch_loss(mb, clip, data_step)
+                self.optimizer.zero_grad(set_to_none=True)
+                total.backward()
+                # The ranks' mean gradient, and their mean loss: a non-finite loss on any rank
+                # stops every rank at the same minibatch.
+                total_value = self.dist.average_gradients(self.params, total)
+                if not math.isfinite(total_value):
                     raise NonFiniteLossError(
                         f"non-finite loss at update {self.update} (env step {self.env_steps}): "
                         + ", ".join(f"{k}={v:.4g}" for k, v in logs.items())
                     )
-                self.optimizer.zero_grad(set_to_none=True)
-                total.backward()
-                grad_norm = torch.nn.utils.clip_grad_norm_(
-                    [p for g in self.optimizer.param_groups for p in g["params"]], self.ppo.max_grad_norm
-                )
+                grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.ppo.max_grad_norm)
                 self.optimizer.step()
                 logs["loss/total"] = float(total.detach())
                 logs["loss/grad_norm"] = float(grad_norm)
                 for k, v in logs.items():
                     if k.endswith("/accuracy"):  # weighted by the steps each minibatch counted
                         n = logs[k[: -len("accuracy")] + "count"]
-                        sums[k] = sums.get(k, 0.0) + v * n
+                        sums[k] = sums.get(k, 0.0) + (v * n if n > 0 else 0.0)
                     else:
                         sums[k] = sums.get(k, 0.0) + v
                 count += 1
         self.storage.after_update(self._final_state)
+        sums = self.dist.reduce_means(sums)  # same keys on every rank (same losses, same minibatches)
         out = {}
         for k, v in sums.items():
             if k.endswith("/accuracy"):
@@ -318,7 +366,25 @@ class Trainer:
         return out
 
     # -- checkpoints --------------------------------------------------------------------------
-    def state_dict(self) -> Dict[str, Any]:
+    def rank_state(self) -> Dict[str, Any]:
+        """What only this rank knows: its RNGs, its envs mid-episode, its next rollout's start."""
+        return {
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "numpy": np.random.get_state(),
+                "python": random.getstate(),
+                "generator": self.generator.get_state(),
+            },
+            "env": self.env.get_state(),
+            "storage": self.storage.state_dict(),
+            "windows": {"episodes": list(self.episode_window), "rewards": list(self.reward_window),
+                        "episode_reward": self._episode_reward.copy()},
+        }
+
+    def state_dict(self, rank_states: Optional[List[Dict[str, Any]]] = None) -> Dict[str, Any]:
+        """The checkpoint: shared state, rank 0's state at the top level (as a one-rank run
+        writes it) and the other ranks' states under ``other_ranks``."""
+        ranks = rank_states if rank_states is not None else [self.rank_state()]
         return {
             "format": CHECKPOINT_FORMAT,
             "config": self.c,
@@ -328,24 +394,22 @@ class Trainer:
             "optimizer": self.optimizer.state_dict(),
             "update": self.update,
             "env_steps": self.env_steps,
-            "rng": {
-                "torch": torch.get_rng_state(),
-                "numpy": np.random.get_state(),
-                "python": random.getstate(),
-                "generator": self.generator.get_state(),
-            },
-            "env": self.env.get_state(),
-            "storage": self.storage.state_dict() if hasattr(self.storage, "state_dict") else None,
-            "windows": {"episodes": list(self.episode_window), "rewards": list(self.reward_window),
-                        "episode_reward": self._episode_reward.copy()},
+            **ranks[0],
+            "world_size": len(ranks),
+            "num_envs": self.num_envs,
+            "other_ranks": ranks[1:],
             "run_id": getattr(self.tracker, "run_id", None),
         }
 
-    def save_checkpoint(self, name: Optional[str] = None) -> str:
+    def save_checkpoint(self, name: Optional[str] = None) -> Optional[str]:
+        """Write a checkpoint (rank 0; every rank must call this: it gathers their states)."""
+        ranks = self.dist.gather_objects(self.rank_state())
+        if not self.is_main:
+            return None
         os.makedirs(self.checkpoint_dir, exist_ok=True)
         path = os.path.join(self.checkpoint_dir, name or f"ckpt_{self.update:06d}.pt")
         tmp = path + ".tmp"
-        torch.save(self.state_dict(), tmp)
+        torch.save(self.state_dict(ranks), tmp)
         os.replace(tmp, path)  # atomic: a kill mid-write never leaves a broken checkpoint
         latest = os.path.join(self.checkpoint_dir, "latest.pt")
         if os.path.abspath(path) != os.path.abspath(latest):
@@ -367,16 +431,32 @@ class Trainer:
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.update = int(ckpt["update"])
         self.env_steps = int(ckpt["env_steps"])
-        torch.set_rng_state(ckpt["rng"]["torch"])
-        np.random.set_state(ckpt["rng"]["numpy"])
-        random.setstate(ckpt["rng"]["python"])
-        self.generator.set_state(ckpt["rng"]["generator"])
-        self.env.set_state(ckpt["env"])
-        self.storage.load_state_dict(ckpt["storage"])
-        self.episode_window.extend(ckpt["windows"]["episodes"])
-        self.reward_window.extend(ckpt["windows"]["rewards"])
-        self._episode_reward[:] = ckpt["windows"]["episode_reward"]
         self.resumed_run_id = ckpt.get("run_id")
+        world, envs = int(ckpt.get("world_size", 1)), int(ckpt.get("num_envs", self.num_envs))
+        if world == self.dist.world_size and envs == self.num_envs:
+            self.load_rank_state(ckpt if self.rank == 0 else ckpt["other_ranks"][self.rank - 1])
+            return
+        # N ranks -> M ranks (or other envs per rank): the learning state carries over exactly;
+        # the episodes in flight belonged to envs that no longer exist, so each rank starts anew.
+        if self.is_main:
+            print(f"checkpoint {path} was written by {world} rank(s) x {envs} envs; resuming on "
+                  f"{self.dist.world_size} rank(s) x {self.num_envs} envs: model, optimizer, step count and "
+                  "schedules restored, episodes start afresh")
+        seed_everything(self.rank_seed + self.update)
+        self.generator.manual_seed(self.rank_seed + self.update)
+        obs, _ = self.env.reset(seed=self.rank_seed + self.update)
+        self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
+
+    def load_rank_state(self, part: Dict[str, Any]) -> None:
+        torch.set_rng_state(part["rng"]["torch"])
+        np.random.set_state(part["rng"]["numpy"])
+        random.setstate(part["rng"]["python"])
+        self.generator.set_state(part["rng"]["generator"])
+        self.env.set_state(part["env"])
+        self.storage.load_state_dict(part["storage"])
+        self.episode_window.extend(part["windows"]["episodes"])
+        self.reward_window.extend(part["windows"]["rewards"])
+        self._episode_reward[:] = part["windows"]["episode_reward"]
 
     # -- the loop -----------------------------------------------------------------------------
     def train(self, resume: Optional[str] = None, stop_after_updates: Optional[int] = None) -> Dict[str, Any]:
@@ -387,21 +467,25 @@ class Trainer:
         if resume:
             self.load_checkpoint(resume)
         else:
-            obs, _ = self.env.reset(seed=self.seed)
+            obs, _ = self.env.reset(seed=self.rank_seed)
             self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
+        if self.dist.enabled and self.is_main:
+            print(f"data-parallel training: {self.dist.world_size} ranks ({self.dist.source}, {self.dist.backend}) x "
+                  f"{self.num_envs} envs = {self.num_envs * self.dist.world_size} envs")
         self.tracker.start(params=c, tags={**run_tags(c), **self.extra_tags}, run_name=c.get("run_name"),
                            parent_run_id=self.parent_run_id,
                            run_id=getattr(self, "resumed_run_id", None) if resume else None)
         history: List[Dict[str, float]] = []
         every = int(c.get("checkpoint_every", 10))
-        bar = tqdm(total=self.num_updates * self.steps_per_update, initial=self.env_steps, unit="step",
-                   desc=f"train {config_to_dict(c['agent'])['name']}", disable=not c.get("progress", True),
+        bar = tqdm(total=self.planned_steps, initial=min(self.env_steps, self.planned_steps), unit="step",
+                   desc=f"train {config_to_dict(c['agent'])['name']}",
+                   disable=not (c.get("progress", True) and self.is_main),
                    dynamic_ncols=True)
         status = "FINISHED"
         try:
             done_updates = 0
-            while self.update < self.num_updates:
-                frac = self.update / self.num_updates if self.ppo.linear_decay else 0.0
+            while self.env_steps < self.planned_steps:
+                frac = self.env_steps / self.planned_steps if self.ppo.linear_decay else 0.0
                 lr = self.ppo.lr * (1 - frac)
                 for g in self.optimizer.param_groups:
                     g["lr"] = lr
@@ -412,20 +496,18 @@ class Trainer:
                 u = self.update_policy(clip)
                 self.update += 1
                 done_updates += 1
-                dt = time.perf_counter() - t0
+                # The job is as fast as its slowest rank.
+                dt = self.dist.max(time.perf_counter() - t0)
+                rollout_time, update_time = self.dist.max(r["rollout_time"]), self.dist.max(u["update_time"])
 
                 logs = {k: v for k, v in u.items() if "/" in k}
                 logs.update({
                     "train/fps": self.steps_per_update / dt,
-                    "train/rollout_fps": self.steps_per_update / r["rollout_time"],
-                    "train/update_fps": self.steps_per_update / u["update_time"],
+                    "train/rollout_fps": self.steps_per_update / rollout_time,
+                    "train/update_fps": self.steps_per_update / update_time,
                     "train/lr": lr, "train/clip": clip, "train/update": self.update,
                 })
-                if self.reward_window:
-                    logs["train/reward"] = float(np.mean(self.reward_window))
-                    for k in self.episode_window[0]:
-                        logs[f"train/{k}"] = float(np.mean([e[k] for e in self.episode_window]))
-                    logs["train/episodes"] = len(self.episode_window)
+                logs.update(self.episode_stats())
                 self.tracker.log_metrics(logs, step=self.env_steps)
                 history.append(dict(logs, env_steps=self.env_steps))
                 bar.update(self.steps_per_update)
@@ -435,7 +517,7 @@ class Trainer:
                     "succ": f"{logs.get('train/success', float('nan')):.2f}",
                     "pi": f"{logs['loss/policy_loss']:.3f}", "v": f"{logs['loss/value_loss']:.3f}",
                 })
-                if self.update % every == 0 or self.update == self.num_updates:
+                if self.update % every == 0 or self.env_steps >= self.planned_steps:
                     self.save_checkpoint()
                 if stop_after_updates is not None and done_updates >= stop_after_updates:
                     status = "KILLED"
@@ -446,12 +528,18 @@ class Trainer:
             bar.close()
             self.tracker.end(status)
             raise SystemExit(f"training stopped: {e}. Last good checkpoint kept: {keep}") from None
-        except BaseException:
+        except BaseException as e:
             status = "KILLED"
             bar.close()
             self.tracker.end(status)
+            lost = distributed.lost_rank_message(e, self.dist, self.checkpoint_dir)
+            if lost:
+                raise SystemExit(lost) from None
             raise
         bar.close()
+        self.dist.close()  # every rank is done with collectives: rank 0 evaluates alone
+        if not self.is_main:
+            return {"history": history, "checkpoint": None, "status": status, "run_id": None, "rank": self.rank}
         if self.last_checkpoint:
             self.tracker.log_artifact(self.last_checkpoint, "checkpoints")
         result = {"history": history, "checkpoint": self.last_checkpoint, "status": status,
@@ -460,6 +548,22 @@ class Trainer:
             result["eval"] = self.evaluate_final()
         self.tracker.end("FINISHED" if status == "FINISHED" else "KILLED")
         return result
+
+    def episode_stats(self) -> Dict[str, float]:
+        """``train/reward`` and ``train/<metric>`` over the last episodes (of all ranks)."""
+        keys = ["reward", *self.env.metrics]
+        n = len(self.episode_window)
+        local = {}
+        if n:
+            local["reward"] = float(np.mean(self.reward_window))
+            for k in self.env.metrics:
+                local[k] = float(np.mean([e[k] for e in self.episode_window]))
+        stats = self.dist.reduce_weighted(local, n, keys)
+        if not stats:
+            return {}
+        out = {f"train/{k}": v for k, v in stats.items()}
+        out["train/episodes"] = float(self.dist.reduce_means({"n": n})["n"] * self.dist.world_size)
+        return out
 
     def evaluate_final(self) -> Dict[str, Any]:
         from multion.core.evaluate import evaluate, summarize, write_json

@@ -18,7 +18,7 @@ lengths.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import gymnasium
 import numpy as np
@@ -241,13 +241,15 @@ def make_vector_env(
     split: Optional[str] = None,
     autoreset: bool = True,
     progress: bool = False,
+    shard: Optional[Tuple[int, int]] = None,
     **kwargs: Any,
 ) -> MultiONVectorEnv:
     """Build a vectorised env from a config mapping (as composed by Hydra).
 
     Reads ``scene`` (scene source), ``dataset`` (episodes: generated or from a json.gz file),
     ``renderer``, ``sensors``, ``navigation``, ``task``, ``oracle`` and ``metrics``; ``num_envs``
-    and ``split`` override the config's.
+    and ``split`` override the config's.  ``shard=(rank, world_size)`` keeps that rank's share
+    of the scenes (``core.distributed.shard``).
     """
     from multion.plugins import load_all
     from multion.sim.dataset import DatasetConfig, load_dataset
@@ -259,6 +261,15 @@ def make_vector_env(
         dataset_cfg = dataclasses.replace(dataset_cfg, split=split)
     nav = _dc(NavigationConfig, cfg.get("navigation"), "navigation")
     episodes, scenes, grids = load_dataset(dataset_cfg, cfg.get("scene"), nav, progress=progress)
+    if shard is not None:  # rank r of a data-parallel job: its own subset of the scenes
+        from multion.core.distributed import shard as shard_indices
+
+        rank, world = shard
+        keep = shard_indices(episodes, [e.scene_id for e in episodes], rank, world)
+        episodes = [episodes[i] for i in keep]
+        used = {e.scene_id for e in episodes}
+        pairs = [(s, g) for s, g in zip(scenes, grids) if s.scene_id in used]
+        scenes, grids = [p[0] for p in pairs], [p[1] for p in pairs]
     return MultiONVectorEnv(
         episodes,
         scenes,
