@@ -23,8 +23,10 @@ key fails the whole sweep up front with the valid options).
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
+import sys
 import time
 import traceback
 import uuid
@@ -68,6 +70,19 @@ def _swept_keys(config: DictConfig) -> List[str]:
     return keys
 
 
+def _grid(config: DictConfig) -> Optional[List[List[str]]]:
+    """Every job's overrides, as Hydra's basic sweeper will launch them (``None`` for another sweeper)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    if not str(config.hydra.sweeper.get("_target_", "")).endswith("BasicSweeper"):
+        return None
+    params = config.hydra.sweeper.get("params") or {}
+    args = [f"{k}={v}" for k, v in params.items()] + list(config.hydra.overrides.task)
+    batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
+    return [list(job) for batch in batches for job in batch]
+
+
 class SweepCallback(Callback):
     """Parent mlflow run of a multirun (see the module doc)."""
 
@@ -82,7 +97,7 @@ class SweepCallback(Callback):
         sweep_id = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
         factors = _swept_keys(config)
         info: Dict[str, Any] = {"sweep": name, "sweep_id": sweep_id, "factors": factors, "parent_run_id": None,
-                                "tracking": config_to_dict(config.get("tracking"))}
+                                "tracking": config_to_dict(config.get("tracking")), "grid": _grid(config)}
         tracker = build_tracker(info["tracking"] or {"name": "none"})
         self._tracker = tracker
         if not isinstance(tracker, NullTracker):
@@ -96,11 +111,33 @@ class SweepCallback(Callback):
         (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2))
         print(f"sweep {name!r} ({sweep_id}): factors {factors or 'none'}; parent mlflow run "
               f"{info['parent_run_id'] or '(tracking off)'}; jobs in {sweep_dir}")
+        # Hydra skips on_multirun_end when the launcher raises, as submitit's does when a job's
+        # process ended without a result (killed at the time limit, out of memory, node failure,
+        # scancel): end the sweep at exit then, so that the parent run is not left RUNNING.
+        self._ended = False
+        atexit.register(self._end_at_exit, config)
+
+    def _end_at_exit(self, config: DictConfig) -> None:
+        if getattr(self, "_ended", True):
+            return
+        try:
+            self.on_multirun_end(config)
+        except SystemExit as e:
+            print(e, file=sys.stderr)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        self._ended = True
         sweep_dir = _sweep_dir(config)
         info = read_sweep(sweep_dir)
         jobs = read_jobs(sweep_dir)
+        recorded = {j["job"] for j in jobs}
+        for num, overrides in enumerate(info.get("grid") or []):
+            if num not in recorded:  # its process ended without writing its outcome
+                jobs.append({"job": num, "overrides": overrides, "status": "FAILED", "run_id": None,
+                             "error": "no result: its process ended without one (killed, out of memory, node "
+                                      "failure) or it had not ended when the launcher stopped; logs in "
+                                      f"{sweep_dir / '.submitit'}"})
+        jobs.sort(key=lambda j: j["job"])
         failed = [j for j in jobs if j["status"] != "FINISHED"]
         print(f"\nsweep {info.get('sweep')!r} ({info.get('sweep_id')}): {len(jobs) - len(failed)} of {len(jobs)} "
               f"jobs finished")

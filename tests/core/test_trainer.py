@@ -127,3 +127,20 @@ def test_nan_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
         t.train()
     ck = load_checkpoint_file(os.path.join(tiny_cfg(tmp_path)["checkpoint_dir"], "latest.pt"))
     assert ck["update"] == 2
+
+
+@pytest.mark.parametrize("flag", [True, False])
+def test_final_evaluation_acts_by_argmax_or_samples_as_configured(tmp_path, monkeypatch, flag):
+    import multion.core.trainer as trainer_mod
+
+    seen = []
+    real = trainer_mod.PolicyActor
+
+    def recording(*a, **kw):
+        actor = real(*a, **kw)
+        seen.append(actor.deterministic)
+        return actor
+
+    monkeypatch.setattr(trainer_mod, "PolicyActor", recording)
+    result = Trainer(tiny_cfg(tmp_path, eval_episodes=2, eval_envs=1, eval_deterministic=flag)).train()
+    assert seen == [flag] and len(result["eval"]["episodes"]) == 2
