@@ -57,10 +57,10 @@ def synced_gradient(trainer, clip: float = 0.2):
 
 def main() -> None:
     mode = sys.argv[1]
-    rank = int(os.environ.get("RANK", "0"))
     if mode == "grad":
         _, _, cfg_path, data_path, out = sys.argv
         trainer = build(cfg_path)
+        rank = trainer.rank
         data = torch.load(data_path, weights_only=False)
         trainer.agent.load_state_dict(data["model"])
         trainer.aux_losses.load_state_dict(data["aux"])
@@ -71,6 +71,7 @@ def main() -> None:
     elif mode == "train":
         _, _, cfg_path, out = sys.argv
         trainer = build(cfg_path)
+        rank = trainer.rank
         before = {k: v.clone() for k, v in trainer.agent.state_dict().items()}
         result = trainer.train()
         torch.save({"before": before, "after": trainer.agent.state_dict(), "update": trainer.update,

@@ -187,3 +187,26 @@ def test_killing_a_rank_ends_the_job_clearly_and_keeps_the_last_checkpoint(tmp_p
     assert "the last checkpoint is intact" in out and f"resume={ckpt_dir / 'latest.pt'}" in out
     ckpt = load_checkpoint_file(str(ckpt_dir / "latest.pt"))
     assert ckpt["update"] >= 2 and ckpt["world_size"] == 2
+
+
+@pytest.mark.slow
+def test_ranks_from_slurm_variables_train_together(tmp_path):
+    """What ``srun --ntasks=2 python -m multion train ...`` gives each task: SLURM_PROCID /
+    SLURM_NTASKS / SLURM_LOCALID and the launch node's address, no torchrun variables."""
+    cfg = write_cfg(tmp_path / "cfg.json", [*BASE, "num_envs=2", "total_steps=32",
+                                           f"checkpoint_dir={tmp_path / 'ckpt'}"])
+    base = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR",
+                                                             "MASTER_PORT")}
+    port = free_port()
+    procs = [subprocess.Popen(
+        [sys.executable, str(WORKER), "train", str(cfg), str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True,
+        env=dict(base, SLURM_PROCID=str(r), SLURM_NTASKS="2", SLURM_LOCALID=str(r), SLURM_NTASKS_PER_NODE="2",
+                 SLURM_LAUNCH_NODE_IPADDR="127.0.0.1", MASTER_PORT=str(port), MULTION_PLUGINS="",
+                 PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1"))
+        for r in range(2)]
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs[0][-3000:] + outs[1][-3000:]
+    assert "data-parallel training: 2 ranks (slurm, gloo)" in outs[0]
+    ranks = [torch.load(tmp_path / f"train_rank{r}.pt", weights_only=False) for r in range(2)]
+    assert ranks[0]["env_steps"] == 32 and all(torch.equal(v, ranks[1]["after"][k]) for k, v in ranks[0]["after"].items())
