@@ -22,6 +22,26 @@ tracking backend is in maintenance mode", an ``MlflowException`` unless
 Works offline, needs no server; ``mlflow ui --backend-store-uri sqlite:///mlruns/mlflow.db``
 browses it.  ``MLFLOW_TRACKING_URI`` is not consulted: the config's ``uri`` says where runs go.
 
+One tracking server.  ``uri="http://host:5000"`` sends every job's run to an ``mlflow server``
+(sqlite or another database behind it, artifacts proxied to ``--artifacts-destination``).  For an
+http(s) URI mlflow's own HTTP retries are bounded by the config (``http_max_retries=2``,
+``http_backoff_factor=1``, ``http_timeout_s=10``, set as mlflow's ``MLFLOW_HTTP_REQUEST_*``
+variables for the duration of each call only; ``null`` leaves mlflow's value, 7 retries and 120 s
+by default, which would stall training for minutes).  When a logging call (metrics, params, tags,
+artifacts, the final status) fails because the server cannot be reached (connection refused or
+reset, timeout, 5xx after the retries), training goes on: the tracker prints one line (the URI,
+the error, where the calls are kept), keeps the call and every later one in memory and appends
+them to a JSON-lines *pending file* ``mlflow_pending_<run id>.jsonl`` in ``pending_dir`` (default:
+the run config's ``checkpoint_dir``, else ``./mlflow_pending``), and resends them, in order, on
+the first logging call ``retry_interval_s`` (30 s) after the last failed try, and at ``end()``.
+When they all went through the file is removed; when the server is still away at ``end()`` the
+file stays and the tracker prints the command that uploads it later::
+
+    python -m multion.core.tracking replay checkpoints/<run>/mlflow_pending_<run id>.jsonl [--uri URI]
+
+(:func:`replay_pending`).  Checkpoints are local files and are never affected.  The run must
+exist on the server, so ``start`` itself still fails when the server cannot be reached then.
+
 Logged per run: the nested config flattened to params (``flatten_config``: ``{"ppo.clip": 0.2}``),
 the nested config as the artifact ``config.yaml``, tags (always ``git_commit`` and
 ``multion_version``), namespaced metrics (``train/reward``, ``loss/value``, ``eval/success``;
@@ -36,10 +56,14 @@ the first time in a process, then ``start`` ~0.1 s; ``log_metrics`` one small sq
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import json
+import logging
 import math
 import os
 import subprocess
+import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -64,6 +88,8 @@ __all__ = [
     "resolve_tracking_uri",
     "read_runs",
     "metric_history",
+    "replay_pending",
+    "PENDING_PREFIX",
     "RUN_STATUSES",
 ]
 
@@ -77,6 +103,8 @@ RUN_STATUSES = ("FINISHED", "FAILED", "KILLED")
 DEFAULT_STORE_DIR = "mlruns"
 DB_FILE = "mlflow.db"
 ARTIFACT_DIR = "artifacts"
+PENDING_PREFIX = "mlflow_pending_"
+DEFAULT_PENDING_DIR = "mlflow_pending"
 
 
 # -- helpers ----------------------------------------------------------------------------------
@@ -241,6 +269,232 @@ def _to_float(value: Any) -> Optional[float]:
         return None
 
 
+# -- a tracking server that goes away ---------------------------------------------------------
+_HTTP_ENV_VARS = (
+    ("http_max_retries", "MLFLOW_HTTP_REQUEST_MAX_RETRIES"),
+    ("http_backoff_factor", "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR"),
+    ("http_timeout_s", "MLFLOW_HTTP_REQUEST_TIMEOUT"),
+)
+_HTTP_DEFAULTS = {"http_max_retries": 2, "http_backoff_factor": 1, "http_timeout_s": 10}
+
+
+def _is_http(tracking_uri: Optional[str]) -> bool:
+    return bool(tracking_uri) and tracking_uri.split(":", 1)[0].lower() in ("http", "https")
+
+
+class _DropRetryWarnings(logging.Filter):
+    """Hides urllib3's "Retrying (Retry(total=...)) after connection broken" lines: the tracker
+    says once, in its own words, that the server is away."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("Retrying (")
+
+
+_RETRY_FILTER = _DropRetryWarnings()
+
+
+@contextlib.contextmanager
+def _http_env(tracking_uri: Optional[str], settings: Mapping[str, Any]):
+    """mlflow's ``MLFLOW_HTTP_REQUEST_*`` variables set from ``settings`` (config field name ->
+    value, ``None`` = leave as is) while the block runs; nothing for a non-http URI.
+
+    mlflow 3.18 reads these variables on every request (``mlflow.utils.rest_utils.http_request``),
+    so setting them around a call is enough, and the rest of the process keeps its own values.
+    """
+    if not _is_http(tracking_uri):
+        yield
+        return
+    saved: Dict[str, Optional[str]] = {}
+    for field, var in _HTTP_ENV_VARS:
+        value = settings.get(field)
+        if value is None:
+            continue
+        saved[var] = os.environ.get(var)
+        os.environ[var] = str(int(value))
+    logger = logging.getLogger("urllib3.connectionpool")
+    logger.addFilter(_RETRY_FILTER)
+    try:
+        yield
+    finally:
+        logger.removeFilter(_RETRY_FILTER)
+        for var, old in saved.items():
+            if old is None:
+                os.environ.pop(var, None)
+            else:
+                os.environ[var] = old
+
+
+def _unreachable(exc: BaseException) -> bool:
+    """Whether ``exc`` (or an exception it was raised from) says the server could not be reached:
+    connection refused / reset, a timeout, or retries used up on 5xx answers."""
+    kinds: List[type] = [ConnectionError, TimeoutError]
+    try:
+        import requests.exceptions as rex
+
+        kinds += [rex.ConnectionError, rex.Timeout, rex.RetryError, rex.ChunkedEncodingError]
+    except ImportError:  # pragma: no cover - requests ships with mlflow
+        pass
+    try:
+        import urllib3.exceptions as uex
+
+        kinds += [uex.MaxRetryError, uex.NewConnectionError, uex.ProtocolError, uex.TimeoutError]
+    except ImportError:  # pragma: no cover
+        pass
+    seen = set()
+    e: Optional[BaseException] = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, tuple(kinds)):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _short_error(exc: BaseException) -> str:
+    """The innermost cause of ``exc`` in one short line (``ConnectionRefusedError: [Errno 111] ...``)."""
+    seen, e, last = set(), exc, exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        last = e
+        e = e.__cause__ or e.__context__
+    text = " ".join(str(last).split())
+    if len(text) > 200:
+        text = text[:197] + "..."
+    return f"{type(last).__name__}: {text}" if text else type(last).__name__
+
+
+class _MissingArtifact(FileNotFoundError):
+    """A buffered artifact whose local file is gone."""
+
+
+def _apply_op(client: Any, op: Mapping[str, Any]) -> None:
+    """Send one recorded logging call (a line of a pending file) to ``client``."""
+    from mlflow.entities import Metric, Param, RunTag
+
+    run_id, kind = op["run_id"], op["op"]
+    if kind == "log_batch":
+        client.log_batch(
+            run_id,
+            metrics=[Metric(key=k, value=float(v), timestamp=int(t), step=int(st)) for k, v, t, st in op.get("metrics", [])],
+            params=[Param(k, v) for k, v in op.get("params", [])],
+            tags=[RunTag(k, v) for k, v in op.get("tags", [])],
+        )
+    elif kind == "log_artifact":
+        path = op["local_path"]
+        if not os.path.exists(path):
+            raise _MissingArtifact(f"artifact {path} no longer exists")
+        if os.path.isdir(path):
+            client.log_artifacts(run_id, path, op.get("artifact_path"))
+        else:
+            client.log_artifact(run_id, path, op.get("artifact_path"))
+    elif kind == "log_text":
+        client.log_text(run_id, op["text"], op["artifact_file"])
+    elif kind == "log_dict":
+        client.log_dict(run_id, op["obj"], op["artifact_file"])
+    elif kind == "set_terminated":
+        client.set_terminated(run_id, status=op["status"], end_time=op.get("end_time"))
+    else:
+        raise ValueError(f"unknown logging call {kind!r} in a pending file")
+
+
+def _describe_ops(ops: Sequence[Mapping[str, Any]]) -> str:
+    """``"12 calls: metrics of steps 16..192, 1 artifact, the final status"``."""
+    steps = sorted({int(m[3]) for op in ops if op["op"] == "log_batch" for m in op.get("metrics", [])})
+    parts = []
+    if steps:
+        parts.append(f"metrics of step {steps[0]}" if len(steps) == 1 else f"metrics of steps {steps[0]}..{steps[-1]}")
+    n_params = sum(len(op.get("params", [])) for op in ops if op["op"] == "log_batch")
+    if n_params:
+        parts.append(f"{n_params} params")
+    n_art = sum(op["op"] in ("log_artifact", "log_text", "log_dict") for op in ops)
+    if n_art:
+        parts.append(f"{n_art} artifact{'s' if n_art > 1 else ''}")
+    if any(op["op"] == "set_terminated" for op in ops):
+        parts.append("the final status")
+    n = len(ops)
+    return f"{n} call{'s' if n != 1 else ''}" + (f" ({', '.join(parts)})" if parts else "")
+
+
+def _write_ops(path: Path, ops: Sequence[Mapping[str, Any]]) -> None:
+    """Replace ``path`` with ``ops`` as JSON lines (atomically); remove it when ``ops`` is empty."""
+    if not ops:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+        return
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        for op in ops:
+            f.write(json.dumps(op) + "\n")
+    os.replace(tmp, path)
+
+
+def _read_ops(path: Path) -> List[Dict[str, Any]]:
+    ops = []
+    with open(path, encoding="utf-8") as f:
+        for n, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                ops.append(json.loads(line))
+            except json.JSONDecodeError as e:  # a line cut short by a kill mid-write
+                warnings.warn(f"{path}:{n}: skipping a line that is not JSON ({e})", RuntimeWarning, stacklevel=3)
+    return ops
+
+
+def _note(message: str) -> None:
+    """One line for the user on stderr, on its own line above a running progress bar."""
+    line = f"multion: {message}"
+    try:
+        from tqdm import tqdm
+
+        tqdm.write(line, file=sys.stderr)
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        print(line, file=sys.stderr, flush=True)
+
+
+def replay_pending(path: str, uri: Optional[str] = None, **http: Any) -> Dict[str, Any]:
+    """Upload a pending file (the logging calls a run could not send to its server) to the run.
+
+    ``uri`` overrides the tracking URI written in the file (the server moved); ``http`` the
+    ``http_*`` settings of :class:`MlflowTrackerConfig`.  The calls are sent in order; on success
+    the file is renamed ``<name>.uploaded`` (so it is not sent twice), and the result is
+    ``{"run_id", "uri", "calls", "metrics", "skipped"}``.  When a call fails the calls sent so far
+    are removed from the file, the rest stay, and a ``RuntimeError`` says so: run it again.
+    A buffered artifact whose local file is gone is skipped with a warning.  The command line::
+
+        python -m multion.core.tracking replay FILE [FILE ...] [--uri URI]
+    """
+    file = Path(path).expanduser().resolve()
+    if not file.is_file():
+        raise FileNotFoundError(f"pending file {file} does not exist")
+    ops = _read_ops(file)
+    if not ops:
+        raise ValueError(f"pending file {file} holds no logging calls")
+    tracking_uri = resolve_tracking_uri(uri)[0] if uri else ops[0]["uri"]
+    settings = {**_HTTP_DEFAULTS, **http}
+    client = _client(tracking_uri)
+    done, skipped = 0, []
+    with _http_env(tracking_uri, settings):
+        for op in ops:
+            try:
+                _apply_op(client, op)
+            except _MissingArtifact as e:
+                warnings.warn(f"{file}: {e}; skipped", RuntimeWarning, stacklevel=2)
+                skipped.append(op.get("local_path"))
+            except Exception as e:
+                _write_ops(file, ops[done:])
+                raise RuntimeError(
+                    f"replay of {file} to {tracking_uri} stopped at call {done + 1} of {len(ops)} "
+                    f"({op['op']} of run {op['run_id']}): {_short_error(e)}. The calls sent so far are "
+                    f"removed from the file; {_describe_ops(ops[done:])} stay in it: run the replay again"
+                ) from e
+            done += 1
+    os.replace(file, file.with_name(file.name + ".uploaded"))
+    n_metrics = sum(len(op.get("metrics", [])) for op in ops if op["op"] == "log_batch")
+    return {"run_id": ops[0]["run_id"], "uri": tracking_uri, "calls": len(ops), "metrics": n_metrics,
+            "skipped": skipped}
+
+
 def run_tags(cfg: Any) -> Dict[str, str]:
     """Searchable tags of a composed ``train`` / ``eval`` config (only the keys it has).
 
@@ -368,6 +622,16 @@ class MlflowTrackerConfig:
     """mlflow experiment name (created when missing)."""
     run_name: Optional[str] = None
     """Run name; None = the name given to start(), else mlflow's generated one."""
+    pending_dir: Optional[str] = None
+    """Folder of the pending file (logging calls the server did not take); None = the run config's checkpoint_dir, else ./mlflow_pending."""
+    retry_interval_s: float = 30.0
+    """While the server is unreachable, resend the kept calls at most this often (seconds; and at end())."""
+    http_max_retries: Optional[int] = 2
+    """http(s) URIs: mlflow's retries per request (MLFLOW_HTTP_REQUEST_MAX_RETRIES); None = mlflow's own (7)."""
+    http_backoff_factor: Optional[int] = 1
+    """http(s) URIs: backoff factor between those retries (MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR); None = mlflow's (2)."""
+    http_timeout_s: Optional[int] = 10
+    """http(s) URIs: connect / read timeout per request (MLFLOW_HTTP_REQUEST_TIMEOUT); None = mlflow's (120)."""
 
 
 @TRACKERS.register("mlflow", MlflowTrackerConfig)
@@ -381,6 +645,7 @@ class MlflowTracker(Tracker):
         self._ended = False
         self._warned_nonfinite: set = set()
         self.tracking_uri: Optional[str] = None
+        self._reset_pending()
 
     # -- properties -------------------------------------------------------------------------
     @property
@@ -401,6 +666,16 @@ class MlflowTracker(Tracker):
         """Started and not yet ended."""
         return self._run_id is not None and not self._ended
 
+    @property
+    def pending(self) -> List[Dict[str, Any]]:
+        """Logging calls the server has not taken yet (empty while it answers)."""
+        return list(self._pending)
+
+    @property
+    def pending_file(self) -> Optional[Path]:
+        """Where calls the server did not take are kept (``pending_dir``/mlflow_pending_<run>.jsonl)."""
+        return self._pending_file
+
     # -- lifecycle --------------------------------------------------------------------------
     def start(
         self,
@@ -414,8 +689,15 @@ class MlflowTracker(Tracker):
             raise RuntimeError(f"tracker already has an active run {self._run_id}; call end() first")
         cfg = self.config
         self.tracking_uri, artifact_location = resolve_tracking_uri(cfg.uri)
-        self._client = client = _client(self.tracking_uri)
+        self._client = _client(self.tracking_uri)
         nested = _nested(params) if params is not None else {}
+        self._reset_pending()
+        with self._http():
+            run_id = self._start(cfg, nested, params, tags, run_name, parent_run_id, run_id, artifact_location)
+        return run_id
+
+    def _start(self, cfg, nested, params, tags, run_name, parent_run_id, run_id, artifact_location) -> str:
+        client = self._client
 
         all_tags = {str(k): str(v) for k, v in (tags or {}).items()}
         sha = git_commit()
@@ -433,7 +715,9 @@ class MlflowTracker(Tracker):
                 raise RuntimeError(f"cannot resume mlflow run {run_id!r} at {self.tracking_uri}: {e}") from e
             self._run_id = run.info.run_id
             self._ended = False
+            self._pending_file = self._pending_path(nested)
             client.update_run(self._run_id, status="RUNNING")
+            self._adopt_pending_file()
             existing = dict(run.data.params)
             new_params = self._param_strings(nested)
             changed = sorted(k for k, v in new_params.items() if k in existing and existing[k] != v)
@@ -443,7 +727,7 @@ class MlflowTracker(Tracker):
                     "differ from the logged values (mlflow params are immutable); the resumed config "
                     "is saved as resume/config.yaml",
                     RuntimeWarning,
-                    stacklevel=2,
+                    stacklevel=3,
                 )
             self._log_params({k: v for k, v in new_params.items() if k not in existing})
             # Keep the tags that describe the original code version; record the resuming one.
@@ -463,6 +747,7 @@ class MlflowTracker(Tracker):
         run = client.create_run(experiment_id, tags=self._tag_strings(all_tags), run_name=name)
         self._run_id = run.info.run_id
         self._ended = False
+        self._pending_file = self._pending_path(nested)
         self._log_params(self._param_strings(nested))
         self._log_yaml(nested, "config.yaml")
         return self._run_id
@@ -473,8 +758,23 @@ class MlflowTracker(Tracker):
         status = status.upper()
         if status not in RUN_STATUSES:
             raise ValueError(f"run status must be one of {RUN_STATUSES}, got {status!r}")
-        self._client.set_terminated(self._run_id, status=status)
-        self._ended = True
+        op = {"op": "set_terminated", "status": status, "end_time": int(time.time() * 1000)}
+        try:
+            self._call(op, force=True)
+        finally:
+            self._ended = True
+        if self._pending and self._file_ok:
+            _note(
+                f"mlflow server {self.tracking_uri} still unreachable at the end of run {self._run_id} "
+                f"({self._last_error}); {_describe_ops(self._pending)} are kept in {self._pending_file}. "
+                f"Upload them later with: python -m multion.core.tracking replay {self._pending_file}"
+            )
+        elif self._pending:
+            _note(
+                f"mlflow server {self.tracking_uri} still unreachable at the end of run {self._run_id} "
+                f"({self._last_error}); {_describe_ops(self._pending)} could not be written to "
+                f"{self._pending_file} and are lost"
+            )
 
     # -- logging ----------------------------------------------------------------------------
     def log_metrics(self, metrics: Mapping[str, Any], step: int) -> None:
@@ -499,28 +799,23 @@ class MlflowTracker(Tracker):
                 stacklevel=2,
             )
         for batch in _chunks(entities, MAX_METRICS_PER_BATCH):
-            self._client.log_batch(self._run_id, metrics=batch)
+            self._call({"op": "log_batch", "metrics": [[m.key, m.value, m.timestamp, m.step] for m in batch]})
 
     def log_artifact(self, local_path: str, artifact_path: Optional[str] = None) -> None:
         self._require_active()
-        if os.path.isdir(local_path):
-            self._client.log_artifacts(self._run_id, str(local_path), artifact_path)
-        else:
-            self._client.log_artifact(self._run_id, str(local_path), artifact_path)
+        self._call({"op": "log_artifact", "local_path": os.path.abspath(str(local_path)), "artifact_path": artifact_path})
 
     def log_dict(self, obj: Any, artifact_file: str) -> None:
         self._require_active()
-        self._client.log_dict(self._run_id, _plain(obj), artifact_file)
+        self._call({"op": "log_dict", "obj": _plain(obj), "artifact_file": artifact_file})
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         self._require_active()
         if not tags:
             return
-        from mlflow.entities import RunTag
-
-        items = [RunTag(k, v) for k, v in self._tag_strings(tags).items()]
+        items = [[k, v] for k, v in self._tag_strings(tags).items()]
         for batch in _chunks(items, MAX_PARAMS_TAGS_PER_BATCH):
-            self._client.log_batch(self._run_id, tags=batch)
+            self._call({"op": "log_batch", "tags": batch})
 
     # -- internals --------------------------------------------------------------------------
     def _require_active(self) -> None:
@@ -552,17 +847,113 @@ class MlflowTracker(Tracker):
         return {str(k): str(v)[:MAX_TAG_VAL_LENGTH] for k, v in tags.items()}
 
     def _log_params(self, params: Mapping[str, str]) -> None:
-        from mlflow.entities import Param
-
-        items = [Param(k, v) for k, v in params.items()]
+        items = [[k, v] for k, v in params.items()]
         for batch in _chunks(items, MAX_PARAMS_TAGS_PER_BATCH):
-            self._client.log_batch(self._run_id, params=batch)
+            self._call({"op": "log_batch", "params": batch})
 
     def _log_yaml(self, nested: Mapping[str, Any], artifact_file: Optional[str]) -> None:
         if artifact_file is None:
             return
         text = yaml.safe_dump(nested, sort_keys=False, default_flow_style=False)
-        self._client.log_text(self._run_id, text, artifact_file)
+        self._call({"op": "log_text", "text": text, "artifact_file": artifact_file})
+
+    # -- a server that goes away (see the module doc) ----------------------------------------
+    def _reset_pending(self) -> None:
+        self._pending: List[Dict[str, Any]] = []
+        self._pending_file: Optional[Path] = None
+        self._last_try = 0.0
+        self._last_error = ""
+        self._file_ok = True
+
+    def _http(self, **override: Any):
+        cfg = self.config
+        settings = {f: getattr(cfg, f, _HTTP_DEFAULTS[f]) for f in _HTTP_DEFAULTS}
+        return _http_env(self.tracking_uri, {**settings, **override})
+
+    def _pending_path(self, nested: Mapping[str, Any]) -> Path:
+        folder = self.config.pending_dir or nested.get("checkpoint_dir") or DEFAULT_PENDING_DIR
+        return Path(str(folder)).expanduser().resolve() / f"{PENDING_PREFIX}{self._run_id}.jsonl"
+
+    def _adopt_pending_file(self) -> None:
+        """On resume: the calls an earlier process of this run could not send go out first (its
+        final status is dropped: the run goes on)."""
+        file = self._pending_file
+        if file is None or not file.is_file():
+            return
+        ops = [op for op in _read_ops(file) if op.get("op") != "set_terminated"]
+        for op in ops:
+            op["uri"] = self.tracking_uri
+        self._pending = ops
+        with contextlib.suppress(OSError):
+            _write_ops(file, ops)
+        if ops:
+            self._flush()
+            if self._pending:
+                _note(f"mlflow server {self.tracking_uri}: {_describe_ops(self._pending)} of an earlier "
+                      f"process of run {self._run_id} are still in {file}; sent again with the next calls")
+
+    def _call(self, op: Dict[str, Any], force: bool = False) -> None:
+        """Send one logging call; keep it (and every later one) while the server is unreachable."""
+        op = {"run_id": self._run_id, "uri": self.tracking_uri, **op}
+        if self._pending:
+            self._keep(op)
+            if force:
+                self._flush()  # the end of the run: mlflow's retries as configured
+            elif time.monotonic() - self._last_try >= float(self.config.retry_interval_s):
+                self._flush(http_max_retries=0)  # one try per interval: a server still away costs ~nothing
+            return
+        try:
+            with self._http():
+                _apply_op(self._client, op)
+        except Exception as e:
+            if not _unreachable(e):
+                raise
+            self._last_try = time.monotonic()
+            self._last_error = _short_error(e)
+            self._keep(op)
+            _note(
+                f"mlflow server {self.tracking_uri} unreachable ({self._last_error}); training continues. "
+                f"Logging calls of run {self._run_id} are kept in memory and in {self._pending_file} "
+                f"and sent again every {self.config.retry_interval_s:g} s and at the end of the run"
+            )
+
+    def _keep(self, op: Dict[str, Any]) -> None:
+        self._pending.append(op)
+        if self._pending_file is None or not self._file_ok:
+            return
+        try:
+            self._pending_file.parent.mkdir(parents=True, exist_ok=True)
+            with open(self._pending_file, "a", encoding="utf-8") as f:
+                f.write(json.dumps(op) + "\n")
+        except (OSError, TypeError, ValueError) as e:
+            self._file_ok = False
+            _note(f"cannot write the pending file {self._pending_file} ({_short_error(e)}); "
+                  "the calls the server did not take are kept in memory only")
+
+    def _flush(self, **http: Any) -> None:
+        """Resend the kept calls in order; stop at the first that cannot reach the server."""
+        sent = 0
+        try:
+            with self._http(**http):
+                while self._pending:
+                    op = self._pending[0]
+                    try:
+                        _apply_op(self._client, op)
+                    except Exception as e:
+                        if _unreachable(e):
+                            self._last_error = _short_error(e)
+                            return
+                        # The server answered and refused it: resending cannot help.
+                        _note(f"mlflow server {self.tracking_uri} refused a kept {op['op']} call of run "
+                              f"{self._run_id} ({_short_error(e)}); dropped: {json.dumps(op)[:300]}")
+                    self._pending.pop(0)
+                    sent += 1
+        finally:
+            self._last_try = time.monotonic()
+            if sent and self._pending_file is not None and self._file_ok:
+                with contextlib.suppress(OSError):
+                    _write_ops(self._pending_file, self._pending)
+        _note(f"mlflow server {self.tracking_uri} reachable again: sent the {sent} kept call(s) of run {self._run_id}")
 
 
 def build_tracker(cfg: Any = None) -> Tracker:
@@ -641,3 +1032,32 @@ def metric_history(uri: str, run_id: str, key: str) -> List[Tuple[int, float]]:
         return []
     hist = client.get_metric_history(run_id, key)
     return [(m.step, m.value) for m in sorted(hist, key=lambda m: (m.step, m.timestamp))]
+
+
+def _main(argv: Optional[Sequence[str]] = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m multion.core.tracking",
+        description="Upload pending files: the logging calls a run kept while its mlflow server was unreachable.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    rp = sub.add_parser("replay", help="send a pending file's calls to its run")
+    rp.add_argument("files", nargs="+", help="mlflow_pending_<run id>.jsonl files")
+    rp.add_argument("--uri", default=None, help="tracking URI to send them to (default: the one in the file)")
+    args = parser.parse_args(argv)
+    for name in args.files:
+        try:
+            res = replay_pending(name, uri=args.uri)
+        except (OSError, ValueError, RuntimeError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        print(f"uploaded {res['calls']} calls ({res['metrics']} metric values) of run {res['run_id']} to "
+              f"{res['uri']}; the file is now {name}.uploaded")
+    return 0
+
+
+if __name__ == "__main__":
+    from multion.core import tracking as _tracking  # the package's module, not a second copy
+
+    sys.exit(_tracking._main())

@@ -210,8 +210,12 @@ class Trainer:
         if threads:
             torch.set_num_threads(threads)
         env_cfg = c
-        if self.dist.enabled and not (c.get("renderer") or {}).get("num_threads"):
-            env_cfg = dict(c, renderer=dict(c.get("renderer") or {}, num_threads=share_of_cores()))
+        if self.dist.enabled:  # each rank its share of the cores, and its own GPU for a CUDA renderer
+            rend = dict(c.get("renderer") or {})
+            rend["num_threads"] = rend.get("num_threads") or share_of_cores()
+            if str(rend.get("device", "CPU:0")).upper().startswith("CUDA"):
+                rend["device"] = f"CUDA:{self.dist.local_rank}"
+            env_cfg = dict(c, renderer=rend)
         self.is_main = self.dist.is_main
         progress = bool(c.get("progress", True)) and self.is_main
 
