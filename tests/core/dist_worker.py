@@ -1,7 +1,7 @@
 """A rank of a data-parallel test job (run by ``torchrun`` from tests/core/test_distributed.py).
 
     torchrun --nproc_per_node=2 tests/core/dist_worker.py grad <config.json> <rollout.pt> <out_dir>
-    torchrun --nproc_per_node=2 tests/core/dist_worker.py train <config.json> <out_dir>
+    torchrun --nproc_per_node=2 tests/core/dist_worker.py train <config.json> <out_dir> [resume=<ckpt>] [tag=<name>] [stop=<n>]
 
 ``grad``: each rank takes its half of a 16-env rollout (envs 8r..8r+7), computes the trainer's
 minibatch loss on it and the ranks' averaged gradient, and saves it.  ``train``: the trainer's
@@ -68,16 +68,19 @@ def main() -> None:
         load_rollout_slice(trainer, data, slice(rank * n, (rank + 1) * n))
         grads, loss = synced_gradient(trainer)
         torch.save({"grads": grads, "loss": loss}, os.path.join(out, f"grad_rank{rank}.pt"))
-    elif mode == "train":
-        _, _, cfg_path, out = sys.argv
+    elif mode == "train":  # train <config.json> <out_dir> [resume=<ckpt>] [tag=<name>] [stop=<updates>]
+        cfg_path, out = sys.argv[2], sys.argv[3]
+        opts = dict(a.split("=", 1) for a in sys.argv[4:])
+        tag = opts.get("tag", "train")
         trainer = build(cfg_path)
         rank = trainer.rank
         before = {k: v.clone() for k, v in trainer.agent.state_dict().items()}
-        result = trainer.train()
+        result = trainer.train(resume=opts.get("resume"),
+                               stop_after_updates=int(opts["stop"]) if "stop" in opts else None)
         torch.save({"before": before, "after": trainer.agent.state_dict(), "update": trainer.update,
                     "env_steps": trainer.env_steps, "episodes": len(trainer.env.episodes),
                     "scenes": sorted({e.scene_id for e in trainer.env.episodes}),
-                    "history": result["history"]}, os.path.join(out, f"train_rank{rank}.pt"))
+                    "history": result["history"]}, os.path.join(out, f"{tag}_rank{rank}.pt"))
     else:
         raise SystemExit(f"unknown mode {mode!r} (grad, train)")
 

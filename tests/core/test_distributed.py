@@ -115,12 +115,12 @@ def test_two_ranks_of_8_envs_give_the_gradient_of_one_rank_of_16(tmp_path):
 
 
 @pytest.mark.slow
-def test_ranks_stay_identical_and_a_two_rank_checkpoint_resumes_on_one(tmp_path):
+def test_ranks_stay_identical_and_a_two_rank_checkpoint_resumes_on_two_exactly_and_on_one(tmp_path):
     ckpt_dir = tmp_path / "ckpt"
-    # 2 ranks x 2 envs x 8 steps = 32 env steps per update; 3 updates.
-    overrides = [*BASE, "num_envs=2", "total_steps=96", f"checkpoint_dir={ckpt_dir}", "checkpoint_every=1"]
+    # 2 ranks x 2 envs x 8 steps = 32 env steps per update; a 4-update run stopped after 3.
+    overrides = [*BASE, "num_envs=2", "total_steps=128", f"checkpoint_dir={ckpt_dir}", "checkpoint_every=1"]
     cfg = write_cfg(tmp_path / "cfg.json", overrides)
-    finish(torchrun([str(WORKER), "train", str(cfg), str(tmp_path)]))
+    finish(torchrun([str(WORKER), "train", str(cfg), str(tmp_path), "stop=3"]))
     ranks = [torch.load(tmp_path / f"train_rank{r}.pt", weights_only=False) for r in range(2)]
     for k, v in ranks[0]["after"].items():
         assert torch.equal(v, ranks[1]["after"][k]), k
@@ -134,14 +134,26 @@ def test_ranks_stay_identical_and_a_two_rank_checkpoint_resumes_on_one(tmp_path)
     for k, v in ckpt["model"].items():
         assert torch.equal(v, ranks[0]["after"][k]), k
 
+    # 2 ranks -> 2 ranks continues exactly: 3 updates + resume to 4 = 4 updates without a stop.
+    resumed = write_cfg(tmp_path / "resumed.json", [*overrides, f"checkpoint_dir={tmp_path / 'resumed'}"])
+    straight = write_cfg(tmp_path / "straight.json", [*overrides, f"checkpoint_dir={tmp_path / 'straight'}"])
+    finish(torchrun([str(WORKER), "train", str(resumed), str(tmp_path), f"resume={ckpt_dir / 'latest.pt'}",
+                     "tag=resumed"]))
+    finish(torchrun([str(WORKER), "train", str(straight), str(tmp_path), "tag=straight"]))
+    a, b = (torch.load(tmp_path / f"{tag}_rank0.pt", weights_only=False) for tag in ("resumed", "straight"))
+    assert a["env_steps"] == b["env_steps"] == 128
+    assert a["history"][-1]["loss/policy_loss"] == b["history"][-1]["loss/policy_loss"]
+    for k, v in b["after"].items():
+        assert torch.equal(v, a["after"][k]), k
+
     # 2 ranks -> 1: the learning state carries over exactly; the schedule goes on in env steps.
-    one = Trainer(compose_cfg("train", [*overrides, "total_steps=128", f"checkpoint_dir={tmp_path / 'one'}"]))
+    one = Trainer(compose_cfg("train", [*overrides, f"checkpoint_dir={tmp_path / 'one'}"]))
     one.load_checkpoint(str(ckpt_dir / "latest.pt"))
     for k, v in one.agent.state_dict().items():
         assert torch.equal(v, ckpt["model"][k]), k
     assert one.env_steps == 96 and one.optimizer.state_dict()["state"][0]["step"] == \
         ckpt["optimizer"]["state"][0]["step"]
-    result = Trainer(compose_cfg("train", [*overrides, "total_steps=128", f"checkpoint_dir={tmp_path / 'one'}"])) \
+    result = Trainer(compose_cfg("train", [*overrides, f"checkpoint_dir={tmp_path / 'one'}"])) \
         .train(resume=str(ckpt_dir / "latest.pt"))
     assert result["status"] == "FINISHED"
     # 1 rank x 2 envs x 8 steps = 16 per update: 96 -> 128 is two more updates.
