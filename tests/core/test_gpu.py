@@ -51,3 +51,20 @@ def test_renderer_on_cuda_equals_cpu():
 def test_the_cuda_comparison_helper_runs_on_the_cpu():
     d = render_depth("CPU:0")
     assert d.shape == (1, 64, 64) and np.isfinite(d).all() and (d > 0).any()
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not __import__("torch").cuda.is_available() or __import__("torch").cuda.device_count() < 2,
+                    reason="needs 2 CUDA devices (nccl puts one rank on each)")
+def test_two_ranks_on_two_gpus_pick_nccl_and_stay_identical(tmp_path):
+    import torch
+
+    from tests.core.test_distributed import BASE, WORKER, finish, torchrun, write_cfg
+
+    cfg = write_cfg(tmp_path / "cfg.json", [*BASE, "num_envs=2", "total_steps=64", "device=auto",
+                                           f"checkpoint_dir={tmp_path / 'ckpt'}"])
+    out = finish(torchrun([str(WORKER), "train", str(cfg), str(tmp_path)]))
+    assert "2 ranks (torchrun, nccl)" in out
+    ranks = [torch.load(tmp_path / f"train_rank{r}.pt", weights_only=False, map_location="cpu") for r in range(2)]
+    for k, v in ranks[0]["after"].items():
+        assert torch.equal(v, ranks[1]["after"][k]), k
