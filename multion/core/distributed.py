@@ -124,8 +124,8 @@ class Distributed:
         """Mean and (unbiased) std of the elements of ``x`` on all ranks together."""
         if not self.enabled:
             return x.mean(), x.std()
-        s = torch.stack([x.sum(), (x.double() ** 2).sum().to(x.dtype), torch.tensor(float(x.numel()), device=x.device)])
-        s = self.all_reduce_sum_(s.double())
+        xd = x.double()
+        s = self.all_reduce_sum_(torch.stack([xd.sum(), (xd * xd).sum(), xd.new_tensor(float(x.numel()))]))
         n = s[2]
         mean = s[0] / n
         var = (s[1] - n * mean * mean) / (n - 1)
@@ -139,16 +139,17 @@ class Distributed:
         t = self.all_reduce_sum_(torch.tensor([float(values[k]) for k in keys], dtype=torch.float64))
         return {k: float(v) / self.world_size for k, v in zip(keys, t.tolist())}
 
-    def reduce_weighted(self, values: Mapping[str, float], weight: float, keys: Sequence[str]) -> Dict[str, float]:
-        """For each of ``keys``: sum over ranks of ``weight * value`` / total weight; a key is
-        left out where the total weight is 0 (no rank has any episodes yet)."""
+    def reduce_weighted(self, values: Mapping[str, float], weight: float,
+                        keys: Sequence[str]) -> Tuple[Dict[str, float], float]:
+        """For each of ``keys``: sum over ranks of ``weight * value`` / total weight, and the total
+        weight; the dict is empty where the total weight is 0 (no rank has any episodes yet)."""
         if not self.enabled:
-            return {k: float(values[k]) for k in keys} if weight > 0 else {}
+            return ({k: float(values[k]) for k in keys} if weight > 0 else {}), float(weight)
         vec = [float(weight)] + [float(weight) * float(values.get(k, 0.0)) if weight > 0 else 0.0 for k in keys]
         t = self.all_reduce_sum_(torch.tensor(vec, dtype=torch.float64)).tolist()
         if t[0] <= 0:
-            return {}
-        return {k: v / t[0] for k, v in zip(keys, t[1:])}
+            return {}, 0.0
+        return {k: v / t[0] for k, v in zip(keys, t[1:])}, t[0]
 
     def max(self, value: float) -> float:
         if not self.enabled:

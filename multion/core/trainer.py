@@ -562,12 +562,10 @@ class Trainer:
             local["reward"] = float(np.mean(self.reward_window))
             for k in self.env.metrics:
                 local[k] = float(np.mean([e[k] for e in self.episode_window]))
-        stats = self.dist.reduce_weighted(local, n, keys)
+        stats, episodes = self.dist.reduce_weighted(local, n, keys)
         if not stats:
             return {}
-        out = {f"train/{k}": v for k, v in stats.items()}
-        out["train/episodes"] = float(self.dist.reduce_means({"n": n})["n"] * self.dist.world_size)
-        return out
+        return {**{f"train/{k}": v for k, v in stats.items()}, "train/episodes": episodes}
 
     def evaluate_final(self) -> Dict[str, Any]:
         from multion.core.evaluate import evaluate, summarize, write_json
