@@ -55,7 +55,7 @@ def worker(args) -> None:
     t0 = time.perf_counter()
     for _ in range(args.updates):
         one_update()
-    dt = trainer.dist.max(time.perf_counter() - t0)
+    (dt,) = trainer.dist.max(time.perf_counter() - t0)
     if trainer.is_main:
         Path(args.out).write_text(json.dumps({
             "ranks": trainer.dist.world_size, "envs_per_rank": args.envs, "threads": args.threads,

@@ -151,14 +151,15 @@ class Distributed:
             return {}, 0.0
         return {k: v / t[0] for k, v in zip(keys, t[1:])}, t[0]
 
-    def max(self, value: float) -> float:
+    def max(self, *values: float) -> List[float]:
+        """The maximum over ranks of each value (one collective for all of them)."""
         if not self.enabled:
-            return value
+            return [float(v) for v in values]
         import torch.distributed as dist
 
-        t = torch.tensor([float(value)], dtype=torch.float64)
+        t = torch.tensor([float(v) for v in values], dtype=torch.float64)
         dist.all_reduce(t, op=dist.ReduceOp.MAX)
-        return float(t)
+        return t.tolist()
 
     def broadcast_module_(self, module: torch.nn.Module) -> None:
         """Copy rank 0's parameters and buffers to every rank."""
@@ -178,16 +179,6 @@ class Distributed:
         out = [None] * self.world_size if self.is_main else None
         dist.gather_object(obj, out, dst=0)
         return out
-
-    def scatter_object(self, objs: Optional[List]):
-        """Rank r receives ``objs[r]`` from rank 0."""
-        if not self.enabled:
-            return objs[0]
-        import torch.distributed as dist
-
-        out = [None]
-        dist.scatter_object_list(out, objs if self.is_main else None, src=0)
-        return out[0]
 
     def broadcast_object(self, obj):
         """Rank 0's ``obj`` on every rank."""

@@ -501,8 +501,8 @@ class Trainer:
                 self.update += 1
                 done_updates += 1
                 # The job is as fast as its slowest rank.
-                dt = self.dist.max(time.perf_counter() - t0)
-                rollout_time, update_time = self.dist.max(r["rollout_time"]), self.dist.max(u["update_time"])
+                dt, rollout_time, update_time = self.dist.max(time.perf_counter() - t0, r["rollout_time"],
+                                                              u["update_time"])
 
                 logs = {k: v for k, v in u.items() if "/" in k}
                 logs.update({

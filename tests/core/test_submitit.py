@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_module
 
-from tests.core.test_sweep import TINY_SWEEP
+from tests.core.test_sweep import TINY_SWEEP, finished_sweep
 
 pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
 
@@ -103,7 +103,6 @@ def test_every_config_file_is_packaged():
 def test_submitit_local_sweep_parent_children_and_table(tmp_path):
     """Two jobs, each in its own submitit process, under the default sweep dir
     (multirun/${now:...}, resolved once in the submitting process and shared with the jobs)."""
-    from multion.core.tracking import read_runs
 
     store = tmp_path / "mlruns"
     args = [*TINY_SWEEP, f"tracking.uri={store}", "seed=1,2", "sweep_name=subm", "hydra/launcher=local"]
@@ -122,15 +121,7 @@ def test_submitit_local_sweep_parent_children_and_table(tmp_path):
     for job in ("0", "1"):
         assert (sweep_dir / job / "checkpoints" / "latest.pt").is_file()
 
-    runs = read_runs(str(store), "multion")
-    parents = [r for r in runs if r["tags"].get("multion.role") == "sweep"]
-    children = [r for r in runs if r["tags"].get("mlflow.parentRunId")]
-    assert len(parents) == 1 and len(children) == 2
-    parent = parents[0]
-    assert parent["tags"]["sweep"] == "subm" and parent["status"] == "FINISHED"
-    assert parent["metrics"]["sweep/jobs"] == 2 and parent["metrics"]["sweep/failed"] == 0
-    assert {c["tags"]["mlflow.parentRunId"] for c in children} == {parent["run_id"]}
-    assert {c["tags"]["sweep_id"] for c in children} == {parent["tags"]["sweep_id"]}
+    parent, children = finished_sweep(store, "subm", 2)
     assert sorted(c["tags"]["factor.seed"] for c in children) == ["1", "2"]
     assert {c["run_id"] for c in children} == {j["run_id"] for j in jobs}
     for c in children:

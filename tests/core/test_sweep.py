@@ -18,6 +18,23 @@ def run_sweep(args, cwd: Path) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=900)
 
 
+def finished_sweep(store: Path, name: str, jobs: int):
+    """The store's one sweep (``parent``, ``children``), checked: a FINISHED parent run named
+    ``name`` that counted ``jobs`` jobs and no failure, and ``jobs`` children of it, of its sweep_id."""
+    from multion.core.tracking import read_runs
+
+    runs = read_runs(str(store), "multion")
+    parents = [r for r in runs if r["tags"].get("multion.role") == "sweep"]
+    children = [r for r in runs if r["tags"].get("mlflow.parentRunId")]
+    assert len(parents) == 1 and len(children) == jobs
+    parent = parents[0]
+    assert parent["tags"]["sweep"] == name and parent["status"] == "FINISHED"
+    assert parent["metrics"]["sweep/jobs"] == jobs and parent["metrics"]["sweep/failed"] == 0
+    assert {c["tags"]["mlflow.parentRunId"] for c in children} == {parent["run_id"]}
+    assert {c["tags"]["sweep_id"] for c in children} == {parent["tags"]["sweep_id"]}
+    return parent, children
+
+
 def test_two_job_sweep_parent_and_children(tmp_path):
     from multion.core.tracking import read_runs
 
@@ -27,15 +44,7 @@ def test_two_job_sweep_parent_and_children(tmp_path):
     p = run_sweep(args, tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "2 of 2 jobs finished" in p.stdout
-    runs = read_runs(str(store), "multion")
-    parents = [r for r in runs if r["tags"].get("multion.role") == "sweep"]
-    children = [r for r in runs if r["tags"].get("mlflow.parentRunId")]
-    assert len(parents) == 1 and len(children) == 2
-    parent = parents[0]
-    assert parent["tags"]["sweep"] == "mini" and parent["status"] == "FINISHED"
-    assert parent["metrics"]["sweep/jobs"] == 2 and parent["metrics"]["sweep/failed"] == 0
-    assert {c["tags"]["mlflow.parentRunId"] for c in children} == {parent["run_id"]}
-    assert {c["tags"]["sweep_id"] for c in children} == {parent["tags"]["sweep_id"]}
+    parent, children = finished_sweep(store, "mini", 2)
     assert sorted(c["tags"]["factor.loss/aux"] for c in children) == ["[]", "[observed]"]
     assert sorted(c["tags"]["aux_losses"] for c in children) == ["none", "observed"]
     assert all("eval/success" in c["metrics"] for c in children)
