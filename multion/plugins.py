@@ -16,7 +16,7 @@ from typing import Iterable
 BUILTIN_MODULES = (
     "multion.sim.procedural",
     "multion.sim.mesh_scene",
-    "multion.sim.renderer",
+    "multion.sim.render",
     "multion.sim.sensors",
     "multion.sim.task_sensors",
     "multion.metrics",

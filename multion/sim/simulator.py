@@ -15,7 +15,7 @@ import numpy as np
 
 from multion.core.registry import config_to_dict
 from multion.sim.navigation import NavGrid, NavigationConfig, turn
-from multion.sim.renderer import RENDERERS, RenderOutput
+from multion.sim.render import RENDERERS, RenderOutput
 from multion.sim.scene import GOAL_CLASSES, GoalObject, Scene
 from multion.sim.sensors import SensorContext, SensorInput, build_sensors
 

@@ -29,7 +29,7 @@ def test_training_on_cuda_matches_the_cpu_shapes(tmp_path):
 def render_depth(device: str) -> np.ndarray:
     """Depth of one view from the middle of a small generated house, on an open3d device."""
     from multion.sim.procedural import ProceduralSceneConfig, ProceduralSceneSource
-    from multion.sim.renderer import RENDERERS
+    from multion.sim.render import RENDERERS
 
     src = ProceduralSceneSource(ProceduralSceneConfig(min_rooms=2, max_rooms=2))
     scene = src.load(src.scene_ids("val")[0])

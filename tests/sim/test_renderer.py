@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from multion.sim.renderer import (
+from multion.sim.render import (
     RENDERERS,
     Open3DRenderer,
     Open3DRendererConfig,

@@ -1,0 +1,19 @@
+"""Renderers: the interface (``base``), shared shading kernels (``shading``) and the backends
+(``open3d_renderer``), each registered in ``RENDERERS`` by name.
+
+May import: ``multion.core`` and ``multion.sim.scene``.
+"""
+
+from multion.sim.render.base import RENDERERS, Renderer, RenderOutput
+from multion.sim.render.open3d_renderer import SCENE_GAP, Open3DRenderer, Open3DRendererConfig
+from multion.sim.render.shading import pattern_brightness
+
+__all__ = [
+    "RENDERERS",
+    "SCENE_GAP",
+    "Open3DRenderer",
+    "Open3DRendererConfig",
+    "RenderOutput",
+    "Renderer",
+    "pattern_brightness",
+]
