@@ -30,8 +30,8 @@ def worker(args) -> None:
     """One rank: build the trainer, one warm-up update, then time ``args.updates`` updates."""
     from hydra import compose, initialize_config_module
 
-    from multion.core.trainer import Trainer
-    from multion.plugins import load_all
+    from multion.train.trainer import Trainer
+    from multion.core.plugins import load_all
 
     load_all()
     overrides = [

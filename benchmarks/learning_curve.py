@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from multion.core.plots import curves_from_mlflow, plot_learning_curves
+from multion.experiments.plots import curves_from_mlflow, plot_learning_curves
 
 
 def main() -> None:

@@ -37,8 +37,8 @@ AGENTS = ["no_map", "proj_neural_map", "oracle_map", "oracle_ego_map"]
 def build_trainer(agent: str, args) -> "object":
     from hydra import compose, initialize_config_module
 
-    from multion.core.trainer import Trainer
-    from multion.plugins import load_all
+    from multion.train.trainer import Trainer
+    from multion.core.plugins import load_all
 
     load_all()
     overrides = [

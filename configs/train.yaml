@@ -45,4 +45,4 @@ hydra:
     subdir: ${hydra.job.num}
   callbacks:
     sweep:
-      _target_: multion.core.sweep.SweepCallback
+      _target_: multion.experiments.sweep.SweepCallback

@@ -1,6 +1,6 @@
 """multion: Multi-Object Navigation research framework (Marza et al., IROS 2022, re-implemented).
 
-Importing a subpackage registers its plugins; ``multion.plugins.load_all()`` imports them all.
+Importing a subpackage registers its plugins; ``multion.core.plugins.load_all()`` imports them all.
 """
 
 __version__ = "0.1.0"

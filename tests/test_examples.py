@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.core.test_cli import TINY as CLI_TINY
+from tests.cli.test_cli import TINY as CLI_TINY
 
 ROOT = Path(__file__).resolve().parents[1]
 OVERRIDE = {"scene.num_train_scenes": 1, "dataset.num_episodes": 2, "agent.hidden_size": 16, "ppo.num_steps": 4,
@@ -28,7 +28,7 @@ def test_readme_shows_the_examples_verbatim():
 def test_plugins_train_through_the_cli(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(EXAMPLES), MULTION_PLUGINS="heading_loss,pose_agent")
     p = subprocess.run(
-        [sys.executable, "-m", "multion.cli", "train", *TINY, "agent=no_map_pose",
+        [sys.executable, "-m", "multion", "train", *TINY, "agent=no_map_pose",
          "loss/aux=[direction,heading]", f"checkpoint_dir={tmp_path / 'ck'}", f"hydra.run.dir={tmp_path}"],
         cwd=tmp_path, capture_output=True, text=True, env=env, timeout=600,
     )
@@ -43,6 +43,6 @@ def test_plugins_train_through_the_cli(tmp_path):
 
 def test_unknown_plugin_module_is_named(tmp_path):
     env = dict(os.environ, MULTION_PLUGINS="no_such_plugin_module")
-    p = subprocess.run([sys.executable, "-m", "multion.cli", "train", "--cfg", "job"], cwd=tmp_path,
+    p = subprocess.run([sys.executable, "-m", "multion", "train", "--cfg", "job"], cwd=tmp_path,
                        capture_output=True, text=True, env=env, timeout=300)
     assert p.returncode != 0 and "no_such_plugin_module" in (p.stdout + p.stderr)

@@ -29,12 +29,6 @@ def to_dataclass(cls: Type[T], cfg: Any, where: str = "") -> T:
     return cls(**d)
 
 
-def build_scene_source(cfg: Any):
-    """The ``SceneSource`` picked by ``cfg`` (``cfg.name`` = procedural, mesh, ...)."""
-    from multion.sim.scene import SCENE_SOURCES
-
-    return build_plugin(SCENE_SOURCES, cfg)
-
 
 def check_required_sensors(kind: str, name: str, required: Iterable[str], available: Iterable[str]) -> None:
     """Fail before any step when a plugin (agent, auxiliary loss) needs a sensor that is not

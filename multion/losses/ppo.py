@@ -9,7 +9,7 @@ advantage ``A``:
 - total        = policy loss + value_coef * value loss - entropy_coef * entropy
 
 ``eps`` is passed to ``forward`` because it decays linearly over training
-(``multion.core.rollout.linear_decay``); Marza et al. 2022 use 0.2, value coef 0.5, entropy 0.01.
+(``multion.train.rollout.linear_decay``); Marza et al. 2022 use 0.2, value coef 0.5, entropy 0.01.
 """
 
 from __future__ import annotations

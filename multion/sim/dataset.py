@@ -7,15 +7,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Tuple
 
-from multion.core.build import build_scene_source
+from multion.sim.scene import build_scene_source
 from multion.sim.episodes import (
     Episode,
     EpisodeGeneratorConfig,
     generate_episodes,
-    load_episodes,
     resolve_scene_source,
     validate_episode,
 )
+from multion.sim.episode_files import load_episodes
 from multion.sim.navigation import NavGrid, NavigationConfig
 from multion.sim.scene import Scene
 

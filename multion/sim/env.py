@@ -249,9 +249,9 @@ def make_vector_env(
     Reads ``scene`` (scene source), ``dataset`` (episodes: generated or from a json.gz file),
     ``renderer``, ``sensors``, ``navigation``, ``task``, ``oracle`` and ``metrics``; ``num_envs``
     and ``split`` override the config's.  ``shard=(rank, world_size)`` keeps that rank's share
-    of the scenes (``core.distributed.shard``).
+    of the scenes (``multion.core.sharding.shard``).
     """
-    from multion.plugins import load_all
+    from multion.core.plugins import load_all
     from multion.sim.dataset import DatasetConfig, load_dataset
 
     load_all()
@@ -262,7 +262,7 @@ def make_vector_env(
     nav = _dc(NavigationConfig, cfg.get("navigation"), "navigation")
     episodes, scenes, grids = load_dataset(dataset_cfg, cfg.get("scene"), nav, progress=progress)
     if shard is not None:  # rank r of a data-parallel job: its own subset of the scenes
-        from multion.core.distributed import shard as shard_indices
+        from multion.core.sharding import shard as shard_indices
 
         rank, world = shard
         keep = shard_indices(episodes, [e.scene_id for e in episodes], rank, world)

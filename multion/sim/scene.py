@@ -8,13 +8,17 @@ Goal objects are not part of the scene mesh: they are upright cylinders that the
 intersects analytically, so each environment can hold its own objects and they can be added or
 removed without rebuilding any acceleration structure (Marza et al. 2022, Sec. IV; the
 challenge's ``cylinder_<colour>.glb`` have radius 0.10 m and length 1.50 m).
+
+A scene built only from axis-aligned boxes (the procedural houses) also describes itself as
+those boxes (``Scene.boxes``, a ``SceneBoxes``), so that a renderer can intersect boxes instead of
+triangles; a mesh loaded from a file has none.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -72,6 +76,57 @@ class GoalObject:
         return f"cylinder_{GOAL_CLASSES[self.class_id]}"
 
 
+#: Order of a box's six faces in ``SceneBoxes.triangles``: the face on the box's min / max side
+#: of x, then of y, then of z (face ``f`` lies on axis ``f // 2``, on the max side when ``f % 2``).
+BOX_FACES: tuple = ("-x", "+x", "-y", "+y", "-z", "+z")
+
+
+@dataclass
+class SceneBoxes:
+    """A scene's surfaces as a union of axis-aligned boxes, beside the mesh that triangulates them.
+
+    Box ``b`` spans ``lo[b]`` to ``hi[b]``: the very float32 coordinates of its mesh vertices, so
+    that ray-box and ray-triangle intersections meet the same planes.  Each of its six faces
+    (order ``BOX_FACES``) is the two mesh triangles ``triangles[b, f]``, indices into
+    ``Scene.faces``; the face's colour, pattern and pattern scale are those triangles' entries of
+    ``Scene.face_colors`` / ``face_patterns`` / ``face_pattern_scales``.  The two triangles of one
+    face may look different (a wall face that spans two rooms shows each triangle in the colour
+    of the room at its own centroid), so a renderer that must equal the mesh's tells them apart
+    by the face's diagonal, the edge the two triangles share.
+
+    Boxes may overlap or touch; the visible surface is that of their union (what a ray cast
+    from outside every box meets first), which is also the mesh's.
+
+    Attributes:
+        lo: (B, 3) float32 min corners (x, y, z) in metres, scene-local.
+        hi: (B, 3) float32 max corners, ``hi > lo`` on every axis.
+        triangles: (B, 6, 2) int64 mesh triangle indices of each face.
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    triangles: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.lo = np.ascontiguousarray(self.lo, dtype=np.float32).reshape(-1, 3)
+        self.hi = np.ascontiguousarray(self.hi, dtype=np.float32).reshape(-1, 3)
+        self.triangles = np.ascontiguousarray(self.triangles, dtype=np.int64).reshape(-1, 6, 2)
+        if not len(self.lo) == len(self.hi) == len(self.triangles):
+            raise ValueError(
+                f"SceneBoxes: lo, hi and triangles must describe the same boxes, got {len(self.lo)}, "
+                f"{len(self.hi)} and {len(self.triangles)} rows"
+            )
+        if len(self.lo) and not np.all(self.hi > self.lo):
+            b = int(np.flatnonzero(~np.all(self.hi > self.lo, axis=1))[0])
+            raise ValueError(
+                f"SceneBoxes: box {b} has lo={self.lo[b].tolist()} not below hi={self.hi[b].tolist()} "
+                "on every axis"
+            )
+
+    def __len__(self) -> int:
+        return len(self.lo)
+
+
 @dataclass
 class Scene:
     """A static scene: triangle mesh (y up) plus per-face appearance for the renderer.
@@ -86,6 +141,8 @@ class Scene:
         face_pattern_scales: (F,) float32 pattern period in metres.
         floor_height: y of the floor the agent walks on.
         info: free-form statistics (room count, floor area, ...), for people, not for code.
+        boxes: the same surfaces as axis-aligned boxes (``SceneBoxes``) when the scene is built
+            only from boxes (procedural houses); ``None`` for a mesh loaded from a file.
     """
 
     scene_id: str
@@ -96,6 +153,7 @@ class Scene:
     face_pattern_scales: np.ndarray
     floor_height: float = 0.0
     info: Dict[str, object] = field(default_factory=dict)
+    boxes: Optional[SceneBoxes] = None
 
     def __post_init__(self) -> None:
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float32).reshape(-1, 3)
@@ -105,6 +163,14 @@ class Scene:
         self.face_patterns = np.ascontiguousarray(self.face_patterns, dtype=np.int8).reshape(n)
         self.face_pattern_scales = np.ascontiguousarray(self.face_pattern_scales, dtype=np.float32).reshape(n)
         self.floor_height = float(self.floor_height)
+        if self.boxes is not None and len(self.boxes.triangles) and (
+            self.boxes.triangles.min() < 0 or self.boxes.triangles.max() >= n
+        ):
+            raise ValueError(
+                f"scene {self.scene_id!r}: boxes.triangles index triangles "
+                f"{int(self.boxes.triangles.min())}..{int(self.boxes.triangles.max())}, "
+                f"but the mesh has {n} (valid: 0..{n - 1})"
+            )
 
     @property
     def num_faces(self) -> int:
@@ -139,3 +205,10 @@ class SceneSource:
 from multion.core.registry import Registry  # noqa: E402  (registry instance beside its base)
 
 SCENE_SOURCES: Registry = Registry("scene source", group="scene", base=SceneSource)
+
+
+def build_scene_source(cfg: Any) -> "SceneSource":
+    """The ``SceneSource`` picked by ``cfg`` (``cfg.name`` = procedural, mesh, ...)."""
+    from multion.core.build import build_plugin
+
+    return build_plugin(SCENE_SOURCES, cfg)

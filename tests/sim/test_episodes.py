@@ -18,12 +18,11 @@ from multion.sim.episodes import (
     MIN_SEPARATION,
     generate_episodes,
     heading_to_quaternion,
-    load_episodes,
     quaternion_to_heading,
     resolve_scene_source,
-    save_episodes,
     validate_episode,
 )
+from multion.sim.episode_files import load_episodes, save_episodes
 from multion.sim.navigation import NavGrid
 from multion.sim.procedural import ProceduralSceneConfig, ProceduralSceneSource
 from multion.sim.scene import GoalObject, Scene, SceneError, SceneSource

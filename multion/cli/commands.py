@@ -1,0 +1,365 @@
+"""The CLI commands (each gets its composed Hydra config)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from multion.core.build import to_dataclass
+from multion.sim.scene import build_scene_source
+from multion.sim.scene import GOAL_CLASSES, GoalObject
+
+
+def _overrides() -> list:
+    """The command line's ``key=value`` overrides (empty when not running under Hydra)."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return list(HydraConfig.get().overrides.task)
+    except Exception:  # noqa: BLE001 - not running under Hydra
+        return []
+
+
+def _overridden_paths() -> list:
+    """Dotted config paths the command line set: ``ppo.lr=1e-4`` -> ``ppo.lr``, ``loss/aux=[..]``
+    -> ``loss.aux``, ``agent=oracle_map`` -> ``agent``."""
+    paths = []
+    for o in _overrides():
+        key = o.split("=", 1)[0].lstrip("+~").replace("/", ".")
+        if key and not key.startswith("hydra"):
+            paths.append(key)
+    return paths
+
+
+def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
+    """The config a resumed run continues with: the checkpoint's, with the command line's
+    overrides on top (so ``multion train resume=<ckpt>`` alone continues the same run, and
+    ``total_steps=...`` extends it)."""
+    from multion.core.registry import config_to_dict
+    from multion.train.trainer import load_checkpoint_file
+
+    base = load_checkpoint_file(checkpoint)["config"]
+    new = config_to_dict(cfg)
+    for path in _overridden_paths():
+        keys = path.split(".")
+        src, dst = new, base
+        try:
+            for k in keys[:-1]:
+                src = src[k]
+                dst = dst.setdefault(k, {})
+            dst[keys[-1]] = src[keys[-1]]
+        except (KeyError, TypeError):
+            continue  # a key the config has no node for (Hydra already validated it)
+    base["resume"] = checkpoint
+    return base
+
+
+def _overridden_keys(prefix: str) -> list:
+    """Keys under ``prefix`` that the command line set (``dataset.num_episodes=50`` -> num_episodes)."""
+    keys = []
+    for path in _overridden_paths():
+        if path.startswith(prefix + "."):
+            keys.append(path[len(prefix) + 1 :].split(".")[0])
+    return keys
+
+
+def render(cfg: DictConfig) -> None:
+    """Write a PNG of one scene (RGB, depth, top-down map) and print its statistics."""
+    from multion.sim.navigation import NavGrid, NavigationConfig
+    from multion.sim.simulator import Simulator
+    from multion.sim.viz import save_overview
+
+    if not 0 <= cfg.num_objects <= len(GOAL_CLASSES):
+        raise SystemExit(f"num_objects={cfg.num_objects} is out of range; valid: 0..{len(GOAL_CLASSES)}")
+    nav_cfg = to_dataclass(NavigationConfig, cfg.navigation, "navigation")
+    source = build_scene_source(cfg.scene)
+    ids = source.scene_ids(cfg.split)
+    if not 0 <= cfg.index < len(ids):
+        raise SystemExit(f"index={cfg.index} is out of range for split {cfg.split!r}: valid 0..{len(ids) - 1}")
+    t0 = time.perf_counter()
+    scene = source.load(ids[cfg.index])
+    t1 = time.perf_counter()
+    grid = NavGrid.from_scene(scene, nav_cfg)
+    t2 = time.perf_counter()
+
+    rng = np.random.default_rng(cfg.seed)
+    mask = grid.largest_component_mask()
+    start = grid.sample_navigable(rng, 1, mask)[0]
+    classes = rng.choice(len(GOAL_CLASSES), size=cfg.num_objects, replace=False)
+    objects = [GoalObject(int(c), p) for c, p in zip(classes, grid.sample_navigable(rng, cfg.num_objects, mask))]
+    heading = float(rng.uniform(-np.pi, np.pi))
+    geo = None
+    if objects:
+        # Face the first goal, so that the picture usually shows one.
+        d = objects[0].position - start
+        heading = float(np.arctan2(-d[0], -d[2]))
+        t3 = time.perf_counter()
+        field = grid.geodesic_field(objects[0].position)
+        t_geo = time.perf_counter() - t3
+        geo = (float(field.lookup(start[None])[0]), float(np.linalg.norm(d)), t_geo)
+
+    sim = Simulator([scene], 1, nav_cfg, cfg.renderer, sensors=None, navgrids=[grid])
+    sim.set_agent(0, 0, start, heading)
+    sim.set_objects(0, objects)
+    t4 = time.perf_counter()
+    out = sim.render()
+    t_render = time.perf_counter() - t4
+    save_overview(
+        cfg.out, out.rgb[0], out.depth[0], grid, start, heading, objects,
+        title=f"{scene.scene_id}  ({sim.renderer.width}x{sim.renderer.height}, HFOV {sim.renderer.hfov:g} deg)",
+    )
+
+    nav_area = grid.navigable.sum() * grid.cell_size**2
+    print(f"scene        {scene.scene_id}")
+    for key, value in scene.info.items():
+        if isinstance(value, (int, float, str)):
+            print(f"  {key:<18} {value:.1f}" if isinstance(value, float) else f"  {key:<18} {value}")
+    print(f"  triangles          {scene.num_faces}")
+    print(f"  navigable area     {nav_area:.1f} m2 on a {grid.navigable.shape[0]}x{grid.navigable.shape[1]} grid of {grid.cell_size * 100:g} cm")
+    print(f"  largest component  {mask.sum() * grid.cell_size**2:.1f} m2")
+    print(f"timing       scene {1e3 * (t1 - t0):.0f} ms, nav grid {1e3 * (t2 - t1):.0f} ms, render {1e3 * t_render:.1f} ms")
+    if geo is not None:
+        print(f"first goal   {objects[0].name}: geodesic {geo[0]:.2f} m, straight line {geo[1]:.2f} m (field {1e3 * geo[2]:.0f} ms)")
+    print(f"wrote        {cfg.out}")
+
+
+def episodes(cfg: DictConfig) -> None:
+    """Generate ``cfg.dataset`` episodes, write them as MultiON json.gz, print their statistics."""
+    from multion.core.registry import config_to_dict
+    from multion.sim.dataset import DatasetConfig, load_dataset
+    from multion.sim.episode_files import save_episodes
+    from multion.sim.navigation import NavigationConfig
+
+    c = config_to_dict(cfg)
+    data = to_dataclass(DatasetConfig, c["dataset"], "dataset")
+    if data.path:
+        raise ValueError(f"dataset.path={data.path!r}: multion episodes generates episodes; drop dataset.path")
+    t0 = time.perf_counter()
+    eps, scenes, _ = load_dataset(data, c["scene"], to_dataclass(NavigationConfig, c["navigation"], "navigation"),
+                                  progress=cfg.progress)
+    dt = time.perf_counter() - t0
+    save_episodes(cfg.out, eps)
+    legs = np.array([leg for e in eps for leg in (e.reference_lengths or [])], dtype=float)
+    print(f"{len(eps)} {data.num_goals}-ON episodes of split {data.split!r} on {len(scenes)} scenes "
+          f"in {dt:.1f} s ({1e3 * dt / max(len(eps), 1):.0f} ms per episode)")
+    if legs.size:
+        print(f"geodesic leg length: mean {legs.mean():.2f} m, min {legs.min():.2f} m, max {legs.max():.2f} m")
+    print(f"wrote {cfg.out}  (use it with: multion eval dataset.path={cfg.out} dataset.split={data.split})")
+
+
+def evaluate(cfg: DictConfig) -> None:
+    """Run ``cfg.agent`` over ``cfg.dataset.num_episodes`` episodes; print the table, write JSON."""
+    from multion.agents import AGENTS
+    from multion.core.build import build_plugin
+    from multion.train.evaluate import evaluate as run_eval
+    from multion.train.evaluate import format_table, summarize, write_json
+    from multion.core.registry import config_to_dict
+    from multion.sim.env import make_vector_env
+
+    env_cfg = config_to_dict(cfg)
+    if cfg.checkpoint:
+        # The checkpoint fixes the agent and what it perceives (sensors, camera, task rules);
+        # the command line picks the episodes (dataset.*), the envs and the output.
+        from multion.train.trainer import PolicyActor, checkpoint_env_config, load_checkpoint_file, load_policy
+        from multion.train.trainer import resolve_device
+
+        ckpt = load_checkpoint_file(cfg.checkpoint)
+        # Episodes like the training ones, on the split asked for; dataset.* keys given on the
+        # command line win, and so do the metrics and the number of envs of this command.
+        dataset = {"split": cfg.dataset.split, **{k: cfg.dataset[k] for k in _overridden_keys("dataset")}}
+        env_cfg = {**checkpoint_env_config(ckpt, dataset), "metrics": env_cfg["metrics"], "num_envs": cfg.num_envs}
+        t0 = time.perf_counter()
+        env = make_vector_env(env_cfg, progress=cfg.progress)
+        device = resolve_device(cfg.device)
+        policy = load_policy(ckpt, env.single_observation_space, device)
+        agent = PolicyActor(policy, env.num_envs, device, deterministic=cfg.deterministic)
+        name = f"{ckpt['agent_name']} ({os.path.basename(cfg.checkpoint)}, {ckpt['env_steps']} steps)"
+    else:
+        agent = build_plugin(AGENTS, cfg.agent, seed=cfg.seed)
+        t0 = time.perf_counter()
+        env = make_vector_env(env_cfg, progress=cfg.progress)
+        name = cfg.agent.name
+    t1 = time.perf_counter()
+    n = min(int(env_cfg["dataset"]["num_episodes"]), len(env.episodes))
+    rows = run_eval(env, agent, n, seed=cfg.seed, progress=cfg.progress)
+    t2 = time.perf_counter()
+    summary = summarize(rows)
+    print(f"\n{len(rows)} {env.episodes[0].num_goals}-ON episodes of split {cfg.dataset.split!r} "
+          f"({len(env.sim.scenes)} scenes), agent {name}, seed {cfg.seed}")
+    print(format_table({name: summary}))
+    steps = int(sum(r["episode_length"] for r in rows))
+    print(f"setup {t1 - t0:.1f} s, {steps} steps in {t2 - t1:.1f} s ({steps / max(t2 - t1, 1e-9):.0f} env-steps/s)")
+    write_json(cfg.out, {"agent": name, "config": config_to_dict(cfg), "summary": summary, "episodes": rows})
+    print(f"wrote {cfg.out}")
+
+
+def train(cfg: DictConfig) -> None:
+    """Train ``cfg.agent`` with PPO + ``cfg.loss.aux``; evaluate it (and the random agent) on val."""
+    from multion.agents import AGENTS
+    from multion.train.evaluate import evaluate as run_eval
+    from multion.train.evaluate import format_table, summarize
+    from multion.core.registry import config_to_dict
+    from multion.train.trainer import Trainer
+    from multion.sim.env import make_vector_env
+
+    from multion.experiments.sweep import job_context, record_job
+
+    if cfg.resume:
+        cfg = OmegaConf.create(resume_config(cfg, cfg.resume))
+        print(f"resuming {cfg.resume} (its config, with the command line's overrides)")
+    ctx = job_context()  # a job of a sweep (multirun): child of the sweep's parent run
+    if ctx is None:
+        trainer = Trainer(cfg)
+        result = trainer.train(resume=cfg.resume)
+    else:
+        if not cfg.get("run_name"):
+            cfg.run_name = ctx["run_name"]
+        if not cfg.get("checkpoint_dir"):
+            cfg.checkpoint_dir = os.path.join(ctx["sweep_dir"], str(ctx["job"]), "checkpoints")
+        trainer = None
+        try:
+            trainer = Trainer(cfg, tags=ctx["tags"], parent_run_id=ctx["parent_run_id"])
+            result = trainer.train(resume=cfg.resume)
+        except (Exception, SystemExit) as e:  # the grid goes on; the sweep's end names the failure
+            run_id = getattr(getattr(trainer, "tracker", None), "run_id", None)
+            record_job(ctx, "FAILED", run_id=run_id, error=e)
+            print(f"job {ctx['job']} failed: {type(e).__name__}: {e}")
+            return
+        record_job(ctx, result["status"], run_id=result.get("run_id"),
+                   summary=(result.get("eval") or {}).get("summary"))
+    if not trainer.is_main:  # a data-parallel job reports once, from rank 0
+        return
+    print(f"\ntrained {trainer.env_steps} env steps in {trainer.update} updates; checkpoint {result['checkpoint']}")
+    if result.get("run_id"):
+        print(f"mlflow run {result['run_id']} ({config_to_dict(cfg.tracking).get('uri') or 'local ./mlruns'})")
+    if "eval" in result:
+        rows = {config_to_dict(cfg.agent)["name"] + " + aux " + (",".join(cfg.loss.aux) if cfg.loss.aux else "none"):
+                result["eval"]["summary"]}
+        if cfg.compare_random:
+            env = make_vector_env(config_to_dict(cfg), num_envs=cfg.eval_envs, split=cfg.eval_split)
+            rnd = AGENTS.get("random")(AGENTS.make_config("random"), seed=cfg.seed)
+            n = min(cfg.eval_episodes, len(env.episodes))
+            rows["random"] = summarize(run_eval(env, rnd, n, seed=cfg.seed, progress=cfg.progress))
+        print(f"\n{cfg.eval_episodes} {cfg.dataset.num_goals}-ON episodes of split {cfg.eval_split!r}:")
+        print(format_table(rows))
+        print(f"per-episode metrics: {result['eval']['path']}")
+
+
+def _sweep_store(cfg: DictConfig, command: str) -> tuple:
+    """``(uri, experiment)`` of the mlflow store a sweep command reads."""
+    from multion.core.registry import config_to_dict
+
+    tr = config_to_dict(cfg.tracking)
+    if tr.get("name") != "mlflow":
+        raise ValueError(f"multion {command} reads mlflow runs: use tracking=mlflow (tracking.uri=<store>)")
+    return tr.get("uri") or "", tr.get("experiment") or "multion"
+
+
+def table(cfg: DictConfig) -> None:
+    """Print (and save, and log to the parent run) the table of a sweep."""
+    import tempfile
+
+    from multion.experiments.table import find_sweep, sweep_table, to_csv, to_latex, to_markdown
+    from multion.train.tracking import log_artifacts_to_run
+
+    formats = {"markdown": "table.md", "latex": "table.tex", "csv": "table.csv"}
+    if cfg.format not in formats:
+        raise ValueError(f"format={cfg.format!r} is invalid; valid: {', '.join(formats)}")
+    uri, experiment = _sweep_store(cfg, "table")
+    parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
+    t = sweep_table(children, sweep=cfg.sweep)
+    texts = {"table.md": to_markdown(t, paper=cfg.sweep if cfg.paper else None), "table.tex": to_latex(t),
+             "table.csv": to_csv(t)}
+    print(f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')}): {sum(r['n'] for r in t['rows'])} finished runs"
+          + (f", not finished: {', '.join(t['unfinished'])}" if t["unfinished"] else ""))
+    print(texts[formats[cfg.format]])
+    if not (cfg.out_dir or cfg.log_artifact):
+        return
+    with tempfile.TemporaryDirectory(prefix="multion-table-") as tmp:
+        out_dir = cfg.out_dir or tmp
+        os.makedirs(out_dir, exist_ok=True)
+        paths = []
+        for name, text in texts.items():
+            paths.append(os.path.join(out_dir, name))
+            with open(paths[-1], "w") as f:
+                f.write(text + "\n")
+        if cfg.out_dir:
+            print(f"wrote {', '.join(paths)}")
+        if cfg.log_artifact:
+            log_artifacts_to_run(uri, parent["run_id"], paths, "table")
+
+
+def plot(cfg: DictConfig) -> None:
+    """Write the learning curves of a sweep (mean +/- std over seeds per factor combination)."""
+    from multion.experiments.plots import group_curves, plot_learning_curves
+    from multion.experiments.table import TableError, find_sweep, row_label
+    from multion.train.tracking import log_artifacts_to_run
+
+    uri, experiment = _sweep_store(cfg, "plot")
+    parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
+    groups, lacking = group_curves(uri, children, cfg.metric, lambda run: row_label(run, children))
+    if not groups:
+        raise TableError(f"sweep {cfg.sweep!r}: no run has the metric {cfg.metric!r} (runs: {', '.join(lacking)})")
+    if lacking:
+        print(f"runs without {cfg.metric!r} (left out): {', '.join(lacking)}")
+    title = f"sweep {cfg.sweep} ({parent['tags'].get('sweep_id')})"
+    plot_learning_curves(dict(sorted(groups.items())), cfg.metric, cfg.out, window=cfg.window, title=title)
+    print(f"wrote {cfg.out}: {len(groups)} curves, {sum(len(v) for v in groups.values())} runs")
+    if cfg.log_artifact:
+        log_artifacts_to_run(uri, parent["run_id"], [cfg.out], "plots")
+
+
+def video(cfg: DictConfig) -> None:
+    """Write a video (and a PNG strip) of one episode played by a checkpoint."""
+    from multion.experiments.video import record, write_strip, write_video
+
+    if os.path.splitext(cfg.out)[1].lower() not in (".gif", ".mp4"):
+        raise ValueError(f"out={cfg.out}: the video must end in .gif or .mp4")
+    t0 = time.perf_counter()
+    rec = record(cfg.checkpoint, cfg)
+    frames = rec["frames"]
+    write_video(cfg.out, frames, int(cfg.fps))
+    metrics = ", ".join(f"{k} {v:.2f}" for k, v in rec["metrics"].items())
+    print(f"episode {rec['episode_id']} of split {cfg.split!r}: {len(frames)} steps, reward {rec['reward']:.2f}"
+          + (f"; {metrics}" if metrics else " (stopped before the end)"))
+    print(f"wrote {cfg.out} ({len(frames)} frames, {time.perf_counter() - t0:.1f} s)")
+    if cfg.strip:
+        steps = list(cfg.strip_steps) if cfg.strip_steps else np.linspace(0, len(frames) - 1, 5).round().astype(int).tolist()
+        chosen = write_strip(cfg.strip, frames, steps)
+        print(f"wrote {cfg.strip} (steps {chosen})")
+
+
+def probe(cfg: DictConfig) -> None:
+    """Fit linear probes (observed / direction / distance) on the GRU state of each checkpoint."""
+    import json
+
+    from multion.experiments.probe import collect, format_results, plot_confusions
+    from multion.experiments.probe import probe as fit_probes
+
+    if not cfg.checkpoints:
+        raise ValueError("checkpoints=[...] is empty: give at least one checkpoint")
+    if not 0 < cfg.train_fraction < 1:
+        raise ValueError(f"train_fraction={cfg.train_fraction} must be in (0, 1)")
+    if cfg.num_episodes < 2:
+        raise ValueError(f"num_episodes={cfg.num_episodes}: need at least 2 (probe-train and held-out episodes)")
+    results = {}
+    for path in cfg.checkpoints:
+        data = collect(path, cfg.split, int(cfg.num_episodes), int(cfg.num_envs), int(cfg.seed), cfg.device,
+                       progress=cfg.progress)
+        label = str(path) if str(path) not in results else f"{path} ({len(results) + 1})"
+        results[label] = fit_probes(data, float(cfg.train_fraction), int(cfg.seed))
+    print(f"\nlinear probes on the GRU state, {cfg.num_episodes} episodes of split {cfg.split!r} per checkpoint "
+          f"(held-out accuracy %, majority-class baseline in brackets):")
+    print(format_results(results))
+    plot_confusions(results, cfg.out)
+    print(f"wrote {cfg.out}")
+    if cfg.json_out:
+        payload = {k: {n: {**{m: v for m, v in r.items() if m != "confusion"},
+                           "confusion": None if r["confusion"] is None else r["confusion"].tolist()}
+                       for n, r in res.items()} for k, res in results.items()}
+        with open(cfg.json_out, "w") as f:
+            json.dump(payload, f, indent=1)
+        print(f"wrote {cfg.json_out}")

@@ -1,0 +1,213 @@
+"""Sweeps (``multion train -m ...``): one parent mlflow run per sweep, one child run per job, and a
+grid that survives a failed job.
+
+Hydra runs the grid (its basic launcher in-process, or ``hydra/launcher=joblib`` in worker
+processes); this module adds what a researcher needs around it:
+
+* ``SweepCallback`` (a Hydra callback, set in ``configs/train.yaml``) opens the **parent run** when
+  the multirun starts — tagged ``sweep`` (the sweep's name, ``sweep_name=`` or the ablation's
+  name), ``sweep_id`` (unique per invocation, so re-running a sweep never mixes with an earlier
+  one) and ``multion.role=sweep`` — and writes ``sweep.json`` into the sweep directory, where
+  every job (in any process) finds the parent's id.  When the multirun ends it reads the jobs'
+  results, prints which failed and why, logs ``jobs.json`` to the parent run and ends it
+  ``FINISHED`` (or ``FAILED`` if a job failed, after the others have finished).
+* ``job_context()`` (called by ``multion train`` in a multirun job) gives the job's parent run id,
+  its tags (``sweep``, ``sweep_id``, ``job``, and one ``factor.<key>`` per swept override, e.g.
+  ``factor.loss/aux=[direction,distance]``, ``factor.seed=2``) and a run name.
+* ``record_job()`` writes the job's outcome; a job that raises is recorded as failed and does not
+  stop the grid.
+
+Hydra validates every job's config composition before launching any (an unknown group option or
+key fails the whole sweep up front with the valid options).
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import os
+import sys
+import time
+import traceback
+import uuid
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig
+
+SWEEP_FILE = "sweep.json"
+JOBS_DIR = "jobs"
+
+
+def _sweep_dir(config: DictConfig) -> Path:
+    return Path(str(config.hydra.sweep.dir))
+
+
+def sweep_name_of(config: DictConfig) -> str:
+    """``sweep_name`` of the config, else the ablation chosen, else ``sweep``."""
+    name = config.get("sweep_name")
+    if name:
+        return str(name)
+    try:
+        ablation = config.hydra.runtime.choices.get("ablation")
+    except Exception:  # noqa: BLE001 - no runtime choices (not under Hydra)
+        ablation = None
+    return str(ablation) if ablation else "sweep"
+
+
+def _swept_keys(config: DictConfig) -> List[str]:
+    """Keys of the sweep's overrides that take several values (the grid's factors)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    args = list(config.hydra.overrides.task)
+    params = config.hydra.sweeper.get("params") or {}
+    args = [f"{k}={v}" for k, v in params.items()] + args
+    keys = []
+    for o in OverridesParser.create().parse_overrides(args):
+        if o.is_sweep_override():
+            keys.append(o.get_key_element())
+    return keys
+
+
+def _grid(config: DictConfig) -> Optional[List[List[str]]]:
+    """Every job's overrides, as Hydra's basic sweeper will launch them (``None`` for another sweeper)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    if not str(config.hydra.sweeper.get("_target_", "")).endswith("BasicSweeper"):
+        return None
+    params = config.hydra.sweeper.get("params") or {}
+    args = [f"{k}={v}" for k, v in params.items()] + list(config.hydra.overrides.task)
+    batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
+    return [list(job) for batch in batches for job in batch]
+
+
+class SweepCallback(Callback):
+    """Parent mlflow run of a multirun (see the module doc)."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from multion.core.registry import config_to_dict
+        from multion.train.tracking import NullTracker, build_tracker
+
+        sweep_dir = _sweep_dir(config)
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        (sweep_dir / JOBS_DIR).mkdir(exist_ok=True)
+        name = sweep_name_of(config)
+        sweep_id = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
+        factors = _swept_keys(config)
+        info: Dict[str, Any] = {"sweep": name, "sweep_id": sweep_id, "factors": factors, "parent_run_id": None,
+                                "tracking": config_to_dict(config.get("tracking")), "grid": _grid(config)}
+        tracker = build_tracker(info["tracking"] or {"name": "none"})
+        self._tracker = tracker
+        if not isinstance(tracker, NullTracker):
+            params = {"sweep": name, "factors": ",".join(factors),
+                      "overrides": " ".join(config.hydra.overrides.task)}
+            info["parent_run_id"] = tracker.start(
+                params=params, tags={"sweep": name, "sweep_id": sweep_id, "multion.role": "sweep"},
+                run_name=f"{name}-{sweep_id}",
+            )
+            # The run stays RUNNING while the jobs run; on_multirun_end ends it by id.
+        (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2))
+        print(f"sweep {name!r} ({sweep_id}): factors {factors or 'none'}; parent mlflow run "
+              f"{info['parent_run_id'] or '(tracking off)'}; jobs in {sweep_dir}")
+        # Hydra skips on_multirun_end when the launcher raises, as submitit's does when a job's
+        # process ended without a result (killed at the time limit, out of memory, node failure,
+        # scancel): end the sweep at exit then, so that the parent run is not left RUNNING.
+        self._ended = False
+        atexit.register(self._end_at_exit, config)
+
+    def _end_at_exit(self, config: DictConfig) -> None:
+        if getattr(self, "_ended", True):
+            return
+        try:
+            self.on_multirun_end(config)
+        except SystemExit as e:
+            print(e, file=sys.stderr)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        self._ended = True
+        sweep_dir = _sweep_dir(config)
+        info = read_sweep(sweep_dir)
+        jobs = read_jobs(sweep_dir)
+        recorded = {j["job"] for j in jobs}
+        for num, overrides in enumerate(info.get("grid") or []):
+            if num not in recorded:  # its process ended without writing its outcome
+                jobs.append({"job": num, "overrides": overrides, "status": "FAILED", "run_id": None,
+                             "error": "no result: its process ended without one (killed, out of memory, node "
+                                      "failure) or it had not ended when the launcher stopped; logs in "
+                                      f"{sweep_dir / '.submitit'}"})
+        jobs.sort(key=lambda j: j["job"])
+        failed = [j for j in jobs if j["status"] != "FINISHED"]
+        print(f"\nsweep {info.get('sweep')!r} ({info.get('sweep_id')}): {len(jobs) - len(failed)} of {len(jobs)} "
+              f"jobs finished")
+        for j in failed:
+            print(f"  FAILED job {j['job']} [{' '.join(j['overrides'])}]: {j.get('error', '?')}")
+        path = sweep_dir / "jobs.json"
+        path.write_text(json.dumps(jobs, indent=2))
+        tracker = getattr(self, "_tracker", None)
+        if info.get("parent_run_id") and tracker is not None and tracker.active:
+            tracker.log_metrics({"sweep/jobs": len(jobs), "sweep/failed": len(failed)}, step=0)
+            tracker.log_artifact(str(path))
+            tracker.end("FAILED" if failed else "FINISHED")
+        if failed:
+            raise SystemExit(f"sweep finished with {len(failed)} failed job(s): "
+                             + ", ".join(f"{j['job']} [{' '.join(j['overrides'])}]" for j in failed))
+
+
+def read_sweep(sweep_dir: Any) -> Dict[str, Any]:
+    p = Path(sweep_dir) / SWEEP_FILE
+    return json.loads(p.read_text()) if p.exists() else {}
+
+
+def read_jobs(sweep_dir: Any) -> List[Dict[str, Any]]:
+    d = Path(sweep_dir) / JOBS_DIR
+    if not d.is_dir():
+        return []
+    return sorted((json.loads(p.read_text()) for p in d.glob("*.json")), key=lambda j: j["job"])
+
+
+def job_context() -> Optional[Dict[str, Any]]:
+    """The running multirun job's parent run id, tags and run name (``None`` outside a multirun)."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.types import RunMode
+
+        hc = HydraConfig.get()
+        if hc.mode != RunMode.MULTIRUN:
+            return None
+    except Exception:  # noqa: BLE001 - not under Hydra
+        return None
+    info = read_sweep(hc.sweep.dir)
+    factors = set(info.get("factors", []))
+    overrides = list(hc.overrides.task)
+    tags = {"sweep": info.get("sweep", "sweep"), "sweep_id": info.get("sweep_id", ""), "job": str(hc.job.num)}
+    swept = []
+    for o in overrides:
+        key, _, value = o.partition("=")
+        if key.lstrip("+~") in factors:
+            tags[f"factor.{key.lstrip('+~')}"] = value
+            swept.append(o)
+    return {
+        "parent_run_id": info.get("parent_run_id"),
+        "tags": tags,
+        "run_name": f"{info.get('sweep', 'sweep')}/{hc.job.num}: " + (" ".join(swept) or "job"),
+        "sweep_dir": hc.sweep.dir,
+        "job": int(hc.job.num),
+        "overrides": overrides,
+    }
+
+
+def record_job(ctx: Dict[str, Any], status: str, run_id: Optional[str] = None, error: Optional[BaseException] = None,
+               summary: Optional[Dict[str, float]] = None) -> None:
+    """Write a job's outcome into the sweep directory (read by ``SweepCallback.on_multirun_end``)."""
+    d = Path(ctx["sweep_dir"]) / JOBS_DIR
+    d.mkdir(parents=True, exist_ok=True)
+    rec: Dict[str, Any] = {"job": ctx["job"], "overrides": ctx["overrides"], "status": status, "run_id": run_id,
+                           "pid": os.getpid()}
+    if error is not None:
+        rec["error"] = f"{type(error).__name__}: {error}"
+        rec["traceback"] = "".join(traceback.format_exception(type(error), error, error.__traceback__))[-4000:]
+    if summary:
+        rec["summary"] = summary
+    (d / f"{ctx['job']:04d}.json").write_text(json.dumps(rec, indent=2, default=str))

@@ -1,0 +1,168 @@
+"""Paper-style tables of a sweep, read back from mlflow (``multion table <sweep>``).
+
+A sweep (``multion train -m ...``) is a parent run tagged ``sweep=<name>`` and ``sweep_id``, and
+one child run per job tagged ``factor.<key>`` for each swept override.  ``sweep_table`` takes the
+newest sweep of that name (or the one ``sweep_id`` names), groups its FINISHED children by their
+factors except the seed, and gives per row the mean and standard deviation over seeds (sample std,
+ddof = 1; 0 for a single seed) of Success, Progress, SPL and PPL (the ``eval/*`` metrics, as
+percentages) and the number of seeds.  ``to_markdown`` / ``to_latex`` / ``to_csv`` format it.
+
+Published numbers of the paper (DESIGN.md; 3-ON on Matterport3D) are in ``PAPER`` for a side by
+side comparison with the paper-scale sweeps.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+METRICS = ("eval/success", "eval/progress", "eval/spl", "eval/ppl")
+SEED_KEYS = ("seed",)
+
+#: Published results (Success, Progress, SPL, PPL in %) by (table, agent, aux-loss set).
+PAPER: Dict[Tuple[str, str, str], Tuple[float, float, float, float]] = {
+    ("agents", "oracle_map", "none"): (50.4, 60.5, 40.7, 48.8),
+    ("agents", "oracle_ego_map", "none"): (32.8, 47.7, 26.1, 37.6),
+    ("agents", "oracle_ego_map", "direction,distance,observed"): (44.0, 55.1, 35.0, 43.8),
+    ("agents", "proj_neural_map", "none"): (25.9, 43.4, 18.3, 30.9),
+    ("agents", "proj_neural_map", "direction,distance,observed"): (57.7, 70.2, 37.5, 45.9),
+    ("agents", "no_map", "none"): (16.7, 33.7, 13.1, 26.0),
+    ("agents", "no_map", "direction,distance,observed"): (43.0, 58.2, 29.5, 39.9),
+    ("aux_losses", "proj_neural_map", "none"): (21.8, 38.6, 15.4, 27.0),
+    ("aux_losses", "proj_neural_map", "observed"): (22.4, 40.2, 16.2, 28.9),
+    ("aux_losses", "proj_neural_map", "distance"): (27.3, 43.0, 19.2, 30.6),
+    ("aux_losses", "proj_neural_map", "direction"): (40.2, 55.9, 26.1, 36.4),
+    ("aux_losses", "proj_neural_map", "direction,distance"): (44.3, 58.9, 29.0, 39.0),
+    ("aux_losses", "proj_neural_map", "direction,distance,observed"): (49.2, 62.8, 32.0, 41.1),
+}
+
+
+class TableError(ValueError):
+    """A sweep that cannot be tabulated (missing, unfinished, or lacking metrics)."""
+
+
+def find_sweep(uri: str, experiment: str, sweep: str, sweep_id: Optional[str] = None) -> Tuple[Dict, List[Dict]]:
+    """The parent run of the newest sweep named ``sweep`` (or of ``sweep_id``) and its children."""
+    from multion.train.tracking import read_runs
+
+    runs = read_runs(uri, experiment)
+    parents = [r for r in runs if r["tags"].get("multion.role") == "sweep" and r["tags"].get("sweep") == sweep]
+    if sweep_id:
+        parents = [r for r in parents if r["tags"].get("sweep_id") == sweep_id]
+    if not parents:
+        known = sorted({f"{r['tags'].get('sweep')} ({r['tags'].get('sweep_id')})" for r in runs
+                        if r["tags"].get("multion.role") == "sweep"})
+        raise TableError(f"no sweep {sweep!r}{f' with sweep_id {sweep_id!r}' if sweep_id else ''} in {uri or './mlruns'} "
+                         f"(experiment {experiment!r}); sweeps there: {', '.join(known) or 'none'}")
+    parent = max(parents, key=lambda r: r["start_time"] or 0)
+    children = [r for r in runs if r["tags"].get("mlflow.parentRunId") == parent["run_id"]]
+    return parent, children
+
+
+def _factor_keys(children: Sequence[Dict]) -> List[str]:
+    keys = sorted({k[len("factor."):] for c in children for k in c["tags"] if k.startswith("factor.")})
+    return [k for k in keys if k not in SEED_KEYS]
+
+
+def _row_key(run: Dict, factors: Sequence[str]) -> Tuple[str, ...]:
+    if factors:
+        return tuple(run["tags"].get(f"factor.{k}", "") for k in factors)
+    return (run["tags"].get("agent", "?"), run["tags"].get("aux_losses", "?"))
+
+
+def row_label(run: Dict, runs: Sequence[Dict]) -> str:
+    """The label of ``run``'s row among ``runs`` (its non-seed factors, ``key=value`` joined)."""
+    factors = _factor_keys(runs)
+    if not factors:
+        return f"{run['tags'].get('agent', '?')} + {run['tags'].get('aux_losses', '?')}"
+    return " ".join(f"{k}={v}" for k, v in zip(factors, _row_key(run, factors)))
+
+
+def mean_std(values: Sequence[float]) -> Tuple[float, float]:
+    n = len(values)
+    mean = sum(values) / n
+    std = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1)) if n > 1 else 0.0
+    return mean, std
+
+
+def sweep_table(children: Sequence[Dict], metrics: Sequence[str] = METRICS, sweep: str = "") -> Dict[str, Any]:
+    """``{"columns": [...factor columns], "rows": [{"key", "n", "runs", metric: (mean, std)}]}``.
+
+    Raises ``TableError`` when no child finished, or when a finished run lacks a metric (naming
+    the runs and the metric).
+    """
+    finished = [c for c in children if c["status"] == "FINISHED"]
+    if not finished:
+        states = ", ".join(f"{c['run_name']} ({c['status']})" for c in children) or "no runs at all"
+        raise TableError(f"sweep {sweep!r} has no finished run: {states}")
+    missing = [(c["run_name"] or c["run_id"], m) for c in finished for m in metrics if m not in c["metrics"]]
+    if missing:
+        lines = "; ".join(f"run {r!r} lacks {m!r}" for r, m in missing[:20])
+        raise TableError(f"sweep {sweep!r}: {lines} (was it trained with eval_episodes=0?)")
+    factors = _factor_keys(finished)
+    groups: Dict[Tuple[str, ...], List[Dict]] = {}
+    for c in finished:
+        groups.setdefault(_row_key(c, factors), []).append(c)
+    rows = []
+    for key in sorted(groups):
+        runs = groups[key]
+        row: Dict[str, Any] = {"key": key, "n": len(runs), "runs": [r["run_id"] for r in runs],
+                               "agent": runs[0]["tags"].get("agent", "?"),
+                               "aux_losses": runs[0]["tags"].get("aux_losses", "?")}
+        for m in metrics:
+            row[m] = mean_std([100.0 * float(r["metrics"][m]) for r in runs])
+        rows.append(row)
+    return {"columns": factors or ["agent", "aux_losses"], "metrics": list(metrics), "rows": rows,
+            "unfinished": [c["run_name"] for c in children if c["status"] != "FINISHED"]}
+
+
+def _metric_name(m: str) -> str:
+    return {"eval/success": "Success", "eval/progress": "Progress", "eval/spl": "SPL", "eval/ppl": "PPL"}.get(m, m)
+
+
+def _paper_row(table_name: str, row: Dict) -> Optional[Tuple[float, ...]]:
+    base = table_name.replace("_paper", "")
+    return PAPER.get((base, row["agent"], row["aux_losses"]))
+
+
+def to_markdown(t: Dict[str, Any], paper: Optional[str] = None) -> str:
+    head = [*t["columns"], *(_metric_name(m) for m in t["metrics"]), "seeds"]
+    if paper:
+        head.append("paper (S / P / SPL / PPL)")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in t["rows"]:
+        cells = [*r["key"], *(f"{r[m][0]:.1f} ± {r[m][1]:.1f}" for m in t["metrics"]), str(r["n"])]
+        if paper:
+            p = _paper_row(paper, r)
+            cells.append(" / ".join(f"{v:.1f}" for v in p) if p else "—")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _tex(s: str) -> str:
+    s = s.replace("\\", r"\textbackslash ")
+    for a in "_&%#{}$":
+        s = s.replace(a, "\\" + a)
+    return s
+
+
+def to_latex(t: Dict[str, Any]) -> str:
+    cols = [*t["columns"], *(_metric_name(m) for m in t["metrics"]), "seeds"]
+    lines = [r"\begin{tabular}{" + "l" * len(t["columns"]) + "c" * (len(t["metrics"]) + 1) + "}", r"\toprule",
+             " & ".join(_tex(c) for c in cols) + r" \\", r"\midrule"]
+    for r in t["rows"]:
+        cells = [*(_tex(k) for k in r["key"]), *(f"${r[m][0]:.1f} \\pm {r[m][1]:.1f}$" for m in t["metrics"]), str(r["n"])]
+        lines.append(" & ".join(cells) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(lines)
+
+
+def to_csv(t: Dict[str, Any]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow([*t["columns"], *(f"{_metric_name(m)} {s}" for m in t["metrics"] for s in ("mean", "std")), "seeds"])
+    for r in t["rows"]:
+        w.writerow([*r["key"], *(f"{v:.4f}" for m in t["metrics"] for v in r[m]), r["n"]])
+    return buf.getvalue()

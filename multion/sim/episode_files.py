@@ -1,0 +1,198 @@
+"""MultiON episode files (json.gz): writing and reading them, with errors naming the file, the
+episode and the key. The format is described in ``multion.sim.episodes``.
+"""
+
+from __future__ import annotations
+
+import copy
+import gzip
+import json
+import os
+import zlib
+from typing import Any, Dict, List, Sequence
+
+import numpy as np
+
+from multion.sim.episodes import CATEGORY_TO_ID, Episode, EpisodeFileError
+from multion.sim.scene import GoalObject, goal_class_id
+
+
+# -- files ------------------------------------------------------------------------------------
+def _episode_to_json(ep: Episode) -> Dict[str, Any]:
+    info = copy.deepcopy(ep.info)
+    if ep.reference_lengths:
+        info["reference_lengths"] = [float(v) for v in ep.reference_lengths]
+        info.setdefault("geodesic_distance", float(sum(ep.reference_lengths)))
+    return {
+        "episode_id": ep.episode_id,
+        "scene_id": ep.scene_id,
+        "start_position": [float(v) for v in ep.start_position],
+        "start_rotation": [float(v) for v in ep.start_rotation],
+        "info": info,
+        "start_room": None,
+        "shortest_paths": [[]],
+        "goals": [
+            {
+                "object_category": g.name,
+                "position": [float(v) for v in g.position],
+                "radius": None,
+                "room_id": None,
+                "room_name": None,
+            }
+            for g in ep.goals
+        ],
+    }
+
+
+def save_episodes(path: str, episodes: Sequence[Episode]) -> None:
+    """Write ``episodes`` to ``path`` in the MultiON challenge format (gzip if it ends in ``.gz``)."""
+    path = os.fspath(path)
+    ids = [ep.episode_id for ep in episodes]
+    dup = sorted({i for i in ids if ids.count(i) > 1}) if len(set(ids)) != len(ids) else []
+    if dup:
+        raise ValueError(f"cannot save to {path}: duplicate episode ids {dup[:5]}")
+    data = {
+        "category_to_task_category_id": dict(CATEGORY_TO_ID),
+        "category_to_mp3d_category_id": dict(CATEGORY_TO_ID),
+        "episodes": [_episode_to_json(ep) for ep in episodes],
+    }
+    text = json.dumps(data)
+    parent = os.path.dirname(os.path.abspath(path))
+    os.makedirs(parent, exist_ok=True)
+    if path.endswith(".gz"):
+        with gzip.open(path, "wt", encoding="utf-8") as f:
+            f.write(text)
+    else:
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(text)
+
+
+def _read_json(path: str) -> Any:
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"episode file {path} does not exist (absolute path: {os.path.abspath(path)})")
+    with open(path, "rb") as f:
+        raw = f.read()
+    if raw[:2] == b"\x1f\x8b":
+        try:
+            raw = gzip.decompress(raw)
+        except (OSError, EOFError, zlib.error) as e:
+            raise EpisodeFileError(f"episode file {path} is not a valid gzip file: {type(e).__name__}: {e}") from None
+    elif path.endswith(".gz"):
+        raise EpisodeFileError(
+            f"episode file {path} is not a valid gzip file: it does not start with the gzip magic "
+            f"bytes (starts with {raw[:8]!r})"
+        )
+    try:
+        return json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise EpisodeFileError(f"episode file {path} is not valid JSON: {e}") from None
+
+
+def _vector(path: str, eid: str, key: str, value: Any, n: int) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise EpisodeFileError(
+            f"episode file {path}, episode {eid!r}: {key} must be a list of {n} finite numbers, got {value!r}"
+        )
+    return arr
+
+
+def _need(path: str, where: str, obj: Any, keys: Sequence[str]) -> None:
+    if not isinstance(obj, dict):
+        raise EpisodeFileError(f"episode file {path}, {where}: expected a JSON object, got {type(obj).__name__}")
+    missing = [k for k in keys if k not in obj]
+    if missing:
+        raise EpisodeFileError(
+            f"episode file {path}, {where}: missing key(s) {missing}; present: {sorted(obj)}"
+        )
+
+
+def _episode_from_json(path: str, index: int, e: Any) -> Episode:
+    _need(path, f"episode #{index}", e, ["episode_id", "scene_id", "start_position", "start_rotation", "goals"])
+    eid = str(e["episode_id"])
+    where = f"episode {eid!r}"
+    pos = _vector(path, eid, "start_position", e["start_position"], 3)
+    rot = _vector(path, eid, "start_rotation", e["start_rotation"], 4)
+    if np.linalg.norm(rot) < 1e-12:
+        raise EpisodeFileError(f"episode file {path}, {where}: start_rotation {e['start_rotation']!r} is a zero quaternion")
+    goals_json = e["goals"]
+    if not isinstance(goals_json, list) or not goals_json:
+        raise EpisodeFileError(f"episode file {path}, {where}: goals must be a non-empty list, got {goals_json!r}")
+    goals: List[GoalObject] = []
+    seen: Dict[int, int] = {}
+    for j, g in enumerate(goals_json):
+        _need(path, f"{where}, goal {j}", g, ["object_category", "position"])
+        cat = g["object_category"]
+        try:
+            cid = goal_class_id(str(cat))
+        except ValueError as err:
+            raise EpisodeFileError(f"episode file {path}, {where}, goal {j}: {err}") from None
+        if cid in seen:
+            raise EpisodeFileError(
+                f"episode file {path}, {where}: duplicate goal class {cat!r} (goals {seen[cid]} and {j}); "
+                f"the goals of an episode must have distinct classes"
+            )
+        seen[cid] = j
+        goals.append(GoalObject(cid, _vector(path, eid, f"goals[{j}].position", g["position"], 3)))
+    info = e.get("info") or {}
+    if not isinstance(info, dict):
+        raise EpisodeFileError(f"episode file {path}, {where}: info must be a JSON object, got {info!r}")
+    info = dict(info)
+    lengths = info.pop("reference_lengths", None) or []
+    if not isinstance(lengths, list) or len(lengths) not in (0, len(goals)) or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in lengths
+    ):
+        raise EpisodeFileError(
+            f"episode file {path}, {where}: info.reference_lengths must be a list of {len(goals)} "
+            f"numbers (one per goal), got {lengths!r}"
+        )
+    try:
+        return Episode(eid, str(e["scene_id"]), pos, rot, goals, lengths, info)
+    except ValueError as err:
+        raise EpisodeFileError(f"episode file {path}: {err}") from None
+
+
+def load_episodes(path: str) -> List[Episode]:
+    """Read a MultiON challenge episode file (``.json.gz`` or plain ``.json``).
+
+    Raises:
+        FileNotFoundError: no such file.
+        EpisodeFileError (a ``ValueError``): bad gzip / JSON, a missing key, a bad value, an
+            unknown object category, duplicate goal classes in an episode, duplicate episode
+            ids, or a category table that disagrees with multion's class ids; each message
+            names the file, the episode and the offending value.
+    """
+    path = os.fspath(path)
+    data = _read_json(path)
+    _need(path, "top level", data, ["episodes"])
+    for table in ("category_to_task_category_id", "category_to_mp3d_category_id"):
+        mapping = data.get(table)
+        if mapping is None:
+            continue
+        if not isinstance(mapping, dict):
+            raise EpisodeFileError(f"episode file {path}: {table} must be a JSON object, got {mapping!r}")
+        if table == "category_to_task_category_id":
+            # The task's class ids are what the agent sees as its target: they must be ours.
+            for name, value in mapping.items():
+                try:
+                    ours = goal_class_id(str(name))
+                except ValueError as err:
+                    raise EpisodeFileError(f"episode file {path}, {table}: {err}") from None
+                if value != ours:
+                    raise EpisodeFileError(
+                        f"episode file {path}, {table}: {name!r} has id {value!r} but multion's id "
+                        f"for it is {ours}; multion's table: {CATEGORY_TO_ID}"
+                    )
+    episodes_json = data["episodes"]
+    if not isinstance(episodes_json, list):
+        raise EpisodeFileError(f"episode file {path}: 'episodes' must be a list, got {type(episodes_json).__name__}")
+    episodes = [_episode_from_json(path, i, e) for i, e in enumerate(episodes_json)]
+    seen = set()
+    for ep in episodes:
+        if ep.episode_id in seen:
+            raise EpisodeFileError(f"episode file {path}: duplicate episode id {ep.episode_id!r}")
+        seen.add(ep.episode_id)
+    return episodes

@@ -1,0 +1,632 @@
+"""Experiment tracking: every training run is an mlflow run (STYLE.md, rule 1: one registry).
+
+``TRACKERS`` holds the tracker plugins, picked by ``tracking=<name>``:
+
+- ``none`` (:class:`NullTracker`): every method is a no-op; ``tracking=none`` turns tracking off.
+- ``mlflow`` (:class:`MlflowTracker`): logs to an mlflow tracking store through an explicit
+  ``mlflow.MlflowClient`` and run id, never through mlflow's global "active run", so that two
+  trackers (two runs) can live side by side in one process.
+
+Store format.  mlflow 3.x refuses the plain file store (``file:///.../mlruns``: "the filesystem
+tracking backend is in maintenance mode", an ``MlflowException`` unless
+``MLFLOW_ALLOW_FILE_STORE=true``), so the local default is a SQLite database inside a folder:
+
+    uri=""            -> ./mlruns/mlflow.db (sqlite, resolved against the current directory at
+                         ``start``) with artifacts under ./mlruns/artifacts/<exp id>/<run id>/
+    uri="some/dir"    -> the same layout inside that folder (a bare path, no ``scheme://``)
+    uri="sqlite:///abs/path/x.db"
+                      -> that database, artifacts under ``<db folder>/artifacts``
+    uri="http://host:port" (or any other URI mlflow accepts)
+                      -> passed through; the server decides where artifacts go
+
+Works offline, needs no server; ``mlflow ui --backend-store-uri sqlite:///mlruns/mlflow.db``
+browses it.  ``MLFLOW_TRACKING_URI`` is not consulted: the config's ``uri`` says where runs go.
+
+One tracking server.  ``uri="http://host:5000"`` sends every job's run to an ``mlflow server``
+(sqlite or another database behind it, artifacts proxied to ``--artifacts-destination``).  For an
+http(s) URI mlflow's own HTTP retries are bounded by the config (``http_max_retries=2``,
+``http_backoff_factor=1``, ``http_timeout_s=10``, set as mlflow's ``MLFLOW_HTTP_REQUEST_*``
+variables for the duration of each call only; ``null`` leaves mlflow's value, 7 retries and 120 s
+by default, which would stall training for minutes).  When a logging call (metrics, params, tags,
+artifacts, the final status) fails because the server cannot be reached (connection refused or
+reset, timeout, 5xx after the retries), training goes on: the tracker prints one line (the URI,
+the error, where the calls are kept), keeps the call and every later one in memory and appends
+them to a JSON-lines *pending file* ``mlflow_pending_<run id>.jsonl`` in ``pending_dir`` (default:
+the run config's ``checkpoint_dir``, else ``./mlflow_pending``), and resends them, in order, on
+the first logging call ``retry_interval_s`` (30 s) after the last failed try, and at ``end()``.
+When they all went through the file is removed; when the server is still away at ``end()`` the
+file stays and the tracker prints the command that uploads it later::
+
+    python -m multion.train.tracking replay checkpoints/<run>/mlflow_pending_<run id>.jsonl [--uri URI]
+
+(:func:`replay_pending`).  Checkpoints are local files and are never affected.  The run must
+exist on the server, so ``start`` itself still fails when the server cannot be reached then.
+
+Logged per run: the nested config flattened to params (``flatten_config``: ``{"ppo.clip": 0.2}``),
+the nested config as the artifact ``config.yaml``, tags (always ``git_commit`` and
+``multion_version``), namespaced metrics (``train/reward``, ``loss/value``, ``eval/success``;
+non-finite values are skipped with a warning) and any artifacts.
+
+Costs (mlflow 3.18, sqlite, CPU): ``import mlflow`` 2-4 s, so it is imported lazily and
+``tracking=none`` costs nothing; the first ``start`` on a *new* store runs mlflow's ~70 alembic
+schema migrations (3 s idle, much longer on a loaded machine); opening an existing store ~1 s
+the first time in a process, then ``start`` ~0.1 s; ``log_metrics`` one small sqlite write
+(~10-30 ms), so log once per update, not per env step.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional, Sequence
+
+import yaml
+
+from multion.core.registry import Registry, config_to_dict
+from multion.train.tracking_pending import (
+    _apply_op,
+    _describe_ops,
+    _note,
+    _read_ops,
+    _write_ops,
+    replay_pending,
+)
+from multion.train.tracking_store import (
+    _HTTP_DEFAULTS,
+    DEFAULT_PENDING_DIR,
+    MAX_METRICS_PER_BATCH,
+    MAX_PARAM_VAL_LENGTH,
+    MAX_PARAMS_TAGS_PER_BATCH,
+    MAX_TAG_VAL_LENGTH,
+    PENDING_PREFIX,
+    RUN_STATUSES,
+    _chunks,
+    _client,
+    _http_env,
+    _multion_version,
+    _nested,
+    _plain,
+    _short_error,
+    _to_float,
+    _unreachable,
+    flatten_config,
+    git_commit,
+    log_artifacts_to_run,
+    metric_history,
+    read_runs,
+    resolve_tracking_uri,
+)
+
+__all__ = [
+    "TRACKERS",
+    "Tracker",
+    "NullTracker",
+    "NullTrackerConfig",
+    "MlflowTracker",
+    "MlflowTrackerConfig",
+    "build_tracker",
+    "flatten_config",
+    "git_commit",
+    "run_tags",
+    "resolve_tracking_uri",
+    "read_runs",
+    "metric_history",
+    "replay_pending",
+    "log_artifacts_to_run",
+    "PENDING_PREFIX",
+    "RUN_STATUSES",
+]
+
+# mlflow's limits (mlflow.utils.validation); repeated here so that no import of mlflow is needed.
+def run_tags(cfg: Any) -> Dict[str, str]:
+    """Searchable tags of a composed ``train`` / ``eval`` config (only the keys it has).
+
+    ``agent`` (agent name), ``seed``, ``rl_loss``, ``aux_losses`` (sorted names joined by ``","``,
+    ``"none"`` for none), ``scene``, ``renderer``, ``num_goals`` (the k of k-ON), ``device``.
+    ``git_commit`` and ``multion_version`` are added by ``Tracker.start`` itself.
+    """
+    c = _nested(cfg) if cfg is not None else {}
+
+    def name_of(node: Any) -> Optional[str]:
+        if isinstance(node, Mapping):
+            return None if node.get("name") is None else str(node["name"])
+        return None if node is None else str(node)
+
+    tags: Dict[str, Optional[str]] = {
+        "agent": name_of(c.get("agent")),
+        "seed": None if c.get("seed") is None else str(c["seed"]),
+        "scene": name_of(c.get("scene")),
+        "renderer": name_of(c.get("renderer")),
+        "device": None if c.get("device") is None else str(c["device"]),
+    }
+    loss = c.get("loss")
+    if isinstance(loss, Mapping):
+        tags["rl_loss"] = name_of(loss.get("rl"))
+        aux = loss.get("aux")
+        if isinstance(aux, Mapping):
+            names = sorted(name_of(v) or str(k) for k, v in aux.items())
+        elif isinstance(aux, (list, tuple)):
+            names = sorted(name_of(v) or "" for v in aux)
+        else:
+            names = []
+        tags["aux_losses"] = ",".join(n for n in names if n) or "none"
+    dataset = c.get("dataset")
+    if isinstance(dataset, Mapping) and dataset.get("num_goals") is not None:
+        tags["num_goals"] = str(dataset["num_goals"])
+    return {k: v for k, v in tags.items() if v is not None}
+
+
+# -- trackers ---------------------------------------------------------------------------------
+class Tracker:
+    """Base tracker: every method is a safe no-op (the ``none`` tracker uses it as is).
+
+    Usage::
+
+        tracker = build_tracker(cfg.tracking)
+        with tracker:                      # ends FINISHED, or FAILED / KILLED on an exception
+            tracker.start(params=cfg_dict, tags={"agent": "ppo", "seed": "0"})
+            tracker.log_metrics({"train/reward": 1.0}, step=128)
+    """
+
+    registry_name = "none"
+
+    def __init__(self, config: Any = None):
+        self.config = config
+
+    @property
+    def run_id(self) -> Optional[str]:
+        """Id of the current run (``None`` when not tracking)."""
+        return None
+
+    @property
+    def enabled(self) -> bool:
+        """Whether anything is recorded."""
+        return False
+
+    def start(
+        self,
+        params: Any = None,
+        tags: Optional[Mapping[str, Any]] = None,
+        run_name: Optional[str] = None,
+        parent_run_id: Optional[str] = None,
+        run_id: Optional[str] = None,
+    ) -> Optional[str]:
+        """Start (or with ``run_id`` resume) a run logging the nested config ``params``."""
+        return None
+
+    def log_metrics(self, metrics: Mapping[str, Any], step: int) -> None:
+        """Log namespaced metrics (``train/reward``) at ``step``; non-finite values are skipped."""
+
+    def log_artifact(self, local_path: str, artifact_path: Optional[str] = None) -> None:
+        """Copy a file (or a folder's contents) into the run's artifacts."""
+
+    def log_dict(self, obj: Any, artifact_file: str) -> None:
+        """Write ``obj`` as JSON or YAML (by the extension of ``artifact_file``) into the run."""
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        """Set string tags on the run."""
+
+    def end(self, status: str = "FINISHED") -> None:
+        """End the run with ``status`` (``FINISHED``, ``FAILED`` or ``KILLED``)."""
+
+    def __enter__(self) -> "Tracker":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.end("FINISHED")
+        elif issubclass(exc_type, KeyboardInterrupt):
+            self.end("KILLED")
+        else:
+            self.end("FAILED")
+
+
+TRACKERS: Registry[Tracker] = Registry("tracker", group="tracking", base=Tracker)
+
+
+@dataclass
+class NullTrackerConfig:
+    name: str = "none"
+    """Registry name (picks the tracker that records nothing)."""
+
+
+@TRACKERS.register("none", NullTrackerConfig)
+class NullTracker(Tracker):
+    """Records nothing: ``tracking=none``."""
+
+
+@dataclass
+class MlflowTrackerConfig:
+    name: str = "mlflow"
+    """Registry name (picks the mlflow tracker)."""
+    uri: str = ""
+    """Tracking URI; "" = ./mlruns (sqlite + artifacts), a bare path = that folder, else any mlflow URI."""
+    experiment: str = "multion"
+    """mlflow experiment name (created when missing)."""
+    run_name: Optional[str] = None
+    """Run name; None = the name given to start(), else mlflow's generated one."""
+    pending_dir: Optional[str] = None
+    """Folder of the pending file (logging calls the server did not take); None = the run config's checkpoint_dir, else ./mlflow_pending."""
+    retry_interval_s: float = 30.0
+    """While the server is unreachable, resend the kept calls at most this often (seconds; and at end())."""
+    http_max_retries: Optional[int] = 2
+    """http(s) URIs: mlflow's retries per request (MLFLOW_HTTP_REQUEST_MAX_RETRIES); None = mlflow's own (7)."""
+    http_backoff_factor: Optional[int] = 1
+    """http(s) URIs: backoff factor between those retries (MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR); None = mlflow's (2)."""
+    http_timeout_s: Optional[int] = 10
+    """http(s) URIs: connect / read timeout per request (MLFLOW_HTTP_REQUEST_TIMEOUT); None = mlflow's (120)."""
+
+
+@TRACKERS.register("mlflow", MlflowTrackerConfig)
+class MlflowTracker(Tracker):
+    """Logs one run to an mlflow store through ``MlflowClient`` and an explicit run id."""
+
+    def __init__(self, config: Optional[MlflowTrackerConfig] = None):
+        super().__init__(config if config is not None else MlflowTrackerConfig())
+        self._client = None
+        self._run_id: Optional[str] = None
+        self._ended = False
+        self._warned_nonfinite: set = set()
+        self.tracking_uri: Optional[str] = None
+        self._reset_pending()
+
+    # -- properties -------------------------------------------------------------------------
+    @property
+    def run_id(self) -> Optional[str]:
+        return self._run_id
+
+    @property
+    def enabled(self) -> bool:
+        return True
+
+    @property
+    def client(self):
+        """The ``MlflowClient`` (after ``start``)."""
+        return self._client
+
+    @property
+    def active(self) -> bool:
+        """Started and not yet ended."""
+        return self._run_id is not None and not self._ended
+
+    @property
+    def pending(self) -> List[Dict[str, Any]]:
+        """Logging calls the server has not taken yet (empty while it answers)."""
+        return list(self._pending)
+
+    @property
+    def pending_file(self) -> Optional[Path]:
+        """Where calls the server did not take are kept (``pending_dir``/mlflow_pending_<run>.jsonl)."""
+        return self._pending_file
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def start(
+        self,
+        params: Any = None,
+        tags: Optional[Mapping[str, Any]] = None,
+        run_name: Optional[str] = None,
+        parent_run_id: Optional[str] = None,
+        run_id: Optional[str] = None,
+    ) -> str:
+        if self.active:
+            raise RuntimeError(f"tracker already has an active run {self._run_id}; call end() first")
+        cfg = self.config
+        self.tracking_uri, artifact_location = resolve_tracking_uri(cfg.uri)
+        self._client = _client(self.tracking_uri)
+        nested = _nested(params) if params is not None else {}
+        self._reset_pending()
+        with self._http():
+            run_id = self._start(cfg, nested, params, tags, run_name, parent_run_id, run_id, artifact_location)
+        return run_id
+
+    def _start(self, cfg, nested, params, tags, run_name, parent_run_id, run_id, artifact_location) -> str:
+        client = self._client
+
+        all_tags = {str(k): str(v) for k, v in (tags or {}).items()}
+        sha = git_commit()
+        all_tags.setdefault("git_commit", sha)
+        all_tags.setdefault("multion_version", _multion_version())
+        if sha != "unknown":
+            all_tags.setdefault("mlflow.source.git.commit", sha)
+        if parent_run_id:
+            all_tags["mlflow.parentRunId"] = parent_run_id
+
+        if run_id:  # resume an earlier run
+            try:
+                run = client.get_run(run_id)
+            except Exception as e:
+                raise RuntimeError(f"cannot resume mlflow run {run_id!r} at {self.tracking_uri}: {e}") from e
+            self._run_id = run.info.run_id
+            self._ended = False
+            self._pending_file = self._pending_path(nested)
+            client.update_run(self._run_id, status="RUNNING")
+            self._adopt_pending_file()
+            existing = dict(run.data.params)
+            new_params = self._param_strings(nested)
+            changed = sorted(k for k, v in new_params.items() if k in existing and existing[k] != v)
+            if changed:
+                warnings.warn(
+                    f"resuming run {run_id}: params {changed[:10]}{'...' if len(changed) > 10 else ''} "
+                    "differ from the logged values (mlflow params are immutable); the resumed config "
+                    "is saved as resume/config.yaml",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+            self._log_params({k: v for k, v in new_params.items() if k not in existing})
+            # Keep the tags that describe the original code version; record the resuming one.
+            for key in ("git_commit", "multion_version", "mlflow.source.git.commit"):
+                if key in run.data.tags and key not in (tags or {}):
+                    value = all_tags.pop(key, None)
+                    if value not in (None, run.data.tags[key]) and not key.startswith("mlflow."):
+                        all_tags[f"resumed_{key}"] = value
+            all_tags["resumed"] = "true"
+            self.set_tags(all_tags)
+            if params is not None:
+                self._log_yaml(nested, "resume/config.yaml" if changed else None)
+            return self._run_id
+
+        experiment_id = self._experiment_id(cfg.experiment, artifact_location)
+        name = cfg.run_name or run_name
+        run = client.create_run(experiment_id, tags=self._tag_strings(all_tags), run_name=name)
+        self._run_id = run.info.run_id
+        self._ended = False
+        self._pending_file = self._pending_path(nested)
+        self._log_params(self._param_strings(nested))
+        self._log_yaml(nested, "config.yaml")
+        return self._run_id
+
+    def end(self, status: str = "FINISHED") -> None:
+        if not self.active:
+            return  # never started or already ended: idempotent
+        status = status.upper()
+        if status not in RUN_STATUSES:
+            raise ValueError(f"run status must be one of {RUN_STATUSES}, got {status!r}")
+        op = {"op": "set_terminated", "status": status, "end_time": int(time.time() * 1000)}
+        try:
+            self._call(op, force=True)
+        finally:
+            self._ended = True
+        if self._pending and self._file_ok:
+            _note(
+                f"mlflow server {self.tracking_uri} still unreachable at the end of run {self._run_id} "
+                f"({self._last_error}); {_describe_ops(self._pending)} are kept in {self._pending_file}. "
+                f"Upload them later with: python -m multion.train.tracking replay {self._pending_file}"
+            )
+        elif self._pending:
+            _note(
+                f"mlflow server {self.tracking_uri} still unreachable at the end of run {self._run_id} "
+                f"({self._last_error}); {_describe_ops(self._pending)} could not be written to "
+                f"{self._pending_file} and are lost"
+            )
+
+    # -- logging ----------------------------------------------------------------------------
+    def log_metrics(self, metrics: Mapping[str, Any], step: int) -> None:
+        self._require_active()
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        entities, skipped = [], []
+        for key, value in metrics.items():
+            val = _to_float(value)
+            if val is None or not math.isfinite(val):
+                skipped.append(str(key))
+                continue
+            entities.append(Metric(key=str(key), value=val, timestamp=now, step=int(step)))
+        new_skipped = sorted(set(skipped) - self._warned_nonfinite)
+        if new_skipped:
+            self._warned_nonfinite.update(new_skipped)
+            warnings.warn(
+                f"skipping non-finite or non-numeric metric(s) {new_skipped} at step {step} "
+                "(warned once per key)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+        for batch in _chunks(entities, MAX_METRICS_PER_BATCH):
+            self._call({"op": "log_batch", "metrics": [[m.key, m.value, m.timestamp, m.step] for m in batch]})
+
+    def log_artifact(self, local_path: str, artifact_path: Optional[str] = None) -> None:
+        self._require_active()
+        self._call({"op": "log_artifact", "local_path": os.path.abspath(str(local_path)), "artifact_path": artifact_path})
+
+    def log_dict(self, obj: Any, artifact_file: str) -> None:
+        self._require_active()
+        self._call({"op": "log_dict", "obj": _plain(obj), "artifact_file": artifact_file})
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        self._require_active()
+        if not tags:
+            return
+        items = [[k, v] for k, v in self._tag_strings(tags).items()]
+        for batch in _chunks(items, MAX_PARAMS_TAGS_PER_BATCH):
+            self._call({"op": "log_batch", "tags": batch})
+
+    # -- internals --------------------------------------------------------------------------
+    def _require_active(self) -> None:
+        if self._run_id is None:
+            raise RuntimeError("MlflowTracker: call start() before logging")
+        if self._ended:
+            raise RuntimeError(f"MlflowTracker: run {self._run_id} has ended; start() a new run first")
+
+    def _experiment_id(self, name: str, artifact_location: Optional[str]) -> str:
+        client = self._client
+        exp = client.get_experiment_by_name(name)
+        if exp is None:
+            try:
+                return client.create_experiment(name, artifact_location=artifact_location)
+            except Exception:  # created concurrently by another process
+                exp = client.get_experiment_by_name(name)
+                if exp is None:
+                    raise
+        if exp.lifecycle_stage == "deleted":
+            client.restore_experiment(exp.experiment_id)
+        return exp.experiment_id
+
+    @staticmethod
+    def _param_strings(nested: Mapping[str, Any]) -> Dict[str, str]:
+        return {k: str(v)[:MAX_PARAM_VAL_LENGTH] for k, v in flatten_config(nested).items()}
+
+    @staticmethod
+    def _tag_strings(tags: Mapping[str, Any]) -> Dict[str, str]:
+        return {str(k): str(v)[:MAX_TAG_VAL_LENGTH] for k, v in tags.items()}
+
+    def _log_params(self, params: Mapping[str, str]) -> None:
+        items = [[k, v] for k, v in params.items()]
+        for batch in _chunks(items, MAX_PARAMS_TAGS_PER_BATCH):
+            self._call({"op": "log_batch", "params": batch})
+
+    def _log_yaml(self, nested: Mapping[str, Any], artifact_file: Optional[str]) -> None:
+        if artifact_file is None:
+            return
+        text = yaml.safe_dump(nested, sort_keys=False, default_flow_style=False)
+        self._call({"op": "log_text", "text": text, "artifact_file": artifact_file})
+
+    # -- a server that goes away (see the module doc) ----------------------------------------
+    def _reset_pending(self) -> None:
+        self._pending: List[Dict[str, Any]] = []
+        self._pending_file: Optional[Path] = None
+        self._last_try = 0.0
+        self._last_error = ""
+        self._file_ok = True
+
+    def _http(self, **override: Any):
+        cfg = self.config
+        settings = {f: getattr(cfg, f, _HTTP_DEFAULTS[f]) for f in _HTTP_DEFAULTS}
+        return _http_env(self.tracking_uri, {**settings, **override})
+
+    def _pending_path(self, nested: Mapping[str, Any]) -> Path:
+        folder = self.config.pending_dir or nested.get("checkpoint_dir") or DEFAULT_PENDING_DIR
+        return Path(str(folder)).expanduser().resolve() / f"{PENDING_PREFIX}{self._run_id}.jsonl"
+
+    def _adopt_pending_file(self) -> None:
+        """On resume: the calls an earlier process of this run could not send go out first (its
+        final status is dropped: the run goes on)."""
+        file = self._pending_file
+        if file is None or not file.is_file():
+            return
+        ops = [op for op in _read_ops(file) if op.get("op") != "set_terminated"]
+        for op in ops:
+            op["uri"] = self.tracking_uri
+        self._pending = ops
+        with contextlib.suppress(OSError):
+            _write_ops(file, ops)
+        if ops:
+            self._flush()
+            if self._pending:
+                _note(f"mlflow server {self.tracking_uri}: {_describe_ops(self._pending)} of an earlier "
+                      f"process of run {self._run_id} are still in {file}; sent again with the next calls")
+
+    def _call(self, op: Dict[str, Any], force: bool = False) -> None:
+        """Send one logging call; keep it (and every later one) while the server is unreachable."""
+        op = {"run_id": self._run_id, "uri": self.tracking_uri, **op}
+        if self._pending:
+            self._keep(op)
+            if force:
+                self._flush()  # the end of the run: mlflow's retries as configured
+            elif time.monotonic() - self._last_try >= float(self.config.retry_interval_s):
+                self._flush(http_max_retries=0)  # one try per interval: a server still away costs ~nothing
+            return
+        try:
+            with self._http():
+                _apply_op(self._client, op)
+        except Exception as e:
+            if not _unreachable(e):
+                raise
+            self._last_try = time.monotonic()
+            self._last_error = _short_error(e)
+            self._keep(op)
+            _note(
+                f"mlflow server {self.tracking_uri} unreachable ({self._last_error}); training continues. "
+                f"Logging calls of run {self._run_id} are kept in memory and in {self._pending_file} "
+                f"and sent again every {self.config.retry_interval_s:g} s and at the end of the run"
+            )
+
+    def _keep(self, op: Dict[str, Any]) -> None:
+        self._pending.append(op)
+        if self._pending_file is None or not self._file_ok:
+            return
+        try:
+            self._pending_file.parent.mkdir(parents=True, exist_ok=True)
+            with open(self._pending_file, "a", encoding="utf-8") as f:
+                f.write(json.dumps(op) + "\n")
+        except (OSError, TypeError, ValueError) as e:
+            self._file_ok = False
+            _note(f"cannot write the pending file {self._pending_file} ({_short_error(e)}); "
+                  "the calls the server did not take are kept in memory only")
+
+    def _flush(self, **http: Any) -> None:
+        """Resend the kept calls in order; stop at the first that cannot reach the server."""
+        sent = 0
+        try:
+            with self._http(**http):
+                while self._pending:
+                    op = self._pending[0]
+                    try:
+                        _apply_op(self._client, op)
+                    except Exception as e:
+                        if _unreachable(e):
+                            self._last_error = _short_error(e)
+                            return
+                        # The server answered and refused it: resending cannot help.
+                        _note(f"mlflow server {self.tracking_uri} refused a kept {op['op']} call of run "
+                              f"{self._run_id} ({_short_error(e)}); dropped: {json.dumps(op)[:300]}")
+                    self._pending.pop(0)
+                    sent += 1
+        finally:
+            self._last_try = time.monotonic()
+            if sent and self._pending_file is not None and self._file_ok:
+                with contextlib.suppress(OSError):
+                    _write_ops(self._pending_file, self._pending)
+        _note(f"mlflow server {self.tracking_uri} reachable again: sent the {sent} kept call(s) of run {self._run_id}")
+
+
+def build_tracker(cfg: Any = None) -> Tracker:
+    """A tracker from its config: a mapping / dataclass / OmegaConf node with ``name``, a plain
+    name (``"mlflow"``), or ``None`` (the null tracker)."""
+    if cfg is None:
+        return NullTracker(NullTrackerConfig())
+    if isinstance(cfg, str):
+        name, overrides = cfg, {}
+    else:
+        overrides = config_to_dict(cfg)
+        if "name" not in overrides:
+            raise ValueError(f"tracker config needs a 'name' ({', '.join(TRACKERS.names())}); got {overrides}")
+        name = overrides["name"]
+    return TRACKERS.build(name, TRACKERS.make_config(name, overrides))
+
+
+# -- reading back -----------------------------------------------------------------------------
+
+def _main(argv: Optional[Sequence[str]] = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m multion.train.tracking",
+        description="Upload pending files: the logging calls a run kept while its mlflow server was unreachable.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    rp = sub.add_parser("replay", help="send a pending file's calls to its run")
+    rp.add_argument("files", nargs="+", help="mlflow_pending_<run id>.jsonl files")
+    rp.add_argument("--uri", default=None, help="tracking URI to send them to (default: the one in the file)")
+    args = parser.parse_args(argv)
+    for name in args.files:
+        try:
+            res = replay_pending(name, uri=args.uri)
+        except (OSError, ValueError, RuntimeError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        print(f"uploaded {res['calls']} calls ({res['metrics']} metric values) of run {res['run_id']} to "
+              f"{res['uri']}; the file is now {name}.uploaded")
+    return 0
+
+
+if __name__ == "__main__":
+    from multion.train import tracking as _tracking  # the package's module, not a second copy
+
+    sys.exit(_tracking._main())

@@ -1,0 +1,598 @@
+"""PPO training of a recurrent Multi-ON agent with auxiliary losses (Marza et al. 2022, Sec. IV).
+
+The loop reads top to bottom (cleanrl style): rollout -> GAE -> recurrent PPO update (+ the
+auxiliary heads on the GRU features) -> log -> checkpoint.  Reference values (DESIGN.md):
+16 envs, 128-step rollouts, 2 epochs x 4 minibatches of whole env sequences, Adam 2.5e-4
+(eps 1e-5), clip 0.2 with linear decay of lr and clip, gamma 0.99, GAE lambda 0.95, max grad
+norm 0.2.
+
+Exact resume: a checkpoint holds the model, the auxiliary heads, the optimizer, the update and
+step counters, every RNG state, the envs' mid-episode state and the rollout's last observation
+and recurrent state, so ``resume=<path>`` continues as if the run had never stopped.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import shutil
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from multion.train import distributed
+from multion.core.build import check_required_sensors
+from multion.core.registry import config_to_dict
+
+CHECKPOINT_FORMAT = "multion-checkpoint-v1"
+
+
+@dataclass
+class PPOConfig:
+    """PPO optimisation (reference values of the paper)."""
+
+    num_steps: int = 128
+    """Rollout length per env between updates."""
+    epochs: int = 2
+    """Passes over each rollout."""
+    num_minibatches: int = 4
+    """Minibatches per epoch; each holds whole env sequences (num_envs must be divisible)."""
+    lr: float = 2.5e-4
+    """Adam learning rate (decays linearly to 0 when linear_decay)."""
+    eps: float = 1e-5
+    """Adam epsilon."""
+    gamma: float = 0.99
+    """Discount."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    max_grad_norm: float = 0.2
+    """Gradient clipping (global norm)."""
+    linear_decay: bool = True
+    """Decay lr and the PPO clip linearly over total_steps."""
+
+
+@dataclass
+class LossConfig:
+    """The training objective: an RL loss plus a set of auxiliary losses, each with its weight."""
+
+    rl: Any = None
+    """RL loss (``loss/rl=ppo``)."""
+    aux: Dict[str, Any] = field(default_factory=dict)
+    """Auxiliary losses (``loss/aux=[direction,distance,observed]``; ``loss/aux=[]`` for none)."""
+    aux_until_step: Optional[int] = None
+    """Auxiliary weights drop to 0 from this env step on (PPO alone afterwards); None: always on."""
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` picks CUDA when there is one."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError as e:
+        raise ValueError(f"device={name!r} is not a torch device (valid: auto, cpu, cuda, cuda:0, ...)") from e
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={name!r} but CUDA is not available here; use device=cpu or device=auto")
+    return dev
+
+
+def to_torch(obs: Dict[str, np.ndarray], device: torch.device) -> Dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in obs.items()}
+
+
+class PolicyActor:
+    """Adapts a learned ``Policy`` to the evaluation loop's ``act(obs, task)`` interface."""
+
+    learned = True
+
+    def __init__(self, policy, num_envs: int, device: torch.device, deterministic: bool = True):
+        self.policy = policy.eval()
+        self.device = device
+        self.deterministic = deterministic
+        self.state = policy.initial_state(num_envs, device)
+        self.start = torch.ones(num_envs, dtype=torch.bool, device=device)
+
+    def reset(self, done: Optional[np.ndarray] = None) -> None:
+        if done is None:
+            self.start[:] = True
+        else:
+            self.start |= torch.as_tensor(np.asarray(done), device=self.device)
+
+    def act(self, observations, task) -> np.ndarray:
+        actions, _, _, self.state = self.policy.act(
+            to_torch(observations, self.device), self.state, self.start, deterministic=self.deterministic
+        )
+        self.start[:] = False
+        return actions.cpu().numpy()
+
+
+def build_agent(agent_cfg: Any, observation_space, required_check: bool = True):
+    """The learned agent named by ``agent_cfg`` for ``observation_space``."""
+    from multion.agents import AGENTS
+
+    d = config_to_dict(agent_cfg)
+    cls = AGENTS.get(d["name"])
+    if not getattr(cls, "learned", False):
+        raise ValueError(f"agent {d['name']!r} is not a learned agent: it cannot be trained (use it with multion eval)")
+    if required_check:
+        check_required_sensors("agent", d["name"], cls.required_sensors, list(observation_space.spaces))
+    return cls(AGENTS.make_config(d["name"], d), observation_space)
+
+
+#: What a checkpoint fixes about the env it is evaluated in: what the agent perceives and the rules.
+CHECKPOINT_ENV_KEYS = ("scene", "renderer", "sensors", "navigation", "task", "oracle", "metrics")
+
+
+def checkpoint_env_config(ckpt: Dict[str, Any], dataset: Optional[Dict[str, Any]] = None,
+                          extra_sensors: Sequence[str] = ()) -> Dict[str, Any]:
+    """The env config of a checkpoint's training run, for evaluating it: its scene, camera,
+    sensors (plus ``extra_sensors``), navigation, task, oracle and metrics, and episodes like its
+    training ones (k, distances) with the ``dataset`` keys (split, num_episodes, ...) replaced."""
+    train_cfg = ckpt["config"]
+    env_cfg = {k: train_cfg[k] for k in CHECKPOINT_ENV_KEYS if k in train_cfg}
+    env_cfg["sensors"] = dict(env_cfg.get("sensors") or {})
+    for key in extra_sensors:
+        env_cfg["sensors"].setdefault(key, {"name": key})
+    env_cfg["dataset"] = dict(train_cfg["dataset"], **(dataset or {}))
+    return env_cfg
+
+
+def load_policy(ckpt: Dict[str, Any], observation_space, device: torch.device):
+    """The checkpoint's learned agent for ``observation_space``, weights loaded, in eval mode."""
+    policy = build_agent(ckpt["config"]["agent"], observation_space).to(device)
+    policy.load_state_dict(ckpt["model"])
+    return policy.eval()
+
+
+class NonFiniteLossError(RuntimeError):
+    pass
+
+
+RANK_SEED_STRIDE = 10_007
+"""Rank r of a data-parallel job seeds its envs, actions and minibatches with seed + r * this."""
+
+
+def share_of_cores() -> int:
+    """CPU threads per rank when ``LOCAL_WORLD_SIZE`` ranks share this machine."""
+    local = int(os.environ.get("LOCAL_WORLD_SIZE", os.environ.get("SLURM_NTASKS_PER_NODE", "1")) or 1)
+    return max(1, (os.cpu_count() or 1) // max(1, local))
+
+
+class Trainer:
+    """One training run: ``Trainer(cfg).train()``; ``cfg`` is the composed ``train`` config."""
+
+    def __init__(self, cfg: Any, tracker: Any = None, tags: Optional[Dict[str, str]] = None,
+                 parent_run_id: Optional[str] = None):
+        from multion.train.rollout import RolloutStorage
+        from multion.train.tracking import NullTracker, build_tracker
+        from multion.losses import AUX_LOSSES, RL_LOSSES
+        from multion.sim.env import make_vector_env
+
+        self.cfg = cfg
+        c = config_to_dict(cfg)
+        self.c = c
+        self.ppo = PPOConfig(**c.get("ppo", {}))
+        loss = c.get("loss", {}) or {}
+        self.aux_until_step = loss.get("aux_until_step")
+        self.device = resolve_device(c.get("device", "cpu"))
+        # A launch mode, not a second trainer: with torchrun / srun each rank runs this trainer
+        # on its own envs, and the ranks meet in the gradient all-reduce (core.distributed).
+        self.dist = distributed.setup(c.get("distributed"), self.device)
+        self.device = self.dist.device
+        self.rank = self.dist.rank
+        self.seed = int(c.get("seed", 0))
+        self.rank_seed = self.seed + RANK_SEED_STRIDE * self.rank
+        self.total_steps = int(c["total_steps"])
+        self.num_envs = int(c.get("num_envs", 16))
+        """Envs stepped by this rank (the job steps ``num_envs x world_size``)."""
+        if self.num_envs % self.ppo.num_minibatches:
+            raise ValueError(
+                f"num_envs={self.num_envs} is not divisible by ppo.num_minibatches={self.ppo.num_minibatches}: "
+                "minibatches hold whole env sequences"
+            )
+        seed_everything(self.seed)
+        threads = int(c.get("threads") or 0)
+        if not threads and self.dist.enabled and self.device.type == "cpu":
+            threads = share_of_cores()  # N ranks on one machine: no oversubscription by default
+        if threads:
+            torch.set_num_threads(threads)
+        env_cfg = c
+        if self.dist.enabled:  # each rank its share of the cores, and its own GPU for a CUDA renderer
+            rend = dict(c.get("renderer") or {})
+            rend["num_threads"] = rend.get("num_threads") or share_of_cores()
+            if str(rend.get("device", "CPU:0")).upper().startswith("CUDA"):
+                rend["device"] = f"CUDA:{self.dist.local_rank}"
+            env_cfg = dict(c, renderer=rend)
+        self.is_main = self.dist.is_main
+        progress = bool(c.get("progress", True)) and self.is_main
+
+        # -- experiment: env, agent, losses (all sensor needs checked before any step) --------
+        self.env = make_vector_env(env_cfg, num_envs=self.num_envs, split=c.get("train_split", "train"),
+                                   shuffle=True, progress=progress,
+                                   shard=(self.rank, self.dist.world_size) if self.dist.enabled else None)
+        sensors = list(self.env.single_observation_space.spaces)
+        self.agent = build_agent(c["agent"], self.env.single_observation_space).to(self.device)
+        rl = loss.get("rl") or {"name": "ppo"}
+        self.rl_loss = RL_LOSSES.get(rl["name"])(RL_LOSSES.make_config(rl["name"], rl)).to(self.device)
+        self.aux_losses = torch.nn.ModuleDict()
+        for key, aux_cfg in (loss.get("aux") or {}).items():
+            cls = AUX_LOSSES.get(aux_cfg.get("name", key))
+            check_required_sensors("auxiliary loss", key, cls.required_sensors, sensors)
+            self.aux_losses[key] = cls(AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg), self.agent.hidden_size)
+        self.aux_losses.to(self.device)
+        # Every rank starts from rank 0's weights, then draws its own actions and episodes.
+        self.dist.broadcast_module_(self.agent)
+        self.dist.broadcast_module_(self.aux_losses)
+        if self.dist.enabled:
+            seed_everything(self.rank_seed)
+        self.params = list(self.agent.parameters()) + list(self.aux_losses.parameters())
+        self.optimizer = torch.optim.Adam(self.params, lr=self.ppo.lr, eps=self.ppo.eps)
+        self.storage = RolloutStorage(
+            self.ppo.num_steps, self.num_envs, self.env.single_observation_space,
+            self.agent.initial_state(self.num_envs, self.device), device=self.device,
+        )
+        if self.dist.enabled:  # advantages normalised over all ranks' rollouts
+            self.storage.stats_fn = self.dist.mean_std
+        self.generator = torch.Generator().manual_seed(self.rank_seed)
+        self.steps_per_update = self.ppo.num_steps * self.num_envs * self.dist.world_size
+        """Env steps of one update, all ranks together."""
+        self.num_updates = max(1, math.ceil(self.total_steps / self.steps_per_update))
+        self.planned_steps = self.num_updates * self.steps_per_update
+        """Where training stops (and the lr / clip schedules reach 0): whole updates >= total_steps.
+        Counted in env steps, so that a run resumed on another number of ranks keeps its schedule."""
+        self.update = 0
+        self.env_steps = 0
+        self.episode_window: deque = deque(maxlen=int(c.get("stats_window", 50)))
+        self.reward_window: deque = deque(maxlen=int(c.get("stats_window", 50)))
+        self._episode_reward = np.zeros(self.num_envs)
+        if not c.get("checkpoint_dir"):
+            c["checkpoint_dir"] = os.path.join("checkpoints", time.strftime("%Y-%m-%d_%H-%M-%S"))
+        c["checkpoint_dir"] = self.dist.broadcast_object(c["checkpoint_dir"])  # rank 0's clock names it
+        self.checkpoint_dir = c["checkpoint_dir"]
+        if not self.is_main:  # only rank 0 logs
+            tracker = NullTracker()
+        self.tracker = tracker if tracker is not None else build_tracker(c.get("tracking") or {"name": "none"})
+        self.extra_tags = dict(tags or {})
+        self.parent_run_id = parent_run_id
+        self.last_checkpoint: Optional[str] = None
+        self._null_tracker = isinstance(self.tracker, NullTracker)
+
+    # -- rollout ------------------------------------------------------------------------------
+    def collect_rollout(self) -> Dict[str, float]:
+        st = self.storage
+        state = st.initial_state
+        self.agent.eval()
+        t0 = time.perf_counter()
+        for t in range(self.ppo.num_steps):
+            obs_t = {k: v[t] for k, v in st.obs.items()}
+            actions, log_probs, values, state = self.agent.act(obs_t, state, st.episode_start[t])
+            obs, reward, term, trunc, infos = self.env.step(actions.cpu().numpy())
+            done = term | trunc
+            self._episode_reward += reward
+            if "final_info" in infos:
+                fin, mask = infos["final_info"], infos["_final_info"]
+                for i in np.flatnonzero(mask):
+                    self.episode_window.append({k: float(fin[k][i]) for k in self.env.metrics})
+                    self.reward_window.append(float(self._episode_reward[i]))
+                    self._episode_reward[i] = 0.0
+            st.insert(
+                t, actions, log_probs, values,
+                torch.from_numpy(reward).to(self.device), torch.from_numpy(done).to(self.device),
+                obs, torch.from_numpy(done).to(self.device),
+            )
+        with torch.no_grad():
+            obs_t = {k: v[self.ppo.num_steps] for k, v in st.obs.items()}
+            _, _, next_value, _ = self.agent.act(obs_t, state, st.episode_start[self.ppo.num_steps])
+        st.compute(next_value, self.ppo.gamma, self.ppo.gae_lambda)
+        self._final_state = state
+        self.env_steps += self.steps_per_update  # all ranks stepped in lockstep
+        return {"rollout_time": time.perf_counter() - t0}
+
+    def minibatch_loss(self, mb: Dict[str, Any], clip: float, data_step: int):
+        """The objective on one minibatch (PPO + weighted auxiliary losses) and its logs."""
+        from multion.losses import weight_at
+
+        out = self.agent(mb["obs"], mb["state"], mb["episode_start"])
+        T, B = out.value.shape
+        total, logs = self.rl_loss(
+            out.logits.reshape(T * B, -1), out.value.reshape(-1), mb["actions"].reshape(-1),
+            mb["old_log_probs"].reshape(-1), mb["old_values"].reshape(-1),
+            mb["advantages"].reshape(-1), mb["returns"].reshape(-1), clip,
+        )
+        logs = {f"loss/{k}": float(v) for k, v in logs.items()}
+        feats = out.features.reshape(T * B, -1)
+        flat_obs = {k: v.reshape(T * B, *v.shape[2:]) for k, v in mb["obs"].items()}
+        for name, aux in self.aux_losses.items():
+            w = weight_at(aux.weight, data_step, self.aux_until_step)
+            a_loss, a_logs = aux(feats, flat_obs)
+            if w > 0:
+                total = total + w * a_loss
+            for k, v in a_logs.items():
+                logs[f"aux/{name}/{k}"] = float(v)
+            logs[f"aux/{name}/weight"] = float(w)
+        return total, logs
+
+    # -- update -------------------------------------------------------------------------------
+    def update_policy(self, clip: float) -> Dict[str, float]:
+        self.agent.train()
+        sums: Dict[str, float] = {}
+        count = 0
+        # The weights apply at the step count the rollout started from (the data's age).
+        data_step = self.env_steps - self.steps_per_update
+        t0 = time.perf_counter()
+        for _ in range(self.ppo.epochs):
+            for mb in self.storage.recurrent_minibatches(self.ppo.num_minibatches, self.generator):
+                total, logs = self.minibatch_loss(mb, clip, data_step)
+                self.optimizer.zero_grad(set_to_none=True)
+                total.backward()
+                # The ranks' mean gradient, and their mean loss: a non-finite loss on any rank
+                # stops every rank at the same minibatch.
+                total_value = self.dist.average_gradients(self.params, total)
+                if not math.isfinite(total_value):
+                    raise NonFiniteLossError(
+                        f"non-finite loss at update {self.update} (env step {self.env_steps}): "
+                        + ", ".join(f"{k}={v:.4g}" for k, v in logs.items())
+                    )
+                grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.ppo.max_grad_norm)
+                self.optimizer.step()
+                logs["loss/total"] = float(total.detach())
+                logs["loss/grad_norm"] = float(grad_norm)
+                for k, v in logs.items():
+                    if k.endswith("/accuracy"):  # weighted by the steps each minibatch counted
+                        n = logs[k[: -len("accuracy")] + "count"]
+                        sums[k] = sums.get(k, 0.0) + (v * n if n > 0 else 0.0)
+                    else:
+                        sums[k] = sums.get(k, 0.0) + v
+                count += 1
+        self.storage.after_update(self._final_state)
+        sums = self.dist.reduce_means(sums)  # same keys on every rank (same losses, same minibatches)
+        out = {}
+        for k, v in sums.items():
+            if k.endswith("/accuracy"):
+                n = sums[k[: -len("accuracy")] + "count"]
+                out[k] = v / n if n > 0 else float("nan")
+            else:
+                out[k] = v / count
+        out["update_time"] = time.perf_counter() - t0
+        return out
+
+    # -- checkpoints --------------------------------------------------------------------------
+    def rank_state(self) -> Dict[str, Any]:
+        """What only this rank knows: its RNGs, its envs mid-episode, its next rollout's start."""
+        return {
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "numpy": np.random.get_state(),
+                "python": random.getstate(),
+                "generator": self.generator.get_state(),
+            },
+            "env": self.env.get_state(),
+            "storage": self.storage.state_dict(),
+            "windows": {"episodes": list(self.episode_window), "rewards": list(self.reward_window),
+                        "episode_reward": self._episode_reward.copy()},
+        }
+
+    def state_dict(self, rank_states: Optional[List[Dict[str, Any]]] = None) -> Dict[str, Any]:
+        """The checkpoint: shared state, rank 0's state at the top level (as a one-rank run
+        writes it) and the other ranks' states under ``other_ranks``."""
+        ranks = rank_states if rank_states is not None else [self.rank_state()]
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "config": self.c,
+            "agent_name": config_to_dict(self.c["agent"])["name"],
+            "model": self.agent.state_dict(),
+            "aux": self.aux_losses.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "update": self.update,
+            "env_steps": self.env_steps,
+            **ranks[0],
+            "world_size": len(ranks),
+            "num_envs": self.num_envs,
+            "other_ranks": ranks[1:],
+            "run_id": getattr(self.tracker, "run_id", None),
+        }
+
+    def save_checkpoint(self, name: Optional[str] = None) -> Optional[str]:
+        """Write a checkpoint (rank 0; every rank must call this: it gathers their states)."""
+        ranks = self.dist.gather_objects(self.rank_state())
+        if not self.is_main:
+            return None
+        os.makedirs(self.checkpoint_dir, exist_ok=True)
+        path = os.path.join(self.checkpoint_dir, name or f"ckpt_{self.update:06d}.pt")
+        tmp = path + ".tmp"
+        torch.save(self.state_dict(ranks), tmp)
+        os.replace(tmp, path)  # atomic: a kill mid-write never leaves a broken checkpoint
+        latest = os.path.join(self.checkpoint_dir, "latest.pt")
+        if os.path.abspath(path) != os.path.abspath(latest):
+            shutil.copyfile(path, latest + ".tmp")
+            os.replace(latest + ".tmp", latest)
+        self.last_checkpoint = path
+        return path
+
+    def load_checkpoint(self, path: str) -> None:
+        ckpt = load_checkpoint_file(path)
+        want = config_to_dict(self.c["agent"])["name"]
+        if ckpt["agent_name"] != want:
+            raise ValueError(f"checkpoint {path} holds agent {ckpt['agent_name']!r}, this run trains {want!r}")
+        try:
+            self.agent.load_state_dict(ckpt["model"])
+            self.aux_losses.load_state_dict(ckpt["aux"])
+        except RuntimeError as e:
+            raise ValueError(f"checkpoint {path} does not fit this agent / aux-loss config: {e}") from None
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.update = int(ckpt["update"])
+        self.env_steps = int(ckpt["env_steps"])
+        self.resumed_run_id = ckpt.get("run_id")
+        world, envs = int(ckpt.get("world_size", 1)), int(ckpt.get("num_envs", self.num_envs))
+        if world == self.dist.world_size and envs == self.num_envs:
+            self.load_rank_state(ckpt if self.rank == 0 else ckpt["other_ranks"][self.rank - 1])
+            return
+        # N ranks -> M ranks (or other envs per rank): the learning state carries over exactly;
+        # the episodes in flight belonged to envs that no longer exist, so each rank starts anew.
+        if self.is_main:
+            print(f"checkpoint {path} was written by {world} rank(s) x {envs} envs; resuming on "
+                  f"{self.dist.world_size} rank(s) x {self.num_envs} envs: model, optimizer, step count and "
+                  "schedules restored, episodes start afresh")
+        seed_everything(self.rank_seed + self.update)
+        self.generator.manual_seed(self.rank_seed + self.update)
+        obs, _ = self.env.reset(seed=self.rank_seed + self.update)
+        self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
+
+    def load_rank_state(self, part: Dict[str, Any]) -> None:
+        torch.set_rng_state(part["rng"]["torch"])
+        np.random.set_state(part["rng"]["numpy"])
+        random.setstate(part["rng"]["python"])
+        self.generator.set_state(part["rng"]["generator"])
+        self.env.set_state(part["env"])
+        self.storage.load_state_dict(part["storage"])
+        self.episode_window.extend(part["windows"]["episodes"])
+        self.reward_window.extend(part["windows"]["rewards"])
+        self._episode_reward[:] = part["windows"]["episode_reward"]
+
+    # -- the loop -----------------------------------------------------------------------------
+    def train(self, resume: Optional[str] = None, stop_after_updates: Optional[int] = None) -> Dict[str, Any]:
+        """Train to ``total_steps`` (``stop_after_updates`` stops early, as a kill would)."""
+        from multion.train.tracking import run_tags
+
+        c = self.c
+        if resume:
+            self.load_checkpoint(resume)
+        else:
+            obs, _ = self.env.reset(seed=self.rank_seed)
+            self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
+        if self.dist.enabled and self.is_main:
+            print(f"data-parallel training: {self.dist.world_size} ranks ({self.dist.source}, {self.dist.backend}) x "
+                  f"{self.num_envs} envs = {self.num_envs * self.dist.world_size} envs")
+        self.tracker.start(params=c, tags={**run_tags(c), **self.extra_tags}, run_name=c.get("run_name"),
+                           parent_run_id=self.parent_run_id,
+                           run_id=getattr(self, "resumed_run_id", None) if resume else None)
+        history: List[Dict[str, float]] = []
+        every = int(c.get("checkpoint_every", 10))
+        bar = tqdm(total=self.planned_steps, initial=min(self.env_steps, self.planned_steps), unit="step",
+                   desc=f"train {config_to_dict(c['agent'])['name']}",
+                   disable=not (c.get("progress", True) and self.is_main),
+                   dynamic_ncols=True)
+        status = "FINISHED"
+        try:
+            done_updates = 0
+            while self.env_steps < self.planned_steps:
+                frac = self.env_steps / self.planned_steps if self.ppo.linear_decay else 0.0
+                lr = self.ppo.lr * (1 - frac)
+                for g in self.optimizer.param_groups:
+                    g["lr"] = lr
+                clip = self.rl_loss.cfg.clip * (1 - frac)
+
+                t0 = time.perf_counter()
+                r = self.collect_rollout()
+                u = self.update_policy(clip)
+                self.update += 1
+                done_updates += 1
+                # The job is as fast as its slowest rank.
+                dt, rollout_time, update_time = self.dist.max(time.perf_counter() - t0, r["rollout_time"],
+                                                              u["update_time"])
+
+                logs = {k: v for k, v in u.items() if "/" in k}
+                logs.update({
+                    "train/fps": self.steps_per_update / dt,
+                    "train/rollout_fps": self.steps_per_update / rollout_time,
+                    "train/update_fps": self.steps_per_update / update_time,
+                    "train/lr": lr, "train/clip": clip, "train/update": self.update,
+                })
+                logs.update(self.episode_stats())
+                self.tracker.log_metrics(logs, step=self.env_steps)
+                history.append(dict(logs, env_steps=self.env_steps))
+                bar.update(self.steps_per_update)
+                bar.set_postfix({
+                    "fps": f"{logs['train/fps']:.0f}",
+                    "R": f"{logs.get('train/reward', float('nan')):.2f}",
+                    "succ": f"{logs.get('train/success', float('nan')):.2f}",
+                    "pi": f"{logs['loss/policy_loss']:.3f}", "v": f"{logs['loss/value_loss']:.3f}",
+                })
+                if self.update % every == 0 or self.env_steps >= self.planned_steps:
+                    self.save_checkpoint()
+                if stop_after_updates is not None and done_updates >= stop_after_updates:
+                    status = "KILLED"
+                    break
+        except NonFiniteLossError as e:
+            status = "FAILED"
+            keep = self.last_checkpoint or "(none written yet)"
+            bar.close()
+            self.tracker.end(status)
+            raise SystemExit(f"training stopped: {e}. Last good checkpoint kept: {keep}") from None
+        except BaseException as e:
+            status = "KILLED"
+            bar.close()
+            self.tracker.end(status)
+            lost = distributed.lost_rank_message(e, self.dist, self.checkpoint_dir)
+            if lost:
+                raise SystemExit(lost) from None
+            raise
+        bar.close()
+        self.dist.close()  # every rank is done with collectives: rank 0 evaluates alone
+        if not self.is_main:
+            return {"history": history, "checkpoint": None, "status": status, "run_id": None, "rank": self.rank}
+        if self.last_checkpoint:
+            self.tracker.log_artifact(self.last_checkpoint, "checkpoints")
+        result = {"history": history, "checkpoint": self.last_checkpoint, "status": status,
+                  "run_id": getattr(self.tracker, "run_id", None)}
+        if status == "FINISHED" and int(c.get("eval_episodes", 0)) > 0:
+            result["eval"] = self.evaluate_final()
+        self.tracker.end("FINISHED" if status == "FINISHED" else "KILLED")
+        return result
+
+    def episode_stats(self) -> Dict[str, float]:
+        """``train/reward`` and ``train/<metric>`` over the last episodes (of all ranks)."""
+        keys = ["reward", *self.env.metrics]
+        n = len(self.episode_window)
+        local = {}
+        if n:
+            local["reward"] = float(np.mean(self.reward_window))
+            for k in self.env.metrics:
+                local[k] = float(np.mean([e[k] for e in self.episode_window]))
+        stats, episodes = self.dist.reduce_weighted(local, n, keys)
+        if not stats:
+            return {}
+        return {**{f"train/{k}": v for k, v in stats.items()}, "train/episodes": episodes}
+
+    def evaluate_final(self) -> Dict[str, Any]:
+        from multion.train.evaluate import evaluate, summarize, write_json
+        from multion.sim.env import make_vector_env
+
+        c = self.c
+        env = make_vector_env(c, num_envs=int(c.get("eval_envs", self.num_envs)), split=c.get("eval_split", "val"))
+        actor = PolicyActor(self.agent, env.num_envs, self.device,
+                            deterministic=bool(c.get("eval_deterministic", True)))
+        rows = evaluate(env, actor, min(int(c["eval_episodes"]), len(env.episodes)), seed=self.seed,
+                        progress=c.get("progress", True))
+        summary = summarize(rows)
+        self.tracker.log_metrics({f"eval/{k}": v for k, v in summary.items()}, step=self.env_steps)
+        path = os.path.join(self.checkpoint_dir, "eval.json")
+        os.makedirs(self.checkpoint_dir, exist_ok=True)
+        write_json(path, {"summary": summary, "episodes": rows})
+        self.tracker.log_artifact(path, "eval")
+        return {"summary": summary, "episodes": rows, "path": path}
+
+
+def load_checkpoint_file(path: str) -> Dict[str, Any]:
+    """Read a multion checkpoint, with a clear error for a missing, corrupt or foreign file."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"checkpoint {os.path.abspath(path)} does not exist")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - torch raises many kinds for a broken file
+        raise ValueError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}: {e})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a multion checkpoint (expected format {CHECKPOINT_FORMAT!r})")
+    return ckpt

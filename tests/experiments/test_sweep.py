@@ -1,0 +1,132 @@
+"""Sweeps: a two-job grid on a temporary mlflow store (parent run + tagged children), a grid that
+survives a failed job, and a sweep over an option that does not exist failing before any job."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.cli.test_cli import TINY
+
+TINY_SWEEP = [o for o in TINY if not o.startswith("eval_episodes")] + ["eval_episodes=2", "compare_random=false",
+                                                                       "total_steps=16"]
+
+
+def run_sweep(args, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "multion", "train", "-m", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=900)
+
+
+def finished_sweep(store: Path, name: str, jobs: int):
+    """The store's one sweep (``parent``, ``children``), checked: a FINISHED parent run named
+    ``name`` that counted ``jobs`` jobs and no failure, and ``jobs`` children of it, of its sweep_id."""
+    from multion.train.tracking import read_runs
+
+    runs = read_runs(str(store), "multion")
+    parents = [r for r in runs if r["tags"].get("multion.role") == "sweep"]
+    children = [r for r in runs if r["tags"].get("mlflow.parentRunId")]
+    assert len(parents) == 1 and len(children) == jobs
+    parent = parents[0]
+    assert parent["tags"]["sweep"] == name and parent["status"] == "FINISHED"
+    assert parent["metrics"]["sweep/jobs"] == jobs and parent["metrics"]["sweep/failed"] == 0
+    assert {c["tags"]["mlflow.parentRunId"] for c in children} == {parent["run_id"]}
+    assert {c["tags"]["sweep_id"] for c in children} == {parent["tags"]["sweep_id"]}
+    return parent, children
+
+
+def test_two_job_sweep_parent_and_children(tmp_path):
+    from multion.train.tracking import read_runs
+
+    store = tmp_path / "mlruns"
+    args = [*TINY_SWEEP, f"tracking.uri={store}", "loss/aux=[],[observed]", "sweep_name=mini",
+            f"hydra.sweep.dir={tmp_path / 'sweep'}"]
+    p = run_sweep(args, tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "2 of 2 jobs finished" in p.stdout
+    parent, children = finished_sweep(store, "mini", 2)
+    assert sorted(c["tags"]["factor.loss/aux"] for c in children) == ["[]", "[observed]"]
+    assert sorted(c["tags"]["aux_losses"] for c in children) == ["none", "observed"]
+    assert all("eval/success" in c["metrics"] for c in children)
+    # each job has its own checkpoint folder
+    assert (tmp_path / "sweep" / "0" / "checkpoints" / "latest.pt").is_file()
+    assert (tmp_path / "sweep" / "1" / "checkpoints" / "latest.pt").is_file()
+
+    # the paper-style table of the sweep, printed, written and logged to the parent run
+    p = subprocess.run([sys.executable, "-m", "multion", "table", "mini", f"tracking.uri={store}",
+                        f"out_dir={tmp_path / 'tab'}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("| [")]
+    assert len(lines) == 2 and lines[0].startswith("| [] |") and lines[1].startswith("| [observed] |")
+    assert all(ln.endswith("| 1 |") for ln in lines)
+    assert (tmp_path / "tab" / "table.tex").is_file() and (tmp_path / "tab" / "table.csv").is_file()
+    from mlflow.tracking import MlflowClient
+
+    from multion.train.tracking import resolve_tracking_uri
+
+    client = MlflowClient(tracking_uri=resolve_tracking_uri(str(store))[0])
+    logged = {a.path for a in client.list_artifacts(parent["run_id"], "table")}
+    assert logged == {"table/table.md", "table/table.tex", "table/table.csv"}
+    p = subprocess.run([sys.executable, "-m", "multion", "table", "nosuch", f"tracking.uri={store}"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode != 0 and "no sweep 'nosuch'" in p.stderr and "mini (" in p.stderr
+
+    # its learning curves, one per factor combination, written and logged
+    png = tmp_path / "curves.png"
+    p = subprocess.run([sys.executable, "-m", "multion", "plot", "mini", f"tracking.uri={store}",
+                        "metric=loss/value_loss", f"out={png}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "2 curves, 2 runs" in p.stdout and png.read_bytes()[:4] == b"\x89PNG"
+    assert {a.path for a in client.list_artifacts(parent["run_id"], "plots")} == {"plots/curves.png"}
+
+    # the same sweep again is a new sweep id, never mixed with the first
+    p = run_sweep(args[:-1] + [f"hydra.sweep.dir={tmp_path / 'sweep2'}"], tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    runs = read_runs(str(store), "multion")
+    ids = {r["tags"]["sweep_id"] for r in runs if r["tags"].get("multion.role") == "sweep"}
+    assert len(ids) == 2
+
+
+def test_failed_job_does_not_stop_the_grid(tmp_path):
+    # in parallel worker processes (Hydra's joblib launcher): the failure is reported across processes
+    args = [*TINY_SWEEP, "tracking=none", "agent.hidden_size=-1,16", f"hydra.sweep.dir={tmp_path / 's'}",
+            "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
+    p = run_sweep(args, tmp_path)
+    assert p.returncode != 0
+    assert "1 of 2 jobs finished" in p.stdout
+    assert "FAILED job 0 [" in p.stdout and "hidden_size must be >= 1" in p.stdout
+    assert (tmp_path / "s" / "1" / "checkpoints" / "latest.pt").is_file()  # the other job ran to the end
+
+
+def test_unknown_option_fails_before_any_job(tmp_path):
+    args = [*TINY_SWEEP, "tracking=none", "loss/aux=[observed],[directoin]", f"hydra.sweep.dir={tmp_path / 's'}"]
+    p = run_sweep(args, tmp_path)
+    assert p.returncode != 0
+    err = p.stdout + p.stderr
+    assert "directoin" in err and "direction" in err  # names the bad value and the valid options
+    assert not (tmp_path / "s" / "0" / "checkpoints").exists()
+
+
+def test_named_ablations_expand_to_the_papers_grids():
+    from hydra import compose, initialize_config_module
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from multion.cli.main import load_plugins
+
+    load_plugins()
+    sizes = {"aux_losses": 18, "aux_losses_paper": 18, "agents": 24, "agents_paper": 24}
+    with initialize_config_module("multion.configs", version_base=None):
+        for name, n in sizes.items():
+            c = compose("train", overrides=[f"ablation={name}"], return_hydra_config=True)
+            params = [f"{k}={v}" for k, v in c.hydra.sweeper.params.items()]
+            jobs = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(params), None)[0]
+            assert len(jobs) == n, name
+            assert c.sweep_name == name and c.compare_random is False
+            for job in (jobs[0], jobs[-1]):  # every job's overrides compose
+                job_cfg = compose("train", overrides=[f"ablation={name}", *job])
+                assert job_cfg.seed in (1, 2, 3)
+            aux_sets = {tuple(sorted(dict(compose("train", overrides=[f"ablation={name}", *j]).loss.aux)))
+                        for j in jobs[:: 3]}
+            want = 6 if name.startswith("aux") else 2
+            assert len(aux_sets) == want, (name, aux_sets)

@@ -1,0 +1,87 @@
+"""Sweep tables from run records whose metrics are known (worked by hand), and bad input."""
+
+import pytest
+
+from multion.experiments.table import TableError, mean_std, sweep_table, to_csv, to_latex, to_markdown
+
+
+def run(name, aux, seed, success, status="FINISHED", **extra):
+    m = {"eval/success": success, "eval/progress": success + 0.1, "eval/spl": success / 2, "eval/ppl": success / 4}
+    m.update(extra)
+    return {"run_id": f"id-{name}", "run_name": name, "status": status, "metrics": m,
+            "tags": {"factor.loss/aux": aux, "factor.seed": str(seed), "agent": "proj_neural_map",
+                     "aux_losses": aux.strip("[]") or "none"}}
+
+
+def test_mean_std_sample_std():
+    assert mean_std([1.0]) == (1.0, 0.0)
+    m, s = mean_std([20.0, 40.0])
+    assert m == 30.0 and s == pytest.approx(14.142135, abs=1e-5)
+
+
+def test_rows_grouped_over_seeds():
+    runs = [run("a1", "[]", 1, 0.2), run("a2", "[]", 2, 0.4), run("b1", "[observed]", 1, 0.5),
+            run("b2", "[observed]", 2, 0.5), run("b3", "[observed]", 3, 0.8), run("c", "[]", 3, 0.9, status="FAILED")]
+    t = sweep_table(runs, sweep="s")
+    assert t["columns"] == ["loss/aux"] and t["unfinished"] == ["c"]
+    (ra, rb) = t["rows"]
+    assert ra["key"] == ("[]",) and ra["n"] == 2
+    assert ra["eval/success"][0] == pytest.approx(30.0) and ra["eval/success"][1] == pytest.approx(14.1421, abs=1e-3)
+    assert ra["eval/progress"][0] == pytest.approx(40.0) and ra["eval/spl"][0] == pytest.approx(15.0)
+    assert rb["n"] == 3 and rb["eval/success"][0] == pytest.approx(60.0) and rb["eval/success"][1] == pytest.approx(17.3205, abs=1e-3)
+    md = to_markdown(t, paper="aux_losses")
+    assert "| [] | 30.0 ± 14.1 | 40.0 ± 14.1 | 15.0 ± 7.1 | 7.5 ± 3.5 | 2 | 21.8 / 38.6 / 15.4 / 27.0 |" in md
+    assert "| [observed] | 60.0 ± 17.3 |" in md and "22.4 / 40.2 / 16.2 / 28.9" in md
+    assert r"$30.0 \pm 14.1$" in to_latex(t) and "loss/aux" in to_latex(t)
+    csv = to_csv(t).splitlines()
+    assert csv[0].startswith("loss/aux,Success mean,Success std") and csv[1].startswith("[],30.0000,14.1421")
+
+
+def test_bad_sweeps_are_named():
+    with pytest.raises(TableError, match=r"no finished run: a1 \(FAILED\), a2 \(RUNNING\)"):
+        sweep_table([run("a1", "[]", 1, 0.1, status="FAILED"), run("a2", "[]", 2, 0.1, status="RUNNING")], sweep="s")
+    broken = run("b1", "[]", 1, 0.3)
+    del broken["metrics"]["eval/spl"]
+    with pytest.raises(TableError, match=r"run 'b1' lacks 'eval/spl'"):
+        sweep_table([run("a1", "[]", 1, 0.1), broken], sweep="s")
+
+
+def test_table_command_on_a_store_with_known_metrics(tmp_path):
+    """Runs logged into a temporary mlflow store with known eval metrics: the table's means and
+    stds are the hand-computed ones, the newest sweep of the name wins, unfinished runs are named."""
+    import subprocess
+    import sys
+
+    from multion.train.tracking import build_tracker
+
+    store = str(tmp_path / "mlruns")
+
+    def sweep(sweep_id, values):
+        parent = build_tracker({"name": "mlflow", "uri": store})
+        pid = parent.start(params={"sweep": "known"}, tags={"sweep": "known", "sweep_id": sweep_id,
+                                                             "multion.role": "sweep"})
+        for aux, seed, success, status in values:
+            child = build_tracker({"name": "mlflow", "uri": store})
+            child.start(params={"seed": seed}, parent_run_id=pid, run_name=f"{aux}-{seed}",
+                        tags={"factor.loss/aux": aux, "factor.seed": str(seed), "agent": "no_map",
+                              "aux_losses": aux.strip("[]") or "none"})
+            if status == "FINISHED":
+                child.log_metrics({"eval/success": success, "eval/progress": success, "eval/spl": success / 2,
+                                   "eval/ppl": success / 2}, step=100)
+            child.end(status)
+        parent.end("FINISHED")
+
+    sweep("old", [("[]", 1, 0.9, "FINISHED")])
+    sweep("new", [("[]", 1, 0.1, "FINISHED"), ("[]", 2, 0.3, "FINISHED"), ("[observed]", 1, 0.5, "FINISHED"),
+                  ("[observed]", 2, 0.7, "FINISHED"), ("[observed]", 3, 0.0, "FAILED")])
+    p = subprocess.run([sys.executable, "-m", "multion", "table", "known", f"tracking.uri={store}", "format=csv",
+                        f"hydra.run.dir={tmp_path}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "4 finished runs, not finished: [observed]-3" in p.stdout
+    rows = [ln for ln in p.stdout.splitlines() if ln.startswith("[")]
+    # [] : success 10, 30 -> 20 +/- 14.1421; [observed]: 50, 70 -> 60 +/- 14.1421; SPL half of it
+    assert rows[0].startswith("[],20.0000,14.1421,20.0000,14.1421,10.0000,7.0711")
+    assert rows[1].startswith("[observed],60.0000,14.1421") and rows[1].endswith(",2")
+    p = subprocess.run([sys.executable, "-m", "multion", "table", "known", "sweep_id=old", f"tracking.uri={store}",
+                        f"hydra.run.dir={tmp_path}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert "| [] | 90.0 ± 0.0 | 90.0 ± 0.0 | 45.0 ± 0.0 | 45.0 ± 0.0 | 1 |" in p.stdout

@@ -1,0 +1,121 @@
+"""The package's floors: every import of a multion module points down (DESIGN.md, the layout).
+
+core <- sim, agents, losses, metrics <- train <- experiments <- cli. ``agents`` may import
+``sim`` types; ``sim``, ``agents``, ``losses`` and ``metrics`` may import each other's registries
+but never a floor above them. Imports inside functions count the same as module-level ones.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "multion"
+
+#: Floor of each top-level part; a module may import parts on its own floor or below.
+FLOORS = {
+    "core": 0,
+    "sim": 1,
+    "agents": 1,
+    "losses": 1,
+    "metrics": 1,
+    "train": 2,
+    "experiments": 3,
+    "cli": 4,
+}
+#: Modules directly in multion/ (the package's own ``__init__`` and ``__main__``).
+TOP_LEVEL = {"__init__": 0, "__main__": 4}
+MAX_LINES = 650
+
+
+def _part(module: str) -> str:
+    """``multion.sim.env`` -> ``sim``; ``multion`` -> ``__init__``."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "__init__"
+
+
+def _floor(part: str) -> int:
+    if part in FLOORS:
+        return FLOORS[part]
+    return TOP_LEVEL[part]
+
+
+def _module_name(path: Path, package: Path = PACKAGE) -> str:
+    rel = path.relative_to(package.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__" and len(parts) > 1:
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _imports(path: Path, package: Path = PACKAGE):
+    """(line, imported multion module) for every import statement of ``path``."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    me = _module_name(path, package)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.split(".")[0] == "multion":
+                    yield node.lineno, alias.name
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: resolve against this module's package
+                base = me.split(".")
+                if path.name != "__init__.py":
+                    base = base[:-1]
+                base = base[: len(base) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            if mod.split(".")[0] == "multion":
+                if mod == "multion":  # from multion import sim
+                    for alias in node.names:
+                        yield node.lineno, f"multion.{alias.name}"
+                else:
+                    yield node.lineno, mod
+
+
+def _package_files():
+    return sorted(p for p in PACKAGE.rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def test_the_walk_sees_the_package():
+    files = _package_files()
+    assert len(files) > 40
+    parts = {_part(_module_name(p)) for p in files}
+    assert set(FLOORS) <= parts, f"missing parts: {set(FLOORS) - parts}"
+
+
+def test_imports_point_down_only():
+    upward = []
+    for path in _package_files():
+        me = _module_name(path)
+        mine = _floor(_part(me))
+        for line, target in _imports(path):
+            theirs = _floor(_part(target))
+            if theirs > mine:
+                upward.append(f"{path.relative_to(PACKAGE.parent)}:{line} imports {target} (floor {theirs} > {mine})")
+    assert not upward, "imports that point up:\n" + "\n".join(upward)
+
+
+def test_the_check_catches_upward_imports(tmp_path):
+    """The walk itself: a core module importing the trainer inside a function, and a relative
+    import from sim up into cli, are both seen with their floors."""
+    fake = tmp_path / "multion"
+    (fake / "core").mkdir(parents=True)
+    (fake / "sim").mkdir()
+    bad = fake / "core" / "bad.py"
+    bad.write_text("import os\n\ndef f():\n    from multion.train.trainer import Trainer\n")
+    rel = fake / "sim" / "rel.py"
+    rel.write_text("from ..cli import schema\n")
+    assert list(_imports(bad, fake)) == [(4, "multion.train.trainer")]
+    assert list(_imports(rel, fake)) == [(1, "multion.cli")]
+    assert _floor(_part("multion.train.trainer")) > _floor(_part(_module_name(bad, fake)))
+    assert _floor(_part("multion.cli")) > _floor(_part(_module_name(rel, fake)))
+
+
+@pytest.mark.parametrize("path", _package_files(), ids=lambda p: str(p.relative_to(PACKAGE.parent)))
+def test_no_module_is_over_the_size_limit(path):
+    n = len(path.read_text(encoding="utf-8").splitlines())
+    assert n <= MAX_LINES, f"{path.name} has {n} lines (limit about 600: split it along its seams)"
