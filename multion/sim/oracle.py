@@ -4,16 +4,20 @@ Marza et al. 2022 ("Teaching Agents how to Map"), Sec. III-IV:
 
 * **OracleMap** reads an egocentric, heading-up crop of the ground-truth top-down map of the
   scene: occupancy (0 outside the map, 1 free, 2 obstacle) and goal objects (0 none,
-  ``1 + class id``), at the reference's 0.8 m cells, 50 x 50 cells.
+  ``1 + class id``; each object marks a square block of ``OracleMapConfig.object_cells`` cells
+  a side), at the reference's 0.8 m cells, 50 x 50 cells.
 * **OracleEgoMap** reads the same object channel, masked by the cells that have been inside
-  its field of view this episode (an 80 degree cone, 6 m).  The reference code lets the cone
-  see through walls (the bug the paper mentions); here walls block the view unless
+  its field of view this episode (an 80 degree cone, 6 m), with the reference's three states:
+  0 never seen, 1 seen and no object, ``2 + class id`` a seen object.  The reference code lets
+  the cone see through walls (the bug the paper mentions); here walls block the view unless
   ``OracleMapConfig.see_through_walls`` is set.
-* The **auxiliary labels** come from that masked crop: *observed* (some cell of the current
-  target is visible in the crop), *direction* (12 bins of 30 degrees of ``-atan2(x, y)`` of the
-  mean visible target cell, ahead = bin 0, counter-clockwise, i.e. to the left) and *distance*
-  (floor of its Euclidean distance in cells).  The paper uses 36 distance bins; the reference
-  code has 35 and overflows in the crop's corner, so ``num_distance_bins`` covers the diagonal.
+* The **auxiliary labels** come from the seen part of the crop: *observed* (some cell of the
+  current target is visible), *direction* (12 bins of 30 degrees of the mean visible target
+  cell; bin 0 starting straight ahead, or the reference's bins centred on ahead with
+  ``direction_bins_centered``) and *distance* (floor of its Euclidean distance in cells).  The
+  paper uses 36 distance bins; the reference code has 35 and overflows in the crop's corner, so
+  ``num_distance_bins`` covers the diagonal.  They are computed in ``multion.sim.oracle_labels``;
+  the numba kernels of the crops and of the seen mask are in ``multion.sim.oracle_kernels``.
 
 Everything on the per-step path (``update_seen``, ``egocentric``, ``labels``) is vectorised over
 the batch of envs: the scenes' coarse maps and fine free-floor grids are stacked into padded
@@ -31,9 +35,10 @@ from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-from numba import njit
 
 from multion.sim.navigation import NavGrid
+from multion.sim.oracle_kernels import crop_kernel, seen_kernel
+from multion.sim.oracle_labels import crop_labels, num_distance_bins
 from multion.sim.scene import GoalObject
 
 #: Occupancy codes of the coarse map.
@@ -43,7 +48,7 @@ OCC_OBSTACLE = 2
 
 # Line-of-sight samples are spaced at most this fraction of a fine cell apart.
 _LOS_STEP_FRACTION = 0.5
-# Tolerance of the range / cone / bin-edge comparisons (floating point of rotated offsets).
+# Tolerance of the range / cone comparisons (floating point of rotated offsets).
 _EPS = 1e-9
 
 
@@ -62,30 +67,45 @@ class OracleMapConfig:
     see_through_walls: bool = False
     """Reproduce the reference code's bug: the view cone ignores walls (opt-in)."""
     num_direction_bins: int = 12
-    """Number of direction classes: bins of 360 / n degrees, bin 0 starting straight ahead, counter-clockwise."""
+    """Number of direction classes: bins of 360 / n degrees, counter-clockwise (see ``direction_bins_centered``)."""
+    direction_bins_centered: bool = False
+    """False: bin 0 starts straight ahead (ahead on a bin edge). True: the reference's binning, bins
+    centred on ahead / left / behind / right with its bin ids (12 bins: ahead 8, left 11, behind 2,
+    right 5); needs num_direction_bins divisible by 4. See ``oracle_labels.direction_labels``."""
+    object_cells: int = 1
+    """Edge in cells (odd: 1, 3, 5, ...) of the square block each goal object marks on the object
+    channel, centred on the object's cell; the reference marks 3 (2.4 m at 0.8 m cells)."""
 
 
 def validate_oracle_config(cfg: OracleMapConfig) -> None:
     """Raise ``ValueError`` naming the field, its value and the valid range if ``cfg`` is unusable."""
     if not cfg.cell_size > 0:
         raise ValueError(f"cell_size must be > 0 (metres), got {cfg.cell_size}")
-    if not (isinstance(cfg.crop_size, (int, np.integer)) and cfg.crop_size >= 3):
+    if not (_is_int(cfg.crop_size) and cfg.crop_size >= 3):
         raise ValueError(f"crop_size must be an integer >= 3 (cells), got {cfg.crop_size!r}")
     if not 0 < cfg.fov <= 360:
         raise ValueError(f"fov must be in (0, 360] degrees, got {cfg.fov}")
     if not cfg.view_range > 0:
         raise ValueError(f"view_range must be > 0 (metres), got {cfg.view_range}")
-    if not (isinstance(cfg.num_direction_bins, (int, np.integer)) and cfg.num_direction_bins >= 2):
+    if not (_is_int(cfg.num_direction_bins) and cfg.num_direction_bins >= 2):
         raise ValueError(f"num_direction_bins must be an integer >= 2, got {cfg.num_direction_bins!r}")
+    for key in ("see_through_walls", "direction_bins_centered"):
+        if not isinstance(getattr(cfg, key), (bool, np.bool_)):
+            raise ValueError(f"{key} must be true or false, got {getattr(cfg, key)!r}")
+    if cfg.direction_bins_centered and cfg.num_direction_bins % 4:
+        raise ValueError(
+            f"num_direction_bins must be divisible by 4 with direction_bins_centered=true (the reference's "
+            f"bins put ahead, left, behind and right on bin centres only then), got {cfg.num_direction_bins}"
+        )
+    if not (_is_int(cfg.object_cells) and cfg.object_cells >= 1 and cfg.object_cells % 2 == 1):
+        raise ValueError(
+            f"object_cells must be an odd integer >= 1 (the edge in cells of each object's square block: "
+            f"1, 3, 5, ...), got {cfg.object_cells!r}"
+        )
 
 
-def num_distance_bins(crop_size: int) -> int:
-    """Distance classes needed for a ``crop_size`` crop: ``floor(hypot(c, c)) + 1``, c = crop_size // 2.
-
-    36 for the paper's 50 x 50 crop (the centre-to-corner distance is 35.36 cells).
-    """
-    c = int(crop_size) // 2
-    return int(math.floor(math.hypot(c, c))) + 1
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
 def _as_envs(envs, num_envs: int) -> np.ndarray:
@@ -96,126 +116,6 @@ def _as_envs(envs, num_envs: int) -> np.ndarray:
         raise ValueError(f"env indices must be in [0, {num_envs}), got {idx.tolist()}")
     return idx
 
-
-
-@njit(cache=True)
-def _crop_kernel(occ_flat, obj_flat, seen_flat, scene_off, env_off, hp, wp, u0, v0, sin, cos, a, rr):  # pragma: no cover
-    """Nearest-cell heading-up crops (see ``OracleMaps.egocentric``), one pass over the cells."""
-    m_count = u0.shape[0]
-    n_i, n_j = a.shape
-    occ = np.empty((m_count, n_i, n_j), dtype=np.uint8)
-    obj = np.empty((m_count, n_i, n_j), dtype=np.uint8)
-    seen = np.empty((m_count, n_i, n_j), dtype=np.bool_)
-    for m in range(m_count):
-        for i in range(n_i):
-            for j in range(n_j):
-                c = int(u0[m] - a[i, j] * sin[m] + rr[i, j] * cos[m])
-                w = int(v0[m] - a[i, j] * cos[m] - rr[i, j] * sin[m])
-                c = min(max(c, 0), wp - 1)
-                w = min(max(w, 0), hp - 1)
-                cell = w * wp + c
-                occ[m, i, j] = occ_flat[scene_off[m] + cell]
-                obj[m, i, j] = obj_flat[env_off[m] + cell]
-                seen[m, i, j] = seen_flat[env_off[m] + cell]
-    return occ, obj, seen
-
-
-@njit(cache=True)
-def _target_moments(objects, seen, code):  # pragma: no cover - jitted
-    """Per env: the number of seen crop cells holding object ``code[m]`` and the sums of their
-    row and column indices (the labels' mean position), in one pass."""
-    m_count, n_i, n_j = objects.shape
-    count = np.zeros(m_count, np.int64)
-    sum_i = np.zeros(m_count, np.float64)
-    sum_j = np.zeros(m_count, np.float64)
-    for m in range(m_count):
-        if code[m] == 0:
-            continue
-        for i in range(n_i):
-            for j in range(n_j):
-                if seen[m, i, j] and objects[m, i, j] == code[m]:
-                    count[m] += 1
-                    sum_i[m] += i
-                    sum_j[m] += j
-    return count, sum_i, sum_j
-
-
-@njit(cache=True)
-def _seen_kernel(seen_flat, env_off, scenes, pos, head, ar, ac, win_dr, win_dc, win_own, coarse_origin,
-                 coarse_shape, cs, view_range, half_fov, los, free_flat, fine_origin, fine_cell, fine_off,
-                 fhp, fwp, chp, cwp, step_fraction, eps):  # pragma: no cover - jitted
-    """``OracleMaps.update_seen`` in two passes over the view windows: (1) the cells in range and
-    in the cone (the agent's own cell always), the ones not yet seen becoming line-of-sight
-    candidates; (2) the samples along each candidate's ray, with the same global sample count as
-    the numpy reference, stopping at the first blocked one.  Float operations as the reference."""
-    m_count, k_count = ar.shape[0], win_dr.shape[0]
-    cand_m = np.empty(m_count * k_count, np.int64)
-    cand_k = np.empty(m_count * k_count, np.int64)
-    cand_check = np.empty(m_count * k_count, np.float64)
-    n_cand = 0
-    max_check = 0.0
-    min_fcs = np.inf
-    for m in range(m_count):
-        sc = scenes[m]
-        sn, cs_ = math.sin(head[m]), math.cos(head[m])
-        for k in range(k_count):
-            r = ar[m] + win_dr[k]
-            c = ac[m] + win_dc[k]
-            if r < 0 or r >= coarse_shape[sc, 0] or c < 0 or c >= coarse_shape[sc, 1]:
-                continue
-            cell = env_off[m] + (r + 1) * cwp + (c + 1)
-            if win_own[k]:
-                seen_flat[cell] = True
-                continue
-            dx = coarse_origin[sc, 0] + c * cs - pos[m, 0]
-            dz = coarse_origin[sc, 1] + r * cs - pos[m, 2]
-            dist = math.hypot(dx, dz)
-            if not dist <= view_range + eps:
-                continue
-            if half_fov >= 0.0:
-                ahead = -dx * sn - dz * cs_
-                right = dx * cs_ - dz * sn
-                if not abs(math.atan2(right, ahead)) <= half_fov + eps:
-                    continue
-            if seen_flat[cell]:
-                continue  # already seen this episode: stays seen
-            if not los:
-                seen_flat[cell] = True
-                continue
-            cand_m[n_cand] = m
-            cand_k[n_cand] = k
-            chk = max(dist - 0.5 * cs, 0.0)
-            cand_check[n_cand] = chk
-            max_check = max(max_check, chk)
-            min_fcs = min(min_fcs, fine_cell[sc])
-            n_cand += 1
-    if n_cand == 0:
-        return
-    step = step_fraction * min_fcs
-    n = max(int(math.ceil(max_check / step)) + 1, 2)
-    t = np.linspace(0.0, 1.0, n)
-    for q in range(n_cand):
-        m, k = cand_m[q], cand_k[q]
-        sc = scenes[m]
-        r = ar[m] + win_dr[k]
-        c = ac[m] + win_dc[k]
-        dx = coarse_origin[sc, 0] + c * cs - pos[m, 0]
-        dz = coarse_origin[sc, 1] + r * cs - pos[m, 2]
-        dist = math.hypot(dx, dz)
-        fcs = fine_cell[sc]
-        u0 = (pos[m, 0] - fine_origin[sc, 0]) / fcs + 1.5
-        v0 = (pos[m, 2] - fine_origin[sc, 1]) / fcs + 1.5
-        kk = cand_check[q] / max(dist, 1e-12) / fcs
-        du, dv = dx * kk, dz * kk
-        clear = True
-        for s_ in range(n):
-            cc = min(max(int(u0 + du * t[s_]), 0), fwp - 1)
-            rr = min(max(int(v0 + dv * t[s_]), 0), fhp - 1)
-            if not free_flat[fine_off[sc] + rr * fwp + cc]:
-                clear = False
-                break
-        if clear:
-            seen_flat[env_off[m] + (r + 1) * cwp + (c + 1)] = True
 
 class OracleMaps:
     """Ground-truth coarse maps of a set of scenes plus per-env objects and seen masks.
@@ -345,9 +245,12 @@ class OracleMaps:
     def reset(self, env: int, scene_index: int, objects: Sequence[GoalObject], position, heading: float) -> None:
         """Start an episode in ``env``: scene, goal objects, empty seen mask, then the initial view.
 
-        Each object marks the coarse cell of its centre with ``1 + class_id`` (when two objects
-        share a cell, the later one in ``objects`` wins).  Raises ``ValueError`` for an object
-        outside the scene's map.
+        Each object marks with ``1 + class_id`` the square block of ``object_cells`` x
+        ``object_cells`` coarse cells centred on the cell of its centre (the part of it inside
+        the scene's map).  Where blocks overlap, the later object in ``objects`` (the episode's
+        goal order) wins, as in the reference, which writes the goals' 3 x 3 blocks one after
+        the other into the map (``habitat/core/env.py`` l. 290-304).  Raises ``ValueError``
+        for an object whose centre is outside the scene's map.
         """
         env = int(env)
         if not 0 <= env < self.num_envs:
@@ -368,7 +271,12 @@ class OracleMaps:
                     f"goal object {bad.name} at {np.round(bad.position, 3).tolist()} is outside the map "
                     f"of scene {scene_index} (coarse shape {self.coarse_shape[scene_index].tolist()})"
                 )
-            self.objects[env, rows, cols] = np.array([1 + o.class_id for o in objects], dtype=np.uint8)
+            half = int(self.cfg.object_cells) // 2
+            h, w = (int(v) for v in self.coarse_shape[scene_index])
+            for o, r, c in zip(objects, rows.tolist(), cols.tolist()):  # in order: later ones win
+                self.objects[env, max(r - half, 0) : min(r + half + 1, h), max(c - half, 0) : min(c + half + 1, w)] = (
+                    1 + int(o.class_id)
+                )
         self.update_seen(np.asarray(position, dtype=np.float64).reshape(1, 3), np.array([heading], dtype=np.float64), envs=[env])
 
     def _check_reset(self, idx: np.ndarray) -> np.ndarray:
@@ -409,7 +317,7 @@ class OracleMaps:
         if not reference:  # the numba kernel; the numpy code below is its tested reference
             chp, cwp = self._chw
             fhp, fwp = self._fhw
-            _seen_kernel(
+            seen_kernel(
                 self._seen_pad.reshape(-1), idx.astype(np.int64) * (chp * cwp), scenes.astype(np.int64), pos, head,
                 ar, ac, self._win_dr, self._win_dc, self._win_own, self.coarse_origin, self.coarse_shape, float(cs),
                 float(cfg.view_range), math.radians(cfg.fov) / 2 if cfg.fov < 360 else -1.0,
@@ -452,7 +360,7 @@ class OracleMaps:
         """(R,) bool: the rays from (R, 3) ``origins`` along (dx, dz) are clear over [0, dist - cs/2].
 
         The vectorised numpy reference (all samples of all rays) of the line of sight that
-        ``_seen_kernel`` computes ray by ray.
+        ``seen_kernel`` computes ray by ray.
         """
         cs = self.cfg.cell_size
         check = np.maximum(dist - 0.5 * cs, 0.0)
@@ -503,7 +411,7 @@ class OracleMaps:
         hp, wp = self._chw
         if not reference:
             size = hp * wp
-            occ, obj, seen = _crop_kernel(
+            occ, obj, seen = crop_kernel(
                 self._occ_pad.reshape(-1), self._objects_pad.reshape(-1), self._seen_pad.reshape(-1),
                 scenes.astype(np.intp) * size, idx.astype(np.intp) * size, hp, wp,
                 u0[:, 0, 0], v0[:, 0, 0], sin[:, 0, 0], cos[:, 0, 0], self._crop_ahead, self._crop_right,
@@ -525,13 +433,13 @@ class OracleMaps:
         """Auxiliary labels and the oracle agents' map inputs, from one ``egocentric`` call.
 
         Visible target cells = crop cells with ``objects == target_class + 1`` and ``seen``
-        (a negative ``target_class`` has none).  With (x, y) = (j - c, c - i) the mean of the
-        visible target cells (x to the right, y ahead, in cells):
+        (a negative ``target_class`` has none); with (x, y) = (j - c, c - i) their mean (x to
+        the right, y ahead, in cells; with ``object_cells`` > 1 a block's visible cells):
 
         * ``observed`` = 1 if there is any visible target cell, else 0;
-        * ``direction`` = ``floor(((-atan2(x, y)) mod 2 pi) / (2 pi / K))`` (K =
-          ``num_direction_bins``; ahead 0, 90 degrees left K / 4, behind K / 2); an angle
-          within 1e-9 of a bin's lower edge counts in that bin (exact edges despite rounding);
+        * ``direction`` = the bin of its angle (``oracle_labels.direction_labels``: bin 0
+          starting straight ahead, counter-clockwise, or the reference's bins centred on ahead
+          with ``direction_bins_centered``);
         * ``distance`` = ``min(floor(hypot(x, y)), num_distance_bins - 1)``;
 
         both -1 where not observed.
@@ -539,33 +447,10 @@ class OracleMaps:
         Returns:
             ``observed``, ``direction``, ``distance`` (M,) int64; ``oracle_map`` (M, S, S, 2)
             uint8 (occupancy, objects: OracleMap's input); ``oracle_ego_map`` (M, S, S) uint8
-            (objects where seen, else 0: OracleEgoMap's input); and the crops ``occupancy``,
-            ``objects``, ``seen``.
+            (0 never seen, 1 seen and no object, 2 + class id: OracleEgoMap's input); and the
+            crops ``occupancy``, ``objects`` (0 none, 1 + class id), ``seen``.
         """
-        crop = self.egocentric(positions, headings, envs)
-        objects, seen = crop["objects"], crop["seen"]
-        n = len(objects)
-        tgt = np.broadcast_to(np.asarray(target_class, dtype=np.int64).reshape(-1), (n,))
-        s_ = self.cfg.crop_size
-        c = s_ // 2
-        code = np.where(tgt >= 0, tgt + 1, 0).astype(objects.dtype)  # 0: no target, nothing matches
-        count, sum_i, sum_j = _target_moments(objects, seen, code)
-        observed = count > 0
-        safe = np.maximum(count, 1)
-        mean_i, mean_j = sum_i / safe, sum_j / safe
-        x, y = mean_j - c, c - mean_i
-        k = self.cfg.num_direction_bins
-        angle = np.mod(-np.arctan2(x, y), 2.0 * np.pi)
-        direction = np.floor(angle / (2.0 * np.pi / k) + _EPS).astype(np.int64) % k
-        distance = np.minimum(np.floor(np.hypot(x, y)).astype(np.int64), self.num_distance_bins - 1)
-        return {
-            "observed": observed.astype(np.int64),
-            "direction": np.where(observed, direction, -1).astype(np.int64),
-            "distance": np.where(observed, distance, -1).astype(np.int64),
-            "oracle_map": np.stack([crop["occupancy"], objects], axis=-1),
-            "oracle_ego_map": np.where(seen, objects, 0).astype(np.uint8),
-            **crop,
-        }
+        return crop_labels(self.egocentric(positions, headings, envs), target_class, self.cfg)
 
     def step_outputs(self, positions, headings, target_class, envs=None) -> Dict[str, np.ndarray]:
         """One env step: ``update_seen`` at the new poses, then ``labels`` (same arguments)."""

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium import spaces
 
-from multion.sim.oracle import OracleMapConfig, num_distance_bins
+from multion.sim.oracle import OracleMapConfig
+from multion.sim.oracle_labels import num_distance_bins
 from multion.sim.scene import GOAL_CLASSES
 from multion.sim.sensors import SENSORS, Sensor, SensorInput
 
@@ -99,12 +100,13 @@ class OracleEgoMapSensorConfig:
 
 @SENSORS.register("oracle_ego_map", OracleEgoMapSensorConfig)
 class OracleEgoMapSensor(OracleSensor):
-    """Egocentric object map revealed only where seen this episode, (S, S, 1) uint8. OracleEgoMap's input."""
+    """Egocentric object map revealed only where seen this episode, (S, S, 1) uint8: 0 never seen,
+    1 seen and no object, 2 + class id a seen object (the reference's codes). OracleEgoMap's input."""
 
     key = "oracle_ego_map"
 
     def observation_space(self):
-        return spaces.Box(0, len(GOAL_CLASSES), (self.crop, self.crop, 1), np.uint8)
+        return spaces.Box(0, len(GOAL_CLASSES) + 1, (self.crop, self.crop, 1), np.uint8)
 
 
 @dataclass
@@ -129,7 +131,8 @@ class DirectionLabelSensorConfig:
 
 @SENSORS.register("direction_label", DirectionLabelSensorConfig)
 class DirectionLabelSensor(OracleSensor):
-    """Direction bin of the seen target (0 ahead, counter-clockwise), -1 if not observed; (1,) int64."""
+    """Direction bin of the seen target (counter-clockwise; bin 0 starting ahead, or the reference's
+    centred bins with ``oracle.direction_bins_centered``), -1 if not observed; (1,) int64."""
 
     key = "direction"
 

@@ -17,6 +17,7 @@ from multion.sim.oracle import (
     OracleMaps,
     num_distance_bins,
 )
+from multion.sim.oracle_labels import direction_bin_angle, direction_labels
 from multion.sim.scene import GoalObject
 
 CS = 0.8  # coarse cell
@@ -45,12 +46,23 @@ def _pose(maps, scene, row, col):
 # -- config ------------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     "key,value",
-    [("cell_size", 0.0), ("crop_size", 2), ("fov", 0.0), ("fov", 361.0), ("view_range", -1.0), ("num_direction_bins", 1)],
+    [("cell_size", 0.0), ("crop_size", 2), ("fov", 0.0), ("fov", 361.0), ("view_range", -1.0), ("num_direction_bins", 1),
+     ("object_cells", 0), ("object_cells", 2), ("object_cells", -1), ("object_cells", 1.0), ("object_cells", True),
+     ("direction_bins_centered", "yes"), ("see_through_walls", 1)],
 )
 def test_config_validation_names_the_key(key, value):
     cfg = OracleMapConfig(**{key: value})
-    with pytest.raises(ValueError, match=key):
+    with pytest.raises(ValueError, match=key) as err:
         OracleMaps(cfg, [_grid(40, 40)], 1)
+    assert repr(value) in str(err.value)
+
+
+def test_config_validation_says_what_is_valid():
+    with pytest.raises(ValueError, match=r"object_cells must be an odd integer >= 1 .*1, 3, 5.*got 4"):
+        OracleMaps(OracleMapConfig(object_cells=4), [_grid(40, 40)], 1)
+    with pytest.raises(ValueError, match=r"num_direction_bins must be divisible by 4 with direction_bins_centered.*got 10"):
+        OracleMaps(OracleMapConfig(direction_bins_centered=True, num_direction_bins=10), [_grid(40, 40)], 1)
+    OracleMaps(OracleMapConfig(object_cells=3, direction_bins_centered=True, num_direction_bins=8), [_grid(40, 40)], 1)
 
 
 def test_coarse_cell_finer_than_navgrid_is_refused():
@@ -295,7 +307,7 @@ def test_distance_bins():
     assert lab["distance"].tolist() == [7, 35, 33, 5]
     assert lab["distance"].max() < maps.num_distance_bins == 36
     assert lab["direction"].tolist()[:3] == [0, 1, 7]  # 45 deg left; 135 deg right = 225 deg
-    assert lab["oracle_ego_map"][1, 0, 0] == 2
+    assert lab["oracle_ego_map"][1, 0, 0] == 3  # seen, class 1: 2 + 1
 
 
 def test_unseen_target_and_other_classes():
@@ -311,7 +323,8 @@ def test_unseen_target_and_other_classes():
     # OracleMap sees every object, OracleEgoMap only the seen ones.
     assert lab["oracle_map"].shape == (4, S, S, 2) and lab["oracle_map"].dtype == np.uint8
     assert lab["oracle_map"][0, C + 5, C, 1] == 2 and lab["oracle_ego_map"][0, C + 5, C] == 0
-    assert lab["oracle_ego_map"][1, C - 5, C] == 2
+    assert lab["oracle_ego_map"][1, C - 5, C] == 3  # seen, class 1: 2 + 1
+    assert lab["oracle_ego_map"][1, C, C] == 1  # seen and empty (the agent's own cell)
     np.testing.assert_array_equal(lab["oracle_map"][..., 0], lab["occupancy"])
     # No target (negative class) is never observed, even though class-0 cells would match "0 + 1".
     none = maps.labels(np.repeat(agent[None], 4, 0), np.zeros(4), np.full(4, -1))
@@ -329,6 +342,171 @@ def test_mean_of_the_visible_target_cells():
     maps.seen[1, 27 + 6, 27] = True  # mean (0, 2/3): distance 0
     lab = _labels(maps, agent, 6)
     assert lab["direction"][1] == 0 and lab["distance"][1] == 0
+
+
+# -- OracleEgoMap codes and object blocks, on a hand-built seen mask ------------------------------
+# A 7 x 7 crop (c = 3) at coarse (27, 27), heading 0: crop cell (i, j) is map cell (24 + i, 24 + j).
+# Objects, in goal order: A class 2 at (x, y) = (1, 2) -> crop (1, 4); B class 5 at (2, 0) ->
+# crop (3, 5); C class 7 at (0, -2) -> crop (5, 3).
+_SEEN7 = np.array([[int(ch) for ch in row] for row in
+                   ["0011100",
+                    "0111110",
+                    "1111111",
+                    "0111110",
+                    "0011100",
+                    "0000000",
+                    "0000000"]], dtype=bool)
+_OBJECTS7 = {  # expected object channel (0 none, 1 + class id)
+    1: [[0, 0, 0, 0, 0, 0, 0],
+        [0, 0, 0, 0, 3, 0, 0],
+        [0, 0, 0, 0, 0, 0, 0],
+        [0, 0, 0, 0, 0, 6, 0],
+        [0, 0, 0, 0, 0, 0, 0],
+        [0, 0, 0, 8, 0, 0, 0],
+        [0, 0, 0, 0, 0, 0, 0]],
+    # 3 x 3 blocks; B overwrites A at (2, 4), (2, 5); C overwrites B at (4, 4): later goals win.
+    3: [[0, 0, 0, 3, 3, 3, 0],
+        [0, 0, 0, 3, 3, 3, 0],
+        [0, 0, 0, 3, 6, 6, 6],
+        [0, 0, 0, 0, 6, 6, 6],
+        [0, 0, 8, 8, 8, 6, 6],
+        [0, 0, 8, 8, 8, 0, 0],
+        [0, 0, 8, 8, 8, 0, 0]],
+}
+_EGO7 = {  # expected oracle_ego_map: 0 never seen, 1 seen and empty, 2 + class id
+    1: [[0, 0, 1, 1, 1, 0, 0],
+        [0, 1, 1, 1, 4, 1, 0],
+        [1, 1, 1, 1, 1, 1, 1],
+        [0, 1, 1, 1, 1, 7, 0],
+        [0, 0, 1, 1, 1, 0, 0],
+        [0, 0, 0, 0, 0, 0, 0],
+        [0, 0, 0, 0, 0, 0, 0]],
+    3: [[0, 0, 1, 4, 4, 0, 0],
+        [0, 1, 1, 4, 4, 4, 0],
+        [1, 1, 1, 4, 7, 7, 7],
+        [0, 1, 1, 1, 7, 7, 0],
+        [0, 0, 9, 9, 9, 0, 0],
+        [0, 0, 0, 0, 0, 0, 0],
+        [0, 0, 0, 0, 0, 0, 0]],
+}
+
+
+def _ego7(object_cells, centered=False, targets=(2, 5, 7)):
+    grid = _grid(220, 220, fcs=0.2)
+    cfg = OracleMapConfig(crop_size=7, object_cells=object_cells, direction_bins_centered=centered)
+    n = len(targets)
+    maps = OracleMaps(cfg, [grid], n)
+    agent = _pose(maps, 0, 27, 27)
+    objs = [GoalObject(k, _pose(maps, 0, 27 - y, 27 + x)) for x, y, k in [(1, 2, 2), (2, 0, 5), (0, -2, 7)]]
+    for e in range(n):
+        maps.reset(e, 0, objs, agent, 0.0)
+        maps.seen[e] = False
+        maps.seen[e, 24:31, 24:31] = _SEEN7
+    return maps.labels(np.repeat(agent[None], n, 0), np.zeros(n), np.array(targets))
+
+
+@pytest.mark.parametrize("object_cells", [1, 3])
+def test_ego_map_codes_and_object_blocks_hand_computed(object_cells):
+    lab = _ego7(object_cells)
+    for e in range(3):
+        np.testing.assert_array_equal(lab["seen"][e], _SEEN7)
+        np.testing.assert_array_equal(lab["objects"][e], _OBJECTS7[object_cells])
+        np.testing.assert_array_equal(lab["oracle_map"][e, ..., 1], _OBJECTS7[object_cells])  # OracleMap: unmasked
+        np.testing.assert_array_equal(lab["oracle_ego_map"][e], _EGO7[object_cells])
+    assert lab["oracle_ego_map"].dtype == np.uint8
+
+
+def test_ego_map_tells_unseen_from_seen_and_empty():
+    # The old code gave 0 to both; the reference (mapCache + 1, then the fog mask) gives 0 / 1.
+    lab = _ego7(1)
+    ego, seen, objects = lab["oracle_ego_map"][0], lab["seen"][0], lab["objects"][0]
+    assert ego[3, 3] == 1 and ego[2, 0] == 1  # seen, no object
+    assert ego[6, 0] == 0 and ego[5, 3] == 0  # never seen (C's own cell included)
+    np.testing.assert_array_equal(ego == 0, ~seen)
+    np.testing.assert_array_equal(ego == 1, seen & (objects == 0))
+    assert set(np.unique(ego).tolist()) == {0, 1, 4, 7}
+
+
+@pytest.mark.parametrize(
+    "object_cells,centered,expected",
+    [
+        # A: ocs 1 -> its cell (1, 4), (x, y) = (1, 2); ocs 3 -> 6 visible cells, mean (5/6, 11/3),
+        # (x, y) = (2/3, 13/6). B: ocs 1 -> (2, 0); ocs 3 -> 5 visible cells, mean (2.4, 4.8),
+        # (x, y) = (1.8, 0.6). C: ocs 1 -> unseen; ocs 3 -> its block's row 4, (x, y) = (0, -1).
+        (1, False, {"observed": [1, 1, 0], "direction": [11, 9, -1], "distance": [2, 2, -1]}),
+        (1, True, {"observed": [1, 1, 0], "direction": [7, 5, -1], "distance": [2, 2, -1]}),
+        (3, False, {"observed": [1, 1, 1], "direction": [11, 9, 6], "distance": [2, 1, 1]}),
+        (3, True, {"observed": [1, 1, 1], "direction": [7, 6, 2], "distance": [2, 1, 1]}),
+    ],
+)
+def test_labels_from_the_visible_cells_of_object_blocks(object_cells, centered, expected):
+    lab = _ego7(object_cells, centered)
+    for key, val in expected.items():
+        assert lab[key].tolist() == val, key
+
+
+def test_object_blocks_on_the_global_map_clip_at_its_border_and_later_goals_win():
+    grid = _grid(400, 400)  # coarse 25 x 25
+    maps = OracleMaps(OracleMapConfig(object_cells=5), [grid], 1)
+    objs = [GoalObject(0, _pose(maps, 0, 0, 1)), GoalObject(3, _pose(maps, 0, 3, 3)), GoalObject(7, _pose(maps, 0, 24, 24))]
+    maps.reset(0, 0, objs, _pose(maps, 0, 12, 12), 0.0)
+    expected = np.zeros((25, 25), np.uint8)
+    expected[0:3, 0:4] = 1  # rows -2..2, cols -1..3 clipped to the map
+    expected[1:6, 1:6] = 4  # the later goal overwrites the earlier one's overlap
+    expected[22:25, 22:25] = 8
+    np.testing.assert_array_equal(maps.global_objects(0), expected)
+
+
+# -- direction bins: bin 0 starting ahead vs the reference's centred bins ------------------------
+@pytest.mark.parametrize(
+    "x,y,edge_first,centred",
+    [
+        (0, 5, 0, 8),  # straight ahead: an edge of the first binning (counts in 0), a centre of the reference's
+        (-5, 0, 3, 11),  # left
+        (0, -5, 6, 2),  # behind
+        (5, 0, 9, 5),  # right
+        (-1, 20, 0, 8),  # 2.9 deg left of ahead
+        (1, 20, 11, 8),  # 2.9 deg right of ahead
+        (-3, 3, 1, 10),  # ahead-left diagonal: on a reference edge (315 deg), counts in the upper bin
+        (-3, -3, 4, 1),  # behind-left: reference 45 deg, an edge
+        (3, -3, 7, 4),  # behind-right: reference 135 deg, an edge
+        (3, 3, 10, 7),  # ahead-right: reference 225 deg, an edge
+        (-4, -1, 3, 11),  # reference 14.04 deg (15 deg from left towards behind is the edge): floor 14 -> bin 11
+        (-11, -3, 3, 0),  # reference 15.26 deg: floor 15 -> bin 0
+        (0, 0, 0, 11),  # on the agent's cell: angle 0 (the reference masks it to 0 -> bin 11)
+    ],
+)
+def test_direction_bins_hand_computed(x, y, edge_first, centred):
+    for flag, expected in ((False, edge_first), (True, centred)):
+        grid = _grid(220, 220, fcs=0.2)
+        maps = OracleMaps(OracleMapConfig(direction_bins_centered=flag), [grid], 1)
+        agent = _pose(maps, 0, 27, 27)
+        _place(maps, agent, 0, [(x, y, 3)])
+        assert _labels(maps, agent, 3)["direction"].tolist() == [expected], flag
+
+
+def test_centred_bins_are_the_reference_formula_on_every_crop_cell():
+    # The reference's crop is ours turned 180 degrees: its offsets (i - 25, j - 25) are our
+    # (c - i, c - j), and its label ((floor(deg) - 15) mod 360) // 30 with deg = -atan2 of them.
+    # Written here in our own frame instead: angle counter-clockwise from ahead, minus 90 degrees.
+    ii, jj = np.meshgrid(np.arange(S), np.arange(S), indexing="ij")
+    x, y = (jj - C).ravel(), (C - ii).ravel()
+    ours = np.degrees(np.arctan2(-x, y)) % 360.0  # 0 ahead, 90 left
+    expected = np.floor((np.floor(ours - 90.0) % 360.0 - 15.0) % 360.0 / 30.0).astype(int)
+    expected[(x == 0) & (y == 0)] = 11
+    got = direction_labels(ii.ravel(), jj.ravel(), C, 12, True)
+    np.testing.assert_array_equal(got, expected)
+    assert np.bincount(got, minlength=12).min() > 150  # every bin used
+
+
+@pytest.mark.parametrize("centered", [False, True])
+@pytest.mark.parametrize("k", [4, 8, 12])
+def test_direction_bin_angle_inverts_the_labels(centered, k):
+    for b in range(k):
+        a = direction_bin_angle(b, k, centered)
+        x, y = -20.0 * math.sin(a), 20.0 * math.cos(a)  # counter-clockwise from ahead: left is -x
+        assert direction_labels(np.array([C - y]), np.array([C + x]), C, k, centered).tolist() == [b]
+    assert direction_bin_angle(8, 12, True) == pytest.approx(0.0, abs=1e-12)  # the reference's ahead bin
 
 
 # -- batching ------------------------------------------------------------------------------------
