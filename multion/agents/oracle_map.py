@@ -7,7 +7,9 @@ result through f_m (k4 s2, k3 s1, k2 s1 -> Linear 256) into a GRU of hidden 768.
 
 * OracleMap: occupancy (0 outside, 1 free, 2 obstacle) through Embedding(3, e) and objects
   (0 none, 1 + class id) through Embedding(9, e), concatenated: 2e = 32 channels.
-* OracleEgoMap: the objects channel only, already masked by the cells seen this episode.
+* OracleEgoMap: the objects channel only, masked by the cells seen this episode, with the
+  reference's three states (0 never seen, 1 seen and no object, 2 + class id) through
+  Embedding(10, e).
 
 The crop arrives as uint8 (T, B, S, S, C); it is converted to long indices inside.
 """
@@ -38,7 +40,7 @@ class OracleEgoMapAgentConfig:
     hidden_size: int = 768
     """Hidden size of the one-layer GRU (the reference's 768 for the oracle agents)."""
     map_embedding: int = 16
-    """Embedding size of the object codes (the f_m input channels)."""
+    """Embedding size of the 10 seen-object codes (the f_m input channels)."""
 
 
 def _square_crop(shape, key: str) -> int:
@@ -69,14 +71,14 @@ class OracleMapAgent(RecurrentActorCritic):
 
 @AGENTS.register("oracle_ego_map", OracleEgoMapAgentConfig)
 class OracleEgoMapAgent(RecurrentActorCritic):
-    """f_o + f_m(objects seen so far) + target + previous action -> GRU."""
+    """f_o + f_m(objects seen so far: 0 unseen, 1 seen and empty, 2 + class id) + target + previous action -> GRU."""
 
     required_sensors = ("rgb", "depth", "target_class", "previous_action", "oracle_ego_map")
 
     def build_inputs(self, obs_shapes) -> int:
         e = int(self.cfg.map_embedding)
         size = _square_crop(obs_shape(obs_shapes, "oracle_ego_map"), "oracle_ego_map")
-        self.object_embedding = nn.Embedding(NUM_CLASSES + 1, e)
+        self.object_embedding = nn.Embedding(NUM_CLASSES + 2, e)  # unseen, seen and empty, 8 classes
         self.map_encoder = MapEncoder.oracle(e, size)
         return self.map_encoder.out_dim
 

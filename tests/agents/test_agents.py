@@ -43,7 +43,7 @@ def random_obs(T: int, B: int, size: int = 64, crop: int = 20, seed: int = 0):
             [torch.randint(0, 3, (T, B, crop, crop), generator=g), torch.randint(0, 9, (T, B, crop, crop), generator=g)],
             -1,
         ).to(torch.uint8),
-        "oracle_ego_map": torch.randint(0, 9, (T, B, crop, crop, 1), generator=g, dtype=torch.uint8),
+        "oracle_ego_map": torch.randint(0, 10, (T, B, crop, crop, 1), generator=g, dtype=torch.uint8),
     }
 
 
@@ -75,6 +75,19 @@ def test_build_forward_act_shapes(name, size):
     assert logp.shape == (B,) and values.shape == (B,)
     det, _, _, _ = agent.act(obs1, state, torch.ones(B, dtype=torch.bool), deterministic=True)
     assert det.shape == (B,)
+
+
+def test_oracle_ego_map_embeds_unseen_seen_empty_and_the_8_classes():
+    # The reference's Embedding(10, 16): 0 never seen, 1 seen and no object, 2 + class id.
+    agent = make("oracle_ego_map")
+    assert agent.object_embedding.num_embeddings == 10
+    assert make("oracle_map").object_embedding.num_embeddings == 9  # OracleMap: 0 none, 1 + class id
+    B = 3
+    obs = {k: v[0] for k, v in random_obs(1, B).items()}
+    obs["oracle_ego_map"] = torch.stack([torch.full((20, 20, 1), v, dtype=torch.uint8) for v in (0, 1, 9)])
+    with torch.no_grad():
+        feats, _ = agent.embed(obs, None, agent.initial_state(B), torch.ones(B, dtype=torch.bool))
+    assert feats.shape[0] == B and not torch.allclose(feats[0], feats[1])  # unseen != seen and empty
 
 
 def test_default_hidden_sizes_and_resolution_error():
