@@ -15,3 +15,6 @@ renderer:
   width: 256
   height: 256
   hfov: 79.0
+oracle:
+  object_cells: 3  # reference: each goal marks a 3x3 block of 0.8 m cells (habitat/core/env.py l. 295-304)
+  direction_bins_centered: true  # reference: ((deg - 15) mod 360) // 30, bins centred on ahead (aux_losses_utils.py l. 66)
