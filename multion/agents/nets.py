@@ -1,10 +1,12 @@
 """Shared building blocks of the learned agents (Marza et al. 2022, Sec. III and IV-B).
 
 * ``RgbdEncoder`` (f_o): the habitat "SimpleCNN" on RGB-D, Conv(4->32, k8 s4) + ReLU ->
-  Conv(32->64, k4 s2) + ReLU -> Conv(64->32, k3 s1) + ReLU -> flatten -> Linear(->512) + ReLU,
+  Conv(32->64, k4 s2) + ReLU -> Conv(64->32, k3 s1) [+ ReLU] -> flatten -> Linear(->512) + ReLU,
   sized for any input resolution. It also returns the 32 x h x w conv feature map, which
-  ProjNeuralMap projects to the ground plane (the ReLU keeps it non-negative, so a map that
-  starts at zero and is merged by max is well defined).
+  ProjNeuralMap projects to the ground plane. The ReLU after the last conv is the agent
+  config's ``visual_relu_last``, as in the reference: its ProjNeuralMap CNN (RGBCNNNonOracle)
+  has it (it keeps the features non-negative, so a map that starts at zero and is merged by max
+  is well defined), its CNN of NoMap and the oracle agents (RGBCNNOracle) has none.
 * ``MapEncoder`` (f_m): the same pattern on a top-down map crop; ``MapEncoder.oracle`` has
   the oracle agents' kernels (k4 s2, k3 s1, k2 s1 on 50 x 50), ``MapEncoder.neural`` the
   ProjNeuralMap ones (k6 s3, k4 s2, k2 s1 on 51 x 51). As in habitat's SimpleCNN the last
@@ -29,6 +31,7 @@ from torch import nn
 
 from multion.agents.policy import Policy, PolicyOutput, State
 from multion.core.build import check_required_sensors
+from multion.core.types import CameraSpec
 
 #: Number of goal classes (target-class embedding size) and of previous-action ids (0 = none).
 NUM_CLASSES = 8
@@ -129,8 +132,8 @@ NEURAL_MAP_SPEC: ConvSpec = ((32, 6, 3), (64, 4, 2), (32, 2, 1))
 class RgbdEncoder(ConvEncoder):
     """f_o: RGB-D (rgb / 255 and depth as 4 channels) -> 512, plus the 32 x h x w feature map."""
 
-    def __init__(self, size: Tuple[int, int] = (64, 64), out_dim: int = 512):
-        super().__init__(4, size, RGBD_SPEC, out_dim, relu_last=True, what="rgb/depth")
+    def __init__(self, size: Tuple[int, int] = (64, 64), out_dim: int = 512, relu_last: bool = True):
+        super().__init__(4, size, RGBD_SPEC, out_dim, relu_last=relu_last, what="rgb/depth")
 
     @staticmethod
     def prepare(rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
@@ -154,9 +157,13 @@ class MapEncoder(ConvEncoder):
 
 
 def obs_shape(obs_shapes: Optional[Mapping[str, Any]], key: str) -> Tuple[int, ...]:
-    """One env's shape of observation ``key`` (a tuple or a gymnasium space), or the default."""
-    if obs_shapes is not None and key in obs_shapes:
-        v = obs_shapes[key]
+    """One env's shape of observation ``key`` (a tuple or a gymnasium space), or the default.
+
+    ``obs_shapes`` is a mapping or a gymnasium ``Dict`` space (whose ``in`` tests membership of a
+    sample, not of a key: its ``spaces`` mapping is what is looked up)."""
+    table = getattr(obs_shapes, "spaces", obs_shapes)
+    if table is not None and key in table:
+        v = table[key]
         return tuple(int(s) for s in getattr(v, "shape", v))
     return DEFAULT_OBS_SHAPES[key]
 
@@ -180,13 +187,17 @@ class RecurrentActorCritic(Policy):
             ``DEFAULT_OBS_SHAPES`` (64 x 64 images, 50 x 50 oracle maps).
         seed: if given, the parameters are initialised from this seed (the global RNG is left
             untouched).
+        camera: the env's ``CameraSpec`` (renderer intrinsics and depth range), for agents that
+            place what they see (``env.camera``; ``multion.agents.build.build_agent`` passes it).
     """
 
     required_sensors = ("rgb", "depth", "target_class", "previous_action")
 
-    def __init__(self, cfg: Any, obs_shapes: Optional[Mapping[str, Any]] = None, seed: Optional[int] = None):
+    def __init__(self, cfg: Any, obs_shapes: Optional[Mapping[str, Any]] = None, seed: Optional[int] = None,
+                 camera: Optional[CameraSpec] = None):
         super().__init__()
         self.cfg = cfg
+        self.camera = camera
         self.hidden_size = int(cfg.hidden_size)
         if self.hidden_size < 1:
             raise ValueError(f"hidden_size must be >= 1, got {cfg.hidden_size}")
@@ -203,7 +214,7 @@ class RecurrentActorCritic(Policy):
         if (h, w) != (dh, dw):
             raise ValueError(f"rgb ({h}x{w}) and depth ({dh}x{dw}) need the same resolution")
         self.image_size = (h, w)
-        self.visual = RgbdEncoder((h, w))
+        self.visual = RgbdEncoder((h, w), relu_last=bool(getattr(self.cfg, "visual_relu_last", True)))
         self.target_embedding = nn.Embedding(NUM_CLASSES, 32)
         self.action_embedding = nn.Embedding(NUM_PREV_ACTIONS, 32)
         extra = self.build_inputs(obs_shapes)

@@ -17,6 +17,8 @@ class NoMapAgentConfig:
     name: str = "no_map"
     hidden_size: int = 512
     """Hidden size of the one-layer GRU (the reference's 512)."""
+    visual_relu_last: bool = False
+    """ReLU after f_o's last conv (the reference's NoMap CNN, RGBCNNOracle, has none)."""
 
 
 @AGENTS.register("no_map", NoMapAgentConfig)

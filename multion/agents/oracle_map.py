@@ -30,6 +30,8 @@ class OracleMapAgentConfig:
     name: str = "oracle_map"
     hidden_size: int = 768
     """Hidden size of the one-layer GRU (the reference's 768 for the oracle agents)."""
+    visual_relu_last: bool = False
+    """ReLU after f_o's last conv (the reference's oracle-agent CNN, RGBCNNOracle, has none)."""
     map_embedding: int = 16
     """Embedding size of each map channel's codes (occupancy and objects: 2 x 16 = 32 channels)."""
 
@@ -39,6 +41,8 @@ class OracleEgoMapAgentConfig:
     name: str = "oracle_ego_map"
     hidden_size: int = 768
     """Hidden size of the one-layer GRU (the reference's 768 for the oracle agents)."""
+    visual_relu_last: bool = False
+    """ReLU after f_o's last conv (the reference's oracle-agent CNN, RGBCNNOracle, has none)."""
     map_embedding: int = 16
     """Embedding size of the 10 seen-object codes (the f_m input channels)."""
 

@@ -4,16 +4,32 @@ Vedaldi's MapNet).
 
 Per step, for B envs at once (no Python loop over envs or pixels):
 
-1. **Points.** f_o's post-ReLU conv feature map is 32 x h x w (28 x 28 at 256 x 256, 4 x 4
-   at 64 x 64). Depth is at full resolution H x W, so it is *subsampled to the feature grid*:
-   feature cell (i, j) takes the depth of the image pixel under its centre,
-   ``(floor((i + 0.5) H / h), floor((j + 0.5) W / w))``, and is back-projected along that
-   pixel's ray (pixel centre, pinhole fx = fy = (W / 2) / tan(HFOV / 2), as the renderer):
-   one 3-D point per feature cell. Depth is un-normalised with ``min_depth`` / ``max_depth``
-   (0 and 10 m for this agent: the depth sensor must use the same range). Readings at the
-   range limits (normalised 0 or 1: no hit / saturated) carry no position and are dropped,
-   and so are points outside ``[min_height, max_height]`` relative to the camera (0.5 m below
-   to 1.0 m above: floor and ceiling are not mapped).
+1. **Points.** f_o's post-ReLU conv feature map is 32 x h x w (28 x 28 at 256 x 256, 12 x 12
+   at 128, only 4 x 4 at 64 x 64). It is projected on a *projection grid* of G x G points,
+   ``projection_grid`` (default 32): the features upsampled bilinearly to G x G, each grid
+   cell taking the depth of the image pixel under its centre, ``(floor((i + 0.5) H / G),
+   floor((j + 0.5) W / G))``, back-projected along that pixel's ray (pixel centre, pinhole
+   fx = fy = (W / 2) / tan(HFOV / 2), as the renderer): one 3-D point per grid cell.
+   ``projection_grid=0`` projects f_o's own grid (the reference's rule; it samples the pixel at
+   the cell's top-left corner, here the centre). Points per frame, before and after the depth
+   and height filters (mean over 240 frames of random walks in the default train houses,
+   ``benchmarks/train_throughput.py`` reports the cost):
+
+   =========  ===============  ===============  ===============
+   grid       64 x 64          128 x 128        256 x 256
+   =========  ===============  ===============  ===============
+   f_o (0)    16 -> 7          144 -> 63        784 -> 345
+   G = 32     1,024 -> 450     1,024 -> 450     1,024 -> 451
+   G = 64     4,096 -> 1,804   4,096 -> 1,802   4,096 -> 1,803
+   =========  ===============  ===============  ===============
+
+   Depth is un-normalised with the env's own ``sensors.depth`` range and the rays use the
+   renderer's HFOV (``env.camera``: one source of truth; the agent's ``min_depth`` /
+   ``max_depth`` / ``hfov`` may only repeat them). Readings at the range limits (normalised 0
+   or 1: too near / nothing hit within range) carry no position and are dropped, and so are
+   points outside ``[min_height, max_height]`` relative to the camera (0.5 m below to 1.0 m
+   above: floor and ceiling are not mapped), and, with ``projection_range_cells=13``, points
+   outside the reference's 13 x 13-cell egocentric patch (5.2 m at 0.8 m cells).
 2. **Registration.** Egocentric (ahead a, right b) -> episode frame with gps ``[forward,
    right]`` and compass theta (left positive): ``F = f + a cos(theta) + b sin(theta)``,
    ``R = r - a sin(theta) + b cos(theta)``; global cell ``(row, col) = (c - round(F / cs),
@@ -49,7 +65,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Tuple
+from typing import Optional, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -57,6 +73,7 @@ from torch import nn
 
 from multion.agents.base import AGENTS
 from multion.agents.nets import MapEncoder, RecurrentActorCritic
+from multion.core.types import CameraSpec
 
 
 @dataclass
@@ -72,12 +89,21 @@ class ProjNeuralMapAgentConfig:
     """Edge of one map cell in metres (the reference's 0.8 m)."""
     crop_size: int = 51
     """Edge of the heading-up egocentric crop read by f_m, in cells (the reference's 51)."""
-    min_depth: float = 0.0
-    """Depth (m) that the normalised depth 0 stands for (must match sensors.depth)."""
-    max_depth: float = 10.0
-    """Depth (m) that the normalised depth 1 stands for (must match sensors.depth)."""
-    hfov: float = 79.0
-    """Horizontal field of view of the camera in degrees (must match the renderer)."""
+    projection_grid: int = 32
+    """Points projected per frame: f_o's features upsampled (bilinear) to this N x N grid, one
+    depth pixel per point; 0 = f_o's own feature grid (the reference: 28 x 28 at 256 x 256,
+    only 4 x 4 at 64 x 64)."""
+    projection_range_cells: Optional[int] = None
+    """Drop points outside the S x S-cell egocentric square centred on the agent (the
+    reference's 13: its egocentric patch, |ahead|, |right| <= 6 cells); None: no limit."""
+    min_depth: Optional[float] = None
+    """Depth (m) of the normalised depth 0; None = the env's ``sensors.depth.min_depth``.
+    Set it only to assert a value: a value that differs from the env's is refused."""
+    max_depth: Optional[float] = None
+    """Depth (m) of the normalised depth 1; None = the env's ``sensors.depth.max_depth``
+    (the reference's ProjNeuralMap used 0-10 m: ``sensors.depth.min_depth=0 sensors.depth.max_depth=10``)."""
+    hfov: Optional[float] = None
+    """Horizontal field of view in degrees; None = the env's ``renderer.hfov`` (a differing value is refused)."""
     min_height: float = -0.5
     """Lowest mapped point, metres relative to the camera (0.5 m below it)."""
     max_height: float = 1.0
@@ -86,6 +112,35 @@ class ProjNeuralMapAgentConfig:
     """grid_sample interpolation of the crop: bilinear or nearest."""
     double_rotation_bug: bool = False
     """Reproduce the reference code's bug: rotate the patch by the heading twice on write."""
+    visual_relu_last: bool = True
+    """ReLU after f_o's last conv: the reference's ProjNeuralMap CNN has it, and the max-merge
+    into a zero-initialised map needs non-negative features."""
+
+
+#: Camera and depth range when an agent is built without an env (tests, shapes): the defaults
+#: of the renderer (HFOV 79) and of ``sensors.depth`` (0.5-5 m).
+DEFAULT_CAMERA = CameraSpec(width=64, height=64, hfov=79.0, camera_height=0.88, min_depth=0.5, max_depth=5.0)
+
+
+def resolve_camera(cfg: ProjNeuralMapAgentConfig, camera: Optional[CameraSpec]) -> Tuple[float, float, float]:
+    """(min_depth, max_depth, hfov) from the env's camera, refusing agent values that disagree."""
+    env = camera if camera is not None else DEFAULT_CAMERA
+    if env.min_depth is None or env.max_depth is None:
+        raise ValueError("agent proj_neural_map needs the env's depth sensor (sensors.depth) to place what it sees")
+    if not env.depth_normalized:
+        raise ValueError("agent proj_neural_map reads normalised depth: set sensors.depth.normalize=true")
+    out = []
+    for key, env_key, value in (("min_depth", "sensors.depth.min_depth", env.min_depth),
+                                ("max_depth", "sensors.depth.max_depth", env.max_depth),
+                                ("hfov", "renderer.hfov", env.hfov)):
+        mine = getattr(cfg, key)
+        if mine is not None and camera is not None and not math.isclose(float(mine), float(value), rel_tol=1e-9, abs_tol=1e-9):
+            raise ValueError(
+                f"agent.{key}={mine} disagrees with the env's {env_key}={value}: the agent takes it from the env, "
+                f"so leave agent.{key} unset (null) or set {env_key}={mine}"
+            )
+        out.append(float(value if mine is None or camera is not None else mine))
+    return out[0], out[1], out[2]
 
 
 @AGENTS.register("proj_neural_map", ProjNeuralMapAgentConfig)
@@ -97,17 +152,29 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
     def build_inputs(self, obs_shapes) -> int:
         cfg = self.cfg
         if not (isinstance(cfg.map_size, int) and cfg.map_size >= 1):
-            raise ValueError(f"map_size must be an integer >= 1 (cells), got {cfg.map_size!r}")
+            raise ValueError(f"agent.map_size must be an integer >= 1 (cells), got {cfg.map_size!r}")
         if not cfg.map_cell_size > 0:
-            raise ValueError(f"map_cell_size must be > 0 (metres), got {cfg.map_cell_size}")
-        if not 0 <= cfg.min_depth < cfg.max_depth:
-            raise ValueError(f"need 0 <= min_depth < max_depth, got {cfg.min_depth}, {cfg.max_depth}")
-        if not 0 < cfg.hfov < 180:
-            raise ValueError(f"hfov must be in (0, 180) degrees, got {cfg.hfov}")
+            raise ValueError(f"agent.map_cell_size must be > 0 (metres), got {cfg.map_cell_size}")
+        if not (isinstance(cfg.projection_grid, int) and not isinstance(cfg.projection_grid, bool)
+                and cfg.projection_grid >= 0):
+            raise ValueError(f"agent.projection_grid must be an integer >= 0 (0: f_o's feature grid), "
+                             f"got {cfg.projection_grid!r}")
+        if cfg.projection_range_cells is not None and not (
+                isinstance(cfg.projection_range_cells, int) and cfg.projection_range_cells >= 1):
+            raise ValueError(f"agent.projection_range_cells must be null or an integer >= 1 (the reference: 13), "
+                             f"got {cfg.projection_range_cells!r}")
+        self.min_depth, self.max_depth, self.hfov = resolve_camera(cfg, self.camera)
+        if not 0 <= self.min_depth < self.max_depth:
+            raise ValueError(f"need 0 <= min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        if not 0 < self.hfov < 180:
+            raise ValueError(f"hfov must be in (0, 180) degrees, got {self.hfov}")
         if not cfg.min_height < cfg.max_height:
-            raise ValueError(f"need min_height < max_height, got {cfg.min_height}, {cfg.max_height}")
+            raise ValueError(f"need agent.min_height < agent.max_height, got {cfg.min_height}, {cfg.max_height}")
         if cfg.crop_mode not in ("bilinear", "nearest"):
-            raise ValueError(f"crop_mode must be 'bilinear' or 'nearest', got {cfg.crop_mode!r}")
+            raise ValueError(f"agent.crop_mode must be 'bilinear' or 'nearest', got {cfg.crop_mode!r}")
+        if not cfg.visual_relu_last:
+            raise ValueError("agent.visual_relu_last must be true for proj_neural_map: the map is a max over "
+                             "features merged into zeros, which needs non-negative features")
         c, h, w = self.visual.feature_shape
         self.map_channels = int(cfg.map_channels)
         self.map_size = int(cfg.map_size)
@@ -115,11 +182,15 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         self.feature_proj = (
             nn.Identity() if self.map_channels == c else nn.Sequential(nn.Conv2d(c, self.map_channels, 1), nn.ReLU())
         )
-        # Depth pixel under each feature cell's centre, and its ray (per metre of depth).
+        # The projection grid: f_o's (h, w), or features upsampled to (G, G).
+        g = int(cfg.projection_grid)
+        self.grid_shape = (h, w) if g == 0 else (g, g)
+        h, w = self.grid_shape
+        # Depth pixel under each grid cell's centre, and its ray (per metre of depth).
         H, W = self.image_size
         py = torch.floor((torch.arange(h, dtype=torch.float64) + 0.5) * H / h).long()
         px = torch.floor((torch.arange(w, dtype=torch.float64) + 0.5) * W / w).long()
-        fx = (W / 2.0) / math.tan(math.radians(cfg.hfov) / 2.0)
+        fx = (W / 2.0) / math.tan(math.radians(self.hfov) / 2.0)
         right = (px.double() + 0.5 - W / 2.0) / fx
         up = -(py.double() + 0.5 - H / 2.0) / fx
         self.register_buffer("pixel_index", (py[:, None] * W + px[None, :]).flatten(), persistent=False)
@@ -127,6 +198,18 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         self.register_buffer("ray_up", up[:, None].expand(h, w).flatten().float(), persistent=False)
         self.map_encoder = MapEncoder.neural(self.map_channels, self.crop_size)
         return self.map_encoder.out_dim
+
+    @property
+    def points_per_frame(self) -> int:
+        """Points projected per frame (before the depth, height and range filters)."""
+        return self.grid_shape[0] * self.grid_shape[1]
+
+    def grid_features(self, visual_features: torch.Tensor) -> torch.Tensor:
+        """f_o's (N, C, h, w) features on the projection grid, (N, C, P) (upsampled if needed)."""
+        f = self.feature_proj(visual_features)
+        if tuple(f.shape[-2:]) != self.grid_shape:
+            f = F.interpolate(f, size=self.grid_shape, mode="bilinear", align_corners=False)
+        return f.flatten(2)
 
     def extra_state(self, batch_size, device):
         m = self.map_size
@@ -142,10 +225,14 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         cfg = self.cfg
         n = depth.shape[0]
         d = depth.reshape(n, -1).float()[:, self.pixel_index]  # (N, P)
-        z = cfg.min_depth + d * (cfg.max_depth - cfg.min_depth)
+        z = self.min_depth + d * (self.max_depth - self.min_depth)
         b = self.ray_right * z  # right of the camera
         up = self.ray_up * z
         valid = (d > 0) & (d < 1) & (up >= cfg.min_height) & (up <= cfg.max_height)
+        if cfg.projection_range_cells is not None:  # the reference's egocentric patch
+            half = int(cfg.projection_range_cells) // 2
+            cs_ = float(cfg.map_cell_size)
+            valid &= (torch.floor(z / cs_ + 0.5) <= half) & (torch.floor(b.abs() / cs_ + 0.5) <= half)
         theta = compass.reshape(n, 1).float()
         if cfg.double_rotation_bug:
             theta = 2 * theta
@@ -195,7 +282,7 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
     def embed(self, obs, visual_features, state, episode_start):
         T, B = episode_start.shape
         m, c = self.map_size, self.map_channels
-        feats = self.feature_proj(visual_features).flatten(2)  # (T * B, C, P)
+        feats = self.grid_features(visual_features)  # (T * B, C, P)
         cells = self.project(obs["depth"], obs["gps"], obs["compass"])  # (T * B, P)
         grids = self.crop_grid(obs["gps"], obs["compass"])  # (T * B, S, S, 2)
         feats = feats.view(T, B, c, -1)

@@ -174,7 +174,7 @@ def evaluate(cfg: DictConfig) -> None:
         t0 = time.perf_counter()
         env = make_vector_env(env_cfg, progress=cfg.progress)
         device = resolve_device(cfg.device)
-        policy = load_policy(ckpt, env.single_observation_space, device)
+        policy = load_policy(ckpt, env, device)
         agent = PolicyActor(policy, env.num_envs, device, deterministic=cfg.deterministic)
         name = f"{ckpt['agent_name']} ({os.path.basename(cfg.checkpoint)}, {ckpt['env_steps']} steps)"
     else:

@@ -36,7 +36,7 @@ def collect(checkpoint: str, split: str, num_episodes: int, num_envs: int, seed:
                                     extra_sensors=[key for key, _ in PROBES.values()])
     env = make_vector_env(env_cfg, num_envs=min(num_envs, num_episodes))
     dev = resolve_device(device)
-    policy = load_policy(ckpt, env.single_observation_space, dev)
+    policy = load_policy(ckpt, env, dev)
     obs, _ = env.reset(seed=seed)
     n = env.num_envs
     state = policy.initial_state(n, dev)

@@ -26,11 +26,15 @@ ACTION_NAMES = ("FOUND", "FORWARD", "LEFT", "RIGHT")
 PANEL = 256
 
 
-def bins_to_crop_point(direction_bin: int, distance_bin: int, num_direction_bins: int, crop_size: int) -> Tuple[float, float]:
+def bins_to_crop_point(direction_bin: int, distance_bin: int, num_direction_bins: int, crop_size: int,
+                       centered: bool = False) -> Tuple[float, float]:
     """Crop (row, col) of the centre of a (direction, distance) bin pair: the inverse of the
-    labels' binning (direction: counter-clockwise from ahead, ``K`` bins; distance: cells)."""
+    labels' binning (direction: ``K`` bins, ``oracle.direction_bins_centered`` or not, see
+    ``oracle_labels.direction_bin_angle``; distance: cells)."""
+    from multion.sim.oracle_labels import direction_bin_angle
+
     c = crop_size // 2
-    angle = (direction_bin + 0.5) * 2.0 * math.pi / num_direction_bins
+    angle = direction_bin_angle(direction_bin, num_direction_bins, centered)
     r = distance_bin + 0.5
     x, y = -r * math.sin(angle), r * math.cos(angle)  # right, ahead (cells)
     return c - y, c + x
@@ -142,7 +146,7 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
         raise ValueError(f"episode={cfg.episode} is out of range: split {cfg.split!r} has {len(env.episodes)} episodes")
     env.episodes = [env.episodes[int(cfg.episode)]]
     device = resolve_device(cfg.device)
-    policy = load_policy(ckpt, env.single_observation_space, device)
+    policy = load_policy(ckpt, env, device)
     heads = torch.nn.ModuleDict()
     for key, aux_cfg in (train_cfg.get("loss", {}).get("aux") or {}).items():
         name = aux_cfg.get("name", key)
@@ -172,7 +176,8 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
             pred = p_obs = None
             if "direction" in heads and "distance" in heads:
                 pred = bins_to_crop_point(int(heads["direction"].head(feats).argmax()),
-                                          int(heads["distance"].head(feats).argmax()), k_dir, crop_size)
+                                          int(heads["distance"].head(feats).argmax()), k_dir, crop_size,
+                                          oracle is not None and bool(oracle.cfg.direction_bins_centered))
             if "observed" in heads:
                 p_obs = float(torch.softmax(heads["observed"].head(feats), -1)[0, 1])
             true_pt, panels = None, [obs["rgb"][0], _depth_image(obs["depth"][0])]

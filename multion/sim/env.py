@@ -106,6 +106,8 @@ class MultiONVectorEnv(VectorEnv):
         self._played = np.zeros(self.num_envs, np.int64)
 
         self.single_observation_space = spaces.Dict(self.sim.observation_spaces())
+        self.camera = self.sim.camera
+        """The renderer's camera and the depth range (``CameraSpec``): what agents build from."""
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.single_action_space = spaces.Discrete(4)
         self.action_space = batch_space(self.single_action_space, self.num_envs)

@@ -14,6 +14,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from multion.core.registry import config_to_dict
+from multion.core.types import CameraSpec
 from multion.sim.navigation import NavGrid, NavigationConfig, turn
 from multion.sim.render import RENDERERS, RenderOutput
 from multion.sim.scene import GOAL_CLASSES, GoalObject, Scene
@@ -77,6 +78,19 @@ class Simulator:
         self.object_classes = np.full((n, max_objects), -1, dtype=np.int64)
         self.collided = np.zeros(n, dtype=bool)
         self.last_render: Optional[RenderOutput] = None
+
+    @property
+    def camera(self) -> CameraSpec:
+        """The camera the agents see through: the renderer's and the depth sensor's settings."""
+        r = self.renderer
+        depth = self.sensors.get("depth")
+        d = depth.cfg if depth is not None else None
+        return CameraSpec(
+            width=r.width, height=r.height, hfov=r.hfov, camera_height=float(r.cfg.camera_height),
+            min_depth=float(d.min_depth) if d is not None else None,
+            max_depth=float(d.max_depth) if d is not None else None,
+            depth_normalized=bool(d.normalize) if d is not None else True,
+        )
 
     # -- episode setup ------------------------------------------------------------------------
     def set_agent(self, env: int, scene_index: int, position: Sequence[float], heading: float) -> None:

@@ -27,6 +27,7 @@ import torch
 from tqdm.auto import tqdm
 
 from multion.train import distributed
+from multion.agents.build import build_agent
 from multion.core.build import check_required_sensors
 from multion.core.registry import config_to_dict
 
@@ -118,19 +119,6 @@ class PolicyActor:
         return actions.cpu().numpy()
 
 
-def build_agent(agent_cfg: Any, observation_space, required_check: bool = True):
-    """The learned agent named by ``agent_cfg`` for ``observation_space``."""
-    from multion.agents import AGENTS
-
-    d = config_to_dict(agent_cfg)
-    cls = AGENTS.get(d["name"])
-    if not getattr(cls, "learned", False):
-        raise ValueError(f"agent {d['name']!r} is not a learned agent: it cannot be trained (use it with multion eval)")
-    if required_check:
-        check_required_sensors("agent", d["name"], cls.required_sensors, list(observation_space.spaces))
-    return cls(AGENTS.make_config(d["name"], d), observation_space)
-
-
 #: What a checkpoint fixes about the env it is evaluated in: what the agent perceives and the rules.
 CHECKPOINT_ENV_KEYS = ("scene", "renderer", "sensors", "navigation", "task", "oracle", "metrics")
 
@@ -149,9 +137,10 @@ def checkpoint_env_config(ckpt: Dict[str, Any], dataset: Optional[Dict[str, Any]
     return env_cfg
 
 
-def load_policy(ckpt: Dict[str, Any], observation_space, device: torch.device):
-    """The checkpoint's learned agent for ``observation_space``, weights loaded, in eval mode."""
-    policy = build_agent(ckpt["config"]["agent"], observation_space).to(device)
+def load_policy(ckpt: Dict[str, Any], env, device: torch.device):
+    """The checkpoint's learned agent for ``env`` (its observation spaces and camera, built from
+    ``checkpoint_env_config``), weights loaded, in eval mode."""
+    policy = build_agent(ckpt["config"]["agent"], env.single_observation_space, env.camera).to(device)
     policy.load_state_dict(ckpt["model"])
     return policy.eval()
 
@@ -223,7 +212,7 @@ class Trainer:
                                    shuffle=True, progress=progress,
                                    shard=(self.rank, self.dist.world_size) if self.dist.enabled else None)
         sensors = list(self.env.single_observation_space.spaces)
-        self.agent = build_agent(c["agent"], self.env.single_observation_space).to(self.device)
+        self.agent = build_agent(c["agent"], self.env.single_observation_space, self.env.camera).to(self.device)
         rl = loss.get("rl") or {"name": "ppo"}
         self.rl_loss = RL_LOSSES.get(rl["name"])(RL_LOSSES.make_config(rl["name"], rl)).to(self.device)
         self.aux_losses = torch.nn.ModuleDict()

@@ -7,6 +7,7 @@ import dataclasses
 import inspect
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -140,14 +141,16 @@ def test_sequence_equals_stepping_and_reset_equals_fresh(name):
 # -- ProjNeuralMap geometry ------------------------------------------------------------------------
 
 def pnm(**overrides) -> ProjNeuralMapAgent:
-    return make("proj_neural_map", 64, **overrides)
+    """ProjNeuralMap at 64 x 64 projecting f_o's own 4 x 4 grid (the reference's rule), unless
+    ``projection_grid`` is given."""
+    return make("proj_neural_map", 64, **{"projection_grid": 0, **overrides})
 
 
 def one_point_depth(agent: ProjNeuralMapAgent, i: int, j: int, z: float) -> torch.Tensor:
     """(1, 64, 64, 1) normalised depth: saturated (dropped) except under feature cell (i, j)."""
     depth = torch.ones(1, 64, 64, 1)
     py, px = (i * 16 + 8), (j * 16 + 8)  # 4 x 4 features at 64 x 64: pixel under the centre
-    depth[0, py, px, 0] = z / agent.cfg.max_depth
+    depth[0, py, px, 0] = (z - agent.min_depth) / (agent.max_depth - agent.min_depth)
     return depth
 
 
@@ -417,3 +420,27 @@ def test_packed_gru_equals_the_span_reference():
         y2, h2 = gru_spans(agent.gru, x, h, starts)
     torch.testing.assert_close(y1, y2, atol=1e-5, rtol=0)
     torch.testing.assert_close(h1, h2, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("name", ["no_map", "proj_neural_map", "oracle_map", "oracle_ego_map"])
+def test_agents_take_their_sizes_from_a_gymnasium_dict_space(name):
+    """The env's ``single_observation_space`` (a gymnasium Dict) sizes the CNNs: 96 x 96 images
+    and 30 x 30 oracle crops, not the 64 / 50 defaults (``key in Dict`` tests a sample, not a key)."""
+    from gymnasium import spaces
+
+    size, crop = 96, 30
+    space = spaces.Dict({
+        "rgb": spaces.Box(0, 255, (size, size, 3), np.uint8),
+        "depth": spaces.Box(0, 1, (size, size, 1), np.float32),
+        "target_class": spaces.Box(0, 7, (1,), np.int64),
+        "previous_action": spaces.Box(0, 4, (1,), np.int64),
+        "gps": spaces.Box(-1e3, 1e3, (2,), np.float32),
+        "compass": spaces.Box(-4, 4, (1,), np.float32),
+        "oracle_map": spaces.Box(0, 9, (crop, crop, 2), np.uint8),
+        "oracle_ego_map": spaces.Box(0, 9, (crop, crop, 1), np.uint8),
+    })
+    agent = AGENTS.get(name)(AGENTS.make_config(name, {"hidden_size": HIDDEN}), space, seed=0)
+    assert agent.image_size == (size, size)
+    obs = random_obs(2, 2, size=size, crop=crop)
+    out = agent(obs, agent.initial_state(2), torch.ones(2, 2, dtype=torch.bool))
+    assert out.logits.shape == (2, 2, 4)

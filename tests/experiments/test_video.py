@@ -28,6 +28,17 @@ def test_bin_centres_by_hand_and_round_trip_through_the_label_binning():
             assert int(np.floor(np.hypot(x, y))) == d
 
 
+def test_bin_centres_round_trip_through_the_centred_binning():
+    """With oracle.direction_bins_centered (preset=paper) the drawn point falls in the same bin."""
+    from multion.sim.oracle_labels import direction_labels
+
+    for k in range(12):
+        r, c = bins_to_crop_point(k, 10, 12, 50, centered=True)
+        assert int(direction_labels(np.array([r]), np.array([c]), 25, 12, True)[0]) == k
+        r, c = bins_to_crop_point(k, 10, 12, 50, centered=False)
+        assert int(direction_labels(np.array([r]), np.array([c]), 25, 12, False)[0]) == k
+
+
 def test_video_of_a_trained_checkpoint(tmp_path):
     from multion.train.trainer import Trainer
     from tests.train.test_trainer import tiny_cfg
