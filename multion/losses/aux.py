@@ -11,6 +11,11 @@ computed from the oracle egocentric map masked by what has been seen this episod
 
 Each config has ``weight = 0.25`` (the paper's value).  The heads are used in training only.
 
+Initialisation (``init``): ``orthogonal`` (the default) is the reference's: each head's weight
+``nn.init.orthogonal_`` with gain 1 and its bias 0 (``fc_seen`` / ``fc_direction`` /
+``fc_distance`` in habitat_baselines/rl/ppo/policy.py); ``torch`` keeps ``nn.Linear``'s own
+(Kaiming-uniform) initialisation, what multion used before.
+
 Adding an auxiliary loss is one file and one decorator: ``examples/heading_loss.py`` (shown
 and tested in the README) is a complete one.
 '''
@@ -35,6 +40,10 @@ __all__ = [
 ]
 
 
+#: Valid ``init`` values of the heads (see the module docstring).
+HEAD_INITS = ("orthogonal", "torch")
+
+
 class _LinearHeadLoss(AuxLoss):
     """One linear head on the features; cross-entropy on the steps ``mask`` selects."""
 
@@ -44,7 +53,13 @@ class _LinearHeadLoss(AuxLoss):
 
     def __init__(self, cfg, hidden_size: int):
         super().__init__(cfg, hidden_size)
+        init = getattr(cfg, "init", "orthogonal")
+        if init not in HEAD_INITS:
+            raise ValueError(f"loss.aux.{self.uuid}.init={init!r} is invalid: valid: {', '.join(HEAD_INITS)}")
         self.head = nn.Linear(self.hidden_size, self.num_classes)
+        if init == "orthogonal":  # the reference's heads: orthogonal weight (gain 1), zero bias
+            nn.init.orthogonal_(self.head.weight)
+            nn.init.zeros_(self.head.bias)
 
     @property
     def num_classes(self) -> int:
@@ -61,6 +76,8 @@ class ObservedLossConfig:
     name: str = "observed"
     weight: float = 0.25
     """Weight of this loss in the total loss."""
+    init: str = "orthogonal"
+    """Head initialisation: orthogonal (gain 1, zero bias: the reference's) or torch (nn.Linear's default)."""
 
 
 @AUX_LOSSES.register("observed", ObservedLossConfig)
@@ -81,6 +98,8 @@ class DirectionLossConfig:
     name: str = "direction"
     weight: float = 0.25
     """Weight of this loss in the total loss."""
+    init: str = "orthogonal"
+    """Head initialisation: orthogonal (gain 1, zero bias: the reference's) or torch (nn.Linear's default)."""
     num_bins: int = 12
     """Direction classes (the oracle's ``num_direction_bins``; 12 bins of 30 degrees)."""
 
@@ -98,6 +117,8 @@ class DistanceLossConfig:
     name: str = "distance"
     weight: float = 0.25
     """Weight of this loss in the total loss."""
+    init: str = "orthogonal"
+    """Head initialisation: orthogonal (gain 1, zero bias: the reference's) or torch (nn.Linear's default)."""
     num_bins: int = 36
     """Distance classes in crop cells (36 for the 50 x 50 crop: floor(hypot(25, 25)) + 1)."""
 

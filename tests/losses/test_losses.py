@@ -214,6 +214,26 @@ def test_weight_schedule():
     assert build("distance").weight == 0.25 and build("distance", weight=0.5).weight == 0.5
 
 
+@pytest.mark.parametrize("name", ["observed", "direction", "distance"])
+def test_aux_heads_are_initialised_as_the_reference_or_as_torch(name):
+    # The reference (habitat_baselines/rl/ppo/policy.py, fc_seen / fc_direction / fc_distance):
+    # nn.init.orthogonal_ (gain 1) and a zero bias; init=torch keeps nn.Linear's own.
+    def make(**over):
+        return AUX_LOSSES.build(name, AUX_LOSSES.make_config(name, over), 64)
+
+    torch.manual_seed(0)
+    assert make().cfg.init == "orthogonal"
+    head = make().head
+    w = head.weight.detach()  # (classes, 64) with classes <= 64: orthonormal rows
+    assert torch.allclose(w @ w.T, torch.eye(w.shape[0]), atol=1e-5)
+    assert torch.equal(head.bias.detach(), torch.zeros_like(head.bias))
+    plain = make(init="torch").head
+    assert plain.bias.detach().abs().sum() > 0
+    assert not torch.allclose(plain.weight.detach() @ plain.weight.detach().T, torch.eye(w.shape[0]), atol=1e-2)
+    with pytest.raises(ValueError, match=rf"loss.aux.{name}.init='xavier' is invalid: valid: orthogonal, torch"):
+        make(init="xavier")
+
+
 def test_every_registered_aux_loss_config_matches_constructor():
     # STYLE rule 4 and rule 7: config built by name, first field the name, required sensors exist.
     for name in AUX_LOSSES.names():
