@@ -6,9 +6,16 @@ ordered list of k goal cylinders of distinct classes (k-ON, k = 1..8).  Consecut
 lengths of these legs are the episode's ``reference_lengths``; their sum is L* of SPL and their
 prefix sums the L*_k of PPL.
 
-Every geodesic length here is ``grid.geodesic_field(previous point).lookup(next point)`` (the
-fast-marching field of the leg's *start*), both when generating and when validating, so that a
-validated file and a generated episode agree exactly.
+Every leg's length is measured in one direction, here (generating and validating) and in the
+task: ``grid.geodesic_field(goal).lookup(previous point)``, the fast-marching field of the leg's
+*goal* (``leg_lengths``).  That is the field the task computes anyway for the agent's distance
+to the current goal (reward, FOUND, ``distance_to_goal``), so measuring it costs the task
+nothing, and leg 1 equals the agent's initial distance to goal 1; it is also what
+``NavGrid.geodesic_distance(a, b)`` means.  (Fast marching on a grid is not exactly symmetric:
+the field of the leg's start looked up at the goal differs by up to about a cell, 1 cm on
+average and under 1 % on procedural houses; candidates are still drawn with the start's field.)  A validated
+file, a generated episode and the task thus agree exactly.  The task scores an episode against
+its own stored ``reference_lengths`` when it has them (a file's ``info.reference_lengths``).
 
 Episode files use the challenge's format (``data/3_ON_minival/val/val.json.gz``)::
 
@@ -39,7 +46,7 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence
 
 import numpy as np
 
-from multion.sim.navigation import NavGrid, NavigationConfig, validate_navigation_config, wrap_angle
+from multion.sim.navigation import GeodesicField, NavGrid, NavigationConfig, validate_navigation_config, wrap_angle
 from multion.sim.scene import GOAL_CLASSES, GoalObject, Scene, SceneError, SceneSource
 
 #: Goals stand at least this far (metres, Euclidean in the floor plane) from the start and from
@@ -108,8 +115,8 @@ class Episode:
         start_position: (3,) start point on the floor (x, y, z), metres.
         start_rotation: (4,) unit quaternion ``[x, y, z, w]`` (normalised on construction).
         goals: the goals in the order they must be found.
-        reference_lengths: geodesic length of each leg start -> g1, g1 -> g2, ... (metres);
-            empty when unknown (``validate_episode`` computes them).
+        reference_lengths: geodesic length of each leg start -> g1, g1 -> g2, ... (metres,
+            ``leg_lengths``); empty when unknown (``validate_episode`` computes them).
         info: free-form extras; ``geodesic_distance`` is the sum of the legs.
     """
 
@@ -211,6 +218,18 @@ def _split_key(split: str) -> int:
     return zlib.crc32(str(split).encode("utf-8"))
 
 
+def leg_length(goal_field: GeodesicField, previous_point) -> float:
+    """The geodesic length (m) of the leg previous point -> goal: the goal's field at the previous
+    point (the one direction every reference length is measured in; module docstring)."""
+    return float(goal_field.lookup(np.asarray(previous_point, dtype=np.float64)))
+
+
+def leg_lengths(goal_fields: Sequence[GeodesicField], start_position) -> List[float]:
+    """The reference lengths start -> g1 -> g2 -> ... from the goals' geodesic fields, in order."""
+    points = [np.asarray(start_position, dtype=np.float64)] + [f.goal for f in goal_fields[:-1]]
+    return [leg_length(f, p) for f, p in zip(goal_fields, points)]
+
+
 def _sample_episode(
     grid: NavGrid,
     comp: np.ndarray,
@@ -236,10 +255,14 @@ def _sample_episode(
         # Cells far enough (Euclidean) from every point placed so far.
         far = np.ones((h, w), dtype=bool)
         lengths: List[float] = []
+        # Candidates are drawn with the previous point's field (one field gives the distance
+        # to every cell); the leg's length is then the goal's field at the previous point
+        # (``leg_length``), and that field draws the next goal's candidates.
+        prev_field = grid.geodesic_field(points[0])
         for leg in range(k):
             p = points[-1]
             far &= np.hypot(xs[None, :] - p[0], zs[:, None] - p[2]) >= MIN_SEPARATION
-            d = grid.geodesic_field(p).distances
+            d = prev_field.distances
             finite = np.isfinite(d)
             if finite.any():
                 best_reach = max(best_reach, float(d[finite].max()))
@@ -251,7 +274,8 @@ def _sample_episode(
             cell = int(cand[rng.integers(cand.size)])
             r, c = np.unravel_index(cell, grid.shape)
             points.append(grid.cell_to_world(r, c)[0])
-            lengths.append(float(d[r, c]))
+            prev_field = grid.geodesic_field(points[-1])
+            lengths.append(leg_length(prev_field, p))
         else:
             goals = [GoalObject(int(cls), pt) for cls, pt in zip(classes, points[1:])]
             return Episode(
@@ -337,8 +361,9 @@ def validate_episode(episode: Episode, grid: NavGrid, nav_cfg: Optional[Navigati
     """Check that ``episode`` is playable on ``grid`` and return its reference lengths.
 
     The start must be navigable (``grid.check_start``), every goal on the navigable area and
-    reachable from the previous point.  The returned lengths are geodesic (the field of each
-    leg's start, like ``generate_episodes``), for callers to fill files that lack them.
+    reachable from the previous point.  The returned lengths are geodesic (``leg_lengths``: the
+    field of each leg's goal, like ``generate_episodes`` and the task), for callers to fill files
+    that lack them.
 
     Args:
         nav_cfg: if given, the grid's cell size is checked against it (a grid built with other
@@ -371,7 +396,7 @@ def validate_episode(episode: Episode, grid: NavGrid, nav_cfg: Optional[Navigati
     lengths: List[float] = []
     prev, prev_name = episode.start_position, f"the start {_fmt(episode.start_position)}"
     for i, g in enumerate(episode.goals):
-        d = float(grid.geodesic_field(prev).lookup(g.position))
+        d = leg_length(grid.geodesic_field(g.position), prev)
         if not np.isfinite(d):
             raise ValueError(
                 f"episode {eid!r}: goal {i + 1} ({g.name} at {_fmt(g.position)}) is unreachable "

@@ -10,7 +10,13 @@ found or after ``max_steps`` actions.  Reward per step:
     + success_reward (3.0) when a goal is found.
 
 When the goal switches, the previous distance is re-based on the new goal, so there is no
-negative jump.  The task is the only writer of episode state (``EpisodeStats``); metrics and
+negative jump.
+
+Reference lengths (SPL's L* and PPL's prefixes): an episode's own ``reference_lengths`` when it
+has them (an episode file's ``info.reference_lengths``, generated episodes), else measured at
+reset in the direction generator and validator use: leg j is the geodesic field of goal j looked
+up at the previous point (``multion.sim.episodes.leg_lengths``), the fields the task computes
+anyway for the distance to the goal; so leg 1 equals the agent's initial distance to goal 1.  The task is the only writer of episode state (``EpisodeStats``); metrics and
 sensors only read it.
 """
 
@@ -23,7 +29,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from multion.metrics.base import EpisodeStats
-from multion.sim.episodes import Episode
+from multion.sim.episodes import Episode, leg_lengths
 from multion.sim.navigation import GeodesicField
 from multion.sim.oracle import OracleMapConfig, OracleMaps
 from multion.sim.scene import GOAL_CLASSES
@@ -117,23 +123,40 @@ class MultiONTask:
         self.sim.set_agent(env, s, episode.start_position, episode.start_heading)
         self.sim.set_objects(env, episode.goals)
         fields = [self.field(s, g.position) for g in episode.goals]
-        points = [np.asarray(episode.start_position, float)] + [g.position for g in episode.goals]
-        legs = [float(f.lookup(p)) for f, p in zip(fields, points[:-1])]
+        legs = leg_lengths(fields, episode.start_position)
         for j, leg in enumerate(legs):
             if not np.isfinite(leg):
                 raise ValueError(
                     f"episode {episode.episode_id}: goal {j + 1} ({episode.goals[j].name} at "
                     f"{np.round(episode.goals[j].position, 2).tolist()}) is unreachable from the previous point"
                 )
+        reference = self.reference_lengths(episode, legs)
         self._fields[env] = fields
         self.episodes[env] = episode
         self.goal_classes[env] = -1
         self.goal_classes[env, :k] = [g.class_id for g in episode.goals]
-        self.stats.reset_env(env, k, legs, legs[0])
+        # The distance to the goal (reward, FOUND) is always the field's; L* is the episode's own.
+        self.stats.reset_env(env, k, reference, legs[0])
         if self.cfg.reset_previous_action:
             self.previous_action[env] = 0
         if self.oracle is not None:
             self.oracle.reset(env, s, episode.goals, self.sim.positions[env], self.sim.headings[env])
+
+    @staticmethod
+    def reference_lengths(episode: Episode, legs: Sequence[float]) -> List[float]:
+        """The legs' reference lengths (SPL's L*, PPL's prefixes): the episode's stored
+        ``reference_lengths`` when it has one per goal (an episode file's ``info.reference_lengths``:
+        the challenge scores an episode against its own), else ``legs``, measured here with the
+        goals' geodesic fields (``multion.sim.episodes.leg_lengths``, as generator and validator)."""
+        stored = list(episode.reference_lengths or [])
+        if not stored:
+            return [float(v) for v in legs]
+        if len(stored) != episode.num_goals or not all(np.isfinite(v) and v >= 0 for v in stored):
+            raise ValueError(
+                f"episode {episode.episode_id}: reference_lengths={stored!r} is invalid: valid: "
+                f"{episode.num_goals} finite numbers >= 0 (one per goal, metres), or none (then measured)"
+            )
+        return [float(v) for v in stored]
 
     @property
     def target_class(self) -> np.ndarray:

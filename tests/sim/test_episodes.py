@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import json
 import math
@@ -126,11 +127,13 @@ def test_generated_episodes_satisfy_the_task_rules(source, grids, k):
         rows, cols = grid.world_to_cell(points)
         assert len(set(labels[rows, cols].tolist())) == 1
         assert (labels[rows, cols] == labels[grid.largest_component_mask()][0]).all()
-        # independent re-check of every leg's geodesic length
+        # independent re-check of every leg: drawn in range by the previous point's field, its
+        # length measured with the goal's field at the previous point (the task's direction)
         for i in range(k):
             d = float(grid.geodesic_field(points[i]).lookup(points[i + 1]))
             assert cfg.min_distance <= d <= cfg.max_distance
-            assert d == pytest.approx(ep.reference_lengths[i], abs=1e-4)
+            assert float(grid.geodesic_field(points[i + 1]).lookup(points[i])) == ep.reference_lengths[i]
+            assert d == pytest.approx(ep.reference_lengths[i], abs=grid.cell_size)
         assert ep.info["geodesic_distance"] == pytest.approx(sum(ep.reference_lengths))
         # goals are distinct things to find: apart from each other and from the start
         xz = points[:, [0, 2]]
@@ -140,7 +143,44 @@ def test_generated_episodes_satisfy_the_task_rules(source, grids, k):
 
 def test_generated_episodes_validate_with_their_own_lengths(grids, val3):
     for ep in val3:
-        assert np.allclose(validate_episode(ep, grids(ep.scene_id)), ep.reference_lengths, rtol=0, atol=1e-6)
+        assert validate_episode(ep, grids(ep.scene_id)) == ep.reference_lengths  # exactly
+
+
+def test_generated_episodes_and_the_task_measure_the_same_lengths(source, val3):
+    # One direction everywhere (the goal's field at the previous point): an episode without
+    # stored lengths gets, in the task, exactly the generator's.
+    from multion.sim.simulator import Simulator
+    from multion.sim.task import MultiONTask, TaskConfig
+
+    scene_ids = sorted({e.scene_id for e in val3})
+    sim = Simulator([source.load(s) for s in scene_ids], 1, renderer={"name": "open3d", "width": 16, "height": 16})
+    task = MultiONTask(TaskConfig(), sim, None)
+    for ep in val3:
+        bare = Episode(ep.episode_id, ep.scene_id, ep.start_position, ep.start_rotation, ep.goals, [], ep.info)
+        task.reset_env(0, bare)
+        assert task.stats.reference_lengths[0, : ep.num_goals].tolist() == ep.reference_lengths
+        assert task.stats.distance_to_goal[0] == ep.reference_lengths[0]  # leg 1 = the initial distance
+
+
+def test_an_episode_file_is_played_with_its_stored_lengths(tmp_path, grids, val3):
+    from multion.sim.env import make_vector_env
+
+    stored = [[round(v + 1.0 + 0.5 * j, 3) for j, v in enumerate(ep.reference_lengths)] for ep in val3[:2]]
+    eps = [Episode(ep.episode_id, ep.scene_id, ep.start_position, ep.start_rotation, ep.goals, lengths, {})
+           for ep, lengths in zip(val3, stored)]
+    path = tmp_path / "stored.json.gz"
+    save_episodes(str(path), eps)
+    scene = {"name": "procedural", **{f.name: getattr(SMALL, f.name) for f in dataclasses.fields(SMALL)}}
+    env = make_vector_env({"scene": scene, "dataset": {"path": str(path), "split": "val"},
+                           "renderer": {"name": "open3d", "width": 16, "height": 16},
+                           "sensors": {"target_class": {"name": "target_class"}}}, num_envs=2)
+    env.reset(seed=0)
+    for i, ep in enumerate(val3[:2]):
+        assert env.task.episodes[i].episode_id == ep.episode_id
+        measured = validate_episode(ep, grids(ep.scene_id))
+        assert measured != stored[i]
+        assert env.task.stats.reference_lengths[i, :3].tolist() == stored[i]  # L* and L*_k: the file's
+        assert env.task.stats.distance_to_goal[i] == measured[0]  # the reward's distance: the field's
 
 
 def test_episodes_spread_over_scenes_and_splits_disjoint(source, val3):

@@ -128,3 +128,31 @@ def test_target_class_follows_goal(sim):
     for a in [FWD] * 9 + [F]:
         task.step([a])
     assert task.target_class[0] == 1
+
+
+def test_stored_reference_lengths_score_the_episode(sim):
+    # Stored L* legs [1.0, 2.0, 1.5] (the file's own, unlike the measured 3.5 / 3.5 / 3.0):
+    # the perfect run (path 8.75 m; 2.25 and 5.75 m at the first two FOUNDs) scores
+    # SPL = 4.5 / 8.75, PPL = 4.5 / 8.75 (k = 3); the reward's distance stays the field's.
+    task = MultiONTask(TaskConfig(), sim, None)
+    ep = episode()
+    ep.reference_lengths = [1.0, 2.0, 1.5]
+    task.reset_env(0, ep)
+    assert task.stats.reference_lengths[0, :3].tolist() == [1.0, 2.0, 1.5]
+    assert task.stats.distance_to_goal[0] == pytest.approx(3.5, abs=0.05)
+    for a in PERFECT:
+        task.step([a])
+    m = {k: float(v[0]) for k, v in compute_metrics(METRICS, task.stats).items()}
+    assert m["success"] == 1.0
+    assert m["spl"] == pytest.approx(4.5 / 8.75) and m["ppl"] == pytest.approx(4.5 / 8.75)
+    # none stored: measured with the goals' fields (leg 1 = the initial distance to goal 1)
+    task.reset_env(0, episode())
+    assert task.stats.reference_lengths[0, 0] == task.stats.distance_to_goal[0]
+
+
+@pytest.mark.parametrize("lengths", [[1.0, -2.0, 1.0], [1.0, float("nan"), 1.0], [1.0, 2.0]])
+def test_bad_stored_reference_lengths_are_named(sim, lengths):
+    ep = episode()
+    ep.reference_lengths = lengths
+    with pytest.raises(ValueError, match=r"episode e0: reference_lengths=.* is invalid: valid: 3 finite numbers >= 0"):
+        MultiONTask(TaskConfig(), sim, None).reset_env(0, ep)
