@@ -1,14 +1,14 @@
 """PPO's clipped objective (Schulman et al. 2017), as habitat-lab / openai baselines compute it.
 
-For M steps with probability ratio ``r = exp(log pi(a|s) - log pi_old(a|s))`` and (normalised)
-advantage ``A``:
+For M steps with probability ratio ``r = exp(log pi(a|s) - log pi_old(a|s))`` and advantage
+``A`` (normalised over the rollout unless ``ppo.normalize_advantage=false``):
 
 - policy loss  = -mean(min(r A, clip(r, 1 - eps, 1 + eps) A))
 - value loss   = 0.5 mean(max((V - R)^2, (V_clip - R)^2)), V_clip = V_old + clip(V - V_old, -eps, eps)
   (``clip_value_loss=False``: 0.5 mean((V - R)^2))
 - total        = policy loss + value_coef * value loss - entropy_coef * entropy
 
-``eps`` is passed to ``forward`` because it decays linearly over training
+``eps`` is passed to ``forward`` because it decays linearly over ``ppo.decay_steps``
 (``multion.train.rollout.linear_decay``); Marza et al. 2022 use 0.2, value coef 0.5, entropy 0.01.
 """
 

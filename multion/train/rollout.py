@@ -79,6 +79,23 @@ def gae(rewards: Array, values: Array, dones: Array, gamma: float, lam: float) -
     return advantages, advantages + values[:T]
 
 
+def add_truncation_bootstrap(rewards: Array, truncated: Array, final_values: Array, gamma: float) -> Array:
+    """``rewards + gamma * final_values`` where ``truncated``, ``rewards`` elsewhere (numpy or torch).
+
+    The standard correction for time-limit cuts (Pardo et al. 2018, "Time Limits in Reinforcement
+    Learning"): a step whose episode was cut by the time limit (truncated, not terminated) keeps
+    ``dones = True`` for ``gae`` (nothing flows across the reset), and its reward-to-go gets the
+    discounted value of the observation it ended in.  All arrays have one shape ((N,) for one
+    step, (T, N) for a rollout); ``final_values`` is read only where ``truncated``.
+    """
+    if isinstance(rewards, torch.Tensor):
+        fv = torch.as_tensor(final_values, device=rewards.device).to(rewards.dtype)
+        cut = torch.as_tensor(truncated, device=rewards.device).bool()
+        return torch.where(cut, rewards + gamma * fv, rewards)
+    rewards = np.asarray(rewards)
+    return np.where(np.asarray(truncated, bool), rewards + gamma * np.asarray(final_values, rewards.dtype), rewards)
+
+
 # -- recurrent state helpers ----------------------------------------------------------------
 def state_batch_dim(key: str, batch_dims: Optional[Mapping[str, int]] = None) -> int:
     """The dim holding the envs in state tensor ``key`` (see the module docstring)."""
@@ -219,11 +236,37 @@ class RolloutStorage:
         self._put(self.values, self.num_steps, next_value)
         self.advantages, self.returns = gae(self.rewards, self.values, self.dones, gamma, lam)
 
-    def normalized_advantages(self) -> torch.Tensor:
-        """Advantages normalised over the whole rollout: (A - mean) / (std + 1e-5)."""
+    @torch.no_grad()
+    def final_values(self, policy, final_obs: Mapping[str, Array], state: Mapping[str, torch.Tensor],
+                     cut: np.ndarray) -> torch.Tensor:
+        """(N,) V(final observation) of the envs in ``cut`` ((N,) bool; 0 elsewhere), in one
+        batched forward pass of ``policy`` over those envs, for ``add_truncation_bootstrap``.
+
+        ``state`` must be the recurrent state the policy returned when acting this step: the
+        state *before* the reset of those envs (their next episode starts from a zeroed state
+        only at the next step), which has seen the whole cut episode.  ``episode_start`` is
+        False, since the final observation continues that episode (a zeroed state would value it
+        as if the agent had just appeared there).  The pass runs on copies of those envs' state
+        (``select_state``) and samples nothing, so the RNG streams and exact resume are unchanged.
+        """
+        envs = np.flatnonzero(np.asarray(cut, bool))
+        idx = torch.from_numpy(envs).to(self.device)
+        obs = {k: _as_tensor(np.asarray(final_obs[k])[envs]).to(device=self.device, dtype=buf.dtype)[None]
+               for k, buf in self.obs.items()}
+        start = torch.zeros(1, len(envs), dtype=torch.bool, device=self.device)
+        out = policy(obs, select_state(state, idx, self.batch_dims), start)
+        values = torch.zeros(self.num_envs, dtype=out.value.dtype, device=self.device)
+        values[idx] = out.value[0]
+        return values
+
+    def normalized_advantages(self, normalize: bool = True) -> torch.Tensor:
+        """Advantages normalised over the whole rollout: (A - mean) / (std + 1e-5) (``stats_fn``'s
+        mean and std when set); ``normalize=False``: the raw advantages (``stats_fn`` not called)."""
         if self.advantages is None:
             raise RuntimeError("call compute(next_value, gamma, lam) before asking for advantages")
         adv = self.advantages
+        if not normalize:
+            return adv
         if self.stats_fn is not None:  # e.g. the mean and std over all ranks' rollouts
             mean, std = self.stats_fn(adv)
         else:
@@ -231,7 +274,7 @@ class RolloutStorage:
         return (adv - mean) / (std + ADV_EPS)
 
     def recurrent_minibatches(
-        self, num_minibatches: int, generator: Optional[torch.Generator] = None
+        self, num_minibatches: int, generator: Optional[torch.Generator] = None, normalize_advantage: bool = True
     ) -> Iterator[Dict[str, object]]:
         """One epoch of minibatches, each holding whole env sequences.
 
@@ -239,7 +282,8 @@ class RolloutStorage:
         into ``num_minibatches`` groups of ``num_envs // num_minibatches``.  Each minibatch is
         a dict: ``obs`` {k: (T, B, ...)}, ``state`` (those envs' state at t = 0),
         ``episode_start`` (T, B), ``actions``, ``old_log_probs``, ``old_values``,
-        ``advantages`` (normalised over the whole rollout), ``returns`` (all (T, B)) and
+        ``advantages`` (normalised over the whole rollout unless ``normalize_advantage=False``),
+        ``returns`` (all (T, B)) and
         ``env_indices`` (B,).
         """
         if num_minibatches < 1 or self.num_envs % num_minibatches != 0:
@@ -247,7 +291,7 @@ class RolloutStorage:
                 f"num_envs ({self.num_envs}) must be divisible by num_minibatches ({num_minibatches}) "
                 f"for recurrent minibatches of whole env sequences"
             )
-        advantages = self.normalized_advantages()
+        advantages = self.normalized_advantages(normalize_advantage)
         assert self.returns is not None
         T = self.num_steps
         perm = torch.randperm(self.num_envs, generator=generator)

@@ -6,6 +6,20 @@ auxiliary heads on the GRU features) -> log -> checkpoint.  Reference values (DE
 (eps 1e-5), clip 0.2 with linear decay of lr and clip, gamma 0.99, GAE lambda 0.95, max grad
 norm 0.2.
 
+Where the defaults differ from the reference's multinav config (``ppo_multinav.yaml``), a
+``ppo.*`` key gives the reference's behaviour (``ppo.decay_steps=614400000
+ppo.normalize_advantage=false ppo.bootstrap_truncated=false``):
+
+- ``decay_steps``: the reference decays lr and clip over ``NUM_UPDATES: 300000`` updates of
+  16 x 128 steps (614.4 M env steps), so in its 70 M steps they barely decay; by default here
+  they reach 0 at the run's planned steps.
+- ``normalize_advantage``: the reference's multinav config sets ``use_normalized_advantage:
+  False``; normalised here by default (over all ranks' rollouts in a data-parallel run).
+- ``bootstrap_truncated``: off by default, as in the reference (a time-limit cut is treated as
+  terminal).  On: for envs cut by the time limit at step t, ``rewards[t] += gamma *
+  V(final_obs)`` with ``dones[t]`` still True for GAE; V is one batched forward pass at that
+  step in the state *before* the reset (``RolloutStorage.final_values`` says why).
+
 Exact resume: a checkpoint holds the model, the auxiliary heads, the optimizer, the update and
 step counters, every RNG state, the envs' mid-episode state and the rollout's last observation
 and recurrent state, so ``resume=<path>`` continues as if the run had never stopped.
@@ -27,6 +41,7 @@ import torch
 from tqdm.auto import tqdm
 
 from multion.train import distributed
+from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.agents.build import build_agent
 from multion.core.build import check_required_sensors
 from multion.core.registry import config_to_dict
@@ -45,7 +60,7 @@ class PPOConfig:
     num_minibatches: int = 4
     """Minibatches per epoch; each holds whole env sequences (num_envs must be divisible)."""
     lr: float = 2.5e-4
-    """Adam learning rate (decays linearly to 0 when linear_decay)."""
+    """Adam learning rate (decays linearly to 0 over decay_steps when linear_decay)."""
     eps: float = 1e-5
     """Adam epsilon."""
     gamma: float = 0.99
@@ -55,7 +70,23 @@ class PPOConfig:
     max_grad_norm: float = 0.2
     """Gradient clipping (global norm)."""
     linear_decay: bool = True
-    """Decay lr and the PPO clip linearly over total_steps."""
+    """Decay lr and the PPO clip linearly to 0 over decay_steps env steps (then hold them at 0)."""
+    decay_steps: Optional[int] = None
+    """Env steps over which lr and clip decay to 0 (an integer > 0); None: the run's planned steps."""
+    normalize_advantage: bool = True
+    """Normalise advantages to mean 0, std 1 over the rollout (all ranks'); the reference's multinav: False."""
+    bootstrap_truncated: bool = False
+    """At a time-limit cut add gamma * V(final observation) to the step's reward (False: no bootstrap, as the reference)."""
+
+    def __post_init__(self) -> None:
+        d = self.decay_steps
+        if d is not None and (isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d <= 0):
+            raise ValueError(f"ppo.decay_steps={d!r} is invalid: valid: an integer > 0 (env steps) or null "
+                             "(decay over the run's planned steps)")
+        for key in ("linear_decay", "normalize_advantage", "bootstrap_truncated"):
+            v = getattr(self, key)
+            if not isinstance(v, (bool, np.bool_)):
+                raise ValueError(f"ppo.{key}={v!r} is invalid: valid: true or false")
 
 
 @dataclass
@@ -210,7 +241,8 @@ class Trainer:
         # -- experiment: env, agent, losses (all sensor needs checked before any step) --------
         self.env = make_vector_env(env_cfg, num_envs=self.num_envs, split=c.get("train_split", "train"),
                                    shuffle=True, progress=progress,
-                                   shard=(self.rank, self.dist.world_size) if self.dist.enabled else None)
+                                   shard=(self.rank, self.dist.world_size) if self.dist.enabled else None,
+                                   final_obs=self.ppo.bootstrap_truncated)
         sensors = list(self.env.single_observation_space.spaces)
         self.agent = build_agent(c["agent"], self.env.single_observation_space, self.env.camera).to(self.device)
         rl = loss.get("rl") or {"name": "ppo"}
@@ -232,15 +264,17 @@ class Trainer:
             self.ppo.num_steps, self.num_envs, self.env.single_observation_space,
             self.agent.initial_state(self.num_envs, self.device), device=self.device,
         )
-        if self.dist.enabled:  # advantages normalised over all ranks' rollouts
+        if self.dist.enabled and self.ppo.normalize_advantage:  # normalised over all ranks' rollouts
             self.storage.stats_fn = self.dist.mean_std
         self.generator = torch.Generator().manual_seed(self.rank_seed)
         self.steps_per_update = self.ppo.num_steps * self.num_envs * self.dist.world_size
         """Env steps of one update, all ranks together."""
         self.num_updates = max(1, math.ceil(self.total_steps / self.steps_per_update))
         self.planned_steps = self.num_updates * self.steps_per_update
-        """Where training stops (and the lr / clip schedules reach 0): whole updates >= total_steps.
-        Counted in env steps, so that a run resumed on another number of ranks keeps its schedule."""
+        """Where training stops: whole updates >= total_steps.  Counted in env steps, so that a run
+        resumed on another number of ranks keeps its schedule."""
+        self.decay_steps = int(self.ppo.decay_steps) if self.ppo.decay_steps is not None else self.planned_steps
+        """Env steps at which the lr / clip schedules reach 0 (``ppo.decay_steps``, else planned_steps)."""
         self.update = 0
         self.env_steps = 0
         self.episode_window: deque = deque(maxlen=int(c.get("stats_window", 50)))
@@ -276,9 +310,16 @@ class Trainer:
                     self.episode_window.append({k: float(fin[k][i]) for k in self.env.metrics})
                     self.reward_window.append(float(self._episode_reward[i]))
                     self._episode_reward[i] = 0.0
+            rewards = torch.from_numpy(reward).to(self.device)
+            cut = trunc & ~term
+            if self.ppo.bootstrap_truncated and cut.any():  # rewards[t] += gamma V(final obs); done stays
+                rewards = add_truncation_bootstrap(
+                    rewards, torch.from_numpy(cut).to(self.device),
+                    st.final_values(self.agent, infos["final_obs"], state, cut), self.ppo.gamma,
+                )
             st.insert(
                 t, actions, log_probs, values,
-                torch.from_numpy(reward).to(self.device), torch.from_numpy(done).to(self.device),
+                rewards, torch.from_numpy(done).to(self.device),
                 obs, torch.from_numpy(done).to(self.device),
             )
         with torch.no_grad():
@@ -322,7 +363,8 @@ class Trainer:
         data_step = self.env_steps - self.steps_per_update
         t0 = time.perf_counter()
         for _ in range(self.ppo.epochs):
-            for mb in self.storage.recurrent_minibatches(self.ppo.num_minibatches, self.generator):
+            for mb in self.storage.recurrent_minibatches(self.ppo.num_minibatches, self.generator,
+                                                         normalize_advantage=self.ppo.normalize_advantage):
                 total, logs = self.minibatch_loss(mb, clip, data_step)
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
@@ -477,11 +519,11 @@ class Trainer:
         try:
             done_updates = 0
             while self.env_steps < self.planned_steps:
-                frac = self.env_steps / self.planned_steps if self.ppo.linear_decay else 0.0
-                lr = self.ppo.lr * (1 - frac)
+                step = self.env_steps if self.ppo.linear_decay else 0
+                lr = linear_decay(self.ppo.lr, step, self.decay_steps)
                 for g in self.optimizer.param_groups:
                     g["lr"] = lr
-                clip = self.rl_loss.cfg.clip * (1 - frac)
+                clip = linear_decay(self.rl_loss.cfg.clip, step, self.decay_steps)
 
                 t0 = time.perf_counter()
                 r = self.collect_rollout()

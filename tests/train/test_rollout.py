@@ -9,7 +9,14 @@ from gymnasium import spaces
 from torch import nn
 
 from multion.agents.policy import Policy, PolicyOutput
-from multion.train.rollout import RolloutStorage, gae, linear_decay, select_state, state_batch_dim
+from multion.train.rollout import (
+    RolloutStorage,
+    add_truncation_bootstrap,
+    gae,
+    linear_decay,
+    select_state,
+    state_batch_dim,
+)
 
 
 # -- GAE ------------------------------------------------------------------------------------
@@ -31,6 +38,36 @@ def test_gae_hand_worked_example():
     assert isinstance(adv_t, torch.Tensor)
     np.testing.assert_allclose(adv_t.numpy()[:, 0], [0.68, -1.0, 2.43], atol=1e-12)
     np.testing.assert_allclose(ret_t.numpy()[:, 0], [1.18, 0.0, 2.63], atol=1e-12)
+
+
+def test_truncation_bootstrap_hand_worked_example():
+    # The rollout of test_gae_hand_worked_example in two envs (gamma = 0.9, lam = 0.8): both end
+    # their episode at t = 1 (dones [F, T, F]); env 0 was cut by the time limit with
+    # V(final obs) = 2.0, env 1 terminated (its final value, NaN here, must not be read).
+    # env 0: r1 += 0.9 * 2.0 -> 1.8; the episode is still cut for GAE:
+    #   t = 2: delta = 2 + 0.9 * 0.7 - 0.2 = 2.43;                 A2 = 2.43
+    #   t = 1: delta = 1.8 + 0 (done) - 1.0 = 0.8;                 A1 = 0.8 (nothing flows back)
+    #   t = 0: delta = 1 + 0.9 * 1.0 - 0.5 = 1.4;                  A0 = 1.4 + 0.72 * 0.8 = 1.976
+    #   returns = [1.976 + 0.5, 0.8 + 1.0, 2.43 + 0.2] = [2.476, 1.8, 2.63]
+    # env 1: unchanged: A = [0.68, -1.0, 2.43], returns [1.18, 0.0, 2.63]
+    rewards = np.array([[1.0, 1.0], [0.0, 0.0], [2.0, 2.0]])
+    values = np.array([[0.5, 0.5], [1.0, 1.0], [0.2, 0.2], [0.7, 0.7]])
+    dones = np.array([[False, False], [True, True], [False, False]])
+    truncated = np.array([[False, False], [True, False], [False, False]])
+    final_values = np.array([[0.0, 0.0], [2.0, np.nan], [0.0, 0.0]])
+    boot = add_truncation_bootstrap(rewards, truncated, final_values, 0.9)
+    np.testing.assert_allclose(boot, [[1.0, 1.0], [1.8, 0.0], [2.0, 2.0]], atol=1e-12)
+    adv, ret = gae(boot, values, dones, 0.9, 0.8)
+    np.testing.assert_allclose(adv[:, 0], [1.976, 0.8, 2.43], atol=1e-12)
+    np.testing.assert_allclose(ret[:, 0], [2.476, 1.8, 2.63], atol=1e-12)
+    np.testing.assert_allclose(adv[:, 1], [0.68, -1.0, 2.43], atol=1e-12)
+    np.testing.assert_allclose(ret[:, 1], [1.18, 0.0, 2.63], atol=1e-12)
+    # torch, one step at a time (as the trainer calls it): the same numbers
+    rows = [add_truncation_bootstrap(torch.tensor(rewards[t]), torch.tensor(truncated[t]),
+                                     torch.tensor(final_values[t]), 0.9) for t in range(3)]
+    adv_t, ret_t = gae(torch.stack(rows), torch.tensor(values), torch.tensor(dones), 0.9, 0.8)
+    np.testing.assert_allclose(adv_t.numpy(), adv, atol=1e-12)
+    np.testing.assert_allclose(ret_t.numpy(), ret, atol=1e-12)
 
 
 def slow_gae(rewards, values, dones, gamma, lam):
@@ -179,6 +216,24 @@ def test_advantages_normalised_over_the_whole_rollout():
     assert torch.allclose(full, expected, atol=1e-6)
     assert full.mean().abs() < 1e-5 and (full.std() - 1).abs() < 1e-3
     assert not torch.allclose(st.advantages, full)  # the raw advantages are kept
+
+
+def test_advantages_raw_when_normalisation_is_off_and_stats_fn_only_when_on():
+    st = filled_storage()
+    calls = []
+
+    def stats(adv):  # stands for the all-ranks mean / std of a data-parallel run
+        calls.append(adv.shape)
+        return torch.tensor(1.0), torch.tensor(2.0)
+
+    st.stats_fn = stats
+    full = torch.zeros(T, N)
+    for mb in st.recurrent_minibatches(2, torch.Generator().manual_seed(0), normalize_advantage=False):
+        full[:, mb["env_indices"]] = mb["advantages"]
+    assert torch.equal(full, st.advantages) and calls == []
+    for mb in st.recurrent_minibatches(2, torch.Generator().manual_seed(0)):
+        full[:, mb["env_indices"]] = mb["advantages"]
+    assert torch.allclose(full, (st.advantages - 1.0) / (2.0 + 1e-5)) and calls == [(T, N)]
 
 
 def test_indivisible_minibatches_and_missing_compute_are_errors():

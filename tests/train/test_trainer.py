@@ -144,3 +144,112 @@ def test_final_evaluation_acts_by_argmax_or_samples_as_configured(tmp_path, monk
     monkeypatch.setattr(trainer_mod, "PolicyActor", recording)
     result = Trainer(tiny_cfg(tmp_path, eval_episodes=2, eval_envs=1, eval_deterministic=flag)).train()
     assert seen == [flag] and len(result["eval"]["episodes"]) == 2
+
+
+# -- the PPO options (decay horizon, advantage normalisation, bootstrap at truncation) -------
+PPO = {"num_steps": 6, "epochs": 2, "num_minibatches": 2}
+
+
+def test_decay_steps_sets_the_horizon_of_lr_and_clip(tmp_path):
+    # 4 updates of 12 steps; decay over 96 steps: halfway at the end; over 24: 0 from update 3 on
+    hist = Trainer(tiny_cfg(tmp_path / "a", ppo=dict(PPO, decay_steps=96))).train()["history"]
+    assert [h["train/lr"] for h in hist] == pytest.approx([2.5e-4 * (1 - s / 96) for s in (0, 12, 24, 36)])
+    assert [h["train/clip"] for h in hist] == pytest.approx([0.2 * (1 - s / 96) for s in (0, 12, 24, 36)])
+    hist = Trainer(tiny_cfg(tmp_path / "b", ppo=dict(PPO, decay_steps=24))).train()["history"]
+    assert [h["train/lr"] for h in hist] == pytest.approx([2.5e-4, 1.25e-4, 0.0, 0.0])
+    # null: the run's planned steps (48), as before the option existed
+    hist = Trainer(tiny_cfg(tmp_path / "c", ppo=dict(PPO, decay_steps=None))).train()["history"]
+    assert [h["train/lr"] for h in hist] == pytest.approx([2.5e-4 * (1 - s / 48) for s in (0, 12, 24, 36)])
+
+
+@pytest.mark.parametrize("over, match", [
+    ({"decay_steps": 0}, r"ppo.decay_steps=0 is invalid: valid: an integer > 0 .* or null"),
+    ({"decay_steps": -5}, r"ppo.decay_steps=-5 is invalid"),
+    ({"decay_steps": 1.5}, r"ppo.decay_steps=1.5 is invalid"),
+    ({"decay_steps": True}, r"ppo.decay_steps=True is invalid"),
+    ({"normalize_advantage": "no"}, r"ppo.normalize_advantage='no' is invalid: valid: true or false"),
+    ({"bootstrap_truncated": 1}, r"ppo.bootstrap_truncated=1 is invalid: valid: true or false"),
+])
+def test_bad_ppo_options_are_named(over, match):
+    from multion.train.trainer import PPOConfig
+
+    with pytest.raises(ValueError, match=match):
+        PPOConfig(**over)
+
+
+@pytest.mark.parametrize("normalize", [True, False])
+def test_normalize_advantage_option_reaches_the_minibatches(tmp_path, monkeypatch, normalize):
+    t = Trainer(tiny_cfg(tmp_path, ppo=dict(PPO, normalize_advantage=normalize), total_steps=24))
+    raw = []
+    orig = t.minibatch_loss
+
+    def spy(mb, clip, step):
+        raw.append(torch.equal(mb["advantages"], t.storage.advantages.index_select(1, mb["env_indices"])))
+        return orig(mb, clip, step)
+
+    monkeypatch.setattr(t, "minibatch_loss", spy)
+    t.train()
+    assert len(raw) == 2 * 2 * 2 and all(r == (not normalize) for r in raw)
+
+
+@pytest.mark.parametrize("agent", ["no_map", "proj_neural_map"])
+def test_bootstrap_truncated_adds_gamma_times_the_value_of_the_final_observation(tmp_path, monkeypatch, agent):
+    """Against the same run without the option: only the truncated steps' rewards differ, by
+    gamma * V(final obs) computed per env from the recurrent state before that env's reset."""
+    from multion.train.rollout import select_state
+
+    over = dict(task={"max_steps": 3}, ppo=dict(PPO, num_steps=12))  # many time-limit cuts
+    on = Trainer(tiny_cfg(tmp_path / "on", agent, **dict(over, ppo=dict(over["ppo"], bootstrap_truncated=True))))
+    states, steps = [], []
+    act, step = on.agent.act, on.env.step
+
+    def record_act(*a, **k):
+        out = act(*a, **k)
+        states.append({k_: v.clone() for k_, v in out[3].items()})
+        return out
+
+    def record_step(actions):
+        out = step(actions)
+        steps.append((out[2].copy(), out[3].copy(), copy.deepcopy(out[4].get("final_obs"))))
+        return out
+
+    monkeypatch.setattr(on.agent, "act", record_act)
+    monkeypatch.setattr(on.env, "step", record_step)
+
+    def first_rollout(tr):
+        obs, _ = tr.env.reset(seed=tr.rank_seed)
+        tr.storage.set_first(obs, torch.ones(tr.num_envs, dtype=torch.bool))
+        tr.collect_rollout()
+
+    first_rollout(on)  # each trainer seeds the global RNGs when built: one after the other
+    off = Trainer(tiny_cfg(tmp_path / "off", agent, **over))
+    first_rollout(off)
+    a, b = on.storage, off.storage
+    assert torch.equal(a.actions, b.actions) and torch.equal(a.dones, b.dones)  # the same rollout
+    cuts = 0
+    gamma = on.ppo.gamma
+    for t, (term, trunc, final_obs) in enumerate(steps[: on.ppo.num_steps]):
+        for i in range(on.num_envs):
+            diff = float(a.rewards[t, i] - b.rewards[t, i])
+            if trunc[i] and not term[i]:
+                assert bool(a.dones[t, i])  # still cut for GAE
+                obs = {k: torch.as_tensor(np.asarray(v[i : i + 1]))[None].to(a.obs[k].dtype) for k, v in final_obs.items()}
+                with torch.no_grad():
+                    value = on.agent(obs, select_state(states[t], torch.tensor([i])), torch.zeros(1, 1, dtype=torch.bool)).value
+                assert diff == pytest.approx(gamma * float(value), abs=1e-5)
+                cuts += 1
+            else:
+                assert diff == 0.0
+    assert cuts >= 2
+
+
+def test_reference_ppo_options_resume_exactly(tmp_path):
+    over = dict(task={"max_steps": 3},
+                ppo=dict(PPO, decay_steps=96, normalize_advantage=False, bootstrap_truncated=True))
+    full = Trainer(tiny_cfg(tmp_path / "full", **over)).train()["history"]
+    cfg = tiny_cfg(tmp_path / "cut", **over)
+    first = Trainer(cfg).train(stop_after_updates=2)
+    rest = Trainer(copy.deepcopy(cfg)).train(resume=os.path.join(cfg["checkpoint_dir"], "ckpt_000002.pt"))["history"]
+    assert losses(first["history"]) + losses(rest) == losses(full)
+    assert [h["train/lr"] for h in rest] == [h["train/lr"] for h in full[2:]] == pytest.approx(
+        [2.5e-4 * (1 - 24 / 96), 2.5e-4 * (1 - 36 / 96)])
