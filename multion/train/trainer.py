@@ -616,14 +616,77 @@ class Trainer:
         return {"summary": summary, "episodes": rows, "path": path}
 
 
+#: Keys every multion checkpoint holds (``Trainer.state_dict``), with the type each must have.
+CHECKPOINT_KEYS = {
+    "config": dict, "agent_name": str, "model": dict, "aux": dict, "optimizer": dict, "update": int,
+    "env_steps": int, "rng": dict, "env": dict, "storage": dict, "windows": dict,
+}
+
+
+def checkpoint_safe_globals() -> List[Any]:
+    """The only non-torch types a checkpoint may hold: numpy arrays, their dtypes and scalars (the
+    numpy RNG state, the envs' state, the reward window).  Python's ``random`` state is a tuple of
+    ints and the rest are tensors, dicts, lists and plain values, which ``weights_only`` loads."""
+    try:
+        from numpy._core import multiarray
+    except ImportError:  # pragma: no cover - numpy < 2
+        from numpy.core import multiarray  # type: ignore[no-redef]
+    types: List[Any] = [np.ndarray, np.dtype, multiarray._reconstruct, multiarray.scalar]
+    for name in ("bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64",
+                 "float16", "float32", "float64", "complex64", "complex128"):
+        types.append(type(np.dtype(name)))
+    return types
+
+
+def _refused_globals(path: str) -> List[str]:
+    """The types (``module.name``) a checkpoint file names beyond ``checkpoint_safe_globals``,
+    read without unpickling anything."""
+    allowed = {f"{t.__module__}.{t.__qualname__}" for t in checkpoint_safe_globals()}
+    allowed |= {"numpy.core.multiarray._reconstruct", "numpy.core.multiarray.scalar"}
+    try:
+        held = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    except Exception:  # noqa: BLE001 - an unreadable file: the caller names the error
+        return []
+    return sorted(set(held) - allowed)
+
+
 def load_checkpoint_file(path: str) -> Dict[str, Any]:
-    """Read a multion checkpoint, with a clear error for a missing, corrupt or foreign file."""
+    """Read a multion checkpoint, with a clear error for a missing, corrupt, foreign or unsafe file.
+
+    Loaded with ``weights_only=True``: nothing in the file runs.  Besides tensors and plain
+    values only the types of ``checkpoint_safe_globals`` are accepted; a file that names any
+    other type (a pickle that would build an object or call a function) is refused, naming it.
+    The format tag and the keys of ``CHECKPOINT_KEYS`` are checked before anything is used.
+    """
+    import pickle
+
     if not os.path.isfile(path):
         raise FileNotFoundError(f"checkpoint {os.path.abspath(path)} does not exist")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        with torch.serialization.safe_globals(checkpoint_safe_globals()):
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        import re
+
+        refused = _refused_globals(path) or re.findall(r"GLOBAL ([\w.]+)", str(e))
+        if refused or "weights only" in str(e).lower():
+            detail = re.search(r"WeightsUnpickler error: \s*(.+)", str(e))
+            what = (", ".join(refused) if refused else
+                    f"a pickle the safe loader cannot read ({detail.group(1).strip() if detail else 'unsupported'})")
+            raise ValueError(f"checkpoint {path} is refused: it holds {what}, which a multion checkpoint never "
+                             "holds (only tensors, numpy arrays and plain values); nothing in it was run") from None
+        raise ValueError(f"checkpoint {path} is corrupt or not a torch file (UnpicklingError: {e})") from None
     except Exception as e:  # noqa: BLE001 - torch raises many kinds for a broken file
-        raise ValueError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}: {e})") from None
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise ValueError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}: {first})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a multion checkpoint (expected format {CHECKPOINT_FORMAT!r})")
+    missing = sorted(k for k in CHECKPOINT_KEYS if k not in ckpt)
+    wrong = sorted(k for k, t in CHECKPOINT_KEYS.items() if k in ckpt and not isinstance(ckpt[k], t))
+    if missing or wrong:
+        raise ValueError(f"checkpoint {path} is incomplete or damaged: "
+                         + "; ".join(([f"missing key(s) {', '.join(missing)}"] if missing else [])
+                                     + ([f"wrong type of {', '.join(wrong)}"] if wrong else [])))
+    if not isinstance(ckpt["config"].get("agent"), dict):
+        raise ValueError(f"checkpoint {path} is damaged: its config has no agent")
     return ckpt
