@@ -76,6 +76,7 @@ from multion.train.tracking_pending import (
     _note,
     _read_ops,
     _write_ops,
+    check_ops,
     replay_pending,
 )
 from multion.train.tracking_store import (
@@ -346,8 +347,8 @@ class MlflowTracker(Tracker):
             self._run_id = run.info.run_id
             self._ended = False
             self._pending_file = self._pending_path(nested)
+            self._adopt_pending_file()  # checked first: a crafted file refuses the resume before anything changes
             client.update_run(self._run_id, status="RUNNING")
-            self._adopt_pending_file()
             existing = dict(run.data.params)
             new_params = self._param_strings(nested)
             changed = sorted(k for k, v in new_params.items() if k in existing and existing[k] != v)
@@ -491,6 +492,7 @@ class MlflowTracker(Tracker):
     def _reset_pending(self) -> None:
         self._pending: List[Dict[str, Any]] = []
         self._pending_file: Optional[Path] = None
+        self._artifact_roots: List[str] = []
         self._last_try = 0.0
         self._last_error = ""
         self._file_ok = True
@@ -502,6 +504,7 @@ class MlflowTracker(Tracker):
 
     def _pending_path(self, nested: Mapping[str, Any]) -> Path:
         folder = self.config.pending_dir or nested.get("checkpoint_dir") or DEFAULT_PENDING_DIR
+        self._artifact_roots = [nested["checkpoint_dir"]] if nested.get("checkpoint_dir") else []
         return Path(str(folder)).expanduser().resolve() / f"{PENDING_PREFIX}{self._run_id}.jsonl"
 
     def _adopt_pending_file(self) -> None:
@@ -510,7 +513,11 @@ class MlflowTracker(Tracker):
         file = self._pending_file
         if file is None or not file.is_file():
             return
-        ops = [op for op in _read_ops(file) if op.get("op") != "set_terminated"]
+        # Read as untrusted input: only this run's calls, artifacts from its own folders.
+        ops, lines = _read_ops(file, with_lines=True)
+        roots = [file.parent] + [Path(str(d)).expanduser().resolve() for d in self._artifact_roots]
+        check_ops(file, ops, lines, self._run_id, self.tracking_uri, roots)
+        ops = [op for op in ops if op.get("op") != "set_terminated"]
         for op in ops:
             op["uri"] = self.tracking_uri
         self._pending = ops
@@ -614,10 +621,12 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     rp = sub.add_parser("replay", help="send a pending file's calls to its run")
     rp.add_argument("files", nargs="+", help="mlflow_pending_<run id>.jsonl files")
     rp.add_argument("--uri", default=None, help="tracking URI to send them to (default: the one in the file)")
+    rp.add_argument("--artifact-root", default=None,
+                    help="a folder artifacts may be uploaded from besides the file's own (the run's checkpoint folder)")
     args = parser.parse_args(argv)
     for name in args.files:
         try:
-            res = replay_pending(name, uri=args.uri)
+            res = replay_pending(name, uri=args.uri, artifact_root=args.artifact_root)
         except (OSError, ValueError, RuntimeError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 1
