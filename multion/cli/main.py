@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import difflib
 import os
+import re
 import sys
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Tuple
 
 CONFIG_PATH = "pkg://multion.configs"
 
@@ -43,12 +44,93 @@ def usage() -> str:
     lines = ["usage: multion <command> [key=value ...]", "", "commands:"]
     for name, (_, _, text) in COMMANDS.items():
         lines.append(f"  {name:<10} {text}")
-    lines += ["", "Show a command's composed config: multion <command> --cfg job"]
+    lines += ["", "Show a command's composed config: multion <command> --cfg job",
+              "An error prints one line; --debug (or HYDRA_FULL_ERROR=1) shows its traceback."]
     return "\n".join(lines)
 
 
+def _env_set(name: str) -> bool:
+    return os.environ.get(name, "") not in ("", "0", "false", "False")
+
+
+def _one_line(text: str, limit: int = 1500) -> str:
+    """A message as one line: its lines joined by ``; `` (a trailing period dropped first)."""
+    parts = [ln.strip() for ln in str(text).strip().splitlines() if ln.strip()]
+    line = "; ".join(p[:-1] if p.endswith(".") and i < len(parts) - 1 else p for i, p in enumerate(parts))
+    return line if len(line) <= limit else line[: limit - 3] + "..."
+
+
+def _chain(e: BaseException) -> List[BaseException]:
+    out, seen = [], set()
+    cur: Optional[BaseException] = e
+    while cur is not None and id(cur) not in seen:
+        seen.add(id(cur))
+        out.append(cur)
+        cur = cur.__cause__ or cur.__context__
+    return out
+
+
+def _override_of(key: str, args: List[str]) -> str:
+    """The command line's override of ``key`` (``ppo.lrr=1e-4``), else ``key``."""
+    for a in args:
+        if "=" in a and a.split("=", 1)[0].lstrip("+~") == key:
+            return a
+    return key
+
+
+def describe_error(cmd: str, e: BaseException, args: List[str]) -> Tuple[str, int]:
+    """``(one-line message, exit code)`` for an error of ``multion cmd args``: the config key, the
+    bad value and what is valid where the error says them."""
+    from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException, ValidationError
+
+    chain = _chain(e)
+    for err in chain:
+        if isinstance(err, (ConfigAttributeError, ConfigKeyError)) and getattr(err, "full_key", None):
+            full, leaf = str(err.full_key), str(getattr(err, "key", "") or err.full_key.rsplit(".", 1)[-1])
+            parent = getattr(err, "parent_node", None)
+            group = full.rpartition(".")[0]
+            keys: List[str] = []
+            try:
+                keys = sorted(str(k) for k in parent.keys()) if parent is not None else []
+            except Exception:  # noqa: BLE001
+                keys = []
+            close = difflib.get_close_matches(leaf, keys, n=1)
+            hint = f"; did you mean '{group + '.' if group else ''}{close[0]}'?" if close else ""
+            where = group or cmd
+            listing = f" Keys of {where}: {', '.join(keys)}" if keys else ""
+            return f"{_override_of(full, args)}: no config key {leaf!r} in {where}{hint}{listing}", 2
+        if isinstance(err, ValidationError) and getattr(err, "full_key", None):
+            msg = _one_line(str(getattr(err, "msg", "") or err).split("\n    full_key")[0])
+            return f"{_override_of(str(err.full_key), args)}: {msg}", 2
+    from hydra.errors import HydraException
+
+    from multion.cli.schema import ConfigError
+
+    first = chain[0]
+    if isinstance(first, ConfigError):
+        return _one_line(str(first)), 2
+    if isinstance(first, (HydraException, OmegaConfBaseException)):
+        text = str(first)
+        cause = first.__cause__
+        if isinstance(cause, OmegaConfBaseException):
+            text += "\n" + str(getattr(cause, "msg", "") or cause).split("\n    full_key")[0]
+        text = re.sub(r" expecting \{[^}]*\}", "", text)  # the override grammar's token list
+        return _one_line(text.replace("\nTo append to your config use", "; to add a key use")), 2
+    from multion.core.registry import RegistryError
+
+    if isinstance(first, (ValueError, FileNotFoundError, PermissionError, RegistryError, RuntimeError, OSError,
+                          KeyError)) and type(first).__module__.split(".")[0] in ("builtins", "multion"):
+        return _one_line(str(first) if not isinstance(first, KeyError) else f"missing key {first}"), 1
+    return (f"{type(first).__name__}: {_one_line(str(first))} (internal error; "
+            f"'multion {cmd} --debug ...' shows the traceback)"), 1
+
+
 def main(argv: Optional[List[str]] = None) -> None:
+    """The console script.  Every error prints one line ``multion <command>: <message>`` on stderr
+    and exits non-zero; ``--debug`` (or ``HYDRA_FULL_ERROR=1``) shows the traceback instead."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv or _env_set("HYDRA_FULL_ERROR")
+    argv = [a for a in argv if a != "--debug"]
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())
         return
@@ -56,9 +138,34 @@ def main(argv: Optional[List[str]] = None) -> None:
     if cmd not in COMMANDS:
         close = difflib.get_close_matches(cmd, COMMANDS, n=1)
         hint = f" Did you mean {close[0]!r}?" if close else ""
-        print(f"multion: unknown command {cmd!r}.{hint}\n\n{usage()}", file=sys.stderr)
+        print(f"multion: unknown command {cmd!r}.{hint} Commands: {', '.join(COMMANDS)} (multion --help)",
+              file=sys.stderr)
         raise SystemExit(2)
+    args = argv[1:]
+    try:
+        _run(cmd, args)
+    except SystemExit as e:
+        if e.code is None or isinstance(e.code, int):
+            raise
+        if debug:
+            raise
+        print(f"multion {cmd}: {_one_line(str(e.code))}", file=sys.stderr)
+        raise SystemExit(getattr(e, "exit_code", 1)) from None
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print(f"multion {cmd}: interrupted (Ctrl-C)", file=sys.stderr)
+        raise SystemExit(130) from None
+    except Exception as e:  # noqa: BLE001 - every error becomes one line
+        if debug:
+            raise
+        message, code = describe_error(cmd, e, args)
+        print(f"multion {cmd}: {message}", file=sys.stderr)
+        raise SystemExit(code) from None
 
+
+def _run(cmd: str, args: List[str]) -> None:
+    import functools
     import importlib
 
     import hydra
@@ -66,22 +173,51 @@ def main(argv: Optional[List[str]] = None) -> None:
     try:
         load_plugins()
     except ImportError as e:
-        print(f"multion: {e} (MULTION_PLUGINS={os.environ.get('MULTION_PLUGINS', '')!r})", file=sys.stderr)
-        raise SystemExit(2)
-    if cmd in ("table", "plot") and len(argv) > 1 and "=" not in argv[1] and not argv[1].startswith("-"):
-        argv[1] = f"sweep={argv[1]}"  # multion table aux_losses
+        raise ValueError(f"{e} (MULTION_PLUGINS={os.environ.get('MULTION_PLUGINS', '')!r})") from None
+    if cmd in ("table", "plot") and args and "=" not in args[0] and not args[0].startswith("-"):
+        args[0] = f"sweep={args[0]}"  # multion table aux_losses
     from multion.cli.overrides import check
 
+    from multion.cli.schema import ConfigError
+
     try:
-        check(cmd, argv[1:])
+        check(cmd, args)
     except ValueError as e:
-        print(f"multion {cmd}: {e}", file=sys.stderr)
-        raise SystemExit(2)
+        raise ConfigError(str(e)) from None
     module, func, _ = COMMANDS[cmd]
     fn: Callable = getattr(importlib.import_module(module), func)
-    sys.argv = [f"multion {cmd}"] + argv[1:]
-    app = hydra.main(config_path=CONFIG_PATH, config_name=cmd, version_base=None)(fn)
-    app()
+    errors: List[BaseException] = []
+
+    @functools.wraps(fn)
+    def task(cfg):
+        # The error is kept and raised once Hydra is done (Hydra would print its own report).
+        from multion.cli.commands import _overrides
+        from multion.cli.schema import validate
+
+        try:
+            validate(cmd, cfg, _overrides())
+            return fn(cfg)
+        except (Exception, KeyboardInterrupt, SystemExit) as e:  # noqa: BLE001
+            if isinstance(e, SystemExit) and (e.code is None or e.code == 0):
+                raise
+            errors.append(e)
+            return None
+
+    sys.argv = [f"multion {cmd}"] + args
+    app = hydra.main(config_path=CONFIG_PATH, config_name=cmd, version_base=None)(task)
+    # Hydra prints its own report of an error (a trimmed traceback) unless HYDRA_FULL_ERROR is
+    # set; with it set, the error reaches ``main``, which prints it as one line.
+    old = os.environ.get("HYDRA_FULL_ERROR")
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    try:
+        app()
+    finally:
+        if old is None:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+        else:
+            os.environ["HYDRA_FULL_ERROR"] = old
+    if errors:
+        raise errors[0]
 
 
 if __name__ == "__main__":  # pragma: no cover

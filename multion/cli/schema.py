@@ -134,6 +134,8 @@ class TrainCommandConfig(EnvSchema):
     """Name of a sweep (``-m``): the parent mlflow run's ``sweep`` tag (default: the ablation's name)."""
     checkpoint_every: int = 10
     """Write a checkpoint every N updates (and at the end)."""
+    keep_checkpoints: Optional[int] = None
+    """Keep only the newest N periodic checkpoints ``ckpt_*.pt`` (``latest.pt`` always); None: keep all."""
     resume: Optional[str] = None
     """Continue exactly from this checkpoint (step count, optimizer, lr schedule, RNG, envs)."""
     eval_episodes: int = 20
@@ -257,3 +259,150 @@ ConfigStore.instance().store(name="table_schema", node=TableCommandConfig)
 ConfigStore.instance().store(name="episodes_schema", node=EpisodesCommandConfig)
 ConfigStore.instance().store(name="train_schema", node=TrainCommandConfig)
 ConfigStore.instance().store(name="eval_schema", node=EvalCommandConfig)
+
+
+# -- validation of a composed command config (before the command builds anything) --------------
+class ConfigError(ValueError):
+    """A composed config value that the command cannot run with (named key, value and what is valid)."""
+
+
+SPLITS = ("train", "val", "test")
+
+
+def _int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+#: (check, what is valid) by rule name.
+_RULES = {
+    ">=0": (lambda v: _int(v) and v >= 0, "an integer >= 0"),
+    ">=1": (lambda v: _int(v) and v >= 1, "an integer >= 1"),
+    "null|>=1": (lambda v: v is None or (_int(v) and v >= 1), "null or an integer >= 1"),
+    "null|>=0": (lambda v: v is None or (_int(v) and v >= 0), "null or an integer >= 0"),
+    "seed": (lambda v: _int(v) and 0 <= v < 2**32, "an integer in [0, 2**32)"),
+    ">0": (lambda v: _num(v) and v > 0 and v == v and v != float("inf"), "a number > 0"),
+    "float>=0": (lambda v: _num(v) and v >= 0 and v == v and v != float("inf"), "a finite number >= 0"),
+    "(0,1]": (lambda v: _num(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "[0,1]": (lambda v: _num(v) and 0 <= v <= 1, "a number in [0, 1]"),
+    "(0,1)": (lambda v: _num(v) and 0 < v < 1, "a number in (0, 1)"),
+    "split": (lambda v: v in SPLITS, f"one of {', '.join(SPLITS)}"),
+    "device": (lambda v: isinstance(v, str) and (v in ("auto", "cpu", "cuda", "mps") or v.startswith("cuda:")),
+               "auto, cpu, cuda or cuda:<index>"),
+    "format": (lambda v: v in ("markdown", "latex", "csv"), "markdown, latex or csv"),
+}
+
+_ENV_RULES = [("num_envs", ">=1"), ("dataset.num_episodes", ">=1"), ("dataset.num_goals", ">=1"),
+              ("dataset.seed", "seed"), ("dataset.split", "split"), ("task.max_steps", ">=1")]
+_TRAIN_RULES = _ENV_RULES[:4] + [("task.max_steps", ">=1"),
+    ("total_steps", ">=1"), ("checkpoint_every", ">=1"), ("keep_checkpoints", "null|>=1"), ("threads", ">=0"),
+    ("seed", "seed"), ("stats_window", ">=1"), ("eval_episodes", ">=0"), ("eval_envs", ">=1"),
+    ("train_split", "split"), ("eval_split", "split"), ("device", "device"),
+    ("ppo.num_steps", ">=1"), ("ppo.epochs", ">=1"), ("ppo.num_minibatches", ">=1"), ("ppo.lr", ">0"),
+    ("ppo.eps", ">0"), ("ppo.gamma", "(0,1]"), ("ppo.gae_lambda", "[0,1]"), ("ppo.max_grad_norm", ">0"),
+    ("loss.rl.clip", ">0"), ("loss.rl.value_coef", "float>=0"), ("loss.rl.entropy_coef", "float>=0"),
+    ("loss.aux.*.weight", "float>=0"), ("loss.aux_until_step", "null|>=0"),
+]
+#: The value rules of each command, by dotted key (``*``: every child).
+COMMAND_RULES = {
+    "train": _TRAIN_RULES,
+    "eval": _ENV_RULES + [("seed", "seed"), ("device", "device")],
+    "episodes": [("dataset.num_episodes", ">=1"), ("dataset.num_goals", ">=1"), ("dataset.seed", "seed"),
+                 ("dataset.split", "split")],
+    "render": [("split", "split"), ("index", ">=0"), ("seed", "seed")],
+    "video": [("split", "split"), ("episode", ">=0"), ("seed", "seed"), ("fps", ">=1"), ("max_steps", "null|>=1"),
+              ("device", "device")],
+    "probe": [("split", "split"), ("num_episodes", ">=1"), ("num_envs", ">=1"), ("seed", "seed"),
+              ("train_fraction", "(0,1)"), ("device", "device")],
+    "table": [("format", "format")],
+    "plot": [("window", ">=1")],
+}
+
+
+def _lookup(cfg: Any, path: str) -> List[tuple]:
+    """``[(dotted key, value)]`` of ``path`` in ``cfg`` (``*`` expands to every child; absent: [])."""
+    out = [("", cfg)]
+    for part in path.split("."):
+        nxt = []
+        for key, node in out:
+            if not hasattr(node, "keys"):
+                continue
+            children = list(node.keys()) if part == "*" else [part]
+            for c in children:
+                if c in node:
+                    nxt.append((f"{key}.{c}" if key else str(c), node[c]))
+        out = nxt
+    return out
+
+
+def _added_keys(cfg: Any, overrides: List[str]) -> None:
+    """``+a.b=1`` / ``++a.b=1`` on a node with a fixed set of keys (a schema or a plugin's config):
+    Hydra adds the key; here it is refused like a misspelled one."""
+    import difflib
+
+    for o in overrides:
+        if not o.startswith("+") or "=" not in o:
+            continue
+        key = o.split("=", 1)[0].lstrip("+")
+        if not key or key.startswith("hydra.") or key == "hydra" or "/" in key:
+            continue
+        parent_path, _, leaf = key.rpartition(".")
+        parent = _lookup(cfg, parent_path)[0][1] if parent_path else cfg
+        if parent is None or not hasattr(parent, "keys"):
+            continue
+        fixed = parent_path == "" or "name" in parent or _is_structured(parent)
+        if not fixed:
+            continue  # a set of plugins (sensors, metrics, loss.aux): adding one is allowed
+        keys = sorted(str(k) for k in parent.keys() if k != leaf)
+        close = difflib.get_close_matches(leaf, keys, n=1)
+        hint = f"; did you mean '{parent_path + '.' if parent_path else ''}{close[0]}'?" if close else ""
+        where = parent_path or "the config"
+        raise ConfigError(f"{o}: {where} has no key {leaf!r} ('+' adds keys only to open groups){hint}; "
+                          f"keys of {where}: {', '.join(keys)}")
+
+
+def _is_structured(node: Any) -> bool:
+    from omegaconf import OmegaConf
+
+    try:
+        return OmegaConf.get_type(node) not in (dict, None)
+    except Exception:  # noqa: BLE001 - not an OmegaConf node
+        return False
+
+
+def _targets(node: Any, path: str = "") -> List[str]:
+    """Dotted keys of every ``_target_`` in ``node`` (multion names plugins by ``name``)."""
+    found = []
+    if hasattr(node, "keys"):
+        for k in node.keys():
+            sub = f"{path}.{k}" if path else str(k)
+            if k in ("_target_", "_partial_", "_args_"):
+                found.append(sub)
+            else:
+                try:
+                    found += _targets(node[k], sub)
+                except Exception:  # noqa: BLE001 - an unresolvable interpolation: the command names it
+                    continue
+    elif isinstance(node, (list, tuple)) or type(node).__name__ == "ListConfig":
+        for i, v in enumerate(node):
+            found += _targets(v, f"{path}[{i}]")
+    return found
+
+
+def validate(command: str, cfg: Any, overrides: Optional[List[str]] = None) -> None:
+    """Refuse a composed ``command`` config that cannot run (``ConfigError``): a key added with
+    ``+`` to a fixed node, a ``_target_`` anywhere (nothing here instantiates one), a value out
+    of its range (``COMMAND_RULES``: step counts, seeds, PPO ranges, auxiliary weights, splits)."""
+    _added_keys(cfg, list(overrides or []))
+    targets = _targets(cfg)
+    if targets:
+        raise ConfigError(f"{targets[0]}: multion configs name plugins with 'name', never '_target_' "
+                          "(nothing here instantiates it); remove it")
+    for path, rule in COMMAND_RULES.get(command, []):
+        check, valid = _RULES[rule]
+        for key, value in _lookup(cfg, path):
+            if not check(value):
+                raise ConfigError(f"{key}={value!r} is invalid; valid: {valid}")
