@@ -31,6 +31,7 @@ from multion.sim.scene import (
     PATTERN_STRIPES,
     SCENE_SOURCES,
     Scene,
+    SceneBoxes,
     SceneError,
     SceneSource,
 )
@@ -241,21 +242,37 @@ def _unit_box() -> Tuple[np.ndarray, np.ndarray]:
 
 _BOX_V: Optional[np.ndarray] = None
 _BOX_F: Optional[np.ndarray] = None
+_BOX_FACE_TRIS: Optional[np.ndarray] = None  # (6, 2): the unit box's triangles of each BOX_FACES face
+
+
+def _face_triangles(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(6, 2) indices of the two triangles on each face of a box mesh (order ``BOX_FACES``)."""
+    tri = verts[faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    axis = np.abs(normals).argmax(1)
+    face = 2 * axis + (normals[np.arange(len(faces)), axis] > 0)
+    out = np.stack([np.flatnonzero(face == f) for f in range(6)])  # a box face is two triangles
+    return out.astype(np.int64)
 
 
 class _MeshBuilder:
-    """Concatenates axis-aligned boxes and keeps their per-face appearance."""
+    """Concatenates axis-aligned boxes and keeps their per-face appearance (and the boxes)."""
 
     def __init__(self) -> None:
-        global _BOX_V, _BOX_F
+        global _BOX_V, _BOX_F, _BOX_FACE_TRIS
         if _BOX_V is None:
             _BOX_V, _BOX_F = _unit_box()
+            _BOX_FACE_TRIS = _face_triangles(_BOX_V, _BOX_F)
         self.verts: List[np.ndarray] = []
         self.faces: List[np.ndarray] = []
         self.colors: List[np.ndarray] = []
         self.patterns: List[np.ndarray] = []
         self.scales: List[np.ndarray] = []
         self.nv = 0
+        self.nf = 0
+        self.box_lo: List[np.ndarray] = []
+        self.box_hi: List[np.ndarray] = []
+        self.box_tris: List[np.ndarray] = []
 
     def box(self, lo, hi, appearance) -> None:
         """Box from corner ``lo`` to ``hi``; ``appearance(centroids, normals)`` -> colours, patterns, scales."""
@@ -275,6 +292,15 @@ class _MeshBuilder:
         self.colors.append(np.broadcast_to(np.asarray(c, np.float64), (len(f), 3)))
         self.patterns.append(np.broadcast_to(np.asarray(p), (len(f),)))
         self.scales.append(np.broadcast_to(np.asarray(s, np.float64), (len(f),)))
+        # the box as its mesh vertices give it (float32, as the Scene stores them)
+        self.box_lo.append(v.astype(np.float32).min(0))
+        self.box_hi.append(v.astype(np.float32).max(0))
+        self.box_tris.append(_BOX_FACE_TRIS + self.nf)
+        self.nf += len(f)
+
+    def boxes(self) -> SceneBoxes:
+        """The boxes added so far, each face pointing at its mesh triangles."""
+        return SceneBoxes(np.stack(self.box_lo), np.stack(self.box_hi), np.stack(self.box_tris))
 
     def arrays(self):
         return (
@@ -474,6 +500,7 @@ def generate_apartment(seed: int, cfg: ProceduralSceneConfig, scene_id: Optional
         face_pattern_scales=scales,
         floor_height=0.0,
         info=info,
+        boxes=mb.boxes(),
     )
 
 

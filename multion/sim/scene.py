@@ -99,7 +99,7 @@ class SceneBoxes:
 
     Attributes:
         lo: (B, 3) float32 min corners (x, y, z) in metres, scene-local.
-        hi: (B, 3) float32 max corners, ``hi > lo`` on every axis.
+        hi: (B, 3) float32 max corners, ``hi >= lo`` on every axis.
         triangles: (B, 6, 2) int64 mesh triangle indices of each face.
     """
 
@@ -116,11 +116,11 @@ class SceneBoxes:
                 f"SceneBoxes: lo, hi and triangles must describe the same boxes, got {len(self.lo)}, "
                 f"{len(self.hi)} and {len(self.triangles)} rows"
             )
-        if len(self.lo) and not np.all(self.hi > self.lo):
-            b = int(np.flatnonzero(~np.all(self.hi > self.lo, axis=1))[0])
+        if len(self.lo) and not np.all(self.hi >= self.lo):
+            b = int(np.flatnonzero(~np.all(self.hi >= self.lo, axis=1))[0])
             raise ValueError(
-                f"SceneBoxes: box {b} has lo={self.lo[b].tolist()} not below hi={self.hi[b].tolist()} "
-                "on every axis"
+                f"SceneBoxes: box {b} has lo={self.lo[b].tolist()} above hi={self.hi[b].tolist()} "
+                "on some axis (valid: lo <= hi on every axis)"
             )
 
     def __len__(self) -> int:
