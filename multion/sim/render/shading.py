@@ -73,6 +73,9 @@ def _pattern_xyz(x, y, z, patterns, scales) -> np.ndarray:
 _FASTMATH = False
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
+#: A surface's pattern is read this far (m) inside it, against its normal, so that a point on
+#: an axis-aligned face does not flicker between two pattern cells.
+_PATTERN_EPS = np.float32(1e-3)
 
 
 @njit(parallel=True, cache=True)  # no FMA contraction: the same float32 rays as numpy's
@@ -98,20 +101,30 @@ def _nb_build_rays(origins, cos_t, sin_t, u, w, height, width, out):  # pragma: 
 
 
 @njit(inline="always", cache=True, fastmath=_FASTMATH)
-def _nb_pattern(x, y, z, pattern, inv):  # pragma: no cover - jitted
-    """Brightness of one surface point (same cells and values as ``_pattern_xyz``)."""
+def _nb_pattern_xz(x, z, pattern, inv):  # pragma: no cover - jitted
+    """The part of a pattern that depends on x and z only, as an int64 key for ``_nb_pattern_y``
+    (a renderer that shades many points of one vertical line computes it once)."""
+    if pattern == 1:  # PATTERN_CHECKER: x and z cells of the cell sum
+        return np.int64(np.floor(x * inv)) + np.int64(np.floor(z * inv))
+    if pattern == 2:  # PATTERN_STRIPES: the whole cell
+        return np.int64(np.floor((x + z) * inv))
+    if pattern == 3:  # PATTERN_NOISE: x and z terms of the hash
+        return (np.int64(np.floor(x * inv)) * np.int64(73856093)) ^ (np.int64(np.floor(z * inv)) * np.int64(83492791))
+    return np.int64(0)
+
+
+@njit(inline="always", cache=True, fastmath=_FASTMATH)
+def _nb_pattern_y(key, y, pattern, inv):  # pragma: no cover - jitted
+    """Brightness of the point at height ``y`` whose ``_nb_pattern_xz`` key is ``key`` (the same
+    integers as ``_nb_pattern``: integer sums and xors do not depend on the order)."""
     if pattern == 1:  # PATTERN_CHECKER
-        cell = np.int64(np.floor(x * inv)) + np.int64(np.floor(y * inv)) + np.int64(np.floor(z * inv))
+        cell = key + np.int64(np.floor(y * inv))
         return _F1 if (cell & 1) == 0 else np.float32(0.75)
     if pattern == 2:  # PATTERN_STRIPES
-        cell = np.int64(np.floor((x + z) * inv))
-        return _F1 if (cell & 1) == 0 else np.float32(0.8)
+        return _F1 if (key & 1) == 0 else np.float32(0.8)
     if pattern == 3:  # PATTERN_NOISE: _hash01 on int64 with 32-bit wrap-around
         m32 = np.int64(0xFFFFFFFF)
-        ix = np.int64(np.floor(x * inv))
-        iy = np.int64(np.floor(y * inv))
-        iz = np.int64(np.floor(z * inv))
-        h = ((ix * np.int64(73856093)) ^ (iy * np.int64(19349663)) ^ (iz * np.int64(83492791))) & m32
+        h = (key ^ (np.int64(np.floor(y * inv)) * np.int64(19349663))) & m32
         h ^= h >> 16
         h = (h * np.int64(0x7FEB352D)) & m32
         h ^= h >> 15
@@ -119,6 +132,12 @@ def _nb_pattern(x, y, z, pattern, inv):  # pragma: no cover - jitted
         h ^= h >> 16
         return np.float32(0.7) + np.float32(0.3) * (np.float32(h & 0xFFFF) / np.float32(65535.0))
     return _F1
+
+
+@njit(inline="always", cache=True, fastmath=_FASTMATH)
+def _nb_pattern(x, y, z, pattern, inv):  # pragma: no cover - jitted
+    """Brightness of one surface point (same cells and values as ``_pattern_xyz``)."""
+    return _nb_pattern_y(_nb_pattern_xz(x, z, pattern, inv), y, pattern, inv)
 
 
 @njit(cache=True, fastmath=_FASTMATH)
@@ -179,7 +198,7 @@ def _nb_shade_mesh(
     n = origins.shape[0]
     n_gid = geom_face_offset.shape[0]
     lx, ly, lz = light[0], light[1], light[2]
-    eps = np.float32(1e-3)
+    eps = _PATTERN_EPS
     for job in prange(n * height):
         i = job // height
         row = job - i * height
