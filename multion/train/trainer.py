@@ -441,16 +441,35 @@ class Trainer:
         if not self.is_main:
             return None
         os.makedirs(self.checkpoint_dir, exist_ok=True)
+        import uuid
+
         path = os.path.join(self.checkpoint_dir, name or f"ckpt_{self.update:06d}.pt")
-        tmp = path + ".tmp"
+        unique = f".{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"  # no two writers share a temporary file
+        tmp = path + unique
         torch.save(self.state_dict(ranks), tmp)
         os.replace(tmp, path)  # atomic: a kill mid-write never leaves a broken checkpoint
         latest = os.path.join(self.checkpoint_dir, "latest.pt")
         if os.path.abspath(path) != os.path.abspath(latest):
-            shutil.copyfile(path, latest + ".tmp")
-            os.replace(latest + ".tmp", latest)
+            shutil.copyfile(path, latest + unique)
+            os.replace(latest + unique, latest)
         self.last_checkpoint = path
+        self._prune_checkpoints()
         return path
+
+    def _prune_checkpoints(self) -> None:
+        """``keep_checkpoints=N``: remove all but the newest N periodic ``ckpt_*.pt`` files."""
+        import re
+
+        keep = self.c.get("keep_checkpoints")
+        if not keep:
+            return
+        found = sorted((int(m.group(1)), f) for f in os.listdir(self.checkpoint_dir)
+                       if (m := re.fullmatch(r"ckpt_(\d+)\.pt", f)))
+        for _, f in found[: max(0, len(found) - int(keep))]:
+            try:
+                os.remove(os.path.join(self.checkpoint_dir, f))
+            except OSError:
+                pass
 
     def load_checkpoint(self, path: str) -> None:
         ckpt = load_checkpoint_file(path)
@@ -494,7 +513,20 @@ class Trainer:
 
     # -- the loop -----------------------------------------------------------------------------
     def train(self, resume: Optional[str] = None, stop_after_updates: Optional[int] = None) -> Dict[str, Any]:
-        """Train to ``total_steps`` (``stop_after_updates`` stops early, as a kill would)."""
+        """Train to ``total_steps`` (``stop_after_updates`` stops early, as a kill would).
+
+        The run holds its checkpoint folder's lock (``LOCK_FILE``) throughout: a second run given
+        the same folder is refused.  A one-process run stopped by SIGTERM or Ctrl-C finishes the
+        update in progress, writes a checkpoint, ends its mlflow run KILLED and raises
+        ``TrainingStopped`` naming the ``resume=`` checkpoint; an exception ends it FAILED.
+        """
+        lock = acquire_checkpoint_lock(self.checkpoint_dir) if self.is_main else None
+        try:
+            return self._train(resume, stop_after_updates)
+        finally:
+            release_checkpoint_lock(lock)
+
+    def _train(self, resume: Optional[str], stop_after_updates: Optional[int]) -> Dict[str, Any]:
         from multion.train.tracking import run_tags
 
         c = self.c
@@ -516,6 +548,7 @@ class Trainer:
                    disable=not (c.get("progress", True) and self.is_main),
                    dynamic_ncols=True)
         status = "FINISHED"
+        stop = StopSignals(enabled=not self.dist.enabled).install()  # data-parallel: distributed's handler
         try:
             done_updates = 0
             while self.env_steps < self.planned_steps:
@@ -553,6 +586,11 @@ class Trainer:
                 })
                 if self.update % every == 0 or self.env_steps >= self.planned_steps:
                     self.save_checkpoint()
+                elif stop.signum is not None:
+                    self.save_checkpoint()  # stopped by a signal: the state after this update
+                if stop.signum is not None:
+                    status = "KILLED"
+                    break
                 if stop_after_updates is not None and done_updates >= stop_after_updates:
                     status = "KILLED"
                     break
@@ -563,7 +601,9 @@ class Trainer:
             self.tracker.end(status)
             raise SystemExit(f"training stopped: {e}. Last good checkpoint kept: {keep}") from None
         except BaseException as e:
-            status = "KILLED"
+            stop.restore()
+            # Stopped (Ctrl-C, a signal, a lost rank): KILLED; any other exception: FAILED.
+            status = "KILLED" if isinstance(e, (KeyboardInterrupt, SystemExit)) else "FAILED"
             bar.close()
             self.tracker.end(status)
             lost = distributed.lost_rank_message(e, self.dist, self.checkpoint_dir)
@@ -578,9 +618,21 @@ class Trainer:
             self.tracker.log_artifact(self.last_checkpoint, "checkpoints")
         result = {"history": history, "checkpoint": self.last_checkpoint, "status": status,
                   "run_id": getattr(self.tracker, "run_id", None)}
-        if status == "FINISHED" and int(c.get("eval_episodes", 0)) > 0:
-            result["eval"] = self.evaluate_final()
+        stop.immediate = True  # nothing left to checkpoint: a signal now stops at once
+        try:
+            if status == "FINISHED" and int(c.get("eval_episodes", 0)) > 0:
+                result["eval"] = self.evaluate_final()
+        except BaseException as e:
+            self.tracker.end("KILLED" if isinstance(e, (KeyboardInterrupt, SystemExit)) else "FAILED")
+            raise
+        finally:
+            stop.restore()
         self.tracker.end("FINISHED" if status == "FINISHED" else "KILLED")
+        if stop.signum is not None and status == "KILLED":
+            ckpt = self.last_checkpoint
+            raise TrainingStopped(f"training stopped by {stop.name} after update {self.update} ({self.env_steps} "
+                                  f"env steps); checkpoint {ckpt}; continue with: multion train resume={ckpt}",
+                                  stop.signum)
         return result
 
     def episode_stats(self) -> Dict[str, float]:
@@ -690,3 +742,150 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
     if not isinstance(ckpt["config"].get("agent"), dict):
         raise ValueError(f"checkpoint {path} is damaged: its config has no agent")
     return ckpt
+
+
+# -- one run per checkpoint folder ------------------------------------------------------------------
+LOCK_FILE = ".multion.lock"
+"""In a run's checkpoint folder while the run lives: ``<pid> <host>``."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def checkpoint_lock_holder(folder: str) -> Optional[tuple]:
+    """``(pid, host)`` of a live run that holds ``folder``'s lock; ``None``: free, or the lock of a
+    process that died (stale: the next run takes it over), or this process's own."""
+    import socket
+
+    try:
+        with open(os.path.join(folder, LOCK_FILE), encoding="utf-8") as f:
+            words = f.read().split()
+        pid, host = int(words[0]), (words[1] if len(words) > 1 else "")
+    except (OSError, ValueError, IndexError):
+        return None
+    here = socket.gethostname()
+    if host and host != here:
+        return pid, host  # another machine's process: cannot tell whether it lives
+    if pid == os.getpid() or not _pid_alive(pid):
+        return None
+    return pid, host or here
+
+
+def check_checkpoint_dir(folder: str) -> None:
+    """Refuse a checkpoint folder held by a live run, or one that cannot be written."""
+    holder = checkpoint_lock_holder(folder)
+    if holder is not None:
+        raise RuntimeError(
+            f"checkpoint_dir={folder} is in use by another run (pid {holder[0]} on {holder[1]}; lock "
+            f"{os.path.join(folder, LOCK_FILE)}): two runs in one folder overwrite each other's checkpoints. "
+            "Give another checkpoint_dir, or stop that run (the lock of a run that died is taken over)")
+    probe = os.path.abspath(folder)
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        raise ValueError(f"checkpoint_dir={folder}: {probe} is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"checkpoint_dir={folder} is not writable (no write permission on {probe})")
+
+
+def acquire_checkpoint_lock(folder: str) -> str:
+    """Lock ``folder`` for this process (``check_checkpoint_dir`` first); the lock file's path."""
+    import socket
+    import uuid
+
+    check_checkpoint_dir(folder)
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, LOCK_FILE)
+    text = f"{os.getpid()} {socket.gethostname()}\n"
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        return path
+    except FileExistsError:
+        pass
+    check_checkpoint_dir(folder)  # still held by a live run: refused; else stale, taken over
+    tmp = f"{path}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+    os.replace(tmp, path)
+    with open(path, encoding="utf-8") as f:
+        if f.read() != text:  # another run took it over at the same moment
+            check_checkpoint_dir(folder)
+    return path
+
+
+def release_checkpoint_lock(path: Optional[str]) -> None:
+    """Remove this process's lock file (one that another process took over stays)."""
+    if not path:
+        return
+    try:
+        with open(path, encoding="utf-8") as f:
+            mine = f.read().split()[:1] == [str(os.getpid())]
+        if mine:
+            os.remove(path)
+    except (OSError, IndexError):
+        pass
+
+
+# -- stops (SIGTERM, Ctrl-C) of a one-process run ---------------------------------------------------
+class TrainingStopped(SystemExit):
+    """Training stopped by a signal after writing a checkpoint; ``exit_code`` is 128 + the signal."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.exit_code = 128 + int(signum)
+
+
+class StopSignals:
+    """While installed (one-process runs, main thread): the first SIGTERM or SIGINT asks the loop
+    to stop after the current update, with a checkpoint; a second one stops at once
+    (``KeyboardInterrupt``: the last periodic checkpoint stays).  ``immediate``: every signal
+    stops at once (after the loop, when nothing is left to checkpoint)."""
+
+    def __init__(self, enabled: bool = True):
+        import threading
+
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.signum: Optional[int] = None
+        self.immediate = False
+        self._old: Dict[int, Any] = {}
+
+    def install(self) -> "StopSignals":
+        import signal
+
+        if self.enabled and not self._old:
+            for s in (signal.SIGTERM, signal.SIGINT):
+                self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def restore(self) -> None:
+        import signal
+
+        for s, old in self._old.items():
+            signal.signal(s, old)
+        self._old = {}
+
+    @property
+    def name(self) -> str:
+        import signal
+
+        return signal.Signals(self.signum).name if self.signum else ""
+
+    def _handle(self, signum, frame) -> None:  # noqa: ARG002
+        import signal
+        import sys
+
+        first = self.signum is None
+        self.signum = self.signum or signum
+        if self.immediate or not first:
+            raise KeyboardInterrupt(f"stopped by {signal.Signals(signum).name}")
+        tqdm.write(f"multion: {signal.Signals(signum).name}: training stops after this update and writes a "
+                   "checkpoint (send it again to stop at once)", file=sys.stderr)
