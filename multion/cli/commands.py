@@ -57,6 +57,10 @@ def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
     return base
 
 
+#: What ``multion eval checkpoint=`` takes from the checkpoint, never from the command line.
+CHECKPOINT_FIXES = ("agent", "scene", "renderer", "sensors", "navigation", "task", "oracle")
+
+
 def _overridden_keys(prefix: str) -> list:
     """Keys under ``prefix`` that the command line set (``dataset.num_episodes=50`` -> num_episodes)."""
     keys = []
@@ -163,6 +167,14 @@ def evaluate(cfg: DictConfig) -> None:
     if cfg.checkpoint:
         # The checkpoint fixes the agent and what it perceives (sensors, camera, task rules);
         # the command line picks the episodes (dataset.*), the envs and the output.
+        given = [p for p in _overridden_paths() if p.split(".")[0] in CHECKPOINT_FIXES]
+        if given:
+            from multion.cli.schema import ConfigError
+
+            raise ConfigError(f"checkpoint={cfg.checkpoint} fixes the agent and the env it was trained in "
+                              f"({', '.join(CHECKPOINT_FIXES)}), so {', '.join(given)} cannot be set; drop "
+                              f"{'it' if len(given) == 1 else 'them'} (dataset.*, metrics, num_envs, seed, device, "
+                              "deterministic and out can be)")
         from multion.train.trainer import PolicyActor, checkpoint_env_config, load_checkpoint_file, load_policy
         from multion.train.trainer import resolve_device
 
@@ -212,6 +224,8 @@ def train(cfg: DictConfig) -> None:
         print(f"resuming {cfg.resume} (its config, with the command line's overrides)")
     ctx = job_context()  # a job of a sweep (multirun): child of the sweep's parent run
     if ctx is None:
+        preflight(cfg)
+    if ctx is None:
         trainer = Trainer(cfg)
         result = trainer.train(resume=cfg.resume)
     else:
@@ -246,6 +260,18 @@ def train(cfg: DictConfig) -> None:
         print(f"\n{cfg.eval_episodes} {cfg.dataset.num_goals}-ON episodes of split {cfg.eval_split!r}:")
         print(format_table(rows))
         print(f"per-episode metrics: {result['eval']['path']}")
+
+
+def preflight(cfg: DictConfig) -> None:
+    """What a training run checks before it builds anything: its checkpoint folder is writable and
+    not locked by a live run, and its tracking server answers."""
+    from multion.core.registry import config_to_dict
+    from multion.train.trainer import check_checkpoint_dir
+    from multion.train.tracking import check_reachable
+
+    if cfg.get("checkpoint_dir"):
+        check_checkpoint_dir(str(cfg.checkpoint_dir))
+    check_reachable(config_to_dict(cfg.tracking) if cfg.get("tracking") is not None else None)
 
 
 def _sweep_store(cfg: DictConfig, command: str) -> tuple:

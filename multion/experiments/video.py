@@ -140,6 +140,13 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
 
     ckpt = load_checkpoint_file(checkpoint)
     train_cfg = ckpt["config"]
+    # The episodes of a split are the checkpoint's runs' (dataset.num_episodes of them, or the
+    # episode file's): an index past them is refused before any episode is generated.
+    data = dict(train_cfg.get("dataset") or {})
+    available = int(data.get("num_episodes") or 0)
+    if int(cfg.episode) < 0 or (not data.get("path") and int(cfg.episode) >= available):
+        raise ValueError(f"episode={cfg.episode} is out of range: the checkpoint's runs have {available} episodes "
+                         f"per split (its dataset.num_episodes); valid: 0..{available - 1}")
     env_cfg = checkpoint_env_config(ckpt, {"split": cfg.split, "num_episodes": int(cfg.episode) + 1})
     env = make_vector_env(env_cfg, num_envs=1, progress=False)
     if not 0 <= cfg.episode < len(env.episodes):

@@ -323,8 +323,14 @@ class MlflowTracker(Tracker):
         self._client = _client(self.tracking_uri)
         nested = _nested(params) if params is not None else {}
         self._reset_pending()
-        with self._http():
-            run_id = self._start(cfg, nested, params, tags, run_name, parent_run_id, run_id, artifact_location)
+        try:
+            with self._http():
+                run_id = self._start(cfg, nested, params, tags, run_name, parent_run_id, run_id, artifact_location)
+        except Exception as e:
+            if not _unreachable(e):
+                raise
+            raise RuntimeError(f"tracking.uri={self.tracking_uri}: the mlflow server does not answer "
+                               f"({_short_error(e)}); start it, fix tracking.uri, or use tracking=none") from None
         return run_id
 
     def _start(self, cfg, nested, params, tags, run_name, parent_run_id, run_id, artifact_location) -> str:
@@ -591,6 +597,24 @@ class MlflowTracker(Tracker):
                 with contextlib.suppress(OSError):
                     _write_ops(self._pending_file, self._pending)
         _note(f"mlflow server {self.tracking_uri} reachable again: sent the {sent} kept call(s) of run {self._run_id}")
+
+
+def check_reachable(cfg: Any = None, timeout_s: float = 5.0) -> None:
+    """For an mlflow tracker with an http(s) server: one quick request (no retries), so that a
+    server that is down is named before a run builds anything (``RuntimeError``)."""
+    if cfg is None or isinstance(cfg, str):
+        return
+    c = config_to_dict(cfg)
+    uri = str(c.get("uri") or "")
+    if c.get("name") != "mlflow" or not uri.split(":", 1)[0].lower() in ("http", "https"):
+        return
+    try:
+        with _http_env(uri, {"http_max_retries": 0, "http_backoff_factor": 0, "http_timeout_s": timeout_s}):
+            _client(uri).search_experiments(max_results=1)
+    except Exception as e:  # noqa: BLE001 - any answer but a working one
+        reason = _short_error(e) if _unreachable(e) else f"{type(e).__name__}: {_short_error(e)}"
+        raise RuntimeError(f"tracking.uri={uri}: the mlflow server does not answer ({reason}); start it, "
+                           "fix tracking.uri, or use tracking=none") from None
 
 
 def build_tracker(cfg: Any = None) -> Tracker:
