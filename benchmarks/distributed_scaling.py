@@ -31,9 +31,9 @@ def worker(args) -> None:
     from hydra import compose, initialize_config_module
 
     from multion.train.trainer import Trainer
-    from multion.core.plugins import load_all
+    from multion.cli.main import load_plugins
 
-    load_all()
+    load_plugins()
     overrides = [
         f"agent={args.agent}", f"num_envs={args.envs}", f"renderer.width={args.size}", f"renderer.height={args.size}",
         "tracking=none", "eval_episodes=0", "progress=false", f"threads={args.threads}",

@@ -15,10 +15,17 @@ warm-up update, then ``--reps`` repetitions of, interleaved:
 All rates are env steps per second (medians over the reps), measured in the same process one
 after the other, so the ratios (rollout / env, e2e / env) are what to compare across machines.
 
+Each agent runs once per renderer (``--renderers``); ProjNeuralMap also once per map update
+(``--map-updates fast reference``: the update replaying the map writes in one autograd node, or
+step by step) and projection grid (``--projection-grids 32 0``: points per frame, 0 = f_o's own
+feature grid, 4 x 4 at 64 x 64), so that a configuration's cost is a ratio within one run.
+
 Usage::
 
     python benchmarks/train_throughput.py                       # 4 agents, 64x64, 16 envs
     python benchmarks/train_throughput.py --agents no_map --size 128 --threads 2 --reps 5
+    python benchmarks/train_throughput.py --agents no_map proj_neural_map --renderers open3d heightmap \
+        --map-updates fast reference --projection-grids 32 0
 """
 
 from __future__ import annotations
@@ -34,19 +41,19 @@ import torch
 AGENTS = ["no_map", "proj_neural_map", "oracle_map", "oracle_ego_map"]
 
 
-def build_trainer(agent: str, args) -> "object":
+def build_trainer(agent: str, args, extra=()) -> "object":
     from hydra import compose, initialize_config_module
 
     from multion.train.trainer import Trainer
-    from multion.core.plugins import load_all
+    from multion.cli.main import load_plugins
 
-    load_all()
+    load_plugins()
     overrides = [
         f"agent={agent}", f"num_envs={args.envs}", f"renderer.width={args.size}", f"renderer.height={args.size}",
         f"ppo.num_steps={args.steps}", f"ppo.epochs={args.epochs}", f"ppo.num_minibatches={args.minibatches}",
         "tracking=none", "eval_episodes=0", "progress=false", f"threads={args.threads}",
         f"renderer.num_threads={args.threads}", f"total_steps={10 ** 9}", f"seed={args.seed}",
-        f"dataset.num_episodes={args.episodes}",
+        f"dataset.num_episodes={args.episodes}", *extra,
     ]
     with initialize_config_module("multion.configs", version_base=None):
         cfg = compose("train", overrides=overrides)
@@ -73,8 +80,8 @@ def time_act(trainer) -> float:
     return T * trainer.num_envs / (time.perf_counter() - t0)
 
 
-def bench_agent(agent: str, args) -> Dict[str, float]:
-    trainer = build_trainer(agent, args)
+def bench_agent(agent: str, args, extra=()) -> Dict[str, float]:
+    trainer = build_trainer(agent, args, extra)
     obs, _ = trainer.env.reset(seed=args.seed)
     trainer.storage.set_first(obs, torch.ones(trainer.num_envs, dtype=torch.bool))
     rng = np.random.default_rng(args.seed)
@@ -114,23 +121,35 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--gru", nargs="+", default=["packed"], choices=["packed", "spans"],
                    help="GRU over sequences: packed (the agents' own) and/or spans (the older reference)")
+    p.add_argument("--renderers", nargs="+", default=["auto"], help="renderer= values to compare")
+    p.add_argument("--map-updates", nargs="+", default=["fast"], choices=["fast", "reference"],
+                   help="ProjNeuralMap's agent.map_update values to compare")
+    p.add_argument("--projection-grids", nargs="+", type=int, default=[32],
+                   help="ProjNeuralMap's agent.projection_grid values to compare (0: f_o's grid)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print(f"# {args.envs} envs, {args.size}x{args.size}, rollout {args.steps}, {args.epochs} epochs x "
           f"{args.minibatches} minibatches, {args.threads} threads, median of {args.reps} reps; env steps/s")
-    print("| agent | GRU | params | env | act | rollout | update | end-to-end | rollout/env | e2e/env |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| agent | renderer | map update | grid | GRU | params | env | act | rollout | update | end-to-end "
+          "| rollout/env | e2e/env |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     from multion.agents import nets
 
     packed = nets.RecurrentActorCritic._run_gru
     for agent in args.agents:
-        for mode in args.gru:
-            nets.RecurrentActorCritic._run_gru = (
-                packed if mode == "packed" else lambda self, x, h, s: nets.gru_spans(self.gru, x, h, s))
-            r = bench_agent(agent, args)
-            print(f"| {agent} | {mode} | {r['params'] / 1e6:.2f} M | {r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | "
-                  f"{r['update']:.0f} | {r['e2e']:.0f} | {r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |",
-                  flush=True)
+        variants = [("-", "-", [])]
+        if agent == "proj_neural_map":
+            variants = [(u, g, [f"agent.map_update={u}", f"agent.projection_grid={g}"])
+                        for u in args.map_updates for g in args.projection_grids]
+        for renderer in args.renderers:
+            for update, grid, extra in variants:
+                for mode in args.gru:
+                    nets.RecurrentActorCritic._run_gru = (
+                        packed if mode == "packed" else lambda self, x, h, s: nets.gru_spans(self.gru, x, h, s))
+                    r = bench_agent(agent, args, [f"renderer={renderer}", *extra])
+                    print(f"| {agent} | {renderer} | {update} | {grid} | {mode} | {r['params'] / 1e6:.2f} M | "
+                          f"{r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | {r['update']:.0f} | {r['e2e']:.0f} | "
+                          f"{r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |", flush=True)
     nets.RecurrentActorCritic._run_gru = packed
 
 

@@ -72,6 +72,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from multion.agents.base import AGENTS
+from multion.agents.map_write import cumulative_max_write
 from multion.agents.nets import MapEncoder, RecurrentActorCritic
 from multion.core.types import CameraSpec
 
@@ -112,6 +113,10 @@ class ProjNeuralMapAgentConfig:
     """grid_sample interpolation of the crop: bilinear or nearest."""
     double_rotation_bug: bool = False
     """Reproduce the reference code's bug: rotate the patch by the heading twice on write."""
+    map_update: str = "fast"
+    """How the PPO update replays a sequence's map writes: "fast" (all steps in one autograd
+    node, ``multion.agents.map_write``) or "reference" (step by step; the same values and
+    gradients, kept to test the fast one against)."""
     visual_relu_last: bool = True
     """ReLU after f_o's last conv: the reference's ProjNeuralMap CNN has it, and the max-merge
     into a zero-initialised map needs non-negative features."""
@@ -170,6 +175,8 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
             raise ValueError(f"hfov must be in (0, 180) degrees, got {self.hfov}")
         if not cfg.min_height < cfg.max_height:
             raise ValueError(f"need agent.min_height < agent.max_height, got {cfg.min_height}, {cfg.max_height}")
+        if cfg.map_update not in ("fast", "reference"):
+            raise ValueError(f"agent.map_update must be 'fast' or 'reference', got {cfg.map_update!r}")
         if cfg.crop_mode not in ("bilinear", "nearest"):
             raise ValueError(f"agent.crop_mode must be 'bilinear' or 'nearest', got {cfg.crop_mode!r}")
         if not cfg.visual_relu_last:
@@ -288,6 +295,16 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         feats = feats.view(T, B, c, -1)
         cells = cells.view(T, B, -1)
         grids = grids.view(T, B, *grids.shape[1:])
+        if torch.is_grad_enabled() and self.cfg.map_update == "fast":
+            maps, last = cumulative_max_write(feats, cells, episode_start, state["map"].flatten(2))
+            crops = self.read(maps.view(T * B, c, m, m), grids.flatten(0, 1))
+            return self.map_encoder(crops), {"map": last.view(B, c, m, m)}
+        return self._embed_steps(feats, cells, grids, state, episode_start)
+
+    def _embed_steps(self, feats, cells, grids, state, episode_start):
+        """The step-by-step replay (acting, and the tested reference of the fast update)."""
+        T, B = episode_start.shape
+        m, c = self.map_size, self.map_channels
         inplace = not torch.is_grad_enabled()
         # Our own copy of the map plus one dummy cell for the dropped points.
         map_flat = torch.cat([state["map"].flatten(2), state["map"].new_zeros(B, c, 1)], 2)
