@@ -5,7 +5,7 @@
 defaults:
   - render_schema
   - scene: procedural
-  - renderer: open3d
+  - renderer: auto
   - _self_
 
 renderer:

@@ -37,7 +37,7 @@ class Simulator:
         scenes: the scenes the envs may live in.
         num_envs: N.
         navigation: a ``NavigationConfig``.
-        renderer: the renderer's config (its ``name`` picks the plugin).
+        renderer: the renderer's config (its ``name`` picks the plugin; none: ``auto``).
         sensors: mapping sensor name -> config (``cfg.sensors``).
         max_objects: object slots per env (K).
         navgrids: prebuilt grids, one per scene (else built here).
@@ -64,8 +64,9 @@ class Simulator:
         self.navgrids = list(navgrids) if navgrids is not None else [
             NavGrid.from_scene(s, self.nav_cfg) for s in self.scenes
         ]
-        rcfg = config_to_dict(renderer) or {"name": "open3d"}
-        name = rcfg.get("name", "open3d")
+        # no renderer config: "auto" (the heightmap renderer for scenes of boxes, open3d otherwise)
+        rcfg = config_to_dict(renderer) or {"name": "auto"}
+        name = rcfg.get("name", "auto")
         self.renderer = RENDERERS.get(name)(RENDERERS.make_config(name, rcfg), self.scenes)
         self.sensors = build_sensors(sensors, SensorContext(self.renderer.width, self.renderer.height, oracle))
         n = self.num_envs = int(num_envs)
