@@ -19,11 +19,17 @@ same simulator (``sim.step`` + ``sim.observe``); ``task overhead`` is how much l
 step takes.  It also times one episode reset with the geodesic-field cache cleared (fields for
 all 3 goals, seen mask, first view).
 
+With ``--renderers open3d heightmap`` it compares renderers on the same house and poses: for
+each size, the world step (as ``full``) and the full Multi-ON step (as ``--task``) of every
+renderer, all interleaved in one loop, and each one's rate as a multiple of the first renderer's.
+``raw`` exists only for open3d (the heightmap renderer has no separate cast).
+
 Usage::
 
     python benchmarks/sim_throughput.py --envs 16 --sizes 64 128 256 --steps 50 --seed 0
     python benchmarks/sim_throughput.py --backends numba numpy   # the numpy reference too
     python benchmarks/sim_throughput.py --sizes 64 --task        # + the Multi-ON task step
+    python benchmarks/sim_throughput.py --renderers open3d heightmap   # renderers side by side
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ import argparse
 import os
 import statistics
 import time
-from typing import Dict, List
+from typing import Callable, Dict, List
 
 import numpy as np
 
@@ -45,12 +51,15 @@ SENSORS = ["rgb", "depth", "semantic", "gps", "compass"]
 GOALS_PER_ENV = 3
 
 
-def build_sim(scene, navgrid, num_envs: int, size: int, backend: str, seed: int) -> Simulator:
+def build_sim(scene, navgrid, num_envs: int, size: int, backend: str, seed: int, renderer: str = "open3d") -> Simulator:
+    rcfg = {"name": renderer, "width": size, "height": size}
+    if renderer == "open3d":
+        rcfg["backend"] = backend
     sim = Simulator(
         [scene],
         num_envs,
         navigation=NavigationConfig(),
-        renderer={"name": "open3d", "width": size, "height": size, "backend": backend},
+        renderer=rcfg,
         sensors={name: {"name": name} for name in SENSORS},
         navgrids=[navgrid] if navgrid is not None else None,
     )
@@ -103,12 +112,12 @@ TASK_SENSORS = ["rgb", "depth", "target_class", "previous_action", "gps", "compa
                 "oracle_ego_map", "observed_label", "direction_label", "distance_label"]
 
 
-def build_task_env(num_envs: int, size: int, seed: int):
+def build_task_env(num_envs: int, size: int, seed: int, renderer: str = "open3d"):
     from multion.sim.env import make_vector_env
 
     cfg = {
         "scene": {"name": "procedural", "num_val_scenes": 1},
-        "renderer": {"name": "open3d", "width": size, "height": size},
+        "renderer": {"name": renderer, "width": size, "height": size},
         "sensors": {k: {"name": k} for k in TASK_SENSORS},
         "metrics": {k: {"name": k} for k in ["success", "progress", "spl", "ppl"]},
         "dataset": {"split": "val", "num_episodes": num_envs, "num_goals": GOALS_PER_ENV, "seed": seed},
@@ -117,8 +126,8 @@ def build_task_env(num_envs: int, size: int, seed: int):
     return make_vector_env(cfg, num_envs=num_envs)
 
 
-def measure_task(env, steps: int, seed: int) -> Dict[str, float]:
-    """Median seconds of the world-only step vs the Multi-ON step (interleaved), and of a reset."""
+def task_jobs(env, seed: int) -> Dict[str, Callable[[], None]]:
+    """The world-only step and the Multi-ON step of ``env`` (after a reset), as timing jobs."""
     rng = np.random.default_rng(seed + 2)
     sim, n = env.sim, env.num_envs
     env.reset(seed=seed)
@@ -137,18 +146,30 @@ def measure_task(env, steps: int, seed: int) -> Dict[str, float]:
     def task() -> None:
         env.step(rng.integers(1, 4, n))  # FORWARD / LEFT / RIGHT: no FOUND, no episode end
 
-    jobs = {"world": world, "task": task}
-    times: Dict[str, List[float]] = {k: [] for k in jobs}
+    return {"world": world, "task": task}
+
+
+def interleaved(jobs: Dict[str, Callable[[], None]], steps: int) -> Dict[str, float]:
+    """Median seconds per call of each job, over ``steps`` repetitions in a rotating order
+    (so that the noise of a shared machine hits them alike), after one warm-up call each."""
+    names = list(jobs)
+    times: Dict[str, List[float]] = {k: [] for k in names}
     for f in jobs.values():
         f()
     for it in range(steps):
-        for name in (list(jobs) if it % 2 == 0 else list(jobs)[::-1]):
+        k = it % len(names)
+        for name in names[k:] + names[:k]:
             t0 = time.perf_counter()
             jobs[name]()
             times[name].append(time.perf_counter() - t0)
-    out = {k: statistics.median(v) for k, v in times.items()}
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def measure_task(env, steps: int, seed: int) -> Dict[str, float]:
+    """Median seconds of the world-only step vs the Multi-ON step (interleaved), and of a reset."""
+    out = interleaved(task_jobs(env, seed), steps)
     resets = []
-    for i in range(min(n, 8)):
+    for i in range(min(env.num_envs, 8)):
         env.task._cache.clear()
         t0 = time.perf_counter()
         env.task.reset_env(i, env.task.episodes[i])
@@ -186,7 +207,12 @@ def main(argv=None) -> None:
     ap.add_argument("--backends", nargs="+", default=["numba"], choices=["numba", "numpy"],
                     help="renderer post-processing backends to measure (each against its own raw cast)")
     ap.add_argument("--task", action="store_true", help="also measure the Multi-ON task step and reset")
+    ap.add_argument("--renderers", nargs="+", default=None, choices=["open3d", "heightmap"],
+                    help="compare these renderers' world and Multi-ON steps (ratios to the first)")
     args = ap.parse_args(argv)
+    if args.renderers:
+        compare_renderers(args)
+        return
 
     source = ProceduralSceneSource(ProceduralSceneConfig())
     scene_id = source.scene_ids("val")[0]
@@ -226,6 +252,48 @@ def main(argv=None) -> None:
             n = args.envs
             print(f"| {size}x{size} | {n / t['world']:,.0f} | {n / t['task']:,.0f} | "
                   f"{100 * (t['task'] / t['world'] - 1):+.0f} % | {1e3 * t['reset']:.0f} |", flush=True)
+
+
+def compare_renderers(args) -> None:
+    """World step and Multi-ON step of each of ``args.renderers``, interleaved per size."""
+    source = ProceduralSceneSource(ProceduralSceneConfig())
+    scene = source.load(source.scene_ids("val")[0])
+    names = list(dict.fromkeys(args.renderers))
+    n = args.envs
+    print(f"scene {scene.scene_id}: {scene.num_faces} triangles, {len(scene.boxes)} boxes; {n} envs; renderers "
+          f"{', '.join(names)}; {args.steps} interleaved repetitions per size (medians)")
+    rows = []
+    navgrid = None
+    for size in args.sizes:
+        jobs: Dict[str, Callable[[], None]] = {}
+        for name in names:
+            sim = build_sim(scene, navgrid, n, size, "numba", args.seed, renderer=name)
+            navgrid = sim.navgrids[0]
+            rng = np.random.default_rng(args.seed + 1)  # the same actions for every renderer
+
+            def full(sim=sim, rng=rng) -> None:
+                sim.step(rng.integers(1, 4, n))
+                sim.observe()
+
+            jobs[f"{name}/world"] = full
+            for key, job in task_jobs(build_task_env(n, size, args.seed, renderer=name), args.seed).items():
+                jobs[f"{name}/{key}"] = job
+        t = interleaved(jobs, args.steps)
+        base = names[0]
+        for name in names:
+            rows.append((size, name, n / t[f"{name}/world"], n / t[f"{name}/task"],
+                         t[f"{base}/world"] / t[f"{name}/world"], t[f"{base}/task"] / t[f"{name}/task"]))
+        print("  " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in t.items()), flush=True)
+    print()
+    print(thread_info())
+    print()
+    print("world step = Simulator.step + observe (rgb, depth, semantic, gps, compass, 3 goals each); Multi-ON step ="
+          " MultiONVectorEnv.step, 3-ON, every sensor of the paper's agents")
+    print(f"| size | renderer | world step env-steps/s | Multi-ON step env-steps/s | world / {names[0]} "
+          f"| Multi-ON / {names[0]} |")
+    print("|---|---|---:|---:|---:|---:|")
+    for size, name, world, task, rw, rt in rows:
+        print(f"| {size}x{size} | {name} | {world:,.0f} | {task:,.0f} | {rw:.2f} | {rt:.2f} |")
 
 
 if __name__ == "__main__":
