@@ -36,17 +36,20 @@ def test_maps_and_feature_gradients_equal_the_step_by_step_scatter(seed, dtype):
     cells = torch.randint(0, X + 1, (T, B, P), generator=g)  # X = dropped
     starts = torch.rand(T, B, generator=g) < 0.15
     starts[0] = torch.tensor([True, False, False])
-    init = torch.rand(B, C, X, generator=g, dtype=dtype) * 0.5
+    init = (torch.rand(B, C, X, generator=g, dtype=dtype) * 0.5).requires_grad_(True)
     weights = torch.randn(T, B, C, X, generator=g, dtype=dtype)
+    w_last = torch.randn(B, C, X, generator=g, dtype=dtype)
 
     maps, last = cumulative_max_write(feats, cells, starts, init)
     ref = reference_maps(feats, cells, starts, init)
     torch.testing.assert_close(maps, ref)
     torch.testing.assert_close(last, ref[-1])
-    (grad,) = torch.autograd.grad((maps * weights).sum(), feats)
-    (grad_ref,) = torch.autograd.grad((ref * weights).sum(), feats)
+    # gradients into the features and the incoming map, through every map and the last one
+    grad, grad_init = torch.autograd.grad((maps * weights).sum() + (last * w_last).sum(), [feats, init])
+    grad_ref, grad_init_ref = torch.autograd.grad((ref * weights).sum() + (ref[-1] * w_last).sum(), [feats, init])
     torch.testing.assert_close(grad, grad_ref)
-    assert grad.abs().sum() > 0
+    torch.testing.assert_close(grad_init, grad_init_ref)
+    assert grad.abs().sum() > 0 and grad_init.abs().sum() > 0
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["numba", "torch"])
