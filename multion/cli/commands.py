@@ -34,14 +34,23 @@ def _overridden_paths() -> list:
     return paths
 
 
+def load_checkpoint(key: str, path: str) -> dict:
+    """``load_checkpoint_file``, its error naming the config key (``resume=``, ``checkpoint=``)."""
+    from multion.train.trainer import load_checkpoint_file
+
+    try:
+        return load_checkpoint_file(path)
+    except (FileNotFoundError, ValueError) as e:
+        raise type(e)(f"{key}={path}: {e}") from None
+
+
 def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
     """The config a resumed run continues with: the checkpoint's, with the command line's
     overrides on top (so ``multion train resume=<ckpt>`` alone continues the same run, and
     ``total_steps=...`` extends it)."""
     from multion.core.registry import config_to_dict
-    from multion.train.trainer import load_checkpoint_file
 
-    base = load_checkpoint_file(checkpoint)["config"]
+    base = load_checkpoint("resume", checkpoint)["config"]
     new = config_to_dict(cfg)
     for path in _overridden_paths():
         keys = path.split(".")
@@ -178,7 +187,7 @@ def evaluate(cfg: DictConfig) -> None:
         from multion.train.trainer import PolicyActor, checkpoint_env_config, load_checkpoint_file, load_policy
         from multion.train.trainer import resolve_device
 
-        ckpt = load_checkpoint_file(cfg.checkpoint)
+        ckpt = load_checkpoint("checkpoint", cfg.checkpoint)
         # Episodes like the training ones, on the split asked for; dataset.* keys given on the
         # command line win, and so do the metrics and the number of envs of this command.
         dataset = {"split": cfg.dataset.split, **{k: cfg.dataset[k] for k in _overridden_keys("dataset")}}
@@ -344,6 +353,7 @@ def video(cfg: DictConfig) -> None:
 
     if os.path.splitext(cfg.out)[1].lower() not in (".gif", ".mp4"):
         raise ValueError(f"out={cfg.out}: the video must end in .gif or .mp4")
+    load_checkpoint("checkpoint", cfg.checkpoint)  # a missing / unsafe file named with its key
     t0 = time.perf_counter()
     rec = record(cfg.checkpoint, cfg)
     frames = rec["frames"]
