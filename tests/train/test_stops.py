@@ -1,0 +1,79 @@
+"""Stops and concurrent runs: SIGTERM of a one-process run (checkpoint written, mlflow run KILLED,
+exit 128 + 15, resume continues exactly), one run per checkpoint folder (a live holder refuses, a
+dead one's lock is taken over), keep_checkpoints."""
+
+from __future__ import annotations
+
+import copy
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from multion.train.trainer import LOCK_FILE, Trainer, TrainingStopped
+from tests.train.test_trainer import losses, tiny_cfg
+
+
+def test_sigterm_checkpoints_ends_killed_and_resumes_exactly(tmp_path):
+    from multion.train.tracking import MlflowTracker, MlflowTrackerConfig, read_runs
+
+    full = Trainer(tiny_cfg(tmp_path / "full")).train()["history"]  # 4 updates
+    cfg = tiny_cfg(tmp_path / "cut", checkpoint_every=3)  # the stop's checkpoint is its own
+    store = str(tmp_path / "mlruns")
+    tr = Trainer(copy.deepcopy(cfg), tracker=MlflowTracker(MlflowTrackerConfig(uri=store, experiment="stops")))
+    update_policy = tr.update_policy
+
+    def signalled(clip):
+        if tr.update == 1:  # SIGTERM arrives during the second update
+            os.kill(os.getpid(), signal.SIGTERM)
+        return update_policy(clip)
+
+    tr.update_policy = signalled
+    with pytest.raises(TrainingStopped, match=r"stopped by SIGTERM after update 2 .*resume=.*ckpt_000002.pt") as e:
+        tr.train()
+    assert e.value.exit_code == 128 + signal.SIGTERM
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored
+    ckpt = os.path.join(cfg["checkpoint_dir"], "ckpt_000002.pt")
+    assert os.path.isfile(ckpt) and not os.path.exists(os.path.join(cfg["checkpoint_dir"], LOCK_FILE))
+    assert [r["status"] for r in read_runs(store, "stops")] == ["KILLED"]
+    rest = Trainer(copy.deepcopy(cfg)).train(resume=ckpt)["history"]
+    assert [h["env_steps"] for h in rest] == [36, 48]
+    assert losses(rest) == losses(full[2:])
+
+
+def test_an_exception_ends_the_run_failed(tmp_path, monkeypatch):
+    from multion.train.tracking import MlflowTracker, MlflowTrackerConfig, read_runs
+
+    store = str(tmp_path / "mlruns")
+    tr = Trainer(tiny_cfg(tmp_path), tracker=MlflowTracker(MlflowTrackerConfig(uri=store, experiment="fail")))
+    monkeypatch.setattr(tr, "collect_rollout", lambda: (_ for _ in ()).throw(OSError("disk gone")))
+    with pytest.raises(OSError, match="disk gone"):
+        tr.train()
+    assert [r["status"] for r in read_runs(store, "fail")] == ["FAILED"]
+
+
+def test_one_run_per_checkpoint_folder(tmp_path):
+    cfg = tiny_cfg(tmp_path, total_steps=12)
+    folder = cfg["checkpoint_dir"]
+    os.makedirs(folder)
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        with open(os.path.join(folder, LOCK_FILE), "w") as f:
+            f.write(f"{holder.pid} {os.uname().nodename}\n")
+        with pytest.raises(RuntimeError, match=rf"checkpoint_dir=.* is in use by another run \(pid {holder.pid} "):
+            Trainer(copy.deepcopy(cfg)).train()
+    finally:
+        holder.kill()
+        holder.wait()
+    # The holder died: its lock is stale and the next run takes it over (and removes it at the end).
+    res = Trainer(copy.deepcopy(cfg)).train()
+    assert res["status"] == "FINISHED" and not os.path.exists(os.path.join(folder, LOCK_FILE))
+    assert not [f for f in os.listdir(folder) if f.endswith(".tmp")]
+
+
+def test_keep_checkpoints_keeps_the_newest(tmp_path):
+    cfg = tiny_cfg(tmp_path, checkpoint_every=1, keep_checkpoints=2)
+    Trainer(cfg).train()
+    assert sorted(os.listdir(cfg["checkpoint_dir"])) == ["ckpt_000003.pt", "ckpt_000004.pt", "latest.pt"]
