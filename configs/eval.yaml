@@ -11,7 +11,7 @@ defaults:
   - agent: follower
   - _self_
   # after _self_: a preset overrides this file's values (command-line overrides still win)
-  - preset: null
+  - preset: none
 
 hydra:
   output_subdir: null

@@ -15,7 +15,9 @@ defaults:
   - tracking: mlflow
   - _self_
   # after _self_: a preset overrides this file's values (command-line overrides still win)
-  - preset: null
+  - preset: none
+  # the training recipe of that preset, if it has one (configs/recipe/<preset>.yaml; train only)
+  - optional recipe: ${preset}
   # a named sweep (multion train -m ablation=aux_losses): sets hydra.sweeper.params
   - ablation: null
 
