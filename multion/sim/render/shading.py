@@ -177,14 +177,24 @@ def _nb_cylinder_sides(origins, cos_t, sin_t, u_col, obj_pos, slots, n_slots, go
 
 
 @njit(inline="always", cache=True, fastmath=_FASTMATH)
-def _nb_write(rgb, depth, i, j, d, br, bg, bb, nx, ny, nz, bright, lx, ly, lz, ambient):  # pragma: no cover
-    """Lambert-shade one pixel of colour (br, bg, bb) and store it with its depth."""
-    shade = ambient + (_F1 - ambient) * max(nx * lx + ny * ly + nz * lz, _F0)
-    lit = shade * bright
+def _nb_shade(nx, ny, nz, lx, ly, lz, ambient):  # pragma: no cover - jitted
+    """Lambert shading factor of unit normal n under the unit light l: ambient + the rest by n.l."""
+    return ambient + (_F1 - ambient) * max(nx * lx + ny * ly + nz * lz, _F0)
+
+
+@njit(inline="always", cache=True, fastmath=_FASTMATH)
+def _nb_write_lit(rgb, depth, i, j, d, br, bg, bb, lit):  # pragma: no cover - jitted
+    """Store one pixel of colour (br, bg, bb) times ``lit`` (shade x pattern) and its depth."""
     depth[i, j] = d
     rgb[i, j, 0] = np.uint8(min(max(br * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
     rgb[i, j, 1] = np.uint8(min(max(bg * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
     rgb[i, j, 2] = np.uint8(min(max(bb * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
+
+
+@njit(inline="always", cache=True, fastmath=_FASTMATH)
+def _nb_write(rgb, depth, i, j, d, br, bg, bb, nx, ny, nz, bright, lx, ly, lz, ambient):  # pragma: no cover
+    """Lambert-shade one pixel of colour (br, bg, bb) and store it with its depth."""
+    _nb_write_lit(rgb, depth, i, j, d, br, bg, bb, _nb_shade(nx, ny, nz, lx, ly, lz, ambient) * bright)
 
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
