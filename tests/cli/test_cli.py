@@ -138,5 +138,5 @@ def test_group_options_are_checked_before_composition():
         check("train", ["agent=no_map,nomap"])
     with pytest.raises(ValueError, match=r"sensors='dept'"):
         check("eval", ["sensors=[rgb,dept]"])
-    with pytest.raises(ValueError, match=r"preset='papr'.*learn_1on, paper"):
+    with pytest.raises(ValueError, match=r"preset='papr'.*learn_1on, none, paper"):
         check("train", ["preset=papr"])
