@@ -45,6 +45,7 @@ import numpy as np
 from multion.sim.navigation import NavigationConfig
 from multion.sim.procedural import ProceduralSceneConfig, ProceduralSceneSource
 from multion.sim.scene import GOAL_CLASSES, GoalObject
+from multion.sim.render import RENDERERS
 from multion.sim.simulator import Simulator
 
 SENSORS = ["rgb", "depth", "semantic", "gps", "compass"]
@@ -59,7 +60,7 @@ def build_sim(scene, navgrid, num_envs: int, size: int, backend: str, seed: int,
         [scene],
         num_envs,
         navigation=NavigationConfig(),
-        renderer=rcfg,
+        renderer=RENDERERS.typed(rcfg),
         sensors={name: {"name": name} for name in SENSORS},
         navgrids=[navgrid] if navgrid is not None else None,
     )

@@ -5,6 +5,7 @@
 defaults:
   - eval_schema
   - scene: procedural
+  - simulator: batched
   - renderer: auto
   - sensors: [rgb, depth, target_class, previous_action]
   - metrics: [success, progress, spl, ppl, distance_to_goal, episode_length, collisions]

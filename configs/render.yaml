@@ -5,6 +5,7 @@
 defaults:
   - render_schema
   - scene: procedural
+  - simulator: batched
   - renderer: auto
   - _self_
 

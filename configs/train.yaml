@@ -6,6 +6,7 @@
 defaults:
   - train_schema
   - scene: procedural
+  - simulator: batched
   - renderer: auto
   - sensors: [rgb, depth, target_class, previous_action, gps, compass, oracle_map, oracle_ego_map, observed_label, direction_label, distance_label]
   - metrics: [success, progress, spl, ppl, distance_to_goal, episode_length, collisions]

@@ -82,6 +82,7 @@ def _overridden_keys(prefix: str) -> list:
 def render(cfg: DictConfig) -> None:
     """Write a PNG of one scene (RGB, depth, top-down map) and print its statistics."""
     from multion.sim.navigation import NavGrid, NavigationConfig
+    from multion.sim.render import RENDERERS
     from multion.sim.simulator import Simulator
     from multion.sim.viz import save_overview
 
@@ -114,7 +115,8 @@ def render(cfg: DictConfig) -> None:
         t_geo = time.perf_counter() - t3
         geo = (float(field.lookup(start[None])[0]), float(np.linalg.norm(d)), t_geo)
 
-    sim = Simulator([scene], 1, nav_cfg, cfg.renderer, sensors=None, navgrids=[grid])
+    sim = Simulator([scene], 1, nav_cfg, RENDERERS.typed(cfg.renderer, default="auto", where="renderer"),
+                    sensors=None, navgrids=[grid])
     sim.set_agent(0, 0, start, heading)
     sim.set_objects(0, objects)
     t4 = time.perf_counter()
@@ -242,6 +244,10 @@ def train(cfg: DictConfig) -> None:
             cfg.run_name = ctx["run_name"]
         if not cfg.get("checkpoint_dir"):
             cfg.checkpoint_dir = os.path.join(ctx["sweep_dir"], str(ctx["job"]), "checkpoints")
+        from multion.experiments.sweep_state import prepare_job
+
+        if not prepare_job(ctx, cfg):  # finished in an earlier run of the sweep, or the sweep is stopping
+            return
         trainer = None
         try:
             trainer = Trainer(cfg, tags=ctx["tags"], parent_run_id=ctx["parent_run_id"])

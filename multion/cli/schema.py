@@ -65,6 +65,8 @@ class EnvSchema:
 
     scene: Any = MISSING
     """Scene source (procedural apartments by default)."""
+    simulator: Any = MISSING
+    """Simulator plugin (``simulator=batched``: meshes, a navigation grid, a batched renderer)."""
     renderer: Any = MISSING
     """Renderer plugin and camera."""
     sensors: Dict[str, Any] = field(default_factory=dict)

@@ -145,6 +145,30 @@ class Registry(Generic[T]):
             )
         return cfg_cls(**overrides)
 
+    def typed(self, cfg: Any, default: Optional[str] = None, where: str = "") -> Any:
+        """The typed config of the plugin ``cfg`` names: ``cfg`` itself when it already is an
+        instance of that plugin's config dataclass, else one built from the mapping (a dict, an
+        OmegaConf node or another dataclass) with its keys checked. The one place a plugin's
+        config is coerced: components receive the result and never coerce again."""
+        name = getattr(cfg, "name", None) if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type) else None
+        if name is not None and name in self and isinstance(cfg, self.config_class(name) or ()):
+            return cfg
+        d = config_to_dict(cfg)
+        name = d.get("name", default)
+        if name is None:
+            raise RegistryError(f"{where or self.kind} config has no 'name' key; known names: {', '.join(self.names())}")
+        d.setdefault("name", name)
+        cfg_cls = self.config_class(name)
+        if cfg_cls is not None and "name" not in {f.name for f in dataclasses.fields(cfg_cls)}:
+            d.pop("name")
+        return self.make_config(name, d)
+
+    def typed_set(self, cfgs: Any, where: str = "") -> Dict[str, Any]:
+        """``{key: typed config}`` of a set of plugins given as a mapping key -> config (the
+        key is the name when the config has none), in order."""
+        return {key: self.typed(cfg, default=key, where=f"{where}.{key}" if where else key)
+                for key, cfg in config_to_dict(cfgs).items()}
+
     def build(self, name: str, *args: Any, **kwargs: Any) -> T:
         """Instantiate the plugin ``name`` with the given arguments."""
         return self.get(name)(*args, **kwargs)

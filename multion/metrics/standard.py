@@ -202,11 +202,11 @@ def build_metrics(cfg_mapping: Any) -> Dict[str, Metric]:
     """
     metrics: Dict[str, Metric] = {}
     for key, node in config_to_dict(cfg_mapping).items():
-        overrides = config_to_dict(node)
-        name = overrides.get("name", key)
+        name = getattr(node, "name", None) if not isinstance(node, Mapping) else node.get("name")
+        name = key if name is None else name
         if name != key:
             raise ValueError(f"metric config under key {key!r} names metric {name!r}; they must match")
-        metrics[name] = METRICS.build(name, METRICS.make_config(name, overrides))
+        metrics[name] = METRICS.build(name, METRICS.typed(node, default=key, where=f"metrics.{key}"))
     return metrics
 
 

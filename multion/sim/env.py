@@ -17,7 +17,6 @@ lengths.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import gymnasium
@@ -26,27 +25,12 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from multion.core.registry import config_to_dict
 from multion.metrics import build_metrics, compute_metrics
+from multion.sim.env_config import EnvConfig, with_split
 from multion.sim.episodes import Episode
-from multion.sim.navigation import NavigationConfig
-from multion.sim.oracle import OracleMapConfig
 from multion.sim.scene import Scene
-from multion.sim.simulator import Simulator
-from multion.sim.task import MultiONTask, TaskConfig
-
-DEFAULT_SENSORS = ("rgb", "depth", "target_class", "previous_action")
-DEFAULT_METRICS = ("success", "progress", "spl", "ppl", "distance_to_goal", "episode_length", "collisions")
-
-
-def _dc(cls, value, where):
-    from multion.core.build import to_dataclass
-
-    if value is None:
-        return cls()
-    if isinstance(value, cls):
-        return value
-    return to_dataclass(cls, value, where)
+from multion.sim.simulator import SIMULATORS
+from multion.sim.task import MultiONTask
 
 
 class MultiONVectorEnv(VectorEnv):
@@ -69,13 +53,7 @@ class MultiONVectorEnv(VectorEnv):
         self,
         episodes: Sequence[Episode],
         scenes: Sequence[Scene],
-        num_envs: int,
-        renderer: Any = None,
-        sensors: Any = None,
-        navigation: Any = None,
-        task: Any = None,
-        oracle: Any = None,
-        metrics: Any = None,
+        cfg: EnvConfig,
         shuffle: bool = False,
         final_obs: bool = False,
         autoreset: bool = True,
@@ -83,22 +61,24 @@ class MultiONVectorEnv(VectorEnv):
     ):
         if not episodes:
             raise ValueError("MultiONVectorEnv needs at least one episode")
+        if not isinstance(cfg, EnvConfig):
+            raise TypeError(f"MultiONVectorEnv takes an EnvConfig (EnvConfig.from_config(...)), got {type(cfg).__name__}")
+        self.cfg = cfg
         self.episodes = list(episodes)
-        self.num_envs = int(num_envs)
-        sensors = config_to_dict(sensors) if sensors is not None else {k: {"name": k} for k in DEFAULT_SENSORS}
-        metrics = config_to_dict(metrics) if metrics is not None else {k: {"name": k} for k in DEFAULT_METRICS}
-        self.oracle_cfg = None if oracle is False else _dc(OracleMapConfig, oracle, "oracle")
-        self.sim = Simulator(
+        self.num_envs = int(cfg.num_envs)
+        self.oracle_cfg = cfg.oracle
+        self.sim = SIMULATORS.get(cfg.simulator.name)(
             scenes,
             self.num_envs,
-            navigation=_dc(NavigationConfig, navigation, "navigation"),
-            renderer=renderer,
-            sensors=sensors,
+            navigation=cfg.navigation,
+            renderer=cfg.renderer,
+            sensors=cfg.sensors,
             navgrids=navgrids,
             oracle=self.oracle_cfg,
+            cfg=cfg.simulator,
         )
-        self.task = MultiONTask(_dc(TaskConfig, task, "task"), self.sim, self.oracle_cfg)
-        self.metrics = build_metrics(metrics)
+        self.task = MultiONTask(cfg.task, self.sim, self.oracle_cfg)
+        self.metrics = build_metrics(cfg.metrics)
         self.shuffle = shuffle
         self.final_obs = final_obs
         self.autoreset = autoreset
@@ -254,15 +234,14 @@ def make_vector_env(
     of the scenes (``multion.core.sharding.shard``).
     """
     from multion.core.plugins import load_all
-    from multion.sim.dataset import DatasetConfig, load_dataset
+    from multion.sim.dataset import load_dataset
 
     load_all()
-    cfg = config_to_dict(config)
-    dataset_cfg = _dc(DatasetConfig, cfg.get("dataset"), "dataset")
-    if split is not None:
-        dataset_cfg = dataclasses.replace(dataset_cfg, split=split)
-    nav = _dc(NavigationConfig, cfg.get("navigation"), "navigation")
-    episodes, scenes, grids = load_dataset(dataset_cfg, cfg.get("scene"), nav, progress=progress)
+    cfg = EnvConfig.from_config(config)  # the one coercion of the world's config
+    if num_envs is not None:
+        cfg = cfg.replace(num_envs=int(num_envs))
+    cfg = with_split(cfg, split)
+    episodes, scenes, grids = load_dataset(cfg.dataset, cfg.scene, cfg.navigation, progress=progress)
     if shard is not None:  # rank r of a data-parallel job: its own subset of the scenes
         from multion.core.sharding import shard as shard_indices
 
@@ -272,17 +251,4 @@ def make_vector_env(
         used = {e.scene_id for e in episodes}
         pairs = [(s, g) for s, g in zip(scenes, grids) if s.scene_id in used]
         scenes, grids = [p[0] for p in pairs], [p[1] for p in pairs]
-    return MultiONVectorEnv(
-        episodes,
-        scenes,
-        num_envs if num_envs is not None else int(cfg.get("num_envs", 1)),
-        renderer=cfg.get("renderer"),
-        sensors=cfg.get("sensors"),
-        navigation=nav,
-        task=cfg.get("task"),
-        oracle=cfg.get("oracle"),
-        metrics=cfg.get("metrics"),
-        autoreset=autoreset,
-        navgrids=grids,
-        **kwargs,
-    )
+    return MultiONVectorEnv(episodes, scenes, cfg, autoreset=autoreset, navgrids=grids, **kwargs)

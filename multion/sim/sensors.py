@@ -19,7 +19,7 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit, prange
 
-from multion.core.registry import Registry, config_to_dict
+from multion.core.registry import Registry
 from multion.sim.scene import GOAL_CLASSES
 
 
@@ -205,11 +205,10 @@ class CompassSensor(Sensor):
 
 
 def build_sensors(sensor_cfgs: Any, ctx: SensorContext) -> Dict[str, Sensor]:
-    """Sensors from ``cfg.sensors`` (a mapping name -> config), in a stable order."""
+    """Sensors from ``cfg.sensors`` (a mapping name -> config; typed configs are used as they
+    are, others typed once here by ``SENSORS.typed_set``), in a stable order."""
     out: Dict[str, Sensor] = {}
-    for key, cfg in dict(sensor_cfgs or {}).items():
-        conf_dict = config_to_dict(cfg)
-        name = conf_dict.get("name", key)
-        conf = SENSORS.make_config(name, conf_dict)
+    for key, conf in SENSORS.typed_set(sensor_cfgs or {}, "sensors").items():
+        name = getattr(conf, "name", key)
         out[name] = SENSORS.get(name)(conf, ctx)
     return out

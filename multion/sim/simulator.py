@@ -8,12 +8,13 @@ motion is vectorised per scene (``NavGrid.try_forward``), and all envs are rende
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, Optional, Sequence
 
 import numpy as np
 
-from multion.core.registry import config_to_dict
+from multion.core.registry import Registry
 from multion.core.types import CameraSpec
 from multion.sim.navigation import NavGrid, NavigationConfig, turn
 from multion.sim.render import RENDERERS, RenderOutput
@@ -30,18 +31,42 @@ class Action(IntEnum):
     RIGHT = 3
 
 
-class Simulator:
+class SimulatorBase:
+    """Base of the simulator plugins (``SIMULATORS``): N agents in scenes, their motion, their
+    sensors and one batched render per step. The task (``multion.sim.task``) drives it through
+    ``set_agent``, ``set_objects``, ``step``, ``observe`` and the pose arrays; another backend
+    (a habitat-sim adapter, say) is one module with one ``@SIMULATORS.register(name, Config)``,
+    picked by ``simulator=<name>``."""
+
+
+#: The simulator plugins, picked by ``simulator=<name>`` (``batched``: this module's Simulator).
+SIMULATORS: Registry = Registry("simulator", group="simulator", base=SimulatorBase)
+
+
+@dataclass
+class BatchedSimulatorConfig:
+    """The built-in simulator: scene meshes, a navigation grid and a batched renderer."""
+
+    name: str = "batched"
+    """Registered simulator name."""
+    max_objects: int = len(GOAL_CLASSES)
+    """Goal-object slots per env (the task's k goals must fit)."""
+
+
+@SIMULATORS.register("batched", BatchedSimulatorConfig)
+class Simulator(SimulatorBase):
     """N agents, each in one of ``scenes``; batched motion, collision and rendering.
 
     Args:
         scenes: the scenes the envs may live in.
         num_envs: N.
         navigation: a ``NavigationConfig``.
-        renderer: the renderer's config (its ``name`` picks the plugin; none: ``auto``).
-        sensors: mapping sensor name -> config (``cfg.sensors``).
+        renderer: the renderer's typed config (``RENDERERS.typed(...)``; None: ``auto``'s defaults).
+        sensors: mapping sensor name -> typed sensor config (``SENSORS.typed_set(...)``).
         max_objects: object slots per env (K).
         navgrids: prebuilt grids, one per scene (else built here).
         oracle: ``OracleMapConfig`` when the task provides oracle maps (for the oracle sensors).
+        cfg: the simulator's own ``BatchedSimulatorConfig`` (its ``max_objects`` wins when given).
     """
 
     def __init__(
@@ -54,7 +79,10 @@ class Simulator:
         max_objects: int = len(GOAL_CLASSES),
         navgrids: Optional[Sequence[NavGrid]] = None,
         oracle: Any = None,
+        cfg: Optional[BatchedSimulatorConfig] = None,
     ):
+        self.cfg = cfg if cfg is not None else BatchedSimulatorConfig(max_objects=max_objects)
+        max_objects = int(self.cfg.max_objects)
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if not scenes:
@@ -65,9 +93,10 @@ class Simulator:
             NavGrid.from_scene(s, self.nav_cfg) for s in self.scenes
         ]
         # no renderer config: "auto" (the heightmap renderer for scenes of boxes, open3d otherwise)
-        rcfg = config_to_dict(renderer) or {"name": "auto"}
-        name = rcfg.get("name", "auto")
-        self.renderer = RENDERERS.get(name)(RENDERERS.make_config(name, rcfg), self.scenes)
+        rcfg = renderer if renderer is not None else RENDERERS.make_config("auto")
+        if not hasattr(rcfg, "name") or isinstance(rcfg, dict):
+            raise TypeError(f"Simulator takes a typed renderer config (RENDERERS.typed(...)), got {type(rcfg).__name__}")
+        self.renderer = RENDERERS.get(rcfg.name)(rcfg, self.scenes)
         self.sensors = build_sensors(sensors, SensorContext(self.renderer.width, self.renderer.height, oracle))
         n = self.num_envs = int(num_envs)
         self.scene_index = np.zeros(n, dtype=np.int64)

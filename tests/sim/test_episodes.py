@@ -149,11 +149,12 @@ def test_generated_episodes_validate_with_their_own_lengths(grids, val3):
 def test_generated_episodes_and_the_task_measure_the_same_lengths(source, val3):
     # One direction everywhere (the goal's field at the previous point): an episode without
     # stored lengths gets, in the task, exactly the generator's.
+    from multion.sim.render import RENDERERS
     from multion.sim.simulator import Simulator
     from multion.sim.task import MultiONTask, TaskConfig
 
     scene_ids = sorted({e.scene_id for e in val3})
-    sim = Simulator([source.load(s) for s in scene_ids], 1, renderer={"name": "open3d", "width": 16, "height": 16})
+    sim = Simulator([source.load(s) for s in scene_ids], 1, renderer=RENDERERS.typed({"name": "open3d", "width": 16, "height": 16}))
     task = MultiONTask(TaskConfig(), sim, None)
     for ep in val3:
         bare = Episode(ep.episode_id, ep.scene_id, ep.start_position, ep.start_rotation, ep.goals, [], ep.info)

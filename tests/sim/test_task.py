@@ -12,6 +12,7 @@ from multion.metrics import build_metrics, compute_metrics
 from multion.sim.episodes import Episode, heading_to_quaternion
 from multion.sim.oracle import OracleMapConfig
 from multion.sim.scene import GoalObject
+from multion.sim.render import RENDERERS
 from multion.sim.simulator import Simulator
 from multion.sim.task import MultiONTask, TaskConfig
 from tests.sim.world_fixtures import room_scene
@@ -22,7 +23,7 @@ METRICS = build_metrics({k: {"name": k} for k in ["success", "progress", "spl", 
 
 @pytest.fixture(scope="module")
 def sim():
-    return Simulator([room_scene(12.0, 4.0)], 1, renderer={"name": "open3d", "width": 16, "height": 16})
+    return Simulator([room_scene(12.0, 4.0)], 1, renderer=RENDERERS.typed({"name": "open3d", "width": 16, "height": 16}))
 
 
 def episode(num_goals=3, heading=-np.pi / 2, start=(1.0, 0.0, 2.0)):
@@ -65,7 +66,35 @@ def test_wrong_found_ends_episode(sim):
     task, rew, m = run(sim, [FWD, FWD, F, FWD])
     assert task.stats.wrong_found[0] and task.stats.done[0] and len(rew) == 3
     assert m["success"] == 0 and m["progress"] == 0 and m["ppl"] == 0 and m["spl"] == 0
-    assert rew[2] == pytest.approx(-0.01)  # no extra penalty
+    assert rew[2] == pytest.approx(-0.01)  # no extra penalty (task.wrong_found_penalty=0)
+
+
+def test_wrong_found_penalty_is_subtracted_on_a_wrong_found_only(sim):
+    task, rew, _ = run(sim, [FWD, FWD, F], wrong_found_penalty=0.5)
+    assert task.stats.wrong_found[0] and rew[2] == pytest.approx(-0.01 - 0.5)
+    np.testing.assert_allclose(rew[:2], 0.25 - 0.01, atol=0.03)  # moves unchanged
+    _, rew, m = run(sim, PERFECT, wrong_found_penalty=0.5)  # correct FOUNDs unchanged
+    assert m["success"] == 1.0 and rew[[9, 24, 37]] == pytest.approx(3.0 - 0.01)
+    assert TaskConfig().wrong_found_penalty == 0.0  # the reference: no penalty
+
+
+@pytest.mark.parametrize("value", [-0.1, float("inf"), float("nan"), True, "1"])
+def test_bad_wrong_found_penalty_is_named(sim, value):
+    with pytest.raises(ValueError, match=r"task.wrong_found_penalty=.* is invalid: valid: a finite number >= 0"):
+        MultiONTask(TaskConfig(wrong_found_penalty=value), sim, None)
+
+
+def test_ended_by_wrong_found_outlives_the_reset(sim):
+    """What the trainer reads after the vector env's auto-reset cleared ``stats.wrong_found``."""
+    task, _, _ = run(sim, [FWD, F])
+    assert task.ended_by_wrong_found[0]
+    task.reset_env(0, episode())
+    assert task.ended_by_wrong_found[0] and not task.stats.wrong_found[0]
+    task.step([FWD])
+    assert not task.ended_by_wrong_found[0]
+    for acts, kw in [(PERFECT, {}), ([FWD] * 5, {"max_steps": 5})]:  # success, time limit
+        task, _, _ = run(sim, acts, **kw)
+        assert task.stats.done[0] and not task.ended_by_wrong_found[0]
 
 
 def test_wrong_found_after_first_goal(sim):
