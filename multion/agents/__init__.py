@@ -3,6 +3,9 @@
 Importing the package registers every agent: ``random`` and ``follower`` (non-learned,
 ``reference``), and the learned ``no_map``, ``oracle_map``, ``oracle_ego_map`` and
 ``proj_neural_map`` (``Policy`` subclasses built on ``nets.RecurrentActorCritic``).
+
+May import ``multion.core`` and ``multion.sim`` types; never ``multion.train``,
+``multion.experiments`` or ``multion.cli``.
 """
 
 from multion.agents import base, policy, reference  # noqa: F401  (registration)

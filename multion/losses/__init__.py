@@ -1,4 +1,7 @@
-"""multion.losses: the RL objective (``RL_LOSSES``) and the auxiliary losses (``AUX_LOSSES``)."""
+"""multion.losses: the RL objective (``RL_LOSSES``) and the auxiliary losses (``AUX_LOSSES``).
+
+May import ``multion.core`` only; never ``multion.train``, ``multion.experiments`` or ``multion.cli``.
+"""
 
 from multion.losses import aux, base, ppo  # noqa: F401  (registers the built-in losses)
 from multion.losses.aux import (
