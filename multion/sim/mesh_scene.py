@@ -3,8 +3,12 @@
 A loaded file is flattened into one y-up triangle mesh in metres, with a base colour per face
 taken from its visuals (vertex / face colours, texture, material base colour).  A mesh without
 any colour gets a neutral grey checker, so that the agent still perceives its own motion.  The
-floor height is detected from the upward-facing area unless given.  Building the navigability
-grid is not done here.
+floor levels are detected from the upward-facing area (``multion.sim.floors``) unless a floor
+height is given; the scene's ``floor_height`` is its lowest level (or ``floor=`` level) and
+``info["floor_levels"]`` lists them all.  A mesh that does not look like an upright house (floor
+far above its lowest point, largest flat surface facing sideways) loads with a one-line
+``MeshWarning``; a malformed or empty file is a ``SceneError`` naming the file and what is wrong.
+Building the navigability grid is not done here.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from typing import Any, List, Optional, Tuple
 import numpy as np
 
 from multion.core.registry import config_to_dict
+from multion.sim import floors as _floors
 from multion.sim.scene import PATTERN_CHECKER, PATTERN_PLAIN, SCENE_SOURCES, Scene, SceneError, SceneSource
 
 #: File extensions trimesh reads as triangle meshes (the ones tested here come first).
@@ -25,10 +30,7 @@ SUPPORTED_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply", ".stl", ".off")
 DEFAULT_GREY = 0.7
 #: Checker period (m) on colourless meshes.
 DEFAULT_CHECKER_SCALE = 0.5
-#: A face counts as floor-like when its normal's y component exceeds this.
-_UP_NY = 0.9
-#: Bin size (m) of the floor-height histogram.
-_FLOOR_BIN = 0.05
+_UP_NY = _floors.UP_NY
 
 
 @dataclass
@@ -44,7 +46,9 @@ class MeshSceneConfig:
     scale: float = 1.0
     """Factor from file units to metres."""
     floor_height: Optional[float] = None
-    """Floor height in metres after scaling and rotation; ``None`` detects it."""
+    """Floor height in metres after scaling and rotation; ``None`` detects the floor levels."""
+    floor: int = 0
+    """Floor level (0 = the lowest) that ``multion render`` shows and episodes are generated on."""
 
 
 def _check_options(up_axis: str, scale: float) -> None:
@@ -98,38 +102,77 @@ def _face_colors(mesh: Any) -> Optional[np.ndarray]:
 def detect_floor_height(vertices: np.ndarray, faces: np.ndarray) -> Optional[float]:
     """Height of the lowest large upward-facing surface, ``None`` when nothing faces up.
 
-    Area-weighted histogram (5 cm bins) of the y of faces whose normal has y > 0.9; the floor
-    is the lowest bin holding at least 20 % of the biggest bin's area (ignores small steps and
-    stray triangles below the floor; a table top is higher than the floor it stands on).
+    The lowest of ``multion.sim.floors.detect_floor_levels``: area-weighted histogram (5 cm
+    bins) of the y of faces whose normal has y > 0.9; the floor is the lowest bin holding at least
+    20 % of the biggest bin's area (ignores small steps and stray triangles below the floor; a
+    table top is higher than the floor it stands on).
     """
-    tri = vertices[faces].astype(np.float64)
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    norm = np.linalg.norm(cross, axis=1)
-    area = 0.5 * norm
-    ok = norm > 1e-12
-    ny = np.zeros_like(norm)
-    ny[ok] = cross[ok, 1] / norm[ok]
-    up = ok & (ny > _UP_NY)
-    if not up.any():
-        return None
-    y = tri[up, :, 1].mean(1)
-    a = area[up]
-    bins = np.floor((y - y.min()) / _FLOOR_BIN).astype(np.int64)
-    totals = np.bincount(bins, weights=a)
-    first = int(np.nonzero(totals >= 0.2 * totals.max())[0][0])
-    sel = bins == first
-    return float(np.average(y[sel], weights=a[sel]))
+    levels = _floors.detect_floor_levels(vertices, faces)
+    return levels[0][0] if levels else None
+
+
+def _ply_header_problem(raw: bytes) -> Optional[str]:
+    """What makes a PLY header unusable (no end_header, no vertex x / y / z), or None."""
+    if not raw.startswith(b"ply"):
+        return "it does not start with the line 'ply'"
+    end = raw.find(b"end_header")
+    if end < 0:
+        return "its header has no 'end_header' line"
+    element, props = None, {}
+    for line in raw[:end].decode("latin-1").splitlines():
+        words = line.split()
+        if len(words) >= 2 and words[0] == "element":
+            element = words[1]
+            props[element] = []
+        elif len(words) >= 2 and words[0] == "property" and element is not None:
+            props[element].append(words[-1])
+    if "vertex" not in props:
+        return "its header declares no 'element vertex'"
+    missing = [k for k in ("x", "y", "z") if k not in props["vertex"]]
+    if missing:
+        return (f"its vertex element lacks the propert{'y' if len(missing) == 1 else 'ies'} "
+                f"{', '.join(missing)} (it has: {', '.join(props['vertex']) or 'none'}); vertices need x, y, z")
+    return None
+
+
+def _check_file(path: str) -> None:
+    """Refuse, naming the file and the problem, an empty file and a malformed glb / ply header
+    (before trimesh, whose own errors name its internals)."""
+    size = os.path.getsize(path)
+    supported = f"Supported extensions: {', '.join(SUPPORTED_EXTENSIONS)}"
+    if size == 0:
+        raise SceneError(f"mesh file {path} is empty (0 bytes): it holds no triangles")
+    ext = os.path.splitext(path)[1].lower()
+    with open(path, "rb") as f:
+        head = f.read(65536)
+    problem = None
+    if ext == ".glb":
+        if not head.startswith(b"glTF"):
+            problem = f"it is not a binary glTF file: it does not start with the bytes 'glTF' (starts with {head[:8]!r})"
+        elif len(head) < 20:
+            problem = f"it is truncated: {size} bytes, shorter than a glTF header and its first chunk (20 bytes)"
+        else:
+            declared = int.from_bytes(head[8:12], "little")
+            if declared > size:
+                problem = f"it is truncated: its header says {declared} bytes, the file has {size}"
+    elif ext == ".ply":
+        problem = _ply_header_problem(head)
+        problem = f"it is not a valid PLY file: {problem}" if problem else None
+    if problem:
+        raise SceneError(f"cannot read mesh file {path}: {problem}. {supported}")
 
 
 def _load_geometry(path: str) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
     import trimesh
 
+    _check_file(path)
+    ext = os.path.splitext(path)[1].lower() or "(no extension)"
     try:
         loaded = trimesh.load(path, force="scene")
     except Exception as e:  # trimesh raises many types for bad files
         raise SceneError(
-            f"cannot read mesh file {path}: {type(e).__name__}: {e}. "
-            f"Supported extensions: {', '.join(SUPPORTED_EXTENSIONS)}"
+            f"cannot read mesh file {path}: it is malformed or truncated for its format {ext} "
+            f"(trimesh raised {type(e).__name__}: {e}). Supported extensions: {', '.join(SUPPORTED_EXTENSIONS)}"
         ) from e
     meshes = []
     try:
@@ -137,7 +180,8 @@ def _load_geometry(path: str) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarr
         # merge them and may drop colours of mixed visual kinds)
         geoms = loaded.dump(concatenate=False) if isinstance(loaded, trimesh.Scene) else [loaded]
     except Exception as e:
-        raise SceneError(f"cannot flatten the scene graph of {path}: {type(e).__name__}: {e}") from e
+        raise SceneError(f"cannot flatten the scene graph of mesh file {path}: it is malformed "
+                         f"(trimesh raised {type(e).__name__}: {e})") from e
     for g in geoms:
         if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0:
             meshes.append(g)
@@ -165,6 +209,7 @@ def load_mesh_scene(
     scale: float = 1.0,
     floor_height: Optional[float] = None,
     scene_id: Optional[str] = None,
+    floor: int = 0,
 ) -> Scene:
     """Load the mesh file ``path`` as a y-up ``Scene`` in metres.
 
@@ -172,12 +217,13 @@ def load_mesh_scene(
         path: file trimesh reads (glb, gltf, obj, ply, ...).
         up_axis: ``"y"`` or ``"z"``; a z-up file is rotated by (x, y, z) -> (x, z, -y).
         scale: factor from file units to metres.
-        floor_height: floor y after scaling / rotation; ``None`` detects it.
-        scene_id: id stored in the scene (default: ``path``).
+        floor_height: floor y after scaling / rotation; ``None`` detects the floor levels.
+        scene_id: id stored in the scene (default: ``path``; ``<id>#floor<k>`` for ``floor`` k > 0).
+        floor: the level the scene's ``floor_height`` is at (0 = the lowest).
 
     Raises:
         SceneError: missing, unreadable or empty file, or no upward-facing surface.
-        ValueError: bad ``up_axis`` or ``scale``.
+        ValueError: bad ``up_axis``, ``scale`` or ``floor``.
     """
     _check_options(up_axis, scale)
     path = str(path)
@@ -193,13 +239,22 @@ def load_mesh_scene(
     # bad indices would crash the renderer later, far from the file that caused them
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise SceneError(f"mesh file {abspath} has face indices outside its vertex array")
-    detected = detect_floor_height(vertices, faces)
-    if detected is None:
+    levels = _floors.detect_floor_levels(vertices, faces)
+    if not levels:
         raise SceneError(
             f"no floor found in {abspath}: no face points up (normal y > {_UP_NY}) "
             f"with up_axis={up_axis!r}; check up_axis or the face winding"
         )
-    floor = float(floor_height) if floor_height is not None else detected
+    detected = levels[0][0]
+    heights = [float(floor_height)] if floor_height is not None else [h for h, _ in levels]
+    if isinstance(floor, bool) or not isinstance(floor, (int, np.integer)) or not 0 <= floor < len(heights):
+        given = "" if floor_height is None else f" (floor_height={floor_height} gives one floor)"
+        raise ValueError(
+            f"floor={floor!r} is invalid for mesh file {abspath}: valid: 0..{len(heights) - 1}{given}; "
+            f"{_floors.describe_floors(heights)}"
+        )
+    _floors.check_mesh(abspath, vertices, faces, detected if floor_height is None else float(floor_height),
+                       up_axis, floating=floor_height is None)
 
     n = len(faces)
     if colors is None:
@@ -212,17 +267,19 @@ def load_mesh_scene(
         patterns = np.where(missing, PATTERN_CHECKER, PATTERN_PLAIN).astype(np.int8)
         scales = np.where(missing, DEFAULT_CHECKER_SCALE, 1.0)
     return Scene(
-        scene_id=scene_id if scene_id is not None else path,
+        scene_id=_floors.floor_scene_id(scene_id if scene_id is not None else path, int(floor)),
         vertices=vertices,
         faces=faces,
         face_colors=face_colors,
         face_patterns=patterns,
         face_pattern_scales=scales,
-        floor_height=floor,
+        floor_height=heights[floor],
         info={
             "path": abspath,
             "num_faces": n,
             "detected_floor_height": detected,
+            "floor_levels": heights,
+            "floor": int(floor),
             "has_colors": colors is not None,
             "up_axis": up_axis,
             "scale": float(scale),
@@ -264,4 +321,5 @@ class MeshSceneSource(SceneSource):
             scale=self.cfg.scale,
             floor_height=self.cfg.floor_height,
             scene_id=scene_id,
+            floor=self.cfg.floor,
         )

@@ -159,6 +159,7 @@ class NavGrid:
         self.floor_height = float(floor_height)
         self.scene_id = scene_id
         self._labels: Optional[np.ndarray] = None
+        self._nearest: Optional[np.ndarray] = None
 
     @property
     def shape(self) -> Tuple[int, int]:
@@ -261,6 +262,10 @@ class NavGrid:
                 f"(free floor cells before erosion by agent_radius={cfg.agent_radius}: {int(free.sum())}); "
                 f"check floor_height and that faces point outward / up"
             )
+        if "path" in scene.info:  # a mesh file: say so when its floor looks wrong
+            from multion.sim.floors import check_navigable_share
+
+            check_navigable_share(scene, float(navigable.sum()) * cs * cs)
         return cls(navigable, origin, cs, floor, scene_id=scene.scene_id, free=free)
 
     # -- coordinates --------------------------------------------------------------------------
@@ -327,6 +332,29 @@ class NavGrid:
         centres = self.cell_to_world(rows, cols)
         d2 = (centres[:, 0] - p[0]) ** 2 + (centres[:, 2] - p[2]) ** 2
         return centres[int(np.argmin(d2))]
+
+    def snap(self, points) -> Tuple[np.ndarray, np.ndarray]:
+        """The navigable cell centre nearest to each of the (N, 3) points, and how far it is.
+
+        A navigable point is returned as it is (distance 0); any other moves to the centre of
+        the nearest navigable cell (a Euclidean distance transform over cells, computed once per
+        grid), at floor height.  The distance is measured in the floor plane.
+
+        Returns:
+            (points (N, 3), distances (N,) in metres)
+        """
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if self._nearest is None:
+            _, idx = ndimage.distance_transform_edt(~self.navigable, return_indices=True)
+            self._nearest = idx.astype(np.int32)
+        ok = self.is_navigable(pts)
+        rows, cols = self.world_to_cell(pts)
+        h, w = self.shape
+        rows, cols = np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)
+        centres = self.cell_to_world(self._nearest[0][rows, cols], self._nearest[1][rows, cols])
+        out = np.where(ok[:, None], pts, centres)
+        dist = np.where(ok, 0.0, np.hypot(centres[:, 0] - pts[:, 0], centres[:, 2] - pts[:, 2]))
+        return out, dist
 
     def check_start(self, position) -> None:
         """Raise ``ValueError`` if an agent cannot start at ``position`` (inside a wall, within
