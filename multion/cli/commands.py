@@ -122,9 +122,15 @@ def render(cfg: DictConfig) -> None:
     t4 = time.perf_counter()
     out = sim.render()
     t_render = time.perf_counter() - t4
+    from multion.sim.floors import base_scene_id, describe_floors, scene_floors
+
+    floors = scene_floors(scene)
+    floor = int(scene.info.get("floor", 0))
+    on_floor = f", floor {floor} of {len(floors)} at y={scene.floor_height:.2f} m" if len(floors) > 1 else ""
     save_overview(
         cfg.out, out.rgb[0], out.depth[0], grid, start, heading, objects,
-        title=f"{scene.scene_id}  ({sim.renderer.width}x{sim.renderer.height}, HFOV {sim.renderer.hfov:g} deg)",
+        title=f"{base_scene_id(scene.scene_id)}{on_floor}  ({sim.renderer.width}x{sim.renderer.height}, "
+              f"HFOV {sim.renderer.hfov:g} deg)",
     )
 
     nav_area = grid.navigable.sum() * grid.cell_size**2
@@ -133,6 +139,8 @@ def render(cfg: DictConfig) -> None:
         if isinstance(value, (int, float, str)):
             print(f"  {key:<18} {value:.1f}" if isinstance(value, float) else f"  {key:<18} {value}")
     print(f"  triangles          {scene.num_faces}")
+    if len(floors) > 1:
+        print(f"  floors             {describe_floors(floors)}; this picture: floor {floor} (pick one with scene.floor=)")
     print(f"  navigable area     {nav_area:.1f} m2 on a {grid.navigable.shape[0]}x{grid.navigable.shape[1]} grid of {grid.cell_size * 100:g} cm")
     print(f"  largest component  {mask.sum() * grid.cell_size**2:.1f} m2")
     print(f"timing       scene {1e3 * (t1 - t0):.0f} ms, nav grid {1e3 * (t2 - t1):.0f} ms, render {1e3 * t_render:.1f} ms")
@@ -152,13 +160,16 @@ def episodes(cfg: DictConfig) -> None:
     data = to_dataclass(DatasetConfig, c["dataset"], "dataset")
     if data.path:
         raise ValueError(f"dataset.path={data.path!r}: multion episodes generates episodes; drop dataset.path")
+    from multion.sim.floors import base_scene_id
+
     t0 = time.perf_counter()
-    eps, scenes, _ = load_dataset(data, c["scene"], to_dataclass(NavigationConfig, c["navigation"], "navigation"),
-                                  progress=cfg.progress)
+    nav = to_dataclass(NavigationConfig, c["navigation"], "navigation")
+    eps, scenes, _ = load_dataset(data, c["scene"], nav, progress=cfg.progress)
     dt = time.perf_counter() - t0
-    save_episodes(cfg.out, eps)
+    save_episodes(cfg.out, eps, scene=c["scene"], navigation=nav)  # the file records what made it
     legs = np.array([leg for e in eps for leg in (e.reference_lengths or [])], dtype=float)
-    print(f"{len(eps)} {data.num_goals}-ON episodes of split {data.split!r} on {len(scenes)} scenes "
+    num_scenes = len({base_scene_id(s.scene_id) for s in scenes})
+    print(f"{len(eps)} {data.num_goals}-ON episodes of split {data.split!r} on {num_scenes} scenes "
           f"in {dt:.1f} s ({1e3 * dt / max(len(eps), 1):.0f} ms per episode)")
     if legs.size:
         print(f"geodesic leg length: mean {legs.mean():.2f} m, min {legs.min():.2f} m, max {legs.max():.2f} m")

@@ -1,5 +1,14 @@
 """MultiON episode files (json.gz): writing and reading them, with errors naming the file, the
 episode and the key. The format is described in ``multion.sim.episodes``.
+
+A file multion writes also records what its episodes were made with, under the top-level key
+``multion`` (other readers ignore it)::
+
+    "multion": {"scene": {"name": "mesh", "path": "house.ply", "up_axis": "z", "scale": 1.0, ...},
+                "navigation": {"cell_size": 0.05, "agent_radius": 0.1, ...}}
+
+``load_episode_file`` returns it with the episodes; ``multion.sim.dataset`` plays the file with
+those options and names any option of the run that contradicts them.
 """
 
 from __future__ import annotations
@@ -9,11 +18,13 @@ import gzip
 import json
 import os
 import zlib
-from typing import Any, Dict, List, Sequence
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
 from multion.sim.episodes import CATEGORY_TO_ID, Episode, EpisodeFileError
+from multion.sim.floors import base_scene_id
 from multion.sim.scene import GoalObject, goal_class_id
 
 
@@ -25,7 +36,7 @@ def _episode_to_json(ep: Episode) -> Dict[str, Any]:
         info.setdefault("geodesic_distance", float(sum(ep.reference_lengths)))
     return {
         "episode_id": ep.episode_id,
-        "scene_id": ep.scene_id,
+        "scene_id": base_scene_id(ep.scene_id),
         "start_position": [float(v) for v in ep.start_position],
         "start_rotation": [float(v) for v in ep.start_rotation],
         "info": info,
@@ -44,8 +55,34 @@ def _episode_to_json(ep: Episode) -> Dict[str, Any]:
     }
 
 
-def save_episodes(path: str, episodes: Sequence[Episode]) -> None:
-    """Write ``episodes`` to ``path`` in the MultiON challenge format (gzip if it ends in ``.gz``)."""
+@dataclass
+class EpisodeFile:
+    """An episode file's episodes and what multion recorded about how they were made."""
+
+    path: str
+    episodes: List[Episode]
+    scene: Optional[Dict[str, Any]] = None
+    """The scene source config the episodes were generated with (None: not recorded)."""
+    navigation: Optional[Dict[str, Any]] = None
+    """The navigation config (cell size, agent radius, ...) they were generated with."""
+
+
+def _plain(cfg: Any) -> Optional[Dict[str, Any]]:
+    if cfg is None:
+        return None
+    from multion.core.registry import config_to_dict
+
+    return json.loads(json.dumps(config_to_dict(cfg)))  # JSON types only
+
+
+def save_episodes(path: str, episodes: Sequence[Episode], scene: Any = None, navigation: Any = None) -> None:
+    """Write ``episodes`` to ``path`` in the MultiON challenge format (gzip if it ends in ``.gz``).
+
+    ``scene`` / ``navigation``: the configs the episodes were made with, recorded in the file's
+    ``multion`` key so that the file is played with them (and a run that contradicts them is
+    named).  Scene ids are written without their floor suffix (``house.glb#floor1`` ->
+    ``house.glb``): a start's height says its floor.
+    """
     path = os.fspath(path)
     ids = [ep.episode_id for ep in episodes]
     dup = sorted({i for i in ids if ids.count(i) > 1}) if len(set(ids)) != len(ids) else []
@@ -56,6 +93,9 @@ def save_episodes(path: str, episodes: Sequence[Episode]) -> None:
         "category_to_mp3d_category_id": dict(CATEGORY_TO_ID),
         "episodes": [_episode_to_json(ep) for ep in episodes],
     }
+    record = {k: v for k, v in (("scene", _plain(scene)), ("navigation", _plain(navigation))) if v is not None}
+    if record:
+        data["multion"] = record
     text = json.dumps(data)
     parent = os.path.dirname(os.path.abspath(path))
     os.makedirs(parent, exist_ok=True)
@@ -156,7 +196,14 @@ def _episode_from_json(path: str, index: int, e: Any) -> Episode:
 
 
 def load_episodes(path: str) -> List[Episode]:
-    """Read a MultiON challenge episode file (``.json.gz`` or plain ``.json``).
+    """Read a MultiON challenge episode file (``.json.gz`` or plain ``.json``); see
+    ``load_episode_file`` for the errors and for what multion recorded in it."""
+    return load_episode_file(path).episodes
+
+
+def load_episode_file(path: str) -> EpisodeFile:
+    """Read a MultiON challenge episode file (``.json.gz`` or plain ``.json``) with its
+    ``multion`` record (the scene and navigation configs it was made with), when it has one.
 
     Raises:
         FileNotFoundError: no such file.
@@ -195,4 +242,11 @@ def load_episodes(path: str) -> List[Episode]:
         if ep.episode_id in seen:
             raise EpisodeFileError(f"episode file {path}: duplicate episode id {ep.episode_id!r}")
         seen.add(ep.episode_id)
-    return episodes
+    record = data.get("multion") or {}
+    if not isinstance(record, dict):
+        raise EpisodeFileError(f"episode file {path}: 'multion' must be a JSON object, got {record!r}")
+    for key in ("scene", "navigation"):
+        value = record.get(key)
+        if value is not None and not isinstance(value, dict):
+            raise EpisodeFileError(f"episode file {path}: multion.{key} must be a JSON object, got {value!r}")
+    return EpisodeFile(path, episodes, record.get("scene"), record.get("navigation"))

@@ -408,36 +408,50 @@ def validate_episode(episode: Episode, grid: NavGrid, nav_cfg: Optional[Navigati
 
 
 # -- scenes of episodes -----------------------------------------------------------------------
-def resolve_scene_source(scene_id: str, scenes_dir: str = "data/scene_datasets", procedural_cfg: Any = None) -> Scene:
+def resolve_scene_source(
+    scene_id: str, scenes_dir: str = "data/scene_datasets", procedural_cfg: Any = None, mesh_cfg: Any = None
+) -> Scene:
     """The ``Scene`` an episode's ``scene_id`` names.
 
     ``procedural/<split>/<index>`` regenerates the apartment with ``ProceduralSceneSource``
     (``procedural_cfg`` or the default config: it must be the config the episodes were generated
     with).  Any other id is a mesh file: an absolute path, or a path relative to ``scenes_dir``
-    (habitat's layout: ``mp3d/<house>/<house>.glb`` under ``data/scene_datasets``).
+    (habitat's layout: ``mp3d/<house>/<house>.glb`` under ``data/scene_datasets``) or, failing
+    that, to the current folder (the ``scene.path`` a file made by ``multion episodes`` names).
+    It is loaded with ``mesh_cfg``'s ``up_axis``, ``scale`` and ``floor_height`` (default: y-up,
+    metres, detected floors), at its lowest floor.
 
     Raises:
-        SceneError: the file is missing (naming the id and the full path looked at) or unreadable.
+        SceneError: the file is missing (naming the id and the full paths looked at) or unreadable.
     """
     scene_id = str(scene_id)
     if scene_id.startswith("procedural/"):
         from multion.sim.procedural import ProceduralSceneSource
 
         return ProceduralSceneSource(procedural_cfg).load(scene_id)
+    from multion.core.registry import config_to_dict
     from multion.sim.mesh_scene import load_mesh_scene
 
     expanded = os.path.expanduser(scene_id)
-    path = expanded if os.path.isabs(expanded) else os.path.join(os.path.expanduser(str(scenes_dir)), expanded)
-    full = os.path.abspath(path)
-    if not os.path.isfile(full):
+    if os.path.isabs(expanded):
+        candidates = [expanded]
+    else:
+        candidates = [os.path.join(os.path.expanduser(str(scenes_dir)), expanded), expanded]
+    candidates = list(dict.fromkeys(os.path.abspath(c) for c in candidates))
+    found = [c for c in candidates if os.path.isfile(c)]
+    if not found:
         hint = ""
         if scene_id.startswith("mp3d/"):
             hint = " Matterport3D houses need a licence (https://niessner.github.io/Matterport/) and are not shipped with multion."
         raise SceneError(
-            f"scene {scene_id!r} not found: looked for {full} (scenes_dir={scenes_dir!r}). "
+            f"scene {scene_id!r} not found: looked for {' and '.join(candidates)} (scenes_dir={scenes_dir!r}). "
             f"Point dataset.scenes_dir= at the folder holding it, or use procedural scenes.{hint}"
         )
-    return load_mesh_scene(full, scene_id=scene_id)
+    opts = config_to_dict(mesh_cfg)
+    return load_mesh_scene(
+        found[0], up_axis=opts.get("up_axis", "y"), scale=opts.get("scale", 1.0),
+        floor_height=opts.get("floor_height"), scene_id=scene_id,
+    )
 
 
 # -- dataset ----------------------------------------------------------------------------------
@@ -480,11 +494,12 @@ class EpisodeDataset:
 
         return cls(load_episodes(path))
 
-    def save(self, path: str) -> None:
-        """Write the episodes in the MultiON format (see ``episode_files.save_episodes``)."""
+    def save(self, path: str, scene: Any = None, navigation: Any = None) -> None:
+        """Write the episodes in the MultiON format, recording the scene and navigation configs
+        they were made with (see ``episode_files.save_episodes``)."""
         from multion.sim.episode_files import save_episodes
 
-        save_episodes(path, self.episodes)
+        save_episodes(path, self.episodes, scene=scene, navigation=navigation)
 
     @classmethod
     def generate(
