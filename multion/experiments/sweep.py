@@ -13,9 +13,13 @@ processes); this module adds what a researcher needs around it:
   ``FINISHED`` (or ``FAILED`` if a job failed, after the others have finished).
 * ``job_context()`` (called by ``multion train`` in a multirun job) gives the job's parent run id,
   its tags (``sweep``, ``sweep_id``, ``job``, and one ``factor.<key>`` per swept override, e.g.
-  ``factor.loss/aux=[direction,distance]``, ``factor.seed=2``) and a run name.
+  ``factor.loss/aux=[direction,distance]``, ``factor.seed=2``) and a run name after its factors
+  (``direction+distance-s2``: ``multion.train.naming.job_run_name``).
 * ``record_job()`` writes the job's outcome; a job that raises is recorded as failed and does not
-  stop the grid.
+  stop the grid; a job stopped by a signal is recorded ``STOPPED`` at its step.
+* Stops, ``sweep_resume=`` and requeue on SLURM: ``multion.experiments.sweep_state`` (a stopped
+  sweep's parent run ends ``KILLED``; the same command with ``sweep_resume=<sweep>`` reopens it,
+  skips the finished jobs and continues the others from their ``latest.pt``).
 
 Hydra validates every job's config composition before launching any (an unknown group option or
 key fails the whole sweep up front with the valid options).
@@ -35,6 +39,8 @@ from typing import Any, Dict, List, Optional
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
+
+from multion.train.naming import job_run_name
 
 SWEEP_FILE = "sweep.json"
 JOBS_DIR = "jobs"
@@ -90,14 +96,22 @@ class SweepCallback(Callback):
         from multion.core.registry import config_to_dict
         from multion.train.tracking import NullTracker, build_tracker
 
+        from multion.experiments import sweep_state
+
         sweep_dir = _sweep_dir(config)
+        grid = _grid(config)
+        previous = sweep_state.previous_sweep(sweep_dir, grid)  # sweep_resume=: its sweep.json, checked
         sweep_dir.mkdir(parents=True, exist_ok=True)
         (sweep_dir / JOBS_DIR).mkdir(exist_ok=True)
-        name = sweep_name_of(config)
-        sweep_id = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
+        name = previous["sweep"] if previous else sweep_name_of(config)
+        sweep_id = previous["sweep_id"] if previous else time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
         factors = _swept_keys(config)
+        now = time.strftime("%Y-%m-%dT%H:%M:%S")
         info: Dict[str, Any] = {"sweep": name, "sweep_id": sweep_id, "factors": factors, "parent_run_id": None,
-                                "tracking": config_to_dict(config.get("tracking")), "grid": _grid(config)}
+                                "tracking": config_to_dict(config.get("tracking")), "grid": grid,
+                                "started": now, "command": sweep_state.command_line()}
+        if previous:
+            info = dict(previous, resumes=list(previous.get("resumes") or []) + [now])
         tracker = build_tracker(info["tracking"] or {"name": "none"})
         self._tracker = tracker
         if not isinstance(tracker, NullTracker):
@@ -105,12 +119,13 @@ class SweepCallback(Callback):
                       "overrides": " ".join(config.hydra.overrides.task)}
             info["parent_run_id"] = tracker.start(
                 params=params, tags={"sweep": name, "sweep_id": sweep_id, "multion.role": "sweep"},
-                run_name=f"{name}-{sweep_id}",
+                run_name=f"{name}-{sweep_id}", run_id=(previous or {}).get("parent_run_id"),
             )
             # The run stays RUNNING while the jobs run; on_multirun_end ends it by id.
         (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2))
-        print(f"sweep {name!r} ({sweep_id}): factors {factors or 'none'}; parent mlflow run "
-              f"{info['parent_run_id'] or '(tracking off)'}; jobs in {sweep_dir}")
+        print(f"sweep {name!r} ({sweep_id}){' resumed' if previous else ''}: factors {factors or 'none'}; "
+              f"parent mlflow run {info['parent_run_id'] or '(tracking off)'}; jobs in {sweep_dir}")
+        sweep_state.install_sweep_signals()  # SIGTERM / Ctrl-C: the sweep stops, resumable
         # Hydra skips on_multirun_end when the launcher raises, as submitit's does when a job's
         # process ended without a result (killed at the time limit, out of memory, node failure,
         # scancel): end the sweep at exit then, so that the parent run is not left RUNNING.
@@ -125,34 +140,59 @@ class SweepCallback(Callback):
         except SystemExit as e:
             print(e, file=sys.stderr)
 
+    def on_job_end(self, config: DictConfig, job_return: Any, **kwargs: Any) -> None:
+        from multion.experiments import sweep_state
+
+        sweep_state.job_ended(config)  # a job stopped outside training: recorded STOPPED (and requeued)
+
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        from multion.experiments import sweep_state
+
         self._ended = True
+        sweep_state.restore_sweep_signals()
+        signum = sweep_state.stop_signal()
         sweep_dir = _sweep_dir(config)
         info = read_sweep(sweep_dir)
         jobs = read_jobs(sweep_dir)
         recorded = {j["job"] for j in jobs}
         for num, overrides in enumerate(info.get("grid") or []):
-            if num not in recorded:  # its process ended without writing its outcome
+            if num not in recorded and signum is not None:  # the sweep stopped before it
+                jobs.append({"job": num, "overrides": overrides, "status": "NOT_STARTED", "run_id": None})
+            elif num not in recorded:  # its process ended without writing its outcome
                 jobs.append({"job": num, "overrides": overrides, "status": "FAILED", "run_id": None,
                              "error": "no result: its process ended without one (killed, out of memory, node "
                                       "failure) or it had not ended when the launcher stopped; logs in "
                                       f"{sweep_dir / '.submitit'}"})
         jobs.sort(key=lambda j: j["job"])
         failed = [j for j in jobs if j["status"] != "FINISHED"]
+        stopped = [j for j in failed if j["status"] in ("STOPPED", "NOT_STARTED")]
         print(f"\nsweep {info.get('sweep')!r} ({info.get('sweep_id')}): {len(jobs) - len(failed)} of {len(jobs)} "
               f"jobs finished")
         for j in failed:
-            print(f"  FAILED job {j['job']} [{' '.join(j['overrides'])}]: {j.get('error', '?')}")
+            what = {"STOPPED": f"stopped at step {j.get('step', '?')} by {j.get('signal') or 'a signal'}",
+                    "NOT_STARTED": "not started"}.get(j["status"]) or j.get("error", "?")
+            print(f"  {j['status']} job {j['job']} [{' '.join(j['overrides'])}]: {what}")
         path = sweep_dir / "jobs.json"
         path.write_text(json.dumps(jobs, indent=2))
         tracker = getattr(self, "_tracker", None)
         if info.get("parent_run_id") and tracker is not None and tracker.active:
-            tracker.log_metrics({"sweep/jobs": len(jobs), "sweep/failed": len(failed)}, step=0)
+            if not stopped:  # one summary per run of the sweep that ran to its end (a resume: the next step)
+                tracker.log_metrics({"sweep/jobs": len(jobs), "sweep/failed": len(failed)},
+                                    step=len(info.get("resumes") or []))
             tracker.log_artifact(str(path))
-            tracker.end("FAILED" if failed else "FINISHED")
+            tracker.end("KILLED" if stopped else "FAILED" if failed else "FINISHED")
+        hint = sweep_state.resume_hint(info, sweep_dir)
+        if signum is not None:
+            from multion.train.trainer import TrainingStopped
+
+            raise TrainingStopped(f"sweep {info.get('sweep')!r} stopped by {sweep_state.signal_name(signum)}: "
+                                  f"{len(jobs) - len(failed)} of {len(jobs)} jobs finished; continue with: {hint}",
+                                  signum)
         if failed:
-            raise SystemExit(f"sweep finished with {len(failed)} failed job(s): "
-                             + ", ".join(f"{j['job']} [{' '.join(j['overrides'])}]" for j in failed))
+            kind = "failed" if not stopped else "unfinished"
+            raise SystemExit(f"sweep finished with {len(failed)} {kind} job(s): "
+                             + ", ".join(f"{j['job']} [{' '.join(j['overrides'])}]" for j in failed)
+                             + f"; rerun them (finished jobs are kept) with: {hint}")
 
 
 def read_sweep(sweep_dir: Any) -> Dict[str, Any]:
@@ -182,16 +222,16 @@ def job_context() -> Optional[Dict[str, Any]]:
     factors = set(info.get("factors", []))
     overrides = list(hc.overrides.task)
     tags = {"sweep": info.get("sweep", "sweep"), "sweep_id": info.get("sweep_id", ""), "job": str(hc.job.num)}
-    swept = []
+    swept = {}
     for o in overrides:
         key, _, value = o.partition("=")
         if key.lstrip("+~") in factors:
             tags[f"factor.{key.lstrip('+~')}"] = value
-            swept.append(o)
+            swept[key.lstrip("+~")] = value
     return {
         "parent_run_id": info.get("parent_run_id"),
         "tags": tags,
-        "run_name": f"{info.get('sweep', 'sweep')}/{hc.job.num}: " + (" ".join(swept) or "job"),
+        "run_name": job_run_name(swept),  # None (nothing swept): named as a single run
         "sweep_dir": hc.sweep.dir,
         "job": int(hc.job.num),
         "overrides": overrides,
@@ -203,11 +243,15 @@ def record_job(ctx: Dict[str, Any], status: str, run_id: Optional[str] = None, e
     """Write a job's outcome into the sweep directory (read by ``SweepCallback.on_multirun_end``)."""
     d = Path(ctx["sweep_dir"]) / JOBS_DIR
     d.mkdir(parents=True, exist_ok=True)
+    from multion.experiments.sweep_state import after_record, job_outcome
+
+    status, stop = job_outcome(status, error)  # stopped by a signal: STOPPED, at its step
     rec: Dict[str, Any] = {"job": ctx["job"], "overrides": ctx["overrides"], "status": status, "run_id": run_id,
-                           "pid": os.getpid()}
+                           "pid": os.getpid(), **stop}
     if error is not None:
         rec["error"] = f"{type(error).__name__}: {error}"
         rec["traceback"] = "".join(traceback.format_exception(type(error), error, error.__traceback__))[-4000:]
     if summary:
         rec["summary"] = summary
     (d / f"{ctx['job']:04d}.json").write_text(json.dumps(rec, indent=2, default=str))
+    after_record(ctx, rec)  # a submitit job stopped by its time-limit / preemption signal is requeued here

@@ -40,7 +40,7 @@ def test_slurm_launcher_composes_with_multions_job_shape():
     assert lc.partition is None  # the cluster's default partition
     assert (lc.nodes, lc.tasks_per_node, lc.gpus_per_node, lc.cpus_per_task) == (1, 1, 1, 10)
     assert lc.mem_gb == 32 and lc.timeout_min == 4320 and lc.array_parallelism == 8
-    assert lc.max_num_timeout == 0  # a requeued job would restart from step 0
+    assert lc.max_num_timeout == 3  # a requeued job continues from its checkpoint (sweep_state)
     assert str(lc.submitit_folder) == f"{c.hydra.sweep.dir}/.submitit/%j"
     assert len(c.hydra.sweeper.params) == 8  # the ablation's grid is still there
 

@@ -7,6 +7,10 @@
 # Override on the command line:
 #   hydra.launcher.timeout_min=60        a job still running then is killed
 #   hydra.launcher.gpus_per_node=1       each job sees GPU 0 (0: CUDA_VISIBLE_DEVICES is empty, CPU only)
+# The SLURM path of time limits and preemption runs here too: a SIGUSR2 sent to a job's process (the
+# pid in <sweep dir>/<job>/checkpoints/.multion.lock; the local executor sends it itself
+# signal_delay_s = 30 s before timeout_min) checkpoints the job and the executor restarts it from
+# that checkpoint (up to 3 time limits; preemptions do not count).
 # cpus_per_task and mem_gb are SLURM requests; the local executor does not enforce them (pin threads
 # with multion's threads= and renderer.num_threads=).
 # Keys the plugin accepts: hydra_plugins/hydra_submitit_launcher/config.py (LocalQueueConf).

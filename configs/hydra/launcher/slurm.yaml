@@ -26,9 +26,15 @@ mem_gb: 32
 # 40-65 h; 72 h is a common partition limit. A small ablation (ablation=agents) needs far less.
 timeout_min: 4320
 array_parallelism: 8     # at most 8 array tasks at once (the 24-job agents_paper grid in 3 waves)
-# A job that hits timeout_min is not requeued: multion train does not resume from a job's own
-# checkpoint on its own, so a requeued job would start again from step 0.
-max_num_timeout: 0
+# Time limits and preemption: SLURM sends SIGUSR2 signal_delay_s before timeout_min (and at a
+# preemption where the cluster sets SlurmctldParameters=preempt_send_user_signal); the job finishes
+# its update, writes a checkpoint and is requeued (scontrol requeue), and the requeued job continues
+# from its latest.pt in the same mlflow run. A job is requeued after at most max_num_timeout time
+# limits (preemptions do not count); past them it is recorded STOPPED and the sweep continues with
+#   multion train -m <the same overrides> sweep_resume=<sweep dir>
+# signal_delay_s must cover the update in progress and its checkpoint (120 s is ample for
+# paper-scale updates of a few seconds); a signal during the final evaluation requeues at once.
+max_num_timeout: 3
 signal_delay_s: 120
 name: multion_${hydra.job.config_name}
 submitit_folder: ${hydra.sweep.dir}/.submitit/%j

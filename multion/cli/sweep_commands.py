@@ -1,0 +1,51 @@
+"""``multion sweep_status <sweep>``: the state of a sweep's jobs and its ETA, from its directory.
+
+    multion sweep_status latest                 # the newest sweep under ./multirun
+    multion sweep_status mini                   # the newest sweep named mini (sweep_name= / ablation=)
+    multion sweep_status multirun/2026-12-16_10-00-00 window=10
+
+Each job is ``finished``, ``running`` (its checkpoint folder is locked by a live run), ``stopped``
+(with its step: a checkpoint, not finished), ``failed`` or ``not started``; the steps/s are those
+between its recent periodic checkpoints, and the ETA is the remaining env steps at the current
+throughput.  A stopped sweep continues with the printed ``sweep_resume=`` command.
+
+Its config lives in Hydra's ConfigStore (no yaml): ``sweep`` (a sweep directory, a sweep name or
+id, or ``latest``), ``root`` (where names are looked up) and ``window``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
+
+
+@dataclass
+class SweepStatusCommandConfig:
+    """``multion sweep_status <sweep>``: which jobs of a sweep finished, run, stopped or wait, and its ETA."""
+
+    sweep: str = "latest"
+    """A sweep directory, a sweep name or sweep id (the newest under ``root``), or latest."""
+    root: str = "multirun"
+    """Where sweeps are looked up by name (Hydra's default sweep folder, multirun/<date>_<time>)."""
+    window: int = 5
+    """Steps/s over the last N intervals between a job's periodic checkpoints."""
+
+
+ConfigStore.instance().store(name="sweep_status_schema", node=SweepStatusCommandConfig)
+ConfigStore.instance().store(name="sweep_status", node={
+    "defaults": ["sweep_status_schema", "_self_"],
+    "hydra": {"output_subdir": None, "run": {"dir": "."}},
+})
+
+
+def sweep_status(cfg: DictConfig) -> None:
+    """Print the state of every job of a sweep and the sweep's ETA."""
+    from multion.experiments.sweep_state import format_status, resolve_sweep
+    from multion.experiments.sweep_state import sweep_status as status_of
+
+    if int(cfg.window) < 1:
+        raise ValueError(f"window={cfg.window} is invalid; valid: an integer >= 1 (checkpoint intervals)")
+    sweep_dir = resolve_sweep(str(cfg.sweep), "sweep", root=str(cfg.root))
+    print(format_status(status_of(sweep_dir, window=int(cfg.window))))

@@ -1,0 +1,503 @@
+"""Sweeps that survive stops and preemption: ``sweep_resume=``, requeue on SLURM, the state of a sweep.
+
+**Resume a stopped sweep.**  ``multion train -m <the sweep's overrides> sweep_resume=<sweep>``
+(``<sweep>``: its directory, its name or sweep id — the newest of that name under ``multirun/`` —
+or ``latest``) reruns the sweep in its own directory (``resume_args`` turns the argument into
+``hydra.sweep.dir=<dir>`` before Hydra starts).  ``SweepCallback`` then checks that the grid is
+the sweep's, reopens its parent mlflow run and, at the end, closes it with the summary.  Each job
+(``prepare_job``, called by ``multion train`` in a job) is skipped when it finished in an earlier
+run of the sweep (its child run stays as it is), continues from its ``latest.pt`` when it has one
+(the same mlflow run: the checkpoint names it, and its history goes on from the checkpoint's
+step), and starts otherwise.
+
+**Stops.**  A SIGTERM or Ctrl-C of a sweep whose jobs run in its own process (Hydra's basic
+launcher): the job in training finishes its update and writes a checkpoint (``Trainer``'s stop
+signals), is recorded ``STOPPED`` at its step, the jobs after it are not started, the parent run
+ends ``KILLED`` and ``multion train`` exits 128 + the signal, printing the ``sweep_resume=`` line.
+
+**Time limits and preemption (submitit: SLURM, or ``hydra/launcher=local``).**  In a submitit
+job, SIGUSR2 (what SLURM sends ``signal_delay_s`` before the time limit, and at a preemption where
+the cluster sets ``preempt_send_user_signal``) stops training like SIGTERM: the update finishes, a
+checkpoint is written, the job is recorded ``STOPPED`` and submitit's own handler then checkpoints
+the launcher's callable and requeues the job (``scontrol requeue`` on SLURM, a restart by the
+local executor), within ``max_num_timeout`` timeouts (preemptions do not count).  The requeued job
+is the same job of the same sweep: it continues from its ``latest.pt``.  A SIGUSR2 outside the
+training loop (while the envs are built, during the final evaluation) requeues at once.
+
+**State.**  ``sweep_status`` (``multion sweep_status <sweep>``) reads the sweep directory only:
+each job's record (``jobs/NNNN.json``), its checkpoints (the step of ``latest.pt``, the times of
+the periodic ``ckpt_*.pt`` for the recent steps/s) and its checkpoint lock (a live run).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shlex
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+RESUME_KEY = "sweep_resume"
+DEFAULT_ROOT = "multirun"
+SWEEP_FILE = "sweep.json"
+
+# -- this process's state ----------------------------------------------------------------------------
+_STATE: Dict[str, Any] = {
+    "resuming": None,    # the sweep directory this invocation resumes (resume_args)
+    "signum": None,      # a stop signal (SIGTERM, SIGINT) this process received: later jobs do not start
+    "requeue": None,     # SIGUSR2 received in a submitit job: requeue after the checkpoint
+    "submitit": None,    # submitit's SignalHandler of this job process
+    "job": None,         # (job number, start time) of the job in progress here
+    "old_handlers": {},  # the sweep process's signal handlers before SweepCallback's
+}
+
+
+def resuming() -> Optional[str]:
+    return _STATE["resuming"]
+
+
+def stop_signal() -> Optional[int]:
+    """The stop signal this process received during the sweep (``None``: none)."""
+    return _STATE["signum"]
+
+
+def signal_name(signum: Optional[int]) -> str:
+    try:
+        return signal.Signals(int(signum)).name if signum else ""
+    except ValueError:
+        return f"signal {signum}"
+
+
+# -- finding a sweep ---------------------------------------------------------------------------------
+def _read_info(d: Path) -> Optional[Dict[str, Any]]:
+    try:
+        return json.loads((d / SWEEP_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def known_sweeps(root: str = DEFAULT_ROOT, extra: Sequence[Path] = ()) -> List[Tuple[Path, Dict[str, Any]]]:
+    """``(directory, sweep.json)`` of every sweep under ``root`` (and ``extra``), oldest first."""
+    dirs = [p.parent for p in Path(root).glob(f"*/{SWEEP_FILE}")] + [Path(e) for e in extra]
+    found, seen = [], set()
+    for d in dirs:
+        key = os.path.abspath(d)
+        info = _read_info(d)
+        if info is None or key in seen:
+            continue
+        seen.add(key)
+        found.append((d, info))
+    return sorted(found, key=lambda x: (x[1].get("started") or "", x[1].get("sweep_id") or "", str(x[0])))
+
+
+def resolve_sweep(value: str, key: str = "sweep", root: str = DEFAULT_ROOT, extra: Sequence[Path] = ()) -> Path:
+    """The directory of the sweep ``value`` names: a sweep directory, a sweep name or sweep id (the
+    newest under ``root``) or ``latest`` (the newest sweep under ``root``)."""
+    p = Path(value).expanduser()
+    if p.is_dir():
+        if not (p / SWEEP_FILE).is_file():
+            raise ValueError(f"{key}={value}: {p} holds no {SWEEP_FILE}, so it is not a sweep directory "
+                             f"(valid: a sweep directory, a sweep name or id, or latest)")
+        return p
+    sweeps = known_sweeps(root, extra)
+    if value == "latest":
+        matches = sweeps
+    else:
+        matches = [(d, i) for d, i in sweeps if value in (i.get("sweep"), i.get("sweep_id"))]
+    if not matches:
+        listing = ", ".join(f"{i.get('sweep')} ({i.get('sweep_id')}, {d})" for d, i in sweeps[-10:]) or "none"
+        raise ValueError(f"{key}={value}: no sweep directory, sweep name or sweep id {value!r} (sweeps under "
+                         f"{os.path.abspath(root)}: {listing}); valid: a sweep directory, a sweep name or id, or latest")
+    return matches[-1][0]
+
+
+def _quote_override(path: str) -> str:
+    return path if re.fullmatch(r"[\w/.:@+-]+", path) else "'" + path.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def resume_args(args: List[str]) -> List[str]:
+    """``multion train`` arguments with ``sweep_resume=<sweep>`` replaced by ``hydra.sweep.dir=<its
+    directory>``; the directory is remembered for ``SweepCallback`` (unchanged without the key)."""
+    mine = [a for a in args if a.split("=", 1)[0].lstrip("+") == RESUME_KEY and "=" in a]
+    if not mine:
+        return args
+    value = mine[-1].split("=", 1)[1].strip("'\"")
+    if not value:
+        raise ValueError(f"{RESUME_KEY}= is empty; valid: a sweep directory, a sweep name or id, or latest")
+    if "-m" not in args and "--multirun" not in args:
+        raise ValueError(f"{RESUME_KEY}={value} continues a sweep: give it with -m and the sweep's own overrides "
+                         f"(multion train -m <overrides> {RESUME_KEY}={value})")
+    given = [a.split("=", 1)[1].strip("'\"") for a in args if a.startswith("hydra.sweep.dir=")]
+    extra = [Path(given[-1])] if given and (Path(given[-1]) / SWEEP_FILE).is_file() else []
+    sweep_dir = resolve_sweep(value, RESUME_KEY, extra=extra)
+    if given and os.path.abspath(given[-1]) != os.path.abspath(sweep_dir):
+        raise ValueError(f"{RESUME_KEY}={value} is the sweep in {sweep_dir}, but hydra.sweep.dir={given[-1]}: "
+                         f"drop hydra.sweep.dir or give the same directory")
+    _STATE["resuming"] = os.path.abspath(sweep_dir)
+    rest = [a for a in args if a not in mine and not a.startswith("hydra.sweep.dir=")]
+    return rest + [f"hydra.sweep.dir={_quote_override(_STATE['resuming'])}"]
+
+
+def command_line() -> str:
+    """This invocation's command (for the ``sweep_resume=`` hint)."""
+    argv = list(sys.argv)
+    head = argv[0] if argv and argv[0].startswith("multion ") else "multion train"
+    return " ".join([head, *(shlex.quote(a) for a in argv[1:])])
+
+
+def resume_hint(info: Dict[str, Any], sweep_dir: Any) -> str:
+    cmd = info.get("command") or "multion train -m <the sweep's overrides>"
+    return f"{cmd} {RESUME_KEY}={_quote_override(str(sweep_dir))}"
+
+
+def previous_sweep(sweep_dir: Path, grid: Optional[List[List[str]]]) -> Optional[Dict[str, Any]]:
+    """The sweep.json of the sweep this invocation resumes, its grid checked against ``grid``
+    (``None``: a new sweep; refused in a directory that already holds one)."""
+    info = _read_info(sweep_dir)
+    if resuming() is None:
+        if info is not None:
+            raise ValueError(f"hydra.sweep.dir={sweep_dir} already holds sweep {info.get('sweep')!r} "
+                             f"({info.get('sweep_id')}): continue it with {RESUME_KEY}={sweep_dir}, or give "
+                             "another hydra.sweep.dir")
+        return None
+    if info is None:
+        raise ValueError(f"{RESUME_KEY}={sweep_dir}: {sweep_dir / SWEEP_FILE} is missing or unreadable")
+    old = info.get("grid")
+    if old is not None and grid is not None and [list(j) for j in old] != [list(j) for j in grid]:
+        if len(old) != len(grid):
+            what = f"{len(grid)} jobs, the sweep has {len(old)}"
+        else:
+            num = next(i for i, (a, b) in enumerate(zip(old, grid)) if list(a) != list(b))
+            what = f"job {num} is [{' '.join(grid[num])}], in the sweep [{' '.join(old[num])}]"
+        raise ValueError(f"{RESUME_KEY}={sweep_dir}: this command's grid is not the sweep's ({what}); rerun the "
+                         f"sweep's own command: {resume_hint(info, sweep_dir)}")
+    return info
+
+
+# -- the sweep process: SIGTERM / Ctrl-C stop the sweep -------------------------------------------------
+def _note_signal(signum: int) -> None:
+    if signum == getattr(signal, "SIGUSR2", None) and _STATE["submitit"] is not None:
+        _STATE["requeue"] = signum
+    else:
+        _STATE["signum"] = _STATE["signum"] or signum
+
+
+def _sweep_handler(signum, frame) -> None:  # noqa: ARG001
+    _note_signal(signum)
+    raise KeyboardInterrupt(f"sweep stopped by {signal_name(signum)}")
+
+
+def install_sweep_signals() -> None:
+    """In the sweep's process: a SIGTERM / SIGINT outside training stops the job in progress at once,
+    and no later job starts (a job in training checkpoints first: ``Trainer``'s stop signals)."""
+    import threading
+
+    from multion.train import trainer
+
+    if _note_signal not in trainer.STOP_LISTENERS:
+        trainer.STOP_LISTENERS.append(_note_signal)
+    if threading.current_thread() is not threading.main_thread() or _STATE["old_handlers"]:
+        return
+    for s in (signal.SIGTERM, signal.SIGINT):
+        _STATE["old_handlers"][s] = signal.signal(s, _sweep_handler)
+
+
+def restore_sweep_signals() -> None:
+    for s, old in _STATE["old_handlers"].items():
+        signal.signal(s, old)
+    _STATE["old_handlers"] = {}
+
+
+# -- a job: skip, resume, requeue -------------------------------------------------------------------
+def job_record_path(sweep_dir: Any, job: int) -> Path:
+    return Path(sweep_dir) / "jobs" / f"{int(job):04d}.json"
+
+
+def read_record(sweep_dir: Any, job: int) -> Optional[Dict[str, Any]]:
+    try:
+        return json.loads(job_record_path(sweep_dir, job).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
+    """Before a sweep's job trains: ``False`` when it finished in an earlier run of the sweep or
+    the sweep is stopping (not run); else sets ``cfg.resume`` to its ``latest.pt`` if it has one,
+    arms the requeue of a submitit job, and returns ``True``."""
+    num = ctx["job"]
+    _STATE["job"] = None
+    if _STATE["signum"] is not None:
+        print(f"job {num}: not started (the sweep is stopping: {signal_name(_STATE['signum'])})")
+        return False
+    rec = read_record(ctx["sweep_dir"], num)
+    if rec is not None and rec.get("status") == "FINISHED":
+        print(f"job {num}: finished in an earlier run of this sweep (mlflow run {rec.get('run_id') or '-'}): skipped")
+        return False
+    latest = Path(str(cfg.checkpoint_dir)) / "latest.pt"
+    if latest.is_file():
+        cfg.resume = str(latest)
+        print(f"job {num}: continues from {latest}")
+    _install_job_signals()
+    _STATE["job"] = (num, time.time())
+    return True
+
+
+def _install_job_signals() -> None:
+    from multion.train import trainer
+
+    if _note_signal not in trainer.STOP_LISTENERS:
+        trainer.STOP_LISTENERS.append(_note_signal)
+    usr2 = getattr(signal, "SIGUSR2", None)
+    if usr2 is None or _STATE["submitit"] is not None:
+        return
+    handler = signal.getsignal(usr2)
+    owner = getattr(handler, "__self__", None)
+    if owner is None or not hasattr(owner, "checkpoint_and_try_requeue"):
+        return  # not a submitit job
+    _STATE["submitit"] = owner
+    if usr2 not in trainer.EXTRA_STOP_SIGNALS:
+        trainer.EXTRA_STOP_SIGNALS.append(usr2)
+    signal.signal(usr2, _usr2_outside_training)
+
+
+def _usr2_outside_training(signum, frame) -> None:  # noqa: ARG001
+    print(f"job: {signal_name(signum)} outside training (time limit or preemption): requeued now, "
+          "from its last checkpoint", flush=True)
+    requeue(signum)
+
+
+def requeue(signum: int) -> str:
+    """Checkpoint the submitit callable and requeue this job (the process ends here); the reason
+    when submitit does not requeue it (timed out ``max_num_timeout`` times)."""
+    owner = _STATE["submitit"]
+    try:
+        owner.checkpoint_and_try_requeue(signum)
+    except SystemExit as e:  # requeued: leave now, past the commands' error handling
+        import logging
+
+        code = e.code if isinstance(e.code, int) else 1
+        sys.stdout.flush()
+        sys.stderr.flush()
+        logging.shutdown()
+        os._exit(code & 0xFF)
+    except Exception as e:  # noqa: BLE001 - submitit's UncompletedJobError: not requeued
+        return str(e)
+    return "submitit did not requeue it"
+
+
+_STOP_LINE = re.compile(r"after update (\d+) \((\d+) env steps\)")
+
+
+def job_outcome(status: str, error: Optional[BaseException]) -> Tuple[str, Dict[str, Any]]:
+    """A job's recorded status: ``STOPPED`` (with its step and signal) for a stop by a signal."""
+    from multion.train.trainer import TrainingStopped
+
+    if not isinstance(error, TrainingStopped):
+        return status, {}
+    m = _STOP_LINE.search(str(error))
+    extra: Dict[str, Any] = {"signal": signal_name(error.exit_code - 128)}
+    if m:
+        extra.update(update=int(m.group(1)), step=int(m.group(2)))
+    return "STOPPED", extra
+
+
+def after_record(ctx: Dict[str, Any], rec: Dict[str, Any]) -> None:
+    """After a job's outcome is written: a submitit job stopped by SIGUSR2 is requeued (and ends)."""
+    if rec.get("status") != "STOPPED" or _STATE["requeue"] is None or _STATE["submitit"] is None:
+        return
+    signum = _STATE["requeue"]
+    rec["requeued"] = True
+    job_record_path(ctx["sweep_dir"], ctx["job"]).write_text(json.dumps(rec, indent=2, default=str))
+    print(f"job {ctx['job']}: {signal_name(signum)} (time limit or preemption): checkpoint written at step "
+          f"{rec.get('step')}; requeued", flush=True)
+    reason = requeue(signum)
+    rec["requeued"] = False
+    rec["error"] = f"stopped by {signal_name(signum)} and not requeued: {reason}"
+    job_record_path(ctx["sweep_dir"], ctx["job"]).write_text(json.dumps(rec, indent=2, default=str))
+
+
+def job_ended(config: Any) -> None:
+    """After a job (``SweepCallback.on_job_end``, with the job's config): a job that a signal stopped
+    outside training (its final evaluation) wrote no outcome: it is recorded ``STOPPED``, and
+    requeued in a submitit job."""
+    cur, _STATE["job"] = _STATE["job"], None
+    if cur is None or (_STATE["signum"] is None and _STATE["requeue"] is None):
+        return
+    num, started = cur
+    sweep_dir, overrides = str(config.hydra.sweep.dir), list(config.hydra.overrides.task)
+    path = job_record_path(sweep_dir, num)
+    if path.is_file() and path.stat().st_mtime >= started:
+        return  # recorded by the job itself
+    signum = _STATE["requeue"] or _STATE["signum"]
+    rec = {"job": num, "overrides": overrides, "status": "STOPPED", "run_id": None, "pid": os.getpid(),
+           "signal": signal_name(signum), "error": f"stopped by {signal_name(signum)} outside training"}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rec, indent=2))
+    after_record({"sweep_dir": sweep_dir, "job": num}, rec)
+
+
+# -- the state of a sweep (multion sweep_status) -----------------------------------------------------
+_CKPT = re.compile(r"ckpt_(\d+)\.pt")
+
+
+def _checkpoint_progress(path: Path) -> Optional[Dict[str, Any]]:
+    """``step``, ``planned`` and ``steps_per_update`` of a checkpoint (``None``: unreadable)."""
+    from multion.train.trainer import load_checkpoint_file
+
+    try:
+        ckpt = load_checkpoint_file(str(path))
+    except (OSError, ValueError):
+        return None
+    c = ckpt["config"]
+    world = int(ckpt.get("world_size", 1) or 1)
+    spu = int((c.get("ppo") or {}).get("num_steps", 128)) * int(ckpt.get("num_envs", c.get("num_envs", 16))) * world
+    total = int(c.get("total_steps", 0))
+    planned = max(1, math.ceil(total / spu)) * spu if spu else total
+    return {"step": int(ckpt["env_steps"]), "planned": planned, "steps_per_update": spu,
+            "checkpoint_every": int(c.get("checkpoint_every", 10) or 10)}
+
+
+def recent_rate(ckpt_dir: Path, steps_per_update: int, window: int = 5) -> Optional[float]:
+    """Env steps/s over the last ``window`` intervals between periodic checkpoints (from their file
+    times; an interval much longer than the others, a stop, is left out)."""
+    points = sorted((int(m.group(1)), p.stat().st_mtime) for p in ckpt_dir.glob("ckpt_*.pt")
+                    if (m := _CKPT.fullmatch(p.name)))
+    points = points[-(window + 1):]
+    gaps = [(u1 - u0, t1 - t0) for (u0, t0), (u1, t1) in zip(points, points[1:]) if u1 > u0 and t1 > t0]
+    if not gaps:
+        return None
+    per_update = sorted(dt / du for du, dt in gaps)
+    median = per_update[len(per_update) // 2]
+    kept = [(du, dt) for du, dt in gaps if dt / du <= 4 * median]
+    steps = sum(du for du, _ in kept) * steps_per_update
+    secs = sum(dt for _, dt in kept)
+    return steps / secs if secs > 0 else None
+
+
+def _factor_overrides(overrides: Sequence[str], factors: Sequence[str]) -> str:
+    keys = set(factors)
+    swept = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") in keys]
+    return " ".join(swept or overrides)
+
+
+def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
+    """The state of every job of the sweep in ``sweep_dir``: ``finished``, ``running``, ``stopped``
+    (with its step), ``failed`` or ``not started``, its step of its planned steps, its recent
+    steps/s and ETA, and the sweep's ETA (remaining steps / the current throughput: the running
+    jobs' steps/s together, else one job at a time at their mean)."""
+    from multion.train.trainer import checkpoint_lock_holder
+
+    sweep_dir = Path(sweep_dir)
+    info = _read_info(sweep_dir)
+    if info is None:
+        raise ValueError(f"sweep={sweep_dir}: {sweep_dir / SWEEP_FILE} is missing or unreadable")
+    grid = info.get("grid") or []
+    records = {}
+    for p in (sweep_dir / "jobs").glob("*.json"):
+        try:
+            rec = json.loads(p.read_text())
+            records[int(rec["job"])] = rec
+        except (OSError, ValueError, KeyError):
+            continue
+    nums = set(range(len(grid))) | set(records)
+    nums |= {int(p.name) for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit()}
+    rows = []
+    for num in sorted(nums):
+        rec = records.get(num) or {}
+        overrides = rec.get("overrides") or (grid[num] if num < len(grid) else [])
+        ckpt_dir = sweep_dir / str(num) / "checkpoints"
+        prog = _checkpoint_progress(ckpt_dir / "latest.pt") if (ckpt_dir / "latest.pt").is_file() else None
+        holder = checkpoint_lock_holder(str(ckpt_dir)) if ckpt_dir.is_dir() else None
+        row: Dict[str, Any] = {"job": num, "overrides": _factor_overrides(overrides, info.get("factors") or []),
+                               "run_id": rec.get("run_id"), "step": None, "planned": None, "rate": None,
+                               "eta_s": None, "note": ""}
+        if prog:
+            row.update(step=prog["step"], planned=prog["planned"])
+        if rec.get("status") == "FINISHED":
+            row["state"] = "finished"
+            if prog:
+                row["step"] = row["planned"] = max(prog["step"], prog["planned"])
+        elif holder is not None:
+            row["state"] = "running"
+            row["note"] = f"pid {holder[0]} on {holder[1]}"
+        elif rec.get("status") == "FAILED":
+            row["state"] = "failed"
+            row["note"] = str(rec.get("error", ""))[:120]
+        elif prog or rec.get("status") == "STOPPED":
+            row["state"] = "stopped"
+            if rec.get("status") == "STOPPED":
+                row["note"] = f"by {rec.get('signal') or 'a signal'}" + (" (requeued)" if rec.get("requeued") else "")
+            if row["step"] is None and rec.get("step") is not None:
+                row["step"] = int(rec["step"])
+        else:
+            row["state"] = "not started"
+            row["step"] = 0
+        if prog and row["state"] != "finished":
+            row["rate"] = recent_rate(ckpt_dir, prog["steps_per_update"], window)
+        rows.append(row)
+    planned_known = [r["planned"] for r in rows if r["planned"]]
+    typical = max(set(planned_known), key=planned_known.count) if planned_known else None
+    for r in rows:
+        if r["planned"] is None and r["state"] != "finished":
+            r["planned"] = typical
+    rates = [r["rate"] for r in rows if r["rate"]]
+    mean_rate = sum(rates) / len(rates) if rates else None
+    for r in rows:
+        if r["state"] == "finished" or r["planned"] is None:
+            continue
+        rate = r["rate"] or mean_rate
+        if rate:
+            r["eta_s"] = max(0, r["planned"] - (r["step"] or 0)) / rate
+    pending = [r for r in rows if r["state"] != "finished"]
+    remaining = sum(max(0, (r["planned"] or 0) - (r["step"] or 0)) for r in pending)
+    running = [r["rate"] for r in rows if r["state"] == "running" and r["rate"]]
+    throughput = sum(running) if running else mean_rate
+    return {"dir": str(sweep_dir), "info": info, "jobs": rows, "remaining_steps": remaining,
+            "throughput": throughput, "parallel": len(running),
+            "eta_s": (remaining / throughput) if pending and throughput else (0.0 if not pending else None)}
+
+
+def _duration(seconds: Optional[float]) -> str:
+    if seconds is None:
+        return "?"
+    s = int(round(seconds))
+    d, s = divmod(s, 86400)
+    h, s = divmod(s, 3600)
+    m, s = divmod(s, 60)
+    return (f"{d}d " if d else "") + f"{h:d}:{m:02d}:{s:02d}"
+
+
+def format_status(st: Dict[str, Any]) -> str:
+    info = st["info"]
+    jobs = st["jobs"]
+    counts: Dict[str, int] = {}
+    for r in jobs:
+        counts[r["state"]] = counts.get(r["state"], 0) + 1
+    order = ("finished", "running", "stopped", "failed", "not started")
+    lines = [f"sweep {info.get('sweep')!r} ({info.get('sweep_id')}) in {st['dir']}: {len(jobs)} jobs; "
+             + ", ".join(f"{counts[k]} {k}" for k in order if counts.get(k)),
+             f"parent mlflow run {info.get('parent_run_id') or '(tracking off)'}"
+             + (f"; resumed {len(info['resumes'])} time(s)" if info.get("resumes") else ""), ""]
+    table = [("job", "state", "step", "steps/s", "ETA", "overrides", "")]
+    for r in jobs:
+        step = "-" if r["step"] is None else f"{r['step']}/{r['planned'] or '?'}"
+        table.append((str(r["job"]), r["state"], step, f"{r['rate']:.0f}" if r["rate"] else "-",
+                      "-" if r["state"] == "finished" else _duration(r["eta_s"]), r["overrides"], r["note"]))
+    widths = [max(len(row[i]) for row in table) for i in range(len(table[0]))]
+    for row in table:
+        lines.append("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip())
+    lines.append("")
+    if st["remaining_steps"] == 0 and all(r["state"] == "finished" for r in jobs):
+        lines.append("all jobs finished")
+    else:
+        how = (f"{st['parallel']} running job(s) at {st['throughput']:.0f} steps/s together" if st["parallel"]
+               else f"one job at a time at {st['throughput']:.0f} steps/s" if st["throughput"] else "no steps/s yet")
+        lines.append(f"remaining {st['remaining_steps']} env steps; ETA {_duration(st['eta_s'])} ({how})")
+        if not any(r["state"] == "running" for r in jobs):
+            lines.append(f"continue with: {resume_hint(info, st['dir'])}")
+    return "\n".join(lines)
