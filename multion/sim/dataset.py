@@ -27,7 +27,9 @@ from multion.sim.floors import base_scene_id, floor_scene, scene_floors
 from multion.sim.navigation import NavGrid, NavigationConfig
 from multion.sim.placement import place_episode
 from multion.sim.scene import Scene, build_scene_source
-from multion.sim import mesh_scene as _mesh_scene, procedural as _procedural  # noqa: F401 - register both sources
+
+import multion.sim.mesh_scene  # noqa: F401,E402 - registers scene=mesh (compared and loaded here)
+import multion.sim.procedural  # noqa: F401,E402 - registers scene=procedural
 
 #: Navigation keys that change the grid (and so the points a file's episodes may use).
 GRID_KEYS = ("cell_size", "agent_radius", "agent_height", "step_height")

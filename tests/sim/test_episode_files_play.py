@@ -11,7 +11,6 @@ import pytest
 from multion.sim.dataset import DatasetConfig, SceneMismatchError, load_dataset
 from multion.sim.episode_files import load_episode_file, save_episodes
 from multion.sim.navigation import NavigationConfig
-from multion.sim.procedural import ProceduralSceneConfig
 
 from tests.sim.house_meshes import STOREY, WALL_T, house, to_z_up, write_episodes
 
