@@ -5,7 +5,6 @@
 defaults:
   - render_schema
   - scene: procedural
-  - simulator: batched
   - renderer: auto
   - _self_
 
