@@ -3,11 +3,11 @@
 Rules (Wani et al. 2020, as in the CVPR 2021 challenge and Marza et al. 2022, Sec. III):
 actions 0 FOUND, 1 FORWARD 0.25 m, 2 LEFT 30 deg, 3 RIGHT 30 deg.  FOUND within
 ``success_distance`` (1.5 m) geodesic of the current goal advances to the next goal; a FOUND
-farther away ends the episode (no extra penalty); the episode also ends when the last goal is
-found or after ``max_steps`` actions.  Reward per step:
+farther away ends the episode (no extra penalty unless ``wrong_found_penalty``); the episode
+also ends when the last goal is found or after ``max_steps`` actions.  Reward per step:
 
     slack_reward (-0.01) + (previous - current geodesic distance to the current goal)
-    + success_reward (3.0) when a goal is found.
+    + success_reward (3.0) when a goal is found - wrong_found_penalty (0) on a wrong FOUND.
 
 When the goal switches, the previous distance is re-based on the new goal, so there is no
 negative jump.
@@ -55,6 +55,8 @@ class TaskConfig:
     set False to reproduce that bug)."""
     field_cache_size: int = 256
     """Geodesic fields kept in memory (one per goal position), so repeated episodes reset fast."""
+    wrong_found_penalty: float = 0.0
+    """Subtracted from the reward of a wrong FOUND (a number >= 0; the reference: 0, no penalty)."""
 
 
 class MultiONTask:
@@ -72,6 +74,10 @@ class MultiONTask:
             raise ValueError(f"task.success_distance must be > 0, got {cfg.success_distance}")
         if cfg.max_steps < 1:
             raise ValueError(f"task.max_steps must be >= 1, got {cfg.max_steps}")
+        p = cfg.wrong_found_penalty
+        if isinstance(p, bool) or not isinstance(p, (int, float, np.integer, np.floating)) or not 0 <= p < np.inf:
+            raise ValueError(f"task.wrong_found_penalty={p!r} is invalid: valid: a finite number >= 0 "
+                             "(subtracted from the reward of a wrong FOUND; 0: no penalty, the reference)")
         self.cfg = cfg
         self.sim = sim
         n, k = sim.num_envs, len(GOAL_CLASSES)
@@ -84,6 +90,9 @@ class MultiONTask:
         self._cache: "OrderedDict[Tuple, GeodesicField]" = OrderedDict()
         self._scene_index = {s.scene_id: i for i, s in enumerate(sim.scenes)}
         self.oracle = OracleMaps(oracle_cfg, sim.navgrids, n) if oracle_cfg is not None else None
+        self.ended_by_wrong_found = np.zeros(n, bool)
+        """(N,) the episode that ended at the last ``step`` ended by a wrong FOUND (kept after an
+        auto-reset, which clears ``stats.wrong_found``: what the trainer's diagnostics read)."""
 
     # -- geodesic fields ----------------------------------------------------------------------
     def field(self, scene_index: int, point: np.ndarray) -> GeodesicField:
@@ -204,11 +213,14 @@ class MultiONTask:
         moved = ~hit
         reward[moved] += self.cfg.distance_reward_scale * (prev_d[moved] - new_d[moved])
         st.distance_to_goal[:] = new_d
+        if self.cfg.wrong_found_penalty:
+            reward[miss] -= self.cfg.wrong_found_penalty
 
         success = st.goals_found >= st.num_goals
         st.wrong_found |= miss
         st.timed_out |= (st.steps >= self.cfg.max_steps) & ~success & ~miss
         st.done[:] = success | miss | st.timed_out
+        self.ended_by_wrong_found[:] = miss
         self.previous_action[:] = a + 1
         if self.oracle is not None:
             self.oracle.update_seen(self.sim.positions, self.sim.headings)
