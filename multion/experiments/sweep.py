@@ -13,7 +13,8 @@ processes); this module adds what a researcher needs around it:
   ``FINISHED`` (or ``FAILED`` if a job failed, after the others have finished).
 * ``job_context()`` (called by ``multion train`` in a multirun job) gives the job's parent run id,
   its tags (``sweep``, ``sweep_id``, ``job``, and one ``factor.<key>`` per swept override, e.g.
-  ``factor.loss/aux=[direction,distance]``, ``factor.seed=2``) and a run name.
+  ``factor.loss/aux=[direction,distance]``, ``factor.seed=2``) and a run name after its factors
+  (``direction+distance-s2``: ``multion.train.naming.job_run_name``).
 * ``record_job()`` writes the job's outcome; a job that raises is recorded as failed and does not
   stop the grid; a job stopped by a signal is recorded ``STOPPED`` at its step.
 * Stops, ``sweep_resume=`` and requeue on SLURM: ``multion.experiments.sweep_state`` (a stopped
@@ -38,6 +39,8 @@ from typing import Any, Dict, List, Optional
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
+
+from multion.train.naming import job_run_name
 
 SWEEP_FILE = "sweep.json"
 JOBS_DIR = "jobs"
@@ -219,16 +222,16 @@ def job_context() -> Optional[Dict[str, Any]]:
     factors = set(info.get("factors", []))
     overrides = list(hc.overrides.task)
     tags = {"sweep": info.get("sweep", "sweep"), "sweep_id": info.get("sweep_id", ""), "job": str(hc.job.num)}
-    swept = []
+    swept = {}
     for o in overrides:
         key, _, value = o.partition("=")
         if key.lstrip("+~") in factors:
             tags[f"factor.{key.lstrip('+~')}"] = value
-            swept.append(o)
+            swept[key.lstrip("+~")] = value
     return {
         "parent_run_id": info.get("parent_run_id"),
         "tags": tags,
-        "run_name": f"{info.get('sweep', 'sweep')}/{hc.job.num}: " + (" ".join(swept) or "job"),
+        "run_name": job_run_name(swept),  # None (nothing swept): named as a single run
         "sweep_dir": hc.sweep.dir,
         "job": int(hc.job.num),
         "overrides": overrides,

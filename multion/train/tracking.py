@@ -70,6 +70,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 import yaml
 
 from multion.core.registry import Registry, config_to_dict
+from multion.train.naming import EXPERIMENT_KIND, run_name_of, tag_experiment_kind
 from multion.train.tracking_pending import (
     _apply_op,
     _describe_ops,
@@ -116,6 +117,8 @@ __all__ = [
     "flatten_config",
     "git_commit",
     "run_tags",
+    "run_name_of",
+    "EXPERIMENT_KIND",
     "resolve_tracking_uri",
     "read_runs",
     "metric_history",
@@ -355,6 +358,7 @@ class MlflowTracker(Tracker):
             self._pending_file = self._pending_path(nested)
             self._adopt_pending_file()  # checked first: a crafted file refuses the resume before anything changes
             client.update_run(self._run_id, status="RUNNING")
+            tag_experiment_kind(client, client.get_experiment(run.info.experiment_id))
             existing = dict(run.data.params)
             new_params = self._param_strings(nested)
             changed = sorted(k for k, v in new_params.items() if k in existing and existing[k] != v)
@@ -466,13 +470,15 @@ class MlflowTracker(Tracker):
         exp = client.get_experiment_by_name(name)
         if exp is None:
             try:
-                return client.create_experiment(name, artifact_location=artifact_location)
+                return client.create_experiment(name, artifact_location=artifact_location,
+                                                tags=dict([EXPERIMENT_KIND]))
             except Exception:  # created concurrently by another process
                 exp = client.get_experiment_by_name(name)
                 if exp is None:
                     raise
         if exp.lifecycle_stage == "deleted":
             client.restore_experiment(exp.experiment_id)
+        tag_experiment_kind(client, exp)
         return exp.experiment_id
 
     @staticmethod

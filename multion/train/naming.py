@@ -1,0 +1,74 @@
+"""Runs a person can tell apart in ``mlflow ui``: run names, and the experiment's kind.
+
+``mlflow ui`` (mlflow 3) opens an experiment without an ``mlflow.experimentKind`` tag in its GenAI
+view; the tracker tags the experiment ``custom_model_development`` (``EXPERIMENT_KIND``) when it
+creates or opens it (``tag_experiment_kind``), so that it opens on the runs and their metrics.
+
+Run names (a run given ``run_name=`` keeps its own):
+
+- A single run: ``<agent>-<aux set>-s<seed>``, e.g. ``no_map-direction+distance+observed-s0`` or
+  ``oracle_map-noaux-s2`` (``run_name_of``).  Without a name mlflow would draw a random one, and
+  since the trainer seeds Python's ``random`` first, every run of one seed would get the same.
+- A job of a sweep: its factors, the same parts first (``noaux-s1`` in ``ablation=aux_losses``,
+  ``no_map-direction+distance+observed-s1`` in ``ablation=agents``), then any other swept key as
+  ``key=value`` (``job_run_name``); its parent run names the sweep.
+"""
+
+from __future__ import annotations
+
+from typing import Any, List, Mapping, Optional
+
+from multion.core.registry import config_to_dict
+
+
+def aux_set_name(aux: Any) -> str:
+    """An auxiliary-loss set in a run name: the sorted names joined by ``+``, ``noaux`` for none
+    (``loss.aux`` as a mapping or a list, or a ``loss/aux=`` override value such as ``[a,b]``)."""
+    if isinstance(aux, Mapping):
+        names = [(v.get("name") if isinstance(v, Mapping) else None) or str(k) for k, v in aux.items()]
+    elif isinstance(aux, (list, tuple)):
+        names = [(v.get("name") if isinstance(v, Mapping) else v) for v in aux]
+    else:
+        names = str(aux or "").strip().strip("[]").split(",")
+    names = sorted({str(n).strip().strip("'\"") for n in names} - {"", "None", "null"})
+    return "+".join(names) or "noaux"
+
+
+def run_name_of(cfg: Any) -> Optional[str]:
+    """The run name of a ``train`` config: ``<agent>-<aux set>-s<seed>``; ``None`` without an agent."""
+    c = config_to_dict(cfg) if cfg is not None else {}
+    agent = c.get("agent")
+    agent = agent.get("name") if isinstance(agent, Mapping) else agent
+    if agent is None:
+        return None
+    loss = c.get("loss") if isinstance(c.get("loss"), Mapping) else {}
+    return f"{agent}-{aux_set_name(loss.get('aux'))}-s{c.get('seed', 0)}"
+
+
+def job_run_name(factors: Mapping[str, str]) -> Optional[str]:
+    """The run name of a sweep job from its swept overrides ``{key: value}`` (``agent``,
+    ``loss/aux``, ``seed`` as in ``run_name_of``, in that order, then ``key=value`` for the
+    others); ``None`` when nothing is swept (the job is then named as a single run)."""
+    items = {k.lstrip("+~"): str(v) for k, v in factors.items()}
+    parts: List[str] = []
+    if "agent" in items:
+        parts.append(items.pop("agent"))
+    if "loss/aux" in items:
+        parts.append(aux_set_name(items.pop("loss/aux")))
+    if "seed" in items:
+        parts.append(f"s{items.pop('seed')}")
+    parts.extend(f"{k}={v}" for k, v in items.items())
+    return "-".join(parts) or None
+
+
+EXPERIMENT_KIND = ("mlflow.experimentKind", "custom_model_development")
+"""The experiment tag (key, value) that makes ``mlflow ui`` open an experiment on its runs."""
+
+
+def tag_experiment_kind(client: Any, experiment: Any) -> None:
+    """Set ``EXPERIMENT_KIND`` on an mlflow experiment that has no kind, or only one the UI inferred
+    (``*_inferred``, ``no_inferred_type``); a kind someone chose is kept."""
+    key, value = EXPERIMENT_KIND
+    kind = (experiment.tags or {}).get(key)
+    if kind is None or kind.endswith("_inferred") or kind == "no_inferred_type":
+        client.set_experiment_tag(experiment.experiment_id, key, value)
