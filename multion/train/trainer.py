@@ -41,6 +41,7 @@ import torch
 from tqdm.auto import tqdm
 
 from multion.train import distributed
+from multion.train.gradients import minibatch_gradient, sum_terms
 from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.agents.build import build_agent
 from multion.core.build import check_required_sensors
@@ -77,6 +78,10 @@ class PPOConfig:
     """Normalise advantages to mean 0, std 1 over the rollout (all ranks'); the reference's multinav: False."""
     bootstrap_truncated: bool = False
     """At a time-limit cut add gamma * V(final observation) to the step's reward (False: no bootstrap, as the reference)."""
+    diagnostics_every: int = 10
+    """Per-loss gradient norms (diag/grad_norm/ppo, aux, aux/<name>) every N updates (0: never). Cost:
+    one extra backward pass per weighted aux loss on every minibatch of those updates: such an update
+    takes 2.6x (NoMap, 3 aux losses), +16 % update time at 10. Every other diag/ key is free, every update."""
 
     def __post_init__(self) -> None:
         d = self.decay_steps
@@ -87,6 +92,9 @@ class PPOConfig:
             v = getattr(self, key)
             if not isinstance(v, (bool, np.bool_)):
                 raise ValueError(f"ppo.{key}={v!r} is invalid: valid: true or false")
+        e = self.diagnostics_every
+        if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e < 0:
+            raise ValueError(f"ppo.diagnostics_every={e!r} is invalid: valid: an integer >= 0 (updates; 0: never)")
 
 
 @dataclass
@@ -99,6 +107,21 @@ class LossConfig:
     """Auxiliary losses (``loss/aux=[direction,distance,observed]``; ``loss/aux=[]`` for none)."""
     aux_until_step: Optional[int] = None
     """Auxiliary weights drop to 0 from this env step on (PPO alone afterwards); None: always on."""
+    aux_grad_mode: str = "joint"
+    """joint: clip PPO + aux gradient together to ppo.max_grad_norm (the reference); separate: each its own clip."""
+    aux_max_grad_norm: Optional[float] = None
+    """aux_grad_mode=separate: clip of the summed (weighted) aux gradient; None: ppo.max_grad_norm."""
+
+    def __post_init__(self) -> None:
+        from multion.train.gradients import GRAD_MODES
+
+        if self.aux_grad_mode not in GRAD_MODES:
+            raise ValueError(f"loss.aux_grad_mode={self.aux_grad_mode!r} is invalid: valid: {', '.join(GRAD_MODES)}")
+        m = self.aux_max_grad_norm
+        if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float, np.integer, np.floating))
+                              or not 0 < m < math.inf):
+            raise ValueError(f"loss.aux_max_grad_norm={m!r} is invalid: valid: a number > 0 or null "
+                             "(then ppo.max_grad_norm)")
 
 
 def seed_everything(seed: int) -> None:
@@ -205,6 +228,7 @@ class Trainer:
         self.c = c
         self.ppo = PPOConfig(**c.get("ppo", {}))
         loss = c.get("loss", {}) or {}
+        self.loss_cfg = LossConfig(**loss)
         self.aux_until_step = loss.get("aux_until_step")
         self.device = resolve_device(c.get("device", "cpu"))
         # A launch mode, not a second trainer: with torchrun / srun each rank runs this trainer
@@ -298,6 +322,7 @@ class Trainer:
         state = st.initial_state
         self.agent.eval()
         t0 = time.perf_counter()
+        ended = wrong = 0  # episodes that ended in this rollout, and those by a wrong FOUND
         for t in range(self.ppo.num_steps):
             obs_t = {k: v[t] for k, v in st.obs.items()}
             actions, log_probs, values, state = self.agent.act(obs_t, state, st.episode_start[t])
@@ -306,6 +331,8 @@ class Trainer:
             self._episode_reward += reward
             if "final_info" in infos:
                 fin, mask = infos["final_info"], infos["_final_info"]
+                ended += int(np.count_nonzero(mask))
+                wrong += int(np.count_nonzero(mask & self.env.task.ended_by_wrong_found))
                 for i in np.flatnonzero(mask):
                     self.episode_window.append({k: float(fin[k][i]) for k in self.env.metrics})
                     self.reward_window.append(float(self._episode_reward[i]))
@@ -328,10 +355,21 @@ class Trainer:
         st.compute(next_value, self.ppo.gamma, self.ppo.gae_lambda)
         self._final_state = state
         self.env_steps += self.steps_per_update  # all ranks stepped in lockstep
-        return {"rollout_time": time.perf_counter() - t0}
+        rollout_time = time.perf_counter() - t0
+        from multion.train.diagnostics import rollout_diagnostics, rollout_sums
+
+        sums = rollout_sums(st.values[: self.ppo.num_steps], st.returns, st.actions, ended, wrong)
+        return {"rollout_time": rollout_time,
+                **rollout_diagnostics(self.dist.all_reduce_sum_(sums.to(self.device)).cpu())}
 
     def minibatch_loss(self, mb: Dict[str, Any], clip: float, data_step: int):
         """The objective on one minibatch (PPO + weighted auxiliary losses) and its logs."""
+        terms, logs = self.minibatch_terms(mb, clip, data_step)
+        return sum_terms(terms), logs
+
+    def minibatch_terms(self, mb: Dict[str, Any], clip: float, data_step: int):
+        """The objective's terms on one minibatch, ``{"ppo": .., "aux/<name>": weight x loss}`` (weights
+        > 0 only; ``sum_terms`` adds them up), and its logs."""
         from multion.losses import weight_at
 
         out = self.agent(mb["obs"], mb["state"], mb["episode_start"])
@@ -342,17 +380,18 @@ class Trainer:
             mb["advantages"].reshape(-1), mb["returns"].reshape(-1), clip,
         )
         logs = {f"loss/{k}": float(v) for k, v in logs.items()}
+        terms = {"ppo": total}
         feats = out.features.reshape(T * B, -1)
         flat_obs = {k: v.reshape(T * B, *v.shape[2:]) for k, v in mb["obs"].items()}
         for name, aux in self.aux_losses.items():
             w = weight_at(aux.weight, data_step, self.aux_until_step)
             a_loss, a_logs = aux(feats, flat_obs)
             if w > 0:
-                total = total + w * a_loss
+                terms[f"aux/{name}"] = w * a_loss
             for k, v in a_logs.items():
                 logs[f"aux/{name}/{k}"] = float(v)
             logs[f"aux/{name}/weight"] = float(w)
-        return total, logs
+        return terms, logs
 
     # -- update -------------------------------------------------------------------------------
     def update_policy(self, clip: float) -> Dict[str, float]:
@@ -361,25 +400,28 @@ class Trainer:
         count = 0
         # The weights apply at the step count the rollout started from (the data's age).
         data_step = self.env_steps - self.steps_per_update
+        every = self.ppo.diagnostics_every
+        per_loss = bool(every) and self.update % every == 0  # per-loss gradient norms: extra backward passes
         t0 = time.perf_counter()
         for _ in range(self.ppo.epochs):
             for mb in self.storage.recurrent_minibatches(self.ppo.num_minibatches, self.generator,
                                                          normalize_advantage=self.ppo.normalize_advantage):
-                total, logs = self.minibatch_loss(mb, clip, data_step)
+                terms, logs = self.minibatch_terms(mb, clip, data_step)
+                total = sum_terms(terms)
                 self.optimizer.zero_grad(set_to_none=True)
-                total.backward()
-                # The ranks' mean gradient, and their mean loss: a non-finite loss on any rank
-                # stops every rank at the same minibatch.
-                total_value = self.dist.average_gradients(self.params, total)
+                # The ranks' mean gradient (clipped as loss.aux_grad_mode says), and their mean
+                # loss: a non-finite loss on any rank stops every rank at the same minibatch.
+                total_value, grad_logs = minibatch_gradient(
+                    self.params, terms, total, max_norm=self.ppo.max_grad_norm, mode=self.loss_cfg.aux_grad_mode,
+                    aux_max_norm=self.loss_cfg.aux_max_grad_norm, dist=self.dist, per_loss=per_loss)
                 if not math.isfinite(total_value):
                     raise NonFiniteLossError(
                         f"non-finite loss at update {self.update} (env step {self.env_steps}): "
                         + ", ".join(f"{k}={v:.4g}" for k, v in logs.items())
                     )
-                grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.ppo.max_grad_norm)
                 self.optimizer.step()
                 logs["loss/total"] = float(total.detach())
-                logs["loss/grad_norm"] = float(grad_norm)
+                logs.update(grad_logs)
                 for k, v in logs.items():
                     if k.endswith("/accuracy"):  # weighted by the steps each minibatch counted
                         n = logs[k[: -len("accuracy")] + "count"]
@@ -527,7 +569,7 @@ class Trainer:
             release_checkpoint_lock(lock)
 
     def _train(self, resume: Optional[str], stop_after_updates: Optional[int]) -> Dict[str, Any]:
-        from multion.train.tracking import run_tags
+        from multion.train.tracking import run_name_of, run_tags
 
         c = self.c
         if resume:
@@ -538,8 +580,8 @@ class Trainer:
         if self.dist.enabled and self.is_main:
             print(f"data-parallel training: {self.dist.world_size} ranks ({self.dist.source}, {self.dist.backend}) x "
                   f"{self.num_envs} envs = {self.num_envs * self.dist.world_size} envs")
-        self.tracker.start(params=c, tags={**run_tags(c), **self.extra_tags}, run_name=c.get("run_name"),
-                           parent_run_id=self.parent_run_id,
+        self.tracker.start(params=c, tags={**run_tags(c), **self.extra_tags},
+                           run_name=c.get("run_name") or run_name_of(c), parent_run_id=self.parent_run_id,
                            run_id=getattr(self, "resumed_run_id", None) if resume else None)
         history: List[Dict[str, float]] = []
         every = int(c.get("checkpoint_every", 10))
@@ -567,7 +609,7 @@ class Trainer:
                 dt, rollout_time, update_time = self.dist.max(time.perf_counter() - t0, r["rollout_time"],
                                                               u["update_time"])
 
-                logs = {k: v for k, v in u.items() if "/" in k}
+                logs = {k: v for k, v in {**r, **u}.items() if "/" in k}
                 logs.update({
                     "train/fps": self.steps_per_update / dt,
                     "train/rollout_fps": self.steps_per_update / rollout_time,
@@ -583,6 +625,8 @@ class Trainer:
                     "R": f"{logs.get('train/reward', float('nan')):.2f}",
                     "succ": f"{logs.get('train/success', float('nan')):.2f}",
                     "pi": f"{logs['loss/policy_loss']:.3f}", "v": f"{logs['loss/value_loss']:.3f}",
+                    "ev": f"{logs['diag/explained_variance']:.2f}", "clipx": f"{logs['diag/clip_factor']:.2f}",
+                    "wrongF": f"{logs.get('diag/wrong_found', float('nan')):.2f}",
                 })
                 if self.update % every == 0 or self.env_steps >= self.planned_steps:
                     self.save_checkpoint()

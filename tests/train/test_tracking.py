@@ -302,3 +302,62 @@ def test_many_params_and_long_values(store):
     got = _client(store).get_run(t.run_id).data.params
     assert len(got) == 241 and got["group7.k29"] == "29"
     assert len(got["long"]) == 6000
+
+
+# -- experiments and runs a person can tell apart in `mlflow ui` ----------------------------------
+def test_run_names():
+    from multion.train.naming import aux_set_name, job_run_name, run_name_of
+
+    cfg = {"agent": {"name": "no_map"}, "seed": 3,
+           "loss": {"aux": {"observed": {"name": "observed"}, "direction": {"name": "direction"}}}}
+    assert run_name_of(cfg) == "no_map-direction+observed-s3"
+    assert run_name_of({"agent": {"name": "oracle_map"}, "loss": {"aux": {}}, "seed": 0}) == "oracle_map-noaux-s0"
+    assert run_name_of({"agent": "x"}) == "x-noaux-s0" and run_name_of({"seed": 1}) is None
+    assert [aux_set_name(a) for a in ("[]", "[distance,direction]", ["observed"], None)] == [
+        "noaux", "direction+distance", "observed", "noaux"]
+    # a sweep job: its factors, agent / aux / seed first (in the single run's order), then the rest
+    assert job_run_name({"seed": "2", "loss/aux": "[direction,distance]"}) == "direction+distance-s2"
+    assert job_run_name({"loss/aux": "[]", "agent": "no_map", "seed": "1"}) == "no_map-noaux-s1"
+    assert job_run_name({"ppo.max_grad_norm": "0.5", "+seed": "0"}) == "s0-ppo.max_grad_norm=0.5"
+    assert job_run_name({}) is None  # nothing swept: named as a single run
+
+
+def test_experiment_kind_is_custom_model_development(store):
+    from multion.train.tracking import EXPERIMENT_KIND
+
+    key, kind = EXPERIMENT_KIND
+    assert (key, kind) == ("mlflow.experimentKind", "custom_model_development")
+    client = _client(store)
+    t = _tracker(store, "kind_new")  # created by the tracker
+    t.start(params={})
+    t.end()
+    assert client.get_experiment_by_name("kind_new").tags[key] == kind
+    run_ids = {}
+    for name, before, after in [("kind_old", None, kind),  # made elsewhere: tagged when opened
+                                ("kind_inferred", "genai_development_inferred", kind),
+                                ("kind_chosen", "genai_development", "genai_development")]:  # a choice stays
+        client.create_experiment(name, tags={key: before} if before else None)
+        t = _tracker(store, name)
+        run_ids[name] = t.start(params={})
+        t.end()
+        assert client.get_experiment_by_name(name).tags[key] == after
+    exp = client.get_experiment_by_name("kind_old")
+    client.delete_experiment_tag(exp.experiment_id, key)
+    t = _tracker(store, "kind_old")
+    t.start(run_id=run_ids["kind_old"])  # resuming opens it too
+    t.end()
+    assert client.get_experiment_by_name("kind_old").tags[key] == kind
+
+
+def test_trainer_names_its_run(store, tmp_path):
+    from multion.train.trainer import Trainer
+    from tests.train.test_trainer import tiny_cfg
+
+    client = _client(store)
+    tracking = {"name": "mlflow", "uri": str(store), "experiment": "named"}
+    for over, want in [({"seed": 3}, "no_map-noaux-s3"), ({"run_name": "mine"}, "mine")]:
+        res = Trainer(tiny_cfg(tmp_path / want, aux=(), total_steps=12, tracking=tracking, **over)).train()
+        run = client.get_run(res["run_id"])
+        assert run.info.run_name == want
+        assert "diag/explained_variance" in run.data.metrics and "diag/clip_factor" in run.data.metrics
+    assert client.get_experiment_by_name("named").tags["mlflow.experimentKind"] == "custom_model_development"

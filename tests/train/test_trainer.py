@@ -181,13 +181,13 @@ def test_bad_ppo_options_are_named(over, match):
 def test_normalize_advantage_option_reaches_the_minibatches(tmp_path, monkeypatch, normalize):
     t = Trainer(tiny_cfg(tmp_path, ppo=dict(PPO, normalize_advantage=normalize), total_steps=24))
     raw = []
-    orig = t.minibatch_loss
+    orig = t.minibatch_terms
 
     def spy(mb, clip, step):
         raw.append(torch.equal(mb["advantages"], t.storage.advantages.index_select(1, mb["env_indices"])))
         return orig(mb, clip, step)
 
-    monkeypatch.setattr(t, "minibatch_loss", spy)
+    monkeypatch.setattr(t, "minibatch_terms", spy)
     t.train()
     assert len(raw) == 2 * 2 * 2 and all(r == (not normalize) for r in raw)
 
@@ -253,3 +253,133 @@ def test_reference_ppo_options_resume_exactly(tmp_path):
     assert losses(first["history"]) + losses(rest) == losses(full)
     assert [h["train/lr"] for h in rest] == [h["train/lr"] for h in full[2:]] == pytest.approx(
         [2.5e-4 * (1 - 24 / 96), 2.5e-4 * (1 - 36 / 96)])
+
+
+# -- diagnostics (diag/*) and the options of the "learning at CPU scale" review ------------------
+class RecordingTracker:
+    """A tracker that keeps what the trainer sends it."""
+
+    run_id = None
+
+    def __init__(self):
+        self.metrics, self.started = [], {}
+
+    def start(self, **kw):
+        self.started = kw
+
+    def log_metrics(self, metrics, step):
+        self.metrics.append((step, dict(metrics)))
+
+    def log_artifact(self, *a, **k):
+        pass
+
+    def end(self, status="FINISHED"):
+        self.status = status
+
+
+CHEAP_DIAG = {"diag/explained_variance", "diag/episodes_ended", "diag/action/found", "diag/action/forward",
+              "diag/action/left", "diag/action/right", "diag/grad_norm/total", "diag/clip_factor",
+              "diag/clip_factor_aux"}
+PER_LOSS = {"diag/grad_norm/ppo", "diag/grad_norm/aux", "diag/grad_norm/aux/direction",
+            "diag/grad_norm/aux/distance", "diag/grad_norm/aux/observed"}
+
+
+def test_diagnostics_are_logged_every_update_and_per_loss_norms_every_n(tmp_path):
+    tracker = RecordingTracker()
+    Trainer(tiny_cfg(tmp_path, ppo=dict(PPO, diagnostics_every=2)), tracker=tracker).train()  # 4 updates
+    assert tracker.started["run_name"] == "no_map-direction+distance+observed-s0"
+    assert [s for s, _ in tracker.metrics] == [12, 24, 36, 48]
+    for i, (_, m) in enumerate(tracker.metrics):
+        assert CHEAP_DIAG <= set(m), CHEAP_DIAG - set(m)
+        assert (PER_LOSS <= set(m)) == (i % 2 == 0) and (not PER_LOSS & set(m)) == (i % 2 == 1)
+        assert sum(m[f"diag/action/{a}"] for a in ("found", "forward", "left", "right")) == pytest.approx(1.0)
+        assert 0 < m["diag/clip_factor"] <= 1 and m["diag/grad_norm/total"] == m["loss/grad_norm"]
+        assert m["diag/explained_variance"] <= 1.0
+    first = tracker.metrics[0][1]  # joint: one factor for all; PPO + aux = the total (vectors, so <=)
+    assert first["diag/clip_factor_aux"] == first["diag/clip_factor"]
+    assert first["diag/grad_norm/total"] <= first["diag/grad_norm/ppo"] + first["diag/grad_norm/aux"] + 1e-6
+    hist = Trainer(tiny_cfg(tmp_path / "off", ppo=dict(PPO, diagnostics_every=0))).train()["history"]
+    assert all(CHEAP_DIAG <= set(h) and not PER_LOSS & set(h) for h in hist)
+
+
+def test_diagnostics_do_not_change_training(tmp_path):
+    on = Trainer(tiny_cfg(tmp_path / "on", ppo=dict(PPO, diagnostics_every=1))).train()["history"]
+    off = Trainer(tiny_cfg(tmp_path / "off", ppo=dict(PPO, diagnostics_every=0))).train()["history"]
+    assert losses(on) == losses(off)
+
+
+@pytest.mark.parametrize("action, share", [(0, 1.0), (1, 0.0)])
+def test_wrong_found_share_and_action_shares_of_a_scripted_policy(tmp_path, action, share):
+    """FOUND at every step ends every episode by a wrong FOUND at once (goals are >= 2 m away);
+    FORWARD only ends them by the time limit (12 steps: in the second rollout of 6)."""
+    t = Trainer(tiny_cfg(tmp_path))
+    act = t.agent.act
+
+    def scripted(*a, **k):
+        actions, log_probs, values, state = act(*a, **k)
+        return torch.full_like(actions, action), log_probs, values, state
+
+    t.agent.act = scripted
+    obs, _ = t.env.reset(seed=0)
+    t.storage.set_first(obs, torch.ones(t.num_envs, dtype=torch.bool))
+    r = t.collect_rollout()
+    if action == 1:
+        assert "diag/wrong_found" not in r and r["diag/episodes_ended"] == 0  # nothing ended yet
+        t.storage.after_update(t._final_state)
+        r = t.collect_rollout()
+    assert r["diag/wrong_found"] == share and r["diag/episodes_ended"] == (12 if action == 0 else 2)
+    assert r[f"diag/action/{['found', 'forward'][action]}"] == 1.0
+
+
+def test_separate_aux_gradients_train_and_equal_joint_when_no_clip_binds(tmp_path):
+    big = dict(PPO, max_grad_norm=1e6)
+    joint = Trainer(tiny_cfg(tmp_path / "j", ppo=big, total_steps=24)).train()["history"]
+    loss = {"rl": {"name": "ppo"}, "aux": {a: {"name": a} for a in ("direction", "distance", "observed")},
+            "aux_grad_mode": "separate", "aux_max_grad_norm": 1e6}
+    sep = Trainer(tiny_cfg(tmp_path / "s", ppo=big, total_steps=24, loss=loss)).train()["history"]
+    np.testing.assert_allclose(np.array(losses(sep)), np.array(losses(joint)), rtol=1e-4, atol=1e-6)
+    # binding clips: PPO's gradient scaled on its own, the aux one to its own clip (one minibatch
+    # per update, so that the logged means are those of the one gradient)
+    loss["aux_max_grad_norm"] = 0.01
+    one = dict(PPO, epochs=1, num_minibatches=1, max_grad_norm=0.05)
+    hist = Trainer(tiny_cfg(tmp_path / "b", ppo=one, total_steps=24, loss=loss)).train()["history"]
+    h = hist[0]
+    assert h["diag/clip_factor"] == pytest.approx(min(1.0, 0.05 / (h["diag/grad_norm/ppo"] + 1e-6)), rel=1e-5)
+    assert h["diag/clip_factor_aux"] == pytest.approx(min(1.0, 0.01 / (h["diag/grad_norm/aux"] + 1e-6)), rel=1e-5)
+    assert h["diag/clip_factor_aux"] < 1.0
+
+
+@pytest.mark.parametrize("over, match", [
+    ({"aux_grad_mode": "split"}, r"loss.aux_grad_mode='split' is invalid: valid: joint, separate"),
+    ({"aux_max_grad_norm": 0.0}, r"loss.aux_max_grad_norm=0.0 is invalid: valid: a number > 0 or null"),
+    ({"aux_max_grad_norm": -1}, r"loss.aux_max_grad_norm=-1 is invalid"),
+    ({"aux_max_grad_norm": True}, r"loss.aux_max_grad_norm=True is invalid"),
+])
+def test_bad_loss_options_are_named(tmp_path, over, match):
+    from multion.train.trainer import LossConfig
+
+    with pytest.raises(ValueError, match=match):
+        LossConfig(**over)
+    with pytest.raises(ValueError, match=match):  # before anything is built
+        Trainer(tiny_cfg(tmp_path, loss={"rl": {"name": "ppo"}, "aux": {}, **over}))
+
+
+@pytest.mark.parametrize("value", [-1, 1.5, True, "10"])
+def test_bad_diagnostics_every_is_named(value):
+    from multion.train.trainer import PPOConfig
+
+    with pytest.raises(ValueError, match=rf"ppo.diagnostics_every={value!r} is invalid: valid: an integer >= 0"):
+        PPOConfig(diagnostics_every=value)
+
+
+@pytest.mark.parametrize("preset", ["none", "paper"])
+def test_defaults_are_the_reference_behaviour(preset):
+    from hydra import compose, initialize_config_module
+
+    from multion.cli.main import load_plugins
+
+    load_plugins()
+    with initialize_config_module("multion.configs", version_base=None):
+        cfg = compose("train", overrides=[f"preset={preset}"])
+    assert cfg.loss.aux_grad_mode == "joint" and cfg.loss.aux_max_grad_norm is None
+    assert cfg.task.wrong_found_penalty == 0.0 and cfg.ppo.max_grad_norm == 0.2
