@@ -36,7 +36,7 @@ def _overridden_paths() -> list:
 
 def load_checkpoint(key: str, path: str) -> dict:
     """``load_checkpoint_file``, its error naming the config key (``resume=``, ``checkpoint=``)."""
-    from multion.train.trainer import load_checkpoint_file
+    from multion.train.checkpoint import load_checkpoint_file
 
     try:
         return load_checkpoint_file(path)
@@ -197,7 +197,8 @@ def evaluate(cfg: DictConfig) -> None:
                               f"({', '.join(CHECKPOINT_FIXES)}), so {', '.join(given)} cannot be set; drop "
                               f"{'it' if len(given) == 1 else 'them'} (dataset.*, metrics, num_envs, seed, device, "
                               "deterministic and out can be)")
-        from multion.train.trainer import PolicyActor, checkpoint_env_config, load_checkpoint_file, load_policy
+        from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
+        from multion.train.trainer import PolicyActor
         from multion.train.trainer import resolve_device
 
         ckpt = load_checkpoint("checkpoint", cfg.checkpoint)
@@ -292,7 +293,7 @@ def preflight(cfg: DictConfig) -> None:
     """What a training run checks before it builds anything: its checkpoint folder is writable and
     not locked by a live run, and its tracking server answers."""
     from multion.core.registry import config_to_dict
-    from multion.train.trainer import check_checkpoint_dir
+    from multion.train.checkpoint import check_checkpoint_dir
     from multion.train.tracking import check_reachable
 
     if cfg.get("checkpoint_dir"):

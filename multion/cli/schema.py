@@ -14,7 +14,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from multion.train.distributed import DistributedConfig
-from multion.train.trainer import LossConfig, PPOConfig
+from multion.train.config import LossConfig, PPOConfig
 from multion.sim.dataset import DatasetConfig
 from multion.sim.navigation import NavigationConfig
 from multion.sim.oracle import OracleMapConfig

@@ -26,8 +26,10 @@ def collect(checkpoint: str, split: str, num_episodes: int, num_envs: int, seed:
     labels ``observed``, ``direction``, ``distance`` (M,) and the ``episode`` index (M,)."""
     from tqdm.auto import tqdm
 
-    from multion.train.trainer import checkpoint_env_config, load_checkpoint_file, load_policy, resolve_device
-    from multion.train.trainer import to_torch
+    from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
+
+    from multion.train.trainer import resolve_device
+    from multion.train.checkpoint import to_torch
     from multion.sim.env import make_vector_env
 
     ckpt = load_checkpoint_file(checkpoint)

@@ -183,7 +183,7 @@ class SweepCallback(Callback):
             tracker.end("KILLED" if stopped else "FAILED" if failed else "FINISHED")
         hint = sweep_state.resume_hint(info, sweep_dir)
         if signum is not None:
-            from multion.train.trainer import TrainingStopped
+            from multion.train.stops import TrainingStopped
 
             raise TrainingStopped(f"sweep {info.get('sweep')!r} stopped by {sweep_state.signal_name(signum)}: "
                                   f"{len(jobs) - len(failed)} of {len(jobs)} jobs finished; continue with: {hint}",

@@ -197,10 +197,10 @@ def install_sweep_signals() -> None:
     and no later job starts (a job in training checkpoints first: ``Trainer``'s stop signals)."""
     import threading
 
-    from multion.train import trainer
+    from multion.train import stops as trainer_stops
 
-    if _note_signal not in trainer.STOP_LISTENERS:
-        trainer.STOP_LISTENERS.append(_note_signal)
+    if _note_signal not in trainer_stops.STOP_LISTENERS:
+        trainer_stops.STOP_LISTENERS.append(_note_signal)
     if threading.current_thread() is not threading.main_thread() or _STATE["old_handlers"]:
         return
     for s in (signal.SIGTERM, signal.SIGINT):
@@ -248,10 +248,10 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
 
 
 def _install_job_signals() -> None:
-    from multion.train import trainer
+    from multion.train import stops as trainer_stops
 
-    if _note_signal not in trainer.STOP_LISTENERS:
-        trainer.STOP_LISTENERS.append(_note_signal)
+    if _note_signal not in trainer_stops.STOP_LISTENERS:
+        trainer_stops.STOP_LISTENERS.append(_note_signal)
     usr2 = getattr(signal, "SIGUSR2", None)
     if usr2 is None or _STATE["submitit"] is not None:
         return
@@ -260,8 +260,8 @@ def _install_job_signals() -> None:
     if owner is None or not hasattr(owner, "checkpoint_and_try_requeue"):
         return  # not a submitit job
     _STATE["submitit"] = owner
-    if usr2 not in trainer.EXTRA_STOP_SIGNALS:
-        trainer.EXTRA_STOP_SIGNALS.append(usr2)
+    if usr2 not in trainer_stops.EXTRA_STOP_SIGNALS:
+        trainer_stops.EXTRA_STOP_SIGNALS.append(usr2)
     signal.signal(usr2, _usr2_outside_training)
 
 
@@ -295,7 +295,7 @@ _STOP_LINE = re.compile(r"after update (\d+) \((\d+) env steps\)")
 
 def job_outcome(status: str, error: Optional[BaseException]) -> Tuple[str, Dict[str, Any]]:
     """A job's recorded status: ``STOPPED`` (with its step and signal) for a stop by a signal."""
-    from multion.train.trainer import TrainingStopped
+    from multion.train.stops import TrainingStopped
 
     if not isinstance(error, TrainingStopped):
         return status, {}
@@ -347,7 +347,7 @@ _CKPT = re.compile(r"ckpt_(\d+)\.pt")
 
 def _checkpoint_progress(path: Path) -> Optional[Dict[str, Any]]:
     """``step``, ``planned`` and ``steps_per_update`` of a checkpoint (``None``: unreadable)."""
-    from multion.train.trainer import load_checkpoint_file
+    from multion.train.checkpoint import load_checkpoint_file
 
     try:
         ckpt = load_checkpoint_file(str(path))
@@ -390,7 +390,7 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
     (with its step), ``failed`` or ``not started``, its step of its planned steps, its recent
     steps/s and ETA, and the sweep's ETA (remaining steps / the current throughput: the running
     jobs' steps/s together, else one job at a time at their mean)."""
-    from multion.train.trainer import checkpoint_lock_holder
+    from multion.train.checkpoint import checkpoint_lock_holder
 
     sweep_dir = Path(sweep_dir)
     info = _read_info(sweep_dir)

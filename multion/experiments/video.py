@@ -133,8 +133,10 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     """Play episode ``cfg.episode`` of ``cfg.split`` with the checkpoint; return frames and stats."""
     import torch
 
-    from multion.train.trainer import checkpoint_env_config, load_checkpoint_file, load_policy, resolve_device
-    from multion.train.trainer import to_torch
+    from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
+
+    from multion.train.trainer import resolve_device
+    from multion.train.checkpoint import to_torch
     from multion.losses import AUX_LOSSES
     from multion.sim.env import make_vector_env
 

@@ -1,4 +1,4 @@
-"""Runs a person can tell apart in ``mlflow ui``: run names, and the experiment's kind.
+"""Runs a person can tell apart in ``mlflow ui``: run names, searchable tags, and the experiment's kind.
 
 ``mlflow ui`` (mlflow 3) opens an experiment without an ``mlflow.experimentKind`` tag in its GenAI
 view; the tracker tags the experiment ``custom_model_development`` (``EXPERIMENT_KIND``) when it
@@ -16,9 +16,10 @@ Run names (a run given ``run_name=`` keeps its own):
 
 from __future__ import annotations
 
-from typing import Any, List, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional
 
 from multion.core.registry import config_to_dict
+from multion.train.tracking_store import _nested
 
 
 def aux_set_name(aux: Any) -> str:
@@ -72,3 +73,41 @@ def tag_experiment_kind(client: Any, experiment: Any) -> None:
     kind = (experiment.tags or {}).get(key)
     if kind is None or kind.endswith("_inferred") or kind == "no_inferred_type":
         client.set_experiment_tag(experiment.experiment_id, key, value)
+
+
+def run_tags(cfg: Any) -> Dict[str, str]:
+    """Searchable tags of a composed ``train`` / ``eval`` config (only the keys it has).
+
+    ``agent`` (agent name), ``seed``, ``rl_loss``, ``aux_losses`` (sorted names joined by ``","``,
+    ``"none"`` for none), ``scene``, ``renderer``, ``num_goals`` (the k of k-ON), ``device``.
+    ``git_commit`` and ``multion_version`` are added by ``Tracker.start`` itself.
+    """
+    c = _nested(cfg) if cfg is not None else {}
+
+    def name_of(node: Any) -> Optional[str]:
+        if isinstance(node, Mapping):
+            return None if node.get("name") is None else str(node["name"])
+        return None if node is None else str(node)
+
+    tags: Dict[str, Optional[str]] = {
+        "agent": name_of(c.get("agent")),
+        "seed": None if c.get("seed") is None else str(c["seed"]),
+        "scene": name_of(c.get("scene")),
+        "renderer": name_of(c.get("renderer")),
+        "device": None if c.get("device") is None else str(c["device"]),
+    }
+    loss = c.get("loss")
+    if isinstance(loss, Mapping):
+        tags["rl_loss"] = name_of(loss.get("rl"))
+        aux = loss.get("aux")
+        if isinstance(aux, Mapping):
+            names = sorted(name_of(v) or str(k) for k, v in aux.items())
+        elif isinstance(aux, (list, tuple)):
+            names = sorted(name_of(v) or "" for v in aux)
+        else:
+            names = []
+        tags["aux_losses"] = ",".join(n for n in names if n) or "none"
+    dataset = c.get("dataset")
+    if isinstance(dataset, Mapping) and dataset.get("num_goals") is not None:
+        tags["num_goals"] = str(dataset["num_goals"])
+    return {k: v for k, v in tags.items() if v is not None}

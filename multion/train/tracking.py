@@ -70,7 +70,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 import yaml
 
 from multion.core.registry import Registry, config_to_dict
-from multion.train.naming import EXPERIMENT_KIND, run_name_of, tag_experiment_kind
+from multion.train.naming import EXPERIMENT_KIND, run_name_of, run_tags, tag_experiment_kind
 from multion.train.tracking_pending import (
     _apply_op,
     _describe_ops,
@@ -127,45 +127,6 @@ __all__ = [
     "PENDING_PREFIX",
     "RUN_STATUSES",
 ]
-
-# mlflow's limits (mlflow.utils.validation); repeated here so that no import of mlflow is needed.
-def run_tags(cfg: Any) -> Dict[str, str]:
-    """Searchable tags of a composed ``train`` / ``eval`` config (only the keys it has).
-
-    ``agent`` (agent name), ``seed``, ``rl_loss``, ``aux_losses`` (sorted names joined by ``","``,
-    ``"none"`` for none), ``scene``, ``renderer``, ``num_goals`` (the k of k-ON), ``device``.
-    ``git_commit`` and ``multion_version`` are added by ``Tracker.start`` itself.
-    """
-    c = _nested(cfg) if cfg is not None else {}
-
-    def name_of(node: Any) -> Optional[str]:
-        if isinstance(node, Mapping):
-            return None if node.get("name") is None else str(node["name"])
-        return None if node is None else str(node)
-
-    tags: Dict[str, Optional[str]] = {
-        "agent": name_of(c.get("agent")),
-        "seed": None if c.get("seed") is None else str(c["seed"]),
-        "scene": name_of(c.get("scene")),
-        "renderer": name_of(c.get("renderer")),
-        "device": None if c.get("device") is None else str(c["device"]),
-    }
-    loss = c.get("loss")
-    if isinstance(loss, Mapping):
-        tags["rl_loss"] = name_of(loss.get("rl"))
-        aux = loss.get("aux")
-        if isinstance(aux, Mapping):
-            names = sorted(name_of(v) or str(k) for k, v in aux.items())
-        elif isinstance(aux, (list, tuple)):
-            names = sorted(name_of(v) or "" for v in aux)
-        else:
-            names = []
-        tags["aux_losses"] = ",".join(n for n in names if n) or "none"
-    dataset = c.get("dataset")
-    if isinstance(dataset, Mapping) and dataset.get("num_goals") is not None:
-        tags["num_goals"] = str(dataset["num_goals"])
-    return {k: v for k, v in tags.items() if v is not None}
-
 
 # -- trackers ---------------------------------------------------------------------------------
 class Tracker:

@@ -33,8 +33,7 @@ import random
 import shutil
 import time
 from collections import deque
-from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 import torch
@@ -46,83 +45,15 @@ from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.agents.build import build_agent
 from multion.core.build import check_required_sensors
 from multion.core.registry import config_to_dict
-
-CHECKPOINT_FORMAT = "multion-checkpoint-v1"
-
-
-@dataclass
-class PPOConfig:
-    """PPO optimisation (reference values of the paper)."""
-
-    num_steps: int = 128
-    """Rollout length per env between updates."""
-    epochs: int = 2
-    """Passes over each rollout."""
-    num_minibatches: int = 4
-    """Minibatches per epoch; each holds whole env sequences (num_envs must be divisible)."""
-    lr: float = 2.5e-4
-    """Adam learning rate (decays linearly to 0 over decay_steps when linear_decay)."""
-    eps: float = 1e-5
-    """Adam epsilon."""
-    gamma: float = 0.99
-    """Discount."""
-    gae_lambda: float = 0.95
-    """GAE lambda."""
-    max_grad_norm: float = 0.2
-    """Gradient clipping (global norm)."""
-    linear_decay: bool = True
-    """Decay lr and the PPO clip linearly to 0 over decay_steps env steps (then hold them at 0)."""
-    decay_steps: Optional[int] = None
-    """Env steps over which lr and clip decay to 0 (an integer > 0); None: the run's planned steps."""
-    normalize_advantage: bool = True
-    """Normalise advantages to mean 0, std 1 over the rollout (all ranks'); the reference's multinav: False."""
-    bootstrap_truncated: bool = False
-    """At a time-limit cut add gamma * V(final observation) to the step's reward (False: no bootstrap, as the reference)."""
-    diagnostics_every: int = 10
-    """Per-loss gradient norms (diag/grad_norm/ppo, aux, aux/<name>) every N updates (0: never). Cost:
-    one extra backward pass per weighted aux loss on every minibatch of those updates: such an update
-    takes 2.6x (NoMap, 3 aux losses), +16 % update time at 10. Every other diag/ key is free, every update."""
-
-    def __post_init__(self) -> None:
-        d = self.decay_steps
-        if d is not None and (isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d <= 0):
-            raise ValueError(f"ppo.decay_steps={d!r} is invalid: valid: an integer > 0 (env steps) or null "
-                             "(decay over the run's planned steps)")
-        for key in ("linear_decay", "normalize_advantage", "bootstrap_truncated"):
-            v = getattr(self, key)
-            if not isinstance(v, (bool, np.bool_)):
-                raise ValueError(f"ppo.{key}={v!r} is invalid: valid: true or false")
-        e = self.diagnostics_every
-        if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e < 0:
-            raise ValueError(f"ppo.diagnostics_every={e!r} is invalid: valid: an integer >= 0 (updates; 0: never)")
-
-
-@dataclass
-class LossConfig:
-    """The training objective: an RL loss plus a set of auxiliary losses, each with its weight."""
-
-    rl: Any = None
-    """RL loss (``loss/rl=ppo``)."""
-    aux: Dict[str, Any] = field(default_factory=dict)
-    """Auxiliary losses (``loss/aux=[direction,distance,observed]``; ``loss/aux=[]`` for none)."""
-    aux_until_step: Optional[int] = None
-    """Auxiliary weights drop to 0 from this env step on (PPO alone afterwards); None: always on."""
-    aux_grad_mode: str = "joint"
-    """joint: clip PPO + aux gradient together to ppo.max_grad_norm (the reference); separate: each its own clip."""
-    aux_max_grad_norm: Optional[float] = None
-    """aux_grad_mode=separate: clip of the summed (weighted) aux gradient; None: ppo.max_grad_norm."""
-
-    def __post_init__(self) -> None:
-        from multion.train.gradients import GRAD_MODES
-
-        if self.aux_grad_mode not in GRAD_MODES:
-            raise ValueError(f"loss.aux_grad_mode={self.aux_grad_mode!r} is invalid: valid: {', '.join(GRAD_MODES)}")
-        m = self.aux_max_grad_norm
-        if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float, np.integer, np.floating))
-                              or not 0 < m < math.inf):
-            raise ValueError(f"loss.aux_max_grad_norm={m!r} is invalid: valid: a number > 0 or null "
-                             "(then ppo.max_grad_norm)")
-
+from multion.train.checkpoint import (
+    CHECKPOINT_FORMAT,
+    acquire_checkpoint_lock,
+    load_checkpoint_file,
+    release_checkpoint_lock,
+    to_torch,
+)
+from multion.train.config import LossConfig, PPOConfig
+from multion.train.stops import StopSignals, TrainingStopped
 
 def seed_everything(seed: int) -> None:
     random.seed(seed)
@@ -141,10 +72,6 @@ def resolve_device(name: str) -> torch.device:
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device={name!r} but CUDA is not available here; use device=cpu or device=auto")
     return dev
-
-
-def to_torch(obs: Dict[str, np.ndarray], device: torch.device) -> Dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in obs.items()}
 
 
 class PolicyActor:
@@ -171,32 +98,6 @@ class PolicyActor:
         )
         self.start[:] = False
         return actions.cpu().numpy()
-
-
-#: What a checkpoint fixes about the env it is evaluated in: what the agent perceives and the rules.
-CHECKPOINT_ENV_KEYS = ("scene", "renderer", "sensors", "navigation", "task", "oracle", "metrics")
-
-
-def checkpoint_env_config(ckpt: Dict[str, Any], dataset: Optional[Dict[str, Any]] = None,
-                          extra_sensors: Sequence[str] = ()) -> Dict[str, Any]:
-    """The env config of a checkpoint's training run, for evaluating it: its scene, camera,
-    sensors (plus ``extra_sensors``), navigation, task, oracle and metrics, and episodes like its
-    training ones (k, distances) with the ``dataset`` keys (split, num_episodes, ...) replaced."""
-    train_cfg = ckpt["config"]
-    env_cfg = {k: train_cfg[k] for k in CHECKPOINT_ENV_KEYS if k in train_cfg}
-    env_cfg["sensors"] = dict(env_cfg.get("sensors") or {})
-    for key in extra_sensors:
-        env_cfg["sensors"].setdefault(key, {"name": key})
-    env_cfg["dataset"] = dict(train_cfg["dataset"], **(dataset or {}))
-    return env_cfg
-
-
-def load_policy(ckpt: Dict[str, Any], env, device: torch.device):
-    """The checkpoint's learned agent for ``env`` (its observation spaces and camera, built from
-    ``checkpoint_env_config``), weights loaded, in eval mode."""
-    policy = build_agent(ckpt["config"]["agent"], env.single_observation_space, env.camera).to(device)
-    policy.load_state_dict(ckpt["model"])
-    return policy.eval()
 
 
 class NonFiniteLossError(RuntimeError):
@@ -712,233 +613,3 @@ class Trainer:
         return {"summary": summary, "episodes": rows, "path": path}
 
 
-#: Keys every multion checkpoint holds (``Trainer.state_dict``), with the type each must have.
-CHECKPOINT_KEYS = {
-    "config": dict, "agent_name": str, "model": dict, "aux": dict, "optimizer": dict, "update": int,
-    "env_steps": int, "rng": dict, "env": dict, "storage": dict, "windows": dict,
-}
-
-
-def checkpoint_safe_globals() -> List[Any]:
-    """The only non-torch types a checkpoint may hold: numpy arrays, their dtypes and scalars (the
-    numpy RNG state, the envs' state, the reward window).  Python's ``random`` state is a tuple of
-    ints and the rest are tensors, dicts, lists and plain values, which ``weights_only`` loads."""
-    try:
-        from numpy._core import multiarray
-    except ImportError:  # pragma: no cover - numpy < 2
-        from numpy.core import multiarray  # type: ignore[no-redef]
-    types: List[Any] = [np.ndarray, np.dtype, multiarray._reconstruct, multiarray.scalar]
-    for name in ("bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64",
-                 "float16", "float32", "float64", "complex64", "complex128"):
-        types.append(type(np.dtype(name)))
-    return types
-
-
-def _refused_globals(path: str) -> List[str]:
-    """The types (``module.name``) a checkpoint file names beyond ``checkpoint_safe_globals``,
-    read without unpickling anything."""
-    allowed = {f"{t.__module__}.{t.__qualname__}" for t in checkpoint_safe_globals()}
-    allowed |= {"numpy.core.multiarray._reconstruct", "numpy.core.multiarray.scalar"}
-    try:
-        held = torch.serialization.get_unsafe_globals_in_checkpoint(path)
-    except Exception:  # noqa: BLE001 - an unreadable file: the caller names the error
-        return []
-    return sorted(set(held) - allowed)
-
-
-def load_checkpoint_file(path: str) -> Dict[str, Any]:
-    """Read a multion checkpoint, with a clear error for a missing, corrupt, foreign or unsafe file.
-
-    Loaded with ``weights_only=True``: nothing in the file runs.  Besides tensors and plain
-    values only the types of ``checkpoint_safe_globals`` are accepted; a file that names any
-    other type (a pickle that would build an object or call a function) is refused, naming it.
-    The format tag and the keys of ``CHECKPOINT_KEYS`` are checked before anything is used.
-    """
-    import pickle
-
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"checkpoint {os.path.abspath(path)} does not exist")
-    try:
-        with torch.serialization.safe_globals(checkpoint_safe_globals()):
-            ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        import re
-
-        refused = _refused_globals(path) or re.findall(r"GLOBAL ([\w.]+)", str(e))
-        if refused or "weights only" in str(e).lower():
-            detail = re.search(r"WeightsUnpickler error: \s*(.+)", str(e))
-            what = (", ".join(refused) if refused else
-                    f"a pickle the safe loader cannot read ({detail.group(1).strip() if detail else 'unsupported'})")
-            raise ValueError(f"checkpoint {path} is refused: it holds {what}, which a multion checkpoint never "
-                             "holds (only tensors, numpy arrays and plain values); nothing in it was run") from None
-        raise ValueError(f"checkpoint {path} is corrupt or not a torch file (UnpicklingError: {e})") from None
-    except Exception as e:  # noqa: BLE001 - torch raises many kinds for a broken file
-        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        raise ValueError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}: {first})") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a multion checkpoint (expected format {CHECKPOINT_FORMAT!r})")
-    missing = sorted(k for k in CHECKPOINT_KEYS if k not in ckpt)
-    wrong = sorted(k for k, t in CHECKPOINT_KEYS.items() if k in ckpt and not isinstance(ckpt[k], t))
-    if missing or wrong:
-        raise ValueError(f"checkpoint {path} is incomplete or damaged: "
-                         + "; ".join(([f"missing key(s) {', '.join(missing)}"] if missing else [])
-                                     + ([f"wrong type of {', '.join(wrong)}"] if wrong else [])))
-    if not isinstance(ckpt["config"].get("agent"), dict):
-        raise ValueError(f"checkpoint {path} is damaged: its config has no agent")
-    return ckpt
-
-
-# -- one run per checkpoint folder ------------------------------------------------------------------
-LOCK_FILE = ".multion.lock"
-"""In a run's checkpoint folder while the run lives: ``<pid> <host>``."""
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's live process
-        return True
-    return True
-
-
-def checkpoint_lock_holder(folder: str) -> Optional[tuple]:
-    """``(pid, host)`` of a live run that holds ``folder``'s lock; ``None``: free, or the lock of a
-    process that died (stale: the next run takes it over), or this process's own."""
-    import socket
-
-    try:
-        with open(os.path.join(folder, LOCK_FILE), encoding="utf-8") as f:
-            words = f.read().split()
-        pid, host = int(words[0]), (words[1] if len(words) > 1 else "")
-    except (OSError, ValueError, IndexError):
-        return None
-    here = socket.gethostname()
-    if host and host != here:
-        return pid, host  # another machine's process: cannot tell whether it lives
-    if pid == os.getpid() or not _pid_alive(pid):
-        return None
-    return pid, host or here
-
-
-def check_checkpoint_dir(folder: str) -> None:
-    """Refuse a checkpoint folder held by a live run, or one that cannot be written."""
-    holder = checkpoint_lock_holder(folder)
-    if holder is not None:
-        raise RuntimeError(
-            f"checkpoint_dir={folder} is in use by another run (pid {holder[0]} on {holder[1]}; lock "
-            f"{os.path.join(folder, LOCK_FILE)}): two runs in one folder overwrite each other's checkpoints. "
-            "Give another checkpoint_dir, or stop that run (the lock of a run that died is taken over)")
-    probe = os.path.abspath(folder)
-    while not os.path.exists(probe):
-        probe = os.path.dirname(probe)
-    if not os.path.isdir(probe):
-        raise ValueError(f"checkpoint_dir={folder}: {probe} is a file, not a folder")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise ValueError(f"checkpoint_dir={folder} is not writable (no write permission on {probe})")
-
-
-def acquire_checkpoint_lock(folder: str) -> str:
-    """Lock ``folder`` for this process (``check_checkpoint_dir`` first); the lock file's path."""
-    import socket
-    import uuid
-
-    check_checkpoint_dir(folder)
-    os.makedirs(folder, exist_ok=True)
-    path = os.path.join(folder, LOCK_FILE)
-    text = f"{os.getpid()} {socket.gethostname()}\n"
-    try:
-        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        return path
-    except FileExistsError:
-        pass
-    check_checkpoint_dir(folder)  # still held by a live run: refused; else stale, taken over
-    tmp = f"{path}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, path)
-    with open(path, encoding="utf-8") as f:
-        if f.read() != text:  # another run took it over at the same moment
-            check_checkpoint_dir(folder)
-    return path
-
-
-def release_checkpoint_lock(path: Optional[str]) -> None:
-    """Remove this process's lock file (one that another process took over stays)."""
-    if not path:
-        return
-    try:
-        with open(path, encoding="utf-8") as f:
-            mine = f.read().split()[:1] == [str(os.getpid())]
-        if mine:
-            os.remove(path)
-    except (OSError, IndexError):
-        pass
-
-
-# -- stops (SIGTERM, Ctrl-C) of a one-process run ---------------------------------------------------
-class TrainingStopped(SystemExit):
-    """Training stopped by a signal after writing a checkpoint; ``exit_code`` is 128 + the signal."""
-
-    def __init__(self, message: str, signum: int):
-        super().__init__(message)
-        self.exit_code = 128 + int(signum)
-
-
-#: Signals that stop training like SIGTERM, besides SIGTERM and SIGINT (a submitit job of a sweep adds
-#: SIGUSR2, its time-limit / preemption signal: multion.experiments.sweep_state).
-EXTRA_STOP_SIGNALS: List[int] = []
-#: Called with the number of every stop signal a run receives, before it is handled (a sweep notes it).
-STOP_LISTENERS: List[Any] = []
-
-
-class StopSignals:
-    """While installed (one-process runs, main thread): the first SIGTERM or SIGINT asks the loop
-    to stop after the current update, with a checkpoint; a second one stops at once
-    (``KeyboardInterrupt``: the last periodic checkpoint stays).  ``immediate``: every signal
-    stops at once (after the loop, when nothing is left to checkpoint)."""
-
-    def __init__(self, enabled: bool = True):
-        import threading
-
-        self.enabled = enabled and threading.current_thread() is threading.main_thread()
-        self.signum: Optional[int] = None
-        self.immediate = False
-        self._old: Dict[int, Any] = {}
-
-    def install(self) -> "StopSignals":
-        import signal
-
-        if self.enabled and not self._old:
-            for s in (signal.SIGTERM, signal.SIGINT, *EXTRA_STOP_SIGNALS):
-                self._old[s] = signal.signal(s, self._handle)
-        return self
-
-    def restore(self) -> None:
-        import signal
-
-        for s, old in self._old.items():
-            signal.signal(s, old)
-        self._old = {}
-
-    @property
-    def name(self) -> str:
-        import signal
-
-        return signal.Signals(self.signum).name if self.signum else ""
-
-    def _handle(self, signum, frame) -> None:  # noqa: ARG002
-        import signal
-        import sys
-
-        for listener in STOP_LISTENERS:
-            listener(signum)
-        first = self.signum is None
-        self.signum = self.signum or signum
-        if self.immediate or not first:
-            raise KeyboardInterrupt(f"stopped by {signal.Signals(signum).name}")
-        tqdm.write(f"multion: {signal.Signals(signum).name}: training stops after this update and writes a "
-                   "checkpoint (send it again to stop at once)", file=sys.stderr)

@@ -229,7 +229,7 @@ def test_a_used_sweep_dir_and_another_grid_are_refused(tmp_path, state):
 def _fake_checkpoint(folder: Path, update: int, t: float, latest: bool = False) -> None:
     import torch
 
-    from multion.train.trainer import CHECKPOINT_FORMAT
+    from multion.train.checkpoint import CHECKPOINT_FORMAT
 
     folder.mkdir(parents=True, exist_ok=True)
     ckpt = {"format": CHECKPOINT_FORMAT, "agent_name": "no_map", "model": {}, "aux": {}, "optimizer": {},

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from multion.train.trainer import CHECKPOINT_FORMAT, CHECKPOINT_KEYS, load_checkpoint_file
+from multion.train.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_KEYS, load_checkpoint_file
 
 
 class _Payload:

@@ -20,7 +20,8 @@ from omegaconf import OmegaConf
 
 from multion.core.sharding import shard
 from multion.train import distributed
-from multion.train.trainer import Trainer, load_checkpoint_file
+from multion.train.checkpoint import load_checkpoint_file
+from multion.train.trainer import Trainer
 from tests.train.dist_worker import load_rollout_slice, synced_gradient
 from tests.cli.test_cli import TINY, compose_cfg
 

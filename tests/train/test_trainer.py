@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from multion.train.trainer import Trainer, load_checkpoint_file
+from multion.train.checkpoint import load_checkpoint_file
+
+from multion.train.trainer import Trainer
 
 ALL_SENSORS = ["rgb", "depth", "target_class", "previous_action", "gps", "compass", "oracle_map",
                "oracle_ego_map", "observed_label", "direction_label", "distance_label"]
@@ -171,7 +173,7 @@ def test_decay_steps_sets_the_horizon_of_lr_and_clip(tmp_path):
     ({"bootstrap_truncated": 1}, r"ppo.bootstrap_truncated=1 is invalid: valid: true or false"),
 ])
 def test_bad_ppo_options_are_named(over, match):
-    from multion.train.trainer import PPOConfig
+    from multion.train.config import PPOConfig
 
     with pytest.raises(ValueError, match=match):
         PPOConfig(**over)
@@ -356,7 +358,7 @@ def test_separate_aux_gradients_train_and_equal_joint_when_no_clip_binds(tmp_pat
     ({"aux_max_grad_norm": True}, r"loss.aux_max_grad_norm=True is invalid"),
 ])
 def test_bad_loss_options_are_named(tmp_path, over, match):
-    from multion.train.trainer import LossConfig
+    from multion.train.config import LossConfig
 
     with pytest.raises(ValueError, match=match):
         LossConfig(**over)
@@ -366,7 +368,7 @@ def test_bad_loss_options_are_named(tmp_path, over, match):
 
 @pytest.mark.parametrize("value", [-1, 1.5, True, "10"])
 def test_bad_diagnostics_every_is_named(value):
-    from multion.train.trainer import PPOConfig
+    from multion.train.config import PPOConfig
 
     with pytest.raises(ValueError, match=rf"ppo.diagnostics_every={value!r} is invalid: valid: an integer >= 0"):
         PPOConfig(diagnostics_every=value)

@@ -1,0 +1,222 @@
+"""Checkpoints: reading them safely, the env and policy they fix, and the lock of a run's folder.
+
+* ``load_checkpoint_file`` unpickles with ``weights_only=True`` and an allow-list of the numpy
+  types a checkpoint holds (RNG states included), then checks the format tag and the required
+  keys; anything else is refused with the path and the type it held, and nothing in it runs.
+* ``checkpoint_env_config`` / ``load_policy`` rebuild a checkpoint's env and its learned agent
+  (``multion eval``, ``video``, ``probe``).
+* ``acquire_checkpoint_lock``: one run per checkpoint folder (a lock file with the pid and host;
+  a dead pid's lock is taken over).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+
+from multion.agents.build import build_agent
+
+CHECKPOINT_FORMAT = "multion-checkpoint-v1"
+
+
+def to_torch(obs: Dict[str, np.ndarray], device: torch.device) -> Dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in obs.items()}
+
+
+#: What a checkpoint fixes about the env it is evaluated in: what the agent perceives and the rules.
+CHECKPOINT_ENV_KEYS = ("scene", "renderer", "sensors", "navigation", "task", "oracle", "metrics")
+
+
+def checkpoint_env_config(ckpt: Dict[str, Any], dataset: Optional[Dict[str, Any]] = None,
+                          extra_sensors: Sequence[str] = ()) -> Dict[str, Any]:
+    """The env config of a checkpoint's training run, for evaluating it: its scene, camera,
+    sensors (plus ``extra_sensors``), navigation, task, oracle and metrics, and episodes like its
+    training ones (k, distances) with the ``dataset`` keys (split, num_episodes, ...) replaced."""
+    train_cfg = ckpt["config"]
+    env_cfg = {k: train_cfg[k] for k in CHECKPOINT_ENV_KEYS if k in train_cfg}
+    env_cfg["sensors"] = dict(env_cfg.get("sensors") or {})
+    for key in extra_sensors:
+        env_cfg["sensors"].setdefault(key, {"name": key})
+    env_cfg["dataset"] = dict(train_cfg["dataset"], **(dataset or {}))
+    return env_cfg
+
+
+def load_policy(ckpt: Dict[str, Any], env, device: torch.device):
+    """The checkpoint's learned agent for ``env`` (its observation spaces and camera, built from
+    ``checkpoint_env_config``), weights loaded, in eval mode."""
+    policy = build_agent(ckpt["config"]["agent"], env.single_observation_space, env.camera).to(device)
+    policy.load_state_dict(ckpt["model"])
+    return policy.eval()
+
+
+#: Keys every multion checkpoint holds (``Trainer.state_dict``), with the type each must have.
+CHECKPOINT_KEYS = {
+    "config": dict, "agent_name": str, "model": dict, "aux": dict, "optimizer": dict, "update": int,
+    "env_steps": int, "rng": dict, "env": dict, "storage": dict, "windows": dict,
+}
+
+
+def checkpoint_safe_globals() -> List[Any]:
+    """The only non-torch types a checkpoint may hold: numpy arrays, their dtypes and scalars (the
+    numpy RNG state, the envs' state, the reward window).  Python's ``random`` state is a tuple of
+    ints and the rest are tensors, dicts, lists and plain values, which ``weights_only`` loads."""
+    try:
+        from numpy._core import multiarray
+    except ImportError:  # pragma: no cover - numpy < 2
+        from numpy.core import multiarray  # type: ignore[no-redef]
+    types: List[Any] = [np.ndarray, np.dtype, multiarray._reconstruct, multiarray.scalar]
+    for name in ("bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64",
+                 "float16", "float32", "float64", "complex64", "complex128"):
+        types.append(type(np.dtype(name)))
+    return types
+
+
+def _refused_globals(path: str) -> List[str]:
+    """The types (``module.name``) a checkpoint file names beyond ``checkpoint_safe_globals``,
+    read without unpickling anything."""
+    allowed = {f"{t.__module__}.{t.__qualname__}" for t in checkpoint_safe_globals()}
+    allowed |= {"numpy.core.multiarray._reconstruct", "numpy.core.multiarray.scalar"}
+    try:
+        held = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    except Exception:  # noqa: BLE001 - an unreadable file: the caller names the error
+        return []
+    return sorted(set(held) - allowed)
+
+
+def load_checkpoint_file(path: str) -> Dict[str, Any]:
+    """Read a multion checkpoint, with a clear error for a missing, corrupt, foreign or unsafe file.
+
+    Loaded with ``weights_only=True``: nothing in the file runs.  Besides tensors and plain
+    values only the types of ``checkpoint_safe_globals`` are accepted; a file that names any
+    other type (a pickle that would build an object or call a function) is refused, naming it.
+    The format tag and the keys of ``CHECKPOINT_KEYS`` are checked before anything is used.
+    """
+    import pickle
+
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"checkpoint {os.path.abspath(path)} does not exist")
+    try:
+        with torch.serialization.safe_globals(checkpoint_safe_globals()):
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        import re
+
+        refused = _refused_globals(path) or re.findall(r"GLOBAL ([\w.]+)", str(e))
+        if refused or "weights only" in str(e).lower():
+            detail = re.search(r"WeightsUnpickler error: \s*(.+)", str(e))
+            what = (", ".join(refused) if refused else
+                    f"a pickle the safe loader cannot read ({detail.group(1).strip() if detail else 'unsupported'})")
+            raise ValueError(f"checkpoint {path} is refused: it holds {what}, which a multion checkpoint never "
+                             "holds (only tensors, numpy arrays and plain values); nothing in it was run") from None
+        raise ValueError(f"checkpoint {path} is corrupt or not a torch file (UnpicklingError: {e})") from None
+    except Exception as e:  # noqa: BLE001 - torch raises many kinds for a broken file
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise ValueError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}: {first})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a multion checkpoint (expected format {CHECKPOINT_FORMAT!r})")
+    missing = sorted(k for k in CHECKPOINT_KEYS if k not in ckpt)
+    wrong = sorted(k for k, t in CHECKPOINT_KEYS.items() if k in ckpt and not isinstance(ckpt[k], t))
+    if missing or wrong:
+        raise ValueError(f"checkpoint {path} is incomplete or damaged: "
+                         + "; ".join(([f"missing key(s) {', '.join(missing)}"] if missing else [])
+                                     + ([f"wrong type of {', '.join(wrong)}"] if wrong else [])))
+    if not isinstance(ckpt["config"].get("agent"), dict):
+        raise ValueError(f"checkpoint {path} is damaged: its config has no agent")
+    return ckpt
+
+
+# -- one run per checkpoint folder ------------------------------------------------------------------
+LOCK_FILE = ".multion.lock"
+"""In a run's checkpoint folder while the run lives: ``<pid> <host>``."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def checkpoint_lock_holder(folder: str) -> Optional[tuple]:
+    """``(pid, host)`` of a live run that holds ``folder``'s lock; ``None``: free, or the lock of a
+    process that died (stale: the next run takes it over), or this process's own."""
+    import socket
+
+    try:
+        with open(os.path.join(folder, LOCK_FILE), encoding="utf-8") as f:
+            words = f.read().split()
+        pid, host = int(words[0]), (words[1] if len(words) > 1 else "")
+    except (OSError, ValueError, IndexError):
+        return None
+    here = socket.gethostname()
+    if host and host != here:
+        return pid, host  # another machine's process: cannot tell whether it lives
+    if pid == os.getpid() or not _pid_alive(pid):
+        return None
+    return pid, host or here
+
+
+def check_checkpoint_dir(folder: str) -> None:
+    """Refuse a checkpoint folder held by a live run, or one that cannot be written."""
+    holder = checkpoint_lock_holder(folder)
+    if holder is not None:
+        raise RuntimeError(
+            f"checkpoint_dir={folder} is in use by another run (pid {holder[0]} on {holder[1]}; lock "
+            f"{os.path.join(folder, LOCK_FILE)}): two runs in one folder overwrite each other's checkpoints. "
+            "Give another checkpoint_dir, or stop that run (the lock of a run that died is taken over)")
+    probe = os.path.abspath(folder)
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        raise ValueError(f"checkpoint_dir={folder}: {probe} is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"checkpoint_dir={folder} is not writable (no write permission on {probe})")
+
+
+def acquire_checkpoint_lock(folder: str) -> str:
+    """Lock ``folder`` for this process (``check_checkpoint_dir`` first); the lock file's path."""
+    import socket
+    import uuid
+
+    check_checkpoint_dir(folder)
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, LOCK_FILE)
+    text = f"{os.getpid()} {socket.gethostname()}\n"
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        return path
+    except FileExistsError:
+        pass
+    check_checkpoint_dir(folder)  # still held by a live run: refused; else stale, taken over
+    tmp = f"{path}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+    os.replace(tmp, path)
+    with open(path, encoding="utf-8") as f:
+        if f.read() != text:  # another run took it over at the same moment
+            check_checkpoint_dir(folder)
+    return path
+
+
+def release_checkpoint_lock(path: Optional[str]) -> None:
+    """Remove this process's lock file (one that another process took over stays)."""
+    if not path:
+        return
+    try:
+        with open(path, encoding="utf-8") as f:
+            mine = f.read().split()[:1] == [str(os.getpid())]
+        if mine:
+            os.remove(path)
+    except (OSError, IndexError):
+        pass
+
+
+# -- stops (SIGTERM, Ctrl-C) of a one-process run ---------------------------------------------------
