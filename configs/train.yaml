@@ -1,6 +1,6 @@
 # multion train: PPO with auxiliary losses on the train split, then an evaluation on val.
-# The defaults fit a laptop CPU (small houses, 1-ON, 64x64, a few minutes); preset=paper has
-# the paper's sizes.
+# The defaults fit a laptop CPU (small houses, 1-ON, 64x64, minutes: see below); preset=paper
+# has the paper's sizes and recipe.
 #   multion train agent=no_map 'loss/aux=[direction,distance,observed]' total_steps=50000
 #   multion train resume=checkpoints/<run>/latest.pt
 defaults:
@@ -22,22 +22,32 @@ defaults:
   # a named sweep (multion train -m ablation=aux_losses): sets hydra.sweeper.params
   - ablation: null
 
-num_envs: 8
-total_steps: 20000
+# The main job (`multion train` with no arguments): NoMap with the three auxiliary losses on
+# small generated houses (2-3 rooms, 30-50 m^2), 1-ON with goals 2-6 m away, a 150-step limit,
+# 64x64 RGB-D, 16 envs x 128 steps; the small-budget recipe found by ablation=recipe_1on and
+# recipe_1on_b (README, Results): a constant lr and clip, max grad norm 0.5, the auxiliary
+# gradients clipped apart from PPO's. Then 100 val episodes, argmax, next to the random agent.
+num_envs: 16
+total_steps: 200000
 scene:
   min_rooms: 2
-  max_rooms: 4
+  max_rooms: 3
   min_area: 30.0
-  max_area: 60.0
+  max_area: 50.0
 dataset:
   num_goals: 1
-  num_episodes: 200
-  max_distance: 10.0
+  num_episodes: 1000
+  max_distance: 6.0
 task:
-  max_steps: 250
+  max_steps: 150
 ppo:
-  num_steps: 64
-  num_minibatches: 2
+  num_steps: 128
+  num_minibatches: 4
+  linear_decay: false
+  max_grad_norm: 0.5
+loss:
+  aux_grad_mode: separate
+eval_episodes: 100
 
 hydra:
   output_subdir: null

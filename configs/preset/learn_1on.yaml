@@ -1,7 +1,8 @@
 # @package _global_
-# A learning benchmark that fits a 2-core CPU in about 30 minutes: 1-ON in small houses
-# (2-3 rooms, 30-50 m^2), goals 2-6 m away (geodesic), 150-step limit, 64x64 RGB-D,
-# the reference PPO shape (16 envs x 128 steps, 2 epochs x 4 minibatches).
+# A learning benchmark for a 2-core CPU: the main job's houses and recipe (1-ON in small houses
+# of 2-3 rooms, 30-50 m^2, goals 2-6 m away, 150-step limit, 64x64 RGB-D, 16 envs x 128 steps,
+# 2 epochs x 4 minibatches, constant lr and clip, max grad norm 0.5, auxiliary gradients
+# clipped apart), trained twice as long (400k env steps) and evaluated on 200 val episodes.
 #   multion train preset=learn_1on agent=no_map seed=0
 scene:
   min_rooms: 2
