@@ -11,13 +11,14 @@ summed gradient is clipped is ``loss.aux_grad_mode``:
   the RL part is scaled by about 1/4.
 - ``separate``: PPO's gradient and the auxiliary terms' summed gradient are taken apart, by two
   ``torch.autograd.grad`` calls over the same graph (the first with ``retain_graph``: two backward
-  passes instead of one); PPO's is clipped to ``ppo.max_grad_norm``, the auxiliary one to
+  passes instead of one, an update x1.5 for NoMap and x1.6 for ProjNeuralMap, measured); PPO's is clipped to ``ppo.max_grad_norm``, the auxiliary one to
   ``loss.aux_max_grad_norm``, and the two are added.  Without auxiliary terms it is ``joint``.
 
 Per-loss norms (``per_loss=True``, the trainer's ``ppo.diagnostics_every``) take one backward pass
 per auxiliary term (``torch.autograd.grad`` over the retained graph): in ``joint`` mode on top of
 the one backward (PPO's gradient is the total minus the auxiliary ones), in ``separate`` mode in
-place of the one pass of the auxiliary sum.  The gradient the optimizer steps with is the same
+place of the one pass of the auxiliary sum (with three auxiliary losses an update x2.6 for NoMap,
+x2.9 for ProjNeuralMap, against joint without them).  The gradient the optimizer steps with is the same
 with or without them.
 
 Data-parallel runs: every gradient is averaged over the ranks before any norm or clip, so each
