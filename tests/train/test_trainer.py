@@ -374,14 +374,19 @@ def test_bad_diagnostics_every_is_named(value):
         PPOConfig(diagnostics_every=value)
 
 
-@pytest.mark.parametrize("preset", ["none", "paper"])
-def test_defaults_are_the_reference_behaviour(preset):
+def test_defaults_are_the_reference_behaviour():
+    """The options' own defaults are the reference's, and so is what preset=paper composes (train.yaml
+    itself picks the small-budget recipe: separate clipping)."""
     from hydra import compose, initialize_config_module
 
     from multion.cli.main import load_plugins
+    from multion.sim.task import TaskConfig
+    from multion.train.trainer import LossConfig
 
+    assert (LossConfig().aux_grad_mode, LossConfig().aux_max_grad_norm, TaskConfig().wrong_found_penalty) == (
+        "joint", None, 0.0)
     load_plugins()
     with initialize_config_module("multion.configs", version_base=None):
-        cfg = compose("train", overrides=[f"preset={preset}"])
+        cfg = compose("train", overrides=["preset=paper"])
     assert cfg.loss.aux_grad_mode == "joint" and cfg.loss.aux_max_grad_norm is None
     assert cfg.task.wrong_found_penalty == 0.0 and cfg.ppo.max_grad_norm == 0.2
