@@ -53,7 +53,9 @@ def build_trainer(agent: str, args, extra=()) -> "object":
         f"ppo.num_steps={args.steps}", f"ppo.epochs={args.epochs}", f"ppo.num_minibatches={args.minibatches}",
         "tracking=none", "eval_episodes=0", "progress=false", f"threads={args.threads}",
         f"renderer.num_threads={args.threads}", f"total_steps={10 ** 9}", f"seed={args.seed}",
-        f"dataset.num_episodes={args.episodes}", *extra,
+        f"dataset.num_episodes={args.episodes}",
+        # the per-loss gradient norms (every ppo.diagnostics_every updates) are not what is timed
+        "ppo.diagnostics_every=0", *extra,
     ]
     with initialize_config_module("multion.configs", version_base=None):
         cfg = compose("train", overrides=overrides)

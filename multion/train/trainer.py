@@ -540,6 +540,7 @@ class Trainer:
                     status = "KILLED"
                     break
         except NonFiniteLossError as e:
+            stop.restore()
             status = "FAILED"
             keep = self.last_checkpoint or "(none written yet)"
             bar.close()

@@ -125,10 +125,15 @@ def test_nan_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
         return (total * float("nan") if calls["n"] > 8 else total), logs  # update 3 of 4
 
     monkeypatch.setattr(t.rl_loss, "forward", poisoned)
+    import signal
+
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     with pytest.raises(SystemExit, match="non-finite loss at update 2.*Last good checkpoint kept: .*ckpt_000002.pt"):
         t.train()
     ck = load_checkpoint_file(os.path.join(tiny_cfg(tmp_path)["checkpoint_dir"], "latest.pt"))
     assert ck["update"] == 2
+    # the stop handlers are gone again (a later SIGTERM is not caught by a finished run)
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
 
 
 @pytest.mark.parametrize("flag", [True, False])
