@@ -41,9 +41,13 @@ def run_cli(args, cwd: Path, ok: bool = True) -> subprocess.CompletedProcess:
 
 def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():
     base = compose_cfg("train", [])
-    assert base.num_envs == 8 and base.dataset.num_goals == 1
+    assert base.num_envs == 16 and base.dataset.num_goals == 1 and base.total_steps == 200_000
+    assert base.ppo.max_grad_norm == 0.5 and not base.ppo.linear_decay and base.loss.aux_grad_mode == "separate"
     paper = compose_cfg("train", ["preset=paper"])
     assert paper.dataset.num_episodes == 1000 and paper.task.max_steps == 2500 and paper.dataset.num_goals == 3
+    # the reference's recipe comes with preset=paper for train (configs/recipe/paper.yaml)
+    assert paper.ppo.max_grad_norm == 0.2 and paper.ppo.linear_decay and paper.loss.aux_grad_mode == "joint"
+    assert paper.ppo.decay_steps == 614_400_000 and not paper.ppo.normalize_advantage and paper.eval_episodes == 1000
     assert paper.renderer.width == 256 and paper.scene.num_train_scenes == 61
     mine = compose_cfg("train", ["preset=paper", "task.max_steps=7"])
     assert mine.task.max_steps == 7
