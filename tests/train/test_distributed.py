@@ -27,7 +27,8 @@ from tests.cli.test_cli import TINY, compose_cfg
 
 WORKER = Path(__file__).with_name("dist_worker.py")
 ROOT = Path(__file__).resolve().parents[2]
-BASE = [*TINY, "tracking=none", "eval_episodes=0", "dataset.num_episodes=16", "ppo.num_minibatches=1"]
+# the lr / clip decay on (the main job's recipe keeps them constant): its schedule must survive N -> M resume
+BASE = [*TINY, "tracking=none", "eval_episodes=0", "dataset.num_episodes=16", "ppo.num_minibatches=1", "ppo.linear_decay=true"]
 
 
 def free_port() -> int:
