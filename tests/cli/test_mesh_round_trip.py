@@ -4,26 +4,14 @@ scaled meshes, a run that contradicts the file's scene options, and the render c
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
+from tests.cli.test_cli import run_cli
 from tests.sim.house_meshes import house, to_z_up
 
 TINY_EVAL = ["agent=follower", "dataset.num_episodes=2", "renderer.width=32", "renderer.height=32",
              "task.max_steps=200", "progress=false"]
-
-
-def run_cli(args, cwd: Path, ok: bool = True) -> subprocess.CompletedProcess:
-    env = dict(os.environ, MULTION_PLUGINS="")
-    p = subprocess.run([sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True,
-                       env=env, timeout=600)
-    if ok:
-        assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    return p
 
 
 @pytest.mark.parametrize("name,options", [
