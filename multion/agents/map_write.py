@@ -38,6 +38,8 @@ import numpy as np
 import torch
 from numba import njit, prange
 
+from multion.core.threads import NumbaThreads
+
 
 INIT = -2
 """``src`` of a cell that still holds the incoming map's value (-1: 0 after a reset)."""
@@ -108,24 +110,8 @@ def _grad_kernel(grad_maps, grad_last, cells, end, end_init, out, out_init):  # 
                     out[t, b, c, p] = pre[e, x] - pre[t, x]
 
 
-class _NumbaThreads:
-    """As many numba threads as torch uses, for one call."""
-
-    def __enter__(self):
-        import numba
-
-        self.prev = numba.get_num_threads()
-        numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
-
-    def __exit__(self, *exc):
-        import numba
-
-        numba.set_num_threads(self.prev)
-        return False
-
-
 def _forward_numba(features, cells, starts, init_map):
-    """``_write_kernel`` on CPU tensors, with as many numba threads as torch uses."""
+    """``_write_kernel`` on CPU tensors, with as many numba threads as torch uses (``NumbaThreads``)."""
     T, B, C, P = features.shape
     X = init_map.shape[-1]
     f = features.detach().contiguous()
@@ -133,7 +119,7 @@ def _forward_numba(features, cells, starts, init_map):
     last = torch.empty(B, C, X, dtype=f.dtype)
     end = torch.full((B, C, T * P + 1), -1, dtype=torch.long)
     end_init = torch.full((B, C, X), T + 1, dtype=torch.long)
-    with _NumbaThreads():
+    with NumbaThreads(torch.get_num_threads()):
         _write_kernel(f.numpy(), cells.contiguous().numpy(), starts.contiguous().numpy(),
                       init_map.detach().to(f.dtype).contiguous().numpy(), maps.numpy(), end.numpy(),
                       end_init.numpy(), last.numpy())
@@ -205,7 +191,7 @@ class _CumulativeMaxWrite(torch.autograd.Function):
         if grad_maps.device.type == "cpu" and grad_maps.dtype == torch.float32:
             out = torch.empty(T, B, C, P, dtype=grad_maps.dtype)
             out_init = torch.empty(B, C, X, dtype=grad_maps.dtype)
-            with _NumbaThreads():
+            with NumbaThreads(torch.get_num_threads()):
                 _grad_kernel(grad_maps.contiguous().numpy(), grad_last.contiguous().numpy(), cells.contiguous().numpy(),
                              end.numpy(), end_init.numpy(), out.numpy(), out_init.numpy())
             return out, None, None, (out_init if ctx.needs_input_grad[3] else None)

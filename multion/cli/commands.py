@@ -197,7 +197,7 @@ def evaluate(cfg: DictConfig) -> None:
                               f"({', '.join(CHECKPOINT_FIXES)}), so {', '.join(given)} cannot be set; drop "
                               f"{'it' if len(given) == 1 else 'them'} (dataset.*, metrics, num_envs, seed, device, "
                               "deterministic and out can be)")
-        from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
+        from multion.train.checkpoint import checkpoint_env_config, load_policy
         from multion.train.trainer import PolicyActor
         from multion.train.trainer import resolve_device
 

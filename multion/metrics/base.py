@@ -8,8 +8,8 @@ here they cannot).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any, Dict, List, Sequence
+from dataclasses import dataclass
+from typing import Any, Sequence
 
 import numpy as np
 

@@ -35,12 +35,12 @@ from typing import List
 import numpy as np
 from numba import njit, prange
 
+from multion.core.threads import NumbaThreads
 from multion.sim.render.base import RENDERERS, Renderer, RenderOutput
 from multion.sim.render.open3d_renderer import Open3DRendererConfig, _check_config
 from multion.sim.render.shading import (
     _GOAL_COLORS_F,
     _PATTERN_EPS,
-    _NumbaThreads,
     _ShortOmpSpin,
     _nb_cylinder_sides,
     _nb_shade_goals,
@@ -474,7 +474,7 @@ class HeightmapRenderer(Renderer):
         class_id = np.empty((n, H * W), dtype=np.int16)
         object_index = np.empty((n, H * W), dtype=np.int16)
         t_hit = np.empty((n, H * W), dtype=np.float32)
-        with _NumbaThreads(int(self.cfg.num_threads)):
+        with NumbaThreads(int(self.cfg.num_threads)):
             self._draw(scene_index, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots,
                        rgb, depth, t_hit, class_id, object_index)
         return RenderOutput(
@@ -507,7 +507,7 @@ class HeightmapRenderer(Renderer):
 
     def _warm_up(self) -> None:
         """Compile (or load from numba's cache) the kernels on a one-pixel view."""
-        with _ShortOmpSpin(), _NumbaThreads(int(self.cfg.num_threads)), warnings.catch_warnings():
+        with _ShortOmpSpin(), NumbaThreads(int(self.cfg.num_threads)), warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*TBB threading layer")  # as in open3d's
             one = np.zeros(1, np.int64)
             self._draw(

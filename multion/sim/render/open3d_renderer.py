@@ -17,10 +17,10 @@ from typing import List, Optional
 
 import numpy as np
 
+from multion.core.threads import NumbaThreads
 from multion.sim.render.base import RENDERERS, Renderer, RenderOutput
 from multion.sim.render.shading import (
     _GOAL_COLORS_F,
-    _NumbaThreads,
     _ShortOmpSpin,
     _nb_build_rays,
     _nb_cylinder_sides,
@@ -265,7 +265,7 @@ class Open3DRenderer(Renderer):
 
     def _numba_threads(self):
         """Context for the numba kernels' thread count (``num_threads``; 0 leaves numba's)."""
-        return _NumbaThreads(int(self.cfg.num_threads))
+        return NumbaThreads(int(self.cfg.num_threads))
 
     def _render_numba(self, scene_index, positions, headings, object_positions, object_classes) -> RenderOutput:
         """``render`` by the fused numba kernels (pixel for pixel the numpy reference's result)."""

@@ -336,25 +336,3 @@ class _ShortOmpSpin:
         if self.set:
             os.environ.pop("GOMP_SPINCOUNT", None)
         return False
-
-class _NumbaThreads:
-    """Sets numba's thread count for a block (and restores it); 0 keeps numba's default."""
-
-    def __init__(self, n: int):
-        self.n = n
-        self.prev = 0
-
-    def __enter__(self):
-        if self.n > 0:
-            import numba
-
-            self.prev = numba.get_num_threads()
-            numba.set_num_threads(min(self.n, numba.config.NUMBA_NUM_THREADS))
-        return self
-
-    def __exit__(self, *exc):
-        if self.n > 0:
-            import numba
-
-            numba.set_num_threads(self.prev)
-        return False
