@@ -9,6 +9,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from multion.core.build import to_dataclass
+from multion.sim.env_config import ENV_WORLD_KEYS
 from multion.sim.scene import build_scene_source
 from multion.sim.scene import GOAL_CLASSES, GoalObject
 
@@ -66,8 +67,9 @@ def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
     return base
 
 
-#: What ``multion eval checkpoint=`` takes from the checkpoint, never from the command line.
-CHECKPOINT_FIXES = ("agent", "scene", "renderer", "sensors", "navigation", "task", "oracle")
+#: What ``multion eval checkpoint=`` takes from the checkpoint, never from the command line: the
+#: agent and the env it was trained in (its metrics may be chosen anew: they only read episodes).
+CHECKPOINT_FIXES = ("agent", *(k for k in ENV_WORLD_KEYS if k != "metrics"))
 
 
 def _overridden_keys(prefix: str) -> list:

@@ -13,6 +13,10 @@ from typing import Any, Dict, Optional
 
 from multion.core.registry import config_to_dict
 
+#: The parts of an env config besides its episodes (``dataset``) and ``num_envs``: what a trained
+#: agent perceives and the rules it plays by (a checkpoint fixes them; ``multion eval checkpoint=``).
+ENV_WORLD_KEYS = ("scene", "simulator", "renderer", "sensors", "navigation", "task", "oracle", "metrics")
+
 DEFAULT_SENSORS = ("rgb", "depth", "target_class", "previous_action")
 DEFAULT_METRICS = ("success", "progress", "spl", "ppl", "distance_to_goal", "episode_length", "collisions")
 

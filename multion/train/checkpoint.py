@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from multion.agents.build import build_agent
+from multion.sim.env_config import ENV_WORLD_KEYS
 
 CHECKPOINT_FORMAT = "multion-checkpoint-v1"
 
@@ -27,7 +28,7 @@ def to_torch(obs: Dict[str, np.ndarray], device: torch.device) -> Dict[str, torc
 
 
 #: What a checkpoint fixes about the env it is evaluated in: what the agent perceives and the rules.
-CHECKPOINT_ENV_KEYS = ("scene", "renderer", "sensors", "navigation", "task", "oracle", "metrics")
+CHECKPOINT_ENV_KEYS = ENV_WORLD_KEYS
 
 
 def checkpoint_env_config(ckpt: Dict[str, Any], dataset: Optional[Dict[str, Any]] = None,
