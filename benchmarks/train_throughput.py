@@ -128,9 +128,12 @@ def main() -> None:
                    help="ProjNeuralMap's agent.map_update values to compare")
     p.add_argument("--projection-grids", nargs="+", type=int, default=[32],
                    help="ProjNeuralMap's agent.projection_grid values to compare (0: f_o's grid)")
+    p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="config overrides for every row (e.g. preset=learn_2on agent.crop_size=25)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"# {args.envs} envs, {args.size}x{args.size}, rollout {args.steps}, {args.epochs} epochs x "
+    sets = " ".join(args.set) + "; " if args.set else ""
+    print(f"# {sets}{args.envs} envs, {args.size}x{args.size}, rollout {args.steps}, {args.epochs} epochs x "
           f"{args.minibatches} minibatches, {args.threads} threads, median of {args.reps} reps; env steps/s")
     print("| agent | renderer | map update | grid | GRU | params | env | act | rollout | update | end-to-end "
           "| rollout/env | e2e/env |")
@@ -148,7 +151,7 @@ def main() -> None:
                 for mode in args.gru:
                     nets.RecurrentActorCritic._run_gru = (
                         packed if mode == "packed" else lambda self, x, h, s: nets.gru_spans(self.gru, x, h, s))
-                    r = bench_agent(agent, args, [f"renderer={renderer}", *extra])
+                    r = bench_agent(agent, args, [f"renderer={renderer}", *extra, *args.set])
                     print(f"| {agent} | {renderer} | {update} | {grid} | {mode} | {r['params'] / 1e6:.2f} M | "
                           f"{r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | {r['update']:.0f} | {r['e2e']:.0f} | "
                           f"{r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |", flush=True)

@@ -317,20 +317,26 @@ def table(cfg: DictConfig) -> None:
     """Print (and save, and log to the parent run) the table of a sweep."""
     import tempfile
 
-    from multion.experiments.table import find_sweep, sweep_table, to_csv, to_latex, to_markdown
+    from multion.experiments.table import (
+        contrasts, contrasts_markdown, find_sweep, paper_table, sweep_table, to_csv, to_latex, to_markdown)
     from multion.train.tracking import log_artifacts_to_run
 
     formats = {"markdown": "table.md", "latex": "table.tex", "csv": "table.csv"}
     if cfg.format not in formats:
         raise ValueError(f"format={cfg.format!r} is invalid; valid: {', '.join(formats)}")
+    paper = paper_table(cfg.paper, cfg.sweep)
     uri, experiment = _sweep_store(cfg, "table")
     parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
     t = sweep_table(children, sweep=cfg.sweep)
-    texts = {"table.md": to_markdown(t, paper=cfg.sweep if cfg.paper else None), "table.tex": to_latex(t),
-             "table.csv": to_csv(t)}
+    texts = {"table.md": to_markdown(t, paper=paper), "table.tex": to_latex(t), "table.csv": to_csv(t)}
+    if cfg.contrast:
+        texts["contrast.md"] = contrasts_markdown(contrasts(
+            children, cfg.contrast, cfg.contrast_baseline, metrics=t["metrics"][:2], sweep=cfg.sweep))
     print(f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')}): {sum(r['n'] for r in t['rows'])} finished runs"
           + (f", not finished: {', '.join(t['unfinished'])}" if t["unfinished"] else ""))
     print(texts[formats[cfg.format]])
+    if "contrast.md" in texts:
+        print("\n" + texts["contrast.md"])
     if not (cfg.out_dir or cfg.log_artifact):
         return
     with tempfile.TemporaryDirectory(prefix="multion-table-") as tmp:

@@ -172,10 +172,16 @@ class TableCommandConfig:
     """Printed format: markdown, latex or csv."""
     out_dir: Optional[str] = None
     """Also write table.md, table.tex and table.csv here."""
-    paper: bool = False
-    """Add the paper's published numbers (for the paper-scale ablations) as a column."""
+    paper: Any = False
+    """Add the paper's published numbers as a column: true for a sweep named agents / aux_losses
+    (or *_paper), or the table to take them from (agents: Table 2, aux_losses: Table 1)."""
+    contrast: Optional[str] = None
+    """A factor whose effect to show (e.g. loss/aux): per combination of the other factors, the
+    difference of each level's mean from the baseline's, with a 95 % Welch t-interval over seeds."""
+    contrast_baseline: Optional[str] = None
+    """The level of ``contrast`` to compare against; None: ``[]`` if it is a level, else the first."""
     log_artifact: bool = True
-    """Log the three files as artifacts of the sweep's parent run."""
+    """Log the files (table.md / .tex / .csv, contrast.md) as artifacts of the sweep's parent run."""
 
 
 @dataclass

@@ -8,7 +8,9 @@ ddof = 1; 0 for a single seed) of Success, Progress, SPL and PPL (the ``eval/*``
 percentages) and the number of seeds.  ``to_markdown`` / ``to_latex`` / ``to_csv`` format it.
 
 Published numbers of the paper (DESIGN.md; 3-ON on Matterport3D) are in ``PAPER`` for a side by
-side comparison with the paper-scale sweeps.
+side comparison with the paper-scale sweeps.  ``contrasts`` gives the effect of one factor (the
+auxiliary losses) against a baseline level, per combination of the others, with a Welch
+t-interval over seeds.
 """
 
 from __future__ import annotations
@@ -127,6 +129,21 @@ def _paper_row(table_name: str, row: Dict) -> Optional[Tuple[float, ...]]:
     return PAPER.get((base, row["agent"], row["aux_losses"]))
 
 
+PAPER_TABLES = ("agents", "aux_losses")
+
+
+def paper_table(paper: Any, sweep: str) -> Optional[str]:
+    """The paper table to show beside a sweep: ``paper=true`` the sweep's own name (``agents``,
+    ``aux_losses``, ``*_paper``), ``paper=<table>`` that table, false / None none."""
+    if paper is None or paper is False:
+        return None
+    name = sweep if paper is True else str(paper)
+    if name.replace("_paper", "") not in PAPER_TABLES:
+        raise TableError(f"paper={paper!r}: no published table {name!r} (sweep {sweep!r}); valid: true for a sweep "
+                         f"named {' / '.join(PAPER_TABLES)}, or paper=agents (Table 2) / paper=aux_losses (Table 1)")
+    return name
+
+
 def to_markdown(t: Dict[str, Any], paper: Optional[str] = None) -> str:
     head = [*t["columns"], *(_metric_name(m) for m in t["metrics"]), "seeds"]
     if paper:
@@ -166,3 +183,81 @@ def to_csv(t: Dict[str, Any]) -> str:
     for r in t["rows"]:
         w.writerow([*r["key"], *(f"{v:.4f}" for m in t["metrics"] for v in r[m]), r["n"]])
     return buf.getvalue()
+
+
+# -- contrasts: the effect of one factor, with a confidence interval ------------------------------
+def welch_interval(a: Sequence[float], b: Sequence[float], level: float = 0.95) -> Tuple[float, float, float, float]:
+    """``(mean(a) - mean(b), low, high, df)``: Welch's t-interval of the difference of two means.
+
+    Unequal variances, sample variances (ddof 1), Welch-Satterthwaite degrees of freedom. Needs two
+    values on each side (else the interval is ``nan``); when both samples are constant the
+    interval is the difference itself (df ``inf``).
+    """
+    from scipy import stats
+
+    diff = sum(a) / len(a) - sum(b) / len(b)
+    if len(a) < 2 or len(b) < 2:
+        return diff, math.nan, math.nan, math.nan
+    va = mean_std(a)[1] ** 2 / len(a)
+    vb = mean_std(b)[1] ** 2 / len(b)
+    se = math.sqrt(va + vb)
+    if se == 0.0:
+        return diff, diff, diff, math.inf
+    df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    half = float(stats.t.ppf(0.5 + level / 2.0, df)) * se
+    return diff, diff - half, diff + half, df
+
+
+def contrasts(children: Sequence[Dict], factor: str, baseline: Optional[str] = None,
+              metrics: Sequence[str] = ("eval/success",), level: float = 0.95, sweep: str = "") -> Dict[str, Any]:
+    """The effect of ``factor`` against its ``baseline`` level within each combination of the other
+    (non-seed) factors: per metric the difference of the means over seeds (percentage points) and
+    its Welch t-interval over seeds (``welch_interval``).
+
+    ``baseline`` None: the level ``[]`` (no auxiliary loss) if there is one, else the first in
+    sorted order. Returns ``{"factor", "baseline", "others", "metrics", "level", "rows": [{"key",
+    "level", "n", "n_base", metric: (diff, low, high, df)}]}``.
+    """
+    finished = [c for c in children if c["status"] == "FINISHED"]
+    factors = _factor_keys(finished)
+    if factor not in factors:
+        raise TableError(f"contrast={factor!r} is not a factor of sweep {sweep!r}; its factors: "
+                         f"{', '.join(factors) or 'none'}")
+    levels = sorted({c["tags"].get(f"factor.{factor}", "") for c in finished})
+    if baseline is None:
+        baseline = "[]" if "[]" in levels else levels[0]
+    if baseline not in levels:
+        raise TableError(f"contrast_baseline={baseline!r} is not a level of {factor!r} in sweep {sweep!r}; "
+                         f"levels: {', '.join(levels)}")
+    others = [f for f in factors if f != factor]
+    cells: Dict[Tuple[Tuple[str, ...], str], List[Dict]] = {}
+    for c in finished:
+        cells.setdefault((_row_key(c, others) if others else (), c["tags"].get(f"factor.{factor}", "")), []).append(c)
+    rows = []
+    for (key, lvl) in sorted(cells):
+        if lvl == baseline or (key, baseline) not in cells:
+            continue
+        runs, base = cells[(key, lvl)], cells[(key, baseline)]
+        row: Dict[str, Any] = {"key": key, "level": lvl, "n": len(runs), "n_base": len(base)}
+        for m in metrics:
+            row[m] = welch_interval([100.0 * float(r["metrics"][m]) for r in runs],
+                                    [100.0 * float(r["metrics"][m]) for r in base], level)
+        rows.append(row)
+    return {"factor": factor, "baseline": baseline, "others": others, "metrics": list(metrics),
+            "level": level, "rows": rows}
+
+
+def contrasts_markdown(c: Dict[str, Any]) -> str:
+    """``contrasts`` as a markdown table (differences in percentage points)."""
+    pct = f"{100 * c['level']:g} %"
+    head = [*c["others"], c["factor"], *(f"Δ {_metric_name(m)} vs {c['baseline']} [{pct} CI]" for m in c["metrics"]),
+            "seeds"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in c["rows"]:
+        cis = []
+        for m in c["metrics"]:
+            d, lo, hi, _ = r[m]
+            cis.append(f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]" if math.isfinite(lo) else f"{d:+.1f} [n/a: < 2 seeds]")
+        lines.append("| " + " | ".join([*r["key"], r["level"], *cis, f"{r['n']} vs {r['n_base']}"]) + " |")
+    lines.append(f"\nΔ: difference of the means over seeds, percentage points; CI: Welch's t-interval over seeds.")
+    return "\n".join(lines)

@@ -85,3 +85,63 @@ def test_table_command_on_a_store_with_known_metrics(tmp_path):
     p = subprocess.run([sys.executable, "-m", "multion", "table", "known", "sweep_id=old", f"tracking.uri={store}",
                         f"hydra.run.dir={tmp_path}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert "| [] | 90.0 ± 0.0 | 90.0 ± 0.0 | 45.0 ± 0.0 | 45.0 ± 0.0 | 1 |" in p.stdout
+    # the effect of the auxiliary losses with its Welch interval, and the paper's Table 2 beside it
+    p = subprocess.run([sys.executable, "-m", "multion", "table", "known", f"tracking.uri={store}", "contrast=loss/aux",
+                        "paper=agents", f"out_dir={tmp_path / 'out'}", f"hydra.run.dir={tmp_path}"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "| [] | 20.0 ± 14.1 | 20.0 ± 14.1 | 10.0 ± 7.1 | 10.0 ± 7.1 | 2 | 16.7 / 33.7 / 13.1 / 26.0 |" in p.stdout
+    assert "| [observed] | +40.0 [-20.8, +100.8] | +40.0 [-20.8, +100.8] | 2 vs 2 |" in p.stdout
+    assert "Welch" in (tmp_path / "out" / "contrast.md").read_text()
+
+
+def test_welch_interval_by_hand():
+    from multion.experiments.table import welch_interval
+
+    # a = [50, 70], b = [10, 30]: diff 40, se^2 = 200/2 + 200/2 = 200, df = 200^2 / (100^2 + 100^2) = 2,
+    # t_{0.975, 2} = 4.302653 -> half width 4.302653 * 14.142136 = 60.8487
+    d, lo, hi, df = welch_interval([50.0, 70.0], [10.0, 30.0])
+    assert d == pytest.approx(40.0) and df == pytest.approx(2.0)
+    assert lo == pytest.approx(40.0 - 60.8487, abs=1e-3) and hi == pytest.approx(40.0 + 60.8487, abs=1e-3)
+    # unequal sizes: a = [1, 2, 3] (var 1), b = [0, 4] (var 8): se^2 = 1/3 + 4, df = se^4 / ((1/3)^2/2 + 4^2/1)
+    d, lo, hi, df = welch_interval([1.0, 2.0, 3.0], [0.0, 4.0])
+    se2 = 1 / 3 + 4
+    assert d == pytest.approx(0.0) and df == pytest.approx(se2 ** 2 / ((1 / 3) ** 2 / 2 + 16), rel=1e-9)
+    from scipy import stats
+    assert hi == pytest.approx(stats.t.ppf(0.975, df) * se2 ** 0.5, rel=1e-9) and lo == pytest.approx(-hi)
+    import math
+    assert math.isnan(welch_interval([1.0], [2.0, 3.0])[1])  # one seed: no interval
+    assert welch_interval([5.0, 5.0], [2.0, 2.0])[1:3] == (3.0, 3.0)
+
+
+def test_contrasts_per_agent():
+    from multion.experiments.table import contrasts, contrasts_markdown
+
+    def r(agent, aux, seed, s):
+        x = run(f"{agent}{aux}{seed}", aux, seed, s)
+        x["tags"]["factor.agent"] = agent
+        return x
+
+    runs = [r("no_map", "[]", 0, 0.1), r("no_map", "[]", 1, 0.3), r("no_map", "[d]", 0, 0.5), r("no_map", "[d]", 1, 0.7),
+            r("pnm", "[]", 0, 0.2), r("pnm", "[d]", 0, 0.2), r("pnm", "[d]", 1, 0.4)]
+    c = contrasts(runs, "loss/aux", sweep="s")
+    assert c["baseline"] == "[]" and c["others"] == ["agent"]
+    (a, b) = c["rows"]
+    assert a["key"] == ("no_map",) and a["level"] == "[d]" and (a["n"], a["n_base"]) == (2, 2)
+    assert a["eval/success"][0] == pytest.approx(40.0) and a["eval/success"][1] == pytest.approx(-20.8487, abs=1e-3)
+    assert b["key"] == ("pnm",) and b["eval/success"][0] == pytest.approx(10.0)
+    md = contrasts_markdown(c)
+    assert "| no_map | [d] | +40.0 [-20.8, +100.8] | 2 vs 2 |" in md and "| pnm | [d] | +10.0 [n/a: < 2 seeds] | 2 vs 1 |" in md
+    with pytest.raises(TableError, match=r"contrast='seedz' is not a factor of sweep 's'; its factors: agent, loss/aux"):
+        contrasts(runs, "seedz", sweep="s")
+    with pytest.raises(TableError, match=r"contrast_baseline='\[x\]' is not a level of 'loss/aux'.*levels: \[\], \[d\]"):
+        contrasts(runs, "loss/aux", baseline="[x]", sweep="s")
+
+
+def test_paper_table_names():
+    from multion.experiments.table import paper_table
+
+    assert paper_table(False, "x") is None and paper_table(True, "aux_losses") == "aux_losses"
+    assert paper_table("agents", "table2_small") == "agents"
+    with pytest.raises(TableError, match=r"paper=True: no published table 'table2_small'.*paper=agents"):
+        paper_table(True, "table2_small")
