@@ -53,8 +53,12 @@ class TaskConfig:
     reset_previous_action: bool = True
     """Reset the previous-action observation at episode start (the reference code does not:
     set False to reproduce that bug)."""
-    field_cache_size: int = 256
-    """Geodesic fields kept in memory (one per goal position), so repeated episodes reset fast."""
+    field_cache_size: int = 8192
+    """Most geodesic fields kept in memory (one per goal position), so repeated episodes reset
+    fast; the least recently used go first. With 256 (the earlier default), 2-ON training on 1,000
+    episodes spent 53 % of its time recomputing fields at resets."""
+    field_cache_mb: float = 1024.0
+    """And at most this many MiB of them (a 70 m^2 house's field at 5 cm: ~0.1 MiB)."""
     wrong_found_penalty: float = 0.0
     """Subtracted from the reward of a wrong FOUND (a number >= 0; the reference: 0, no penalty)."""
 
@@ -74,6 +78,10 @@ class MultiONTask:
             raise ValueError(f"task.success_distance must be > 0, got {cfg.success_distance}")
         if cfg.max_steps < 1:
             raise ValueError(f"task.max_steps must be >= 1, got {cfg.max_steps}")
+        for key, least in (("field_cache_size", 1), ("field_cache_mb", 0)):
+            v = getattr(cfg, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not least <= v < np.inf:
+                raise ValueError(f"task.{key}={v!r} is invalid: valid: a finite number >= {least}")
         p = cfg.wrong_found_penalty
         if isinstance(p, bool) or not isinstance(p, (int, float, np.integer, np.floating)) or not 0 <= p < np.inf:
             raise ValueError(f"task.wrong_found_penalty={p!r} is invalid: valid: a finite number >= 0 "
@@ -88,6 +96,7 @@ class MultiONTask:
         self.episodes: List[Optional[Episode]] = [None] * n
         self._fields: List[List[GeodesicField]] = [[] for _ in range(n)]
         self._cache: "OrderedDict[Tuple, GeodesicField]" = OrderedDict()
+        self._cache_bytes = 0
         self._scene_index = {s.scene_id: i for i, s in enumerate(sim.scenes)}
         self.oracle = OracleMaps(oracle_cfg, sim.navgrids, n) if oracle_cfg is not None else None
         self.ended_by_wrong_found = np.zeros(n, bool)
@@ -102,8 +111,10 @@ class MultiONTask:
         if f is None:
             f = self.sim.navgrids[scene_index].geodesic_field(point)
             self._cache[key] = f
-            while len(self._cache) > self.cfg.field_cache_size:
-                self._cache.popitem(last=False)
+            self._cache_bytes += f.distances.nbytes
+            budget = float(self.cfg.field_cache_mb) * 2 ** 20
+            while len(self._cache) > 1 and (len(self._cache) > self.cfg.field_cache_size or self._cache_bytes > budget):
+                self._cache_bytes -= self._cache.popitem(last=False)[1].distances.nbytes
         else:
             self._cache.move_to_end(key)
         return f

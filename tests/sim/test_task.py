@@ -185,3 +185,26 @@ def test_bad_stored_reference_lengths_are_named(sim, lengths):
     ep.reference_lengths = lengths
     with pytest.raises(ValueError, match=r"episode e0: reference_lengths=.* is invalid: valid: 3 finite numbers >= 0"):
         MultiONTask(TaskConfig(), sim, None).reset_env(0, ep)
+
+
+def test_field_cache_keeps_the_recent_fields_within_its_bounds(sim):
+    """The LRU cache of geodesic fields: a repeated goal is not recomputed; the count and the MiB
+    bounds both evict the least recently used field."""
+    points = [np.array([x, 0.0, z]) for x, z in ((1.0, 1.0), (2.0, 1.0), (3.0, 1.0), (1.0, 3.0))]
+    task = MultiONTask(TaskConfig(field_cache_size=3), sim, None)
+    fields = [task.field(0, p) for p in points[:3]]
+    assert task.field(0, points[0]) is fields[0]  # a hit, and now the most recent
+    task.field(0, points[3])  # evicts points[1], the least recently used
+    assert task.field(0, points[0]) is fields[0] and task.field(0, points[2]) is fields[2]
+    assert task.field(0, points[1]) is not fields[1] and len(task._cache) == 3
+    one = fields[0].distances.nbytes
+    task = MultiONTask(TaskConfig(field_cache_mb=2.5 * one / 2 ** 20), sim, None)
+    fields = [task.field(0, p) for p in points[:3]]
+    assert len(task._cache) == 2 and task._cache_bytes == 2 * one
+    assert task.field(0, points[0]) is not fields[0]  # evicted by the byte bound
+
+
+@pytest.mark.parametrize("key,value", [("field_cache_size", 0), ("field_cache_mb", -1.0), ("field_cache_size", "x")])
+def test_bad_field_cache_bounds_are_named(sim, key, value):
+    with pytest.raises(ValueError, match=rf"task.{key}=.* is invalid: valid: a finite number >= "):
+        MultiONTask(TaskConfig(**{key: value}), sim, None)
