@@ -1,14 +1,14 @@
 # @package _global_
-# 2-ON for a 2-core CPU, where memory starts to matter: houses of 3-4 rooms (40-70 m^2), two
+# 2-ON for a 2-core CPU, where memory starts to matter: the main job's houses (2-3 rooms, 30-50 m^2), two
 # goals of distinct classes, each 2-6 m (geodesic) from the point before it, a 300-step limit,
 # 64x64 RGB-D, 16 envs x 128 steps and the main job's recipe (train.yaml). Evaluated on 200
 # episodes. With agent=proj_neural_map_small the map (32 cells of 0.8 m) covers these houses.
 #   multion train preset=learn_2on agent=no_map seed=0
 scene:
-  min_rooms: 3
-  max_rooms: 4
-  min_area: 40.0
-  max_area: 70.0
+  min_rooms: 2
+  max_rooms: 3
+  min_area: 30.0
+  max_area: 50.0
 dataset:
   num_goals: 2
   num_episodes: 1000
@@ -17,7 +17,7 @@ dataset:
 task:
   max_steps: 300
 num_envs: 16
-total_steps: 500000
+total_steps: 300000
 ppo:
   num_steps: 128
   num_minibatches: 4
