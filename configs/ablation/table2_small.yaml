@@ -15,6 +15,8 @@ renderer:
   num_threads: 1
 eval_split: test
 eval_episodes: 200
+loss:
+  aux_clip_every: 1  # the clip factors measured on every minibatch (exact), as the grid was started
 hydra:
   sweeper:
     params:

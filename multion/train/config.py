@@ -43,9 +43,9 @@ class PPOConfig:
     bootstrap_truncated: bool = False
     """At a time-limit cut add gamma * V(final observation) to the step's reward (False: no bootstrap, as the reference)."""
     diagnostics_every: int = 10
-    """Per-loss gradient norms (diag/grad_norm/ppo, aux, aux/<name>) every N updates (0: never). Cost:
-    one extra backward pass per weighted aux loss on every minibatch of those updates: such an update
-    takes 2.6x (NoMap, 3 aux losses), +16 % update time at 10. Every other diag/ key is free, every update."""
+    """Per-loss gradient norms (diag/grad_norm/ppo, aux, aux/<name>), measured on the first minibatch
+    of every N-th update (0: never). Cost: one extra backward pass per weighted aux loss on that
+    minibatch (with 2 x 4 minibatches, about +2 % update time at 10). Every other diag/ key is free."""
 
     def __post_init__(self) -> None:
         d = self.decay_steps
@@ -75,6 +75,11 @@ class LossConfig:
     """joint: clip PPO + aux gradient together to ppo.max_grad_norm (the reference); separate: each its own clip."""
     aux_max_grad_norm: Optional[float] = None
     """aux_grad_mode=separate: clip of the summed (weighted) aux gradient; None: ppo.max_grad_norm."""
+    aux_clip_every: int = 1
+    """aux_grad_mode=separate: measure PPO's and the aux gradient's norms apart (two backward passes)
+    on every N-th minibatch of an update, the first included, and reuse those clip factors on the
+    minibatches between (one backward pass; the scaled sum clipped to the two clips' sum). 1: every
+    minibatch (exact). 8 (one measure per update of 2 x 4 minibatches): update x1.3 faster, NoMap."""
 
     def __post_init__(self) -> None:
         from multion.train.gradients import GRAD_MODES
@@ -86,3 +91,7 @@ class LossConfig:
                               or not 0 < m < math.inf):
             raise ValueError(f"loss.aux_max_grad_norm={m!r} is invalid: valid: a number > 0 or null "
                              "(then ppo.max_grad_norm)")
+        e = self.aux_clip_every
+        if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e < 1:
+            raise ValueError(f"loss.aux_clip_every={e!r} is invalid: valid: an integer >= 1 (minibatches; 1: "
+                             "measure the clip factors on every minibatch, exact)")

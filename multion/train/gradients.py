@@ -13,6 +13,10 @@ summed gradient is clipped is ``loss.aux_grad_mode``:
   ``torch.autograd.grad`` calls over the same graph (the first with ``retain_graph``: two backward
   passes instead of one, an update x1.5 for NoMap and x1.6 for ProjNeuralMap, measured); PPO's is clipped to ``ppo.max_grad_norm``, the auxiliary one to
   ``loss.aux_max_grad_norm``, and the two are added.  Without auxiliary terms it is ``joint``.
+  ``loss.aux_clip_every=N`` > 1 measures the two factors so only on every N-th minibatch of an
+  update (the first included) and reuses them in between: one backward pass of the sum with each
+  term scaled by its factor, then clipped as a whole to the two clips' sum (the most the exact
+  mode's gradient can be), so a minibatch whose gradient jumps is still bounded.
 
 Per-loss norms (``per_loss=True``, the trainer's ``ppo.diagnostics_every``) take one backward pass
 per auxiliary term (``torch.autograd.grad`` over the retained graph): in ``joint`` mode on top of
@@ -110,7 +114,8 @@ def average_over_ranks(dist, pieces: List[Grads], params: Sequence[torch.Tensor]
 def minibatch_gradient(params: Sequence[torch.nn.Parameter], terms: Mapping[str, torch.Tensor],
                        total: torch.Tensor, *, max_norm: float, mode: str = "joint",
                        aux_max_norm: Optional[float] = None, dist=None,
-                       per_loss: bool = False) -> Tuple[float, Dict[str, float]]:
+                       per_loss: bool = False,
+                       factors: Optional[Tuple[float, float]] = None) -> Tuple[float, Dict[str, float]]:
     """Set ``p.grad`` of ``params`` to the clipped gradient of one minibatch (``zero_grad`` first).
 
     Args:
@@ -120,6 +125,10 @@ def minibatch_gradient(params: Sequence[torch.nn.Parameter], terms: Mapping[str,
         aux_max_norm: ``separate``: the clip of the auxiliary gradient (``None``: ``max_norm``).
         dist: the trainer's ``Distributed`` (``None``: one process).
         per_loss: also measure each term's gradient norm (one backward pass per auxiliary term).
+        factors: ``separate`` only, ``(f_ppo, f_aux)`` measured on an earlier minibatch
+            (``loss.aux_clip_every``): one backward pass of ``f_ppo * PPO + f_aux * aux``, whose
+            gradient is then clipped to ``max_norm + aux_max_norm`` (the bound the exact mode keeps
+            by the triangle inequality); ignored with ``per_loss`` or without auxiliary terms.
 
     Returns:
         The ranks' mean ``total`` and logs, all before clipping but the factors:
@@ -134,6 +143,17 @@ def minibatch_gradient(params: Sequence[torch.nn.Parameter], terms: Mapping[str,
     params = list(params)
     aux = [k for k in terms if k != "ppo"]
     logs: Dict[str, float] = {}
+    if mode == "separate" and aux and factors is not None and not per_loss:
+        f_ppo, f_aux = (float(f) for f in factors)
+        scaled = f_ppo * terms["ppo"]
+        for k in aux:
+            scaled = scaled + f_aux * terms[k]
+        scaled.backward()
+        loss = dist.average_gradients(params, total) if dist is not None else float(total.detach())
+        bound = max_norm + (max_norm if aux_max_norm is None else aux_max_norm)
+        logs["diag/grad_norm/scaled"] = float(torch.nn.utils.clip_grad_norm_(params, bound))
+        logs["diag/clip_factor"], logs["diag/clip_factor_aux"] = f_ppo, f_aux
+        return loss, logs
     if mode == "joint" or not aux:
         total.backward(retain_graph=per_loss and bool(aux))
         each: List[Grads] = []

@@ -302,7 +302,10 @@ class Trainer:
         # The weights apply at the step count the rollout started from (the data's age).
         data_step = self.env_steps - self.steps_per_update
         every = self.ppo.diagnostics_every
-        per_loss = bool(every) and self.update % every == 0  # per-loss gradient norms: extra backward passes
+        # Per-loss gradient norms (extra backward passes) on the first minibatch of every N-th update.
+        diag_update = bool(every) and self.update % every == 0
+        clip_every, factors = self.loss_cfg.aux_clip_every, None
+        counts: Dict[str, int] = {}
         t0 = time.perf_counter()
         for _ in range(self.ppo.epochs):
             for mb in self.storage.recurrent_minibatches(self.ppo.num_minibatches, self.generator,
@@ -312,9 +315,13 @@ class Trainer:
                 self.optimizer.zero_grad(set_to_none=True)
                 # The ranks' mean gradient (clipped as loss.aux_grad_mode says), and their mean
                 # loss: a non-finite loss on any rank stops every rank at the same minibatch.
+                measure = count % clip_every == 0
                 total_value, grad_logs = minibatch_gradient(
                     self.params, terms, total, max_norm=self.ppo.max_grad_norm, mode=self.loss_cfg.aux_grad_mode,
-                    aux_max_norm=self.loss_cfg.aux_max_grad_norm, dist=self.dist, per_loss=per_loss)
+                    aux_max_norm=self.loss_cfg.aux_max_grad_norm, dist=self.dist,
+                    per_loss=diag_update and count == 0, factors=None if measure else factors)
+                if measure and "diag/clip_factor_aux" in grad_logs:
+                    factors = (grad_logs["diag/clip_factor"], grad_logs["diag/clip_factor_aux"])
                 if not math.isfinite(total_value):
                     raise NonFiniteLossError(
                         f"non-finite loss at update {self.update} (env step {self.env_steps}): "
@@ -329,6 +336,7 @@ class Trainer:
                         sums[k] = sums.get(k, 0.0) + (v * n if n > 0 else 0.0)
                     else:
                         sums[k] = sums.get(k, 0.0) + v
+                    counts[k] = counts.get(k, 0) + 1
                 count += 1
         self.storage.after_update(self._final_state)
         sums = self.dist.reduce_means(sums)  # same keys on every rank (same losses, same minibatches)
@@ -337,8 +345,8 @@ class Trainer:
             if k.endswith("/accuracy"):
                 n = sums[k[: -len("accuracy")] + "count"]
                 out[k] = v / n if n > 0 else float("nan")
-            else:
-                out[k] = v / count
+            else:  # a key some minibatches lack (per-loss norms) is the mean of those that have it
+                out[k] = v / counts[k]
         out["update_time"] = time.perf_counter() - t0
         return out
 

@@ -142,6 +142,39 @@ def test_separate_clips_ppo_and_aux_apart():
         np.testing.assert_allclose(got, want, rtol=1e-6)
 
 
+def test_lagged_factors_take_one_backward_pass_of_the_scaled_sum():
+    """separate with factors measured earlier: the gradient is f_ppo * PPO's + f_aux * aux's (by
+    hand), one backward pass, and the sum is bounded by the two clips together."""
+    g_aux = add(G_X, G_Y)
+    params, terms = tiny()
+    _, exact = minibatch_gradient(params, terms, sum_terms(terms), max_norm=1.0, mode="separate", aux_max_norm=0.5)
+    want = grads(params)
+    p2, t2 = tiny()
+    calls = []
+    hook = torch.autograd.graph.register_multi_grad_hook(p2, lambda g: calls.append(1), mode="any")
+    _, lagged = minibatch_gradient(p2, t2, sum_terms(t2), max_norm=1.0, mode="separate", aux_max_norm=0.5,
+                                   factors=(exact["diag/clip_factor"], exact["diag/clip_factor_aux"]))
+    hook.remove()
+    assert len(calls) == 1  # one backward pass
+    for got, w in zip(grads(p2), want):
+        np.testing.assert_allclose(got, w, rtol=1e-5, atol=1e-7)
+    assert lagged["diag/clip_factor"] == exact["diag/clip_factor"] and "diag/grad_norm/ppo" not in lagged
+    # stale factors (1, 1) on a big gradient: the scaled sum is clipped to 1.0 + 0.5
+    p3, t3 = tiny()
+    _, logs = minibatch_gradient(p3, t3, sum_terms(t3), max_norm=1.0, mode="separate", aux_max_norm=0.5,
+                                 factors=(1.0, 1.0))
+    full = add(G_PPO, g_aux)
+    assert logs["diag/grad_norm/scaled"] == pytest.approx(norm(full), rel=1e-6)
+    assert norm(grads(p3)) == pytest.approx(1.5, rel=1e-5)
+    for got, w in zip(grads(p3), full):
+        np.testing.assert_allclose(got, w * 1.5 / norm(full), rtol=1e-5, atol=1e-7)
+    # per-loss norms (a diagnostic minibatch) always measure: factors are ignored there
+    p4, t4 = tiny()
+    _, logs = minibatch_gradient(p4, t4, sum_terms(t4), max_norm=1.0, mode="separate", aux_max_norm=0.5,
+                                 factors=(1.0, 1.0), per_loss=True)
+    assert logs["diag/clip_factor"] == pytest.approx(exact["diag/clip_factor"]) and "diag/grad_norm/aux/x" in logs
+
+
 def test_the_reference_crowding_case_is_what_separate_fixes():
     """PPO's norm 0.3 and an aux gradient of 0.8 under max_grad_norm 0.2: joint scales PPO's part by
     about 0.2 / 0.85; separate by 0.2 / 0.3 (two orthogonal gradients, norms exact)."""

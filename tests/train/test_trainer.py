@@ -309,6 +309,47 @@ def test_diagnostics_are_logged_every_update_and_per_loss_norms_every_n(tmp_path
     assert all(CHEAP_DIAG <= set(h) and not PER_LOSS & set(h) for h in hist)
 
 
+def test_aux_clip_every_measures_the_factors_on_every_nth_minibatch(tmp_path, monkeypatch):
+    """2 epochs x 4 minibatches with loss.aux_clip_every=3: minibatches 0, 3 and 6 of each update
+    measure (factors None), the others reuse the last measured factors; 1 always measures; per-loss
+    norms only on an update's first minibatch."""
+    from multion.train import trainer as trainer_mod
+
+    seen = []
+    real = trainer_mod.minibatch_gradient
+
+    def spy(*a, **k):
+        out = real(*a, **k)
+        seen.append((k["factors"], k["per_loss"], out[1].get("diag/clip_factor"), out[1].get("diag/clip_factor_aux")))
+        return out
+
+    monkeypatch.setattr(trainer_mod, "minibatch_gradient", spy)
+    ppo = dict(PPO, num_minibatches=2, epochs=4, diagnostics_every=2)
+    loss = {"rl": {"name": "ppo"}, "aux": {a: {"name": a} for a in ("direction", "distance", "observed")},
+            "aux_until_step": None, "aux_grad_mode": "separate", "aux_clip_every": 3}
+    Trainer(tiny_cfg(tmp_path, ppo=ppo, loss=loss, total_steps=24)).train()  # 2 updates x 8 minibatches
+    assert len(seen) == 16
+    for u in range(2):
+        mbs = seen[8 * u: 8 * u + 8]
+        assert [f is None for f, *_ in mbs] == [True, False, False, True, False, False, True, False]
+        assert [p for _, p, *_ in mbs] == [u == 0] + [False] * 7
+        for i, (f, _, *_) in enumerate(mbs):
+            if f is not None:
+                src = mbs[i - i % 3]
+                assert f == (src[2], src[3])
+    seen.clear()
+    Trainer(tiny_cfg(tmp_path / "exact", ppo=ppo, loss=dict(loss, aux_clip_every=1), total_steps=24)).train()
+    assert all(f is None for f, *_ in seen)
+
+
+@pytest.mark.parametrize("value", [0, -2, 1.5, True, "x"])
+def test_bad_aux_clip_every_is_named(value):
+    from multion.train.config import LossConfig
+
+    with pytest.raises(ValueError, match=r"loss.aux_clip_every=.* is invalid: valid: an integer >= 1"):
+        LossConfig(aux_clip_every=value)
+
+
 def test_diagnostics_do_not_change_training(tmp_path):
     on = Trainer(tiny_cfg(tmp_path / "on", ppo=dict(PPO, diagnostics_every=1))).train()["history"]
     off = Trainer(tiny_cfg(tmp_path / "off", ppo=dict(PPO, diagnostics_every=0))).train()["history"]
