@@ -26,9 +26,10 @@ defaults:
 # small generated houses (2-3 rooms, 30-50 m^2), 1-ON with goals 2-6 m away, a 150-step limit,
 # 64x64 RGB-D, 16 envs x 128 steps; the small-budget recipe found by ablation=recipe_1on and
 # recipe_1on_b (README, Results): a constant lr and clip, max grad norm 0.5, the auxiliary
-# gradients clipped apart from PPO's. Then 100 val episodes, argmax, next to the random agent.
+# gradients clipped apart from PPO's (their factors measured once per update), 320k env steps.
+# Then 100 val episodes, argmax, next to the random agent.
 num_envs: 16
-total_steps: 200000
+total_steps: 320000
 scene:
   min_rooms: 2
   max_rooms: 3
@@ -47,6 +48,7 @@ ppo:
   max_grad_norm: 0.5
 loss:
   aux_grad_mode: separate
+  aux_clip_every: 8  # the two clip factors measured once per update (of 2 x 4 minibatches)
 eval_episodes: 100
 
 hydra:
