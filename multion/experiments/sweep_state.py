@@ -447,19 +447,49 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
             r["planned"] = typical
     rates = [r["rate"] for r in rows if r["rate"]]
     mean_rate = sum(rates) / len(rates) if rates else None
+    factors = [f for f in (info.get("factors") or []) if f not in ("seed",)]
+    values = {r["job"]: _factor_values(records.get(r["job"], {}).get("overrides")
+                                       or (grid[r["job"]] if r["job"] < len(grid) else []), factors) for r in rows}
+    job_seconds = 0.0
     for r in rows:
         if r["state"] == "finished" or r["planned"] is None:
             continue
-        rate = r["rate"] or mean_rate
+        rate = r["rate"] or _similar_rate(values[r["job"]], [(values[o["job"]], o["rate"]) for o in rows if o["rate"]])
+        rate = rate or mean_rate
         if rate:
             r["eta_s"] = max(0, r["planned"] - (r["step"] or 0)) / rate
+            job_seconds += r["eta_s"]
     pending = [r for r in rows if r["state"] != "finished"]
     remaining = sum(max(0, (r["planned"] or 0) - (r["step"] or 0)) for r in pending)
     running = [r["rate"] for r in rows if r["state"] == "running" and r["rate"]]
     throughput = sum(running) if running else mean_rate
+    # The jobs' own ETAs (a job without a rate at the rate of the jobs most like it) shared among
+    # the jobs running side by side now (one at a time if none runs).
+    eta = job_seconds / max(1, len(running)) if pending and mean_rate else (0.0 if not pending else None)
     return {"dir": str(sweep_dir), "info": info, "jobs": rows, "remaining_steps": remaining,
-            "throughput": throughput, "parallel": len(running),
-            "eta_s": (remaining / throughput) if pending and throughput else (0.0 if not pending else None)}
+            "throughput": throughput, "parallel": len(running), "eta_s": eta}
+
+
+def _factor_values(overrides: Sequence[str], factors: Sequence[str]) -> Dict[str, str]:
+    out = {}
+    for o in overrides:
+        key, _, value = o.partition("=")
+        if key.lstrip("+~") in factors:
+            out[key.lstrip("+~")] = value
+    return out
+
+
+def _similar_rate(mine: Dict[str, str], rated: Sequence[Tuple[Dict[str, str], float]]) -> Optional[float]:
+    """The mean rate of the rated jobs sharing the most (non-seed) factor values with ``mine``
+    (a ProjNeuralMap job is timed by ProjNeuralMap jobs); None if none shares any."""
+    best, picked = 0, []
+    for vals, rate in rated:
+        shared = sum(vals.get(k) == v for k, v in mine.items())
+        if shared > best:
+            best, picked = shared, [rate]
+        elif shared == best and shared > 0:
+            picked.append(rate)
+    return sum(picked) / len(picked) if picked else None
 
 
 def _duration(seconds: Optional[float]) -> str:

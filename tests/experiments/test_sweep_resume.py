@@ -275,6 +275,28 @@ def test_sweep_status_of_a_stopped_sweep(tmp_path, state):
     assert "continue with" not in text  # a job still runs
 
 
+def test_sweep_status_times_a_waiting_job_by_the_jobs_most_like_it(tmp_path, state):
+    """A ProjNeuralMap job that has not started is timed at the ProjNeuralMap jobs' rate, not the
+    mean over all jobs; the sweep's ETA is the jobs' own ETAs shared by the jobs running now."""
+    grid = [["seed=1", "agent=fast"], ["seed=1", "agent=slow"], ["seed=2", "agent=fast"], ["seed=2", "agent=slow"]]
+    d = _fake_sweep(tmp_path, "mix", "id-9", "2026-01-01T00:00:00", grid=grid)
+    info = json.loads((d / "sweep.json").read_text())
+    info["factors"] = ["seed", "agent"]
+    (d / "sweep.json").write_text(json.dumps(info))
+    now = time.time()
+    for job, per_update in ((0, 2.0), (1, 8.0)):  # stopped: 16 steps per update -> 8 and 2 steps/s
+        for u in range(1, 4):
+            _fake_checkpoint(d / str(job) / "checkpoints", u, now - 100 + per_update * u, latest=u == 3)
+        (d / "jobs" / f"{job:04d}.json").write_text(json.dumps({"job": job, "overrides": grid[job],
+                                                               "status": "STOPPED", "step": 48}))
+    st = state.sweep_status(d)
+    rows = {r["job"]: r for r in st["jobs"]}
+    assert rows[0]["rate"] == pytest.approx(8.0) and rows[1]["rate"] == pytest.approx(2.0)
+    assert rows[2]["eta_s"] == pytest.approx(160 / 8.0) and rows[3]["eta_s"] == pytest.approx(160 / 2.0)
+    # none runs: one job at a time, the sum of the four ETAs
+    assert st["eta_s"] == pytest.approx(112 / 8.0 + 112 / 2.0 + 160 / 8.0 + 160 / 2.0)
+
+
 def test_slurm_launcher_requeues_by_default_and_the_commands_know_sweep_status():
     from tests.experiments.test_submitit import _compose_hydra
 
