@@ -125,7 +125,7 @@ class SweepCallback(Callback):
         (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2))
         print(f"sweep {name!r} ({sweep_id}){' resumed' if previous else ''}: factors {factors or 'none'}; "
               f"parent mlflow run {info['parent_run_id'] or '(tracking off)'}; jobs in {sweep_dir}")
-        sweep_state.install_sweep_signals()  # SIGTERM / Ctrl-C: the sweep stops, resumable
+        sweep_state.install_sweep_signals(sweep_dir)  # SIGTERM / Ctrl-C: the sweep stops, resumable
         # Hydra skips on_multirun_end when the launcher raises, as submitit's does when a job's
         # process ended without a result (killed at the time limit, out of memory, node failure,
         # scancel): end the sweep at exit then, so that the parent run is not left RUNNING.

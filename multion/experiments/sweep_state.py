@@ -54,6 +54,7 @@ _STATE: Dict[str, Any] = {
     "submitit": None,    # submitit's SignalHandler of this job process
     "job": None,         # (job number, start time) of the job in progress here
     "old_handlers": {},  # the sweep process's signal handlers before SweepCallback's
+    "sweep_dir": None,   # the sweep's directory, in the sweep's process
 }
 
 
@@ -187,18 +188,77 @@ def _note_signal(signum: int) -> None:
         _STATE["signum"] = _STATE["signum"] or signum
 
 
+#: In a sweep's directory while it stops: later jobs, in any process, do not start, and a job that
+#: reaches training stops after its first update (with a checkpoint). Removed when the sweep resumes.
+STOP_FILE = ".stopping"
+
+
+def _training_pids(sweep_dir: Path) -> List[int]:
+    """This host's live processes, other than this one, that hold a job's checkpoint lock in
+    ``sweep_dir`` (the jobs training now in joblib workers or local submitit processes)."""
+    import socket
+
+    from multion.train.checkpoint import checkpoint_lock_holder
+
+    pids = []
+    for lock_dir in sorted(sweep_dir.glob("*/checkpoints")):
+        holder = checkpoint_lock_holder(str(lock_dir))
+        if holder is not None and holder[1] == socket.gethostname() and holder[0] != os.getpid():
+            pids.append(int(holder[0]))
+    return pids
+
+
 def _sweep_handler(signum, frame) -> None:  # noqa: ARG001
+    """The sweep process's SIGTERM / SIGINT. The first one marks the sweep as stopping (no later
+    job starts) and, where its jobs train in other processes (``hydra/launcher=joblib``, ``local``),
+    passes the signal to each, so that they checkpoint and stop, and waits for them; otherwise (the
+    jobs run in this process, or none trains now) it stops the job in progress at once. A second
+    signal stops at once."""
+    first = _STATE["signum"] is None
     _note_signal(signum)
+    sweep_dir = _STATE.get("sweep_dir")
+    if first and sweep_dir is not None:
+        try:
+            (Path(sweep_dir) / STOP_FILE).write_text(signal_name(signum) + "\n")
+        except OSError:
+            pass
+        forwarded = []
+        for pid in _training_pids(Path(sweep_dir)):
+            try:
+                os.kill(pid, signum)
+                forwarded.append(pid)
+            except OSError:
+                continue
+        if forwarded:
+            print(f"sweep: {signal_name(signum)}: the jobs in training (pid {', '.join(map(str, forwarded))}) "
+                  "write a checkpoint and stop, no later job starts (send it again to stop at once)",
+                  file=sys.stderr, flush=True)
+            return
     raise KeyboardInterrupt(f"sweep stopped by {signal_name(signum)}")
 
 
-def install_sweep_signals() -> None:
-    """In the sweep's process: a SIGTERM / SIGINT outside training stops the job in progress at once,
-    and no later job starts (a job in training checkpoints first: ``Trainer``'s stop signals)."""
+def stopping_signal(sweep_dir: Any) -> Optional[int]:
+    """The signal that is stopping the sweep in ``sweep_dir`` (its ``STOP_FILE``), or None."""
+    try:
+        name = (Path(sweep_dir) / STOP_FILE).read_text().strip()
+    except OSError:
+        return None
+    return int(getattr(signal, name, signal.SIGTERM))
+
+
+def install_sweep_signals(sweep_dir: Any = None) -> None:
+    """In the sweep's process: SIGTERM / SIGINT stop the sweep (``_sweep_handler``); a job in
+    training checkpoints first (``Trainer``'s stop signals). A resumed sweep's stop mark goes."""
     import threading
 
     from multion.train import stops as trainer_stops
 
+    if sweep_dir is not None:
+        _STATE["sweep_dir"] = str(sweep_dir)
+        try:
+            (Path(sweep_dir) / STOP_FILE).unlink()
+        except OSError:
+            pass
     if _note_signal not in trainer_stops.STOP_LISTENERS:
         trainer_stops.STOP_LISTENERS.append(_note_signal)
     if threading.current_thread() is not threading.main_thread() or _STATE["old_handlers"]:
@@ -208,9 +268,16 @@ def install_sweep_signals() -> None:
 
 
 def restore_sweep_signals() -> None:
+    """At the sweep's end: its handlers go, and so does its stop mark (the stop is recorded in the
+    jobs' outcomes; a resume starts afresh)."""
     for s, old in _STATE["old_handlers"].items():
         signal.signal(s, old)
     _STATE["old_handlers"] = {}
+    if _STATE.get("sweep_dir"):
+        try:
+            (Path(_STATE["sweep_dir"]) / STOP_FILE).unlink()
+        except OSError:
+            pass
 
 
 # -- a job: skip, resume, requeue -------------------------------------------------------------------
@@ -231,6 +298,8 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
     arms the requeue of a submitit job, and returns ``True``."""
     num = ctx["job"]
     _STATE["job"] = None
+    if _STATE["signum"] is None and stopping_signal(ctx["sweep_dir"]) is not None:  # another process's
+        _STATE["signum"] = stopping_signal(ctx["sweep_dir"])
     if _STATE["signum"] is not None:
         print(f"job {num}: not started (the sweep is stopping: {signal_name(_STATE['signum'])})")
         return False
@@ -242,16 +311,18 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
     if latest.is_file():
         cfg.resume = str(latest)
         print(f"job {num}: continues from {latest}")
-    _install_job_signals()
+    _install_job_signals(ctx["sweep_dir"])
     _STATE["job"] = (num, time.time())
     return True
 
 
-def _install_job_signals() -> None:
+def _install_job_signals(sweep_dir: Any) -> None:
     from multion.train import stops as trainer_stops
 
     if _note_signal not in trainer_stops.STOP_LISTENERS:
         trainer_stops.STOP_LISTENERS.append(_note_signal)
+    # A stop that came while this job set up (the sweep marked it): training stops after one update.
+    trainer_stops.PENDING_STOPS[:] = [lambda: stopping_signal(sweep_dir)]
     usr2 = getattr(signal, "SIGUSR2", None)
     if usr2 is None or _STATE["submitit"] is not None:
         return
@@ -325,6 +396,9 @@ def job_ended(config: Any) -> None:
     """After a job (``SweepCallback.on_job_end``, with the job's config): a job that a signal stopped
     outside training (its final evaluation) wrote no outcome: it is recorded ``STOPPED``, and
     requeued in a submitit job."""
+    from multion.train import stops as trainer_stops
+
+    trainer_stops.PENDING_STOPS.clear()
     cur, _STATE["job"] = _STATE["job"], None
     if cur is None or (_STATE["signum"] is None and _STATE["requeue"] is None):
         return

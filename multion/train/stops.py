@@ -5,6 +5,8 @@ ends the process with 128 + the signal number and the ``resume=`` line.
 
 from __future__ import annotations
 
+import sys
+import time
 from typing import Any, Dict, List, Optional
 
 from tqdm.auto import tqdm
@@ -23,6 +25,12 @@ class TrainingStopped(SystemExit):
 EXTRA_STOP_SIGNALS: List[int] = []
 #: Called with the number of every stop signal a run receives, before it is handled (a sweep notes it).
 STOP_LISTENERS: List[Any] = []
+#: Called when a run's stop signals are installed: a signal number if a stop was asked for before
+#: (a sweep stopping while this job set up), which the run then treats as received; None if not.
+PENDING_STOPS: List[Any] = []
+#: A second stop signal within this many seconds of the first is the same stop (a terminal's Ctrl-C
+#: reaches every process of its group, and a sweep passes it on to its jobs), not a "stop at once".
+REPEAT_WINDOW_S = 2.0
 
 
 class StopSignals:
@@ -36,6 +44,7 @@ class StopSignals:
 
         self.enabled = enabled and threading.current_thread() is threading.main_thread()
         self.signum: Optional[int] = None
+        self._first_at = 0.0
         self.immediate = False
         self._old: Dict[int, Any] = {}
 
@@ -45,6 +54,12 @@ class StopSignals:
         if self.enabled and not self._old:
             for s in (signal.SIGTERM, signal.SIGINT, *EXTRA_STOP_SIGNALS):
                 self._old[s] = signal.signal(s, self._handle)
+            for check in PENDING_STOPS:
+                pending = check()
+                if pending is not None and self.signum is None:
+                    self.signum, self._first_at = int(pending), time.monotonic()
+                    tqdm.write(f"multion: {signal.Signals(self.signum).name} came before training: it stops "
+                               "after its first update and writes a checkpoint", file=sys.stderr)
         return self
 
     def restore(self) -> None:
@@ -67,6 +82,10 @@ class StopSignals:
         for listener in STOP_LISTENERS:
             listener(signum)
         first = self.signum is None
+        if not first and not self.immediate and time.monotonic() - self._first_at < REPEAT_WINDOW_S:
+            return  # the same stop, arriving twice
+        if first:
+            self._first_at = time.monotonic()
         self.signum = self.signum or signum
         if self.immediate or not first:
             raise KeyboardInterrupt(f"stopped by {signal.Signals(signum).name}")

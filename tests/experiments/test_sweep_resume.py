@@ -135,6 +135,74 @@ def test_sigterm_stops_a_sweep_and_sweep_resume_continues_it_exactly(tmp_path):
     assert "all jobs finished" in p.stdout and "3 finished" in p.stdout
 
 
+@pytest.mark.slow  # a sweep in two joblib workers, stopped and resumed, and its reference: about 3 minutes
+def test_sigterm_to_a_joblib_sweep_checkpoints_its_workers_jobs(tmp_path):
+    """hydra/launcher=joblib: the jobs train in worker processes. SIGTERM to the sweep's process
+    only: it passes the signal to the jobs in training, which write a checkpoint at the step they
+    reached and stop (before, joblib killed them: the steps after their last periodic checkpoint
+    were trained and logged again); the third job does not start.
+    The resumed sweep equals the sweep that never stopped, with no metric step logged twice."""
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    grid = [o for o in GRID if not o.startswith(("total_steps", "checkpoint_every"))] + [
+        "total_steps=800", "checkpoint_every=3"]
+    args = ["train", "-m", *grid, "seed=1,2,3", "sweep_name=res"]
+    ref_store, store, sweep = tmp_path / "ref_mlruns", tmp_path / "mlruns", tmp_path / "sweep"
+    joblib = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
+    p = _cli([*args, f"tracking.uri={ref_store}", f"hydra.sweep.dir={tmp_path / 'ref'}"], tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+
+    run = [sys.executable, "-m", "multion", *args, *joblib, f"tracking.uri={store}", f"hydra.sweep.dir={sweep}"]
+    proc = subprocess.Popen(run, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    for num in (0, 1):  # both jobs train (their first periodic checkpoint, at update 3)
+        _wait_for(sweep / str(num) / "checkpoints" / "ckpt_000003.pt", proc)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    out = proc.communicate(timeout=600)[0]
+    assert proc.returncode == 143, out[-3000:]
+    assert "write a checkpoint and stop" in out and "job 2: not started (the sweep is stopping: SIGTERM)" in out
+    jobs = {j["job"]: j for j in json.loads((sweep / "jobs.json").read_text())}
+    assert [jobs[i]["status"] for i in range(3)] == ["STOPPED", "STOPPED", "NOT_STARTED"], jobs
+    from multion.train.checkpoint import load_checkpoint_file
+    for num in (0, 1):
+        ckpt = load_checkpoint_file(str(sweep / str(num) / "checkpoints" / "latest.pt"))
+        assert 48 <= ckpt["env_steps"] == jobs[num]["step"] < 800  # the stop's own checkpoint
+    assert not (sweep / ".stopping").exists()
+
+    p = _cli([*args, *joblib, f"tracking.uri={store}", f"sweep_resume={sweep}"], tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "3 of 3 jobs finished" in p.stdout
+    assert _table_rows(store, tmp_path) == _table_rows(ref_store, tmp_path)
+    _, after = _sweep_runs(store)
+    _, ref = _sweep_runs(ref_store)
+    client, ref_client = _client(store), _client(ref_store)
+    for job in range(3):
+        got = _history(client, after[job]["run_id"], "loss/total")
+        assert [s for s, _ in got] == list(range(16, 801, 16)), (job, got)
+        assert got == _history(ref_client, ref[job]["run_id"], "loss/total"), job
+
+
+def test_a_repeated_stop_signal_is_the_same_stop_and_a_pending_stop_counts(monkeypatch):
+    """A second SIGTERM within REPEAT_WINDOW_S of the first (Ctrl-C reaching every process, and the
+    sweep passing it on) does not stop at once; a later one does. A stop asked for before training
+    (PENDING_STOPS) is received at install."""
+    from multion.train import stops
+
+    s = stops.StopSignals(enabled=False)
+    s._handle(signal.SIGTERM, None)
+    assert s.signum == signal.SIGTERM
+    s._handle(signal.SIGINT, None)  # at once after: the same stop
+    s._first_at -= stops.REPEAT_WINDOW_S + 0.1
+    with pytest.raises(KeyboardInterrupt):
+        s._handle(signal.SIGTERM, None)
+    monkeypatch.setattr(stops, "PENDING_STOPS", [lambda: None, lambda: int(signal.SIGTERM)])
+    s = stops.StopSignals(enabled=True)
+    try:
+        s.install()
+        assert s.signum == signal.SIGTERM
+    finally:
+        s.restore()
+
+
 @pytest.mark.slow  # two submitit processes and a requeue: about 1.5 minutes on 2 busy cores
 def test_usr2_in_a_submitit_job_checkpoints_requeues_and_continues(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
