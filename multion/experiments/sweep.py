@@ -100,7 +100,12 @@ class SweepCallback(Callback):
 
         sweep_dir = _sweep_dir(config)
         grid = _grid(config)
-        previous = sweep_state.previous_sweep(sweep_dir, grid)  # sweep_resume=: its sweep.json, checked
+        try:
+            previous = sweep_state.previous_sweep(sweep_dir, grid)  # sweep_resume=: its sweep.json, checked
+        except ValueError as e:
+            # Hydra turns a callback's exception into a warning and launches the jobs anyway; a
+            # SystemExit (not an Exception) stops the sweep here, and the CLI prints it as one line.
+            raise SystemExit(str(e)) from None
         sweep_dir.mkdir(parents=True, exist_ok=True)
         (sweep_dir / JOBS_DIR).mkdir(exist_ok=True)
         name = previous["sweep"] if previous else sweep_name_of(config)

@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 RESUME_KEY = "sweep_resume"
+EXTEND_KEY = "sweep_extend"
 DEFAULT_ROOT = "multirun"
 SWEEP_FILE = "sweep.json"
 
@@ -55,6 +56,7 @@ _STATE: Dict[str, Any] = {
     "job": None,         # (job number, start time) of the job in progress here
     "old_handlers": {},  # the sweep process's signal handlers before SweepCallback's
     "sweep_dir": None,   # the sweep's directory, in the sweep's process
+    "extend": False,     # sweep_extend=true: finished jobs continue to a larger total_steps
 }
 
 
@@ -124,8 +126,18 @@ def _quote_override(path: str) -> str:
 def resume_args(args: List[str]) -> List[str]:
     """``multion train`` arguments with ``sweep_resume=<sweep>`` replaced by ``hydra.sweep.dir=<its
     directory>``; the directory is remembered for ``SweepCallback`` (unchanged without the key)."""
+    ext = [a for a in args if a.split("=", 1)[0].lstrip("+") == EXTEND_KEY and "=" in a]
+    if ext:
+        flag = ext[-1].split("=", 1)[1].strip("'\"").lower()
+        if flag not in ("true", "false"):
+            raise ValueError(f"{EXTEND_KEY}={flag} is invalid: valid: true or false (with {RESUME_KEY}=)")
+        _STATE["extend"] = flag == "true"
+        args = [a for a in args if a not in ext]
     mine = [a for a in args if a.split("=", 1)[0].lstrip("+") == RESUME_KEY and "=" in a]
     if not mine:
+        if _STATE["extend"]:
+            raise ValueError(f"{EXTEND_KEY}=true continues the finished jobs of a sweep to more steps: give it "
+                             f"with {RESUME_KEY}=<the sweep> and a larger total_steps=")
         return args
     value = mine[-1].split("=", 1)[1].strip("'\"")
     if not value:
@@ -170,6 +182,18 @@ def previous_sweep(sweep_dir: Path, grid: Optional[List[List[str]]]) -> Optional
         raise ValueError(f"{RESUME_KEY}={sweep_dir}: {sweep_dir / SWEEP_FILE} is missing or unreadable")
     old = info.get("grid")
     if old is not None and grid is not None and [list(j) for j in old] != [list(j) for j in grid]:
+        budget = _budget_change(old, grid)
+        if budget is not None and _STATE["extend"]:
+            if not all(b > a for a, b in budget):
+                raise ValueError(f"{EXTEND_KEY}=true: total_steps must grow for every job (the sweep's "
+                                 f"{sorted({a for a, _ in budget})}, this command's {sorted({b for _, b in budget})})")
+            return dict(info, grid=[list(j) for j in grid], extensions=list(info.get("extensions") or []) + [
+                {"total_steps": sorted({b for _, b in budget}), "from": sorted({a for a, _ in budget}),
+                 "at": time.strftime("%Y-%m-%dT%H:%M:%S")}])
+        if budget is not None:
+            raise ValueError(f"{RESUME_KEY}={sweep_dir}: this command changes total_steps (the sweep's "
+                             f"{sorted({a for a, _ in budget})}); to continue the sweep's jobs, finished ones "
+                             f"included, to the new total add {EXTEND_KEY}=true")
         if len(old) != len(grid):
             what = f"{len(grid)} jobs, the sweep has {len(old)}"
         else:
@@ -178,6 +202,29 @@ def previous_sweep(sweep_dir: Path, grid: Optional[List[List[str]]]) -> Optional
         raise ValueError(f"{RESUME_KEY}={sweep_dir}: this command's grid is not the sweep's ({what}); rerun the "
                          f"sweep's own command: {resume_hint(info, sweep_dir)}")
     return info
+
+
+def _budget_change(old: List[List[str]], new: List[List[str]]) -> Optional[List[Tuple[int, int]]]:
+    """Per job ``(old total_steps, new total_steps)`` when the two grids differ only there; None
+    when they differ in anything else (or in nothing)."""
+    if len(old) != len(new):
+        return None
+
+    def split(job):
+        rest = [o for o in job if not o.startswith("total_steps=")]
+        steps = [o.split("=", 1)[1] for o in job if o.startswith("total_steps=")]
+        return rest, steps
+
+    out = []
+    for a, b in zip(old, new):
+        (ra, sa), (rb, sb) = split(list(a)), split(list(b))
+        if ra != rb or len(sa) != 1 or len(sb) != 1:
+            return None
+        try:
+            out.append((int(float(sa[0])), int(float(sb[0]))))
+        except ValueError:
+            return None
+    return out if any(x != y for x, y in out) else None
 
 
 # -- the sweep process: SIGTERM / Ctrl-C stop the sweep -------------------------------------------------
@@ -304,10 +351,21 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
         print(f"job {num}: not started (the sweep is stopping: {signal_name(_STATE['signum'])})")
         return False
     rec = read_record(ctx["sweep_dir"], num)
-    if rec is not None and rec.get("status") == "FINISHED":
-        print(f"job {num}: finished in an earlier run of this sweep (mlflow run {rec.get('run_id') or '-'}): skipped")
-        return False
     latest = Path(str(cfg.checkpoint_dir)) / "latest.pt"
+    if rec is not None and rec.get("status") == "FINISHED":
+        # Below this job's total_steps only when sweep_extend=true raised it (the sweep's process
+        # refuses any other change of the grid); the flag itself lives in that process only.
+        reached = (_checkpoint_progress(latest) or {}).get("step") if latest.is_file() else None
+        if reached is None or reached >= int(cfg.total_steps):
+            print(f"job {num}: finished in an earlier run of this sweep (mlflow run {rec.get('run_id') or '-'}): "
+                  "skipped")
+            return False
+        print(f"job {num}: finished at {reached} env steps; continues to total_steps={cfg.total_steps} "
+              f"({EXTEND_KEY}=true)")
+        ppo = cfg.get("ppo") or {}
+        if ppo.get("linear_decay", False) and ppo.get("decay_steps") is None:
+            print(f"job {num}: note: ppo.linear_decay with decay_steps=null decays lr and clip over the new total, "
+                  "so the continued run is not the same as one run of that length (set ppo.decay_steps)")
     if latest.is_file():
         cfg.resume = str(latest)
         print(f"job {num}: continues from {latest}")

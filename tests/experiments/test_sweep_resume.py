@@ -380,3 +380,40 @@ def test_cli_errors_name_the_key(tmp_path):
     assert p.returncode == 1 and p.stderr.startswith("multion train: sweep_resume=nosuch: no sweep directory")
     p = _cli(["sweep_status", "latest"], tmp_path)
     assert p.returncode == 1 and "sweep=latest: no sweep directory, sweep name or sweep id 'latest'" in p.stderr
+
+
+@pytest.mark.slow  # two tiny two-job sweeps and an extension: about 1.5 minutes
+def test_sweep_extend_continues_finished_jobs_to_a_larger_budget(tmp_path):
+    """A finished sweep continued with sweep_extend=true and a larger total_steps: each job goes on
+    from its latest.pt in its own mlflow run, and (constant lr and clip) ends as the same sweep run
+    to that budget at once, each step logged once. Without the flag the budget change is refused."""
+    base = [o for o in GRID if not o.startswith("total_steps")] + ["ppo.linear_decay=false"]
+    args = ["train", "-m", *base, "seed=1,2", "sweep_name=res"]
+    store, ref_store, sweep = tmp_path / "mlruns", tmp_path / "ref_mlruns", tmp_path / "sweep"
+    p = _cli([*args, "total_steps=32", f"tracking.uri={store}", f"hydra.sweep.dir={sweep}"], tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    _, before = _sweep_runs(store)
+    p = _cli([*args, "total_steps=64", f"tracking.uri={store}", f"sweep_resume={sweep}"], tmp_path)
+    assert p.returncode != 0 and "changes total_steps (the sweep's [32]); to continue" in p.stderr + p.stdout
+    assert "add sweep_extend=true" in p.stderr + p.stdout
+    p = _cli([*args, "total_steps=16", f"tracking.uri={store}", f"sweep_resume={sweep}", "sweep_extend=true"],
+             tmp_path)
+    assert p.returncode != 0 and "total_steps must grow for every job" in p.stderr + p.stdout
+    p = _cli([*args, "total_steps=64", f"tracking.uri={store}", f"sweep_resume={sweep}", "sweep_extend=true"],
+             tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "job 0: finished at 32 env steps; continues to total_steps=64" in p.stdout
+    info = json.loads((sweep / "sweep.json").read_text())
+    assert info["extensions"][0]["total_steps"] == [64] and all("total_steps=64" in j for j in info["grid"])
+    p = _cli([*args, "total_steps=64", f"tracking.uri={ref_store}", f"hydra.sweep.dir={tmp_path / 'ref'}"], tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    _, after = _sweep_runs(store)
+    _, ref = _sweep_runs(ref_store)
+    client, ref_client = _client(store), _client(ref_store)
+    for job in (0, 1):
+        assert after[job]["run_id"] == before[job]["run_id"] and after[job]["status"] == "FINISHED"
+        got = _history(client, after[job]["run_id"], "loss/total")
+        assert [s for s, _ in got] == [16, 32, 48, 64]
+        assert got == _history(ref_client, ref[job]["run_id"], "loss/total"), job
+        assert after[job]["metrics"]["eval/success"] == ref[job]["metrics"]["eval/success"]
+    assert _table_rows(store, tmp_path) == _table_rows(ref_store, tmp_path)
