@@ -125,7 +125,9 @@ def _quote_override(path: str) -> str:
 
 def resume_args(args: List[str]) -> List[str]:
     """``multion train`` arguments with ``sweep_resume=<sweep>`` replaced by ``hydra.sweep.dir=<its
-    directory>``; the directory is remembered for ``SweepCallback`` (unchanged without the key)."""
+    directory>``; the directory is remembered for ``SweepCallback`` (unchanged without the key).
+    ``sweep_extend=true`` (removed here, remembered) lets the resumed grid raise ``total_steps``."""
+    _STATE["extend"] = False
     ext = [a for a in args if a.split("=", 1)[0].lstrip("+") == EXTEND_KEY and "=" in a]
     if ext:
         flag = ext[-1].split("=", 1)[1].strip("'\"").lower()
