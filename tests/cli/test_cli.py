@@ -41,8 +41,9 @@ def run_cli(args, cwd: Path, ok: bool = True) -> subprocess.CompletedProcess:
 
 def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():
     base = compose_cfg("train", [])
-    assert base.num_envs == 16 and base.dataset.num_goals == 1 and base.total_steps == 200_000
+    assert base.num_envs == 16 and base.dataset.num_goals == 1 and base.total_steps == 320_000
     assert base.ppo.max_grad_norm == 0.5 and not base.ppo.linear_decay and base.loss.aux_grad_mode == "separate"
+    assert base.loss.aux_clip_every == 8
     paper = compose_cfg("train", ["preset=paper"])
     assert paper.dataset.num_episodes == 1000 and paper.task.max_steps == 2500 and paper.dataset.num_goals == 3
     # the reference's recipe comes with preset=paper for train (configs/recipe/paper.yaml)
@@ -53,6 +54,11 @@ def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():
     assert mine.task.max_steps == 7
     learn = compose_cfg("train", ["preset=learn_1on"])
     assert learn.num_envs == 16 and learn.ppo.num_steps == 128 and learn.dataset.max_distance == 6.0
+    two = compose_cfg("train", ["preset=learn_2on", "agent=proj_neural_map_small"])
+    assert two.dataset.num_goals == 2 and two.task.max_steps == 300 and two.scene.max_rooms == 3
+    assert two.agent.name == "proj_neural_map" and (two.agent.map_size, two.agent.crop_size) == (32, 25)
+    three = compose_cfg("train", ["preset=learn_3on"])
+    assert three.dataset.num_goals == 3 and three.task.max_steps == 400 and three.total_steps == 300_000
     ev = compose_cfg("eval", ["preset=paper"])
     assert ev.dataset.num_episodes == 1000 and ev.task.max_steps == 2500
 
@@ -142,5 +148,5 @@ def test_group_options_are_checked_before_composition():
         check("train", ["agent=no_map,nomap"])
     with pytest.raises(ValueError, match=r"sensors='dept'"):
         check("eval", ["sensors=[rgb,dept]"])
-    with pytest.raises(ValueError, match=r"preset='papr'.*learn_1on, none, paper"):
+    with pytest.raises(ValueError, match=r"preset='papr'.*learn_1on, learn_2on, learn_3on, none, paper"):
         check("train", ["preset=papr"])
