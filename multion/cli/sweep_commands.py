@@ -42,8 +42,9 @@ ConfigStore.instance().store(name="sweep_status", node={
 
 def sweep_status(cfg: DictConfig) -> None:
     """Print the state of every job of a sweep and the sweep's ETA."""
-    from multion.experiments.sweep_state import format_status, resolve_sweep
-    from multion.experiments.sweep_state import sweep_status as status_of
+    from multion.experiments.sweep_progress import format_status
+    from multion.experiments.sweep_progress import sweep_status as status_of
+    from multion.experiments.sweep_state import resolve_sweep
 
     if int(cfg.window) < 1:
         raise ValueError(f"window={cfg.window} is invalid; valid: an integer >= 1 (checkpoint intervals)")

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import pytest
 
+from multion.experiments import sweep_progress
 from tests.cli.test_cli import TINY
 
 GRID = [o for o in TINY if not o.startswith(("eval_episodes", "total_steps"))] + [
@@ -327,8 +328,8 @@ def test_sweep_status_of_a_stopped_sweep(tmp_path, state):
         (d / "2" / "checkpoints" / ".multion.lock").write_text(f"{sleeper.pid} {os.uname().nodename}\n")
         (d / "jobs" / "0003.json").write_text(json.dumps({"job": 3, "overrides": ["seed=4"], "status": "FAILED",
                                                           "error": "ValueError: bad"}))
-        st = state.sweep_status(d)
-        text = state.format_status(st)
+        st = sweep_progress.sweep_status(d)
+        text = sweep_progress.format_status(st)
     finally:
         sleeper.kill()
     rows = {r["job"]: r for r in st["jobs"]}
@@ -357,7 +358,7 @@ def test_sweep_status_times_a_waiting_job_by_the_jobs_most_like_it(tmp_path, sta
             _fake_checkpoint(d / str(job) / "checkpoints", u, now - 100 + per_update * u, latest=u == 3)
         (d / "jobs" / f"{job:04d}.json").write_text(json.dumps({"job": job, "overrides": grid[job],
                                                                "status": "STOPPED", "step": 48}))
-    st = state.sweep_status(d)
+    st = sweep_progress.sweep_status(d)
     rows = {r["job"]: r for r in st["jobs"]}
     assert rows[0]["rate"] == pytest.approx(8.0) and rows[1]["rate"] == pytest.approx(2.0)
     assert rows[2]["eta_s"] == pytest.approx(160 / 8.0) and rows[3]["eta_s"] == pytest.approx(160 / 2.0)
