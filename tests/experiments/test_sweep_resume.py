@@ -136,22 +136,19 @@ def test_sigterm_stops_a_sweep_and_sweep_resume_continues_it_exactly(tmp_path):
     assert "all jobs finished" in p.stdout and "3 finished" in p.stdout
 
 
-@pytest.mark.slow  # a sweep in two joblib workers, stopped and resumed, and its reference: about 3 minutes
+@pytest.mark.slow  # a sweep in two joblib workers, stopped and resumed: about 1.5 minutes
 def test_sigterm_to_a_joblib_sweep_checkpoints_its_workers_jobs(tmp_path):
     """hydra/launcher=joblib: the jobs train in worker processes. SIGTERM to the sweep's process
     only: it passes the signal to the jobs in training, which write a checkpoint at the step they
     reached and stop (before, joblib killed them: the steps after their last periodic checkpoint
-    were trained and logged again); the third job does not start.
-    The resumed sweep equals the sweep that never stopped, with no metric step logged twice."""
+    were trained and logged again); the third job does not start. Resumed, every job logs each
+    update once."""
     pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
     grid = [o for o in GRID if not o.startswith(("total_steps", "checkpoint_every"))] + [
         "total_steps=800", "checkpoint_every=3"]
     args = ["train", "-m", *grid, "seed=1,2,3", "sweep_name=res"]
-    ref_store, store, sweep = tmp_path / "ref_mlruns", tmp_path / "mlruns", tmp_path / "sweep"
+    store, sweep = tmp_path / "mlruns", tmp_path / "sweep"
     joblib = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
-    p = _cli([*args, f"tracking.uri={ref_store}", f"hydra.sweep.dir={tmp_path / 'ref'}"], tmp_path)
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-
     run = [sys.executable, "-m", "multion", *args, *joblib, f"tracking.uri={store}", f"hydra.sweep.dir={sweep}"]
     proc = subprocess.Popen(run, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     for num in (0, 1):  # both jobs train (their first periodic checkpoint, at update 3)
@@ -172,14 +169,13 @@ def test_sigterm_to_a_joblib_sweep_checkpoints_its_workers_jobs(tmp_path):
     p = _cli([*args, *joblib, f"tracking.uri={store}", f"sweep_resume={sweep}"], tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "3 of 3 jobs finished" in p.stdout
-    assert _table_rows(store, tmp_path) == _table_rows(ref_store, tmp_path)
     _, after = _sweep_runs(store)
-    _, ref = _sweep_runs(ref_store)
-    client, ref_client = _client(store), _client(ref_store)
-    for job in range(3):
+    client = _client(store)
+    for job in range(3):  # every update logged once: nothing lost at the stop, nothing trained twice
         got = _history(client, after[job]["run_id"], "loss/total")
         assert [s for s, _ in got] == list(range(16, 801, 16)), (job, got)
-        assert got == _history(ref_client, ref[job]["run_id"], "loss/total"), job
+        assert after[job]["status"] == "FINISHED"
+    # (that a resumed job equals the unstopped one is the in-process test's: the same resume path)
 
 
 def test_a_repeated_stop_signal_is_the_same_stop_and_a_pending_stop_counts(monkeypatch):
