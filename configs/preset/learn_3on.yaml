@@ -1,8 +1,9 @@
 # @package _global_
-# 3-ON for a 2-core CPU, the paper's k at a small scale: the main job's houses (2-3 rooms, 30-50 m^2), three
-# goals of distinct classes, each 2-6 m (geodesic) from the point before it, a 400-step limit,
-# 64x64 RGB-D, 16 envs x 128 steps and the main job's recipe (train.yaml). Evaluated on 200
-# episodes. With agent=proj_neural_map_small the map (32 cells of 0.8 m) covers these houses.
+# 3-ON for a 2-core CPU, the paper's k at a small scale: the main job's houses (2-3 rooms,
+# 30-50 m^2), three goals of distinct classes, each 2-6 m (geodesic) from the point before it, a
+# 400-step limit, 64x64 RGB-D, 16 envs x 128 steps and the main job's recipe (train.yaml), 300k
+# env steps, 200 evaluation episodes. With agent=proj_neural_map_small the map (32 cells of
+# 0.8 m) covers these houses. Not yet measured: 2-ON only starts to learn at 300k.
 #   multion train preset=learn_3on agent=no_map seed=0
 scene:
   min_rooms: 2
