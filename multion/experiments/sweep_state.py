@@ -348,7 +348,7 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
     arms the requeue of a submitit job, and returns ``True``."""
     num = ctx["job"]
     _STATE["job"] = None
-    if _STATE["signum"] is None and stopping_signal(ctx["sweep_dir"]) is not None:  # another process's
+    if _STATE["signum"] is None:  # a stop the sweep's process marked (the jobs run in other processes)
         _STATE["signum"] = stopping_signal(ctx["sweep_dir"])
     if _STATE["signum"] is not None:
         print(f"job {num}: not started (the sweep is stopping: {signal_name(_STATE['signum'])})")
