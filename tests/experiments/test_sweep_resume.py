@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -158,6 +159,7 @@ def test_sigterm_to_a_joblib_sweep_checkpoints_its_workers_jobs(tmp_path):
     out = proc.communicate(timeout=600)[0]
     assert proc.returncode == 143, out[-3000:]
     assert "write a checkpoint and stop" in out and "job 2: not started (the sweep is stopping: SIGTERM)" in out
+    assert re.search(r"job [01] stopped: ", out) and "failed: TrainingStopped" not in out, out[-3000:]
     jobs = {j["job"]: j for j in json.loads((sweep / "jobs.json").read_text())}
     assert [jobs[i]["status"] for i in range(3)] == ["STOPPED", "STOPPED", "NOT_STARTED"], jobs
     from multion.train.checkpoint import load_checkpoint_file
