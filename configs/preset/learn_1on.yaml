@@ -4,6 +4,8 @@
 # 2 epochs x 4 minibatches, constant lr and clip, max grad norm 0.5, auxiliary gradients
 # clipped apart), trained twice as long (400k env steps) and evaluated on 200 val episodes.
 #   multion train preset=learn_1on agent=no_map seed=0
+# Its training keys (steps, rollout, evaluation episodes) are in configs/recipe/learn_1on.yaml: eval
+# shares this file.
 scene:
   min_rooms: 2
   max_rooms: 3
@@ -16,9 +18,3 @@ dataset:
 task:
   max_steps: 150
 num_envs: 16
-total_steps: 400000
-ppo:
-  num_steps: 128
-  num_minibatches: 4
-eval_episodes: 200
-checkpoint_every: 20

@@ -5,6 +5,8 @@
 # env steps, 200 evaluation episodes. With agent=proj_neural_map_small the map (32 cells of
 # 0.8 m) covers these houses. Not yet measured: 2-ON only starts to learn at 300k.
 #   multion train preset=learn_3on agent=no_map seed=0
+# Its training keys (steps, rollout, evaluation episodes) are in configs/recipe/learn_3on.yaml: eval
+# shares this file.
 scene:
   min_rooms: 2
   max_rooms: 3
@@ -18,9 +20,3 @@ dataset:
 task:
   max_steps: 400
 num_envs: 16
-total_steps: 300000
-ppo:
-  num_steps: 128
-  num_minibatches: 4
-eval_episodes: 200
-checkpoint_every: 20

@@ -61,6 +61,13 @@ def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():
     assert three.dataset.num_goals == 3 and three.task.max_steps == 400 and three.total_steps == 300_000
     ev = compose_cfg("eval", ["preset=paper"])
     assert ev.dataset.num_episodes == 1000 and ev.task.max_steps == 2500
+    for name, goals, limit in (("learn_1on", 1, 150), ("learn_2on", 2, 300), ("learn_3on", 3, 400)):
+        # eval shares the task of a learn preset; its training keys come with train only (recipe/)
+        ev = compose_cfg("eval", [f"preset={name}"])
+        assert (ev.dataset.num_goals, ev.task.max_steps, ev.scene.max_rooms) == (goals, limit, 3)
+        assert "total_steps" not in ev and "ppo" not in ev
+        tr = compose_cfg("train", [f"preset={name}"])
+        assert (tr.dataset.num_goals, tr.eval_episodes, tr.ppo.num_steps, tr.checkpoint_every) == (goals, 200, 128, 20)
 
 
 def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
