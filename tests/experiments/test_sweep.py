@@ -107,6 +107,36 @@ def test_unknown_option_fails_before_any_job(tmp_path):
     assert not (tmp_path / "s" / "0" / "checkpoints").exists()
 
 
+def test_the_small_reproduction_grids_fix_their_protocol():
+    """table1_small / table2_small (README, Results): 2-ON, 300k steps, 200 test episodes with
+    argmax, exact separate clipping, seeds 0-2 varying slowest; learn_1on: the learning preset."""
+    from hydra import compose, initialize_config_module
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from multion.cli.main import load_plugins
+
+    load_plugins()
+    grids = {"table1_small": (18, 6), "table2_small": (12, 2), "learn_1on": (2, 1)}
+    with initialize_config_module("multion.configs", version_base=None):
+        for name, (n, n_aux) in grids.items():
+            c = compose("train", overrides=[f"ablation={name}"], return_hydra_config=True)
+            params = [f"{k}={v}" for k, v in c.hydra.sweeper.params.items()]
+            jobs = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(params), None)[0]
+            assert len(jobs) == n and c.sweep_name == name and c.threads == 1, name
+            factors = [dict(o.split("=", 1) for o in j) for j in jobs]
+            seeds = [int(f["seed"]) for f in factors]
+            assert seeds == sorted(seeds) and set(seeds) == ({0, 1} if n == 2 else {0, 1, 2})  # slowest
+            assert len({f.get("loss/aux") for f in factors}) == n_aux, name
+            cfgs = [compose("train", overrides=[f"ablation={name}", *j]) for j in (jobs[0], jobs[-1])]
+            assert all(j.eval_episodes == 200 and j.eval_deterministic for j in cfgs)
+            if name == "learn_1on":
+                assert {(j.dataset.num_goals, j.total_steps, j.eval_split) for j in cfgs} == {(1, 640_000, "val")}
+            else:
+                assert {(j.dataset.num_goals, j.total_steps, j.eval_split, j.loss.aux_clip_every, j.agent.map_size)
+                        for j in cfgs if j.agent.name == "proj_neural_map"} == {(2, 300_000, "test", 1, 32)}
+
+
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose, initialize_config_module
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
