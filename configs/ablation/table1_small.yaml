@@ -3,7 +3,7 @@
 # "Results"): ProjNeuralMap (agent=proj_neural_map_small) x the paper's six auxiliary-loss sets x
 # 3 seeds = 18 jobs, 2-ON (preset=learn_2on), 300k env steps per job, the main job's recipe with
 # the clip factors measured on every minibatch; trained on the train split, evaluated on 200 TEST
-# episodes with argmax actions. One thread per job, two jobs at a time (about 9 h here).
+# episodes with argmax actions. One thread per job, two jobs at a time (about 5-6 h here).
 #   multion train -m ablation=table1_small hydra/launcher=joblib hydra.launcher.n_jobs=2
 #   multion table table1_small paper=aux_losses contrast=loss/aux
 sweep_name: table1_small
