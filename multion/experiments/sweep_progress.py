@@ -90,13 +90,21 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
                                "eta_s": None, "note": ""}
         if prog:
             row.update(step=prog["step"], planned=prog["planned"])
-        if rec.get("status") == "FINISHED":
-            row["state"] = "finished"
-            if prog:
-                row["step"] = row["planned"] = max(prog["step"], prog["planned"])
-        elif holder is not None:
+            target = _total_steps(grid[num] if num < len(grid) else [])
+            if target is not None and prog["steps_per_update"]:  # the grid's budget (sweep_extend raises it)
+                spu = prog["steps_per_update"]
+                row["planned"] = max(1, math.ceil(target / spu)) * spu
+        earlier_budget = bool(prog and rec.get("status") == "FINISHED" and prog["step"] < row["planned"])
+        if holder is not None:
             row["state"] = "running"
             row["note"] = f"pid {holder[0]} on {holder[1]}"
+        elif rec.get("status") == "FINISHED" and not earlier_budget:
+            row["state"] = "finished"
+            if prog:
+                row["step"] = row["planned"] = max(prog["step"], row["planned"])
+        elif earlier_budget:  # finished a smaller budget; the sweep's extension continues it
+            row["state"] = "stopped"
+            row["note"] = "finished an earlier budget; sweep_extend continues it"
         elif rec.get("status") == "FAILED":
             row["state"] = "failed"
             row["note"] = str(rec.get("error", ""))[:120]
@@ -140,6 +148,18 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
     eta = job_seconds / max(1, len(running)) if pending and mean_rate else (0.0 if not pending else None)
     return {"dir": str(sweep_dir), "info": info, "jobs": rows, "remaining_steps": remaining,
             "throughput": throughput, "parallel": len(running), "eta_s": eta}
+
+
+def _total_steps(overrides: Sequence[str]) -> Optional[int]:
+    """``total_steps`` set by a job's overrides (its grid entry), or None."""
+    for o in overrides:
+        key, _, value = o.partition("=")
+        if key.lstrip("+~") == "total_steps":
+            try:
+                return int(float(value))
+            except ValueError:
+                return None
+    return None
 
 
 def _factor_values(overrides: Sequence[str], factors: Sequence[str]) -> Dict[str, str]:

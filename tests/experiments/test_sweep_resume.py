@@ -293,7 +293,7 @@ def test_a_used_sweep_dir_and_another_grid_are_refused(tmp_path, state):
         state.previous_sweep(d, [["seed=1"], ["seed=2"], ["seed=3"]])
 
 
-def _fake_checkpoint(folder: Path, update: int, t: float, latest: bool = False) -> None:
+def _fake_checkpoint(folder: Path, update: int, t: float, latest: bool = False, total: int = 160) -> None:
     import torch
 
     from multion.train.checkpoint import CHECKPOINT_FORMAT
@@ -302,7 +302,7 @@ def _fake_checkpoint(folder: Path, update: int, t: float, latest: bool = False) 
     ckpt = {"format": CHECKPOINT_FORMAT, "agent_name": "no_map", "model": {}, "aux": {}, "optimizer": {},
             "update": update, "env_steps": 16 * update, "rng": {}, "env": {}, "storage": {}, "windows": {},
             "world_size": 1, "num_envs": 2,
-            "config": {"agent": {"name": "no_map"}, "ppo": {"num_steps": 8}, "num_envs": 2, "total_steps": 160}}
+            "config": {"agent": {"name": "no_map"}, "ppo": {"num_steps": 8}, "num_envs": 2, "total_steps": total}}
     for name in [f"ckpt_{update:06d}.pt"] + (["latest.pt"] if latest else []):
         torch.save(ckpt, folder / name)
         os.utime(folder / name, (t, t))
@@ -340,6 +340,35 @@ def test_sweep_status_of_a_stopped_sweep(tmp_path, state):
     assert "5 jobs; 1 finished, 1 running, 1 stopped, 1 failed, 1 not started" in text
     assert "by SIGTERM" in text and "ValueError: bad" in text and "1 running job(s) at 4 steps/s" in text
     assert "continue with" not in text  # a job still runs
+
+
+def test_sweep_status_during_an_extension(tmp_path, state):
+    """sweep_extend=true raised the grid's total_steps from 160 to 320: a job that finished the 160
+    and waits is not finished (it is stopped at 160 of 320, with a note), one training again is
+    running although its record from the first budget says FINISHED, one at 320 is finished."""
+    grid = [["seed=1", "total_steps=320"], ["seed=2", "total_steps=320"], ["seed=3", "total_steps=320"]]
+    d = _fake_sweep(tmp_path, "ext", "id-3", "2026-01-01T00:00:00", grid=grid)
+    now = time.time()
+    for job in range(3):
+        rec = {"job": job, "overrides": [grid[job][0], "total_steps=160"], "status": "FINISHED", "run_id": f"r{job}"}
+        (d / "jobs" / f"{job:04d}.json").write_text(json.dumps(rec))
+    _fake_checkpoint(d / "0" / "checkpoints", 10, now - 100, latest=True)  # 160 steps, the first budget
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        for u in (11, 12):  # training on to 320: 4 s per update
+            _fake_checkpoint(d / "1" / "checkpoints", u, now - 12 + 4 * u - 44, latest=u == 12, total=320)
+        (d / "1" / "checkpoints" / ".multion.lock").write_text(f"{sleeper.pid} {os.uname().nodename}\n")
+        _fake_checkpoint(d / "2" / "checkpoints", 20, now - 50, latest=True, total=320)
+        st = sweep_progress.sweep_status(d)
+        text = sweep_progress.format_status(st)
+    finally:
+        sleeper.kill()
+    rows = {r["job"]: r for r in st["jobs"]}
+    assert [rows[i]["state"] for i in range(3)] == ["stopped", "running", "finished"]
+    assert [(rows[i]["step"], rows[i]["planned"]) for i in range(3)] == [(160, 320), (192, 320), (320, 320)]
+    assert rows[0]["note"] == "finished an earlier budget; sweep_extend continues it"
+    assert rows[1]["rate"] == pytest.approx(4.0)
+    assert st["remaining_steps"] == 160 + 128 and "all jobs finished" not in text
 
 
 def test_sweep_status_times_a_waiting_job_by_the_jobs_most_like_it(tmp_path, state):
