@@ -166,6 +166,12 @@ def command_line() -> str:
     return " ".join([head, *(shlex.quote(a) for a in argv[1:])])
 
 
+def _without_resume_args(cmd: str) -> str:
+    """``cmd`` less its ``sweep_resume=`` and ``sweep_extend=`` arguments."""
+    keep = [a for a in shlex.split(cmd) if not a.split("=", 1)[0].lstrip("+~") in (RESUME_KEY, EXTEND_KEY)]
+    return " ".join(shlex.quote(a) if i >= 2 else a for i, a in enumerate(keep))
+
+
 def resume_hint(info: Dict[str, Any], sweep_dir: Any) -> str:
     cmd = info.get("command") or "multion train -m <the sweep's overrides>"
     return f"{cmd} {RESUME_KEY}={_quote_override(str(sweep_dir))}"
@@ -190,7 +196,9 @@ def previous_sweep(sweep_dir: Path, grid: Optional[List[List[str]]]) -> Optional
             if not all(b > a for a, b in budget):
                 raise ValueError(f"{EXTEND_KEY}=true: total_steps must grow for every job (the sweep's "
                                  f"{sorted({a for a, _ in budget})}, this command's {sorted({b for _, b in budget})})")
-            return dict(info, grid=[list(j) for j in grid], extensions=list(info.get("extensions") or []) + [
+            # From now on the sweep's command is this one (its new total_steps), for the resume hint.
+            return dict(info, grid=[list(j) for j in grid], command=_without_resume_args(command_line()),
+                        extensions=list(info.get("extensions") or []) + [
                 {"total_steps": sorted({b for _, b in budget}), "from": sorted({a for a, _ in budget}),
                  "at": time.strftime("%Y-%m-%dT%H:%M:%S")}])
         if budget is not None:

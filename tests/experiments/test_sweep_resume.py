@@ -433,6 +433,8 @@ def test_sweep_extend_continues_finished_jobs_to_a_larger_budget(tmp_path):
     assert "job 0: finished at 32 env steps; continues to total_steps=64" in p.stdout
     info = json.loads((sweep / "sweep.json").read_text())
     assert info["extensions"][0]["total_steps"] == [64] and all("total_steps=64" in j for j in info["grid"])
+    # a stop of the extension prints a resume line with the new budget (the old one would be refused)
+    assert "total_steps=64" in info["command"] and "sweep_resume" not in info["command"], info["command"]
     p = _cli([*args, "total_steps=64", f"tracking.uri={ref_store}", f"hydra.sweep.dir={tmp_path / 'ref'}"], tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     _, after = _sweep_runs(store)
