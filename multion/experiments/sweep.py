@@ -169,13 +169,21 @@ class SweepCallback(Callback):
                                       "failure) or it had not ended when the launcher stopped; logs in "
                                       f"{sweep_dir / '.submitit'}"})
         jobs.sort(key=lambda j: j["job"])
+        from multion.experiments.sweep_progress import total_steps_of
+
+        grid = info.get("grid") or []
+        for j in jobs:  # finished before sweep_extend raised its total_steps, and not continued yet
+            if j["status"] == "FINISHED" and j["job"] < len(grid):
+                was, now = total_steps_of(j.get("overrides") or []), total_steps_of(grid[j["job"]])
+                if was is not None and now is not None and was < now:
+                    j.update(status="NOT_STARTED", note=f"finished total_steps={was}; not yet continued to {now}")
         failed = [j for j in jobs if j["status"] != "FINISHED"]
         stopped = [j for j in failed if j["status"] in ("STOPPED", "NOT_STARTED")]
         print(f"\nsweep {info.get('sweep')!r} ({info.get('sweep_id')}): {len(jobs) - len(failed)} of {len(jobs)} "
               f"jobs finished")
         for j in failed:
             what = {"STOPPED": f"stopped at step {j.get('step', '?')} by {j.get('signal') or 'a signal'}",
-                    "NOT_STARTED": "not started"}.get(j["status"]) or j.get("error", "?")
+                    "NOT_STARTED": j.get("note") or "not started"}.get(j["status"]) or j.get("error", "?")
             print(f"  {j['status']} job {j['job']} [{' '.join(j['overrides'])}]: {what}")
         path = sweep_dir / "jobs.json"
         path.write_text(json.dumps(jobs, indent=2))

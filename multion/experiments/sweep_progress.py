@@ -90,7 +90,7 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
                                "eta_s": None, "note": ""}
         if prog:
             row.update(step=prog["step"], planned=prog["planned"])
-            target = _total_steps(grid[num] if num < len(grid) else [])
+            target = total_steps_of(grid[num] if num < len(grid) else [])
             if target is not None and prog["steps_per_update"]:  # the grid's budget (sweep_extend raises it)
                 spu = prog["steps_per_update"]
                 row["planned"] = max(1, math.ceil(target / spu)) * spu
@@ -150,7 +150,7 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
             "throughput": throughput, "parallel": len(running), "eta_s": eta}
 
 
-def _total_steps(overrides: Sequence[str]) -> Optional[int]:
+def total_steps_of(overrides: Sequence[str]) -> Optional[int]:
     """``total_steps`` set by a job's overrides (its grid entry), or None."""
     for o in overrides:
         key, _, value = o.partition("=")

@@ -371,6 +371,27 @@ def test_sweep_status_during_an_extension(tmp_path, state):
     assert st["remaining_steps"] == 160 + 128 and "all jobs finished" not in text
 
 
+def test_the_end_of_a_sweep_counts_a_job_of_an_earlier_budget_as_unfinished(tmp_path, monkeypatch, state):
+    """An extension (total_steps 32 -> 64) that ended before job 0 was continued: job 0's record
+    from the first budget says FINISHED, but the sweep's summary counts it as not finished."""
+    from omegaconf import OmegaConf
+
+    from multion.experiments.sweep import SweepCallback
+
+    monkeypatch.setitem(state._STATE, "signum", None)
+    grid = [["seed=1", "total_steps=64"], ["seed=2", "total_steps=64"]]
+    d = _fake_sweep(tmp_path, "ext", "id-4", "2026-01-01T00:00:00", grid=grid)
+    for job, steps in ((0, 32), (1, 64)):
+        rec = {"job": job, "overrides": [grid[job][0], f"total_steps={steps}"], "status": "FINISHED", "run_id": None}
+        (d / "jobs" / f"{job:04d}.json").write_text(json.dumps(rec))
+    cb = SweepCallback()
+    with pytest.raises(SystemExit, match=r"1 unfinished job\(s\): 0 \[seed=1 total_steps=32\]"):
+        cb.on_multirun_end(OmegaConf.create({"hydra": {"sweep": {"dir": str(d)}}}))
+    jobs = json.loads((d / "jobs.json").read_text())
+    assert [j["status"] for j in jobs] == ["NOT_STARTED", "FINISHED"]
+    assert jobs[0]["note"] == "finished total_steps=32; not yet continued to 64"
+
+
 def test_sweep_status_times_a_waiting_job_by_the_jobs_most_like_it(tmp_path, state):
     """A ProjNeuralMap job that has not started is timed at the ProjNeuralMap jobs' rate, not the
     mean over all jobs; the sweep's ETA is the jobs' own ETAs shared by the jobs running now."""
