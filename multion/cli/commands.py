@@ -268,10 +268,7 @@ def train(cfg: DictConfig) -> None:
             result = trainer.train(resume=cfg.resume)
         except (Exception, SystemExit) as e:  # the grid goes on; the sweep's end names the failure
             run_id = getattr(getattr(trainer, "tracker", None), "run_id", None)
-            record_job(ctx, "FAILED", run_id=run_id, error=e)  # a TrainingStopped is recorded as STOPPED
-            from multion.train.stops import TrainingStopped
-
-            if isinstance(e, TrainingStopped):
+            if record_job(ctx, "FAILED", run_id=run_id, error=e) == "STOPPED":  # stopped by a signal
                 print(f"job {ctx['job']} stopped: {e}")
             else:
                 print(f"job {ctx['job']} failed: {type(e).__name__}: {e}")

@@ -252,8 +252,9 @@ def job_context() -> Optional[Dict[str, Any]]:
 
 
 def record_job(ctx: Dict[str, Any], status: str, run_id: Optional[str] = None, error: Optional[BaseException] = None,
-               summary: Optional[Dict[str, float]] = None) -> None:
-    """Write a job's outcome into the sweep directory (read by ``SweepCallback.on_multirun_end``)."""
+               summary: Optional[Dict[str, float]] = None) -> str:
+    """Write a job's outcome into the sweep directory (read by ``SweepCallback.on_multirun_end``);
+    returns the status recorded (a job stopped by a signal: STOPPED, whatever ``status`` said)."""
     d = Path(ctx["sweep_dir"]) / JOBS_DIR
     d.mkdir(parents=True, exist_ok=True)
     from multion.experiments.sweep_state import after_record, job_outcome
@@ -268,3 +269,4 @@ def record_job(ctx: Dict[str, Any], status: str, run_id: Optional[str] = None, e
         rec["summary"] = summary
     (d / f"{ctx['job']:04d}.json").write_text(json.dumps(rec, indent=2, default=str))
     after_record(ctx, rec)  # a submitit job stopped by its time-limit / preemption signal is requeued here
+    return status
