@@ -137,6 +137,43 @@ def test_the_small_reproduction_grids_fix_their_protocol():
                         for j in cfgs if j.agent.name == "proj_neural_map"} == {(2, 300_000, "test", 1, 32)}
 
 
+def test_the_learning_grids_fix_their_protocol():
+    """learn_1on_agents: ProjNeuralMap small (first, slowest factor) and NoMap on learn_1on, whose
+    NoMap jobs are learn_1on's own; learn_kon: NoMap + aux on 2-ON and 3-ON, 600k, val, seed
+    slowest (README, Results)."""
+    from hydra import compose, initialize_config_module
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from multion.cli.main import load_plugins
+
+    load_plugins()
+
+    def jobs_of(name):
+        c = compose("train", overrides=[f"ablation={name}"], return_hydra_config=True)
+        params = [f"{k}={v}" for k, v in c.hydra.sweeper.params.items()]
+        jobs = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(params), None)[0]
+        return [compose("train", overrides=[f"ablation={name}", *j]) for j in jobs]
+
+    with initialize_config_module("multion.configs", version_base=None):
+        agents = jobs_of("learn_1on_agents")
+        assert [(j.agent.name, j.agent.get("map_size"), j.seed) for j in agents] == [
+            ("proj_neural_map", 32, 0), ("proj_neural_map", 32, 1), ("no_map", None, 0), ("no_map", None, 1)]
+        for j in agents:
+            assert sorted(j.loss.aux) == ["direction", "distance", "observed"] and j.threads == 1
+            assert (j.dataset.num_goals, j.total_steps, j.eval_split, j.eval_episodes) == (1, 640_000, "val", 200)
+        for mine, theirs in zip(agents[2:], jobs_of("learn_1on")):  # the same NoMap jobs as learn_1on's
+            mine.sweep_name = theirs.sweep_name
+            assert mine == theirs
+
+        kon = jobs_of("learn_kon")
+        assert [(j.dataset.num_goals, j.task.max_steps, j.seed) for j in kon] == [
+            (2, 300, 0), (3, 400, 0), (2, 300, 1), (3, 400, 1)]
+        for j in kon:
+            assert j.agent.name == "no_map" and sorted(j.loss.aux) == ["direction", "distance", "observed"]
+            assert (j.total_steps, j.eval_split, j.eval_episodes, j.eval_deterministic) == (600_000, "val", 200, True)
+
+
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose, initialize_config_module
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
