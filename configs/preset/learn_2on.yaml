@@ -1,11 +1,11 @@
 # @package _global_
 # 2-ON for a 2-core CPU, where memory starts to matter: the main job's houses (2-3 rooms,
 # 30-50 m^2), two goals of distinct classes, each 2-6 m (geodesic) from the point before it, a
-# 300-step limit, 64x64 RGB-D, 16 envs x 128 steps and the main job's recipe (train.yaml), 300k
-# env steps, 200 evaluation episodes. With agent=proj_neural_map_small the map (32 cells of
+# 300-step limit, 64x64 RGB-D, 16 envs x 128 steps and the main job's recipe (train.yaml).
+# With agent=proj_neural_map_small the map (32 cells of
 # 0.8 m) covers these houses. The reproduction's task (ablation=table2_small).
 #   multion train preset=learn_2on agent=no_map seed=0
-# Its training keys (steps, rollout, evaluation episodes) are in configs/recipe/learn_2on.yaml: eval
+# Its training keys (the budget: steps, rollout, evaluation episodes) are only in configs/recipe/learn_2on.yaml: eval
 # shares this file.
 scene:
   min_rooms: 2

@@ -1,11 +1,11 @@
 # @package _global_
 # 3-ON for a 2-core CPU, the paper's k at a small scale: the main job's houses (2-3 rooms,
 # 30-50 m^2), three goals of distinct classes, each 2-6 m (geodesic) from the point before it, a
-# 400-step limit, 64x64 RGB-D, 16 envs x 128 steps and the main job's recipe (train.yaml), 300k
-# env steps, 200 evaluation episodes. With agent=proj_neural_map_small the map (32 cells of
-# 0.8 m) covers these houses. Not yet measured: 2-ON only starts to learn at 300k.
+# 400-step limit, 64x64 RGB-D, 16 envs x 128 steps and the main job's recipe (train.yaml).
+# With agent=proj_neural_map_small the map (32 cells of 0.8 m) covers these houses.
+# What it reaches: ablation=learn_kon (README, Results).
 #   multion train preset=learn_3on agent=no_map seed=0
-# Its training keys (steps, rollout, evaluation episodes) are in configs/recipe/learn_3on.yaml: eval
+# Its training keys (the budget: steps, rollout, evaluation episodes) are only in configs/recipe/learn_3on.yaml: eval
 # shares this file.
 scene:
   min_rooms: 2
