@@ -169,14 +169,13 @@ class SweepCallback(Callback):
                                       "failure) or it had not ended when the launcher stopped; logs in "
                                       f"{sweep_dir / '.submitit'}"})
         jobs.sort(key=lambda j: j["job"])
-        from multion.experiments.sweep_progress import total_steps_of
+        from multion.experiments.sweep_progress import earlier_budget
 
         grid = info.get("grid") or []
         for j in jobs:  # finished before sweep_extend raised its total_steps, and not continued yet
-            if j["status"] == "FINISHED" and j["job"] < len(grid):
-                was, now = total_steps_of(j.get("overrides") or []), total_steps_of(grid[j["job"]])
-                if was is not None and now is not None and was < now:
-                    j.update(status="NOT_STARTED", note=f"finished total_steps={was}; not yet continued to {now}")
+            earlier = earlier_budget(j, grid[j["job"]]) if j["job"] < len(grid) else None
+            if earlier:
+                j.update(status="NOT_STARTED", note=f"finished total_steps={earlier[0]}; not yet continued to {earlier[1]}")
         failed = [j for j in jobs if j["status"] != "FINISHED"]
         stopped = [j for j in failed if j["status"] in ("STOPPED", "NOT_STARTED")]
         print(f"\nsweep {info.get('sweep')!r} ({info.get('sweep_id')}): {len(jobs) - len(failed)} of {len(jobs)} "

@@ -8,7 +8,7 @@ import json
 import math
 import re
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from multion.experiments.sweep_state import SWEEP_FILE, _read_info, resume_hint
 
@@ -94,17 +94,17 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
             if target is not None and prog["steps_per_update"]:  # the grid's budget (sweep_extend raises it)
                 spu = prog["steps_per_update"]
                 row["planned"] = max(1, math.ceil(target / spu)) * spu
-        earlier_budget = bool(prog and rec.get("status") == "FINISHED" and prog["step"] < row["planned"])
+        earlier = earlier_budget(rec, grid[num] if num < len(grid) else [])
         if holder is not None:
             row["state"] = "running"
             row["note"] = f"pid {holder[0]} on {holder[1]}"
-        elif rec.get("status") == "FINISHED" and not earlier_budget:
+        elif rec.get("status") == "FINISHED" and not earlier:
             row["state"] = "finished"
             if prog:
                 row["step"] = row["planned"] = max(prog["step"], row["planned"])
-        elif earlier_budget:  # finished a smaller budget; the sweep's extension continues it
+        elif earlier:  # finished a smaller budget; the sweep's extension continues it
             row["state"] = "stopped"
-            row["note"] = "finished an earlier budget; sweep_extend continues it"
+            row["note"] = f"finished total_steps={earlier[0]}; sweep_extend continues it to {earlier[1]}"
         elif rec.get("status") == "FAILED":
             row["state"] = "failed"
             row["note"] = str(rec.get("error", ""))[:120]
@@ -160,6 +160,16 @@ def total_steps_of(overrides: Sequence[str]) -> Optional[int]:
             except ValueError:
                 return None
     return None
+
+
+def earlier_budget(record: Mapping[str, Any], grid_overrides: Sequence[str]) -> Optional[Tuple[int, int]]:
+    """``(was, now)`` when a job's record says it FINISHED with ``total_steps=was`` and the grid
+    now asks for more (``sweep_extend`` raised it to ``now``): a job that still has to be continued.
+    The one rule that ``sweep_status`` and the sweep's end both use; None otherwise."""
+    if record.get("status") != "FINISHED":
+        return None
+    was, now = total_steps_of(record.get("overrides") or []), total_steps_of(grid_overrides)
+    return (was, now) if was is not None and now is not None and was < now else None
 
 
 def _factor_values(overrides: Sequence[str], factors: Sequence[str]) -> Dict[str, str]:

@@ -349,8 +349,9 @@ def test_sweep_status_during_an_extension(tmp_path, state):
     grid = [["seed=1", "total_steps=320"], ["seed=2", "total_steps=320"], ["seed=3", "total_steps=320"]]
     d = _fake_sweep(tmp_path, "ext", "id-3", "2026-01-01T00:00:00", grid=grid)
     now = time.time()
-    for job in range(3):
-        rec = {"job": job, "overrides": [grid[job][0], "total_steps=160"], "status": "FINISHED", "run_id": f"r{job}"}
+    for job in range(3):  # jobs 0 and 1 recorded at the first budget; job 2 continued to 320 and recorded again
+        overrides = grid[job] if job == 2 else [grid[job][0], "total_steps=160"]
+        rec = {"job": job, "overrides": overrides, "status": "FINISHED", "run_id": f"r{job}"}
         (d / "jobs" / f"{job:04d}.json").write_text(json.dumps(rec))
     _fake_checkpoint(d / "0" / "checkpoints", 10, now - 100, latest=True)  # 160 steps, the first budget
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
@@ -366,7 +367,7 @@ def test_sweep_status_during_an_extension(tmp_path, state):
     rows = {r["job"]: r for r in st["jobs"]}
     assert [rows[i]["state"] for i in range(3)] == ["stopped", "running", "finished"]
     assert [(rows[i]["step"], rows[i]["planned"]) for i in range(3)] == [(160, 320), (192, 320), (320, 320)]
-    assert rows[0]["note"] == "finished an earlier budget; sweep_extend continues it"
+    assert rows[0]["note"] == "finished total_steps=160; sweep_extend continues it to 320"
     assert rows[1]["rate"] == pytest.approx(4.0)
     assert st["remaining_steps"] == 160 + 128 and "all jobs finished" not in text
 
