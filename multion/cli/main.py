@@ -127,6 +127,20 @@ def describe_error(cmd: str, e: BaseException, args: List[str]) -> Tuple[str, in
             f"'multion {cmd} --debug ...' shows the traceback)"), 1
 
 
+def _failed_sweep_job(error: BaseException) -> bool:
+    """A job of a sweep refused by ``validate`` (one value of the grid is invalid): record it as
+    failed with its message, as a job failing in training is, so that the sweep's end names the
+    reason. False outside a sweep."""
+    from multion.experiments.sweep import job_context, record_job
+
+    ctx = job_context()
+    if ctx is None:
+        return False
+    record_job(ctx, "FAILED", error=error)
+    print(f"job {ctx['job']} failed: {_one_line(str(error))}")
+    return True
+
+
 def main(argv: Optional[List[str]] = None) -> None:
     """The console script.  Every error prints one line ``multion <command>: <message>`` on stderr
     and exits non-zero; ``--debug`` (or ``HYDRA_FULL_ERROR=1``) shows the traceback instead."""
@@ -201,7 +215,12 @@ def _run(cmd: str, args: List[str]) -> None:
         from multion.cli.schema import validate
 
         try:
-            validate(cmd, cfg, _overrides())
+            try:
+                validate(cmd, cfg, _overrides())
+            except ConfigError as e:
+                if cmd == "train" and _failed_sweep_job(e):  # the grid goes on; the sweep's end names it
+                    return None
+                raise
             return fn(cfg)
         except (Exception, KeyboardInterrupt, SystemExit) as e:  # noqa: BLE001
             if isinstance(e, SystemExit) and (e.code is None or e.code == 0):

@@ -355,8 +355,8 @@ def _added_keys(cfg: Any, overrides: List[str]) -> None:
         if not o.startswith("+") or "=" not in o:
             continue
         key = o.split("=", 1)[0].lstrip("+")
-        if not key or key.startswith("hydra.") or key == "hydra" or "/" in key:
-            continue
+        if not key or key.startswith("hydra.") or key == "hydra" or "/" in key or _is_config_group(key):
+            continue  # +group=option adds a config (configs/<group>/option.yaml), not a key
         parent_path, _, leaf = key.rpartition(".")
         parent = _lookup(cfg, parent_path)[0][1] if parent_path else cfg
         if parent is None or not hasattr(parent, "keys"):
@@ -370,6 +370,17 @@ def _added_keys(cfg: Any, overrides: List[str]) -> None:
         where = parent_path or "the config"
         raise ConfigError(f"{o}: {where} has no key {leaf!r} ('+' adds keys only to open groups){hint}; "
                           f"keys of {where}: {', '.join(keys)}")
+
+
+def _is_config_group(name: str) -> bool:
+    """``name`` is a config group of the initialised Hydra (a folder of ``configs/``)."""
+    try:
+        from hydra.core.global_hydra import GlobalHydra
+
+        gh = GlobalHydra.instance()
+        return gh.is_initialized() and name in gh.config_loader().list_groups("")
+    except Exception:  # noqa: BLE001 - not under Hydra
+        return False
 
 
 def _is_structured(node: Any) -> bool:

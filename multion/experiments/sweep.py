@@ -72,7 +72,7 @@ def _swept_keys(config: DictConfig) -> List[str]:
     keys = []
     for o in OverridesParser.create().parse_overrides(args):
         if o.is_sweep_override():
-            keys.append(o.get_key_element())
+            keys.append(o.get_key_element().lstrip("+~"))  # +group=a,b: the factor is the group
     return keys
 
 

@@ -1,11 +1,15 @@
 """Sweeps: a two-job grid on a temporary mlflow store (parent run + tagged children), a grid that
-survives a failed job, and a sweep over an option that does not exist failing before any job."""
+survives a failed job, a sweep over an option that does not exist failing before any job, jobs
+refused by the config check, and the protocols of the named grids."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from tests.cli.test_cli import TINY
 
@@ -140,7 +144,7 @@ def test_the_small_reproduction_grids_fix_their_protocol():
 def test_the_learning_grids_fix_their_protocol():
     """learn_1on_agents: ProjNeuralMap small (first, slowest factor) and NoMap on learn_1on, whose
     NoMap jobs are learn_1on's own; learn_kon: NoMap + aux on 2-ON and 3-ON, 600k, val, seed
-    slowest (README, Results)."""
+    slowest; recipe_1on_c: the reference's recipe against train.yaml's (README, Results)."""
     from hydra import compose, initialize_config_module
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -173,6 +177,17 @@ def test_the_learning_grids_fix_their_protocol():
             assert j.agent.name == "no_map" and sorted(j.loss.aux) == ["direction", "distance", "observed"]
             assert (j.total_steps, j.eval_split, j.eval_episodes, j.eval_deterministic) == (600_000, "val", 200, True)
 
+        recipe = jobs_of("recipe_1on_c")  # the reference's recipe against train.yaml's, seed slowest
+        assert [(j.seed, j.ppo.linear_decay, j.ppo.max_grad_norm, j.loss.aux_grad_mode) for j in recipe] == [
+            (0, True, 0.2, "joint"), (0, False, 0.5, "separate"), (1, True, 0.2, "joint"), (1, False, 0.5, "separate")]
+        for j in recipe:
+            assert (j.dataset.num_goals, j.total_steps, j.eval_split, j.eval_episodes) == (1, 300_000, "val", 200)
+            assert j.ppo.decay_steps is None and sorted(j.loss.aux) == ["direction", "distance", "observed"]
+        plain = compose("train", overrides=["preset=learn_1on", "total_steps=300000", "seed=1", "threads=1",
+                                            "renderer.num_threads=1", "compare_random=false"])
+        recipe[3].sweep_name = plain.sweep_name
+        assert recipe[3] == plain  # recipe_change=none is train.yaml's recipe itself
+
 
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose, initialize_config_module
@@ -197,3 +212,33 @@ def test_named_ablations_expand_to_the_papers_grids():
                         for j in jobs[:: 3]}
             want = 6 if name.startswith("aux") else 2
             assert len(aux_sets) == want, (name, aux_sets)
+
+
+def test_a_config_group_added_with_plus_is_an_option_not_a_key():
+    """+recipe_change=reference selects configs/recipe_change/reference.yaml (ablation=recipe_1on_c
+    sweeps it); a '+' key on a fixed node is still refused."""
+    from hydra import compose, initialize_config_module
+
+    from multion.cli.main import load_plugins
+    from multion.cli.schema import ConfigError, validate
+
+    load_plugins()
+    with initialize_config_module("multion.configs", version_base=None):
+        cfg = compose("train", overrides=["+recipe_change=reference"])
+        validate("train", cfg, ["+recipe_change=reference"])
+        assert (cfg.ppo.linear_decay, cfg.ppo.max_grad_norm, cfg.loss.aux_grad_mode) == (True, 0.2, "joint")
+        assert compose("train", overrides=["+recipe_change=none"]) == compose("train")
+        cfg = compose("train", overrides=["+ppo.lrr=1e-4"])
+        with pytest.raises(ConfigError, match=r"ppo has no key 'lrr'.*did you mean 'ppo.lr'"):
+            validate("train", cfg, ["+ppo.lrr=1e-4"])
+
+
+def test_a_job_refused_by_the_config_check_is_recorded_with_its_reason(tmp_path):
+    """Each job of this grid fails validation (seed=-5): the sweep's end names the reason for each,
+    where it said 'its process ended without one'; the '+group' factor is named without its '+'."""
+    args = [*TINY_SWEEP, "tracking=none", "seed=-5", "+recipe_change=reference,none", f"hydra.sweep.dir={tmp_path / 's'}"]
+    p = run_sweep(args, tmp_path)
+    assert p.returncode != 0 and "0 of 2 jobs finished" in p.stdout
+    assert p.stdout.count("ConfigError: seed=-5 is invalid; valid: an integer in [0, 2**32)") == 2, p.stdout[-3000:]
+    assert "ended without one" not in p.stdout
+    assert json.loads((tmp_path / "s" / "sweep.json").read_text())["factors"] == ["recipe_change"]

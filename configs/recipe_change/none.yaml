@@ -1,0 +1,2 @@
+# @package _global_
+# train.yaml's small-budget recipe as it is (the row to compare the others against).
