@@ -23,6 +23,8 @@ COMMANDS: Dict[str, tuple] = {
     "table": ("multion.cli.commands", "table", "the paper-style table of a sweep from mlflow: multion table <sweep>"),
     "sweep_status": ("multion.cli.sweep_commands", "sweep_status",
                      "which jobs of a sweep finished / run / stopped (step) / wait, and its ETA: multion sweep_status <sweep>"),
+    "sweep_drain": ("multion.cli.sweep_commands", "sweep_drain",
+                    "let a sweep's jobs in training finish and start no new one: multion sweep_drain <sweep>"),
     "plot": ("multion.cli.commands", "plot", "learning curves of a sweep (mean +/- std over seeds) as a PNG: multion plot <sweep>"),
     "video": ("multion.cli.commands", "video", "a GIF / MP4 of one episode: RGB, depth, maps, predicted target"),
     "probe": ("multion.cli.commands", "probe", "linear probes (observed / direction / distance) on checkpoints' GRU state"),
@@ -190,7 +192,7 @@ def _run(cmd: str, args: List[str]) -> None:
         load_plugins()
     except ImportError as e:
         raise ValueError(f"{e} (MULTION_PLUGINS={os.environ.get('MULTION_PLUGINS', '')!r})") from None
-    if cmd in ("table", "plot", "sweep_status") and args and "=" not in args[0] and not args[0].startswith("-"):
+    if cmd in ("table", "plot", "sweep_status", "sweep_drain") and args and "=" not in args[0] and not args[0].startswith("-"):
         args[0] = f"sweep={args[0]}"  # multion table aux_losses
     if cmd == "train":  # sweep_resume=<sweep>: the sweep's own directory (multion.experiments.sweep_state)
         from multion.experiments.sweep_state import resume_args

@@ -251,7 +251,7 @@ def job_context() -> Optional[Dict[str, Any]]:
 
 
 def record_job(ctx: Dict[str, Any], status: str, run_id: Optional[str] = None, error: Optional[BaseException] = None,
-               summary: Optional[Dict[str, float]] = None) -> str:
+               summary: Optional[Dict[str, float]] = None, note: Optional[str] = None) -> str:
     """Write a job's outcome into the sweep directory (read by ``SweepCallback.on_multirun_end``);
     returns the status recorded (a job stopped by a signal: STOPPED, whatever ``status`` said)."""
     d = Path(ctx["sweep_dir"]) / JOBS_DIR
@@ -266,6 +266,8 @@ def record_job(ctx: Dict[str, Any], status: str, run_id: Optional[str] = None, e
         rec["traceback"] = "".join(traceback.format_exception(type(error), error, error.__traceback__))[-4000:]
     if summary:
         rec["summary"] = summary
+    if note:
+        rec["note"] = note
     (d / f"{ctx['job']:04d}.json").write_text(json.dumps(rec, indent=2, default=str))
     after_record(ctx, rec)  # a submitit job stopped by its time-limit / preemption signal is requeued here
     return status

@@ -249,6 +249,27 @@ def _note_signal(signum: int) -> None:
 #: In a sweep's directory while it stops: later jobs, in any process, do not start, and a job that
 #: reaches training stops after its first update (with a checkpoint). Removed when the sweep resumes.
 STOP_FILE = ".stopping"
+#: In a sweep's directory once ``multion sweep_drain`` marked it: the jobs in training finish, no
+#: later job starts (each is recorded NOT_STARTED). Removed when the sweep ends or resumes.
+DRAIN_FILE = ".draining"
+
+
+def drain_sweep(sweep_dir: Any) -> None:
+    """Mark the sweep in ``sweep_dir`` as draining (see ``DRAIN_FILE``)."""
+    (Path(sweep_dir) / DRAIN_FILE).write_text(time.strftime("%Y-%m-%dT%H:%M:%S") + "\n")
+
+
+def draining(sweep_dir: Any) -> bool:
+    """Whether ``multion sweep_drain`` marked the sweep in ``sweep_dir``."""
+    return (Path(sweep_dir) / DRAIN_FILE).is_file()
+
+
+def _remove_marks(sweep_dir: Any) -> None:
+    for name in (STOP_FILE, DRAIN_FILE):
+        try:
+            (Path(sweep_dir) / name).unlink()
+        except OSError:
+            pass
 
 
 def _training_pids(sweep_dir: Path) -> List[int]:
@@ -313,10 +334,7 @@ def install_sweep_signals(sweep_dir: Any = None) -> None:
 
     if sweep_dir is not None:
         _STATE["sweep_dir"] = str(sweep_dir)
-        try:
-            (Path(sweep_dir) / STOP_FILE).unlink()
-        except OSError:
-            pass
+        _remove_marks(sweep_dir)
     if _note_signal not in trainer_stops.STOP_LISTENERS:
         trainer_stops.STOP_LISTENERS.append(_note_signal)
     if threading.current_thread() is not threading.main_thread() or _STATE["old_handlers"]:
@@ -332,10 +350,7 @@ def restore_sweep_signals() -> None:
         signal.signal(s, old)
     _STATE["old_handlers"] = {}
     if _STATE.get("sweep_dir"):
-        try:
-            (Path(_STATE["sweep_dir"]) / STOP_FILE).unlink()
-        except OSError:
-            pass
+        _remove_marks(_STATE["sweep_dir"])
 
 
 # -- a job: skip, resume, requeue -------------------------------------------------------------------
@@ -360,6 +375,13 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
         _STATE["signum"] = stopping_signal(ctx["sweep_dir"])
     if _STATE["signum"] is not None:
         print(f"job {num}: not started (the sweep is stopping: {signal_name(_STATE['signum'])})")
+        return False
+    if draining(ctx["sweep_dir"]):
+        from multion.experiments.sweep import record_job
+
+        if (read_record(ctx["sweep_dir"], num) or {}).get("status") != "FINISHED":
+            record_job(ctx, "NOT_STARTED", note="not started: the sweep was drained (multion sweep_drain)")
+        print(f"job {num}: not started (the sweep is draining: its jobs in training finish, no new one starts)")
         return False
     rec = read_record(ctx["sweep_dir"], num)
     latest = Path(str(cfg.checkpoint_dir)) / "latest.pt"

@@ -469,3 +469,28 @@ def test_sweep_extend_continues_finished_jobs_to_a_larger_budget(tmp_path):
         assert got == _history(ref_client, ref[job]["run_id"], "loss/total"), job
         assert after[job]["metrics"]["eval/success"] == ref[job]["metrics"]["eval/success"]
     assert _table_rows(store, tmp_path) == _table_rows(ref_store, tmp_path)
+
+
+@pytest.mark.slow  # one tiny job of 60 updates and a drain: about 40 s
+def test_sweep_drain_lets_the_job_in_training_finish_and_starts_no_other(tmp_path):
+    """multion sweep_drain from another shell while job 0 trains: job 0 runs to its end (finished,
+    not stopped), job 1 never starts and is recorded as not started with the reason, the sweep
+    ends with its resume line, and the mark goes with it."""
+    base = [o for o in GRID if not o.startswith(("total_steps", "checkpoint_every"))]
+    args = ["train", "-m", *base, "total_steps=960", "checkpoint_every=5", "seed=1,2", "tracking=none"]
+    sweep = tmp_path / "sweep"
+    run = [sys.executable, "-m", "multion", *args, f"hydra.sweep.dir={sweep}"]
+    proc = subprocess.Popen(run, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    _wait_for(sweep / "0" / "checkpoints" / "latest.pt", proc)  # at update 5 of 60
+    p = _cli(["sweep_drain", str(sweep)], tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "draining: job(s) 0 in training finish; job(s) 1 will not start" in p.stdout, p.stdout
+    out = proc.communicate(timeout=600)[0]
+    assert proc.returncode != 0, out[-3000:]
+    assert "1 of 2 jobs finished" in out and "job 1: not started (the sweep is draining" in out
+    assert "NOT_STARTED job 1 [" in out and "not started: the sweep was drained (multion sweep_drain)" in out
+    assert f"sweep_resume={sweep}" in out
+    jobs = {j["job"]: j for j in json.loads((sweep / "jobs.json").read_text())}
+    assert (jobs[0]["status"], jobs[1]["status"]) == ("FINISHED", "NOT_STARTED")
+    assert sweep_progress.checkpoint_progress(sweep / "0" / "checkpoints" / "latest.pt")["step"] == 960
+    assert not (sweep / "1" / "checkpoints").exists() and not (sweep / ".draining").exists()
