@@ -143,8 +143,7 @@ def test_the_small_reproduction_grids_fix_their_protocol():
 
 def test_the_learning_grids_fix_their_protocol():
     """learn_1on_agents: ProjNeuralMap small (first, slowest factor) and NoMap on learn_1on, whose
-    NoMap jobs are learn_1on's own; learn_kon: NoMap + aux on 2-ON and 3-ON, 600k, val, seed
-    slowest; recipe_1on_c: the reference's recipe against train.yaml's (README, Results)."""
+    NoMap jobs are learn_1on's own; learn_3on: NoMap + aux on 3-ON at its preset's 300k, val; recipe_1on_c: the reference's recipe against train.yaml's (README, Results)."""
     from hydra import compose, initialize_config_module
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -170,12 +169,11 @@ def test_the_learning_grids_fix_their_protocol():
             mine.sweep_name = theirs.sweep_name
             assert mine == theirs
 
-        kon = jobs_of("learn_kon")
-        assert [(j.dataset.num_goals, j.task.max_steps, j.seed) for j in kon] == [
-            (2, 300, 0), (3, 400, 0), (2, 300, 1), (3, 400, 1)]
-        for j in kon:
+        three = jobs_of("learn_3on")  # the preset's own budget
+        assert [(j.dataset.num_goals, j.task.max_steps, j.seed) for j in three] == [(3, 400, 0), (3, 400, 1)]
+        for j in three:
             assert j.agent.name == "no_map" and sorted(j.loss.aux) == ["direction", "distance", "observed"]
-            assert (j.total_steps, j.eval_split, j.eval_episodes, j.eval_deterministic) == (600_000, "val", 200, True)
+            assert (j.total_steps, j.eval_split, j.eval_episodes, j.eval_deterministic) == (300_000, "val", 200, True)
 
         recipe = jobs_of("recipe_1on_c")  # the reference's recipe against train.yaml's, seed slowest
         assert [(j.seed, j.ppo.linear_decay, j.ppo.max_grad_norm, j.loss.aux_grad_mode) for j in recipe] == [
