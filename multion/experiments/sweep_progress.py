@@ -81,7 +81,8 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
     rows = []
     for num in sorted(nums):
         rec = records.get(num) or {}
-        overrides = rec.get("overrides") or (grid[num] if num < len(grid) else [])
+        job_grid = grid[num] if num < len(grid) else []  # this job's overrides as the grid has them now
+        overrides = rec.get("overrides") or job_grid
         ckpt_dir = sweep_dir / str(num) / "checkpoints"
         prog = checkpoint_progress(ckpt_dir / "latest.pt") if (ckpt_dir / "latest.pt").is_file() else None
         holder = checkpoint_lock_holder(str(ckpt_dir)) if ckpt_dir.is_dir() else None
@@ -90,11 +91,11 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
                                "eta_s": None, "note": ""}
         if prog:
             row.update(step=prog["step"], planned=prog["planned"])
-            target = total_steps_of(grid[num] if num < len(grid) else [])
+            target = total_steps_of(job_grid)
             if target is not None and prog["steps_per_update"]:  # the grid's budget (sweep_extend raises it)
                 spu = prog["steps_per_update"]
                 row["planned"] = max(1, math.ceil(target / spu)) * spu
-        earlier = earlier_budget(rec, grid[num] if num < len(grid) else [])
+        earlier = earlier_budget(rec, job_grid)
         if holder is not None:
             row["state"] = "running"
             row["note"] = f"pid {holder[0]} on {holder[1]}"
