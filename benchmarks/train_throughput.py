@@ -12,10 +12,19 @@ warm-up update, then ``--reps`` repetitions of, interleaved:
 * update:   ``Trainer.update_policy`` (epochs x minibatches of recurrent PPO + aux losses);
 * e2e:      ``rollout + update`` per training iteration.
 
+An untrained policy calls FOUND on a quarter of its steps, so its episodes last about 4 steps,
+which a trained agent's do not (30-150 steps in 1-ON): the GRU's cost over a rollout depends on
+where its episodes end. ``--found-bias -2.8`` (the default) lowers the FOUND logit so that the
+policy calls it on about 2 % of its steps, and the episodes last about as long as in training
+(``0``: the untrained policy as it is).
+
 All rates are env steps per second (medians over the reps), measured in the same process one
 after the other, so the ratios (rollout / env, e2e / env) are what to compare across machines.
 
-Each agent runs once per renderer (``--renderers``); ProjNeuralMap also once per map update
+Each agent runs once per precision (``--precisions fp32 bf16``: the conv encoders' ``precision``),
+GRU implementation (``--gru-impls unrolled packed``: ``gru_impl``, how the update runs the GRU) and
+number of minibatches (``--minibatches 4 2``: sequences per minibatch = envs / minibatches), and
+once per renderer (``--renderers``); ProjNeuralMap also once per map update
 (``--map-updates fast reference``: the update replaying the map writes in one autograd node, or
 step by step) and projection grid (``--projection-grids 32 0``: points per frame, 0 = f_o's own
 feature grid, 4 x 4 at 64 x 64), so that a configuration's cost is a ratio within one run.
@@ -24,6 +33,8 @@ Usage::
 
     python benchmarks/train_throughput.py                       # 4 agents, 64x64, 16 envs
     python benchmarks/train_throughput.py --agents no_map --size 128 --threads 2 --reps 5
+    python benchmarks/train_throughput.py --agents no_map --threads 1 --precisions fp32 bf16 \
+        --gru-impls packed unrolled --minibatches 4 2
     python benchmarks/train_throughput.py --agents no_map proj_neural_map --renderers open3d heightmap \
         --map-updates fast reference --projection-grids 32 0
 """
@@ -31,6 +42,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import itertools
 import statistics
 import time
 from typing import Dict, List
@@ -50,7 +62,7 @@ def build_trainer(agent: str, args, extra=()) -> "object":
     load_plugins()
     overrides = [
         f"agent={agent}", f"num_envs={args.envs}", f"renderer.width={args.size}", f"renderer.height={args.size}",
-        f"ppo.num_steps={args.steps}", f"ppo.epochs={args.epochs}", f"ppo.num_minibatches={args.minibatches}",
+        f"ppo.num_steps={args.steps}", f"ppo.epochs={args.epochs}",
         "tracking=none", "eval_episodes=0", "progress=false", f"threads={args.threads}",
         f"renderer.num_threads={args.threads}", f"total_steps={10 ** 9}", f"seed={args.seed}",
         f"dataset.num_episodes={args.episodes}",
@@ -84,6 +96,8 @@ def time_act(trainer) -> float:
 
 def bench_agent(agent: str, args, extra=()) -> Dict[str, float]:
     trainer = build_trainer(agent, args, extra)
+    with torch.no_grad():  # episodes as long as in training (the module docstring)
+        trainer.agent.actor.bias[0] += args.found_bias
     obs, _ = trainer.env.reset(seed=args.seed)
     trainer.storage.set_first(obs, torch.ones(trainer.num_envs, dtype=torch.bool))
     rng = np.random.default_rng(args.seed)
@@ -105,6 +119,8 @@ def bench_agent(agent: str, args, extra=()) -> Dict[str, float]:
         rates["e2e"].append(n / (r + u))
     out = {k: statistics.median(v) for k, v in rates.items()}
     out["params"] = sum(p.numel() for p in trainer.agent.parameters())
+    out["precision"] = trainer.precision.name
+    out["gru_impl"] = trainer.agent.gru_impl
     trainer.env.close()
     return out
 
@@ -116,13 +132,19 @@ def main() -> None:
     p.add_argument("--size", type=int, default=64)
     p.add_argument("--steps", type=int, default=128, help="rollout length (ppo.num_steps)")
     p.add_argument("--epochs", type=int, default=2)
-    p.add_argument("--minibatches", type=int, default=4)
+    p.add_argument("--minibatches", type=int, nargs="+", default=[4],
+                   help="ppo.num_minibatches values to compare (sequences per minibatch: envs / this)")
+    p.add_argument("--precisions", nargs="+", default=["auto"], choices=["auto", "fp32", "bf16"],
+                   help="precision values to compare (the conv encoders')")
+    p.add_argument("--gru-impls", nargs="+", default=["auto"], choices=["auto", "unrolled", "packed", "spans"],
+                   help="gru_impl values to compare (spans: one torch.nn.GRU call per span between resets, "
+                        "nets.gru_spans, an older reference)")
+    p.add_argument("--found-bias", type=float, default=-2.8,
+                   help="added to the untrained policy's FOUND logit (episodes as long as in training; 0: none)")
     p.add_argument("--episodes", type=int, default=50, help="train episodes to generate")
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--gru", nargs="+", default=["packed"], choices=["packed", "spans"],
-                   help="GRU over sequences: packed (the agents' own) and/or spans (the older reference)")
     p.add_argument("--renderers", nargs="+", default=["auto"], help="renderer= values to compare")
     p.add_argument("--map-updates", nargs="+", default=["fast"], choices=["fast", "reference"],
                    help="ProjNeuralMap's agent.map_update values to compare")
@@ -132,12 +154,16 @@ def main() -> None:
                    help="config overrides for every row (e.g. preset=learn_2on agent.crop_size=25)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    from multion.core.precision import BF16_CPU_FLAGS, cpu_flags
+
     sets = " ".join(args.set) + "; " if args.set else ""
-    print(f"# {sets}{args.envs} envs, {args.size}x{args.size}, rollout {args.steps}, {args.epochs} epochs x "
-          f"{args.minibatches} minibatches, {args.threads} threads, median of {args.reps} reps; env steps/s")
-    print("| agent | renderer | map update | grid | GRU | params | env | act | rollout | update | end-to-end "
-          "| rollout/env | e2e/env |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    flags = [f for f in (*BF16_CPU_FLAGS, "avx512f") if f in cpu_flags()]
+    print(f"# {sets}{args.envs} envs, {args.size}x{args.size}, rollout {args.steps}, {args.epochs} epochs, "
+          f"{args.threads} threads, FOUND bias {args.found_bias:g}, median of {args.reps} reps; env steps/s; "
+          f"CPU flags: {' '.join(flags) or 'none of ' + ', '.join(BF16_CPU_FLAGS)}; torch {torch.__version__}")
+    print("| agent | renderer | map update | grid | precision | GRU | minibatches | params | env | act | rollout "
+          "| update | end-to-end | rollout/env | e2e/env |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     from multion.agents import nets
 
     packed = nets.RecurrentActorCritic._run_gru
@@ -146,15 +172,18 @@ def main() -> None:
         if agent == "proj_neural_map":
             variants = [(u, g, [f"agent.map_update={u}", f"agent.projection_grid={g}"])
                         for u in args.map_updates for g in args.projection_grids]
-        for renderer in args.renderers:
-            for update, grid, extra in variants:
-                for mode in args.gru:
-                    nets.RecurrentActorCritic._run_gru = (
-                        packed if mode == "packed" else lambda self, x, h, s: nets.gru_spans(self.gru, x, h, s))
-                    r = bench_agent(agent, args, [f"renderer={renderer}", *extra, *args.set])
-                    print(f"| {agent} | {renderer} | {update} | {grid} | {mode} | {r['params'] / 1e6:.2f} M | "
-                          f"{r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | {r['update']:.0f} | {r['e2e']:.0f} | "
-                          f"{r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |", flush=True)
+        for renderer, (update, grid, extra), precision, impl, mbs in itertools.product(
+                args.renderers, variants, args.precisions, args.gru_impls, args.minibatches):
+            nets.RecurrentActorCritic._run_gru = (
+                packed if impl != "spans" else lambda self, x, h, s: nets.gru_spans(self.gru, x, h, s))
+            r = bench_agent(agent, args, [f"renderer={renderer}", f"precision={precision}",
+                                          f"gru_impl={'packed' if impl == 'spans' else impl}",
+                                          f"ppo.num_minibatches={mbs}", *extra, *args.set])
+            print(f"| {agent} | {renderer} | {update} | {grid} | {r['precision']} | "
+                  f"{'spans' if impl == 'spans' else r['gru_impl']} | {mbs} | "
+                  f"{r['params'] / 1e6:.2f} M | {r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | "
+                  f"{r['update']:.0f} | {r['e2e']:.0f} | {r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |",
+                  flush=True)
     nets.RecurrentActorCritic._run_gru = packed
 
 

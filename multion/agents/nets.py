@@ -26,11 +26,15 @@ from __future__ import annotations
 import math
 from typing import Any, Dict, Iterable, Mapping, Optional, Sequence, Tuple
 
+import numpy as np
 import torch
+from numba import njit
 from torch import nn
 
+from multion.agents.gru import resolve_gru_impl, unrolled_gru
 from multion.agents.policy import Policy, PolicyOutput, State
 from multion.core.build import check_required_sensors
+from multion.core.precision import FP32, Precision
 from multion.core.types import CameraSpec
 
 #: Number of goal classes (target-class embedding size) and of previous-action ids (0 = none).
@@ -114,14 +118,44 @@ class ConvEncoder(nn.Module):
         """(channels, h, w) of the conv feature map."""
         self.fc = layer_init(nn.Linear(c * oh * ow, out_dim))
         self.out_dim = out_dim
+        self.precision: Precision = FP32
+        """What the convs and the linear layer compute in (``set_precision``)."""
+
+    def set_precision(self, precision: Precision) -> None:
+        """Compute in ``precision`` (bf16: under ``torch.autocast``; the outputs stay float32)."""
+        self.precision = precision
 
     def forward_features(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """(embedding (N, out_dim), conv feature map (N, C, h, w))."""
-        f = self.convs(x)
-        return torch.relu(self.fc(f.flatten(1))), f
+        """(embedding (N, out_dim), conv feature map (N, C, h, w)), both float32.
+
+        The inputs arrive channels-last (``RgbdEncoder.prepare`` permutes an (N, H, W, C) tensor,
+        the map agents their embedded (N, S, S, E) crops), the layout oneDNN's convolutions prefer."""
+        dtype = self.precision.dtype
+        if dtype is None:
+            f = self.convs(x)
+            return torch.relu(self.fc(f.flatten(1))), f
+        with torch.autocast(self.precision.device_type, dtype=dtype):
+            f = self.convs(x)
+            e = self.fc(f.flatten(1))
+        return torch.relu(e.float()), f.float()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_features(x)[0]
+
+
+RGB_SCALE = 1.0 / 255.0
+"""uint8 rgb -> [0, 1] (a float32 multiplication, on the CPU kernel and the torch path alike)."""
+
+
+@njit(cache=True)
+def _rgbd_kernel(rgb, depth, out):  # pragma: no cover - jitted
+    """``out[i] = (rgb[i] * RGB_SCALE, depth[i])`` over the (P, 3) / (P,) / (P, 4) pixel rows."""
+    s = np.float32(RGB_SCALE)
+    for i in range(rgb.shape[0]):
+        out[i, 0] = rgb[i, 0] * s
+        out[i, 1] = rgb[i, 1] * s
+        out[i, 2] = rgb[i, 2] * s
+        out[i, 3] = depth[i]
 
 
 RGBD_SPEC: ConvSpec = ((32, 8, 4), (64, 4, 2), (32, 3, 1))
@@ -137,9 +171,18 @@ class RgbdEncoder(ConvEncoder):
 
     @staticmethod
     def prepare(rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
-        """(N, H, W, 3) uint8 rgb and (N, H, W, 1) float depth -> (N, 4, H, W) float32."""
-        x = torch.cat([rgb.float() / 255.0, depth.float()], dim=-1)
-        return x.permute(0, 3, 1, 2)
+        """(N, H, W, 3) uint8 rgb and (N, H, W, 1) float depth -> (N, 4, H, W) float32 (rgb / 255,
+        depth), channels-last in memory (a permuted (N, H, W, 4) tensor).
+
+        On the CPU one numba pass writes the interleaved tensor (torch's cast, divide and
+        concatenate take three passes, the last with a strided write)."""
+        if rgb.device.type == "cpu" and rgb.dtype == torch.uint8 and depth.dtype == torch.float32:
+            out = torch.empty(*rgb.shape[:-1], 4)
+            _rgbd_kernel(rgb.contiguous().numpy().reshape(-1, 3), depth.contiguous().numpy().reshape(-1),
+                         out.numpy().reshape(-1, 4))
+        else:
+            out = torch.cat([rgb.float() * RGB_SCALE, depth.float()], dim=-1)
+        return out.permute(0, 3, 1, 2)
 
 
 class MapEncoder(ConvEncoder):
@@ -198,6 +241,8 @@ class RecurrentActorCritic(Policy):
         super().__init__()
         self.cfg = cfg
         self.camera = camera
+        self.gru_impl = "auto"
+        """How the PPO update runs the GRU over a sequence (``multion.agents.gru.GRU_IMPLS``)."""
         self.hidden_size = int(cfg.hidden_size)
         if self.hidden_size < 1:
             raise ValueError(f"hidden_size must be >= 1, got {cfg.hidden_size}")
@@ -226,6 +271,14 @@ class RecurrentActorCritic(Policy):
                 nn.init.zeros_(p)
         self.actor = layer_init(nn.Linear(self.hidden_size, NUM_ACTIONS), 0.01)
         self.critic = layer_init(nn.Linear(self.hidden_size, 1), 1.0)
+
+    def set_precision(self, precision: Precision) -> "RecurrentActorCritic":
+        """Run every conv encoder (f_o, f_m) in ``precision`` (``multion.core.precision``); the GRU,
+        the heads and the parameters stay float32."""
+        for m in self.modules():
+            if isinstance(m, ConvEncoder):
+                m.set_precision(precision)
+        return self
 
     # -- hooks for subclasses ------------------------------------------------------------------
     def build_inputs(self, obs_shapes: Optional[Mapping[str, Any]]) -> int:
@@ -277,15 +330,19 @@ class RecurrentActorCritic(Policy):
     def _run_gru(self, x: torch.Tensor, h: torch.Tensor, starts: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """GRU over (T, B, D) with the hidden state zeroed where ``starts`` (T, B).
 
-        One step (acting): a plain GRU call.  A sequence (the PPO update): every episode segment
-        of every env becomes its own row of ONE packed-sequence GRU call, so the GRU runs as many
-        sequential steps as the longest segment (not T) on a batch of all segments — the same
-        result as stepping (tested), without a Python loop over the resets.
+        One step (acting): a plain GRU call.  A sequence (the PPO update), by ``gru_impl``:
+        ``unrolled`` (``multion.agents.gru.unrolled_gru``: one autograd node with a hand-written
+        backward, the resets as a mask), or ``packed``: every episode segment of every env becomes
+        its own row of ONE packed-sequence GRU call, so the GRU runs as many sequential steps as
+        the longest segment (not T) on a batch of all segments.  Both give the same result as
+        stepping (tested).
         """
         T, B = x.shape[:2]
         if T == 1:
             h = h * (~starts[0]).to(h.dtype).view(1, -1, 1)
             return self.gru(x, h)
+        if resolve_gru_impl(self.gru_impl, x.device.type) == "unrolled":
+            return unrolled_gru(self.gru, x, h, starts)
         if not bool(starts[1:].any()):  # no reset inside: one call over the whole sequence
             return self.gru(x, h * (~starts[0]).to(h.dtype).view(1, -1, 1))
         dev = x.device

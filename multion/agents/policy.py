@@ -51,11 +51,14 @@ class Policy(nn.Module):
         """Run T steps for B envs; ``episode_start`` is a (T, B) bool tensor."""
         raise NotImplementedError
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(
         self, obs: Dict[str, torch.Tensor], state: State, episode_start: torch.Tensor, deterministic: bool = False
     ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, State]:
-        """One step for B envs (obs without the T dim): (actions, log_probs, values, new_state)."""
+        """One step for B envs (obs without the T dim): (actions, log_probs, values, new_state).
+
+        Runs in ``torch.inference_mode``: its outputs are inference tensors, which may be read,
+        copied and cloned (the rollout storage clones the state it keeps), not saved for a backward."""
         out = self.forward({k: v.unsqueeze(0) for k, v in obs.items()}, state, episode_start.unsqueeze(0))
         dist = torch.distributions.Categorical(logits=out.logits[0])
         actions = out.logits[0].argmax(-1) if deterministic else dist.sample()

@@ -211,7 +211,7 @@ def evaluate(cfg: DictConfig) -> None:
         t0 = time.perf_counter()
         env = make_vector_env(env_cfg, progress=cfg.progress)
         device = resolve_device(cfg.device)
-        policy = load_policy(ckpt, env, device)
+        policy = load_policy(ckpt, env, device, cfg.precision)
         agent = PolicyActor(policy, env.num_envs, device, deterministic=cfg.deterministic)
         name = f"{ckpt['agent_name']} ({os.path.basename(cfg.checkpoint)}, {ckpt['env_steps']} steps)"
     else:
@@ -412,7 +412,7 @@ def probe(cfg: DictConfig) -> None:
     results = {}
     for path in cfg.checkpoints:
         data = collect(path, cfg.split, int(cfg.num_episodes), int(cfg.num_envs), int(cfg.seed), cfg.device,
-                       progress=cfg.progress)
+                       progress=cfg.progress, precision=cfg.precision)
         label = str(path) if str(path) not in results else f"{path} ({len(results) + 1})"
         results[label] = fit_probes(data, float(cfg.train_fraction), int(cfg.seed))
     print(f"\nlinear probes on the GRU state, {cfg.num_episodes} episodes of split {cfg.split!r} per checkpoint "

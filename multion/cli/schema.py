@@ -13,6 +13,8 @@ from typing import Any, Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from multion.agents.gru import GRU_IMPLS
+from multion.core.precision import PRECISIONS
 from multion.train.distributed import DistributedConfig
 from multion.train.config import LossConfig, PPOConfig
 from multion.sim.dataset import DatasetConfig
@@ -103,6 +105,8 @@ class EvalCommandConfig(EnvSchema):
     """Learned agents act by argmax (the paper's evaluation); False samples."""
     device: str = "cpu"
     """Torch device for a learned agent: cpu, cuda, auto."""
+    precision: str = "auto"
+    """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else fp32), fp32 or bf16."""
 
 
 @dataclass
@@ -125,6 +129,13 @@ class TrainCommandConfig(EnvSchema):
     """Torch device: cpu, cuda, cuda:1 or auto (CUDA when there is one)."""
     threads: int = 0
     """torch CPU threads (0: torch's default; under torchrun, the machine's cores / ranks on it)."""
+    precision: str = "auto"
+    """Precision of the conv encoders (f_o, f_m) in the rollout, the update and the final evaluation:
+    auto (bf16 where the CPU has AMX or AVX512-BF16, or the GPU supports bf16; else fp32), fp32 or
+    bf16. The GRU, the heads, the losses and the optimizer stay fp32."""
+    gru_impl: str = "auto"
+    """How the PPO update runs the GRU over a rollout: unrolled (one autograd node, a hand-written
+    backward), packed (torch.nn.GRU over packed episode segments) or auto (packed on CUDA, else unrolled)."""
     distributed: DistributedConfig = field(default_factory=DistributedConfig)
     """Data-parallel training, active when launched by torchrun or srun with more than one rank."""
     train_split: str = "train"
@@ -231,6 +242,8 @@ class VideoCommandConfig:
     """Steps in the strip (None: 5 evenly spaced over the episode)."""
     device: str = "cpu"
     """Torch device."""
+    precision: str = "auto"
+    """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else fp32), fp32 or bf16."""
 
 
 @dataclass
@@ -255,6 +268,8 @@ class ProbeCommandConfig:
     """Accuracies and confusion matrices as JSON (None: none)."""
     device: str = "cpu"
     """Torch device."""
+    precision: str = "auto"
+    """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else fp32), fp32 or bf16."""
     progress: bool = True
     """Show progress bars."""
 
@@ -301,6 +316,8 @@ _RULES = {
     "device": (lambda v: isinstance(v, str) and (v in ("auto", "cpu", "cuda", "mps") or v.startswith("cuda:")),
                "auto, cpu, cuda or cuda:<index>"),
     "format": (lambda v: v in ("markdown", "latex", "csv"), "markdown, latex or csv"),
+    "precision": (lambda v: v in PRECISIONS, ", ".join(PRECISIONS)),
+    "gru_impl": (lambda v: v in GRU_IMPLS, ", ".join(GRU_IMPLS)),
 }
 
 _ENV_RULES = [("num_envs", ">=1"), ("dataset.num_episodes", ">=1"), ("dataset.num_goals", ">=1"),
@@ -308,7 +325,8 @@ _ENV_RULES = [("num_envs", ">=1"), ("dataset.num_episodes", ">=1"), ("dataset.nu
 _TRAIN_RULES = _ENV_RULES[:4] + [("task.max_steps", ">=1"),
     ("total_steps", ">=1"), ("checkpoint_every", ">=1"), ("keep_checkpoints", "null|>=1"), ("threads", ">=0"),
     ("seed", "seed"), ("stats_window", ">=1"), ("eval_episodes", ">=0"), ("eval_envs", ">=1"),
-    ("train_split", "split"), ("eval_split", "split"), ("device", "device"),
+    ("train_split", "split"), ("eval_split", "split"), ("device", "device"), ("precision", "precision"),
+    ("gru_impl", "gru_impl"),
     ("ppo.num_steps", ">=1"), ("ppo.epochs", ">=1"), ("ppo.num_minibatches", ">=1"), ("ppo.lr", ">0"),
     ("ppo.eps", ">0"), ("ppo.gamma", "(0,1]"), ("ppo.gae_lambda", "[0,1]"), ("ppo.max_grad_norm", ">0"),
     ("loss.rl.clip", ">0"), ("loss.rl.value_coef", "float>=0"), ("loss.rl.entropy_coef", "float>=0"),
@@ -317,14 +335,14 @@ _TRAIN_RULES = _ENV_RULES[:4] + [("task.max_steps", ">=1"),
 #: The value rules of each command, by dotted key (``*``: every child).
 COMMAND_RULES = {
     "train": _TRAIN_RULES,
-    "eval": _ENV_RULES + [("seed", "seed"), ("device", "device")],
+    "eval": _ENV_RULES + [("seed", "seed"), ("device", "device"), ("precision", "precision")],
     "episodes": [("dataset.num_episodes", ">=1"), ("dataset.num_goals", ">=1"), ("dataset.seed", "seed"),
                  ("dataset.split", "split")],
     "render": [("split", "split"), ("index", ">=0"), ("seed", "seed")],
     "video": [("split", "split"), ("episode", ">=0"), ("seed", "seed"), ("fps", ">=1"), ("max_steps", "null|>=1"),
-              ("device", "device")],
+              ("device", "device"), ("precision", "precision")],
     "probe": [("split", "split"), ("num_episodes", ">=1"), ("num_envs", ">=1"), ("seed", "seed"),
-              ("train_fraction", "(0,1)"), ("device", "device")],
+              ("train_fraction", "(0,1)"), ("device", "device"), ("precision", "precision")],
     "table": [("format", "format")],
     "plot": [("window", ">=1")],
 }

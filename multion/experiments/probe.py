@@ -21,7 +21,7 @@ PROBES = {"observed": ("observed_label", 2), "direction": ("direction_label", No
 
 
 def collect(checkpoint: str, split: str, num_episodes: int, num_envs: int, seed: int = 0, device: str = "cpu",
-            progress: bool = False) -> Dict[str, np.ndarray]:
+            progress: bool = False, precision: str = "auto") -> Dict[str, np.ndarray]:
     """Roll out ``checkpoint`` on ``num_episodes`` episodes; per step: ``features`` (M, H), the
     labels ``observed``, ``direction``, ``distance`` (M,) and the ``episode`` index (M,)."""
     from tqdm.auto import tqdm
@@ -38,7 +38,7 @@ def collect(checkpoint: str, split: str, num_episodes: int, num_envs: int, seed:
                                     extra_sensors=[key for key, _ in PROBES.values()])
     env = make_vector_env(env_cfg, num_envs=min(num_envs, num_episodes))
     dev = resolve_device(device)
-    policy = load_policy(ckpt, env, dev)
+    policy = load_policy(ckpt, env, dev, precision)
     obs, _ = env.reset(seed=seed)
     n = env.num_envs
     state = policy.initial_state(n, dev)

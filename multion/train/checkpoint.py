@@ -45,11 +45,15 @@ def checkpoint_env_config(ckpt: Dict[str, Any], dataset: Optional[Dict[str, Any]
     return env_cfg
 
 
-def load_policy(ckpt: Dict[str, Any], env, device: torch.device):
+def load_policy(ckpt: Dict[str, Any], env, device: torch.device, precision: str = "auto"):
     """The checkpoint's learned agent for ``env`` (its observation spaces and camera, built from
-    ``checkpoint_env_config``), weights loaded, in eval mode."""
+    ``checkpoint_env_config``), weights loaded, in eval mode, its conv encoders in ``precision``
+    (``auto|fp32|bf16``, ``multion.core.precision``)."""
+    from multion.core.precision import Precision
+
     policy = build_agent(ckpt["config"]["agent"], env.single_observation_space, env.camera).to(device)
     policy.load_state_dict(ckpt["model"])
+    policy.set_precision(Precision.resolve(precision, device))
     return policy.eval()
 
 

@@ -43,6 +43,8 @@ from multion.train import distributed
 from multion.train.gradients import minibatch_gradient, sum_terms
 from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.agents.build import build_agent
+from multion.agents.gru import resolve_gru_impl
+from multion.core.precision import Precision
 from multion.core.build import check_required_sensors
 from multion.core.registry import config_to_dict
 from multion.train.checkpoint import (
@@ -170,6 +172,10 @@ class Trainer:
                                    final_obs=self.ppo.bootstrap_truncated)
         sensors = list(self.env.single_observation_space.spaces)
         self.agent = build_agent(c["agent"], self.env.single_observation_space, self.env.camera).to(self.device)
+        self.precision = Precision.resolve(c.get("precision", "auto"), self.device)
+        """The conv encoders' precision on this machine (a runtime fact: the config keeps ``auto``)."""
+        self.agent.set_precision(self.precision)
+        self.agent.gru_impl = resolve_gru_impl(c.get("gru_impl", "auto"), self.device.type)
         rl = loss.get("rl") or {"name": "ppo"}
         self.rl_loss = RL_LOSSES.get(rl["name"])(RL_LOSSES.make_config(rl["name"], rl)).to(self.device)
         self.aux_losses = torch.nn.ModuleDict()
@@ -489,7 +495,8 @@ class Trainer:
         if self.dist.enabled and self.is_main:
             print(f"data-parallel training: {self.dist.world_size} ranks ({self.dist.source}, {self.dist.backend}) x "
                   f"{self.num_envs} envs = {self.num_envs * self.dist.world_size} envs")
-        self.tracker.start(params=c, tags={**run_tags(c), **self.extra_tags},
+        self.tracker.start(params=c, tags={**run_tags(c), "precision": self.precision.name,
+                                           "gru_impl": self.agent.gru_impl, **self.extra_tags},
                            run_name=c.get("run_name") or run_name_of(c), parent_run_id=self.parent_run_id,
                            run_id=getattr(self, "resumed_run_id", None) if resume else None)
         history: List[Dict[str, float]] = []

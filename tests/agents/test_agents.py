@@ -365,12 +365,14 @@ def test_seed_makes_init_deterministic_without_touching_global_rng():
         assert torch.equal(pa, pb)
 
 
+@pytest.mark.parametrize("impl", ["unrolled", "packed"])
 @pytest.mark.parametrize("name", ["no_map", "proj_neural_map"])
-def test_packed_gru_equals_stepping_with_many_resets_and_carried_state(name):
+def test_sequence_gru_equals_stepping_with_many_resets_and_carried_state(name, impl):
     """Several resets per env, envs that continue the previous rollout's episode (no start at
     t = 0, non-zero incoming state), an env that never resets: forward, final state and the
-    gradients equal stepping one step at a time."""
+    gradients equal stepping one step at a time, with either ``gru_impl``."""
     agent = make(name)
+    agent.gru_impl = impl
     T, B = 9, 4
     obs = random_obs(T, B, seed=3)
     starts = torch.zeros(T, B, dtype=torch.bool)
@@ -406,10 +408,12 @@ def test_packed_gru_equals_stepping_with_many_resets_and_carried_state(name):
             torch.testing.assert_close(p.grad, grads[n], atol=1e-4, rtol=1e-4, msg=lambda m: f"{n}: {m}")
 
 
-def test_packed_gru_equals_the_span_reference():
+@pytest.mark.parametrize("impl", ["unrolled", "packed"])
+def test_sequence_gru_equals_the_span_reference(impl):
     from multion.agents.nets import gru_spans
 
     agent = make("no_map")
+    agent.gru_impl = impl
     g = torch.Generator().manual_seed(9)
     T, B = 16, 5
     x = torch.randn(T, B, agent.gru.input_size, generator=g)

@@ -32,6 +32,9 @@ def tiny_cfg(tmp_path, agent="no_map", aux=("direction", "distance", "observed")
         "total_steps": 48,
         "seed": 0,
         "threads": 1,
+        # the same numbers on every machine (auto is bf16 only where the CPU has AMX / AVX512-BF16);
+        # tests/train/test_precision.py covers bf16
+        "precision": "fp32",
         "checkpoint_dir": str(tmp_path / "ckpt"),
         "checkpoint_every": 2,
         "eval_episodes": 0,
