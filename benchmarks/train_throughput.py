@@ -25,7 +25,7 @@ Each agent runs once per precision (``--precisions fp32 bf16``: the conv encoder
 GRU implementation (``--gru-impls unrolled packed``: ``gru_impl``, how the update runs the GRU) and
 number of minibatches (``--minibatches 4 2``: sequences per minibatch = envs / minibatches), and
 once per renderer (``--renderers``); ProjNeuralMap also once per map update
-(``--map-updates fast reference``: the update replaying the map writes in one autograd node, or
+(``--map-updates fused fast reference``: the writes and crops in one autograd node, the writes in one, or
 step by step) and projection grid (``--projection-grids 32 0``: points per frame, 0 = f_o's own
 feature grid, 4 x 4 at 64 x 64), so that a configuration's cost is a ratio within one run.
 
@@ -146,7 +146,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--renderers", nargs="+", default=["auto"], help="renderer= values to compare")
-    p.add_argument("--map-updates", nargs="+", default=["fast"], choices=["fast", "reference"],
+    p.add_argument("--map-updates", nargs="+", default=["fused"], choices=["fused", "fast", "reference"],
                    help="ProjNeuralMap's agent.map_update values to compare")
     p.add_argument("--projection-grids", nargs="+", type=int, default=[32],
                    help="ProjNeuralMap's agent.projection_grid values to compare (0: f_o's grid)")

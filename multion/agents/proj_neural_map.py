@@ -72,6 +72,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from multion.agents.base import AGENTS
+from multion.agents.map_crop import fused_write_crop
 from multion.agents.map_write import cumulative_max_write
 from multion.agents.nets import MapEncoder, RecurrentActorCritic
 from multion.core.types import CameraSpec
@@ -113,14 +114,19 @@ class ProjNeuralMapAgentConfig:
     """grid_sample interpolation of the crop: bilinear or nearest."""
     double_rotation_bug: bool = False
     """Reproduce the reference code's bug: rotate the patch by the heading twice on write."""
-    map_update: str = "fast"
-    """How the PPO update replays a sequence's map writes: "fast" (all steps in one autograd
-    node, ``multion.agents.map_write``) or "reference" (step by step; the same values and
-    gradients, kept to test the fast one against)."""
+    map_update: str = "fused"
+    """How the PPO update replays a sequence's map writes and crops: "fused" (writes and crops of all
+    steps in one autograd node that never holds more than one map per env, ``multion.agents.map_crop``;
+    CPU only, "fast" on other devices), "fast" (the writes in one autograd node,
+    ``multion.agents.map_write``, then ``grid_sample`` on the T maps) or "reference" (step by step);
+    the same values and gradients, each tested against the next."""
     visual_relu_last: bool = True
     """ReLU after f_o's last conv: the reference's ProjNeuralMap CNN has it, and the max-merge
     into a zero-initialised map needs non-negative features."""
 
+
+MAP_UPDATES = ("fused", "fast", "reference")
+"""Valid ``agent.map_update`` values (``ProjNeuralMapAgentConfig.map_update``)."""
 
 #: Camera and depth range when an agent is built without an env (tests, shapes): the defaults
 #: of the renderer (HFOV 79) and of ``sensors.depth`` (0.5-5 m).
@@ -175,8 +181,8 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
             raise ValueError(f"hfov must be in (0, 180) degrees, got {self.hfov}")
         if not cfg.min_height < cfg.max_height:
             raise ValueError(f"need agent.min_height < agent.max_height, got {cfg.min_height}, {cfg.max_height}")
-        if cfg.map_update not in ("fast", "reference"):
-            raise ValueError(f"agent.map_update must be 'fast' or 'reference', got {cfg.map_update!r}")
+        if cfg.map_update not in MAP_UPDATES:
+            raise ValueError(f"agent.map_update must be one of {', '.join(MAP_UPDATES)}, got {cfg.map_update!r}")
         if cfg.crop_mode not in ("bilinear", "nearest"):
             raise ValueError(f"agent.crop_mode must be 'bilinear' or 'nearest', got {cfg.crop_mode!r}")
         if not cfg.visual_relu_last:
@@ -295,7 +301,16 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         feats = feats.view(T, B, c, -1)
         cells = cells.view(T, B, -1)
         grids = grids.view(T, B, *grids.shape[1:])
-        if torch.is_grad_enabled() and self.cfg.map_update == "fast":
+        update = self.cfg.map_update
+        if torch.is_grad_enabled() and update == "fused" and feats.device.type == "cpu":
+            s = self.crop_size
+            # f_m computes in bf16 under precision=bf16: the kernel writes the crops in it directly
+            dtype = self.map_encoder.precision.dtype or torch.float32
+            crops, last = fused_write_crop(feats, cells, episode_start, state["map"].flatten(2), grids, m,
+                                           self.cfg.crop_mode, dtype)
+            crops = crops.view(T * B, s, s, c).permute(0, 3, 1, 2)  # channels-last (N, C, S, S)
+            return self.map_encoder(crops), {"map": last.view(B, c, m, m)}
+        if torch.is_grad_enabled() and update in ("fused", "fast"):
             maps, last = cumulative_max_write(feats, cells, episode_start, state["map"].flatten(2))
             crops = self.read(maps.view(T * B, c, m, m), grids.flatten(0, 1))
             return self.map_encoder(crops), {"map": last.view(B, c, m, m)}

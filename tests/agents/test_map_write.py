@@ -64,9 +64,9 @@ def test_a_reset_ends_every_source_of_that_env(dtype):
     assert grad.flatten().tolist() == [2.0, 0.0, 1.0]  # steps 0-1 from the first, step 2 its own
 
 
-def _pair(**overrides):
+def _pair(update: str = "fast", **overrides):
     cfg = {"hidden_size": HIDDEN, "map_size": 32, "crop_size": 21, "projection_grid": 12, **overrides}
-    fast = AGENTS.get("proj_neural_map")(AGENTS.make_config("proj_neural_map", {**cfg, "map_update": "fast"}),
+    fast = AGENTS.get("proj_neural_map")(AGENTS.make_config("proj_neural_map", {**cfg, "map_update": update}),
                                          obs_shapes=shapes(64), seed=0)
     ref = AGENTS.get("proj_neural_map")(AGENTS.make_config("proj_neural_map", {**cfg, "map_update": "reference"}),
                                         obs_shapes=shapes(64), seed=0)
@@ -74,9 +74,11 @@ def _pair(**overrides):
     return fast, ref
 
 
+@pytest.mark.parametrize("update, crop_mode", [("fast", "bilinear"), ("fused", "bilinear"), ("fused", "nearest")])
 @pytest.mark.parametrize("seed", [0, 3])
-def test_agent_outputs_losses_and_gradients_equal_the_reference(seed):
-    fast, ref = _pair()
+def test_agent_outputs_losses_and_gradients_equal_the_reference(seed, update, crop_mode):
+    """``map_update=fast`` and ``fused`` against the step-by-step replay."""
+    fast, ref = _pair(update, crop_mode=crop_mode)
     T, B = 10, 3
     obs = random_obs(T, B, seed=seed)
     obs["gps"] = obs["gps"] * 0.5  # stay within the 24-cell map more often
