@@ -186,6 +186,19 @@ def test_the_learning_grids_fix_their_protocol():
         recipe[3].sweep_name = plain.sweep_name
         assert recipe[3] == plain  # recipe_change=none is train.yaml's recipe itself
 
+        batch = jobs_of("learn_1on_batch")  # the recurrent batch shape: 4 x 4 against 2 x 8 sequences
+        assert [(j.ppo.num_minibatches, j.ppo.epochs, j.seed) for j in batch] == [
+            (4, 2, 0), (4, 2, 1), (2, 2, 0), (2, 2, 1)]
+        for j in batch:
+            assert (j.agent.name, j.dataset.num_goals, j.total_steps, j.eval_split, j.eval_episodes) == (
+                "no_map", 1, 640_000, "val", 200)
+            assert (j.precision, j.gru_impl, j.threads) == ("auto", "auto", 1)
+        fp32 = jobs_of("learn_1on_fp32")  # its fp32 arm: the same jobs as learn_1on_batch's first two
+        assert [(j.precision, j.seed) for j in fp32] == [("fp32", 0), ("fp32", 1)]
+        for mine, theirs in zip(fp32, batch[:2]):
+            mine.sweep_name, mine.precision = theirs.sweep_name, theirs.precision
+            assert mine == theirs
+
 
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose, initialize_config_module
