@@ -41,7 +41,7 @@ def run_cli(args, cwd: Path, ok: bool = True) -> subprocess.CompletedProcess:
 
 def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():
     base = compose_cfg("train", [])
-    assert base.num_envs == 16 and base.dataset.num_goals == 1 and base.total_steps == 320_000
+    assert base.num_envs == 16 and base.dataset.num_goals == 1 and base.total_steps == 400_000
     assert base.ppo.max_grad_norm == 0.5 and not base.ppo.linear_decay and base.loss.aux_grad_mode == "separate"
     assert base.loss.aux_clip_every == 8
     paper = compose_cfg("train", ["preset=paper"])
