@@ -28,7 +28,10 @@ from tests.cli.test_cli import TINY, compose_cfg
 WORKER = Path(__file__).with_name("dist_worker.py")
 ROOT = Path(__file__).resolve().parents[2]
 # the lr / clip decay on (the main job's recipe keeps them constant): its schedule must survive N -> M resume
-BASE = [*TINY, "tracking=none", "eval_episodes=0", "dataset.num_episodes=16", "ppo.num_minibatches=1", "ppo.linear_decay=true"]
+# fp32: the gradients of 2 ranks x 8 envs and of 1 x 16 are compared to 1e-4, which bf16 convolutions
+# (precision=auto on a CPU with AMX) do not keep across batch shapes
+BASE = [*TINY, "tracking=none", "eval_episodes=0", "dataset.num_episodes=16", "ppo.num_minibatches=1", "ppo.linear_decay=true",
+        "precision=fp32"]
 
 
 def free_port() -> int:
