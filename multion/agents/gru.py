@@ -69,6 +69,7 @@ class _UnrolledGRU(torch.autograd.Function):
             torch.addcmul(n, g_t[:, 1], h - n, out=y_t)
             h = y_t
         ctx.save_for_backward(x, h0, keep, w_ih, w_hh, y, gates, gh)
+        ctx.resets = resets
         return y, y[-1].clone()
 
     @staticmethod
@@ -85,7 +86,7 @@ class _UnrolledGRU(torch.autograd.Function):
         dgh = x.new_empty(T, B, 3, H)
         dhs = x.new_empty(T, B, H)  # dL/dh_t (through the output and the later steps)
         carry = grad_h  # autograd materialises absent output gradients as zeros
-        resets = set(torch.nonzero((keep != 1).any(dim=1)).flatten().tolist())
+        resets = ctx.resets
         for t in range(T - 1, -1, -1):
             dh = torch.add(carry, grad_y[t], out=dhs[t])
             dgh_t = torch.mul(dh.unsqueeze(1), c[t], out=dgh[t])

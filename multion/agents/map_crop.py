@@ -32,10 +32,8 @@ import numpy as np
 import torch
 from numba import njit, prange
 
+from multion.agents.map_write import INIT  # the same source bookkeeping as map_write's kernel
 from multion.core.threads import NumbaThreads
-
-INIT = -2
-"""``src`` of a cell that still holds the incoming map's value (-1: 0 after a reset)."""
 
 
 def crop_taps(grid: torch.Tensor, map_size: int, mode: str = "bilinear") -> Tuple[torch.Tensor, torch.Tensor]:
