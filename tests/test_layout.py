@@ -17,6 +17,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "multion"
 #: Floor of each top-level part; a module may import parts on its own floor or below.
 FLOORS = {
     "core": 0,
+    "pretrained": 0,  # data (weights files and their index): imports nothing of multion
     "sim": 1,
     "agents": 1,
     "losses": 1,

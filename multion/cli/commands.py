@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from typing import Optional
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
@@ -38,11 +39,16 @@ def _overridden_paths() -> list:
 def load_checkpoint(key: str, path: str) -> dict:
     """``load_checkpoint_file``, its error naming the config key (``resume=``, ``checkpoint=``)."""
     from multion.train.checkpoint import load_checkpoint_file
+    from multion.train.weights import resolve_weights_path
 
     try:
-        return load_checkpoint_file(path)
+        ckpt = load_checkpoint_file(resolve_weights_path(path))
     except (FileNotFoundError, ValueError) as e:
         raise type(e)(f"{key}={path}: {e}") from None
+    if key == "resume" and ckpt.get("weights_only"):
+        raise ValueError(f"resume={path} is a weights file (weights only, no optimizer, step count or envs): "
+                         f"it cannot be resumed; start a new run from it with init_from={path}")
+    return ckpt
 
 
 def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
@@ -183,7 +189,7 @@ def evaluate(cfg: DictConfig) -> None:
     from multion.agents import AGENTS
     from multion.core.build import build_plugin
     from multion.train.evaluate import evaluate as run_eval
-    from multion.train.evaluate import format_table, summarize, write_json
+    from multion.train.evaluate import format_found_breakdown, format_table, found_breakdown, summarize, write_json
     from multion.core.registry import config_to_dict
     from multion.sim.env import make_vector_env
 
@@ -227,6 +233,7 @@ def evaluate(cfg: DictConfig) -> None:
     print(f"\n{len(rows)} {env.episodes[0].num_goals}-ON episodes of split {cfg.dataset.split!r} "
           f"({len(env.sim.scenes)} scenes), agent {name}, seed {cfg.seed}")
     print(format_table({name: summary}))
+    print(format_found_breakdown(found_breakdown(rows)))
     steps = int(sum(r["episode_length"] for r in rows))
     print(f"setup {t1 - t0:.1f} s, {steps} steps in {t2 - t1:.1f} s ({steps / max(t2 - t1, 1e-9):.0f} env-steps/s)")
     write_json(cfg.out, {"agent": name, "config": config_to_dict(cfg), "summary": summary, "episodes": rows})
@@ -237,9 +244,8 @@ def train(cfg: DictConfig) -> None:
     """Train ``cfg.agent`` with PPO + ``cfg.loss.aux``; evaluate it (and the random agent) on val."""
     from multion.agents import AGENTS
     from multion.train.evaluate import evaluate as run_eval
-    from multion.train.evaluate import format_table, summarize
+    from multion.train.evaluate import format_found_breakdown, format_table, found_breakdown, summarize
     from multion.core.registry import config_to_dict
-    from multion.train.trainer import Trainer
     from multion.sim.env import make_vector_env
 
     from multion.experiments.sweep import job_context, record_job
@@ -248,11 +254,23 @@ def train(cfg: DictConfig) -> None:
         cfg = OmegaConf.create(resume_config(cfg, cfg.resume))
         print(f"resuming {cfg.resume} (its config, with the command line's overrides)")
     ctx = job_context()  # a job of a sweep (multirun): child of the sweep's parent run
+    record = _record_of(cfg, ctx)
+    if record and os.path.isfile(record[1]):  # finished on some machine, its record committed
+        from multion.experiments.records import read_record
+
+        rec = read_record(record[1])
+        print(f"{'job ' + str(ctx['job']) if ctx else 'this run'}: recorded in {record[1]} "
+              f"({rec.get('env_steps')} env steps, commit {str(rec.get('commit'))[:7]}): skipped (remove the record "
+              "to train it again)")
+        if ctx is not None:
+            record_job(ctx, "FINISHED", run_id=rec.get("run_id"), summary=(rec.get("eval") or {}).get("summary"),
+                       note=f"recorded in {record[1]}")
+        return
+    t_start = time.time()
     if ctx is None:
         preflight(cfg)
     if ctx is None:
-        trainer = Trainer(cfg)
-        result = trainer.train(resume=cfg.resume)
+        trainer, result = _run_training(cfg)
     else:
         if not cfg.get("run_name"):
             cfg.run_name = ctx["run_name"]
@@ -264,8 +282,7 @@ def train(cfg: DictConfig) -> None:
             return
         trainer = None
         try:
-            trainer = Trainer(cfg, tags=ctx["tags"], parent_run_id=ctx["parent_run_id"])
-            result = trainer.train(resume=cfg.resume)
+            trainer, result = _run_training(cfg, tags=ctx["tags"], parent_run_id=ctx["parent_run_id"])
         except (Exception, SystemExit) as e:  # the grid goes on; the sweep's end names the failure
             run_id = getattr(getattr(trainer, "tracker", None), "run_id", None)
             if record_job(ctx, "FAILED", run_id=run_id, error=e) == "STOPPED":  # stopped by a signal
@@ -273,6 +290,16 @@ def train(cfg: DictConfig) -> None:
             else:
                 print(f"job {ctx['job']} failed: {type(e).__name__}: {e}")
             return
+    if record and trainer.is_main and result["status"] == "FINISHED":
+        from multion.experiments.records import write_record
+
+        result["env_steps"] = trainer.step_offset + trainer.env_steps
+        path = write_record(os.path.dirname(record[1]), record[0], config=config_to_dict(cfg), result=result,
+                            factors=record[2], overrides=ctx["overrides"] if ctx else [],
+                            wall_s=time.time() - t_start, checkpoint=result.get("checkpoint"),
+                            weights=bool(cfg.get("record_weights")))
+        print(f"record: {path}")
+    if ctx is not None:
         record_job(ctx, result["status"], run_id=result.get("run_id"),
                    summary=(result.get("eval") or {}).get("summary"))
     if not trainer.is_main:  # a data-parallel job reports once, from rank 0
@@ -288,9 +315,36 @@ def train(cfg: DictConfig) -> None:
             rnd = AGENTS.get("random")(AGENTS.make_config("random"), seed=cfg.seed)
             n = min(cfg.eval_episodes, len(env.episodes))
             rows["random"] = summarize(run_eval(env, rnd, n, seed=cfg.seed, progress=cfg.progress))
-        print(f"\n{cfg.eval_episodes} {cfg.dataset.num_goals}-ON episodes of split {cfg.eval_split!r}:")
+        print(f"\n{cfg.eval_episodes} {trainer.c['dataset']['num_goals']}-ON episodes of split {cfg.eval_split!r}:")
         print(format_table(rows))
+        print(format_found_breakdown(found_breakdown(result["eval"]["episodes"])))
         print(f"per-episode metrics: {result['eval']['path']}")
+
+
+def _record_of(cfg: DictConfig, ctx: Optional[dict]) -> Optional[tuple]:
+    """``(name, path, factors)`` of this job's record with ``record_dir`` set, else None."""
+    if not cfg.get("record_dir"):
+        return None
+    from multion.experiments.records import record_name, record_path
+    from multion.train.naming import run_name_of
+
+    factors = {k[len("factor."):]: v for k, v in (ctx or {}).get("tags", {}).items() if k.startswith("factor.")}
+    name = record_name(factors, fallback=str(cfg.get("run_name") or run_name_of(cfg)))
+    return name, record_path(str(cfg.record_dir), name), factors
+
+
+def _run_training(cfg: DictConfig, tags: Optional[dict] = None, parent_run_id: Optional[str] = None) -> tuple:
+    """Train one job: a ``Trainer``, or a chain of them when the config has ``stages``; returns the
+    (last) trainer and its result."""
+    from multion.core.registry import config_to_dict
+    from multion.train.trainer import Trainer
+
+    if cfg.get("stages"):
+        from multion.train.chain import run_chain
+
+        return run_chain(config_to_dict(cfg), tags=tags, parent_run_id=parent_run_id, resume=cfg.resume)
+    trainer = Trainer(cfg, tags=tags, parent_run_id=parent_run_id)
+    return trainer, trainer.train(resume=cfg.resume)
 
 
 def preflight(cfg: DictConfig) -> None:
@@ -315,6 +369,17 @@ def _sweep_store(cfg: DictConfig, command: str) -> tuple:
     return tr.get("uri") or "", tr.get("experiment") or "multion"
 
 
+def _records_dir(cfg: DictConfig) -> Optional[str]:
+    """The folder of job records a table / plot reads: a sweep argument that is a folder holding
+    records (``multion table docs/results/<grid>``); None: an mlflow sweep of that name."""
+    from multion.experiments.records import read_records
+
+    if not os.path.isdir(str(cfg.sweep)):
+        return None
+    read_records(str(cfg.sweep))  # a folder without records: named
+    return str(cfg.sweep)
+
+
 def table(cfg: DictConfig) -> None:
     """Print (and save, and log to the parent run) the table of a sweep."""
     import tempfile
@@ -326,20 +391,28 @@ def table(cfg: DictConfig) -> None:
     formats = {"markdown": "table.md", "latex": "table.tex", "csv": "table.csv"}
     if cfg.format not in formats:
         raise ValueError(f"format={cfg.format!r} is invalid; valid: {', '.join(formats)}")
-    paper = paper_table(cfg.paper, cfg.sweep)
-    uri, experiment = _sweep_store(cfg, "table")
-    parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
+    records = _records_dir(cfg)
+    paper = paper_table(cfg.paper, os.path.basename(os.path.normpath(records)) if records else cfg.sweep)
+    if records:  # a folder of job records (docs/results/<grid>): no mlflow store needed
+        from multion.experiments.records import read_records, records_as_runs
+
+        parent, children = None, records_as_runs(read_records(records))
+    else:
+        uri, experiment = _sweep_store(cfg, "table")
+        parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
     t = sweep_table(children, sweep=cfg.sweep)
     texts = {"table.md": to_markdown(t, paper=paper), "table.tex": to_latex(t), "table.csv": to_csv(t)}
     if cfg.contrast:
         texts["contrast.md"] = contrasts_markdown(contrasts(
             children, cfg.contrast, cfg.contrast_baseline, metrics=t["metrics"][:2], sweep=cfg.sweep))
-    print(f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')}): {sum(r['n'] for r in t['rows'])} finished runs"
+    source = f"records in {records}" if records else f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')})"
+    print(f"{source}: {sum(r['n'] for r in t['rows'])} finished runs"
           + (f", not finished: {', '.join(t['unfinished'])}" if t["unfinished"] else ""))
     print(texts[formats[cfg.format]])
     if "contrast.md" in texts:
         print("\n" + texts["contrast.md"])
-    if not (cfg.out_dir or cfg.log_artifact):
+    log = bool(cfg.log_artifact) and parent is not None
+    if not (cfg.out_dir or log):
         return
     with tempfile.TemporaryDirectory(prefix="multion-table-") as tmp:
         out_dir = cfg.out_dir or tmp
@@ -351,7 +424,7 @@ def table(cfg: DictConfig) -> None:
                 f.write(text + "\n")
         if cfg.out_dir:
             print(f"wrote {', '.join(paths)}")
-        if cfg.log_artifact:
+        if log:
             log_artifacts_to_run(uri, parent["run_id"], paths, "table")
 
 
@@ -361,17 +434,30 @@ def plot(cfg: DictConfig) -> None:
     from multion.experiments.table import TableError, find_sweep, row_label
     from multion.train.tracking import log_artifacts_to_run
 
-    uri, experiment = _sweep_store(cfg, "plot")
-    parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
-    groups, lacking = group_curves(uri, children, cfg.metric, lambda run: row_label(run, children))
+    records = _records_dir(cfg)
+    if records:  # a folder of job records: their curves
+        from multion.experiments.records import read_records, record_curve, records_as_runs
+
+        parent, children = None, records_as_runs(read_records(records))
+        groups, lacking = {}, []
+        for run in children:
+            curve = record_curve(run["record"], cfg.metric)
+            if curve:
+                groups.setdefault(row_label(run, children), []).append(curve)
+            else:
+                lacking.append(run["run_name"])
+    else:
+        uri, experiment = _sweep_store(cfg, "plot")
+        parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
+        groups, lacking = group_curves(uri, children, cfg.metric, lambda run: row_label(run, children))
     if not groups:
         raise TableError(f"sweep {cfg.sweep!r}: no run has the metric {cfg.metric!r} (runs: {', '.join(lacking)})")
     if lacking:
         print(f"runs without {cfg.metric!r} (left out): {', '.join(lacking)}")
-    title = f"sweep {cfg.sweep} ({parent['tags'].get('sweep_id')})"
+    title = f"records {records}" if records else f"sweep {cfg.sweep} ({parent['tags'].get('sweep_id')})"
     plot_learning_curves(dict(sorted(groups.items())), cfg.metric, cfg.out, window=cfg.window, title=title)
     print(f"wrote {cfg.out}: {len(groups)} curves, {sum(len(v) for v in groups.values())} runs")
-    if cfg.log_artifact:
+    if cfg.log_artifact and parent is not None:
         log_artifacts_to_run(uri, parent["run_id"], [cfg.out], "plots")
 
 

@@ -29,6 +29,8 @@ COMMANDS: Dict[str, tuple] = {
     "video": ("multion.cli.commands", "video", "a GIF / MP4 of one episode: RGB, depth, maps, predicted target"),
     "probe": ("multion.cli.commands", "probe", "linear probes (observed / direction / distance) on checkpoints' GRU state"),
     "eval": ("multion.cli.commands", "evaluate", "run an agent over N episodes and print Success / Progress / SPL / PPL"),
+    "pretrained": ("multion.cli.pretrained_command", "pretrained",
+                   "the models shipped with multion (use checkpoint=pretrained:<name>)"),
 }
 
 

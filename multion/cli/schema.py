@@ -151,6 +151,22 @@ class TrainCommandConfig(EnvSchema):
     """Keep only the newest N periodic checkpoints ``ckpt_*.pt`` (``latest.pt`` always); None: keep all."""
     resume: Optional[str] = None
     """Continue exactly from this checkpoint (step count, optimizer, lr schedule, RNG, envs)."""
+    stages: List[Any] = field(default_factory=list)
+    """A curriculum run as one job (``multion.train.chain``): a list of override mappings, each with its
+    own ``total_steps`` (and a ``name``); stage i > 0 starts from stage i - 1's final weights."""
+    stage: Optional[int] = None
+    """Set by a chain: the index of the stage this config is (in its checkpoints)."""
+    stage_base: Dict[str, Any] = field(default_factory=dict)
+    """Set by a chain: the job's value of every key a stage overrides (to rebuild the stages on resume)."""
+    record_dir: Optional[str] = None
+    """Write the finished job's record (config, commit, per-episode evaluation, training curve) to
+    ``<record_dir>/<job>.json`` (``multion.experiments.records``); a job whose record exists is skipped."""
+    record_weights: bool = False
+    """Also write the final weights (fp16, weights only) beside the record: ``<job>.weights.pt``."""
+    init_from: Optional[str] = None
+    """Start from the weights of this checkpoint, weights file or ``pretrained:<name>`` (weights only:
+    the optimizer, the step count and the schedules start fresh; the auxiliary heads are kept when
+    the set of auxiliary losses is the same)."""
     eval_episodes: int = 20
     """Episodes of eval_split evaluated at the end (0: none)."""
     eval_split: str = "val"
@@ -174,7 +190,8 @@ class TableCommandConfig:
     """``multion table <sweep>``: the paper-style table of a sweep, read from mlflow."""
 
     sweep: str = MISSING
-    """Sweep name (the ``sweep`` tag: ``aux_losses``, ``agents``, or a ``sweep_name=``)."""
+    """Sweep name (the ``sweep`` tag: ``aux_losses``, ``agents``, or a ``sweep_name=``), or a folder of
+    job records (``docs/results/<grid>``, written with ``record_dir=``), read without mlflow."""
     sweep_id: Optional[str] = None
     """A particular run of the sweep (its ``sweep_id`` tag); None: the newest."""
     tracking: Any = MISSING
@@ -201,7 +218,7 @@ class PlotCommandConfig:
     mean +/- std over seeds) as a PNG, also logged to the sweep's parent run."""
 
     sweep: str = MISSING
-    """Sweep name (the ``sweep`` tag)."""
+    """Sweep name (the ``sweep`` tag), or a folder of job records (``docs/results/<grid>``)."""
     sweep_id: Optional[str] = None
     """A particular run of the sweep; None: the newest."""
     tracking: Any = MISSING
@@ -438,8 +455,35 @@ def validate(command: str, cfg: Any, overrides: Optional[List[str]] = None) -> N
     if targets:
         raise ConfigError(f"{targets[0]}: multion configs name plugins with 'name', never '_target_' "
                           "(nothing here instantiates it); remove it")
+    _check_rules(command, cfg)
+    if command == "train" and cfg.get("stages"):
+        _validate_stages(cfg)
+
+
+def _check_rules(command: str, cfg: Any, prefix: str = "") -> None:
     for path, rule in COMMAND_RULES.get(command, []):
         check, valid = _RULES[rule]
         for key, value in _lookup(cfg, path):
             if not check(value):
-                raise ConfigError(f"{key}={value!r} is invalid; valid: {valid}")
+                raise ConfigError(f"{prefix}{key}={value!r} is invalid; valid: {valid}")
+
+
+def _validate_stages(cfg: Any) -> None:
+    """Each stage of a chain (``stages``) composed on the job's config and checked like the command
+    line: its keys exist, its types fit, its values are in range."""
+    from omegaconf import OmegaConf
+
+    from multion.train.chain import _overrides
+
+    for i, stage in enumerate(cfg.stages):
+        plain = OmegaConf.to_container(stage, resolve=True) if OmegaConf.is_config(stage) else stage
+        try:
+            over = _overrides(plain, i)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+        try:
+            merged = OmegaConf.merge(cfg, {**over, "stages": []})
+        except Exception as e:  # noqa: BLE001 - omegaconf's key / type errors: named with the stage
+            first = str(e).strip().splitlines()[0]
+            raise ConfigError(f"stages[{i}]: {first}") from None
+        _check_rules("train", merged, prefix=f"stages[{i}].")

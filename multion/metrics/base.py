@@ -34,6 +34,10 @@ class EpisodeStats:
         done: (N,) the episode has ended.
         wrong_found: (N,) it ended with a FOUND called too far from the current goal.
         timed_out: (N,) it ended by the time limit.
+        steps_at_found: (N, K) ``steps`` at the correct FOUND of goal j; NaN until then.
+        wrong_found_goal: (N,) at a wrong FOUND, the goal (index j) within the success distance of
+            the agent (the nearest), -1 when none was: j below ``goals_found`` is a goal already
+            found, above it a later one; -1 also when there was no wrong FOUND.
     """
 
     num_goals: np.ndarray
@@ -47,6 +51,8 @@ class EpisodeStats:
     done: np.ndarray
     wrong_found: np.ndarray
     timed_out: np.ndarray
+    steps_at_found: np.ndarray
+    wrong_found_goal: np.ndarray
 
     @classmethod
     def empty(cls, num_envs: int, max_goals: int) -> "EpisodeStats":
@@ -63,6 +69,8 @@ class EpisodeStats:
             done=np.zeros(n, bool),
             wrong_found=np.zeros(n, bool),
             timed_out=np.zeros(n, bool),
+            steps_at_found=np.full((n, k), np.nan),
+            wrong_found_goal=np.full(n, -1, np.int64),
         )
 
     def reset_env(self, env: int, num_goals: int, reference_lengths: Sequence[float], distance: float) -> None:
@@ -79,6 +87,8 @@ class EpisodeStats:
         self.done[env] = False
         self.wrong_found[env] = False
         self.timed_out[env] = False
+        self.steps_at_found[env] = np.nan
+        self.wrong_found_goal[env] = -1
 
     def select(self, envs: Any) -> "EpisodeStats":
         """A copy holding only ``envs`` (an index array or a boolean mask)."""

@@ -133,6 +133,7 @@ class MultiONVectorEnv(VectorEnv):
                 **values,
                 "episode_id": np.array([e.episode_id for e in self.task.episodes], dtype=object),
                 "scene_id": np.array([e.scene_id for e in self.task.episodes], dtype=object),
+                "found_log": found_log(st),
             }
             infos["_final_info"] = done.copy()
             if self.autoreset:
@@ -181,6 +182,28 @@ class MultiONVectorEnv(VectorEnv):
         self.task.previous_action[:] = state["previous_action"]
         if "seen" in state and self.task.oracle is not None:
             self.task.oracle.seen[...] = state["seen"]
+
+
+def found_log(stats: Any) -> np.ndarray:
+    """(N,) object array: how each env's episode went at its FOUND calls, as a dict per env:
+    ``end`` (``success``, ``wrong_found`` or ``time_limit``; ``running`` before the end),
+    ``found_steps`` (the step of each correct FOUND, in order) and ``wrong_found_goal`` (at a
+    wrong FOUND, the goal it was called within the success distance of: its index in the
+    episode, -1 for none; null without a wrong FOUND)."""
+    out = np.empty(len(stats.steps), dtype=object)
+    for e in range(len(out)):
+        found = int(stats.goals_found[e])
+        if stats.wrong_found[e]:
+            end = "wrong_found"
+        elif stats.timed_out[e]:
+            end = "time_limit"
+        elif found >= int(stats.num_goals[e]) > 0:
+            end = "success"
+        else:
+            end = "running"
+        out[e] = {"end": end, "found_steps": [int(v) for v in stats.steps_at_found[e, :found]],
+                  "wrong_found_goal": int(stats.wrong_found_goal[e]) if stats.wrong_found[e] else None}
+    return out
 
 
 class MultiONEnv(gymnasium.Env):

@@ -61,6 +61,9 @@ class TaskConfig:
     """And at most this many MiB of them (a 70 m^2 house's field at 5 cm: ~0.1 MiB)."""
     wrong_found_penalty: float = 0.0
     """Subtracted from the reward of a wrong FOUND (a number >= 0; the reference: 0, no penalty)."""
+    wrong_found_window: Optional[int] = None
+    """Apply ``wrong_found_penalty`` only to a wrong FOUND within this many actions after a correct
+    FOUND (1: the action straight after it); None: to every wrong FOUND."""
 
 
 class MultiONTask:
@@ -86,6 +89,10 @@ class MultiONTask:
         if isinstance(p, bool) or not isinstance(p, (int, float, np.integer, np.floating)) or not 0 <= p < np.inf:
             raise ValueError(f"task.wrong_found_penalty={p!r} is invalid: valid: a finite number >= 0 "
                              "(subtracted from the reward of a wrong FOUND; 0: no penalty, the reference)")
+        w = cfg.wrong_found_window
+        if w is not None and (isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 1):
+            raise ValueError(f"task.wrong_found_window={w!r} is invalid: valid: null (every wrong FOUND) or an "
+                             "integer >= 1 (actions after a correct FOUND)")
         self.cfg = cfg
         self.sim = sim
         n, k = sim.num_envs, len(GOAL_CLASSES)
@@ -127,6 +134,14 @@ class MultiONTask:
     def _current_distances(self, envs: np.ndarray, positions: np.ndarray) -> np.ndarray:
         return np.array([self.current_field(int(e)).lookup_xz(float(p[0]), float(p[2])) for e, p in zip(envs, positions)],
                         dtype=np.float64)
+
+    def _goal_near(self, env: int, point: np.ndarray) -> int:
+        """The index of the episode's goal nearest ``point`` (geodesic) if it lies within the
+        success distance, else -1."""
+        k = int(self.stats.num_goals[env])
+        d = np.array([self._fields[env][j].lookup_xz(float(point[0]), float(point[2])) for j in range(k)])
+        j = int(np.argmin(d))
+        return j if d[j] <= self.cfg.success_distance else -1
 
     # -- episodes -----------------------------------------------------------------------------
     def reset_env(self, env: int, episode: Episode) -> None:
@@ -216,6 +231,7 @@ class MultiONTask:
         if hit.any():
             idx = np.flatnonzero(hit)
             st.path_length_at_found[idx, st.goals_found[idx]] = st.path_length[idx]
+            st.steps_at_found[idx, st.goals_found[idx]] = st.steps[idx]
             st.goals_found[idx] += 1
             reward[idx] += self.cfg.success_reward
         # Distance to the (possibly new) current goal.  A goal switch re-bases the previous
@@ -225,10 +241,18 @@ class MultiONTask:
         reward[moved] += self.cfg.distance_reward_scale * (prev_d[moved] - new_d[moved])
         st.distance_to_goal[:] = new_d
         if self.cfg.wrong_found_penalty:
-            reward[miss] -= self.cfg.wrong_found_penalty
+            penalised = miss
+            if self.cfg.wrong_found_window is not None:
+                g = st.goals_found
+                last = np.where(g > 0, st.steps_at_found[envs, np.maximum(g - 1, 0)], np.nan)
+                with np.errstate(invalid="ignore"):
+                    penalised = miss & (st.steps - last <= self.cfg.wrong_found_window)
+            reward[penalised] -= self.cfg.wrong_found_penalty
 
         success = st.goals_found >= st.num_goals
         st.wrong_found |= miss
+        for e in np.flatnonzero(miss):  # which object, if any, the wrong FOUND was called at
+            st.wrong_found_goal[e] = self._goal_near(int(e), old[e])
         st.timed_out |= (st.steps >= self.cfg.max_steps) & ~success & ~miss
         st.done[:] = success | miss | st.timed_out
         self.ended_by_wrong_found[:] = miss

@@ -3,6 +3,8 @@
 * ``load_checkpoint_file`` unpickles with ``weights_only=True`` and an allow-list of the numpy
   types a checkpoint holds (RNG states included), then checks the format tag and the required
   keys; anything else is refused with the path and the type it held, and nothing in it runs.
+  It reads weights files too (``multion.train.weights``: weights and config only, marked
+  ``weights_only``), which can be evaluated and fine-tuned from but not resumed.
 * ``checkpoint_env_config`` / ``load_policy`` rebuild a checkpoint's env and its learned agent
   (``multion eval``, ``video``, ``probe``).
 * ``acquire_checkpoint_lock``: one run per checkpoint folder (a lock file with the pid and host;
@@ -120,17 +122,22 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
     except Exception as e:  # noqa: BLE001 - torch raises many kinds for a broken file
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise ValueError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}: {first})") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a multion checkpoint (expected format {CHECKPOINT_FORMAT!r})")
-    missing = sorted(k for k in CHECKPOINT_KEYS if k not in ckpt)
-    wrong = sorted(k for k, t in CHECKPOINT_KEYS.items() if k in ckpt and not isinstance(ckpt[k], t))
+    from multion.train.weights import WEIGHTS_FORMAT, WEIGHTS_KEYS, from_weights_file
+
+    fmt = ckpt.get("format") if isinstance(ckpt, dict) else None
+    if fmt not in (CHECKPOINT_FORMAT, WEIGHTS_FORMAT):
+        raise ValueError(f"{path} is not a multion checkpoint (expected format {CHECKPOINT_FORMAT!r}, "
+                         f"or {WEIGHTS_FORMAT!r} for a weights file)")
+    keys = CHECKPOINT_KEYS if fmt == CHECKPOINT_FORMAT else WEIGHTS_KEYS
+    missing = sorted(k for k in keys if k not in ckpt)
+    wrong = sorted(k for k, t in keys.items() if k in ckpt and not isinstance(ckpt[k], t))
     if missing or wrong:
         raise ValueError(f"checkpoint {path} is incomplete or damaged: "
                          + "; ".join(([f"missing key(s) {', '.join(missing)}"] if missing else [])
                                      + ([f"wrong type of {', '.join(wrong)}"] if wrong else [])))
     if not isinstance(ckpt["config"].get("agent"), dict):
         raise ValueError(f"checkpoint {path} is damaged: its config has no agent")
-    return ckpt
+    return ckpt if fmt == CHECKPOINT_FORMAT else from_weights_file(ckpt)
 
 
 # -- one run per checkpoint folder ------------------------------------------------------------------

@@ -53,6 +53,56 @@ def summarize(rows: Sequence[Dict[str, Any]]) -> Dict[str, float]:
     return {k: float(np.mean([r[k] for r in rows])) for k in keys}
 
 
+def found_breakdown(rows: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
+    """How the episodes of ``rows`` (``evaluate``'s, with their ``found_log``) ended.
+
+    Returns ``goals_found`` (episodes per number of goals found), ``ends`` (episodes per way of
+    ending: ``success``, ``time_limit``, ``wrong_found_at_found_goal`` (called at a goal already
+    found), ``wrong_found_at_later_goal`` (at a goal out of order), ``wrong_found_at_no_goal``),
+    ``median_length`` (episode length per number of goals found, unfinished episodes only) and
+    ``median_steps_to_wrong_found`` (steps from the last correct FOUND to a wrong one that
+    followed it, over the episodes that had both; null when none)."""
+    logs = [(r, r["found_log"]) for r in rows if isinstance(r.get("found_log"), dict)]
+    by_found: Dict[int, int] = {}
+    ends: Dict[str, int] = {}
+    lengths: Dict[int, List[float]] = {}
+    after: List[int] = []
+    for r, log in logs:
+        n = len(log["found_steps"])
+        by_found[n] = by_found.get(n, 0) + 1
+        end = log["end"]
+        if end == "wrong_found":
+            g = log.get("wrong_found_goal")
+            end += "_at_no_goal" if g is None or g < 0 else ("_at_found_goal" if g < n else "_at_later_goal")
+            if n:
+                after.append(int(r["episode_length"]) - int(log["found_steps"][-1]))
+        ends[end] = ends.get(end, 0) + 1
+        if log["end"] != "success":
+            lengths.setdefault(n, []).append(float(r["episode_length"]))
+    return {
+        "episodes": len(logs),
+        "goals_found": dict(sorted(by_found.items())),
+        "ends": dict(sorted(ends.items())),
+        "median_length": {n: float(np.median(v)) for n, v in sorted(lengths.items())},
+        "median_steps_to_wrong_found": float(np.median(after)) if after else None,
+    }
+
+
+def format_found_breakdown(b: Dict[str, Any]) -> str:
+    """``found_breakdown`` as three lines of text."""
+    if not b["episodes"]:
+        return "(no FOUND log in these results)"
+    found = " / ".join(f"{n}: {c}" for n, c in b["goals_found"].items())
+    ends = ", ".join(f"{k.replace('_', ' ')} {c}" for k, c in b["ends"].items())
+    lengths = ", ".join(f"{n} found: {v:.0f}" for n, v in b["median_length"].items())
+    lines = [f"episodes by goals found: {found}", f"ends: {ends}"]
+    if lengths:
+        lines.append(f"median length of unfinished episodes: {lengths}"
+                     + (f"; a wrong FOUND came a median {b['median_steps_to_wrong_found']:.0f} steps after "
+                        "the last correct one" if b["median_steps_to_wrong_found"] is not None else ""))
+    return "\n".join(lines)
+
+
 def format_table(summaries: Dict[str, Dict[str, float]], metrics: Sequence[str] = TABLE_METRICS, n: Optional[int] = None) -> str:
     """A Markdown table, one row per agent, metrics in percent as in the paper."""
     head = "| agent | " + " | ".join(m.upper() if len(m) <= 3 else m.capitalize() for m in metrics) + " |"

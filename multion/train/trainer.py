@@ -183,6 +183,12 @@ class Trainer:
             cls = AUX_LOSSES.get(aux_cfg.get("name", key))
             check_required_sensors("auxiliary loss", key, cls.required_sensors, sensors)
             self.aux_losses[key] = cls(AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg), self.agent.hidden_size)
+        self.init_info: Optional[Dict[str, Any]] = None  # what init_from loaded (weights only)
+        if c.get("init_from") and not c.get("resume"):  # a resumed run's checkpoint holds its weights
+            from multion.train.weights import apply_init, observation_shapes
+
+            self.init_info = apply_init(c["init_from"], self.agent, self.aux_losses,
+                                        config_to_dict(c["agent"])["name"], observation_shapes(c))
         self.aux_losses.to(self.device)
         # Every rank starts from rank 0's weights, then draws its own actions and episodes.
         self.dist.broadcast_module_(self.agent)
@@ -221,6 +227,13 @@ class Trainer:
         self.extra_tags = dict(tags or {})
         self.parent_run_id = parent_run_id
         self.last_checkpoint: Optional[str] = None
+        self.step_offset = 0
+        """Env steps of the stages before this one in a chain (``multion.train.chain``): metrics are
+        logged at ``step_offset + env_steps``."""
+        self.latest_dir: Optional[str] = None
+        """Where ``latest.pt`` goes; None: ``checkpoint_dir`` (a chain: the chain's folder)."""
+        self.continue_run_id: Optional[str] = None
+        """An mlflow run this run continues (a chain's later stages): its params are not logged again."""
         self._null_tracker = isinstance(self.tracker, NullTracker)
 
     # -- rollout ------------------------------------------------------------------------------
@@ -405,7 +418,7 @@ class Trainer:
         tmp = path + unique
         torch.save(self.state_dict(ranks), tmp)
         os.replace(tmp, path)  # atomic: a kill mid-write never leaves a broken checkpoint
-        latest = os.path.join(self.checkpoint_dir, "latest.pt")
+        latest = os.path.join(self.latest_dir or self.checkpoint_dir, "latest.pt")
         if os.path.abspath(path) != os.path.abspath(latest):
             shutil.copyfile(path, latest + unique)
             os.replace(latest + unique, latest)
@@ -430,6 +443,9 @@ class Trainer:
 
     def load_checkpoint(self, path: str) -> None:
         ckpt = load_checkpoint_file(path)
+        if ckpt.get("weights_only"):
+            raise ValueError(f"checkpoint {path} is a weights file (no optimizer, step count or envs): it cannot be "
+                             f"resumed; start from it with init_from={path}")
         want = config_to_dict(self.c["agent"])["name"]
         if ckpt["agent_name"] != want:
             raise ValueError(f"checkpoint {path} holds agent {ckpt['agent_name']!r}, this run trains {want!r}")
@@ -495,10 +511,11 @@ class Trainer:
         if self.dist.enabled and self.is_main:
             print(f"data-parallel training: {self.dist.world_size} ranks ({self.dist.source}, {self.dist.backend}) x "
                   f"{self.num_envs} envs = {self.num_envs * self.dist.world_size} envs")
-        self.tracker.start(params=c, tags={**run_tags(c), "precision": self.precision.name,
-                                           "gru_impl": self.agent.gru_impl, **self.extra_tags},
+        self.tracker.start(params=None if self.continue_run_id else c,
+                           tags={**run_tags(c), "precision": self.precision.name,
+                                 "gru_impl": self.agent.gru_impl, **self.extra_tags},
                            run_name=c.get("run_name") or run_name_of(c), parent_run_id=self.parent_run_id,
-                           run_id=getattr(self, "resumed_run_id", None) if resume else None)
+                           run_id=self.continue_run_id or (getattr(self, "resumed_run_id", None) if resume else None))
         history: List[Dict[str, float]] = []
         every = int(c.get("checkpoint_every", 10))
         bar = tqdm(total=self.planned_steps, initial=min(self.env_steps, self.planned_steps), unit="step",
@@ -533,8 +550,10 @@ class Trainer:
                     "train/lr": lr, "train/clip": clip, "train/update": self.update,
                 })
                 logs.update(self.episode_stats())
-                self.tracker.log_metrics(logs, step=self.env_steps)
-                history.append(dict(logs, env_steps=self.env_steps))
+                if c.get("stage") is not None:
+                    logs["train/stage"] = int(c["stage"])
+                self.tracker.log_metrics(logs, step=self.step_offset + self.env_steps)
+                history.append(dict(logs, env_steps=self.env_steps, step=self.step_offset + self.env_steps))
                 bar.update(self.steps_per_update)
                 bar.set_postfix({
                     "fps": f"{logs['train/fps']:.0f}",
@@ -621,7 +640,7 @@ class Trainer:
         rows = evaluate(env, actor, min(int(c["eval_episodes"]), len(env.episodes)), seed=self.seed,
                         progress=c.get("progress", True))
         summary = summarize(rows)
-        self.tracker.log_metrics({f"eval/{k}": v for k, v in summary.items()}, step=self.env_steps)
+        self.tracker.log_metrics({f"eval/{k}": v for k, v in summary.items()}, step=self.step_offset + self.env_steps)
         path = os.path.join(self.checkpoint_dir, "eval.json")
         os.makedirs(self.checkpoint_dir, exist_ok=True)
         write_json(path, {"summary": summary, "episodes": rows})

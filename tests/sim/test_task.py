@@ -84,6 +84,62 @@ def test_bad_wrong_found_penalty_is_named(sim, value):
         MultiONTask(TaskConfig(wrong_found_penalty=value), sim, None)
 
 
+def test_the_found_log_names_each_found_step_and_where_a_wrong_found_was_called(sim):
+    from multion.sim.env import found_log
+
+    task, _, _ = run(sim, PERFECT)
+    assert found_log(task.stats)[0] == {"end": "success", "found_steps": [10, 25, 38], "wrong_found_goal": None}
+    # goal 1 (red, x=4.5) found at step 10 from x=3.25; FOUND again at once: within 1.5 m of goal 0 only
+    task, _, _ = run(sim, [FWD] * 9 + [F, F])
+    assert found_log(task.stats)[0] == {"end": "wrong_found", "found_steps": [10], "wrong_found_goal": 0}
+    # walk on to x=7.25 (0.75 m from green, goal index 1) and FOUND before red: a later goal
+    task, _, _ = run(sim, [FWD] * 25 + [F])
+    assert found_log(task.stats)[0] == {"end": "wrong_found", "found_steps": [], "wrong_found_goal": 1}
+    task, _, _ = run(sim, [FWD, FWD, F])  # x=1.5: 3 m from red, near no goal
+    assert found_log(task.stats)[0]["wrong_found_goal"] == -1
+    task, _, _ = run(sim, [L] * 5, max_steps=5)
+    assert found_log(task.stats)[0] == {"end": "time_limit", "found_steps": [], "wrong_found_goal": None}
+
+
+def test_found_breakdown_counts_the_ways_episodes_ended():
+    from multion.train.evaluate import found_breakdown, format_found_breakdown
+
+    rows = [{"episode_length": 12, "found_log": {"end": "success", "found_steps": [5, 12], "wrong_found_goal": None}},
+            {"episode_length": 11, "found_log": {"end": "wrong_found", "found_steps": [10], "wrong_found_goal": 0}},
+            {"episode_length": 7, "found_log": {"end": "wrong_found", "found_steps": [4], "wrong_found_goal": 0}},
+            {"episode_length": 9, "found_log": {"end": "wrong_found", "found_steps": [], "wrong_found_goal": 1}},
+            {"episode_length": 3, "found_log": {"end": "wrong_found", "found_steps": [], "wrong_found_goal": -1}},
+            {"episode_length": 300, "found_log": {"end": "time_limit", "found_steps": [], "wrong_found_goal": None}}]
+    b = found_breakdown(rows)
+    assert b["goals_found"] == {0: 3, 1: 2, 2: 1}
+    assert b["ends"] == {"success": 1, "time_limit": 1, "wrong_found_at_found_goal": 2,
+                         "wrong_found_at_later_goal": 1, "wrong_found_at_no_goal": 1}
+    assert b["median_length"] == {0: 9.0, 1: 9.0}
+    assert b["median_steps_to_wrong_found"] == 2.0  # (11 - 10, 7 - 4)
+    text = format_found_breakdown(b)
+    assert "wrong found at found goal 2" in text and "median 2 steps after" in text
+
+
+def test_a_windowed_wrong_found_penalty_applies_only_right_after_a_correct_found(sim):
+    # FOUND again straight after the first correct FOUND: penalised (window 1)
+    _, rew, _ = run(sim, [FWD] * 9 + [F, F], wrong_found_penalty=0.5, wrong_found_window=1)
+    assert rew[10] == pytest.approx(-0.01 - 0.5)
+    # one step later than the window: not penalised
+    _, rew, _ = run(sim, [FWD] * 9 + [F, L, F], wrong_found_penalty=0.5, wrong_found_window=1)
+    assert rew[11] == pytest.approx(-0.01)
+    _, rew, _ = run(sim, [FWD] * 9 + [F, L, F], wrong_found_penalty=0.5, wrong_found_window=2)
+    assert rew[11] == pytest.approx(-0.01 - 0.5)
+    # before any correct FOUND: never penalised with a window
+    _, rew, _ = run(sim, [FWD, FWD, F], wrong_found_penalty=0.5, wrong_found_window=3)
+    assert rew[2] == pytest.approx(-0.01)
+
+
+@pytest.mark.parametrize("value", [0, -1, 1.5, True])
+def test_bad_wrong_found_window_is_named(sim, value):
+    with pytest.raises(ValueError, match=r"task.wrong_found_window=.* is invalid: valid: null"):
+        MultiONTask(TaskConfig(wrong_found_window=value), sim, None)
+
+
 def test_ended_by_wrong_found_outlives_the_reset(sim):
     """What the trainer reads after the vector env's auto-reset cleared ``stats.wrong_found``."""
     task, _, _ = run(sim, [FWD, F])

@@ -1,0 +1,210 @@
+"""Job records: a finished training job's results as a small JSON file in the repository.
+
+A machine can be replaced between two working stretches, and everything outside the repository
+(runs, the mlflow store, checkpoints) goes with it.  With ``record_dir=<folder>`` (an ablation
+sets ``docs/results/<grid>``) each finished job writes ``<folder>/<job>.json``:
+
+- ``job`` (the record's name: the job's swept factors, as its run name), ``factors``, ``overrides``;
+- ``config`` (the composed config), ``commit`` (the code's git commit), ``machine``, ``wall_s``;
+- ``env_steps`` and, for a chain, its ``stages``;
+- ``eval``: the split, the summary and every episode's metrics and FOUND log;
+- ``curve``: ``{metric: [[env step, value], ...]}`` of the headline training metrics
+  (``CURVE_KEYS``), from the job's mlflow run (the whole run, across resumes) or, without one,
+  from the job's own history;
+- ``weights`` (with ``record_weights=true``): the file name of the final weights beside it
+  (``multion.train.weights``: fp16, a few MB), from which a later job starts with ``init_from``.
+
+A sweep skips a job whose record exists (on a fresh clone too: ``sweep_resume`` / a new run of
+the same grid), and ``multion table`` / ``multion plot`` read a folder of records as they read an
+mlflow sweep (``records_as_runs`` gives them the same shape).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import re
+import uuid
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+RECORD_FORMAT = "multion-record-v1"
+
+#: The training metrics a record keeps the curve of.
+CURVE_KEYS = ("train/success", "train/progress", "train/spl", "train/ppl", "train/reward",
+              "train/episode_length", "diag/wrong_found", "train/stage")
+
+
+def record_name(factors: Dict[str, str], fallback: str = "job") -> str:
+    """A record's file stem for a job with swept ``factors`` (as its run name; ``fallback`` when
+    nothing is swept), with every character a file name should not hold replaced by ``_``."""
+    from multion.train.naming import job_run_name
+
+    name = job_run_name(factors) or fallback
+    return re.sub(r"[^A-Za-z0-9=,.+_-]", "_", name)
+
+
+def record_path(record_dir: str, name: str) -> str:
+    return os.path.join(record_dir, f"{name}.json")
+
+
+def _machine() -> Dict[str, Any]:
+    import torch
+
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "python": platform.python_version(), "torch": torch.__version__}
+
+
+def _dedupe(points: Sequence[Tuple[int, float]]) -> List[List[float]]:
+    """One point per step (the last logged: a resumed run may log a step twice), rounded."""
+    by_step: Dict[int, float] = {}
+    for step, value in points:
+        by_step[int(step)] = float(value)
+    return [[s, round(v, 5)] for s, v in sorted(by_step.items()) if v == v]
+
+
+def training_curve(history: Sequence[Dict[str, Any]], tracking: Optional[Dict[str, Any]] = None,
+                   run_id: Optional[str] = None) -> Dict[str, List[List[float]]]:
+    """``{metric: [[step, value], ...]}`` of ``CURVE_KEYS``: from the mlflow run when there is one
+    (all of it, across resumes and a chain's stages), else from ``history`` (``step`` or
+    ``env_steps`` of each entry)."""
+    if run_id and tracking and tracking.get("name") == "mlflow":
+        from multion.train.tracking import metric_history
+
+        try:
+            curve = {k: _dedupe(metric_history(tracking.get("uri") or "", run_id, k)) for k in CURVE_KEYS}
+            curve = {k: v for k, v in curve.items() if v}
+            if curve:
+                return curve
+        except Exception:  # noqa: BLE001 - a store that cannot be read: the job's own history
+            pass
+    out: Dict[str, List[List[float]]] = {}
+    for k in CURVE_KEYS:
+        pts = [(h.get("step", h.get("env_steps", 0)), h[k]) for h in history if k in h]
+        if pts:
+            out[k] = _dedupe(pts)
+    return out
+
+
+def _episodes(rows: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
+    keep = []
+    for r in rows:
+        keep.append({k: (round(v, 5) if isinstance(v, float) else v) for k, v in r.items()})
+    return keep
+
+
+def write_record(record_dir: str, name: str, *, config: Dict[str, Any], result: Dict[str, Any],
+                 factors: Optional[Dict[str, str]] = None, overrides: Sequence[str] = (), wall_s: float = 0.0,
+                 checkpoint: Optional[str] = None, weights: bool = False) -> str:
+    """Write the record of a finished job (atomically); returns its path."""
+    from multion.train.tracking import git_commit
+
+    os.makedirs(record_dir, exist_ok=True)
+    ev = result.get("eval") or {}
+    rec: Dict[str, Any] = {
+        "format": RECORD_FORMAT,
+        "job": name,
+        "factors": dict(factors or {}),
+        "overrides": list(overrides),
+        "status": result.get("status"),
+        "commit": git_commit(),
+        "machine": _machine(),
+        "wall_s": round(float(wall_s), 1),
+        "env_steps": int(result.get("env_steps") or 0),
+        "run_id": result.get("run_id"),
+        "config": config,
+        "eval": {"split": config.get("eval_split"), "episodes": len(ev.get("episodes") or []),
+                 "deterministic": config.get("eval_deterministic", True), "summary": ev.get("summary"),
+                 "per_episode": _episodes(ev.get("episodes") or [])},
+        "curve": training_curve(result.get("history") or [], config.get("tracking"), result.get("run_id")),
+    }
+    if result.get("stages"):
+        rec["stages"] = result["stages"]
+    if weights and checkpoint:
+        from multion.train.checkpoint import load_checkpoint_file
+        from multion.train.weights import export_weights
+
+        wname = f"{name}.weights.pt"
+        export_weights(load_checkpoint_file(checkpoint), os.path.join(record_dir, wname),
+                       info={"record": name, "summary": ev.get("summary")})
+        rec["weights"] = wname
+    path = record_path(record_dir, name)
+    tmp = f"{path}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(rec, f, indent=None, separators=(",", ":"), default=lambda o: o.item() if hasattr(o, "item") else str(o))
+            f.write("\n")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def read_record(path: str) -> Dict[str, Any]:
+    """One record, checked: a file that is not one is named with what is wrong."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            rec = json.load(f)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"record {path} cannot be read: {e}") from None
+    if not isinstance(rec, dict) or rec.get("format") != RECORD_FORMAT:
+        raise ValueError(f"{path} is not a multion job record (expected format {RECORD_FORMAT!r})")
+    return rec
+
+
+def read_records(record_dir: str) -> List[Dict[str, Any]]:
+    """Every record in ``record_dir`` (``*.json`` with the record format; other JSON files there,
+    such as a table's, are left out), sorted by name."""
+    if not os.path.isdir(record_dir):
+        raise ValueError(f"{record_dir}: no such folder of job records")
+    out = []
+    for f in sorted(os.listdir(record_dir)):
+        if not f.endswith(".json"):
+            continue
+        try:
+            out.append(read_record(os.path.join(record_dir, f)))
+        except ValueError:
+            continue
+    if not out:
+        raise ValueError(f"{record_dir}: the folder holds no job record (<job>.json files written with "
+                         "record_dir=)")
+    return out
+
+
+def is_record_dir(path: str) -> bool:
+    """``path`` is a folder that holds at least one job record."""
+    try:
+        return bool(os.path.isdir(path) and read_records(path))
+    except ValueError:
+        return False
+
+
+def records_as_runs(records: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
+    """Records in the shape ``tracking.read_runs`` gives runs (``run_id``, ``run_name``, ``status``,
+    ``tags`` with ``factor.<key>``, ``metrics`` with ``eval/<metric>``), for the table code."""
+    from multion.train.naming import run_tags
+
+    runs = []
+    for r in records:
+        tags = {k: str(v) for k, v in run_tags(r.get("config") or {}).items()}
+        tags.update({f"factor.{k}": str(v) for k, v in (r.get("factors") or {}).items()})
+        summary = (r.get("eval") or {}).get("summary") or {}
+        runs.append({"run_id": r["job"], "run_name": r["job"], "status": r.get("status") or "FINISHED",
+                     "tags": tags, "metrics": {f"eval/{k}": v for k, v in summary.items()},
+                     "start_time": 0, "record": r})
+    return runs
+
+
+def record_curve(record: Dict[str, Any], metric: str) -> List[Tuple[int, float]]:
+    """``[(step, value), ...]`` of ``metric`` in a record's training curve (empty when it has none)."""
+    return [(int(s), float(v)) for s, v in (record.get("curve") or {}).get(metric, [])]
