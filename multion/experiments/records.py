@@ -104,8 +104,9 @@ def _episodes(rows: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
 
 def write_record(record_dir: str, name: str, *, config: Dict[str, Any], result: Dict[str, Any],
                  factors: Optional[Dict[str, str]] = None, overrides: Sequence[str] = (), wall_s: float = 0.0,
-                 checkpoint: Optional[str] = None, weights: bool = False) -> str:
-    """Write the record of a finished job (atomically); returns its path."""
+                 checkpoint: Optional[str] = None, weights: bool = False, commit: Optional[str] = None) -> str:
+    """Write the record of a finished job (atomically); returns its path.  ``commit``: the code's
+    commit when it is not this process's (a record made afterwards from a run's files)."""
     from multion.train.tracking import git_commit
 
     os.makedirs(record_dir, exist_ok=True)
@@ -116,7 +117,7 @@ def write_record(record_dir: str, name: str, *, config: Dict[str, Any], result: 
         "factors": dict(factors or {}),
         "overrides": list(overrides),
         "status": result.get("status"),
-        "commit": git_commit(),
+        "commit": commit or git_commit(),
         "machine": _machine(),
         "wall_s": round(float(wall_s), 1),
         "env_steps": int(result.get("env_steps") or 0),
