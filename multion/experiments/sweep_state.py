@@ -124,6 +124,28 @@ def _quote_override(path: str) -> str:
     return path if re.fullmatch(r"[\w/.:@+-]+", path) else "'" + path.replace("\\", "\\\\").replace("'", "\\'") + "'"
 
 
+def _writes_records(args: List[str]) -> bool:
+    """The grid of ``args`` writes job records: ``record_dir=`` is given, or its ``ablation=`` file
+    sets it."""
+    if any(a.split("=", 1)[0].lstrip("+") == "record_dir" and a.split("=", 1)[1] not in ("", "null") for a in args
+           if "=" in a):
+        return True
+    import importlib.resources
+
+    import yaml
+
+    for a in args:
+        key, _, name = a.partition("=")
+        if key.lstrip("+") != "ablation" or not re.fullmatch(r"[\w-]+", name):
+            continue
+        try:
+            text = (importlib.resources.files("multion.configs") / "ablation" / f"{name}.yaml").read_text()
+            return bool((yaml.safe_load(text) or {}).get("record_dir"))
+        except (OSError, ValueError, yaml.YAMLError):
+            return False
+    return False
+
+
 def resume_args(args: List[str]) -> List[str]:
     """``multion train`` arguments with ``sweep_resume=<sweep>`` replaced by ``hydra.sweep.dir=<its
     directory>``; the directory is remembered for ``SweepCallback`` (unchanged without the key).
@@ -150,6 +172,13 @@ def resume_args(args: List[str]) -> List[str]:
                          f"(multion train -m <overrides> {RESUME_KEY}={value})")
     given = [a.split("=", 1)[1].strip("'\"") for a in args if a.startswith("hydra.sweep.dir=")]
     extra = [Path(given[-1])] if given and (Path(given[-1]) / SWEEP_FILE).is_file() else []
+    if (not extra and not Path(value).expanduser().is_dir() and not known_sweeps(DEFAULT_ROOT)
+            and _writes_records(args)):
+        # A fresh clone (no sweep folder at all): the grid starts in a new sweep folder, and each
+        # job whose record was committed (record_dir=) is skipped there.
+        print(f"{RESUME_KEY}={value}: no sweep folder under {os.path.abspath(DEFAULT_ROOT)} (a fresh clone?): "
+              "the grid starts anew; its jobs with a record in record_dir are skipped")
+        return [a for a in args if a not in mine]
     sweep_dir = resolve_sweep(value, RESUME_KEY, extra=extra)
     if given and os.path.abspath(given[-1]) != os.path.abspath(sweep_dir):
         raise ValueError(f"{RESUME_KEY}={value} is the sweep in {sweep_dir}, but hydra.sweep.dir={given[-1]}: "

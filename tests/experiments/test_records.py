@@ -1,0 +1,98 @@
+"""Job records (``multion.experiments.records``): written by a sweep's finished jobs, skipped by a new
+sweep of the same grid on a "fresh clone" (another sweep folder, another mlflow store), read back by
+``multion table`` / ``multion plot`` without mlflow; and the weights file beside a record evaluated
+with ``multion eval checkpoint=``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from multion.experiments.records import (
+    RECORD_FORMAT, read_records, record_name, records_as_runs, training_curve)
+from tests.experiments.test_sweep import TINY_SWEEP, run_sweep
+
+
+def _cli(args, cwd):
+    return subprocess.run([sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=900)
+
+
+def test_a_grid_writes_records_that_a_fresh_clone_skips_and_tables_read(tmp_path):
+    rec_dir = tmp_path / "results" / "mini"
+    grid = [o for o in TINY_SWEEP if not o.startswith("total_steps")] + [
+        "total_steps=32", "seed=0,1", "sweep_name=mini", f"record_dir={rec_dir}", "record_weights=true"]
+    p = run_sweep([*grid, f"tracking.uri={tmp_path / 'mlruns'}", f"hydra.sweep.dir={tmp_path / 'sweep'}"], tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    names = sorted(f.name for f in rec_dir.iterdir())
+    assert names == ["s0.json", "s0.weights.pt", "s1.json", "s1.weights.pt"], names
+    rec = json.loads((rec_dir / "s0.json").read_text())
+    assert rec["format"] == RECORD_FORMAT and rec["factors"] == {"seed": "0"} and rec["status"] == "FINISHED"
+    assert rec["config"]["seed"] == 0 and rec["config"]["total_steps"] == 32 and rec["env_steps"] == 32
+    assert len(rec["commit"]) == 40 or rec["commit"] == "unknown"
+    assert rec["eval"]["split"] == "val" and rec["eval"]["episodes"] == 2 == len(rec["eval"]["per_episode"])
+    assert set(rec["eval"]["per_episode"][0]) >= {"success", "spl", "found_log", "episode_id"}
+    assert [s for s, _ in rec["curve"]["train/reward"]] == [16, 32]  # from the mlflow run, one point per update
+    assert rec["weights"] == "s0.weights.pt" and rec["wall_s"] > 0
+
+    # A fresh clone: no sweep folder, no mlflow store; the same grid skips the recorded jobs.
+    p = run_sweep([*grid, f"tracking.uri={tmp_path / 'mlruns2'}", f"hydra.sweep.dir={tmp_path / 'sweep2'}"], tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert p.stdout.count("skipped (remove the record to train it again)") == 2, p.stdout[-3000:]
+    assert "2 of 2 jobs finished" in p.stdout
+    assert not (tmp_path / "sweep2" / "0" / "checkpoints").exists()  # nothing trained
+    assert json.loads((rec_dir / "s0.json").read_text()) == rec  # the record is left as it was
+
+    # The table and the curves from the records alone.
+    p = _cli(["table", str(rec_dir)], tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "records in" in p.stdout and "2 finished runs" in p.stdout
+    rows = [ln for ln in p.stdout.splitlines() if ln.startswith("| no_map")]
+    assert len(rows) == 1 and rows[0].endswith("| 2 |")  # one row, two seeds
+    png = tmp_path / "curve.png"
+    p = _cli(["plot", str(rec_dir), "metric=train/reward", f"out={png}"], tmp_path)
+    assert p.returncode == 0 and "1 curves, 2 runs" in p.stdout and png.read_bytes()[:4] == b"\x89PNG"
+
+    # The fp16 weights beside a record evaluate like a checkpoint.
+    p = _cli(["eval", f"checkpoint={rec_dir / 's1.weights.pt'}", "dataset.num_episodes=2", "num_envs=2",
+              "progress=false", f"out={tmp_path / 'e.json'}"], tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "no_map (s1.weights.pt, 32 steps)" in p.stdout and "episodes by goals found" in p.stdout
+
+
+def test_record_names_runs_and_curves_without_mlflow():
+    assert record_name({"agent": "no_map", "loss/aux": "[direction,distance,observed]", "seed": "1"}) == \
+        "no_map-direction+distance+observed-s1"
+    assert record_name({"seed": "1", "task.max_steps": "300"}) == "s1-task.max_steps=300"
+    assert record_name({}, fallback="a b/c") == "a_b_c"
+    history = [{"step": 16, "train/reward": 0.5}, {"step": 32, "train/reward": 0.25}, {"step": 32, "train/reward": 0.3}]
+    assert training_curve(history) == {"train/reward": [[16, 0.5], [32, 0.3]]}  # one point per step, the last
+    runs = records_as_runs([{"job": "s0", "factors": {"seed": "0"}, "status": "FINISHED",
+                             "config": {"agent": {"name": "no_map"}, "seed": 0},
+                             "eval": {"summary": {"success": 0.5}}}])
+    assert runs[0]["tags"]["factor.seed"] == "0" and runs[0]["tags"]["agent"] == "no_map"
+    assert runs[0]["metrics"] == {"eval/success": 0.5}
+
+
+def test_a_folder_without_records_is_named(tmp_path):
+    (tmp_path / "table.json").write_text("{}")
+    with pytest.raises(ValueError, match="holds no job record"):
+        read_records(str(tmp_path))
+    p = _cli(["table", str(tmp_path)], tmp_path)
+    assert p.returncode != 0 and "holds no job record" in p.stderr
+
+
+def test_sweep_resume_on_a_fresh_clone_starts_a_grid_that_writes_records(tmp_path, monkeypatch, capsys):
+    from multion.experiments import sweep_state
+
+    monkeypatch.chdir(tmp_path)  # no ./multirun: a fresh clone
+    args = ["-m", "ablation=learn_2on_base", "sweep_resume=latest"]
+    assert sweep_state.resume_args(args) == ["-m", "ablation=learn_2on_base"]
+    assert "the grid starts anew; its jobs with a record in record_dir are skipped" in capsys.readouterr().out
+    assert sweep_state.resume_args(["-m", "seed=0,1", "record_dir=r", "sweep_resume=x"]) == ["-m", "seed=0,1",
+                                                                                            "record_dir=r"]
+    with pytest.raises(ValueError, match="no sweep directory, sweep name or sweep id 'x'"):  # no records: an error
+        sweep_state.resume_args(["-m", "seed=0,1", "sweep_resume=x"])
