@@ -11,6 +11,7 @@ sets ``docs/results/<grid>``) each finished job writes ``<folder>/<job>.json``:
 - ``curve``: ``{metric: [[env step, value], ...]}`` of the headline training metrics
   (``CURVE_KEYS``), from the job's mlflow run (the whole run, across resumes) or, without one,
   from the job's own history;
+- ``note`` (optional): how the record was made when not by the job itself;
 - ``weights`` (with ``record_weights=true``): the file name of the final weights beside it
   (``multion.train.weights``: fp16, a few MB), from which a later job starts with ``init_from``.
 
@@ -104,7 +105,8 @@ def _episodes(rows: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
 
 def write_record(record_dir: str, name: str, *, config: Dict[str, Any], result: Dict[str, Any],
                  factors: Optional[Dict[str, str]] = None, overrides: Sequence[str] = (), wall_s: float = 0.0,
-                 checkpoint: Optional[str] = None, weights: bool = False, commit: Optional[str] = None) -> str:
+                 checkpoint: Optional[str] = None, weights: bool = False, commit: Optional[str] = None,
+                 note: Optional[str] = None) -> str:
     """Write the record of a finished job (atomically); returns its path.  ``commit``: the code's
     commit when it is not this process's (a record made afterwards from a run's files)."""
     from multion.train.tracking import git_commit
@@ -130,6 +132,8 @@ def write_record(record_dir: str, name: str, *, config: Dict[str, Any], result: 
     }
     if result.get("stages"):
         rec["stages"] = result["stages"]
+    if note:
+        rec["note"] = note
     if weights and checkpoint:
         from multion.train.checkpoint import load_checkpoint_file
         from multion.train.weights import export_weights
