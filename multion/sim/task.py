@@ -64,6 +64,10 @@ class TaskConfig:
     wrong_found_window: Optional[int] = None
     """Apply ``wrong_found_penalty`` only to a wrong FOUND within this many actions after a correct
     FOUND (1: the action straight after it); None: to every wrong FOUND."""
+    wrong_found_at_goal_only: bool = False
+    """Apply ``wrong_found_penalty`` only to a wrong FOUND called within ``success_distance`` of
+    another goal of the episode (one already found, or a later one: the wrong object); a FOUND
+    near no goal still ends the episode at no cost."""
 
 
 class MultiONTask:
@@ -240,6 +244,11 @@ class MultiONTask:
         moved = ~hit
         reward[moved] += self.cfg.distance_reward_scale * (prev_d[moved] - new_d[moved])
         st.distance_to_goal[:] = new_d
+
+        success = st.goals_found >= st.num_goals
+        st.wrong_found |= miss
+        for e in np.flatnonzero(miss):  # which object, if any, the wrong FOUND was called at
+            st.wrong_found_goal[e] = self._goal_near(int(e), old[e])
         if self.cfg.wrong_found_penalty:
             penalised = miss
             if self.cfg.wrong_found_window is not None:
@@ -247,12 +256,9 @@ class MultiONTask:
                 last = np.where(g > 0, st.steps_at_found[envs, np.maximum(g - 1, 0)], np.nan)
                 with np.errstate(invalid="ignore"):
                     penalised = miss & (st.steps - last <= self.cfg.wrong_found_window)
+            if self.cfg.wrong_found_at_goal_only:
+                penalised = penalised & (st.wrong_found_goal >= 0)
             reward[penalised] -= self.cfg.wrong_found_penalty
-
-        success = st.goals_found >= st.num_goals
-        st.wrong_found |= miss
-        for e in np.flatnonzero(miss):  # which object, if any, the wrong FOUND was called at
-            st.wrong_found_goal[e] = self._goal_near(int(e), old[e])
         st.timed_out |= (st.steps >= self.cfg.max_steps) & ~success & ~miss
         st.done[:] = success | miss | st.timed_out
         self.ended_by_wrong_found[:] = miss

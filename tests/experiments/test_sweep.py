@@ -199,6 +199,20 @@ def test_the_learning_grids_fix_their_protocol():
             mine.sweep_name, mine.precision = theirs.sweep_name, theirs.precision
             assert mine == theirs
 
+        base = jobs_of("learn_2on_base")  # 2-ON from scratch at 1.5M, records in docs/results
+        assert [j.seed for j in base] == [0, 1]
+        for j in base:
+            assert (j.agent.name, j.dataset.num_goals, j.task.max_steps, j.total_steps) == ("no_map", 2, 300, 1_500_000)
+            assert (j.eval_split, j.eval_episodes, j.record_dir, j.record_weights) == (
+                "val", 200, "docs/results/learn_2on_base", True)
+            assert sorted(j.loss.aux) == ["direction", "distance", "observed"] and j.task.wrong_found_penalty == 0
+        cost = jobs_of("learn_2on_goalcost")  # one change: a cost for a wrong FOUND at another goal
+        for mine, theirs in zip(cost, base):
+            assert (mine.task.wrong_found_penalty, mine.task.wrong_found_at_goal_only) == (1.0, True)
+            mine.task.wrong_found_penalty, mine.task.wrong_found_at_goal_only = 0.0, False
+            mine.sweep_name, mine.record_dir = theirs.sweep_name, theirs.record_dir
+            assert mine == theirs
+
 
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose, initialize_config_module

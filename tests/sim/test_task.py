@@ -134,6 +134,18 @@ def test_a_windowed_wrong_found_penalty_applies_only_right_after_a_correct_found
     assert rew[2] == pytest.approx(-0.01)
 
 
+def test_an_at_goal_only_penalty_applies_to_a_wrong_found_at_another_goal_only(sim):
+    kw = dict(wrong_found_penalty=0.5, wrong_found_at_goal_only=True)
+    _, rew, _ = run(sim, [FWD] * 9 + [F, F], **kw)  # again at the goal just found
+    assert rew[10] == pytest.approx(-0.01 - 0.5)
+    _, rew, _ = run(sim, [FWD] * 25 + [F], **kw)  # at green (a later goal) before red
+    assert rew[25] == pytest.approx(-0.01 - 0.5)
+    _, rew, _ = run(sim, [FWD, FWD, F], **kw)  # near no goal: no cost
+    assert rew[2] == pytest.approx(-0.01)
+    _, rew, m = run(sim, PERFECT, **kw)  # correct FOUNDs unchanged
+    assert m["success"] == 1.0 and rew[[9, 24, 37]] == pytest.approx(3.0 - 0.01)
+
+
 @pytest.mark.parametrize("value", [0, -1, 1.5, True])
 def test_bad_wrong_found_window_is_named(sim, value):
     with pytest.raises(ValueError, match=r"task.wrong_found_window=.* is invalid: valid: null"):
