@@ -370,13 +370,16 @@ def _sweep_store(cfg: DictConfig, command: str) -> tuple:
 
 
 def _records_dir(cfg: DictConfig) -> Optional[str]:
-    """The folder of job records a table / plot reads: a sweep argument that is a folder holding
-    records (``multion table docs/results/<grid>``); None: an mlflow sweep of that name."""
+    """The folder(s) of job records a table / plot reads: a sweep argument that is a folder holding
+    records (``multion table docs/results/<grid>``), or several joined by ``:``; None: an mlflow
+    sweep of that name."""
     from multion.experiments.records import read_records
 
-    if not os.path.isdir(str(cfg.sweep)):
+    dirs = [d for d in str(cfg.sweep).split(":") if d]
+    if not dirs or not all(os.path.isdir(d) for d in dirs):
         return None
-    read_records(str(cfg.sweep))  # a folder without records: named
+    for d in dirs:
+        read_records(d)  # a folder without records: named
     return str(cfg.sweep)
 
 
@@ -392,11 +395,11 @@ def table(cfg: DictConfig) -> None:
     if cfg.format not in formats:
         raise ValueError(f"format={cfg.format!r} is invalid; valid: {', '.join(formats)}")
     records = _records_dir(cfg)
-    paper = paper_table(cfg.paper, os.path.basename(os.path.normpath(records)) if records else cfg.sweep)
+    paper = paper_table(cfg.paper, os.path.basename(os.path.normpath(records.split(":")[0])) if records else cfg.sweep)
     if records:  # a folder of job records (docs/results/<grid>): no mlflow store needed
-        from multion.experiments.records import read_records, records_as_runs
+        from multion.experiments.records import runs_of_record_dirs
 
-        parent, children = None, records_as_runs(read_records(records))
+        parent, children = None, runs_of_record_dirs(records)
     else:
         uri, experiment = _sweep_store(cfg, "table")
         parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
@@ -436,9 +439,9 @@ def plot(cfg: DictConfig) -> None:
 
     records = _records_dir(cfg)
     if records:  # a folder of job records: their curves
-        from multion.experiments.records import read_records, record_curve, records_as_runs
+        from multion.experiments.records import record_curve, runs_of_record_dirs
 
-        parent, children = None, records_as_runs(read_records(records))
+        parent, children = None, runs_of_record_dirs(records)
         groups, lacking = {}, []
         for run in children:
             curve = record_curve(run["record"], cfg.metric)

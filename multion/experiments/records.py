@@ -186,6 +186,21 @@ def read_records(record_dir: str) -> List[Dict[str, Any]]:
     return out
 
 
+def runs_of_record_dirs(spec: str) -> List[Dict[str, Any]]:
+    """``records_as_runs`` of one folder of records, or of several joined by ``:`` (each run then has
+    the factor ``grid``: its folder's name, so that a table or plot keeps the grids apart)."""
+    dirs = [d for d in spec.split(":") if d]
+    runs: List[Dict[str, Any]] = []
+    for d in dirs:
+        found = records_as_runs(read_records(d))
+        if len(dirs) > 1:
+            for r in found:
+                r["tags"]["factor.grid"] = os.path.basename(os.path.normpath(d))
+                r["run_id"] = r["run_name"] = f"{r['tags']['factor.grid']}/{r['run_name']}"
+        runs += found
+    return runs
+
+
 def is_record_dir(path: str) -> bool:
     """``path`` is a folder that holds at least one job record."""
     try:

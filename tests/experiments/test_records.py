@@ -96,3 +96,18 @@ def test_sweep_resume_on_a_fresh_clone_starts_a_grid_that_writes_records(tmp_pat
                                                                                             "record_dir=r"]
     with pytest.raises(ValueError, match="no sweep directory, sweep name or sweep id 'x'"):  # no records: an error
         sweep_state.resume_args(["-m", "seed=0,1", "sweep_resume=x"])
+
+
+def test_several_record_folders_are_kept_apart_as_grids(tmp_path):
+    from multion.experiments.records import runs_of_record_dirs
+
+    for grid, success in (("base", 0.5), ("cost", 0.25)):
+        d = tmp_path / grid
+        d.mkdir()
+        (d / "s0.json").write_text(json.dumps({"format": RECORD_FORMAT, "job": "s0", "factors": {"seed": "0"},
+                                               "status": "FINISHED", "config": {"agent": {"name": "no_map"}},
+                                               "eval": {"summary": {"success": success}}}))
+    runs = runs_of_record_dirs(f"{tmp_path / 'base'}:{tmp_path / 'cost'}")
+    assert [(r["run_name"], r["tags"]["factor.grid"], r["metrics"]["eval/success"]) for r in runs] == [
+        ("base/s0", "base", 0.5), ("cost/s0", "cost", 0.25)]
+    assert "factor.grid" not in runs_of_record_dirs(str(tmp_path / "base"))[0]["tags"]
