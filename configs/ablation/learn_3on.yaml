@@ -9,6 +9,10 @@
 #   multion table learn_3on
 #   multion plot learn_3on metric=train/progress window=5
 sweep_name: learn_3on
+# the preset's 3-ON task alone at the budget this grid was run with (the preset's recipe is now a
+# 2-ON -> 3-ON chain)
+total_steps: 300000
+stages: []
 threads: 1
 renderer:
   num_threads: 1

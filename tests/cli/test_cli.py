@@ -58,8 +58,13 @@ def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():
     two = compose_cfg("train", ["preset=learn_2on", "agent=proj_neural_map_small"])
     assert two.dataset.num_goals == 2 and two.task.max_steps == 300 and two.scene.max_rooms == 3
     assert two.agent.name == "proj_neural_map" and (two.agent.map_size, two.agent.crop_size) == (32, 25)
+    assert two.total_steps == 1_500_000 and not two.stages  # the measured 2-ON preset
     three = compose_cfg("train", ["preset=learn_3on"])
-    assert three.dataset.num_goals == 3 and three.task.max_steps == 400 and three.total_steps == 300_000
+    assert three.dataset.num_goals == 3 and three.task.max_steps == 400
+    # a chain: 2-ON for 1.5M env steps, then 3-ON from its weights for 1M (docs/multi_on.md)
+    assert [(s.name, s.total_steps, s.get("dataset", {}).get("num_goals")) for s in three.stages] == [
+        ("2on", 1_500_000, 2), ("3on", 1_000_000, None)]
+    assert three.stages[0].task.max_steps == 300
     ev = compose_cfg("eval", ["preset=paper"])
     assert ev.dataset.num_episodes == 1000 and ev.task.max_steps == 2500
     for name, goals, limit in (("learn_1on", 1, 150), ("learn_2on", 2, 300), ("learn_3on", 3, 400)):

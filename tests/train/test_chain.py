@@ -157,3 +157,21 @@ def test_a_chain_logs_one_run_at_the_chains_env_steps(tmp_path):
     stage = [m.value for m in client.get_metric_history(res["run_id"], "train/stage")]
     assert steps == [12, 24, 36, 48, 60] and stage == [0, 0, 1, 1, 1]
     assert np.isfinite([m.value for m in client.get_metric_history(res["run_id"], "train/fps")]).all()
+
+
+@pytest.mark.parametrize("stages, message", [
+    ("[{total_steps: 5, dataset: {num_goal: 2}}]", r"stages\[0\]: Key 'num_goal' not in 'DatasetConfig'"),
+    ("[{total_steps: -5}]", r"stages\[0\]\.total_steps=-5 is invalid; valid: an integer >= 1"),
+    ("[{total_steps: 5}, {total_steps: 5, seed: 3}]", r"stages\[1\]\.seed cannot be set per stage"),
+])
+def test_the_command_line_check_names_a_bad_stage(stages, message):
+    from hydra import compose, initialize_config_module
+
+    from multion.cli.main import load_plugins
+    from multion.cli.schema import ConfigError, validate
+
+    load_plugins()
+    with initialize_config_module("multion.configs", version_base=None):
+        validate("train", compose("train", overrides=["preset=learn_3on"]), [])  # the preset's own chain is valid
+        with pytest.raises(ConfigError, match=message):
+            validate("train", compose("train", overrides=[f"stages={stages}"]), [])
