@@ -58,7 +58,7 @@ def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():
     two = compose_cfg("train", ["preset=learn_2on", "agent=proj_neural_map_small"])
     assert two.dataset.num_goals == 2 and two.task.max_steps == 300 and two.scene.max_rooms == 3
     assert two.agent.name == "proj_neural_map" and (two.agent.map_size, two.agent.crop_size) == (32, 25)
-    assert two.total_steps == 1_500_000 and not two.stages  # the measured 2-ON preset
+    assert two.total_steps == 2_000_000 and not two.stages  # the measured 2-ON preset
     three = compose_cfg("train", ["preset=learn_3on"])
     assert three.dataset.num_goals == 3 and three.task.max_steps == 400
     # a chain: 2-ON for 1.5M env steps, then 3-ON from its weights for 1M (docs/multi_on.md)

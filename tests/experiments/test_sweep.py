@@ -206,6 +206,11 @@ def test_the_learning_grids_fix_their_protocol():
             assert (j.eval_split, j.eval_episodes, j.record_dir, j.record_weights) == (
                 "val", 200, "docs/results/learn_2on_base", True)
             assert sorted(j.loss.aux) == ["direction", "distance", "observed"] and j.task.wrong_found_penalty == 0
+        longer = jobs_of("learn_2on_2m")  # the same jobs at 2M env steps
+        for mine, theirs in zip(longer, base):
+            assert mine.total_steps == 2_000_000
+            mine.total_steps, mine.sweep_name, mine.record_dir = theirs.total_steps, theirs.sweep_name, theirs.record_dir
+            assert mine == theirs
         cost = jobs_of("learn_2on_goalcost")  # one change: a cost for a wrong FOUND at another goal
         for mine, theirs in zip(cost, base):
             assert (mine.task.wrong_found_penalty, mine.task.wrong_found_at_goal_only) == (1.0, True)
