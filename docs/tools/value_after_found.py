@@ -34,9 +34,8 @@ def main() -> None:
 
     from multion.sim.env import make_vector_env
     from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
-    from multion.train.weights import resolve_weights_path
 
-    ckpt = load_checkpoint_file(resolve_weights_path(args.checkpoint))
+    ckpt = load_checkpoint_file(args.checkpoint)
     env = make_vector_env(checkpoint_env_config(ckpt, {"split": "val", "num_episodes": args.episodes}),
                           num_envs=args.envs)
     dev = torch.device("cpu")

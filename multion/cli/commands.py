@@ -39,16 +39,11 @@ def _overridden_paths() -> list:
 def load_checkpoint(key: str, path: str) -> dict:
     """``load_checkpoint_file``, its error naming the config key (``resume=``, ``checkpoint=``)."""
     from multion.train.checkpoint import load_checkpoint_file
-    from multion.train.weights import resolve_weights_path
 
     try:
-        ckpt = load_checkpoint_file(resolve_weights_path(path))
+        return load_checkpoint_file(path)
     except (FileNotFoundError, ValueError) as e:
         raise type(e)(f"{key}={path}: {e}") from None
-    if key == "resume" and ckpt.get("weights_only"):
-        raise ValueError(f"resume={path} is a weights file (weights only, no optimizer, step count or envs): "
-                         f"it cannot be resumed; start a new run from it with init_from={path}")
-    return ckpt
 
 
 def resume_config(cfg: DictConfig, checkpoint: str) -> dict:

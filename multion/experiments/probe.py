@@ -27,14 +27,11 @@ def collect(checkpoint: str, split: str, num_episodes: int, num_envs: int, seed:
     from tqdm.auto import tqdm
 
     from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
-
-    from multion.train.weights import resolve_weights_path
-
     from multion.train.trainer import resolve_device
     from multion.train.checkpoint import to_torch
     from multion.sim.env import make_vector_env
 
-    ckpt = load_checkpoint_file(resolve_weights_path(checkpoint))
+    ckpt = load_checkpoint_file(checkpoint)
     # the label sensors too, even if the agent trained without them
     env_cfg = checkpoint_env_config(ckpt, {"split": split, "num_episodes": int(num_episodes)},
                                     extra_sensors=[key for key, _ in PROBES.values()])

@@ -134,15 +134,12 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     import torch
 
     from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
-
-    from multion.train.weights import resolve_weights_path
-
     from multion.train.trainer import resolve_device
     from multion.train.checkpoint import to_torch
     from multion.losses import AUX_LOSSES
     from multion.sim.env import make_vector_env
 
-    ckpt = load_checkpoint_file(resolve_weights_path(checkpoint))
+    ckpt = load_checkpoint_file(checkpoint)
     train_cfg = ckpt["config"]
     # The episodes of a split are the checkpoint's runs' (dataset.num_episodes of them, or the
     # episode file's): an index past them is refused before any episode is generated.

@@ -24,7 +24,6 @@ overrides), from which the other stages' configs are rebuilt on resume.
 from __future__ import annotations
 
 import copy
-import math
 import os
 from typing import Any, Dict, List, Optional, Tuple
 
@@ -123,10 +122,11 @@ def chain_base(cfg: Dict[str, Any]) -> Dict[str, Any]:
 
 
 def planned_steps(cfg: Dict[str, Any]) -> int:
-    """Env steps a stage runs: whole updates >= its total_steps (as ``Trainer.planned_steps``)."""
+    """Env steps a one-rank stage runs (``Trainer.planned_steps``)."""
+    from multion.train.config import planned_env_steps
+
     ppo = cfg.get("ppo") or {}
-    per_update = int(ppo.get("num_steps", 128)) * int(cfg.get("num_envs", 16))
-    return max(1, math.ceil(int(cfg["total_steps"]) / per_update)) * per_update
+    return planned_env_steps(cfg["total_steps"], int(ppo.get("num_steps", 128)) * int(cfg.get("num_envs", 16)))
 
 
 def stage_dir(chain_dir: str, stages: List[Dict[str, Any]], i: int) -> str:
@@ -152,6 +152,7 @@ def run_chain(cfg: Dict[str, Any], tags: Optional[Dict[str, str]] = None, parent
     run_id = None
     trainer = result = None
     history: List[Dict[str, Any]] = []
+    prev_planned = 0
     done: List[Dict[str, Any]] = [{"stage": i, "name": stage_name(stages, i), "env_steps": planned_steps(c),
                                    "status": "FINISHED"} for i, c in enumerate(configs[:first])]
     for i in range(first, len(configs)):
@@ -164,7 +165,10 @@ def run_chain(cfg: Dict[str, Any], tags: Optional[Dict[str, str]] = None, parent
             print(f"\nstage {i} ({stage_name(stages, i)}): from stage {i - 1}'s final weights "
                   f"({c['init_from']}), {planned_steps(c)} env steps")
         trainer = Trainer(c, tags=tags, parent_run_id=parent_run_id)
+        if i > first:  # the stage before ran here: its own planned steps (all ranks together)
+            offsets[i] = offsets[i - 1] + prev_planned
         trainer.step_offset = offsets[i]
+        prev_planned = trainer.planned_steps
         trainer.latest_dir = chain_dir
         if run_id is not None:
             trainer.continue_run_id = run_id

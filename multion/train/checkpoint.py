@@ -94,7 +94,8 @@ def _refused_globals(path: str) -> List[str]:
 
 
 def load_checkpoint_file(path: str) -> Dict[str, Any]:
-    """Read a multion checkpoint, with a clear error for a missing, corrupt, foreign or unsafe file.
+    """Read a multion checkpoint or weights file (``path``, or ``pretrained:<name>``), with a clear
+    error for a missing, corrupt, foreign or unsafe file.
 
     Loaded with ``weights_only=True``: nothing in the file runs.  Besides tensors and plain
     values only the types of ``checkpoint_safe_globals`` are accepted; a file that names any
@@ -103,6 +104,9 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
     """
     import pickle
 
+    from multion.train.weights import resolve_weights_path
+
+    path = resolve_weights_path(path)  # pretrained:<name>: the package's file
     if not os.path.isfile(path):
         raise FileNotFoundError(f"checkpoint {os.path.abspath(path)} does not exist")
     try:

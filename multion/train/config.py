@@ -95,3 +95,10 @@ class LossConfig:
         if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e < 1:
             raise ValueError(f"loss.aux_clip_every={e!r} is invalid: valid: an integer >= 1 (minibatches; 1: "
                              "measure the clip factors on every minibatch, exact)")
+
+
+def planned_env_steps(total_steps: int, steps_per_update: int) -> int:
+    """Where a run stops: whole updates >= ``total_steps`` (at least one)."""
+    import math
+
+    return max(1, math.ceil(int(total_steps) / steps_per_update)) * steps_per_update

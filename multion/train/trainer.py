@@ -54,7 +54,7 @@ from multion.train.checkpoint import (
     release_checkpoint_lock,
     to_torch,
 )
-from multion.train.config import LossConfig, PPOConfig
+from multion.train.config import LossConfig, PPOConfig, planned_env_steps
 from multion.train.stops import StopSignals, TrainingStopped
 
 def seed_everything(seed: int) -> None:
@@ -206,8 +206,8 @@ class Trainer:
         self.generator = torch.Generator().manual_seed(self.rank_seed)
         self.steps_per_update = self.ppo.num_steps * self.num_envs * self.dist.world_size
         """Env steps of one update, all ranks together."""
-        self.num_updates = max(1, math.ceil(self.total_steps / self.steps_per_update))
-        self.planned_steps = self.num_updates * self.steps_per_update
+        self.planned_steps = planned_env_steps(self.total_steps, self.steps_per_update)
+        self.num_updates = self.planned_steps // self.steps_per_update
         """Where training stops: whole updates >= total_steps.  Counted in env steps, so that a run
         resumed on another number of ranks keeps its schedule."""
         self.decay_steps = int(self.ppo.decay_steps) if self.ppo.decay_steps is not None else self.planned_steps

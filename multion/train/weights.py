@@ -98,9 +98,8 @@ def apply_init(spec: str, agent: torch.nn.Module, aux_losses: torch.nn.ModuleDic
     was loaded (``source``, ``env_steps``, ``aux``: loaded or not)."""
     from multion.train.checkpoint import load_checkpoint_file
 
-    path = resolve_weights_path(spec)
     try:
-        src = load_checkpoint_file(path)
+        src = load_checkpoint_file(spec)
     except (FileNotFoundError, ValueError) as e:
         raise type(e)(f"init_from={spec}: {e}") from None
     if src["agent_name"] != agent_name:
