@@ -263,6 +263,7 @@ def train(cfg: DictConfig) -> None:
         return
     t_start = time.time()
     if ctx is None:
+        _resolve_record_init(cfg, ctx)
         preflight(cfg)
     if ctx is None:
         trainer, result = _run_training(cfg)
@@ -277,6 +278,7 @@ def train(cfg: DictConfig) -> None:
             return
         trainer = None
         try:
+            _resolve_record_init(cfg, ctx)
             trainer, result = _run_training(cfg, tags=ctx["tags"], parent_run_id=ctx["parent_run_id"])
         except (Exception, SystemExit) as e:  # the grid goes on; the sweep's end names the failure
             run_id = getattr(getattr(trainer, "tracker", None), "run_id", None)
@@ -316,16 +318,33 @@ def train(cfg: DictConfig) -> None:
         print(f"per-episode metrics: {result['eval']['path']}")
 
 
+def _record_name_of(cfg: DictConfig, ctx: Optional[dict]) -> tuple:
+    """``(name, factors)``: this job's record name (its swept factors, as its run name) and factors."""
+    from multion.experiments.records import record_name
+    from multion.train.naming import run_name_of
+
+    factors = {k[len("factor."):]: v for k, v in (ctx or {}).get("tags", {}).items() if k.startswith("factor.")}
+    return record_name(factors, fallback=str(cfg.get("run_name") or run_name_of(cfg))), factors
+
+
 def _record_of(cfg: DictConfig, ctx: Optional[dict]) -> Optional[tuple]:
     """``(name, path, factors)`` of this job's record with ``record_dir`` set, else None."""
     if not cfg.get("record_dir"):
         return None
-    from multion.experiments.records import record_name, record_path
-    from multion.train.naming import run_name_of
+    from multion.experiments.records import record_path
 
-    factors = {k[len("factor."):]: v for k, v in (ctx or {}).get("tags", {}).items() if k.startswith("factor.")}
-    name = record_name(factors, fallback=str(cfg.get("run_name") or run_name_of(cfg)))
+    name, factors = _record_name_of(cfg, ctx)
     return name, record_path(str(cfg.record_dir), name), factors
+
+
+def _resolve_record_init(cfg: DictConfig, ctx: Optional[dict]) -> None:
+    """``init_from=record:<folder>`` becomes the weights of this job's record there (same name)."""
+    from multion.experiments.records import RECORD_INIT, record_init_weights
+
+    spec = cfg.get("init_from")
+    if spec and str(spec).startswith(RECORD_INIT):
+        cfg.init_from = record_init_weights(str(spec), _record_name_of(cfg, ctx)[0])
+        print(f"init_from={spec}: {cfg.init_from}")
 
 
 def _run_training(cfg: DictConfig, tags: Optional[dict] = None, parent_run_id: Optional[str] = None) -> tuple:

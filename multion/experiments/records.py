@@ -167,6 +167,32 @@ def read_record(path: str) -> Dict[str, Any]:
     return rec
 
 
+RECORD_INIT = "record:"
+"""``init_from=record:<folder>``: this job's own record in ``<folder>`` (the same name: the same swept
+factors), its weights: the next stage of a grid of chains cut at a stage boundary."""
+
+
+def record_init_weights(spec: str, name: str) -> str:
+    """The weights file ``init_from=record:<folder>`` names for the job called ``name``; a folder
+    without that record, or a record written without its weights, is named with what would do."""
+    folder = spec[len(RECORD_INIT):]
+    path = record_path(folder, name)
+    if not os.path.isfile(path):
+        have = sorted(f[:-5] for f in os.listdir(folder) if f.endswith(".json")) if os.path.isdir(folder) else None
+        where = (f"the folder does not exist" if have is None
+                 else f"its records: {', '.join(have) or 'none'}")
+        raise ValueError(f"init_from={spec}: no record {path} for this job ({name!r}; {where}); run that "
+                         "grid's job first, or start from a file with init_from=<weights or checkpoint>")
+    rec = read_record(path)
+    if not rec.get("weights"):
+        raise ValueError(f"init_from={spec}: record {path} holds no weights (it was written without "
+                         "record_weights=true)")
+    weights = os.path.join(folder, str(rec["weights"]))
+    if not os.path.isfile(weights):
+        raise ValueError(f"init_from={spec}: record {path} names weights {weights}, which do not exist")
+    return weights
+
+
 def read_records(record_dir: str) -> List[Dict[str, Any]]:
     """Every record in ``record_dir`` (``*.json`` with the record format; other JSON files there,
     such as a table's, are left out), sorted by name."""

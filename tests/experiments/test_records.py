@@ -46,6 +46,15 @@ def test_a_grid_writes_records_that_a_fresh_clone_skips_and_tables_read(tmp_path
     assert not (tmp_path / "sweep2" / "0" / "checkpoints").exists()  # nothing trained
     assert json.loads((rec_dir / "s0.json").read_text()) == rec  # the record is left as it was
 
+    # The next stage of a chain cut at its boundary: each job from its own record's weights.
+    rec2 = tmp_path / "results" / "next"
+    nxt = [o for o in grid if not o.startswith(("record_dir", "sweep_name", "total_steps"))] + [
+        "total_steps=16", "sweep_name=next", f"record_dir={rec2}", f"init_from=record:{rec_dir}"]
+    p = run_sweep([*nxt, f"tracking.uri={tmp_path / 'mlruns'}", f"hydra.sweep.dir={tmp_path / 'sweep3'}"], tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    for s in ("s0", "s1"):
+        assert json.loads((rec2 / f"{s}.json").read_text())["config"]["init_from"] == str(rec_dir / f"{s}.weights.pt")
+
     # The table and the curves from the records alone.
     p = _cli(["table", str(rec_dir)], tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
@@ -111,3 +120,22 @@ def test_several_record_folders_are_kept_apart_as_grids(tmp_path):
     assert [(r["run_name"], r["tags"]["factor.grid"], r["metrics"]["eval/success"]) for r in runs] == [
         ("base/s0", "base", 0.5), ("cost/s0", "cost", 0.25)]
     assert "factor.grid" not in runs_of_record_dirs(str(tmp_path / "base"))[0]["tags"]
+
+
+def test_init_from_a_record_names_what_is_missing(tmp_path):
+    from multion.experiments.records import record_init_weights
+
+    d = tmp_path / "stage1"
+    with pytest.raises(ValueError, match="the folder does not exist"):
+        record_init_weights(f"record:{d}", "s0")
+    d.mkdir()
+    (d / "s1.json").write_text(json.dumps({"format": RECORD_FORMAT, "job": "s1"}))
+    with pytest.raises(ValueError, match=r"no record .*s0.json for this job \('s0'; its records: s1\)"):
+        record_init_weights(f"record:{d}", "s0")
+    with pytest.raises(ValueError, match="holds no weights .*record_weights=true"):
+        record_init_weights(f"record:{d}", "s1")
+    (d / "s1.json").write_text(json.dumps({"format": RECORD_FORMAT, "job": "s1", "weights": "s1.weights.pt"}))
+    with pytest.raises(ValueError, match="which do not exist"):
+        record_init_weights(f"record:{d}", "s1")
+    (d / "s1.weights.pt").write_bytes(b"")
+    assert record_init_weights(f"record:{d}", "s1") == str(d / "s1.weights.pt")

@@ -219,6 +219,49 @@ def test_the_learning_grids_fix_their_protocol():
             assert mine == theirs
 
 
+def test_table2_on_the_3on_chain_fixes_its_protocol():
+    """Table 2 small (docs/results.md): the 3-ON chain cut at its stage boundary into two grids of
+    the same 12 jobs (ProjNeuralMap + aux first, seed slowest); the first stage's NoMap + aux jobs
+    of seeds 0 and 1 are learn_2on_base's (their records were copied); the second starts each job
+    from its own record and evaluates on 200 test episodes."""
+    from hydra import compose, initialize_config_module
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from multion.cli.main import load_plugins
+
+    load_plugins()
+
+    def jobs_of(name):
+        c = compose("train", overrides=[f"ablation={name}"], return_hydra_config=True)
+        params = [f"{k}={v}" for k, v in c.hydra.sweeper.params.items()]
+        jobs = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(params), None)[0]
+        return [compose("train", overrides=[f"ablation={name}", *j]) for j in jobs]
+
+    arms = [(a, aux, s) for s in (0, 1, 2) for a in ("proj_neural_map", "no_map") for aux in (True, False)]
+    with initialize_config_module("multion.configs", version_base=None):
+        first, second = jobs_of("table2_2on"), jobs_of("table2_3on")
+        for jobs in (first, second):
+            assert [(j.agent.name, bool(j.loss.aux), j.seed) for j in jobs] == arms
+            for j in jobs:
+                assert j.threads == 1 and j.record_weights and j.eval_episodes == 200 and j.eval_deterministic
+                assert sorted(j.loss.aux) in ([], ["direction", "distance", "observed"])
+                assert j.agent.get("map_size") in (None, 32)
+        for j in first:  # the chain's first stage: preset=learn_3on's stages[0]
+            assert (j.dataset.num_goals, j.task.max_steps, j.total_steps, j.eval_split, j.init_from) == (
+                2, 300, 1_500_000, "val", None)
+            assert j.record_dir == "docs/results/table2_2on" and not j.stages
+        for j in second:  # its second stage, from each job's own first-stage record
+            assert (j.dataset.num_goals, j.task.max_steps, j.total_steps, j.eval_split) == (3, 400, 1_000_000, "test")
+            assert j.init_from == "record:docs/results/table2_2on" and not j.stages
+            assert j.record_dir == "docs/results/table2_3on" and j.dataset.seed == 0
+        chain = compose("train", overrides=["preset=learn_3on"]).stages
+        assert [(s.total_steps, s.get("dataset", {}).get("num_goals")) for s in chain] == [(1_500_000, 2), (1_000_000, None)]
+        for mine, theirs in zip([j for j in first if j.agent.name == "no_map" and j.loss.aux][:2], jobs_of("learn_2on_base")):
+            mine.sweep_name, mine.record_dir = theirs.sweep_name, theirs.record_dir
+            assert mine == theirs
+
+
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose, initialize_config_module
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
