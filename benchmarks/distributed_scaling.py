@@ -30,15 +30,25 @@ def worker(args) -> None:
     """One rank: build the trainer, one warm-up update, then time ``args.updates`` updates."""
     from hydra import compose, initialize_config_module
 
-    from multion.train.trainer import Trainer
     from multion.cli.main import load_plugins
+    from multion.train.trainer import Trainer
 
     load_plugins()
     overrides = [
-        f"agent={args.agent}", f"num_envs={args.envs}", f"renderer.width={args.size}", f"renderer.height={args.size}",
-        "tracking=none", "eval_episodes=0", "progress=false", f"threads={args.threads}",
-        f"renderer.num_threads={args.threads}", f"total_steps={10 ** 9}", f"seed={args.seed}",
-        f"dataset.num_episodes={args.episodes}", "ppo.num_steps=64", "ppo.num_minibatches=2",
+        f"agent={args.agent}",
+        f"num_envs={args.envs}",
+        f"renderer.width={args.size}",
+        f"renderer.height={args.size}",
+        "tracking=none",
+        "eval_episodes=0",
+        "progress=false",
+        f"threads={args.threads}",
+        f"renderer.num_threads={args.threads}",
+        f"total_steps={10**9}",
+        f"seed={args.seed}",
+        f"dataset.num_episodes={args.episodes}",
+        "ppo.num_steps=64",
+        "ppo.num_minibatches=2",
     ]
     with initialize_config_module("multion.configs", version_base=None):
         cfg = compose("train", overrides=overrides)
@@ -57,22 +67,46 @@ def worker(args) -> None:
         one_update()
     (dt,) = trainer.dist.max(time.perf_counter() - t0)
     if trainer.is_main:
-        Path(args.out).write_text(json.dumps({
-            "ranks": trainer.dist.world_size, "envs_per_rank": args.envs, "threads": args.threads,
-            "steps": args.updates * trainer.steps_per_update, "seconds": dt,
-            "fps": args.updates * trainer.steps_per_update / dt,
-        }))
+        Path(args.out).write_text(
+            json.dumps(
+                {
+                    "ranks": trainer.dist.world_size,
+                    "envs_per_rank": args.envs,
+                    "threads": args.threads,
+                    "steps": args.updates * trainer.steps_per_update,
+                    "seconds": dt,
+                    "fps": args.updates * trainer.steps_per_update / dt,
+                }
+            )
+        )
     trainer.env.close()
     trainer.dist.close()
 
 
 def run(ranks: int, envs: int, threads: int, args, out: Path) -> dict:
-    cmd = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={ranks}", "--standalone",
-           __file__, "--worker", f"--agent={args.agent}", f"--envs={envs}", f"--threads={threads}",
-           f"--size={args.size}", f"--updates={args.updates}", f"--episodes={args.episodes}",
-           f"--seed={args.seed}", f"--out={out}"]
-    env = dict(os.environ, OMP_NUM_THREADS=str(threads), MULTION_PLUGINS="",
-               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        f"--nproc_per_node={ranks}",
+        "--standalone",
+        __file__,
+        "--worker",
+        f"--agent={args.agent}",
+        f"--envs={envs}",
+        f"--threads={threads}",
+        f"--size={args.size}",
+        f"--updates={args.updates}",
+        f"--episodes={args.episodes}",
+        f"--seed={args.seed}",
+        f"--out={out}",
+    ]
+    env = dict(
+        os.environ,
+        OMP_NUM_THREADS=str(threads),
+        MULTION_PLUGINS="",
+        PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+    )
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(f"{ranks}-rank run failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
@@ -98,8 +132,10 @@ def main() -> None:
         worker(args)
         return
     half = max(1, args.cores // 2)
-    print(f"{args.agent}, {args.size}x{args.size}, {args.total_envs} envs in all, {args.cores} cores "
-          f"(this machine has {os.cpu_count()}), {args.updates} timed updates of 64 steps")
+    print(
+        f"{args.agent}, {args.size}x{args.size}, {args.total_envs} envs in all, {args.cores} cores "
+        f"(this machine has {os.cpu_count()}), {args.updates} timed updates of 64 steps"
+    )
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for label, ranks, envs, threads in [
@@ -111,8 +147,10 @@ def main() -> None:
             rows.append((label, r))
             print(f"  {label:<13} {ranks} x {envs:>2} envs, {threads} thread(s) per rank: {r['fps']:8.1f} env-steps/s")
     base, two, alone = rows[0][1]["fps"], rows[1][1]["fps"], rows[2][1]["fps"]
-    print(f"2 ranks / 1 rank: {two / base:.2f}x; 2 ranks / (2 x one rank alone on half the cores): "
-          f"{two / (2 * alone):.2f} (1.00 = perfect scaling)")
+    print(
+        f"2 ranks / 1 rank: {two / base:.2f}x; 2 ranks / (2 x one rank alone on half the cores): "
+        f"{two / (2 * alone):.2f} (1.00 = perfect scaling)"
+    )
 
 
 if __name__ == "__main__":

@@ -44,8 +44,8 @@ import numpy as np
 
 from multion.sim.navigation import NavigationConfig
 from multion.sim.procedural import ProceduralSceneConfig, ProceduralSceneSource
-from multion.sim.scene import GOAL_CLASSES, GoalObject
 from multion.sim.render import RENDERERS
+from multion.sim.scene import GOAL_CLASSES, GoalObject
 from multion.sim.simulator import Simulator
 
 SENSORS = ["rgb", "depth", "semantic", "gps", "compass"]
@@ -109,8 +109,19 @@ def measure(sim: Simulator, steps: int, seed: int) -> Dict[str, float]:
     return {k: statistics.median(v) for k, v in times.items()}
 
 
-TASK_SENSORS = ["rgb", "depth", "target_class", "previous_action", "gps", "compass", "oracle_map",
-                "oracle_ego_map", "observed_label", "direction_label", "distance_label"]
+TASK_SENSORS = [
+    "rgb",
+    "depth",
+    "target_class",
+    "previous_action",
+    "gps",
+    "compass",
+    "oracle_map",
+    "oracle_ego_map",
+    "observed_label",
+    "direction_label",
+    "distance_label",
+]
 
 
 def build_task_env(num_envs: int, size: int, seed: int, renderer: str = "open3d"):
@@ -122,7 +133,7 @@ def build_task_env(num_envs: int, size: int, seed: int, renderer: str = "open3d"
         "sensors": {k: {"name": k} for k in TASK_SENSORS},
         "metrics": {k: {"name": k} for k in ["success", "progress", "spl", "ppl"]},
         "dataset": {"split": "val", "num_episodes": num_envs, "num_goals": GOALS_PER_ENV, "seed": seed},
-        "task": {"max_steps": 10 ** 6},
+        "task": {"max_steps": 10**6},
     }
     return make_vector_env(cfg, num_envs=num_envs)
 
@@ -139,8 +150,13 @@ def task_jobs(env, seed: int) -> Dict[str, Callable[[], None]]:
 
     def world() -> None:  # motion + collisions + render + the world's sensors, no task
         sim.step(rng.integers(1, 4, n))
-        inp = SensorInput(render=sim.render(), positions=sim.positions, headings=sim.headings,
-                          start_positions=sim.start_positions, start_headings=sim.start_headings)
+        inp = SensorInput(
+            render=sim.render(),
+            positions=sim.positions,
+            headings=sim.headings,
+            start_positions=sim.start_positions,
+            start_headings=sim.start_headings,
+        )
         for sensor in world_sensors.values():
             sensor.get(inp)
 
@@ -205,11 +221,21 @@ def main(argv=None) -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[64, 128, 256])
     ap.add_argument("--steps", type=int, default=50, help="interleaved repetitions per size")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--backends", nargs="+", default=["numba"], choices=["numba", "numpy"],
-                    help="renderer post-processing backends to measure (each against its own raw cast)")
+    ap.add_argument(
+        "--backends",
+        nargs="+",
+        default=["numba"],
+        choices=["numba", "numpy"],
+        help="renderer post-processing backends to measure (each against its own raw cast)",
+    )
     ap.add_argument("--task", action="store_true", help="also measure the Multi-ON task step and reset")
-    ap.add_argument("--renderers", nargs="+", default=None, choices=["open3d", "heightmap"],
-                    help="compare these renderers' world and Multi-ON steps (ratios to the first)")
+    ap.add_argument(
+        "--renderers",
+        nargs="+",
+        default=None,
+        choices=["open3d", "heightmap"],
+        help="compare these renderers' world and Multi-ON steps (ratios to the first)",
+    )
     args = ap.parse_args(argv)
     if args.renderers:
         compare_renderers(args)
@@ -218,8 +244,10 @@ def main(argv=None) -> None:
     source = ProceduralSceneSource(ProceduralSceneConfig())
     scene_id = source.scene_ids("val")[0]
     scene = source.load(scene_id)
-    print(f"scene {scene_id}: {scene.num_faces} triangles; {args.envs} envs, {GOALS_PER_ENV} goals each, "
-          f"{args.steps} interleaved repetitions per size (medians)")
+    print(
+        f"scene {scene_id}: {scene.num_faces} triangles; {args.envs} envs, {GOALS_PER_ENV} goals each, "
+        f"{args.steps} interleaved repetitions per size (medians)"
+    )
 
     rows = []
     navgrid = None
@@ -229,15 +257,30 @@ def main(argv=None) -> None:
             navgrid = sim.navgrids[0]
             t = measure(sim, args.steps, args.seed)
             n = args.envs
-            rows.append((size, backend, n / t["raw"], n / t["render"], n / t["full"], t["raw"] / t["full"],
-                         t["raw"] / t["render"]))
-            print(f"  {size}x{size} [{backend}]: raw {t['raw'] * 1e3:.2f} ms, render {t['render'] * 1e3:.2f} ms, "
-                  f"full step {t['full'] * 1e3:.2f} ms", flush=True)
+            rows.append(
+                (
+                    size,
+                    backend,
+                    n / t["raw"],
+                    n / t["render"],
+                    n / t["full"],
+                    t["raw"] / t["full"],
+                    t["raw"] / t["render"],
+                )
+            )
+            print(
+                f"  {size}x{size} [{backend}]: raw {t['raw'] * 1e3:.2f} ms, render {t['render'] * 1e3:.2f} ms, "
+                f"full step {t['full'] * 1e3:.2f} ms",
+                flush=True,
+            )
 
     print()
     print(thread_info())
     print()
-    print("| size | backend | raw cast_rays frames/s | render() frames/s | full step env-steps/s | full / raw | render / raw |")
+    print(
+        "| size | backend | raw cast_rays frames/s | render() frames/s | full step env-steps/s"
+        " | full / raw | render / raw |"
+    )
     print("|---|---|---:|---:|---:|---:|---:|")
     for size, backend, raw, ren, full, ratio, rratio in rows:
         print(f"| {size}x{size} | {backend} | {raw:,.0f} | {ren:,.0f} | {full:,.0f} | {ratio:.2f} | {rratio:.2f} |")
@@ -251,8 +294,11 @@ def main(argv=None) -> None:
             env = build_task_env(args.envs, size, args.seed)
             t = measure_task(env, args.steps, args.seed)
             n = args.envs
-            print(f"| {size}x{size} | {n / t['world']:,.0f} | {n / t['task']:,.0f} | "
-                  f"{100 * (t['task'] / t['world'] - 1):+.0f} % | {1e3 * t['reset']:.0f} |", flush=True)
+            print(
+                f"| {size}x{size} | {n / t['world']:,.0f} | {n / t['task']:,.0f} | "
+                f"{100 * (t['task'] / t['world'] - 1):+.0f} % | {1e3 * t['reset']:.0f} |",
+                flush=True,
+            )
 
 
 def compare_renderers(args) -> None:
@@ -261,8 +307,10 @@ def compare_renderers(args) -> None:
     scene = source.load(source.scene_ids("val")[0])
     names = list(dict.fromkeys(args.renderers))
     n = args.envs
-    print(f"scene {scene.scene_id}: {scene.num_faces} triangles, {len(scene.boxes)} boxes; {n} envs; renderers "
-          f"{', '.join(names)}; {args.steps} interleaved repetitions per size (medians)")
+    print(
+        f"scene {scene.scene_id}: {scene.num_faces} triangles, {len(scene.boxes)} boxes; {n} envs; renderers "
+        f"{', '.join(names)}; {args.steps} interleaved repetitions per size (medians)"
+    )
     rows = []
     navgrid = None
     for size in args.sizes:
@@ -282,16 +330,28 @@ def compare_renderers(args) -> None:
         t = interleaved(jobs, args.steps)
         base = names[0]
         for name in names:
-            rows.append((size, name, n / t[f"{name}/world"], n / t[f"{name}/task"],
-                         t[f"{base}/world"] / t[f"{name}/world"], t[f"{base}/task"] / t[f"{name}/task"]))
+            rows.append(
+                (
+                    size,
+                    name,
+                    n / t[f"{name}/world"],
+                    n / t[f"{name}/task"],
+                    t[f"{base}/world"] / t[f"{name}/world"],
+                    t[f"{base}/task"] / t[f"{name}/task"],
+                )
+            )
         print("  " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in t.items()), flush=True)
     print()
     print(thread_info())
     print()
-    print("world step = Simulator.step + observe (rgb, depth, semantic, gps, compass, 3 goals each); Multi-ON step ="
-          " MultiONVectorEnv.step, 3-ON, every sensor of the paper's agents")
-    print(f"| size | renderer | world step env-steps/s | Multi-ON step env-steps/s | world / {names[0]} "
-          f"| Multi-ON / {names[0]} |")
+    print(
+        "world step = Simulator.step + observe (rgb, depth, semantic, gps, compass, 3 goals each); Multi-ON step ="
+        " MultiONVectorEnv.step, 3-ON, every sensor of the paper's agents"
+    )
+    print(
+        f"| size | renderer | world step env-steps/s | Multi-ON step env-steps/s | world / {names[0]} "
+        f"| Multi-ON / {names[0]} |"
+    )
     print("|---|---|---:|---:|---:|---:|")
     for size, name, world, task, rw, rt in rows:
         print(f"| {size}x{size} | {name} | {world:,.0f} | {task:,.0f} | {rw:.2f} | {rt:.2f} |")

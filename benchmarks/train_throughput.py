@@ -56,18 +56,28 @@ AGENTS = ["no_map", "proj_neural_map", "oracle_map", "oracle_ego_map"]
 def build_trainer(agent: str, args, extra=()) -> "object":
     from hydra import compose, initialize_config_module
 
-    from multion.train.trainer import Trainer
     from multion.cli.main import load_plugins
+    from multion.train.trainer import Trainer
 
     load_plugins()
     overrides = [
-        f"agent={agent}", f"num_envs={args.envs}", f"renderer.width={args.size}", f"renderer.height={args.size}",
-        f"ppo.num_steps={args.steps}", f"ppo.epochs={args.epochs}",
-        "tracking=none", "eval_episodes=0", "progress=false", f"threads={args.threads}",
-        f"renderer.num_threads={args.threads}", f"total_steps={10 ** 9}", f"seed={args.seed}",
+        f"agent={agent}",
+        f"num_envs={args.envs}",
+        f"renderer.width={args.size}",
+        f"renderer.height={args.size}",
+        f"ppo.num_steps={args.steps}",
+        f"ppo.epochs={args.epochs}",
+        "tracking=none",
+        "eval_episodes=0",
+        "progress=false",
+        f"threads={args.threads}",
+        f"renderer.num_threads={args.threads}",
+        f"total_steps={10**9}",
+        f"seed={args.seed}",
         f"dataset.num_episodes={args.episodes}",
         # the per-loss gradient norms (every ppo.diagnostics_every updates) are not what is timed
-        "ppo.diagnostics_every=0", *extra,
+        "ppo.diagnostics_every=0",
+        *extra,
     ]
     with initialize_config_module("multion.configs", version_base=None):
         cfg = compose("train", overrides=overrides)
@@ -132,37 +142,75 @@ def main() -> None:
     p.add_argument("--size", type=int, default=64)
     p.add_argument("--steps", type=int, default=128, help="rollout length (ppo.num_steps)")
     p.add_argument("--epochs", type=int, default=2)
-    p.add_argument("--minibatches", type=int, nargs="+", default=[4],
-                   help="ppo.num_minibatches values to compare (sequences per minibatch: envs / this)")
-    p.add_argument("--precisions", nargs="+", default=["auto"], choices=["auto", "fp32", "bf16"],
-                   help="precision values to compare (the conv encoders')")
-    p.add_argument("--gru-impls", nargs="+", default=["auto"], choices=["auto", "unrolled", "packed", "spans"],
-                   help="gru_impl values to compare (spans: one torch.nn.GRU call per span between resets, "
-                        "nets.gru_spans, an older reference)")
-    p.add_argument("--found-bias", type=float, default=-2.8,
-                   help="added to the untrained policy's FOUND logit (episodes as long as in training; 0: none)")
+    p.add_argument(
+        "--minibatches",
+        type=int,
+        nargs="+",
+        default=[4],
+        help="ppo.num_minibatches values to compare (sequences per minibatch: envs / this)",
+    )
+    p.add_argument(
+        "--precisions",
+        nargs="+",
+        default=["auto"],
+        choices=["auto", "fp32", "bf16"],
+        help="precision values to compare (the conv encoders')",
+    )
+    p.add_argument(
+        "--gru-impls",
+        nargs="+",
+        default=["auto"],
+        choices=["auto", "unrolled", "packed", "spans"],
+        help="gru_impl values to compare (spans: one torch.nn.GRU call per span between resets, "
+        "nets.gru_spans, an older reference)",
+    )
+    p.add_argument(
+        "--found-bias",
+        type=float,
+        default=-2.8,
+        help="added to the untrained policy's FOUND logit (episodes as long as in training; 0: none)",
+    )
     p.add_argument("--episodes", type=int, default=50, help="train episodes to generate")
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--renderers", nargs="+", default=["auto"], help="renderer= values to compare")
-    p.add_argument("--map-updates", nargs="+", default=["fused"], choices=["fused", "fast", "reference"],
-                   help="ProjNeuralMap's agent.map_update values to compare")
-    p.add_argument("--projection-grids", nargs="+", type=int, default=[32],
-                   help="ProjNeuralMap's agent.projection_grid values to compare (0: f_o's grid)")
-    p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
-                   help="config overrides for every row (e.g. preset=learn_2on agent.crop_size=25)")
+    p.add_argument(
+        "--map-updates",
+        nargs="+",
+        default=["fused"],
+        choices=["fused", "fast", "reference"],
+        help="ProjNeuralMap's agent.map_update values to compare",
+    )
+    p.add_argument(
+        "--projection-grids",
+        nargs="+",
+        type=int,
+        default=[32],
+        help="ProjNeuralMap's agent.projection_grid values to compare (0: f_o's grid)",
+    )
+    p.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config overrides for every row (e.g. preset=learn_2on agent.crop_size=25)",
+    )
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     from multion.core.precision import BF16_CPU_FLAGS, cpu_flags
 
     sets = " ".join(args.set) + "; " if args.set else ""
     flags = [f for f in (*BF16_CPU_FLAGS, "avx512f") if f in cpu_flags()]
-    print(f"# {sets}{args.envs} envs, {args.size}x{args.size}, rollout {args.steps}, {args.epochs} epochs, "
-          f"{args.threads} threads, FOUND bias {args.found_bias:g}, median of {args.reps} reps; env steps/s; "
-          f"CPU flags: {' '.join(flags) or 'none of ' + ', '.join(BF16_CPU_FLAGS)}; torch {torch.__version__}")
-    print("| agent | renderer | map update | grid | precision | GRU | minibatches | params | env | act | rollout "
-          "| update | end-to-end | rollout/env | e2e/env |")
+    print(
+        f"# {sets}{args.envs} envs, {args.size}x{args.size}, rollout {args.steps}, {args.epochs} epochs, "
+        f"{args.threads} threads, FOUND bias {args.found_bias:g}, median of {args.reps} reps; env steps/s; "
+        f"CPU flags: {' '.join(flags) or 'none of ' + ', '.join(BF16_CPU_FLAGS)}; torch {torch.__version__}"
+    )
+    print(
+        "| agent | renderer | map update | grid | precision | GRU | minibatches | params | env | act | rollout "
+        "| update | end-to-end | rollout/env | e2e/env |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     from multion.agents import nets
 
@@ -170,20 +218,36 @@ def main() -> None:
     for agent in args.agents:
         variants = [("-", "-", [])]
         if agent == "proj_neural_map":
-            variants = [(u, g, [f"agent.map_update={u}", f"agent.projection_grid={g}"])
-                        for u in args.map_updates for g in args.projection_grids]
+            variants = [
+                (u, g, [f"agent.map_update={u}", f"agent.projection_grid={g}"])
+                for u in args.map_updates
+                for g in args.projection_grids
+            ]
         for renderer, (update, grid, extra), precision, impl, mbs in itertools.product(
-                args.renderers, variants, args.precisions, args.gru_impls, args.minibatches):
+            args.renderers, variants, args.precisions, args.gru_impls, args.minibatches
+        ):
             nets.RecurrentActorCritic._run_gru = (
-                packed if impl != "spans" else lambda self, x, h, s: nets.gru_spans(self.gru, x, h, s))
-            r = bench_agent(agent, args, [f"renderer={renderer}", f"precision={precision}",
-                                          f"gru_impl={'packed' if impl == 'spans' else impl}",
-                                          f"ppo.num_minibatches={mbs}", *extra, *args.set])
-            print(f"| {agent} | {renderer} | {update} | {grid} | {r['precision']} | "
-                  f"{'spans' if impl == 'spans' else r['gru_impl']} | {mbs} | "
-                  f"{r['params'] / 1e6:.2f} M | {r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | "
-                  f"{r['update']:.0f} | {r['e2e']:.0f} | {r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |",
-                  flush=True)
+                packed if impl != "spans" else lambda self, x, h, s: nets.gru_spans(self.gru, x, h, s)
+            )
+            r = bench_agent(
+                agent,
+                args,
+                [
+                    f"renderer={renderer}",
+                    f"precision={precision}",
+                    f"gru_impl={'packed' if impl == 'spans' else impl}",
+                    f"ppo.num_minibatches={mbs}",
+                    *extra,
+                    *args.set,
+                ],
+            )
+            print(
+                f"| {agent} | {renderer} | {update} | {grid} | {r['precision']} | "
+                f"{'spans' if impl == 'spans' else r['gru_impl']} | {mbs} | "
+                f"{r['params'] / 1e6:.2f} M | {r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | "
+                f"{r['update']:.0f} | {r['e2e']:.0f} | {r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |",
+                flush=True,
+            )
     nets.RecurrentActorCritic._run_gru = packed
 
 

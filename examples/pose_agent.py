@@ -1,6 +1,6 @@
 """An agent in one file: NoMap plus the agent's pose (gps, compass) as a GRU input.
 
-    PYTHONPATH=examples MULTION_PLUGINS=pose_agent multion train agent=no_map_pose
+PYTHONPATH=examples MULTION_PLUGINS=pose_agent multion train agent=no_map_pose
 """
 
 from dataclasses import dataclass

@@ -11,8 +11,16 @@ from pathlib import Path
 from tests.cli.test_cli import TINY as CLI_TINY
 
 ROOT = Path(__file__).resolve().parents[1]
-OVERRIDE = {"scene.num_train_scenes": 1, "dataset.num_episodes": 2, "agent.hidden_size": 16, "ppo.num_steps": 4,
-            "ppo.num_minibatches": 1, "total_steps": 8, "eval_episodes": 0, "tracking": "none"}
+OVERRIDE = {
+    "scene.num_train_scenes": 1,
+    "dataset.num_episodes": 2,
+    "agent.hidden_size": 16,
+    "ppo.num_steps": 4,
+    "ppo.num_minibatches": 1,
+    "total_steps": 8,
+    "eval_episodes": 0,
+    "tracking": "none",
+}
 EXAMPLES = ROOT / "examples"
 
 # the CLI tests' tiny experiment, smaller still, untracked
@@ -28,9 +36,22 @@ def test_readme_shows_the_examples_verbatim():
 def test_plugins_train_through_the_cli(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(EXAMPLES), MULTION_PLUGINS="heading_loss,pose_agent")
     p = subprocess.run(
-        [sys.executable, "-m", "multion", "train", *TINY, "agent=no_map_pose",
-         "loss/aux=[direction,heading]", f"checkpoint_dir={tmp_path / 'ck'}", f"hydra.run.dir={tmp_path}"],
-        cwd=tmp_path, capture_output=True, text=True, env=env, timeout=600,
+        [
+            sys.executable,
+            "-m",
+            "multion",
+            "train",
+            *TINY,
+            "agent=no_map_pose",
+            "loss/aux=[direction,heading]",
+            f"checkpoint_dir={tmp_path / 'ck'}",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
     )
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "trained 8 env steps in 1 updates" in p.stdout
@@ -43,6 +64,12 @@ def test_plugins_train_through_the_cli(tmp_path):
 
 def test_unknown_plugin_module_is_named(tmp_path):
     env = dict(os.environ, MULTION_PLUGINS="no_such_plugin_module")
-    p = subprocess.run([sys.executable, "-m", "multion", "train", "--cfg", "job"], cwd=tmp_path,
-                       capture_output=True, text=True, env=env, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "multion", "train", "--cfg", "job"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert p.returncode != 0 and "no_such_plugin_module" in (p.stdout + p.stderr)

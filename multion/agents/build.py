@@ -11,8 +11,13 @@ from multion.core.registry import config_to_dict
 from multion.core.types import CameraSpec
 
 
-def build_agent(agent_cfg: Any, observation_space: Any, camera: Optional[CameraSpec] = None,
-                required_check: bool = True, seed: Optional[int] = None):
+def build_agent(
+    agent_cfg: Any,
+    observation_space: Any,
+    camera: Optional[CameraSpec] = None,
+    required_check: bool = True,
+    seed: Optional[int] = None,
+):
     """The learned agent named by ``agent_cfg`` for an env with ``observation_space`` (a gymnasium
     ``Dict`` space) and ``camera`` (``env.camera``; agents that place what they see, such as
     ProjNeuralMap, take the depth range and the field of view from it)."""

@@ -102,8 +102,9 @@ class _UnrolledGRU(torch.autograd.Function):
         return dx, carry, None, d_w_ih, d_w_hh, dgi2.sum(0), dgh2.sum(0)
 
 
-def unrolled_gru(gru: torch.nn.GRU, x: torch.Tensor, h: torch.Tensor,
-                 starts: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+def unrolled_gru(
+    gru: torch.nn.GRU, x: torch.Tensor, h: torch.Tensor, starts: torch.Tensor
+) -> Tuple[torch.Tensor, torch.Tensor]:
     """``gru`` (one layer, unidirectional, with biases) over ``x`` (T, B, I) from ``h`` (1, B, H),
     the state zeroed before step t of env b where ``starts[t, b]``: (outputs (T, B, H), last state
     (1, B, H)), as stepping ``gru`` one step at a time."""

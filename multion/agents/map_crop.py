@@ -189,8 +189,8 @@ def _backward_kernel(g32, g16, glast, cells, grids, m, mode, end, end_init, gfea
             count_init[e + 1] += count_init[e]
         ev = np.empty(count[T + 1], np.int64)  # source * C + channel, by end step
         ev_init = np.empty(count_init[T + 1], np.int64)
-        fill = count[:T + 1].copy()
-        fill_init = count_init[:T + 1].copy()
+        fill = count[: T + 1].copy()
+        fill_init = count_init[: T + 1].copy()
         for i in range(T * P):
             for c in range(C):
                 e = end[b, i, c]
@@ -275,14 +275,29 @@ class _FusedWriteCrop(torch.autograd.Function):
         cells = cells.contiguous()
         grids = grids.detach().float().contiguous()
         crops = torch.empty(T, B, Q, C, dtype=dtype)
-        out32, out16 = (_EMPTY32, crops.view(torch.int16).numpy().view(np.uint16)) if dtype == torch.bfloat16 \
+        out32, out16 = (
+            (_EMPTY32, crops.view(torch.int16).numpy().view(np.uint16))
+            if dtype == torch.bfloat16
             else (crops.numpy(), _EMPTY16)
+        )
         end = torch.full((B, T * P, C), -1, dtype=torch.int32)
         end_init = torch.full((B, X, C), T + 1, dtype=torch.int32)
         last = torch.empty(B, X, C)
         with NumbaThreads(torch.get_num_threads()):
-            _forward_kernel(feat.numpy(), cells.numpy(), starts.contiguous().numpy(), init.numpy(), grids.numpy(),
-                            int(map_size), _mode_id(mode), out32, out16, end.numpy(), end_init.numpy(), last.numpy())
+            _forward_kernel(
+                feat.numpy(),
+                cells.numpy(),
+                starts.contiguous().numpy(),
+                init.numpy(),
+                grids.numpy(),
+                int(map_size),
+                _mode_id(mode),
+                out32,
+                out16,
+                end.numpy(),
+                end_init.numpy(),
+                last.numpy(),
+            )
         ctx.save_for_backward(cells, grids, end, end_init)
         ctx.shape = (T, B, C, P, X, int(map_size), _mode_id(mode))
         return crops, last.transpose(1, 2).contiguous()
@@ -294,18 +309,47 @@ class _FusedWriteCrop(torch.autograd.Function):
         gfeat = torch.empty(T, B, P, C)
         ginit = torch.empty(B, X, C)
         g = grad_crops.contiguous()
-        g32, g16 = (_EMPTY32, g.view(torch.int16).numpy().view(np.uint16)) if g.dtype == torch.bfloat16 \
+        g32, g16 = (
+            (_EMPTY32, g.view(torch.int16).numpy().view(np.uint16))
+            if g.dtype == torch.bfloat16
             else (g.float().numpy(), _EMPTY16)
+        )
         with NumbaThreads(torch.get_num_threads()):
-            _backward_kernel(g32, g16, grad_last.float().transpose(1, 2).contiguous().numpy(), cells.numpy(),
-                             grids.numpy(), m, mode, end.numpy(), end_init.numpy(), gfeat.numpy(), ginit.numpy())
-        return (gfeat.transpose(2, 3), None, None, ginit.transpose(1, 2) if ctx.needs_input_grad[3] else None,
-                None, None, None, None)
+            _backward_kernel(
+                g32,
+                g16,
+                grad_last.float().transpose(1, 2).contiguous().numpy(),
+                cells.numpy(),
+                grids.numpy(),
+                m,
+                mode,
+                end.numpy(),
+                end_init.numpy(),
+                gfeat.numpy(),
+                ginit.numpy(),
+            )
+        return (
+            gfeat.transpose(2, 3),
+            None,
+            None,
+            ginit.transpose(1, 2) if ctx.needs_input_grad[3] else None,
+            None,
+            None,
+            None,
+            None,
+        )
 
 
-def fused_write_crop(features: torch.Tensor, cells: torch.Tensor, starts: torch.Tensor, init_map: torch.Tensor,
-                     grids: torch.Tensor, map_size: int, mode: str = "bilinear",
-                     dtype: torch.dtype = torch.float32) -> Tuple[torch.Tensor, torch.Tensor]:
+def fused_write_crop(
+    features: torch.Tensor,
+    cells: torch.Tensor,
+    starts: torch.Tensor,
+    init_map: torch.Tensor,
+    grids: torch.Tensor,
+    map_size: int,
+    mode: str = "bilinear",
+    dtype: torch.dtype = torch.float32,
+) -> Tuple[torch.Tensor, torch.Tensor]:
     """The crop of the map after each step's max-write, and the last map (CPU).
 
     Args:

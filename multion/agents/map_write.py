@@ -15,7 +15,8 @@ batched gathers:
   map, or none (0 after a reset). A source that takes its cell at step s keeps it until the cell
   is overwritten by a larger feature or its env resets, at step e (exclusive); one that is still
   there at the end also carries the last map (row T of the time axis, e = T + 1).
-* **Backward** (a numba kernel on the CPU, torch ops elsewhere): a map value that is a source's feature passes its gradient to that feature, so
+* **Backward** (a numba kernel on the CPU, torch ops elsewhere): a map value that is a source's feature passes
+  its gradient to that feature, so
   the feature's gradient is the sum of the maps' gradients over its interval,
   ``sum_{t = s}^{e - 1} dL/dmap_t[cell] = P[e, cell] - P[s, cell]`` with ``P`` the cumulative sum
   over time of the maps' gradients, the last map's gradient as row T (one ``cumsum`` and two
@@ -39,7 +40,6 @@ import torch
 from numba import njit, prange
 
 from multion.core.threads import NumbaThreads
-
 
 INIT = -2
 """``src`` of a cell that still holds the incoming map's value (-1: 0 after a reset)."""
@@ -120,9 +120,16 @@ def _forward_numba(features, cells, starts, init_map):
     end = torch.full((B, C, T * P + 1), -1, dtype=torch.long)
     end_init = torch.full((B, C, X), T + 1, dtype=torch.long)
     with NumbaThreads(torch.get_num_threads()):
-        _write_kernel(f.numpy(), cells.contiguous().numpy(), starts.contiguous().numpy(),
-                      init_map.detach().to(f.dtype).contiguous().numpy(), maps.numpy(), end.numpy(),
-                      end_init.numpy(), last.numpy())
+        _write_kernel(
+            f.numpy(),
+            cells.contiguous().numpy(),
+            starts.contiguous().numpy(),
+            init_map.detach().to(f.dtype).contiguous().numpy(),
+            maps.numpy(),
+            end.numpy(),
+            end_init.numpy(),
+            last.numpy(),
+        )
     return maps, last, end, end_init
 
 
@@ -171,11 +178,14 @@ def _forward_torch(features, cells, starts, init_map):
 
 class _CumulativeMaxWrite(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, features: torch.Tensor, cells: torch.Tensor, starts: torch.Tensor,
-                init_map: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        ctx, features: torch.Tensor, cells: torch.Tensor, starts: torch.Tensor, init_map: torch.Tensor
+    ) -> Tuple[torch.Tensor, torch.Tensor]:
         T, B, C, P = features.shape
         numba_path = features.device.type == "cpu" and features.dtype == torch.float32
-        maps, last, end, end_init = (_forward_numba if numba_path else _forward_torch)(features, cells, starts, init_map)
+        maps, last, end, end_init = (_forward_numba if numba_path else _forward_torch)(
+            features, cells, starts, init_map
+        )
         ctx.save_for_backward(cells, end, end_init)
         ctx.shape = (T, B, C, P, init_map.shape[-1])
         return maps, last
@@ -192,8 +202,15 @@ class _CumulativeMaxWrite(torch.autograd.Function):
             out = torch.empty(T, B, C, P, dtype=grad_maps.dtype)
             out_init = torch.empty(B, C, X, dtype=grad_maps.dtype)
             with NumbaThreads(torch.get_num_threads()):
-                _grad_kernel(grad_maps.contiguous().numpy(), grad_last.contiguous().numpy(), cells.contiguous().numpy(),
-                             end.numpy(), end_init.numpy(), out.numpy(), out_init.numpy())
+                _grad_kernel(
+                    grad_maps.contiguous().numpy(),
+                    grad_last.contiguous().numpy(),
+                    cells.contiguous().numpy(),
+                    end.numpy(),
+                    end_init.numpy(),
+                    out.numpy(),
+                    out_init.numpy(),
+                )
             return out, None, None, (out_init if ctx.needs_input_grad[3] else None)
         # prefix[k] = sum_{u < k} rows[u], rows = the T maps' gradients then the last map's,
         # over (B, C, cells + dummy), laid out per (b, c)
@@ -213,8 +230,9 @@ class _CumulativeMaxWrite(torch.autograd.Function):
         return grad.view(B, C, T, P).permute(2, 0, 1, 3), None, None, grad_init
 
 
-def cumulative_max_write(features: torch.Tensor, cells: torch.Tensor, starts: torch.Tensor,
-                         init_map: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+def cumulative_max_write(
+    features: torch.Tensor, cells: torch.Tensor, starts: torch.Tensor, init_map: torch.Tensor
+) -> Tuple[torch.Tensor, torch.Tensor]:
     """The maps after each step's max-write, and the last map.
 
     Args:

@@ -14,7 +14,7 @@
 * ``RecurrentActorCritic``: the base of all learned agents: target-class and previous-action
   embeddings (32 each), a one-layer GRU, a linear actor (4 actions) and critic. Subclasses add
   their inputs through the ``embed`` hook.
-* ``check_sensors``: the sensor check made when an experiment is built (STYLE.md, rule 7).
+* ``check_sensors``: the sensor check made when an experiment is built (docs/architecture.md, rule 7).
 
 Observations are the env's numpy dtypes converted to tensors as they are (uint8 rgb and maps,
 float32 depth / gps / compass, int64 ids); the agents convert inside (rgb / 255, maps and ids
@@ -178,8 +178,11 @@ class RgbdEncoder(ConvEncoder):
         concatenate take three passes, the last with a strided write)."""
         if rgb.device.type == "cpu" and rgb.dtype == torch.uint8 and depth.dtype == torch.float32:
             out = torch.empty(*rgb.shape[:-1], 4)
-            _rgbd_kernel(rgb.contiguous().numpy().reshape(-1, 3), depth.contiguous().numpy().reshape(-1),
-                         out.numpy().reshape(-1, 4))
+            _rgbd_kernel(
+                rgb.contiguous().numpy().reshape(-1, 3),
+                depth.contiguous().numpy().reshape(-1),
+                out.numpy().reshape(-1, 4),
+            )
         else:
             out = torch.cat([rgb.float() * RGB_SCALE, depth.float()], dim=-1)
         return out.permute(0, 3, 1, 2)
@@ -236,8 +239,13 @@ class RecurrentActorCritic(Policy):
 
     required_sensors = ("rgb", "depth", "target_class", "previous_action")
 
-    def __init__(self, cfg: Any, obs_shapes: Optional[Mapping[str, Any]] = None, seed: Optional[int] = None,
-                 camera: Optional[CameraSpec] = None):
+    def __init__(
+        self,
+        cfg: Any,
+        obs_shapes: Optional[Mapping[str, Any]] = None,
+        seed: Optional[int] = None,
+        camera: Optional[CameraSpec] = None,
+    ):
         super().__init__()
         self.cfg = cfg
         self.camera = camera
@@ -286,7 +294,10 @@ class RecurrentActorCritic(Policy):
         return 0
 
     def embed(
-        self, obs: Dict[str, torch.Tensor], visual_features: torch.Tensor, state: State,
+        self,
+        obs: Dict[str, torch.Tensor],
+        visual_features: torch.Tensor,
+        state: State,
         episode_start: torch.Tensor,
     ) -> Tuple[Optional[torch.Tensor], State]:
         """Extra GRU inputs (T * B, D) and the updated non-GRU state entries.
@@ -323,9 +334,7 @@ class RecurrentActorCritic(Policy):
         x = torch.cat(parts, dim=1).view(T, B, -1)
         out, hidden = self._run_gru(x, state["hidden"], starts)
         new_state = {**new_state, "hidden": hidden}
-        return PolicyOutput(
-            logits=self.actor(out), value=self.critic(out).squeeze(-1), features=out, state=new_state
-        )
+        return PolicyOutput(logits=self.actor(out), value=self.critic(out).squeeze(-1), features=out, state=new_state)
 
     def _run_gru(self, x: torch.Tensor, h: torch.Tensor, starts: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """GRU over (T, B, D) with the hidden state zeroed where ``starts`` (T, B).
@@ -386,5 +395,6 @@ def check_sensors(agent_cls: Any, available: Iterable[str]) -> None:
     """Raise ``ValueError`` naming the agent and the sensors it needs that ``available`` lacks
     (``agent_cls``: an agent class or instance); the check ``multion train`` makes."""
     cls = agent_cls if isinstance(agent_cls, type) else type(agent_cls)
-    check_required_sensors("agent", getattr(cls, "registry_name", cls.__name__),
-                           getattr(cls, "required_sensors", ()), available)
+    check_required_sensors(
+        "agent", getattr(cls, "registry_name", cls.__name__), getattr(cls, "required_sensors", ()), available
+    )

@@ -141,11 +141,17 @@ def resolve_camera(cfg: ProjNeuralMapAgentConfig, camera: Optional[CameraSpec]) 
     if not env.depth_normalized:
         raise ValueError("agent proj_neural_map reads normalised depth: set sensors.depth.normalize=true")
     out = []
-    for key, env_key, value in (("min_depth", "sensors.depth.min_depth", env.min_depth),
-                                ("max_depth", "sensors.depth.max_depth", env.max_depth),
-                                ("hfov", "renderer.hfov", env.hfov)):
+    for key, env_key, value in (
+        ("min_depth", "sensors.depth.min_depth", env.min_depth),
+        ("max_depth", "sensors.depth.max_depth", env.max_depth),
+        ("hfov", "renderer.hfov", env.hfov),
+    ):
         mine = getattr(cfg, key)
-        if mine is not None and camera is not None and not math.isclose(float(mine), float(value), rel_tol=1e-9, abs_tol=1e-9):
+        if (
+            mine is not None
+            and camera is not None
+            and not math.isclose(float(mine), float(value), rel_tol=1e-9, abs_tol=1e-9)
+        ):
             raise ValueError(
                 f"agent.{key}={mine} disagrees with the env's {env_key}={value}: the agent takes it from the env, "
                 f"so leave agent.{key} unset (null) or set {env_key}={mine}"
@@ -166,14 +172,21 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
             raise ValueError(f"agent.map_size must be an integer >= 1 (cells), got {cfg.map_size!r}")
         if not cfg.map_cell_size > 0:
             raise ValueError(f"agent.map_cell_size must be > 0 (metres), got {cfg.map_cell_size}")
-        if not (isinstance(cfg.projection_grid, int) and not isinstance(cfg.projection_grid, bool)
-                and cfg.projection_grid >= 0):
-            raise ValueError(f"agent.projection_grid must be an integer >= 0 (0: f_o's feature grid), "
-                             f"got {cfg.projection_grid!r}")
+        if not (
+            isinstance(cfg.projection_grid, int)
+            and not isinstance(cfg.projection_grid, bool)
+            and cfg.projection_grid >= 0
+        ):
+            raise ValueError(
+                f"agent.projection_grid must be an integer >= 0 (0: f_o's feature grid), got {cfg.projection_grid!r}"
+            )
         if cfg.projection_range_cells is not None and not (
-                isinstance(cfg.projection_range_cells, int) and cfg.projection_range_cells >= 1):
-            raise ValueError(f"agent.projection_range_cells must be null or an integer >= 1 (the reference: 13), "
-                             f"got {cfg.projection_range_cells!r}")
+            isinstance(cfg.projection_range_cells, int) and cfg.projection_range_cells >= 1
+        ):
+            raise ValueError(
+                f"agent.projection_range_cells must be null or an integer >= 1 (the reference: 13), "
+                f"got {cfg.projection_range_cells!r}"
+            )
         self.min_depth, self.max_depth, self.hfov = resolve_camera(cfg, self.camera)
         if not 0 <= self.min_depth < self.max_depth:
             raise ValueError(f"need 0 <= min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
@@ -186,8 +199,10 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         if cfg.crop_mode not in ("bilinear", "nearest"):
             raise ValueError(f"agent.crop_mode must be 'bilinear' or 'nearest', got {cfg.crop_mode!r}")
         if not cfg.visual_relu_last:
-            raise ValueError("agent.visual_relu_last must be true for proj_neural_map: the map is a max over "
-                             "features merged into zeros, which needs non-negative features")
+            raise ValueError(
+                "agent.visual_relu_last must be true for proj_neural_map: the map is a max over "
+                "features merged into zeros, which needs non-negative features"
+            )
         c, h, w = self.visual.feature_shape
         self.map_channels = int(cfg.map_channels)
         self.map_size = int(cfg.map_size)
@@ -260,7 +275,9 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         return torch.where(valid, row * m + col, torch.full_like(row, m * m))
 
     @staticmethod
-    def write(map_flat: torch.Tensor, features: torch.Tensor, cells: torch.Tensor, inplace: bool = False) -> torch.Tensor:
+    def write(
+        map_flat: torch.Tensor, features: torch.Tensor, cells: torch.Tensor, inplace: bool = False
+    ) -> torch.Tensor:
         """Max-merge ``features`` (B, C, P) into ``map_flat`` (B, C, M * M + 1) at ``cells`` (B, P)."""
         index = cells.unsqueeze(1).expand(-1, features.shape[1], -1)
         if inplace:
@@ -306,8 +323,9 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
             s = self.crop_size
             # f_m computes in bf16 under precision=bf16: the kernel writes the crops in it directly
             dtype = self.map_encoder.precision.dtype or torch.float32
-            crops, last = fused_write_crop(feats, cells, episode_start, state["map"].flatten(2), grids, m,
-                                           self.cfg.crop_mode, dtype)
+            crops, last = fused_write_crop(
+                feats, cells, episode_start, state["map"].flatten(2), grids, m, self.cfg.crop_mode, dtype
+            )
             crops = crops.view(T * B, s, s, c).permute(0, 3, 1, 2)  # channels-last (N, C, S, S)
             return self.map_encoder(crops), {"map": last.view(B, c, m, m)}
         if torch.is_grad_enabled() and update in ("fused", "fast"):

@@ -11,8 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from multion.core.build import to_dataclass
 from multion.sim.env_config import ENV_WORLD_KEYS
-from multion.sim.scene import build_scene_source
-from multion.sim.scene import GOAL_CLASSES, GoalObject
+from multion.sim.scene import GOAL_CLASSES, GoalObject, build_scene_source
 
 
 def _overrides() -> list:
@@ -118,8 +117,14 @@ def render(cfg: DictConfig) -> None:
         t_geo = time.perf_counter() - t3
         geo = (float(field.lookup(start[None])[0]), float(np.linalg.norm(d)), t_geo)
 
-    sim = Simulator([scene], 1, nav_cfg, RENDERERS.typed(cfg.renderer, default="auto", where="renderer"),
-                    sensors=None, navgrids=[grid])
+    sim = Simulator(
+        [scene],
+        1,
+        nav_cfg,
+        RENDERERS.typed(cfg.renderer, default="auto", where="renderer"),
+        sensors=None,
+        navgrids=[grid],
+    )
     sim.set_agent(0, 0, start, heading)
     sim.set_objects(0, objects)
     t4 = time.perf_counter()
@@ -131,9 +136,15 @@ def render(cfg: DictConfig) -> None:
     floor = int(scene.info.get("floor", 0))
     on_floor = f", floor {floor} of {len(floors)} at y={scene.floor_height:.2f} m" if len(floors) > 1 else ""
     save_overview(
-        cfg.out, out.rgb[0], out.depth[0], grid, start, heading, objects,
+        cfg.out,
+        out.rgb[0],
+        out.depth[0],
+        grid,
+        start,
+        heading,
+        objects,
         title=f"{base_scene_id(scene.scene_id)}{on_floor}  ({sim.renderer.width}x{sim.renderer.height}, "
-              f"HFOV {sim.renderer.hfov:g} deg)",
+        f"HFOV {sim.renderer.hfov:g} deg)",
     )
 
     nav_area = grid.navigable.sum() * grid.cell_size**2
@@ -143,12 +154,23 @@ def render(cfg: DictConfig) -> None:
             print(f"  {key:<18} {value:.1f}" if isinstance(value, float) else f"  {key:<18} {value}")
     print(f"  triangles          {scene.num_faces}")
     if len(floors) > 1:
-        print(f"  floors             {describe_floors(floors)}; this picture: floor {floor} (pick one with scene.floor=)")
-    print(f"  navigable area     {nav_area:.1f} m2 on a {grid.navigable.shape[0]}x{grid.navigable.shape[1]} grid of {grid.cell_size * 100:g} cm")
+        print(
+            f"  floors             {describe_floors(floors)}; this picture: floor {floor} (pick one with scene.floor=)"
+        )
+    print(
+        f"  navigable area     {nav_area:.1f} m2 on a {grid.navigable.shape[0]}x{grid.navigable.shape[1]} grid"
+        f" of {grid.cell_size * 100:g} cm"
+    )
     print(f"  largest component  {mask.sum() * grid.cell_size**2:.1f} m2")
-    print(f"timing       scene {1e3 * (t1 - t0):.0f} ms, nav grid {1e3 * (t2 - t1):.0f} ms, render {1e3 * t_render:.1f} ms")
+    print(
+        f"timing       scene {1e3 * (t1 - t0):.0f} ms, nav grid {1e3 * (t2 - t1):.0f} ms,"
+        f" render {1e3 * t_render:.1f} ms"
+    )
     if geo is not None:
-        print(f"first goal   {objects[0].name}: geodesic {geo[0]:.2f} m, straight line {geo[1]:.2f} m (field {1e3 * geo[2]:.0f} ms)")
+        print(
+            f"first goal   {objects[0].name}: geodesic {geo[0]:.2f} m, straight line {geo[1]:.2f} m"
+            f" (field {1e3 * geo[2]:.0f} ms)"
+        )
     print(f"wrote        {cfg.out}")
 
 
@@ -172,8 +194,10 @@ def episodes(cfg: DictConfig) -> None:
     save_episodes(cfg.out, eps, scene=c["scene"], navigation=nav)  # the file records what made it
     legs = np.array([leg for e in eps for leg in (e.reference_lengths or [])], dtype=float)
     num_scenes = len({base_scene_id(s.scene_id) for s in scenes})
-    print(f"{len(eps)} {data.num_goals}-ON episodes of split {data.split!r} on {num_scenes} scenes "
-          f"in {dt:.1f} s ({1e3 * dt / max(len(eps), 1):.0f} ms per episode)")
+    print(
+        f"{len(eps)} {data.num_goals}-ON episodes of split {data.split!r} on {num_scenes} scenes "
+        f"in {dt:.1f} s ({1e3 * dt / max(len(eps), 1):.0f} ms per episode)"
+    )
     if legs.size:
         print(f"geodesic leg length: mean {legs.mean():.2f} m, min {legs.min():.2f} m, max {legs.max():.2f} m")
     print(f"wrote {cfg.out}  (use it with: multion eval dataset.path={cfg.out} dataset.split={data.split})")
@@ -183,10 +207,10 @@ def evaluate(cfg: DictConfig) -> None:
     """Run ``cfg.agent`` over ``cfg.dataset.num_episodes`` episodes; print the table, write JSON."""
     from multion.agents import AGENTS
     from multion.core.build import build_plugin
-    from multion.train.evaluate import evaluate as run_eval
-    from multion.train.evaluate import format_found_breakdown, format_table, found_breakdown, summarize, write_json
     from multion.core.registry import config_to_dict
     from multion.sim.env import make_vector_env
+    from multion.train.evaluate import evaluate as run_eval
+    from multion.train.evaluate import format_found_breakdown, format_table, found_breakdown, summarize, write_json
 
     env_cfg = config_to_dict(cfg)
     if cfg.checkpoint:
@@ -196,13 +220,14 @@ def evaluate(cfg: DictConfig) -> None:
         if given:
             from multion.cli.schema import ConfigError
 
-            raise ConfigError(f"checkpoint={cfg.checkpoint} fixes the agent and the env it was trained in "
-                              f"({', '.join(CHECKPOINT_FIXES)}), so {', '.join(given)} cannot be set; drop "
-                              f"{'it' if len(given) == 1 else 'them'} (dataset.*, metrics, num_envs, seed, device, "
-                              "deterministic and out can be)")
+            raise ConfigError(
+                f"checkpoint={cfg.checkpoint} fixes the agent and the env it was trained in "
+                f"({', '.join(CHECKPOINT_FIXES)}), so {', '.join(given)} cannot be set; drop "
+                f"{'it' if len(given) == 1 else 'them'} (dataset.*, metrics, num_envs, seed, device, "
+                "deterministic and out can be)"
+            )
         from multion.train.checkpoint import checkpoint_env_config, load_policy
-        from multion.train.trainer import PolicyActor
-        from multion.train.trainer import resolve_device
+        from multion.train.trainer import PolicyActor, resolve_device
 
         ckpt = load_checkpoint("checkpoint", cfg.checkpoint)
         # Episodes like the training ones, on the split asked for; dataset.* keys given on the
@@ -225,8 +250,10 @@ def evaluate(cfg: DictConfig) -> None:
     rows = run_eval(env, agent, n, seed=cfg.seed, progress=cfg.progress)
     t2 = time.perf_counter()
     summary = summarize(rows)
-    print(f"\n{len(rows)} {env.episodes[0].num_goals}-ON episodes of split {cfg.dataset.split!r} "
-          f"({len(env.sim.scenes)} scenes), agent {name}, seed {cfg.seed}")
+    print(
+        f"\n{len(rows)} {env.episodes[0].num_goals}-ON episodes of split {cfg.dataset.split!r} "
+        f"({len(env.sim.scenes)} scenes), agent {name}, seed {cfg.seed}"
+    )
     print(format_table({name: summary}))
     print(format_found_breakdown(found_breakdown(rows)))
     steps = int(sum(r["episode_length"] for r in rows))
@@ -238,12 +265,11 @@ def evaluate(cfg: DictConfig) -> None:
 def train(cfg: DictConfig) -> None:
     """Train ``cfg.agent`` with PPO + ``cfg.loss.aux``; evaluate it (and the random agent) on val."""
     from multion.agents import AGENTS
+    from multion.core.registry import config_to_dict
+    from multion.experiments.sweep import job_context, record_job
+    from multion.sim.env import make_vector_env
     from multion.train.evaluate import evaluate as run_eval
     from multion.train.evaluate import format_found_breakdown, format_table, found_breakdown, summarize
-    from multion.core.registry import config_to_dict
-    from multion.sim.env import make_vector_env
-
-    from multion.experiments.sweep import job_context, record_job
 
     if cfg.resume:
         cfg = OmegaConf.create(resume_config(cfg, cfg.resume))
@@ -254,12 +280,19 @@ def train(cfg: DictConfig) -> None:
         from multion.experiments.records import read_record
 
         rec = read_record(record[1])
-        print(f"{'job ' + str(ctx['job']) if ctx else 'this run'}: recorded in {record[1]} "
-              f"({rec.get('env_steps')} env steps, commit {str(rec.get('commit'))[:7]}): skipped (remove the record "
-              "to train it again)")
+        print(
+            f"{'job ' + str(ctx['job']) if ctx else 'this run'}: recorded in {record[1]} "
+            f"({rec.get('env_steps')} env steps, commit {str(rec.get('commit'))[:7]}): skipped (remove the record "
+            "to train it again)"
+        )
         if ctx is not None:
-            record_job(ctx, "FINISHED", run_id=rec.get("run_id"), summary=(rec.get("eval") or {}).get("summary"),
-                       note=f"recorded in {record[1]}")
+            record_job(
+                ctx,
+                "FINISHED",
+                run_id=rec.get("run_id"),
+                summary=(rec.get("eval") or {}).get("summary"),
+                note=f"recorded in {record[1]}",
+            )
         return
     t_start = time.time()
     if ctx is None:
@@ -291,22 +324,33 @@ def train(cfg: DictConfig) -> None:
         from multion.experiments.records import write_record
 
         result["env_steps"] = trainer.step_offset + trainer.env_steps
-        path = write_record(os.path.dirname(record[1]), record[0], config=config_to_dict(cfg), result=result,
-                            factors=record[2], overrides=ctx["overrides"] if ctx else [],
-                            wall_s=time.time() - t_start, checkpoint=result.get("checkpoint"),
-                            weights=bool(cfg.get("record_weights")))
+        path = write_record(
+            os.path.dirname(record[1]),
+            record[0],
+            config=config_to_dict(cfg),
+            result=result,
+            factors=record[2],
+            overrides=ctx["overrides"] if ctx else [],
+            wall_s=time.time() - t_start,
+            checkpoint=result.get("checkpoint"),
+            weights=bool(cfg.get("record_weights")),
+        )
         print(f"record: {path}")
     if ctx is not None:
-        record_job(ctx, result["status"], run_id=result.get("run_id"),
-                   summary=(result.get("eval") or {}).get("summary"))
+        record_job(
+            ctx, result["status"], run_id=result.get("run_id"), summary=(result.get("eval") or {}).get("summary")
+        )
     if not trainer.is_main:  # a data-parallel job reports once, from rank 0
         return
     print(f"\ntrained {trainer.env_steps} env steps in {trainer.update} updates; checkpoint {result['checkpoint']}")
     if result.get("run_id"):
         print(f"mlflow run {result['run_id']} ({config_to_dict(cfg.tracking).get('uri') or 'local ./mlruns'})")
     if "eval" in result:
-        rows = {config_to_dict(cfg.agent)["name"] + " + aux " + (",".join(cfg.loss.aux) if cfg.loss.aux else "none"):
-                result["eval"]["summary"]}
+        rows = {
+            config_to_dict(cfg.agent)["name"]
+            + " + aux "
+            + (",".join(cfg.loss.aux) if cfg.loss.aux else "none"): result["eval"]["summary"]
+        }
         if cfg.compare_random:
             env = make_vector_env(config_to_dict(cfg), num_envs=cfg.eval_envs, split=cfg.eval_split)
             rnd = AGENTS.get("random")(AGENTS.make_config("random"), seed=cfg.seed)
@@ -323,7 +367,7 @@ def _record_name_of(cfg: DictConfig, ctx: Optional[dict]) -> tuple:
     from multion.experiments.records import record_name
     from multion.train.naming import run_name_of
 
-    factors = {k[len("factor."):]: v for k, v in (ctx or {}).get("tags", {}).items() if k.startswith("factor.")}
+    factors = {k[len("factor.") :]: v for k, v in (ctx or {}).get("tags", {}).items() if k.startswith("factor.")}
     return record_name(factors, fallback=str(cfg.get("run_name") or run_name_of(cfg))), factors
 
 
@@ -402,7 +446,15 @@ def table(cfg: DictConfig) -> None:
     import tempfile
 
     from multion.experiments.table import (
-        contrasts, contrasts_markdown, find_sweep, paper_table, sweep_table, to_csv, to_latex, to_markdown)
+        contrasts,
+        contrasts_markdown,
+        find_sweep,
+        paper_table,
+        sweep_table,
+        to_csv,
+        to_latex,
+        to_markdown,
+    )
     from multion.train.tracking import log_artifacts_to_run
 
     formats = {"markdown": "table.md", "latex": "table.tex", "csv": "table.csv"}
@@ -420,11 +472,14 @@ def table(cfg: DictConfig) -> None:
     t = sweep_table(children, sweep=cfg.sweep)
     texts = {"table.md": to_markdown(t, paper=paper), "table.tex": to_latex(t), "table.csv": to_csv(t)}
     if cfg.contrast:
-        texts["contrast.md"] = contrasts_markdown(contrasts(
-            children, cfg.contrast, cfg.contrast_baseline, metrics=t["metrics"][:2], sweep=cfg.sweep))
+        texts["contrast.md"] = contrasts_markdown(
+            contrasts(children, cfg.contrast, cfg.contrast_baseline, metrics=t["metrics"][:2], sweep=cfg.sweep)
+        )
     source = f"records in {records}" if records else f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')})"
-    print(f"{source}: {sum(r['n'] for r in t['rows'])} finished runs"
-          + (f", not finished: {', '.join(t['unfinished'])}" if t["unfinished"] else ""))
+    print(
+        f"{source}: {sum(r['n'] for r in t['rows'])} finished runs"
+        + (f", not finished: {', '.join(t['unfinished'])}" if t["unfinished"] else "")
+    )
     print(texts[formats[cfg.format]])
     if "contrast.md" in texts:
         print("\n" + texts["contrast.md"])
@@ -490,11 +545,17 @@ def video(cfg: DictConfig) -> None:
     frames = rec["frames"]
     write_video(cfg.out, frames, int(cfg.fps))
     metrics = ", ".join(f"{k} {v:.2f}" for k, v in rec["metrics"].items())
-    print(f"episode {rec['episode_id']} of split {cfg.split!r}: {len(frames)} steps, reward {rec['reward']:.2f}"
-          + (f"; {metrics}" if metrics else " (stopped before the end)"))
+    print(
+        f"episode {rec['episode_id']} of split {cfg.split!r}: {len(frames)} steps, reward {rec['reward']:.2f}"
+        + (f"; {metrics}" if metrics else " (stopped before the end)")
+    )
     print(f"wrote {cfg.out} ({len(frames)} frames, {time.perf_counter() - t0:.1f} s)")
     if cfg.strip:
-        steps = list(cfg.strip_steps) if cfg.strip_steps else np.linspace(0, len(frames) - 1, 5).round().astype(int).tolist()
+        steps = (
+            list(cfg.strip_steps)
+            if cfg.strip_steps
+            else np.linspace(0, len(frames) - 1, 5).round().astype(int).tolist()
+        )
         chosen = write_strip(cfg.strip, frames, steps)
         print(f"wrote {cfg.strip} (steps {chosen})")
 
@@ -514,19 +575,36 @@ def probe(cfg: DictConfig) -> None:
         raise ValueError(f"num_episodes={cfg.num_episodes}: need at least 2 (probe-train and held-out episodes)")
     results = {}
     for path in cfg.checkpoints:
-        data = collect(path, cfg.split, int(cfg.num_episodes), int(cfg.num_envs), int(cfg.seed), cfg.device,
-                       progress=cfg.progress, precision=cfg.precision)
+        data = collect(
+            path,
+            cfg.split,
+            int(cfg.num_episodes),
+            int(cfg.num_envs),
+            int(cfg.seed),
+            cfg.device,
+            progress=cfg.progress,
+            precision=cfg.precision,
+        )
         label = str(path) if str(path) not in results else f"{path} ({len(results) + 1})"
         results[label] = fit_probes(data, float(cfg.train_fraction), int(cfg.seed))
-    print(f"\nlinear probes on the GRU state, {cfg.num_episodes} episodes of split {cfg.split!r} per checkpoint "
-          f"(held-out accuracy %, majority-class baseline in brackets):")
+    print(
+        f"\nlinear probes on the GRU state, {cfg.num_episodes} episodes of split {cfg.split!r} per checkpoint "
+        f"(held-out accuracy %, majority-class baseline in brackets):"
+    )
     print(format_results(results))
     plot_confusions(results, cfg.out)
     print(f"wrote {cfg.out}")
     if cfg.json_out:
-        payload = {k: {n: {**{m: v for m, v in r.items() if m != "confusion"},
-                           "confusion": None if r["confusion"] is None else r["confusion"].tolist()}
-                       for n, r in res.items()} for k, res in results.items()}
+        payload = {
+            k: {
+                n: {
+                    **{m: v for m, v in r.items() if m != "confusion"},
+                    "confusion": None if r["confusion"] is None else r["confusion"].tolist(),
+                }
+                for n, r in res.items()
+            }
+            for k, res in results.items()
+        }
         with open(cfg.json_out, "w") as f:
             json.dump(payload, f, indent=1)
         print(f"wrote {cfg.json_out}")

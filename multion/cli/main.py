@@ -18,19 +18,44 @@ CONFIG_PATH = "pkg://multion.configs"
 #: command -> (module, function, one-line help)
 COMMANDS: Dict[str, tuple] = {
     "render": ("multion.cli.commands", "render", "write a PNG of a scene (RGB, depth, top-down map)"),
-    "episodes": ("multion.cli.commands", "episodes", "generate k-ON episodes on a split and write a MultiON json.gz file"),
+    "episodes": (
+        "multion.cli.commands",
+        "episodes",
+        "generate k-ON episodes on a split and write a MultiON json.gz file",
+    ),
     "train": ("multion.cli.commands", "train", "train an agent with PPO (+ auxiliary losses), tracked in mlflow"),
     "table": ("multion.cli.commands", "table", "the paper-style table of a sweep from mlflow: multion table <sweep>"),
-    "sweep_status": ("multion.cli.sweep_commands", "sweep_status",
-                     "which jobs of a sweep finished / run / stopped (step) / wait, and its ETA: multion sweep_status <sweep>"),
-    "sweep_drain": ("multion.cli.sweep_commands", "sweep_drain",
-                    "let a sweep's jobs in training finish and start no new one: multion sweep_drain <sweep>"),
-    "plot": ("multion.cli.commands", "plot", "learning curves of a sweep (mean +/- std over seeds) as a PNG: multion plot <sweep>"),
+    "sweep_status": (
+        "multion.cli.sweep_commands",
+        "sweep_status",
+        "which jobs of a sweep finished / run / stopped (step) / wait, and its ETA: multion sweep_status <sweep>",
+    ),
+    "sweep_drain": (
+        "multion.cli.sweep_commands",
+        "sweep_drain",
+        "let a sweep's jobs in training finish and start no new one: multion sweep_drain <sweep>",
+    ),
+    "plot": (
+        "multion.cli.commands",
+        "plot",
+        "learning curves of a sweep (mean +/- std over seeds) as a PNG: multion plot <sweep>",
+    ),
     "video": ("multion.cli.commands", "video", "a GIF / MP4 of one episode: RGB, depth, maps, predicted target"),
-    "probe": ("multion.cli.commands", "probe", "linear probes (observed / direction / distance) on checkpoints' GRU state"),
-    "eval": ("multion.cli.commands", "evaluate", "run an agent over N episodes and print Success / Progress / SPL / PPL"),
-    "pretrained": ("multion.cli.pretrained_command", "pretrained",
-                   "the models shipped with multion (use checkpoint=pretrained:<name>)"),
+    "probe": (
+        "multion.cli.commands",
+        "probe",
+        "linear probes (observed / direction / distance) on checkpoints' GRU state",
+    ),
+    "eval": (
+        "multion.cli.commands",
+        "evaluate",
+        "run an agent over N episodes and print Success / Progress / SPL / PPL",
+    ),
+    "pretrained": (
+        "multion.cli.pretrained_command",
+        "pretrained",
+        "the models shipped with multion (use checkpoint=pretrained:<name>)",
+    ),
 }
 
 
@@ -50,8 +75,11 @@ def usage() -> str:
     lines = ["usage: multion <command> [key=value ...]", "", "commands:"]
     for name, (_, _, text) in COMMANDS.items():
         lines.append(f"  {name:<10} {text}")
-    lines += ["", "Show a command's composed config: multion <command> --cfg job",
-              "An error prints one line; --debug (or HYDRA_FULL_ERROR=1) shows its traceback."]
+    lines += [
+        "",
+        "Show a command's composed config: multion <command> --cfg job",
+        "An error prints one line; --debug (or HYDRA_FULL_ERROR=1) shows its traceback.",
+    ]
     return "\n".join(lines)
 
 
@@ -124,11 +152,14 @@ def describe_error(cmd: str, e: BaseException, args: List[str]) -> Tuple[str, in
         return _one_line(text.replace("\nTo append to your config use", "; to add a key use")), 2
     from multion.core.registry import RegistryError
 
-    if isinstance(first, (ValueError, FileNotFoundError, PermissionError, RegistryError, RuntimeError, OSError,
-                          KeyError)) and type(first).__module__.split(".")[0] in ("builtins", "multion"):
+    if isinstance(
+        first, (ValueError, FileNotFoundError, PermissionError, RegistryError, RuntimeError, OSError, KeyError)
+    ) and type(first).__module__.split(".")[0] in ("builtins", "multion"):
         return _one_line(str(first) if not isinstance(first, KeyError) else f"missing key {first}"), 1
-    return (f"{type(first).__name__}: {_one_line(str(first))} (internal error; "
-            f"'multion {cmd} --debug ...' shows the traceback)"), 1
+    return (
+        f"{type(first).__name__}: {_one_line(str(first))} (internal error; "
+        f"'multion {cmd} --debug ...' shows the traceback)"
+    ), 1
 
 
 def _failed_sweep_job(error: BaseException) -> bool:
@@ -158,8 +189,9 @@ def main(argv: Optional[List[str]] = None) -> None:
     if cmd not in COMMANDS:
         close = difflib.get_close_matches(cmd, COMMANDS, n=1)
         hint = f" Did you mean {close[0]!r}?" if close else ""
-        print(f"multion: unknown command {cmd!r}.{hint} Commands: {', '.join(COMMANDS)} (multion --help)",
-              file=sys.stderr)
+        print(
+            f"multion: unknown command {cmd!r}.{hint} Commands: {', '.join(COMMANDS)} (multion --help)", file=sys.stderr
+        )
         raise SystemExit(2)
     args = argv[1:]
     try:
@@ -194,14 +226,18 @@ def _run(cmd: str, args: List[str]) -> None:
         load_plugins()
     except ImportError as e:
         raise ValueError(f"{e} (MULTION_PLUGINS={os.environ.get('MULTION_PLUGINS', '')!r})") from None
-    if cmd in ("table", "plot", "sweep_status", "sweep_drain") and args and "=" not in args[0] and not args[0].startswith("-"):
+    if (
+        cmd in ("table", "plot", "sweep_status", "sweep_drain")
+        and args
+        and "=" not in args[0]
+        and not args[0].startswith("-")
+    ):
         args[0] = f"sweep={args[0]}"  # multion table aux_losses
     if cmd == "train":  # sweep_resume=<sweep>: the sweep's own directory (multion.experiments.sweep_state)
         from multion.experiments.sweep_state import resume_args
 
         args = resume_args(args)
     from multion.cli.overrides import check
-
     from multion.cli.schema import ConfigError
 
     try:

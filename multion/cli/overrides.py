@@ -52,8 +52,21 @@ def _override_args(args: Sequence[str]) -> List[str]:
         if skip:
             skip = False
             continue
-        if a in ("--config-dir", "-cd", "--config-path", "-cp", "--config-name", "-cn", "--package", "-p",
-                 "--info", "-i", "--cfg", "-c", "--experimental-rerun"):
+        if a in (
+            "--config-dir",
+            "-cd",
+            "--config-path",
+            "-cp",
+            "--config-name",
+            "-cn",
+            "--package",
+            "-p",
+            "--info",
+            "-i",
+            "--cfg",
+            "-c",
+            "--experimental-rerun",
+        ):
             skip = a not in ("--info", "-i")  # --info takes an optional value; never an override
             continue
         if "=" in a and not a.startswith("-"):
@@ -89,9 +102,19 @@ ALLOWED_HYDRA_TARGETS = {
     "launcher": ("hydra._internal.core_plugins.", "hydra_plugins."),
     "sweeper": ("hydra._internal.core_plugins.", "hydra_plugins."),
 }
-_SENSITIVE = ("hydra.callbacks", "hydra.launcher", "hydra.sweeper", "hydra.searchpath", "hydra.job_logging",
-              "hydra.hydra_logging", "hydra/launcher", "hydra/sweeper", "hydra/job_logging", "hydra/hydra_logging",
-              "hydra/callbacks")
+_SENSITIVE = (
+    "hydra.callbacks",
+    "hydra.launcher",
+    "hydra.sweeper",
+    "hydra.searchpath",
+    "hydra.job_logging",
+    "hydra.hydra_logging",
+    "hydra/launcher",
+    "hydra/sweeper",
+    "hydra/job_logging",
+    "hydra/hydra_logging",
+    "hydra/callbacks",
+)
 
 
 def check_hydra_node(hydra_cfg: Any, source: str = "the config") -> None:
@@ -102,24 +125,33 @@ def check_hydra_node(hydra_cfg: Any, source: str = "the config") -> None:
 
     node = OmegaConf.to_container(hydra_cfg, resolve=False) if OmegaConf.is_config(hydra_cfg) else dict(hydra_cfg)
     callbacks = node.get("callbacks") or {}
-    odd = [f"hydra.callbacks.{k} (_target_={(v or {}).get('_target_')!r})" for k, v in callbacks.items()
-           if not isinstance(v, dict) or v.get("_target_") not in ALLOWED_HYDRA_TARGETS["callbacks"]]
+    odd = [
+        f"hydra.callbacks.{k} (_target_={(v or {}).get('_target_')!r})"
+        for k, v in callbacks.items()
+        if not isinstance(v, dict) or v.get("_target_") not in ALLOWED_HYDRA_TARGETS["callbacks"]
+    ]
     if odd:
-        raise ValueError(f"{source} adds Hydra callback(s) {', '.join(odd)}; Hydra would run them before the "
-                         f"command starts, so they are refused (allowed: "
-                         f"{', '.join(ALLOWED_HYDRA_TARGETS['callbacks'])})")
+        raise ValueError(
+            f"{source} adds Hydra callback(s) {', '.join(odd)}; Hydra would run them before the "
+            f"command starts, so they are refused (allowed: "
+            f"{', '.join(ALLOWED_HYDRA_TARGETS['callbacks'])})"
+        )
     for key in ("launcher", "sweeper"):
         target = (node.get(key) or {}).get("_target_")
         if target is not None and not str(target).startswith(ALLOWED_HYDRA_TARGETS[key]):
-            raise ValueError(f"hydra.{key}._target_={target!r} (from {source}) is not an installed Hydra "
-                             f"{key} plugin; refused (valid: classes under {', '.join(ALLOWED_HYDRA_TARGETS[key])})")
+            raise ValueError(
+                f"hydra.{key}._target_={target!r} (from {source}) is not an installed Hydra "
+                f"{key} plugin; refused (valid: classes under {', '.join(ALLOWED_HYDRA_TARGETS[key])})"
+            )
 
     def walk(v: Any, path: str) -> None:
         if isinstance(v, dict):
             for k, sub in v.items():
                 if k == "()" or (k == "class" and not str(sub).startswith("logging.")):
-                    raise ValueError(f"{path}.{k}={sub!r} (from {source}): a logging config that builds objects "
-                                     "is refused (handler classes must be logging.*)")
+                    raise ValueError(
+                        f"{path}.{k}={sub!r} (from {source}): a logging config that builds objects "
+                        "is refused (handler classes must be logging.*)"
+                    )
                 walk(sub, f"{path}.{k}")
         elif isinstance(v, list):
             for i, sub in enumerate(v):
@@ -172,8 +204,9 @@ def check(config_name: str, args: Sequence[str], config_module: str = "multion.c
             return
         multirun = any(a in ("-m", "--multirun") for a in args)
         try:
-            cfg = loader.load_configuration(config_name, candidates,
-                                            run_mode=RunMode.MULTIRUN if multirun else RunMode.RUN)
+            cfg = loader.load_configuration(
+                config_name, candidates, run_mode=RunMode.MULTIRUN if multirun else RunMode.RUN
+            )
         except Exception:  # noqa: BLE001 - Hydra reports a composition error itself
             return
         source = f"--config-dir {config_dir}" if config_dir else "the command line"

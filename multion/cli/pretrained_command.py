@@ -26,10 +26,13 @@ class PretrainedCommandConfig:
 
 
 ConfigStore.instance().store(name="pretrained_schema", node=PretrainedCommandConfig)
-ConfigStore.instance().store(name="pretrained", node={
-    "defaults": ["pretrained_schema", "_self_"],
-    "hydra": {"output_subdir": None, "run": {"dir": "."}},
-})
+ConfigStore.instance().store(
+    name="pretrained",
+    node={
+        "defaults": ["pretrained_schema", "_self_"],
+        "hydra": {"output_subdir": None, "run": {"dir": "."}},
+    },
+)
 
 
 def _pct(figures: dict, key: str) -> str:
@@ -39,15 +42,19 @@ def _pct(figures: dict, key: str) -> str:
 
 def format_models(models: dict) -> str:
     """The shipped models as a Markdown table (val and test Success / SPL in percent)."""
-    head = ("| name | preset | agent | aux losses | env steps | val Success | val SPL | test Success | test SPL "
-            "| episodes |")
+    head = (
+        "| name | preset | agent | aux losses | env steps | val Success | val SPL | test Success | test SPL "
+        "| episodes |"
+    )
     lines = [head, "|" + "---|" * 10]
     for name, m in models.items():
         val, test = m.get("val") or {}, m.get("test") or {}
-        lines.append(f"| pretrained:{name} | {m.get('preset', '-')} | {m.get('agent', '-')} | "
-                     f"{','.join(m.get('aux_losses') or []) or 'none'} | {m.get('env_steps', '-')} | "
-                     f"{_pct(val, 'success')} | {_pct(val, 'spl')} | {_pct(test, 'success')} | {_pct(test, 'spl')} | "
-                     f"{val.get('episodes', '-')} / {test.get('episodes', '-')} |")
+        lines.append(
+            f"| pretrained:{name} | {m.get('preset', '-')} | {m.get('agent', '-')} | "
+            f"{','.join(m.get('aux_losses') or []) or 'none'} | {m.get('env_steps', '-')} | "
+            f"{_pct(val, 'success')} | {_pct(val, 'spl')} | {_pct(test, 'success')} | {_pct(test, 'spl')} | "
+            f"{val.get('episodes', '-')} / {test.get('episodes', '-')} |"
+        )
     return "\n".join(lines)
 
 
@@ -65,5 +72,7 @@ def pretrained(cfg: DictConfig) -> None:
         print("no pretrained models in this installation")
         return
     print(format_models(found))
-    print("\nuse one with checkpoint=pretrained:<name> (eval, video, probe) or init_from=pretrained:<name> (train); "
-          "each entry's record (docs/results) holds its config, commit and per-episode results")
+    print(
+        "\nuse one with checkpoint=pretrained:<name> (eval, video, probe) or init_from=pretrained:<name> (train); "
+        "each entry's record (docs/results) holds its config, commit and per-episode results"
+    )

@@ -15,12 +15,12 @@ from omegaconf import MISSING
 
 from multion.agents.gru import GRU_IMPLS
 from multion.core.precision import PRECISIONS
-from multion.train.distributed import DistributedConfig
-from multion.train.config import LossConfig, PPOConfig
 from multion.sim.dataset import DatasetConfig
 from multion.sim.navigation import NavigationConfig
 from multion.sim.oracle import OracleMapConfig
 from multion.sim.task import TaskConfig
+from multion.train.config import LossConfig, PPOConfig
+from multion.train.distributed import DistributedConfig
 
 
 @dataclass
@@ -106,7 +106,8 @@ class EvalCommandConfig(EnvSchema):
     device: str = "cpu"
     """Torch device for a learned agent: cpu, cuda, auto."""
     precision: str = "auto"
-    """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else fp32), fp32 or bf16."""
+    """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else
+    fp32), fp32 or bf16."""
 
 
 @dataclass
@@ -260,7 +261,8 @@ class VideoCommandConfig:
     device: str = "cpu"
     """Torch device."""
     precision: str = "auto"
-    """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else fp32), fp32 or bf16."""
+    """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else
+    fp32), fp32 or bf16."""
 
 
 @dataclass
@@ -286,7 +288,8 @@ class ProbeCommandConfig:
     device: str = "cpu"
     """Torch device."""
     precision: str = "auto"
-    """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else fp32), fp32 or bf16."""
+    """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else
+    fp32), fp32 or bf16."""
     progress: bool = True
     """Show progress bars."""
 
@@ -330,36 +333,81 @@ _RULES = {
     "[0,1]": (lambda v: _num(v) and 0 <= v <= 1, "a number in [0, 1]"),
     "(0,1)": (lambda v: _num(v) and 0 < v < 1, "a number in (0, 1)"),
     "split": (lambda v: v in SPLITS, f"one of {', '.join(SPLITS)}"),
-    "device": (lambda v: isinstance(v, str) and (v in ("auto", "cpu", "cuda", "mps") or v.startswith("cuda:")),
-               "auto, cpu, cuda or cuda:<index>"),
+    "device": (
+        lambda v: isinstance(v, str) and (v in ("auto", "cpu", "cuda", "mps") or v.startswith("cuda:")),
+        "auto, cpu, cuda or cuda:<index>",
+    ),
     "format": (lambda v: v in ("markdown", "latex", "csv"), "markdown, latex or csv"),
     "precision": (lambda v: v in PRECISIONS, ", ".join(PRECISIONS)),
     "gru_impl": (lambda v: v in GRU_IMPLS, ", ".join(GRU_IMPLS)),
 }
 
-_ENV_RULES = [("num_envs", ">=1"), ("dataset.num_episodes", ">=1"), ("dataset.num_goals", ">=1"),
-              ("dataset.seed", "seed"), ("dataset.split", "split"), ("task.max_steps", ">=1")]
-_TRAIN_RULES = _ENV_RULES[:4] + [("task.max_steps", ">=1"),
-    ("total_steps", ">=1"), ("checkpoint_every", ">=1"), ("keep_checkpoints", "null|>=1"), ("threads", ">=0"),
-    ("seed", "seed"), ("stats_window", ">=1"), ("eval_episodes", ">=0"), ("eval_envs", ">=1"),
-    ("train_split", "split"), ("eval_split", "split"), ("device", "device"), ("precision", "precision"),
+_ENV_RULES = [
+    ("num_envs", ">=1"),
+    ("dataset.num_episodes", ">=1"),
+    ("dataset.num_goals", ">=1"),
+    ("dataset.seed", "seed"),
+    ("dataset.split", "split"),
+    ("task.max_steps", ">=1"),
+]
+_TRAIN_RULES = _ENV_RULES[:4] + [
+    ("task.max_steps", ">=1"),
+    ("total_steps", ">=1"),
+    ("checkpoint_every", ">=1"),
+    ("keep_checkpoints", "null|>=1"),
+    ("threads", ">=0"),
+    ("seed", "seed"),
+    ("stats_window", ">=1"),
+    ("eval_episodes", ">=0"),
+    ("eval_envs", ">=1"),
+    ("train_split", "split"),
+    ("eval_split", "split"),
+    ("device", "device"),
+    ("precision", "precision"),
     ("gru_impl", "gru_impl"),
-    ("ppo.num_steps", ">=1"), ("ppo.epochs", ">=1"), ("ppo.num_minibatches", ">=1"), ("ppo.lr", ">0"),
-    ("ppo.eps", ">0"), ("ppo.gamma", "(0,1]"), ("ppo.gae_lambda", "[0,1]"), ("ppo.max_grad_norm", ">0"),
-    ("loss.rl.clip", ">0"), ("loss.rl.value_coef", "float>=0"), ("loss.rl.entropy_coef", "float>=0"),
-    ("loss.aux.*.weight", "float>=0"), ("loss.aux_until_step", "null|>=0"),
+    ("ppo.num_steps", ">=1"),
+    ("ppo.epochs", ">=1"),
+    ("ppo.num_minibatches", ">=1"),
+    ("ppo.lr", ">0"),
+    ("ppo.eps", ">0"),
+    ("ppo.gamma", "(0,1]"),
+    ("ppo.gae_lambda", "[0,1]"),
+    ("ppo.max_grad_norm", ">0"),
+    ("loss.rl.clip", ">0"),
+    ("loss.rl.value_coef", "float>=0"),
+    ("loss.rl.entropy_coef", "float>=0"),
+    ("loss.aux.*.weight", "float>=0"),
+    ("loss.aux_until_step", "null|>=0"),
 ]
 #: The value rules of each command, by dotted key (``*``: every child).
 COMMAND_RULES = {
     "train": _TRAIN_RULES,
     "eval": _ENV_RULES + [("seed", "seed"), ("device", "device"), ("precision", "precision")],
-    "episodes": [("dataset.num_episodes", ">=1"), ("dataset.num_goals", ">=1"), ("dataset.seed", "seed"),
-                 ("dataset.split", "split")],
+    "episodes": [
+        ("dataset.num_episodes", ">=1"),
+        ("dataset.num_goals", ">=1"),
+        ("dataset.seed", "seed"),
+        ("dataset.split", "split"),
+    ],
     "render": [("split", "split"), ("index", ">=0"), ("seed", "seed")],
-    "video": [("split", "split"), ("episode", ">=0"), ("seed", "seed"), ("fps", ">=1"), ("max_steps", "null|>=1"),
-              ("device", "device"), ("precision", "precision")],
-    "probe": [("split", "split"), ("num_episodes", ">=1"), ("num_envs", ">=1"), ("seed", "seed"),
-              ("train_fraction", "(0,1)"), ("device", "device"), ("precision", "precision")],
+    "video": [
+        ("split", "split"),
+        ("episode", ">=0"),
+        ("seed", "seed"),
+        ("fps", ">=1"),
+        ("max_steps", "null|>=1"),
+        ("device", "device"),
+        ("precision", "precision"),
+    ],
+    "probe": [
+        ("split", "split"),
+        ("num_episodes", ">=1"),
+        ("num_envs", ">=1"),
+        ("seed", "seed"),
+        ("train_fraction", "(0,1)"),
+        ("device", "device"),
+        ("precision", "precision"),
+    ],
     "table": [("format", "format")],
     "plot": [("window", ">=1")],
 }
@@ -403,8 +451,10 @@ def _added_keys(cfg: Any, overrides: List[str]) -> None:
         close = difflib.get_close_matches(leaf, keys, n=1)
         hint = f"; did you mean '{parent_path + '.' if parent_path else ''}{close[0]}'?" if close else ""
         where = parent_path or "the config"
-        raise ConfigError(f"{o}: {where} has no key {leaf!r} ('+' adds keys only to open groups){hint}; "
-                          f"keys of {where}: {', '.join(keys)}")
+        raise ConfigError(
+            f"{o}: {where} has no key {leaf!r} ('+' adds keys only to open groups){hint}; "
+            f"keys of {where}: {', '.join(keys)}"
+        )
 
 
 def _is_config_group(name: str) -> bool:
@@ -453,8 +503,10 @@ def validate(command: str, cfg: Any, overrides: Optional[List[str]] = None) -> N
     _added_keys(cfg, list(overrides or []))
     targets = _targets(cfg)
     if targets:
-        raise ConfigError(f"{targets[0]}: multion configs name plugins with 'name', never '_target_' "
-                          "(nothing here instantiates it); remove it")
+        raise ConfigError(
+            f"{targets[0]}: multion configs name plugins with 'name', never '_target_' "
+            "(nothing here instantiates it); remove it"
+        )
     _check_rules(command, cfg)
     if command == "train" and cfg.get("stages"):
         _validate_stages(cfg)

@@ -41,10 +41,13 @@ class SweepStatusCommandConfig:
 
 
 ConfigStore.instance().store(name="sweep_status_schema", node=SweepStatusCommandConfig)
-ConfigStore.instance().store(name="sweep_status", node={
-    "defaults": ["sweep_status_schema", "_self_"],
-    "hydra": {"output_subdir": None, "run": {"dir": "."}},
-})
+ConfigStore.instance().store(
+    name="sweep_status",
+    node={
+        "defaults": ["sweep_status_schema", "_self_"],
+        "hydra": {"output_subdir": None, "run": {"dir": "."}},
+    },
+)
 
 
 def sweep_status(cfg: DictConfig) -> None:
@@ -70,10 +73,13 @@ class SweepDrainCommandConfig:
 
 
 ConfigStore.instance().store(name="sweep_drain_schema", node=SweepDrainCommandConfig)
-ConfigStore.instance().store(name="sweep_drain", node={
-    "defaults": ["sweep_drain_schema", "_self_"],
-    "hydra": {"output_subdir": None, "run": {"dir": "."}},
-})
+ConfigStore.instance().store(
+    name="sweep_drain",
+    node={
+        "defaults": ["sweep_drain_schema", "_self_"],
+        "hydra": {"output_subdir": None, "run": {"dir": "."}},
+    },
+)
 
 
 def sweep_drain(cfg: DictConfig) -> None:
@@ -89,6 +95,8 @@ def sweep_drain(cfg: DictConfig) -> None:
         print(f"sweep {sweep_dir}: no job waits to start; nothing to drain")
         return
     drain_sweep(sweep_dir)
-    print(f"sweep {sweep_dir}: draining: " + (f"job(s) {', '.join(running)} in training finish; " if running else
-                                             "no job is in training now; ")
-          + f"job(s) {', '.join(waiting)} will not start (the sweep's end prints its sweep_resume= line)")
+    print(
+        f"sweep {sweep_dir}: draining: "
+        + (f"job(s) {', '.join(running)} in training finish; " if running else "no job is in training now; ")
+        + f"job(s) {', '.join(waiting)} will not start (the sweep's end prints its sweep_resume= line)"
+    )

@@ -1,4 +1,4 @@
-"""Config -> objects, by registry name (STYLE.md rule 5)."""
+"""Config -> objects, by registry name (docs/architecture.md, rule 5)."""
 
 from __future__ import annotations
 
@@ -27,7 +27,6 @@ def to_dataclass(cls: Type[T], cfg: Any, where: str = "") -> T:
     if unknown:
         raise ValueError(f"unknown key(s) {unknown} in {where or cls.__name__}; valid keys: {sorted(fields)}")
     return cls(**d)
-
 
 
 def check_required_sensors(kind: str, name: str, required: Iterable[str], available: Iterable[str]) -> None:

@@ -1,4 +1,4 @@
-"""One generic plugin registry (STYLE.md, rule 1).
+"""One generic plugin registry (docs/architecture.md, rule 1).
 
 Every kind of plugin (scene sources, renderers, sensors, agents, losses, metrics, ...) has one
 ``Registry`` instance that lives beside its base class.  A plugin registers itself with a
@@ -41,9 +41,7 @@ class Registry(Generic[T]):
             (``cfg.sensors.rgb``, ``cfg.sensors.depth``).
     """
 
-    def __init__(
-        self, kind: str, group: Optional[str] = None, base: Optional[type] = None, multi: bool = False
-    ):
+    def __init__(self, kind: str, group: Optional[str] = None, base: Optional[type] = None, multi: bool = False):
         self.kind = kind
         self.group = group
         self.base = base
@@ -55,9 +53,7 @@ class Registry(Generic[T]):
     def register(self, name: str, config: Optional[type] = None) -> Callable[[Type[T]], Type[T]]:
         """Class decorator: register ``cls`` under ``name`` with its config dataclass."""
         if not _SNAKE.match(name):
-            raise RegistryError(
-                f"{self.kind} name {name!r} is not snake_case (lower-case words joined by '_')"
-            )
+            raise RegistryError(f"{self.kind} name {name!r} is not snake_case (lower-case words joined by '_')")
         if config is not None:
             if not dataclasses.is_dataclass(config):
                 raise RegistryError(f"config of {self.kind} {name!r} must be a dataclass, got {config!r}")
@@ -76,9 +72,7 @@ class Registry(Generic[T]):
                     f"{old.__module__}.{old.__qualname__}, now by {cls.__module__}.{cls.__qualname__}"
                 )
             if self.base is not None and not issubclass(cls, self.base):
-                raise RegistryError(
-                    f"{self.kind} {name!r}: {cls.__name__} must subclass {self.base.__name__}"
-                )
+                raise RegistryError(f"{self.kind} {name!r}: {cls.__name__} must subclass {self.base.__name__}")
             self._classes[name] = cls
             self._configs[name] = config
             cls.registry_name = name  # type: ignore[attr-defined]
@@ -156,7 +150,9 @@ class Registry(Generic[T]):
         d = config_to_dict(cfg)
         name = d.get("name", default)
         if name is None:
-            raise RegistryError(f"{where or self.kind} config has no 'name' key; known names: {', '.join(self.names())}")
+            raise RegistryError(
+                f"{where or self.kind} config has no 'name' key; known names: {', '.join(self.names())}"
+            )
         d.setdefault("name", name)
         cfg_cls = self.config_class(name)
         if cfg_cls is not None and "name" not in {f.name for f in dataclasses.fields(cfg_cls)}:
@@ -166,8 +162,10 @@ class Registry(Generic[T]):
     def typed_set(self, cfgs: Any, where: str = "") -> Dict[str, Any]:
         """``{key: typed config}`` of a set of plugins given as a mapping key -> config (the
         key is the name when the config has none), in order."""
-        return {key: self.typed(cfg, default=key, where=f"{where}.{key}" if where else key)
-                for key, cfg in config_to_dict(cfgs).items()}
+        return {
+            key: self.typed(cfg, default=key, where=f"{where}.{key}" if where else key)
+            for key, cfg in config_to_dict(cfgs).items()
+        }
 
     def build(self, name: str, *args: Any, **kwargs: Any) -> T:
         """Instantiate the plugin ``name`` with the given arguments."""

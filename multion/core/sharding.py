@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import List, Sequence
 
+
 def shard(items: Sequence, keys: Sequence, rank: int, world_size: int) -> List[int]:
     """Indices of ``items`` that rank ``rank`` of ``world_size`` takes.
 

@@ -26,8 +26,9 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
     return (c[n] - c[lo]) / (n - lo)
 
 
-def mean_std_on_grid(curves: Sequence[Curve], num_points: int = 200, window: int = 1
-                     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+def mean_std_on_grid(
+    curves: Sequence[Curve], num_points: int = 200, window: int = 1
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(steps, mean, std)`` of ``curves`` on a common grid from the latest first step to the
     earliest last step (each curve smoothed with ``window`` points first, then interpolated)."""
     curves = [sorted(c) for c in curves if len(c)]
@@ -84,8 +85,9 @@ def plot_learning_curves(
     return out
 
 
-def group_curves(uri: str, runs: Sequence[Dict], metric: str, label: Callable[[Dict], str]
-                 ) -> Tuple[Dict[str, List[Curve]], List[str]]:
+def group_curves(
+    uri: str, runs: Sequence[Dict], metric: str, label: Callable[[Dict], str]
+) -> Tuple[Dict[str, List[Curve]], List[str]]:
     """``({label(run): [curve per run]}, [names of the runs without the metric])`` for ``runs``
     (as ``tracking.read_runs`` gives them) of the store ``uri``."""
     from multion.train.tracking import metric_history
@@ -101,16 +103,21 @@ def group_curves(uri: str, runs: Sequence[Dict], metric: str, label: Callable[[D
     return groups, lacking
 
 
-def curves_from_mlflow(stores: Sequence[str], metric: str, experiment: str = "multion",
-                       group_by: Sequence[str] = ("agent", "aux_losses")) -> Dict[str, List[Curve]]:
+def curves_from_mlflow(
+    stores: Sequence[str], metric: str, experiment: str = "multion", group_by: Sequence[str] = ("agent", "aux_losses")
+) -> Dict[str, List[Curve]]:
     """``{group label: [curve per run]}`` of ``metric`` for every run in ``stores`` (mlflow URIs
     or store folders), grouped by the tags ``group_by``."""
     from multion.train.tracking import read_runs
 
     groups: Dict[str, List[Curve]] = {}
     for store in stores:
-        found, _ = group_curves(store, read_runs(store, experiment), metric,
-                                lambda run: " + ".join(run["tags"].get(k, "?") for k in group_by))
+        found, _ = group_curves(
+            store,
+            read_runs(store, experiment),
+            metric,
+            lambda run: " + ".join(run["tags"].get(k, "?") for k in group_by),
+        )
         for label, curves in found.items():
             groups.setdefault(label, []).extend(curves)
     if not groups:

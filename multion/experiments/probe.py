@@ -17,24 +17,36 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 import torch
 
-PROBES = {"observed": ("observed_label", 2), "direction": ("direction_label", None), "distance": ("distance_label", None)}
+PROBES = {
+    "observed": ("observed_label", 2),
+    "direction": ("direction_label", None),
+    "distance": ("distance_label", None),
+}
 
 
-def collect(checkpoint: str, split: str, num_episodes: int, num_envs: int, seed: int = 0, device: str = "cpu",
-            progress: bool = False, precision: str = "auto") -> Dict[str, np.ndarray]:
+def collect(
+    checkpoint: str,
+    split: str,
+    num_episodes: int,
+    num_envs: int,
+    seed: int = 0,
+    device: str = "cpu",
+    progress: bool = False,
+    precision: str = "auto",
+) -> Dict[str, np.ndarray]:
     """Roll out ``checkpoint`` on ``num_episodes`` episodes; per step: ``features`` (M, H), the
     labels ``observed``, ``direction``, ``distance`` (M,) and the ``episode`` index (M,)."""
     from tqdm.auto import tqdm
 
-    from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
-    from multion.train.trainer import resolve_device
-    from multion.train.checkpoint import to_torch
     from multion.sim.env import make_vector_env
+    from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
+    from multion.train.trainer import resolve_device
 
     ckpt = load_checkpoint_file(checkpoint)
     # the label sensors too, even if the agent trained without them
-    env_cfg = checkpoint_env_config(ckpt, {"split": split, "num_episodes": int(num_episodes)},
-                                    extra_sensors=[key for key, _ in PROBES.values()])
+    env_cfg = checkpoint_env_config(
+        ckpt, {"split": split, "num_episodes": int(num_episodes)}, extra_sensors=[key for key, _ in PROBES.values()]
+    )
     env = make_vector_env(env_cfg, num_envs=min(num_envs, num_episodes))
     dev = resolve_device(device)
     policy = load_policy(ckpt, env, dev, precision)
@@ -69,12 +81,22 @@ def collect(checkpoint: str, split: str, num_episodes: int, num_envs: int, seed:
                 next_id += 1
             start = torch.as_tensor(done, device=dev).view(1, n)
     bar.close()
-    return {"features": np.concatenate(feats), "episode": np.concatenate(eps),
-            **{k: np.concatenate(v).astype(np.int64) for k, v in labels.items()}}
+    return {
+        "features": np.concatenate(feats),
+        "episode": np.concatenate(eps),
+        **{k: np.concatenate(v).astype(np.int64) for k, v in labels.items()},
+    }
 
 
-def fit_linear_probe(x: np.ndarray, y: np.ndarray, num_classes: int, epochs: int = 300, lr: float = 0.05,
-                     weight_decay: float = 1e-4, seed: int = 0):
+def fit_linear_probe(
+    x: np.ndarray,
+    y: np.ndarray,
+    num_classes: int,
+    epochs: int = 300,
+    lr: float = 0.05,
+    weight_decay: float = 1e-4,
+    seed: int = 0,
+):
     """A softmax classifier on standardised ``x``; returns ``predict(x) -> labels``."""
     g = torch.Generator().manual_seed(seed)
     xt = torch.as_tensor(x, dtype=torch.float32)
@@ -104,8 +126,12 @@ def confusion(y_true: np.ndarray, y_pred: np.ndarray, num_classes: int) -> np.nd
     return m
 
 
-def probe(data: Dict[str, np.ndarray], train_fraction: float = 0.7, seed: int = 0,
-          num_classes: Optional[Dict[str, int]] = None) -> Dict[str, Dict[str, Any]]:
+def probe(
+    data: Dict[str, np.ndarray],
+    train_fraction: float = 0.7,
+    seed: int = 0,
+    num_classes: Optional[Dict[str, int]] = None,
+) -> Dict[str, Dict[str, Any]]:
     """Fit and score the three probes on ``data`` (from ``collect``); split by episode."""
     rng = np.random.default_rng(seed)
     episodes = np.unique(data["episode"])
@@ -120,8 +146,14 @@ def probe(data: Dict[str, np.ndarray], train_fraction: float = 0.7, seed: int = 
         k = fixed or (num_classes or {}).get(name) or int(y[mask].max(initial=0)) + 1
         tr, te = mask & is_train, mask & ~is_train
         if tr.sum() == 0 or te.sum() == 0 or len(np.unique(y[tr])) < 2:
-            results[name] = {"accuracy": float("nan"), "baseline": float("nan"), "train_steps": int(tr.sum()),
-                             "test_steps": int(te.sum()), "confusion": None, "num_classes": k}
+            results[name] = {
+                "accuracy": float("nan"),
+                "baseline": float("nan"),
+                "train_steps": int(tr.sum()),
+                "test_steps": int(te.sum()),
+                "confusion": None,
+                "num_classes": k,
+            }
             continue
         predict = fit_linear_probe(data["features"][tr], y[tr], k, seed=seed)
         pred = predict(data["features"][te])

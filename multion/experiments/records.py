@@ -32,8 +32,16 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 RECORD_FORMAT = "multion-record-v1"
 
 #: The training metrics a record keeps the curve of.
-CURVE_KEYS = ("train/success", "train/progress", "train/spl", "train/ppl", "train/reward",
-              "train/episode_length", "diag/wrong_found", "train/stage")
+CURVE_KEYS = (
+    "train/success",
+    "train/progress",
+    "train/spl",
+    "train/ppl",
+    "train/reward",
+    "train/episode_length",
+    "diag/wrong_found",
+    "train/stage",
+)
 
 
 def record_name(factors: Dict[str, str], fallback: str = "job") -> str:
@@ -61,8 +69,13 @@ def _machine() -> Dict[str, Any]:
                     break
     except OSError:
         pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-            "python": platform.python_version(), "torch": torch.__version__}
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+    }
 
 
 def _dedupe(points: Sequence[Tuple[int, float]]) -> List[List[float]]:
@@ -73,8 +86,9 @@ def _dedupe(points: Sequence[Tuple[int, float]]) -> List[List[float]]:
     return [[s, round(v, 5)] for s, v in sorted(by_step.items()) if v == v]
 
 
-def training_curve(history: Sequence[Dict[str, Any]], tracking: Optional[Dict[str, Any]] = None,
-                   run_id: Optional[str] = None) -> Dict[str, List[List[float]]]:
+def training_curve(
+    history: Sequence[Dict[str, Any]], tracking: Optional[Dict[str, Any]] = None, run_id: Optional[str] = None
+) -> Dict[str, List[List[float]]]:
     """``{metric: [[step, value], ...]}`` of ``CURVE_KEYS``: from the mlflow run when there is one
     (all of it, across resumes and a chain's stages), else from ``history`` (``step`` or
     ``env_steps`` of each entry)."""
@@ -103,10 +117,20 @@ def _episodes(rows: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
     return keep
 
 
-def write_record(record_dir: str, name: str, *, config: Dict[str, Any], result: Dict[str, Any],
-                 factors: Optional[Dict[str, str]] = None, overrides: Sequence[str] = (), wall_s: float = 0.0,
-                 checkpoint: Optional[str] = None, weights: bool = False, commit: Optional[str] = None,
-                 note: Optional[str] = None) -> str:
+def write_record(
+    record_dir: str,
+    name: str,
+    *,
+    config: Dict[str, Any],
+    result: Dict[str, Any],
+    factors: Optional[Dict[str, str]] = None,
+    overrides: Sequence[str] = (),
+    wall_s: float = 0.0,
+    checkpoint: Optional[str] = None,
+    weights: bool = False,
+    commit: Optional[str] = None,
+    note: Optional[str] = None,
+) -> str:
     """Write the record of a finished job (atomically); returns its path.  ``commit``: the code's
     commit when it is not this process's (a record made afterwards from a run's files)."""
     from multion.train.tracking import git_commit
@@ -125,9 +149,13 @@ def write_record(record_dir: str, name: str, *, config: Dict[str, Any], result: 
         "env_steps": int(result.get("env_steps") or 0),
         "run_id": result.get("run_id"),
         "config": config,
-        "eval": {"split": config.get("eval_split"), "episodes": len(ev.get("episodes") or []),
-                 "deterministic": config.get("eval_deterministic", True), "summary": ev.get("summary"),
-                 "per_episode": _episodes(ev.get("episodes") or [])},
+        "eval": {
+            "split": config.get("eval_split"),
+            "episodes": len(ev.get("episodes") or []),
+            "deterministic": config.get("eval_deterministic", True),
+            "summary": ev.get("summary"),
+            "per_episode": _episodes(ev.get("episodes") or []),
+        },
         "curve": training_curve(result.get("history") or [], config.get("tracking"), result.get("run_id")),
     }
     if result.get("stages"):
@@ -139,14 +167,19 @@ def write_record(record_dir: str, name: str, *, config: Dict[str, Any], result: 
         from multion.train.weights import export_weights
 
         wname = f"{name}.weights.pt"
-        export_weights(load_checkpoint_file(checkpoint), os.path.join(record_dir, wname),
-                       info={"record": name, "summary": ev.get("summary")})
+        export_weights(
+            load_checkpoint_file(checkpoint),
+            os.path.join(record_dir, wname),
+            info={"record": name, "summary": ev.get("summary")},
+        )
         rec["weights"] = wname
     path = record_path(record_dir, name)
     tmp = f"{path}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
     try:
         with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(rec, f, indent=None, separators=(",", ":"), default=lambda o: o.item() if hasattr(o, "item") else str(o))
+            json.dump(
+                rec, f, indent=None, separators=(",", ":"), default=lambda o: o.item() if hasattr(o, "item") else str(o)
+            )
             f.write("\n")
         os.replace(tmp, path)
     finally:
@@ -175,18 +208,20 @@ factors), its weights: the next stage of a grid of chains cut at a stage boundar
 def record_init_weights(spec: str, name: str) -> str:
     """The weights file ``init_from=record:<folder>`` names for the job called ``name``; a folder
     without that record, or a record written without its weights, is named with what would do."""
-    folder = spec[len(RECORD_INIT):]
+    folder = spec[len(RECORD_INIT) :]
     path = record_path(folder, name)
     if not os.path.isfile(path):
         have = sorted(f[:-5] for f in os.listdir(folder) if f.endswith(".json")) if os.path.isdir(folder) else None
-        where = (f"the folder does not exist" if have is None
-                 else f"its records: {', '.join(have) or 'none'}")
-        raise ValueError(f"init_from={spec}: no record {path} for this job ({name!r}; {where}); run that "
-                         "grid's job first, or start from a file with init_from=<weights or checkpoint>")
+        where = "the folder does not exist" if have is None else f"its records: {', '.join(have) or 'none'}"
+        raise ValueError(
+            f"init_from={spec}: no record {path} for this job ({name!r}; {where}); run that "
+            "grid's job first, or start from a file with init_from=<weights or checkpoint>"
+        )
     rec = read_record(path)
     if not rec.get("weights"):
-        raise ValueError(f"init_from={spec}: record {path} holds no weights (it was written without "
-                         "record_weights=true)")
+        raise ValueError(
+            f"init_from={spec}: record {path} holds no weights (it was written without record_weights=true)"
+        )
     weights = os.path.join(folder, str(rec["weights"]))
     if not os.path.isfile(weights):
         raise ValueError(f"init_from={spec}: record {path} names weights {weights}, which do not exist")
@@ -207,8 +242,7 @@ def read_records(record_dir: str) -> List[Dict[str, Any]]:
         except ValueError:
             continue
     if not out:
-        raise ValueError(f"{record_dir}: the folder holds no job record (<job>.json files written with "
-                         "record_dir=)")
+        raise ValueError(f"{record_dir}: the folder holds no job record (<job>.json files written with record_dir=)")
     return out
 
 
@@ -245,9 +279,17 @@ def records_as_runs(records: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
         tags = {k: str(v) for k, v in run_tags(r.get("config") or {}).items()}
         tags.update({f"factor.{k}": str(v) for k, v in (r.get("factors") or {}).items()})
         summary = (r.get("eval") or {}).get("summary") or {}
-        runs.append({"run_id": r["job"], "run_name": r["job"], "status": r.get("status") or "FINISHED",
-                     "tags": tags, "metrics": {f"eval/{k}": v for k, v in summary.items()},
-                     "start_time": 0, "record": r})
+        runs.append(
+            {
+                "run_id": r["job"],
+                "run_name": r["job"],
+                "status": r.get("status") or "FINISHED",
+                "tags": tags,
+                "metrics": {f"eval/{k}": v for k, v in summary.items()},
+                "start_time": 0,
+                "record": r,
+            }
+        )
     return runs
 
 

@@ -94,9 +94,8 @@ class SweepCallback(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from multion.core.registry import config_to_dict
-        from multion.train.tracking import NullTracker, build_tracker
-
         from multion.experiments import sweep_state
+        from multion.train.tracking import NullTracker, build_tracker
 
         sweep_dir = _sweep_dir(config)
         grid = _grid(config)
@@ -112,24 +111,34 @@ class SweepCallback(Callback):
         sweep_id = previous["sweep_id"] if previous else time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
         factors = _swept_keys(config)
         now = time.strftime("%Y-%m-%dT%H:%M:%S")
-        info: Dict[str, Any] = {"sweep": name, "sweep_id": sweep_id, "factors": factors, "parent_run_id": None,
-                                "tracking": config_to_dict(config.get("tracking")), "grid": grid,
-                                "started": now, "command": sweep_state.command_line()}
+        info: Dict[str, Any] = {
+            "sweep": name,
+            "sweep_id": sweep_id,
+            "factors": factors,
+            "parent_run_id": None,
+            "tracking": config_to_dict(config.get("tracking")),
+            "grid": grid,
+            "started": now,
+            "command": sweep_state.command_line(),
+        }
         if previous:
             info = dict(previous, resumes=list(previous.get("resumes") or []) + [now])
         tracker = build_tracker(info["tracking"] or {"name": "none"})
         self._tracker = tracker
         if not isinstance(tracker, NullTracker):
-            params = {"sweep": name, "factors": ",".join(factors),
-                      "overrides": " ".join(config.hydra.overrides.task)}
+            params = {"sweep": name, "factors": ",".join(factors), "overrides": " ".join(config.hydra.overrides.task)}
             info["parent_run_id"] = tracker.start(
-                params=params, tags={"sweep": name, "sweep_id": sweep_id, "multion.role": "sweep"},
-                run_name=f"{name}-{sweep_id}", run_id=(previous or {}).get("parent_run_id"),
+                params=params,
+                tags={"sweep": name, "sweep_id": sweep_id, "multion.role": "sweep"},
+                run_name=f"{name}-{sweep_id}",
+                run_id=(previous or {}).get("parent_run_id"),
             )
             # The run stays RUNNING while the jobs run; on_multirun_end ends it by id.
         (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2))
-        print(f"sweep {name!r} ({sweep_id}){' resumed' if previous else ''}: factors {factors or 'none'}; "
-              f"parent mlflow run {info['parent_run_id'] or '(tracking off)'}; jobs in {sweep_dir}")
+        print(
+            f"sweep {name!r} ({sweep_id}){' resumed' if previous else ''}: factors {factors or 'none'}; "
+            f"parent mlflow run {info['parent_run_id'] or '(tracking off)'}; jobs in {sweep_dir}"
+        )
         sweep_state.install_sweep_signals(sweep_dir)  # SIGTERM / Ctrl-C: the sweep stops, resumable
         # Hydra skips on_multirun_end when the launcher raises, as submitit's does when a job's
         # process ended without a result (killed at the time limit, out of memory, node failure,
@@ -164,10 +173,17 @@ class SweepCallback(Callback):
             if num not in recorded and signum is not None:  # the sweep stopped before it
                 jobs.append({"job": num, "overrides": overrides, "status": "NOT_STARTED", "run_id": None})
             elif num not in recorded:  # its process ended without writing its outcome
-                jobs.append({"job": num, "overrides": overrides, "status": "FAILED", "run_id": None,
-                             "error": "no result: its process ended without one (killed, out of memory, node "
-                                      "failure) or it had not ended when the launcher stopped; logs in "
-                                      f"{sweep_dir / '.submitit'}"})
+                jobs.append(
+                    {
+                        "job": num,
+                        "overrides": overrides,
+                        "status": "FAILED",
+                        "run_id": None,
+                        "error": "no result: its process ended without one (killed, out of memory, node "
+                        "failure) or it had not ended when the launcher stopped; logs in "
+                        f"{sweep_dir / '.submitit'}",
+                    }
+                )
         jobs.sort(key=lambda j: j["job"])
         from multion.experiments.sweep_progress import earlier_budget
 
@@ -175,36 +191,47 @@ class SweepCallback(Callback):
         for j in jobs:  # finished before sweep_extend raised its total_steps, and not continued yet
             earlier = earlier_budget(j, grid[j["job"]]) if j["job"] < len(grid) else None
             if earlier:
-                j.update(status="NOT_STARTED", note=f"finished total_steps={earlier[0]}; not yet continued to {earlier[1]}")
+                j.update(
+                    status="NOT_STARTED", note=f"finished total_steps={earlier[0]}; not yet continued to {earlier[1]}"
+                )
         failed = [j for j in jobs if j["status"] != "FINISHED"]
         stopped = [j for j in failed if j["status"] in ("STOPPED", "NOT_STARTED")]
-        print(f"\nsweep {info.get('sweep')!r} ({info.get('sweep_id')}): {len(jobs) - len(failed)} of {len(jobs)} "
-              f"jobs finished")
+        print(
+            f"\nsweep {info.get('sweep')!r} ({info.get('sweep_id')}): {len(jobs) - len(failed)} of {len(jobs)} "
+            f"jobs finished"
+        )
         for j in failed:
-            what = {"STOPPED": f"stopped at step {j.get('step', '?')} by {j.get('signal') or 'a signal'}",
-                    "NOT_STARTED": j.get("note") or "not started"}.get(j["status"]) or j.get("error", "?")
+            what = {
+                "STOPPED": f"stopped at step {j.get('step', '?')} by {j.get('signal') or 'a signal'}",
+                "NOT_STARTED": j.get("note") or "not started",
+            }.get(j["status"]) or j.get("error", "?")
             print(f"  {j['status']} job {j['job']} [{' '.join(j['overrides'])}]: {what}")
         path = sweep_dir / "jobs.json"
         path.write_text(json.dumps(jobs, indent=2))
         tracker = getattr(self, "_tracker", None)
         if info.get("parent_run_id") and tracker is not None and tracker.active:
             if not stopped:  # one summary per run of the sweep that ran to its end (a resume: the next step)
-                tracker.log_metrics({"sweep/jobs": len(jobs), "sweep/failed": len(failed)},
-                                    step=len(info.get("resumes") or []))
+                tracker.log_metrics(
+                    {"sweep/jobs": len(jobs), "sweep/failed": len(failed)}, step=len(info.get("resumes") or [])
+                )
             tracker.log_artifact(str(path))
             tracker.end("KILLED" if stopped else "FAILED" if failed else "FINISHED")
         hint = sweep_state.resume_hint(info, sweep_dir)
         if signum is not None:
             from multion.train.stops import TrainingStopped
 
-            raise TrainingStopped(f"sweep {info.get('sweep')!r} stopped by {sweep_state.signal_name(signum)}: "
-                                  f"{len(jobs) - len(failed)} of {len(jobs)} jobs finished; continue with: {hint}",
-                                  signum)
+            raise TrainingStopped(
+                f"sweep {info.get('sweep')!r} stopped by {sweep_state.signal_name(signum)}: "
+                f"{len(jobs) - len(failed)} of {len(jobs)} jobs finished; continue with: {hint}",
+                signum,
+            )
         if failed:
             kind = "failed" if not stopped else "unfinished"
-            raise SystemExit(f"sweep finished with {len(failed)} {kind} job(s): "
-                             + ", ".join(f"{j['job']} [{' '.join(j['overrides'])}]" for j in failed)
-                             + f"; rerun them (finished jobs are kept) with: {hint}")
+            raise SystemExit(
+                f"sweep finished with {len(failed)} {kind} job(s): "
+                + ", ".join(f"{j['job']} [{' '.join(j['overrides'])}]" for j in failed)
+                + f"; rerun them (finished jobs are kept) with: {hint}"
+            )
 
 
 def read_sweep(sweep_dir: Any) -> Dict[str, Any]:
@@ -250,8 +277,14 @@ def job_context() -> Optional[Dict[str, Any]]:
     }
 
 
-def record_job(ctx: Dict[str, Any], status: str, run_id: Optional[str] = None, error: Optional[BaseException] = None,
-               summary: Optional[Dict[str, float]] = None, note: Optional[str] = None) -> str:
+def record_job(
+    ctx: Dict[str, Any],
+    status: str,
+    run_id: Optional[str] = None,
+    error: Optional[BaseException] = None,
+    summary: Optional[Dict[str, float]] = None,
+    note: Optional[str] = None,
+) -> str:
     """Write a job's outcome into the sweep directory (read by ``SweepCallback.on_multirun_end``);
     returns the status recorded (a job stopped by a signal: STOPPED, whatever ``status`` said)."""
     d = Path(ctx["sweep_dir"]) / JOBS_DIR
@@ -259,8 +292,14 @@ def record_job(ctx: Dict[str, Any], status: str, run_id: Optional[str] = None, e
     from multion.experiments.sweep_state import after_record, job_outcome
 
     status, stop = job_outcome(status, error)  # stopped by a signal: STOPPED, at its step
-    rec: Dict[str, Any] = {"job": ctx["job"], "overrides": ctx["overrides"], "status": status, "run_id": run_id,
-                           "pid": os.getpid(), **stop}
+    rec: Dict[str, Any] = {
+        "job": ctx["job"],
+        "overrides": ctx["overrides"],
+        "status": status,
+        "run_id": run_id,
+        "pid": os.getpid(),
+        **stop,
+    }
     if error is not None:
         rec["error"] = f"{type(error).__name__}: {error}"
         rec["traceback"] = "".join(traceback.format_exception(type(error), error, error.__traceback__))[-4000:]

@@ -8,10 +8,9 @@ import json
 import math
 import re
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 from multion.experiments.sweep_state import SWEEP_FILE, _read_info, resume_hint
-
 
 # -- the state of a sweep (multion sweep_status) -----------------------------------------------------
 _CKPT = re.compile(r"ckpt_(\d+)\.pt")
@@ -30,16 +29,21 @@ def checkpoint_progress(path: Path) -> Optional[Dict[str, Any]]:
     spu = int((c.get("ppo") or {}).get("num_steps", 128)) * int(ckpt.get("num_envs", c.get("num_envs", 16))) * world
     total = int(c.get("total_steps", 0))
     planned = max(1, math.ceil(total / spu)) * spu if spu else total
-    return {"step": int(ckpt["env_steps"]), "planned": planned, "steps_per_update": spu,
-            "checkpoint_every": int(c.get("checkpoint_every", 10) or 10)}
+    return {
+        "step": int(ckpt["env_steps"]),
+        "planned": planned,
+        "steps_per_update": spu,
+        "checkpoint_every": int(c.get("checkpoint_every", 10) or 10),
+    }
 
 
 def recent_rate(ckpt_dir: Path, steps_per_update: int, window: int = 5) -> Optional[float]:
     """Env steps/s over the last ``window`` intervals between periodic checkpoints (from their file
     times; an interval much longer than the others, a stop, is left out)."""
-    points = sorted((int(m.group(1)), p.stat().st_mtime) for p in ckpt_dir.glob("ckpt_*.pt")
-                    if (m := _CKPT.fullmatch(p.name)))
-    points = points[-(window + 1):]
+    points = sorted(
+        (int(m.group(1)), p.stat().st_mtime) for p in ckpt_dir.glob("ckpt_*.pt") if (m := _CKPT.fullmatch(p.name))
+    )
+    points = points[-(window + 1) :]
     gaps = [(u1 - u0, t1 - t0) for (u0, t0), (u1, t1) in zip(points, points[1:]) if u1 > u0 and t1 > t0]
     if not gaps:
         return None
@@ -86,9 +90,16 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
         ckpt_dir = sweep_dir / str(num) / "checkpoints"
         prog = checkpoint_progress(ckpt_dir / "latest.pt") if (ckpt_dir / "latest.pt").is_file() else None
         holder = checkpoint_lock_holder(str(ckpt_dir)) if ckpt_dir.is_dir() else None
-        row: Dict[str, Any] = {"job": num, "overrides": _factor_overrides(overrides, info.get("factors") or []),
-                               "run_id": rec.get("run_id"), "step": None, "planned": None, "rate": None,
-                               "eta_s": None, "note": ""}
+        row: Dict[str, Any] = {
+            "job": num,
+            "overrides": _factor_overrides(overrides, info.get("factors") or []),
+            "run_id": rec.get("run_id"),
+            "step": None,
+            "planned": None,
+            "rate": None,
+            "eta_s": None,
+            "note": "",
+        }
         if prog:
             row.update(step=prog["step"], planned=prog["planned"])
             target = total_steps_of(job_grid)
@@ -129,8 +140,12 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
     rates = [r["rate"] for r in rows if r["rate"]]
     mean_rate = sum(rates) / len(rates) if rates else None
     factors = [f for f in (info.get("factors") or []) if f not in ("seed",)]
-    values = {r["job"]: _factor_values(records.get(r["job"], {}).get("overrides")
-                                       or (grid[r["job"]] if r["job"] < len(grid) else []), factors) for r in rows}
+    values = {
+        r["job"]: _factor_values(
+            records.get(r["job"], {}).get("overrides") or (grid[r["job"]] if r["job"] < len(grid) else []), factors
+        )
+        for r in rows
+    }
     job_seconds = 0.0
     for r in rows:
         if r["state"] == "finished" or r["planned"] is None:
@@ -147,8 +162,15 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
     # The jobs' own ETAs (a job without a rate at the rate of the jobs most like it) shared among
     # the jobs running side by side now (one at a time if none runs).
     eta = job_seconds / max(1, len(running)) if pending and mean_rate else (0.0 if not pending else None)
-    return {"dir": str(sweep_dir), "info": info, "jobs": rows, "remaining_steps": remaining,
-            "throughput": throughput, "parallel": len(running), "eta_s": eta}
+    return {
+        "dir": str(sweep_dir),
+        "info": info,
+        "jobs": rows,
+        "remaining_steps": remaining,
+        "throughput": throughput,
+        "parallel": len(running),
+        "eta_s": eta,
+    }
 
 
 def total_steps_of(overrides: Sequence[str]) -> Optional[int]:
@@ -212,15 +234,27 @@ def format_status(st: Dict[str, Any]) -> str:
     for r in jobs:
         counts[r["state"]] = counts.get(r["state"], 0) + 1
     order = ("finished", "running", "stopped", "failed", "not started")
-    lines = [f"sweep {info.get('sweep')!r} ({info.get('sweep_id')}) in {st['dir']}: {len(jobs)} jobs; "
-             + ", ".join(f"{counts[k]} {k}" for k in order if counts.get(k)),
-             f"parent mlflow run {info.get('parent_run_id') or '(tracking off)'}"
-             + (f"; resumed {len(info['resumes'])} time(s)" if info.get("resumes") else ""), ""]
+    lines = [
+        f"sweep {info.get('sweep')!r} ({info.get('sweep_id')}) in {st['dir']}: {len(jobs)} jobs; "
+        + ", ".join(f"{counts[k]} {k}" for k in order if counts.get(k)),
+        f"parent mlflow run {info.get('parent_run_id') or '(tracking off)'}"
+        + (f"; resumed {len(info['resumes'])} time(s)" if info.get("resumes") else ""),
+        "",
+    ]
     table = [("job", "state", "step", "steps/s", "ETA", "overrides", "")]
     for r in jobs:
         step = "-" if r["step"] is None else f"{r['step']}/{r['planned'] or '?'}"
-        table.append((str(r["job"]), r["state"], step, f"{r['rate']:.0f}" if r["rate"] else "-",
-                      "-" if r["state"] == "finished" else _duration(r["eta_s"]), r["overrides"], r["note"]))
+        table.append(
+            (
+                str(r["job"]),
+                r["state"],
+                step,
+                f"{r['rate']:.0f}" if r["rate"] else "-",
+                "-" if r["state"] == "finished" else _duration(r["eta_s"]),
+                r["overrides"],
+                r["note"],
+            )
+        )
     widths = [max(len(row[i]) for row in table) for i in range(len(table[0]))]
     for row in table:
         lines.append("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip())
@@ -228,8 +262,13 @@ def format_status(st: Dict[str, Any]) -> str:
     if st["remaining_steps"] == 0 and all(r["state"] == "finished" for r in jobs):
         lines.append("all jobs finished")
     else:
-        how = (f"{st['parallel']} running job(s) at {st['throughput']:.0f} steps/s together" if st["parallel"]
-               else f"one job at a time at {st['throughput']:.0f} steps/s" if st["throughput"] else "no steps/s yet")
+        how = (
+            f"{st['parallel']} running job(s) at {st['throughput']:.0f} steps/s together"
+            if st["parallel"]
+            else f"one job at a time at {st['throughput']:.0f} steps/s"
+            if st["throughput"]
+            else "no steps/s yet"
+        )
         lines.append(f"remaining {st['remaining_steps']} env steps; ETA {_duration(st['eta_s'])} ({how})")
         if not any(r["state"] == "running" for r in jobs):
             lines.append(f"continue with: {resume_hint(info, st['dir'])}")

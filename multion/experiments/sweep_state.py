@@ -33,7 +33,6 @@ the periodic ``ckpt_*.pt`` for the recent steps/s) and its checkpoint lock (a li
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import shlex
@@ -50,14 +49,14 @@ SWEEP_FILE = "sweep.json"
 
 # -- this process's state ----------------------------------------------------------------------------
 _STATE: Dict[str, Any] = {
-    "resuming": None,    # the sweep directory this invocation resumes (resume_args)
-    "signum": None,      # a stop signal (SIGTERM, SIGINT) this process received: later jobs do not start
-    "requeue": None,     # SIGUSR2 received in a submitit job: requeue after the checkpoint
-    "submitit": None,    # submitit's SignalHandler of this job process
-    "job": None,         # (job number, start time) of the job in progress here
+    "resuming": None,  # the sweep directory this invocation resumes (resume_args)
+    "signum": None,  # a stop signal (SIGTERM, SIGINT) this process received: later jobs do not start
+    "requeue": None,  # SIGUSR2 received in a submitit job: requeue after the checkpoint
+    "submitit": None,  # submitit's SignalHandler of this job process
+    "job": None,  # (job number, start time) of the job in progress here
     "old_handlers": {},  # the sweep process's signal handlers before SweepCallback's
-    "sweep_dir": None,   # the sweep's directory, in the sweep's process
-    "extend": False,     # sweep_extend=true: finished jobs continue to a larger total_steps
+    "sweep_dir": None,  # the sweep's directory, in the sweep's process
+    "extend": False,  # sweep_extend=true: finished jobs continue to a larger total_steps
 }
 
 
@@ -105,8 +104,10 @@ def resolve_sweep(value: str, key: str = "sweep", root: str = DEFAULT_ROOT, extr
     p = Path(value).expanduser()
     if p.is_dir():
         if not (p / SWEEP_FILE).is_file():
-            raise ValueError(f"{key}={value}: {p} holds no {SWEEP_FILE}, so it is not a sweep directory "
-                             f"(valid: a sweep directory, a sweep name or id, or latest)")
+            raise ValueError(
+                f"{key}={value}: {p} holds no {SWEEP_FILE}, so it is not a sweep directory "
+                f"(valid: a sweep directory, a sweep name or id, or latest)"
+            )
         return p
     sweeps = known_sweeps(root, extra)
     if value == "latest":
@@ -115,8 +116,10 @@ def resolve_sweep(value: str, key: str = "sweep", root: str = DEFAULT_ROOT, extr
         matches = [(d, i) for d, i in sweeps if value in (i.get("sweep"), i.get("sweep_id"))]
     if not matches:
         listing = ", ".join(f"{i.get('sweep')} ({i.get('sweep_id')}, {d})" for d, i in sweeps[-10:]) or "none"
-        raise ValueError(f"{key}={value}: no sweep directory, sweep name or sweep id {value!r} (sweeps under "
-                         f"{os.path.abspath(root)}: {listing}); valid: a sweep directory, a sweep name or id, or latest")
+        raise ValueError(
+            f"{key}={value}: no sweep directory, sweep name or sweep id {value!r} (sweeps under "
+            f"{os.path.abspath(root)}: {listing}); valid: a sweep directory, a sweep name or id, or latest"
+        )
     return matches[-1][0]
 
 
@@ -127,8 +130,11 @@ def _quote_override(path: str) -> str:
 def _writes_records(args: List[str]) -> bool:
     """The grid of ``args`` writes job records: ``record_dir=`` is given, or its ``ablation=`` file
     sets it."""
-    if any(a.split("=", 1)[0].lstrip("+") == "record_dir" and a.split("=", 1)[1] not in ("", "null") for a in args
-           if "=" in a):
+    if any(
+        a.split("=", 1)[0].lstrip("+") == "record_dir" and a.split("=", 1)[1] not in ("", "null")
+        for a in args
+        if "=" in a
+    ):
         return True
     import importlib.resources
 
@@ -161,28 +167,35 @@ def resume_args(args: List[str]) -> List[str]:
     mine = [a for a in args if a.split("=", 1)[0].lstrip("+") == RESUME_KEY and "=" in a]
     if not mine:
         if _STATE["extend"]:
-            raise ValueError(f"{EXTEND_KEY}=true continues the finished jobs of a sweep to more steps: give it "
-                             f"with {RESUME_KEY}=<the sweep> and a larger total_steps=")
+            raise ValueError(
+                f"{EXTEND_KEY}=true continues the finished jobs of a sweep to more steps: give it "
+                f"with {RESUME_KEY}=<the sweep> and a larger total_steps="
+            )
         return args
     value = mine[-1].split("=", 1)[1].strip("'\"")
     if not value:
         raise ValueError(f"{RESUME_KEY}= is empty; valid: a sweep directory, a sweep name or id, or latest")
     if "-m" not in args and "--multirun" not in args:
-        raise ValueError(f"{RESUME_KEY}={value} continues a sweep: give it with -m and the sweep's own overrides "
-                         f"(multion train -m <overrides> {RESUME_KEY}={value})")
+        raise ValueError(
+            f"{RESUME_KEY}={value} continues a sweep: give it with -m and the sweep's own overrides "
+            f"(multion train -m <overrides> {RESUME_KEY}={value})"
+        )
     given = [a.split("=", 1)[1].strip("'\"") for a in args if a.startswith("hydra.sweep.dir=")]
     extra = [Path(given[-1])] if given and (Path(given[-1]) / SWEEP_FILE).is_file() else []
-    if (not extra and not Path(value).expanduser().is_dir() and not known_sweeps(DEFAULT_ROOT)
-            and _writes_records(args)):
+    if not extra and not Path(value).expanduser().is_dir() and not known_sweeps(DEFAULT_ROOT) and _writes_records(args):
         # A fresh clone (no sweep folder at all): the grid starts in a new sweep folder, and each
         # job whose record was committed (record_dir=) is skipped there.
-        print(f"{RESUME_KEY}={value}: no sweep folder under {os.path.abspath(DEFAULT_ROOT)} (a fresh clone?): "
-              "the grid starts anew; its jobs with a record in record_dir are skipped")
+        print(
+            f"{RESUME_KEY}={value}: no sweep folder under {os.path.abspath(DEFAULT_ROOT)} (a fresh clone?): "
+            "the grid starts anew; its jobs with a record in record_dir are skipped"
+        )
         return [a for a in args if a not in mine]
     sweep_dir = resolve_sweep(value, RESUME_KEY, extra=extra)
     if given and os.path.abspath(given[-1]) != os.path.abspath(sweep_dir):
-        raise ValueError(f"{RESUME_KEY}={value} is the sweep in {sweep_dir}, but hydra.sweep.dir={given[-1]}: "
-                         f"drop hydra.sweep.dir or give the same directory")
+        raise ValueError(
+            f"{RESUME_KEY}={value} is the sweep in {sweep_dir}, but hydra.sweep.dir={given[-1]}: "
+            f"drop hydra.sweep.dir or give the same directory"
+        )
     _STATE["resuming"] = os.path.abspath(sweep_dir)
     rest = [a for a in args if a not in mine and not a.startswith("hydra.sweep.dir=")]
     return rest + [f"hydra.sweep.dir={_quote_override(_STATE['resuming'])}"]
@@ -197,7 +210,7 @@ def command_line() -> str:
 
 def _without_resume_args(cmd: str) -> str:
     """``cmd`` less its ``sweep_resume=`` and ``sweep_extend=`` arguments."""
-    keep = [a for a in shlex.split(cmd) if not a.split("=", 1)[0].lstrip("+~") in (RESUME_KEY, EXTEND_KEY)]
+    keep = [a for a in shlex.split(cmd) if a.split("=", 1)[0].lstrip("+~") not in (RESUME_KEY, EXTEND_KEY)]
     return " ".join(shlex.quote(a) if i >= 2 else a for i, a in enumerate(keep))
 
 
@@ -212,9 +225,11 @@ def previous_sweep(sweep_dir: Path, grid: Optional[List[List[str]]]) -> Optional
     info = _read_info(sweep_dir)
     if resuming() is None:
         if info is not None:
-            raise ValueError(f"hydra.sweep.dir={sweep_dir} already holds sweep {info.get('sweep')!r} "
-                             f"({info.get('sweep_id')}): continue it with {RESUME_KEY}={sweep_dir}, or give "
-                             "another hydra.sweep.dir")
+            raise ValueError(
+                f"hydra.sweep.dir={sweep_dir} already holds sweep {info.get('sweep')!r} "
+                f"({info.get('sweep_id')}): continue it with {RESUME_KEY}={sweep_dir}, or give "
+                "another hydra.sweep.dir"
+            )
         return None
     if info is None:
         raise ValueError(f"{RESUME_KEY}={sweep_dir}: {sweep_dir / SWEEP_FILE} is missing or unreadable")
@@ -223,24 +238,39 @@ def previous_sweep(sweep_dir: Path, grid: Optional[List[List[str]]]) -> Optional
         budget = _budget_change(old, grid)
         if budget is not None and _STATE["extend"]:
             if not all(b > a for a, b in budget):
-                raise ValueError(f"{EXTEND_KEY}=true: total_steps must grow for every job (the sweep's "
-                                 f"{sorted({a for a, _ in budget})}, this command's {sorted({b for _, b in budget})})")
+                raise ValueError(
+                    f"{EXTEND_KEY}=true: total_steps must grow for every job (the sweep's "
+                    f"{sorted({a for a, _ in budget})}, this command's {sorted({b for _, b in budget})})"
+                )
             # From now on the sweep's command is this one (its new total_steps), for the resume hint.
-            return dict(info, grid=[list(j) for j in grid], command=_without_resume_args(command_line()),
-                        extensions=list(info.get("extensions") or []) + [
-                {"total_steps": sorted({b for _, b in budget}), "from": sorted({a for a, _ in budget}),
-                 "at": time.strftime("%Y-%m-%dT%H:%M:%S")}])
+            return dict(
+                info,
+                grid=[list(j) for j in grid],
+                command=_without_resume_args(command_line()),
+                extensions=list(info.get("extensions") or [])
+                + [
+                    {
+                        "total_steps": sorted({b for _, b in budget}),
+                        "from": sorted({a for a, _ in budget}),
+                        "at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                    }
+                ],
+            )
         if budget is not None:
-            raise ValueError(f"{RESUME_KEY}={sweep_dir}: this command changes total_steps (the sweep's "
-                             f"{sorted({a for a, _ in budget})}); to continue the sweep's jobs, finished ones "
-                             f"included, to the new total add {EXTEND_KEY}=true")
+            raise ValueError(
+                f"{RESUME_KEY}={sweep_dir}: this command changes total_steps (the sweep's "
+                f"{sorted({a for a, _ in budget})}); to continue the sweep's jobs, finished ones "
+                f"included, to the new total add {EXTEND_KEY}=true"
+            )
         if len(old) != len(grid):
             what = f"{len(grid)} jobs, the sweep has {len(old)}"
         else:
             num = next(i for i, (a, b) in enumerate(zip(old, grid)) if list(a) != list(b))
             what = f"job {num} is [{' '.join(grid[num])}], in the sweep [{' '.join(old[num])}]"
-        raise ValueError(f"{RESUME_KEY}={sweep_dir}: this command's grid is not the sweep's ({what}); rerun the "
-                         f"sweep's own command: {resume_hint(info, sweep_dir)}")
+        raise ValueError(
+            f"{RESUME_KEY}={sweep_dir}: this command's grid is not the sweep's ({what}); rerun the "
+            f"sweep's own command: {resume_hint(info, sweep_dir)}"
+        )
     return info
 
 
@@ -338,9 +368,12 @@ def _sweep_handler(signum, frame) -> None:  # noqa: ARG001
             except OSError:
                 continue
         if forwarded:
-            print(f"sweep: {signal_name(signum)}: the jobs in training (pid {', '.join(map(str, forwarded))}) "
-                  "write a checkpoint and stop, no later job starts (send it again to stop at once)",
-                  file=sys.stderr, flush=True)
+            print(
+                f"sweep: {signal_name(signum)}: the jobs in training (pid {', '.join(map(str, forwarded))}) "
+                "write a checkpoint and stop, no later job starts (send it again to stop at once)",
+                file=sys.stderr,
+                flush=True,
+            )
             return
     raise KeyboardInterrupt(f"sweep stopped by {signal_name(signum)}")
 
@@ -421,15 +454,20 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
 
         reached = (checkpoint_progress(latest) or {}).get("step") if latest.is_file() else None
         if reached is None or reached >= int(cfg.total_steps):
-            print(f"job {num}: finished in an earlier run of this sweep (mlflow run {rec.get('run_id') or '-'}): "
-                  "skipped")
+            print(
+                f"job {num}: finished in an earlier run of this sweep (mlflow run {rec.get('run_id') or '-'}): skipped"
+            )
             return False
-        print(f"job {num}: finished at {reached} env steps; continues to total_steps={cfg.total_steps} "
-              f"({EXTEND_KEY}=true)")
+        print(
+            f"job {num}: finished at {reached} env steps; continues to total_steps={cfg.total_steps} "
+            f"({EXTEND_KEY}=true)"
+        )
         ppo = cfg.get("ppo") or {}
         if ppo.get("linear_decay", False) and ppo.get("decay_steps") is None:
-            print(f"job {num}: note: ppo.linear_decay with decay_steps=null decays lr and clip over the new total, "
-                  "so the continued run is not the same as one run of that length (set ppo.decay_steps)")
+            print(
+                f"job {num}: note: ppo.linear_decay with decay_steps=null decays lr and clip over the new total, "
+                "so the continued run is not the same as one run of that length (set ppo.decay_steps)"
+            )
     if latest.is_file():
         cfg.resume = str(latest)
         print(f"job {num}: continues from {latest}")
@@ -459,8 +497,11 @@ def _install_job_signals(sweep_dir: Any) -> None:
 
 
 def _usr2_outside_training(signum, frame) -> None:  # noqa: ARG001
-    print(f"job: {signal_name(signum)} outside training (time limit or preemption): requeued now, "
-          "from its last checkpoint", flush=True)
+    print(
+        f"job: {signal_name(signum)} outside training (time limit or preemption): requeued now, "
+        "from its last checkpoint",
+        flush=True,
+    )
     requeue(signum)
 
 
@@ -506,8 +547,11 @@ def after_record(ctx: Dict[str, Any], rec: Dict[str, Any]) -> None:
     signum = _STATE["requeue"]
     rec["requeued"] = True
     job_record_path(ctx["sweep_dir"], ctx["job"]).write_text(json.dumps(rec, indent=2, default=str))
-    print(f"job {ctx['job']}: {signal_name(signum)} (time limit or preemption): checkpoint written at step "
-          f"{rec.get('step')}; requeued", flush=True)
+    print(
+        f"job {ctx['job']}: {signal_name(signum)} (time limit or preemption): checkpoint written at step "
+        f"{rec.get('step')}; requeued",
+        flush=True,
+    )
     reason = requeue(signum)
     rec["requeued"] = False
     rec["error"] = f"stopped by {signal_name(signum)} and not requeued: {reason}"
@@ -530,8 +574,15 @@ def job_ended(config: Any) -> None:
     if path.is_file() and path.stat().st_mtime >= started:
         return  # recorded by the job itself
     signum = _STATE["requeue"] or _STATE["signum"]
-    rec = {"job": num, "overrides": overrides, "status": "STOPPED", "run_id": None, "pid": os.getpid(),
-           "signal": signal_name(signum), "error": f"stopped by {signal_name(signum)} outside training"}
+    rec = {
+        "job": num,
+        "overrides": overrides,
+        "status": "STOPPED",
+        "run_id": None,
+        "pid": os.getpid(),
+        "signal": signal_name(signum),
+        "error": f"stopped by {signal_name(signum)} outside training",
+    }
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rec, indent=2))
     after_record({"sweep_dir": sweep_dir, "job": num}, rec)

@@ -7,7 +7,7 @@ factors except the seed, and gives per row the mean and standard deviation over 
 ddof = 1; 0 for a single seed) of Success, Progress, SPL and PPL (the ``eval/*`` metrics, as
 percentages) and the number of seeds.  ``to_markdown`` / ``to_latex`` / ``to_csv`` format it.
 
-Published numbers of the paper (DESIGN.md; 3-ON on Matterport3D) are in ``PAPER`` for a side by
+Published numbers of the paper (docs/architecture.md; 3-ON on Matterport3D) are in ``PAPER`` for a side by
 side comparison with the paper-scale sweeps.  ``contrasts`` gives the effect of one factor (the
 auxiliary losses) against a baseline level, per combination of the others, with a Welch
 t-interval over seeds.
@@ -54,17 +54,24 @@ def find_sweep(uri: str, experiment: str, sweep: str, sweep_id: Optional[str] = 
     if sweep_id:
         parents = [r for r in parents if r["tags"].get("sweep_id") == sweep_id]
     if not parents:
-        known = sorted({f"{r['tags'].get('sweep')} ({r['tags'].get('sweep_id')})" for r in runs
-                        if r["tags"].get("multion.role") == "sweep"})
-        raise TableError(f"no sweep {sweep!r}{f' with sweep_id {sweep_id!r}' if sweep_id else ''} in {uri or './mlruns'} "
-                         f"(experiment {experiment!r}); sweeps there: {', '.join(known) or 'none'}")
+        known = sorted(
+            {
+                f"{r['tags'].get('sweep')} ({r['tags'].get('sweep_id')})"
+                for r in runs
+                if r["tags"].get("multion.role") == "sweep"
+            }
+        )
+        raise TableError(
+            f"no sweep {sweep!r}{f' with sweep_id {sweep_id!r}' if sweep_id else ''} in {uri or './mlruns'} "
+            f"(experiment {experiment!r}); sweeps there: {', '.join(known) or 'none'}"
+        )
     parent = max(parents, key=lambda r: r["start_time"] or 0)
     children = [r for r in runs if r["tags"].get("mlflow.parentRunId") == parent["run_id"]]
     return parent, children
 
 
 def _factor_keys(children: Sequence[Dict]) -> List[str]:
-    keys = sorted({k[len("factor."):] for c in children for k in c["tags"] if k.startswith("factor.")})
+    keys = sorted({k[len("factor.") :] for c in children for k in c["tags"] if k.startswith("factor.")})
     return [k for k in keys if k not in SEED_KEYS]
 
 
@@ -110,14 +117,22 @@ def sweep_table(children: Sequence[Dict], metrics: Sequence[str] = METRICS, swee
     rows = []
     for key in sorted(groups):
         runs = groups[key]
-        row: Dict[str, Any] = {"key": key, "n": len(runs), "runs": [r["run_id"] for r in runs],
-                               "agent": runs[0]["tags"].get("agent", "?"),
-                               "aux_losses": runs[0]["tags"].get("aux_losses", "?")}
+        row: Dict[str, Any] = {
+            "key": key,
+            "n": len(runs),
+            "runs": [r["run_id"] for r in runs],
+            "agent": runs[0]["tags"].get("agent", "?"),
+            "aux_losses": runs[0]["tags"].get("aux_losses", "?"),
+        }
         for m in metrics:
             row[m] = mean_std([100.0 * float(r["metrics"][m]) for r in runs])
         rows.append(row)
-    return {"columns": factors or ["agent", "aux_losses"], "metrics": list(metrics), "rows": rows,
-            "unfinished": [c["run_name"] for c in children if c["status"] != "FINISHED"]}
+    return {
+        "columns": factors or ["agent", "aux_losses"],
+        "metrics": list(metrics),
+        "rows": rows,
+        "unfinished": [c["run_name"] for c in children if c["status"] != "FINISHED"],
+    }
 
 
 def _metric_name(m: str) -> str:
@@ -139,8 +154,10 @@ def paper_table(paper: Any, sweep: str) -> Optional[str]:
         return None
     name = sweep if paper is True else str(paper)
     if name.replace("_paper", "") not in PAPER_TABLES:
-        raise TableError(f"paper={paper!r}: no published table {name!r} (sweep {sweep!r}); valid: true for a sweep "
-                         f"named {' / '.join(PAPER_TABLES)}, or paper=agents (Table 2) / paper=aux_losses (Table 1)")
+        raise TableError(
+            f"paper={paper!r}: no published table {name!r} (sweep {sweep!r}); valid: true for a sweep "
+            f"named {' / '.join(PAPER_TABLES)}, or paper=agents (Table 2) / paper=aux_losses (Table 1)"
+        )
     return name
 
 
@@ -167,10 +184,18 @@ def _tex(s: str) -> str:
 
 def to_latex(t: Dict[str, Any]) -> str:
     cols = [*t["columns"], *(_metric_name(m) for m in t["metrics"]), "seeds"]
-    lines = [r"\begin{tabular}{" + "l" * len(t["columns"]) + "c" * (len(t["metrics"]) + 1) + "}", r"\toprule",
-             " & ".join(_tex(c) for c in cols) + r" \\", r"\midrule"]
+    lines = [
+        r"\begin{tabular}{" + "l" * len(t["columns"]) + "c" * (len(t["metrics"]) + 1) + "}",
+        r"\toprule",
+        " & ".join(_tex(c) for c in cols) + r" \\",
+        r"\midrule",
+    ]
     for r in t["rows"]:
-        cells = [*(_tex(k) for k in r["key"]), *(f"${r[m][0]:.1f} \\pm {r[m][1]:.1f}$" for m in t["metrics"]), str(r["n"])]
+        cells = [
+            *(_tex(k) for k in r["key"]),
+            *(f"${r[m][0]:.1f} \\pm {r[m][1]:.1f}$" for m in t["metrics"]),
+            str(r["n"]),
+        ]
         lines.append(" & ".join(cells) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}"]
     return "\n".join(lines)
@@ -203,13 +228,19 @@ def welch_interval(a: Sequence[float], b: Sequence[float], level: float = 0.95) 
     se = math.sqrt(va + vb)
     if se == 0.0:
         return diff, diff, diff, math.inf
-    df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    df = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
     half = float(stats.t.ppf(0.5 + level / 2.0, df)) * se
     return diff, diff - half, diff + half, df
 
 
-def contrasts(children: Sequence[Dict], factor: str, baseline: Optional[str] = None,
-              metrics: Sequence[str] = ("eval/success",), level: float = 0.95, sweep: str = "") -> Dict[str, Any]:
+def contrasts(
+    children: Sequence[Dict],
+    factor: str,
+    baseline: Optional[str] = None,
+    metrics: Sequence[str] = ("eval/success",),
+    level: float = 0.95,
+    sweep: str = "",
+) -> Dict[str, Any]:
     """The effect of ``factor`` against its ``baseline`` level within each combination of the other
     (non-seed) factors: per metric the difference of the means over seeds (percentage points) and
     its Welch t-interval over seeds (``welch_interval``).
@@ -221,37 +252,51 @@ def contrasts(children: Sequence[Dict], factor: str, baseline: Optional[str] = N
     finished = [c for c in children if c["status"] == "FINISHED"]
     factors = _factor_keys(finished)
     if factor not in factors:
-        raise TableError(f"contrast={factor!r} is not a factor of sweep {sweep!r}; its factors: "
-                         f"{', '.join(factors) or 'none'}")
+        raise TableError(
+            f"contrast={factor!r} is not a factor of sweep {sweep!r}; its factors: {', '.join(factors) or 'none'}"
+        )
     levels = sorted({c["tags"].get(f"factor.{factor}", "") for c in finished})
     if baseline is None:
         baseline = "[]" if "[]" in levels else levels[0]
     if baseline not in levels:
-        raise TableError(f"contrast_baseline={baseline!r} is not a level of {factor!r} in sweep {sweep!r}; "
-                         f"levels: {', '.join(levels)}")
+        raise TableError(
+            f"contrast_baseline={baseline!r} is not a level of {factor!r} in sweep {sweep!r}; "
+            f"levels: {', '.join(levels)}"
+        )
     others = [f for f in factors if f != factor]
     cells: Dict[Tuple[Tuple[str, ...], str], List[Dict]] = {}
     for c in finished:
         cells.setdefault((_row_key(c, others) if others else (), c["tags"].get(f"factor.{factor}", "")), []).append(c)
     rows = []
-    for (key, lvl) in sorted(cells):
+    for key, lvl in sorted(cells):
         if lvl == baseline or (key, baseline) not in cells:
             continue
         runs, base = cells[(key, lvl)], cells[(key, baseline)]
         row: Dict[str, Any] = {"key": key, "level": lvl, "n": len(runs), "n_base": len(base)}
         for m in metrics:
-            row[m] = welch_interval([100.0 * float(r["metrics"][m]) for r in runs],
-                                    [100.0 * float(r["metrics"][m]) for r in base], level)
+            row[m] = welch_interval(
+                [100.0 * float(r["metrics"][m]) for r in runs], [100.0 * float(r["metrics"][m]) for r in base], level
+            )
         rows.append(row)
-    return {"factor": factor, "baseline": baseline, "others": others, "metrics": list(metrics),
-            "level": level, "rows": rows}
+    return {
+        "factor": factor,
+        "baseline": baseline,
+        "others": others,
+        "metrics": list(metrics),
+        "level": level,
+        "rows": rows,
+    }
 
 
 def contrasts_markdown(c: Dict[str, Any]) -> str:
     """``contrasts`` as a markdown table (differences in percentage points)."""
     pct = f"{100 * c['level']:g} %"
-    head = [*c["others"], c["factor"], *(f"Δ {_metric_name(m)} vs {c['baseline']} [{pct} CI]" for m in c["metrics"]),
-            "seeds"]
+    head = [
+        *c["others"],
+        c["factor"],
+        *(f"Δ {_metric_name(m)} vs {c['baseline']} [{pct} CI]" for m in c["metrics"]),
+        "seeds",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in c["rows"]:
         cis = []
@@ -259,5 +304,5 @@ def contrasts_markdown(c: Dict[str, Any]) -> str:
             d, lo, hi, _ = r[m]
             cis.append(f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]" if math.isfinite(lo) else f"{d:+.1f} [n/a: < 2 seeds]")
         lines.append("| " + " | ".join([*r["key"], r["level"], *cis, f"{r['n']} vs {r['n_base']}"]) + " |")
-    lines.append(f"\nΔ: difference of the means over seeds, percentage points; CI: Welch's t-interval over seeds.")
+    lines.append("\nΔ: difference of the means over seeds, percentage points; CI: Welch's t-interval over seeds.")
     return "\n".join(lines)

@@ -26,8 +26,9 @@ ACTION_NAMES = ("FOUND", "FORWARD", "LEFT", "RIGHT")
 PANEL = 256
 
 
-def bins_to_crop_point(direction_bin: int, distance_bin: int, num_direction_bins: int, crop_size: int,
-                       centered: bool = False) -> Tuple[float, float]:
+def bins_to_crop_point(
+    direction_bin: int, distance_bin: int, num_direction_bins: int, crop_size: int, centered: bool = False
+) -> Tuple[float, float]:
     """Crop (row, col) of the centre of a (direction, distance) bin pair: the inverse of the
     labels' binning (direction: ``K`` bins, ``oracle.direction_bins_centered`` or not, see
     ``oracle_labels.direction_bin_angle``; distance: cells)."""
@@ -81,13 +82,20 @@ def _topdown(grid, trajectory: Sequence[np.ndarray], goals, found: int, heading:
             draw.ellipse([x - 8, y - 8, x + 8, y + 8], outline=(0, 160, 0), width=2)
     x, y = pts[-1]
     fx, fz = -math.sin(heading), -math.cos(heading)  # forward in (x, z) for heading (left positive)
-    draw.polygon([(x + 9 * fx, y + 9 * fz), (x - 4 * fz - 3 * fx, y + 4 * fx - 3 * fz),
-                  (x + 4 * fz - 3 * fx, y - 4 * fx - 3 * fz)], fill=(40, 110, 220))
+    draw.polygon(
+        [
+            (x + 9 * fx, y + 9 * fz),
+            (x - 4 * fz - 3 * fx, y + 4 * fx - 3 * fz),
+            (x + 4 * fz - 3 * fx, y - 4 * fx - 3 * fz),
+        ],
+        fill=(40, 110, 220),
+    )
     return np.asarray(img)
 
 
-def _egomap(crop: Dict[str, np.ndarray], true_point: Optional[Tuple[float, float]],
-            pred_point: Optional[Tuple[float, float]]) -> np.ndarray:
+def _egomap(
+    crop: Dict[str, np.ndarray], true_point: Optional[Tuple[float, float]], pred_point: Optional[Tuple[float, float]]
+) -> np.ndarray:
     from PIL import Image, ImageDraw
 
     occ, obj, seen = crop["occupancy"], crop["objects"], crop["seen"]
@@ -133,11 +141,10 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     """Play episode ``cfg.episode`` of ``cfg.split`` with the checkpoint; return frames and stats."""
     import torch
 
-    from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
-    from multion.train.trainer import resolve_device
-    from multion.train.checkpoint import to_torch
     from multion.losses import AUX_LOSSES
     from multion.sim.env import make_vector_env
+    from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
+    from multion.train.trainer import resolve_device
 
     ckpt = load_checkpoint_file(checkpoint)
     train_cfg = ckpt["config"]
@@ -146,8 +153,10 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     data = dict(train_cfg.get("dataset") or {})
     available = int(data.get("num_episodes") or 0)
     if int(cfg.episode) < 0 or (not data.get("path") and int(cfg.episode) >= available):
-        raise ValueError(f"episode={cfg.episode} is out of range: the checkpoint's runs have {available} episodes "
-                         f"per split (its dataset.num_episodes); valid: 0..{available - 1}")
+        raise ValueError(
+            f"episode={cfg.episode} is out of range: the checkpoint's runs have {available} episodes "
+            f"per split (its dataset.num_episodes); valid: 0..{available - 1}"
+        )
     env_cfg = checkpoint_env_config(ckpt, {"split": cfg.split, "num_episodes": int(cfg.episode) + 1})
     env = make_vector_env(env_cfg, num_envs=1, progress=False)
     if not 0 <= cfg.episode < len(env.episodes):
@@ -172,20 +181,28 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     start = torch.ones(1, 1, dtype=torch.bool, device=device)
     frames, trajectory = [], [env.sim.positions[0].copy()]
     found, total_reward, info = 0, 0.0, {}
-    max_steps = int(cfg.max_steps) if cfg.max_steps else 10 ** 9
+    max_steps = int(cfg.max_steps) if cfg.max_steps else 10**9
     with torch.no_grad():
         for t in range(max_steps):
             pos, head = env.sim.positions[0].copy(), float(env.sim.headings[0])
             out = policy({k: v.unsqueeze(0) for k, v in to_torch(obs, device).items()}, state, start)
             state, start = out.state, torch.zeros_like(start)
             logits = out.logits[0, 0]
-            action = int(logits.argmax()) if cfg.deterministic else int(torch.distributions.Categorical(logits=logits).sample())
+            action = (
+                int(logits.argmax())
+                if cfg.deterministic
+                else int(torch.distributions.Categorical(logits=logits).sample())
+            )
             feats = out.features[0]
             pred = p_obs = None
             if "direction" in heads and "distance" in heads:
-                pred = bins_to_crop_point(int(heads["direction"].head(feats).argmax()),
-                                          int(heads["distance"].head(feats).argmax()), k_dir, crop_size,
-                                          oracle is not None and bool(oracle.cfg.direction_bins_centered))
+                pred = bins_to_crop_point(
+                    int(heads["direction"].head(feats).argmax()),
+                    int(heads["distance"].head(feats).argmax()),
+                    k_dir,
+                    crop_size,
+                    oracle is not None and bool(oracle.cfg.direction_bins_centered),
+                )
             if "observed" in heads:
                 p_obs = float(torch.softmax(heads["observed"].head(feats), -1)[0, 1])
             true_pt, panels = None, [obs["rgb"][0], _depth_image(obs["depth"][0])]
@@ -198,8 +215,10 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
                     ii, jj = np.nonzero(vis)
                     true_pt = (float(ii.mean()), float(jj.mean()))
                 panels.append(_egomap({k: lab[k][0] for k in ("occupancy", "objects", "seen")}, true_pt, pred))
-            text = (f"step {t}  action {ACTION_NAMES[action]}  goals {found}/{episode.num_goals}  "
-                    f"reward {total_reward:+.2f}" + (f"  p(observed) {p_obs:.2f}" if p_obs is not None else ""))
+            text = (
+                f"step {t}  action {ACTION_NAMES[action]}  goals {found}/{episode.num_goals}  "
+                f"reward {total_reward:+.2f}" + (f"  p(observed) {p_obs:.2f}" if p_obs is not None else "")
+            )
             frames.append(compose(panels, text))
             obs, reward, term, trunc, infos = env.step(np.array([action]))
             total_reward += float(reward[0])
@@ -222,7 +241,9 @@ def write_video(path: str, frames: Sequence[np.ndarray], fps: int) -> None:
         try:
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
-            raise ValueError(f"out={path}: MP4 needs imageio-ffmpeg (pip install imageio-ffmpeg); or use a .gif") from None
+            raise ValueError(
+                f"out={path}: MP4 needs imageio-ffmpeg (pip install imageio-ffmpeg); or use a .gif"
+            ) from None
         h, w = frames[0].shape[:2]
         pad = [np.pad(f, ((0, h % 2), (0, w % 2), (0, 0)), constant_values=255) for f in frames]
         imageio.mimsave(path, pad, fps=fps, macro_block_size=1)

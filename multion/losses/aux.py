@@ -1,4 +1,4 @@
-'''The paper's three auxiliary losses (Marza et al. 2022, Sec. IV-C, "Teaching Agents how to Map").
+"""The paper's three auxiliary losses (Marza et al. 2022, Sec. IV-C, "Teaching Agents how to Map").
 
 Each is ONE linear layer on the GRU features, trained with cross-entropy against a label sensor
 computed from the oracle egocentric map masked by what has been seen this episode:
@@ -18,7 +18,7 @@ Initialisation (``init``): ``orthogonal`` (the default) is the reference's: each
 
 Adding an auxiliary loss is one file and one decorator: ``examples/heading_loss.py`` (shown
 and tested in the README) is a complete one.
-'''
+"""
 
 from __future__ import annotations
 

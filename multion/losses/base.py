@@ -1,6 +1,6 @@
 """Base class and registries of the training losses (Marza et al. 2022, Sec. IV-C).
 
-Two registries live here (STYLE.md rule 1):
+Two registries live here (docs/architecture.md, rule 1):
 
 - ``RL_LOSSES`` (config group ``loss/rl``): the reinforcement-learning objective, one per run
   (``loss/rl=ppo``).

@@ -2,7 +2,7 @@
 
 Success, Progress, SPL and PPL exactly as the reference code computes them, plus three plain
 counters (distance to goal, episode length, collisions).  Every metric is a pure, vectorised,
-read-only function of ``EpisodeStats`` (STYLE.md rules 8 and 11): no loops over envs, no writes.
+read-only function of ``EpisodeStats`` (docs/architecture.md, rules 8 and 11): no loops over envs, no writes.
 
 Definitions (k_ep = the episode's number of goals, k = goals found in order):
 

@@ -30,10 +30,14 @@ def pretrained_path(name: str) -> str:
     if name not in known:
         close = difflib.get_close_matches(name, list(known), n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise ValueError(f"pretrained:{name} is not a shipped model{hint}; models: {', '.join(known) or 'none'} "
-                         "(multion pretrained lists them)")
+        raise ValueError(
+            f"pretrained:{name} is not a shipped model{hint}; models: {', '.join(known) or 'none'} "
+            "(multion pretrained lists them)"
+        )
     path = os.path.join(HERE, known[name]["file"])
     if not os.path.isfile(path):
-        raise FileNotFoundError(f"pretrained:{name}: its file {path} is missing from this installation "
-                                "(reinstall multion: pip install -e .)")
+        raise FileNotFoundError(
+            f"pretrained:{name}: its file {path} is missing from this installation "
+            "(reinstall multion: pip install -e .)"
+        )
     return path

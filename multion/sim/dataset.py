@@ -20,16 +20,15 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
+import multion.sim.mesh_scene  # noqa: F401,E402 - registers scene=mesh (compared and loaded here)
+import multion.sim.procedural  # noqa: F401,E402 - registers scene=procedural
 from multion.core.registry import config_to_dict
 from multion.sim.episode_files import EpisodeFile, load_episode_file
-from multion.sim.episodes import EpisodeGeneratorConfig, Episode, generate_episodes, resolve_scene_source
+from multion.sim.episodes import Episode, EpisodeGeneratorConfig, generate_episodes, resolve_scene_source
 from multion.sim.floors import base_scene_id, floor_scene, scene_floors
 from multion.sim.navigation import NavGrid, NavigationConfig
 from multion.sim.placement import place_episode
 from multion.sim.scene import Scene, build_scene_source
-
-import multion.sim.mesh_scene  # noqa: F401,E402 - registers scene=mesh (compared and loaded here)
-import multion.sim.procedural  # noqa: F401,E402 - registers scene=procedural
 
 #: Navigation keys that change the grid (and so the points a file's episodes may use).
 GRID_KEYS = ("cell_size", "agent_radius", "agent_height", "step_height")
@@ -72,12 +71,20 @@ class SceneMismatchError(ValueError):
 # -- the options a file is played with -------------------------------------------------------
 def _geometry_keys(cfg: Dict[str, Any]) -> Dict[str, Any]:
     """The keys of a scene config that shape its scenes (not its name, path, floor or counts)."""
-    return {k: v for k, v in cfg.items()
-            if k not in ("name", "path", "floor") and not (k.startswith("num_") and k.endswith("_scenes"))}
+    return {
+        k: v
+        for k, v in cfg.items()
+        if k not in ("name", "path", "floor") and not (k.startswith("num_") and k.endswith("_scenes"))
+    }
 
 
 def _differs(a: Any, b: Any) -> bool:
-    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool) and not isinstance(b, bool):
+    if (
+        isinstance(a, (int, float))
+        and isinstance(b, (int, float))
+        and not isinstance(a, bool)
+        and not isinstance(b, bool)
+    ):
         return not math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-9)
     return a != b
 
@@ -206,8 +213,10 @@ def _place_file_episodes(ef: EpisodeFile, cfg: DatasetConfig, floors: _Floors) -
         max_move = max(max_move, p.max_move)
         kept.append(p.episode)
     if moved:
-        print(f"episode file {ef.path}: moved {moved} of {points} points (starts and goals) onto the navigable "
-              f"area of their floor, by at most {max_move:.2f} m (dataset.snap_distance={cfg.snap_distance:g})")
+        print(
+            f"episode file {ef.path}: moved {moved} of {points} points (starts and goals) onto the navigable "
+            f"area of their floor, by at most {max_move:.2f} m (dataset.snap_distance={cfg.snap_distance:g})"
+        )
     for ep, why in skipped[:MAX_NAMED_SKIPS]:
         print(f"episode file {ef.path}: skipped episode {ep.episode_id!r} (scene {base_scene_id(ep.scene_id)}): {why}")
     if len(skipped) > MAX_NAMED_SKIPS:

@@ -62,7 +62,9 @@ class MultiONVectorEnv(VectorEnv):
         if not episodes:
             raise ValueError("MultiONVectorEnv needs at least one episode")
         if not isinstance(cfg, EnvConfig):
-            raise TypeError(f"MultiONVectorEnv takes an EnvConfig (EnvConfig.from_config(...)), got {type(cfg).__name__}")
+            raise TypeError(
+                f"MultiONVectorEnv takes an EnvConfig (EnvConfig.from_config(...)), got {type(cfg).__name__}"
+            )
         self.cfg = cfg
         self.episodes = list(episodes)
         self.num_envs = int(cfg.num_envs)
@@ -116,7 +118,11 @@ class MultiONVectorEnv(VectorEnv):
                 else np.arange(len(self.episodes))
             )
             self._played[:] = 0
-        mask = np.ones(self.num_envs, bool) if not options or "reset_mask" not in options else np.asarray(options["reset_mask"], bool)
+        mask = (
+            np.ones(self.num_envs, bool)
+            if not options or "reset_mask" not in options
+            else np.asarray(options["reset_mask"], bool)
+        )
         for env in np.flatnonzero(mask):
             self._start_next(int(env))
         return self.task.observe(), {"episode_id": np.array([e.episode_id for e in self.task.episodes], dtype=object)}
@@ -201,8 +207,11 @@ def found_log(stats: Any) -> np.ndarray:
             end = "success"
         else:
             end = "running"
-        out[e] = {"end": end, "found_steps": [int(v) for v in stats.steps_at_found[e, :found]],
-                  "wrong_found_goal": int(stats.wrong_found_goal[e]) if stats.wrong_found[e] else None}
+        out[e] = {
+            "end": end,
+            "found_steps": [int(v) for v in stats.steps_at_found[e, :found]],
+            "wrong_found_goal": int(stats.wrong_found_goal[e]) if stats.wrong_found[e] else None,
+        }
     return out
 
 

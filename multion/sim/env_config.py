@@ -82,13 +82,15 @@ class EnvConfig:
             dataset=_typed(DatasetConfig, c.get("dataset"), "dataset"),
             simulator=SIMULATORS.typed(c.get("simulator") or {}, default="batched", where="simulator"),
             renderer=RENDERERS.typed(c.get("renderer") or {}, default="auto", where="renderer"),
-            sensors=SENSORS.typed_set(sensors if sensors is not None else {k: {"name": k} for k in DEFAULT_SENSORS},
-                                      "sensors"),
+            sensors=SENSORS.typed_set(
+                sensors if sensors is not None else {k: {"name": k} for k in DEFAULT_SENSORS}, "sensors"
+            ),
             navigation=_typed(NavigationConfig, c.get("navigation"), "navigation"),
             task=_typed(TaskConfig, c.get("task"), "task"),
             oracle=None if oracle is False else _typed(OracleMapConfig, oracle, "oracle"),
-            metrics=METRICS.typed_set(metrics if metrics is not None else {k: {"name": k} for k in DEFAULT_METRICS},
-                                      "metrics"),
+            metrics=METRICS.typed_set(
+                metrics if metrics is not None else {k: {"name": k} for k in DEFAULT_METRICS}, "metrics"
+            ),
             num_envs=int(c.get("num_envs", 1) or 1),
         )
 

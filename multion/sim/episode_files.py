@@ -145,9 +145,7 @@ def _need(path: str, where: str, obj: Any, keys: Sequence[str]) -> None:
         raise EpisodeFileError(f"episode file {path}, {where}: expected a JSON object, got {type(obj).__name__}")
     missing = [k for k in keys if k not in obj]
     if missing:
-        raise EpisodeFileError(
-            f"episode file {path}, {where}: missing key(s) {missing}; present: {sorted(obj)}"
-        )
+        raise EpisodeFileError(f"episode file {path}, {where}: missing key(s) {missing}; present: {sorted(obj)}")
 
 
 def _episode_from_json(path: str, index: int, e: Any) -> Episode:
@@ -157,7 +155,9 @@ def _episode_from_json(path: str, index: int, e: Any) -> Episode:
     pos = _vector(path, eid, "start_position", e["start_position"], 3)
     rot = _vector(path, eid, "start_rotation", e["start_rotation"], 4)
     if np.linalg.norm(rot) < 1e-12:
-        raise EpisodeFileError(f"episode file {path}, {where}: start_rotation {e['start_rotation']!r} is a zero quaternion")
+        raise EpisodeFileError(
+            f"episode file {path}, {where}: start_rotation {e['start_rotation']!r} is a zero quaternion"
+        )
     goals_json = e["goals"]
     if not isinstance(goals_json, list) or not goals_json:
         raise EpisodeFileError(f"episode file {path}, {where}: goals must be a non-empty list, got {goals_json!r}")
@@ -182,8 +182,10 @@ def _episode_from_json(path: str, index: int, e: Any) -> Episode:
         raise EpisodeFileError(f"episode file {path}, {where}: info must be a JSON object, got {info!r}")
     info = dict(info)
     lengths = info.pop("reference_lengths", None) or []
-    if not isinstance(lengths, list) or len(lengths) not in (0, len(goals)) or not all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) for v in lengths
+    if (
+        not isinstance(lengths, list)
+        or len(lengths) not in (0, len(goals))
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in lengths)
     ):
         raise EpisodeFileError(
             f"episode file {path}, {where}: info.reference_lengths must be a list of {len(goals)} "

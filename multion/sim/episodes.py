@@ -444,15 +444,21 @@ def resolve_scene_source(
     if not found:
         hint = ""
         if scene_id.startswith("mp3d/"):
-            hint = " Matterport3D houses need a licence (https://niessner.github.io/Matterport/) and are not shipped with multion."
+            hint = (
+                " Matterport3D houses need a licence (https://niessner.github.io/Matterport/)"
+                " and are not shipped with multion."
+            )
         raise SceneError(
             f"scene {scene_id!r} not found: looked for {' and '.join(candidates)} (scenes_dir={scenes_dir!r}). "
             f"Point dataset.scenes_dir= at the folder holding it, or use procedural scenes.{hint}"
         )
     opts = config_to_dict(mesh_cfg)
     return load_mesh_scene(
-        found[0], up_axis=opts.get("up_axis", "y"), scale=opts.get("scale", 1.0),
-        floor_height=opts.get("floor_height"), scene_id=scene_id,
+        found[0],
+        up_axis=opts.get("up_axis", "y"),
+        scale=opts.get("scale", 1.0),
+        floor_height=opts.get("floor_height"),
+        scene_id=scene_id,
     )
 
 

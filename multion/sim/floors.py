@@ -50,8 +50,9 @@ _REGISTRY: Dict = {}  # each message once per process (a scene may be loaded sev
 
 def warn(message: str) -> None:
     """Issue a one-line ``MeshWarning`` (no source line is printed with it), once per message."""
-    warnings.warn_explicit(message, MeshWarning, filename="multion", lineno=0, module="multion.sim.floors",
-                           registry=_REGISTRY)
+    warnings.warn_explicit(
+        message, MeshWarning, filename="multion", lineno=0, module="multion.sim.floors", registry=_REGISTRY
+    )
 
 
 # -- geometry ---------------------------------------------------------------------------------
@@ -102,8 +103,9 @@ def _largest_patch(vertices: np.ndarray, faces: np.ndarray, area: np.ndarray) ->
     from scipy.sparse.csgraph import connected_components
 
     used, inverse = np.unique(faces.ravel(), return_inverse=True)
-    _, merged = np.unique(np.round(np.asarray(vertices, np.float64)[used] / 1e-4).astype(np.int64), axis=0,
-                          return_inverse=True)
+    _, merged = np.unique(
+        np.round(np.asarray(vertices, np.float64)[used] / 1e-4).astype(np.int64), axis=0, return_inverse=True
+    )
     vid = merged.reshape(-1)[inverse].reshape(-1, 3)
     nf, nv = len(faces), int(vid.max()) + 1
     rows = np.repeat(np.arange(nf), 3)
@@ -138,8 +140,9 @@ def largest_planes(vertices: np.ndarray, faces: np.ndarray) -> Dict[str, float]:
     return out
 
 
-def check_mesh(path: str, vertices: np.ndarray, faces: np.ndarray, floor: float, up_axis: str,
-               floating: bool = True) -> List[str]:
+def check_mesh(
+    path: str, vertices: np.ndarray, faces: np.ndarray, floor: float, up_axis: str, floating: bool = True
+) -> List[str]:
     """The warnings (one line each, also issued as ``MeshWarning``) for a mesh whose floor lies
     far above its lowest point or whose largest flat surface faces sideways (up axis wrong)."""
     messages = []
@@ -205,7 +208,9 @@ def floor_scene(scene: Scene, level: int) -> Scene:
             f"(floors at y = {', '.join(f'{h:.2f}' for h in floors)} m)"
         )
     return dataclasses.replace(
-        scene, scene_id=floor_scene_id(base_scene_id(scene.scene_id), level), floor_height=floors[level],
+        scene,
+        scene_id=floor_scene_id(base_scene_id(scene.scene_id), level),
+        floor_height=floors[level],
         info={**scene.info, "floor": level},
     )
 

@@ -130,8 +130,10 @@ def _ply_header_problem(raw: bytes) -> Optional[str]:
         return "its header declares no 'element vertex'"
     missing = [k for k in ("x", "y", "z") if k not in props["vertex"]]
     if missing:
-        return (f"its vertex element lacks the propert{'y' if len(missing) == 1 else 'ies'} "
-                f"{', '.join(missing)} (it has: {', '.join(props['vertex']) or 'none'}); vertices need x, y, z")
+        return (
+            f"its vertex element lacks the propert{'y' if len(missing) == 1 else 'ies'} "
+            f"{', '.join(missing)} (it has: {', '.join(props['vertex']) or 'none'}); vertices need x, y, z"
+        )
     return None
 
 
@@ -148,7 +150,9 @@ def _check_file(path: str) -> None:
     problem = None
     if ext == ".glb":
         if not head.startswith(b"glTF"):
-            problem = f"it is not a binary glTF file: it does not start with the bytes 'glTF' (starts with {head[:8]!r})"
+            problem = (
+                f"it is not a binary glTF file: it does not start with the bytes 'glTF' (starts with {head[:8]!r})"
+            )
         elif len(head) < 20:
             problem = f"it is truncated: {size} bytes, shorter than a glTF header and its first chunk (20 bytes)"
         else:
@@ -180,8 +184,10 @@ def _load_geometry(path: str) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarr
         # merge them and may drop colours of mixed visual kinds)
         geoms = loaded.dump(concatenate=False) if isinstance(loaded, trimesh.Scene) else [loaded]
     except Exception as e:
-        raise SceneError(f"cannot flatten the scene graph of mesh file {path}: it is malformed "
-                         f"(trimesh raised {type(e).__name__}: {e})") from e
+        raise SceneError(
+            f"cannot flatten the scene graph of mesh file {path}: it is malformed "
+            f"(trimesh raised {type(e).__name__}: {e})"
+        ) from e
     for g in geoms:
         if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0:
             meshes.append(g)
@@ -253,8 +259,14 @@ def load_mesh_scene(
             f"floor={floor!r} is invalid for mesh file {abspath}: valid: 0..{len(heights) - 1}{given}; "
             f"{_floors.describe_floors(heights)}"
         )
-    _floors.check_mesh(abspath, vertices, faces, detected if floor_height is None else float(floor_height),
-                       up_axis, floating=floor_height is None)
+    _floors.check_mesh(
+        abspath,
+        vertices,
+        faces,
+        detected if floor_height is None else float(floor_height),
+        up_axis,
+        floating=floor_height is None,
+    )
 
     n = len(faces)
     if colors is None:
@@ -305,8 +317,9 @@ class MeshSceneSource(SceneSource):
     def __init__(self, cfg: Any):
         self.cfg = _coerce_config(cfg)
         if not self.cfg.path:
-            raise ValueError("mesh scene config: path is empty; valid: the path of a mesh file "
-                             f"({', '.join(SUPPORTED_EXTENSIONS)})")
+            raise ValueError(
+                f"mesh scene config: path is empty; valid: the path of a mesh file ({', '.join(SUPPORTED_EXTENSIONS)})"
+            )
         _check_options(self.cfg.up_axis, self.cfg.scale)
 
     def scene_ids(self, split: str, count: Optional[int] = None) -> List[str]:

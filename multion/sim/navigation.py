@@ -61,9 +61,7 @@ def validate_navigation_config(cfg: NavigationConfig) -> None:
     if not 0 < cfg.turn_angle < 180:
         raise ValueError(f"turn_angle must be in (0, 180) degrees, got {cfg.turn_angle}")
     if not 0 <= cfg.step_height < cfg.agent_height:
-        raise ValueError(
-            f"step_height={cfg.step_height} must be in [0, agent_height={cfg.agent_height}) metres"
-        )
+        raise ValueError(f"step_height={cfg.step_height} must be in [0, agent_height={cfg.agent_height}) metres")
 
 
 # -- motion helpers ---------------------------------------------------------------------------
@@ -281,7 +279,11 @@ class NavGrid:
         r = np.atleast_1d(np.asarray(rows, dtype=np.float64))
         c = np.atleast_1d(np.asarray(cols, dtype=np.float64))
         return np.stack(
-            [self.origin[0] + c * self.cell_size, np.full_like(r, self.floor_height), self.origin[1] + r * self.cell_size],
+            [
+                self.origin[0] + c * self.cell_size,
+                np.full_like(r, self.floor_height),
+                self.origin[1] + r * self.cell_size,
+            ],
             axis=-1,
         )
 

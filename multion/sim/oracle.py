@@ -277,7 +277,9 @@ class OracleMaps:
                 self.objects[env, max(r - half, 0) : min(r + half + 1, h), max(c - half, 0) : min(c + half + 1, w)] = (
                     1 + int(o.class_id)
                 )
-        self.update_seen(np.asarray(position, dtype=np.float64).reshape(1, 3), np.array([heading], dtype=np.float64), envs=[env])
+        self.update_seen(
+            np.asarray(position, dtype=np.float64).reshape(1, 3), np.array([heading], dtype=np.float64), envs=[env]
+        )
 
     def _check_reset(self, idx: np.ndarray) -> np.ndarray:
         scenes = self.scene_of[idx]
@@ -306,9 +308,7 @@ class OracleMaps:
         pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
         head = np.atleast_1d(np.asarray(headings, dtype=np.float64)).reshape(-1)
         if len(pos) != len(idx) or len(head) != len(idx):
-            raise ValueError(
-                f"positions {pos.shape} and headings {head.shape} need one row per env ({len(idx)})"
-            )
+            raise ValueError(f"positions {pos.shape} and headings {head.shape} need one row per env ({len(idx)})")
         if len(idx) == 0:
             return
         scenes = self._check_reset(idx)
@@ -318,12 +318,32 @@ class OracleMaps:
             chp, cwp = self._chw
             fhp, fwp = self._fhw
             seen_kernel(
-                self._seen_pad.reshape(-1), idx.astype(np.int64) * (chp * cwp), scenes.astype(np.int64), pos, head,
-                ar, ac, self._win_dr, self._win_dc, self._win_own, self.coarse_origin, self.coarse_shape, float(cs),
-                float(cfg.view_range), math.radians(cfg.fov) / 2 if cfg.fov < 360 else -1.0,
-                not cfg.see_through_walls, self._free_pad.reshape(-1), self.fine_origin, self.fine_cell,
-                np.arange(self.num_scenes, dtype=np.int64) * (fhp * fwp), fhp, fwp, chp, cwp,
-                _LOS_STEP_FRACTION, _EPS,
+                self._seen_pad.reshape(-1),
+                idx.astype(np.int64) * (chp * cwp),
+                scenes.astype(np.int64),
+                pos,
+                head,
+                ar,
+                ac,
+                self._win_dr,
+                self._win_dc,
+                self._win_own,
+                self.coarse_origin,
+                self.coarse_shape,
+                float(cs),
+                float(cfg.view_range),
+                math.radians(cfg.fov) / 2 if cfg.fov < 360 else -1.0,
+                not cfg.see_through_walls,
+                self._free_pad.reshape(-1),
+                self.fine_origin,
+                self.fine_cell,
+                np.arange(self.num_scenes, dtype=np.int64) * (fhp * fwp),
+                fhp,
+                fwp,
+                chp,
+                cwp,
+                _LOS_STEP_FRACTION,
+                _EPS,
             )
             return
         rows = ar[:, None] + self._win_dr[None, :]  # (M, K)
@@ -397,9 +417,7 @@ class OracleMaps:
         pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
         head = np.atleast_1d(np.asarray(headings, dtype=np.float64)).reshape(-1)
         if len(pos) != len(idx) or len(head) != len(idx):
-            raise ValueError(
-                f"positions {pos.shape} and headings {head.shape} need one row per env ({len(idx)})"
-            )
+            raise ValueError(f"positions {pos.shape} and headings {head.shape} need one row per env ({len(idx)})")
         scenes = self._check_reset(idx)
         cs = self.cfg.cell_size
         sin, cos = np.sin(head)[:, None, None], np.cos(head)[:, None, None]
@@ -412,9 +430,19 @@ class OracleMaps:
         if not reference:
             size = hp * wp
             occ, obj, seen = crop_kernel(
-                self._occ_pad.reshape(-1), self._objects_pad.reshape(-1), self._seen_pad.reshape(-1),
-                scenes.astype(np.intp) * size, idx.astype(np.intp) * size, hp, wp,
-                u0[:, 0, 0], v0[:, 0, 0], sin[:, 0, 0], cos[:, 0, 0], self._crop_ahead, self._crop_right,
+                self._occ_pad.reshape(-1),
+                self._objects_pad.reshape(-1),
+                self._seen_pad.reshape(-1),
+                scenes.astype(np.intp) * size,
+                idx.astype(np.intp) * size,
+                hp,
+                wp,
+                u0[:, 0, 0],
+                v0[:, 0, 0],
+                sin[:, 0, 0],
+                cos[:, 0, 0],
+                self._crop_ahead,
+                self._crop_right,
             )
             return {"occupancy": occ, "objects": obj, "seen": seen}
         cols = np.clip((u0 - a * sin + r * cos).astype(np.intp), 0, wp - 1)

@@ -33,9 +33,34 @@ def crop_kernel(occ_flat, obj_flat, seen_flat, scene_off, env_off, hp, wp, u0, v
 
 
 @njit(cache=True)
-def seen_kernel(seen_flat, env_off, scenes, pos, head, ar, ac, win_dr, win_dc, win_own, coarse_origin,
-                 coarse_shape, cs, view_range, half_fov, los, free_flat, fine_origin, fine_cell, fine_off,
-                 fhp, fwp, chp, cwp, step_fraction, eps):  # pragma: no cover - jitted
+def seen_kernel(
+    seen_flat,
+    env_off,
+    scenes,
+    pos,
+    head,
+    ar,
+    ac,
+    win_dr,
+    win_dc,
+    win_own,
+    coarse_origin,
+    coarse_shape,
+    cs,
+    view_range,
+    half_fov,
+    los,
+    free_flat,
+    fine_origin,
+    fine_cell,
+    fine_off,
+    fhp,
+    fwp,
+    chp,
+    cwp,
+    step_fraction,
+    eps,
+):  # pragma: no cover - jitted
     """``OracleMaps.update_seen`` in two passes over the view windows: (1) the cells in range and
     in the cone (the agent's own cell always), the ones not yet seen becoming line-of-sight
     candidates; (2) the samples along each candidate's ray, with the same global sample count as

@@ -55,16 +55,26 @@ def place_episode(
     and its reference lengths filled when it had none)."""
     level = level_of(float(episode.start_position[1]), floors)
     if level is None:
-        return Placement(None, None, reason=(
-            f"its start {_fmt(episode.start_position)} is on no floor of the scene ({describe_floors(floors)}; "
-            f"a point stands {POINT_BELOW} m below to {POINT_ABOVE} m above a floor)"))
+        return Placement(
+            None,
+            None,
+            reason=(
+                f"its start {_fmt(episode.start_position)} is on no floor of the scene ({describe_floors(floors)}; "
+                f"a point stands {POINT_BELOW} m below to {POINT_ABOVE} m above a floor)"
+            ),
+        )
     for i, g in enumerate(episode.goals):
         lg = level_of(float(g.position[1]), floors)
         if lg != level:
             where = "on no floor" if lg is None else f"on floor {lg} (y={floors[lg]:.2f} m)"
-            return Placement(None, level, reason=(
-                f"goal {i + 1} ({g.name} at {_fmt(g.position)}) is {where} but its start is on floor {level} "
-                f"(y={floors[level]:.2f} m): stairs are not modelled, the goals must be on the floor of the start"))
+            return Placement(
+                None,
+                level,
+                reason=(
+                    f"goal {i + 1} ({g.name} at {_fmt(g.position)}) is {where} but its start is on floor {level} "
+                    f"(y={floors[level]:.2f} m): stairs are not modelled, the goals must be on the floor of the start"
+                ),
+            )
     grid = grid_of_level(level)
     points = np.vstack([episode.start_position[None], episode.goal_positions])
     snapped, dist = grid.snap(points)
@@ -72,15 +82,25 @@ def place_episode(
     if far.size:
         j = int(far[0])
         what = "its start" if j == 0 else f"goal {j} ({episode.goals[j - 1].name})"
-        return Placement(None, level, reason=(
-            f"{what} at {_fmt(points[j])} is {dist[j]:.2f} m from the navigable area of floor {level} "
-            f"(more than dataset.snap_distance={snap_distance:g} m)"))
+        return Placement(
+            None,
+            level,
+            reason=(
+                f"{what} at {_fmt(points[j])} is {dist[j]:.2f} m from the navigable area of floor {level} "
+                f"(more than dataset.snap_distance={snap_distance:g} m)"
+            ),
+        )
     moved = dist > 0
     ep = episode
     if moved.any():
         ep = Episode(
-            episode.episode_id, episode.scene_id, snapped[0], episode.start_rotation,
-            [GoalObject(g.class_id, p) for g, p in zip(episode.goals, snapped[1:])], [], dict(episode.info),
+            episode.episode_id,
+            episode.scene_id,
+            snapped[0],
+            episode.start_rotation,
+            [GoalObject(g.class_id, p) for g, p in zip(episode.goals, snapped[1:])],
+            [],
+            dict(episode.info),
         )
     ep.scene_id = floor_scene_id(base_scene_id(episode.scene_id), level)
     try:

@@ -100,9 +100,7 @@ def validate_config(cfg: ProceduralSceneConfig) -> None:
 
     def need(ok: bool, key: str, valid: str) -> None:
         if not ok:
-            raise ValueError(
-                f"procedural scene config: {key}={getattr(cfg, key)!r} is invalid; valid: {valid}"
-            )
+            raise ValueError(f"procedural scene config: {key}={getattr(cfg, key)!r} is invalid; valid: {valid}")
 
     need(isinstance(cfg.min_rooms, int) and cfg.min_rooms >= 1, "min_rooms", "an integer >= 1")
     need(
@@ -441,7 +439,7 @@ def generate_apartment(seed: int, cfg: ProceduralSceneConfig, scene_id: Optional
     num_furniture = 0
     furniture_boxes = []
     if cfg.furniture and cfg.max_furniture_per_room > 0:
-        for r, (x0, z0, x1, z1) in enumerate(rooms):
+        for x0, z0, x1, z1 in rooms:
             # inner free area of the room (walls: t/2 on shared lines, t on outer lines)
             ix0 = x0 + (t if x0 <= 1e-9 else t / 2) + 0.02
             iz0 = z0 + (t if z0 <= 1e-9 else t / 2) + 0.02
@@ -464,7 +462,9 @@ def generate_apartment(seed: int, cfg: ProceduralSceneConfig, scene_id: Optional
                 fx0 = ix0 if corner in (0, 3) else ix1 - bw
                 fz0 = iz0 if corner in (0, 1) else iz1 - bd
                 fb = (fx0, fz0, fx0 + bw, fz0 + bd)
-                if any(fb[0] < zx1 and fb[2] > zx0 and fb[1] < zz1 and fb[3] > zz0 for zx0, zz0, zx1, zz1 in door_zones):
+                if any(
+                    fb[0] < zx1 and fb[2] > zx0 and fb[1] < zz1 and fb[3] > zz0 for zx0, zz0, zx1, zz1 in door_zones
+                ):
                     continue
                 hue = float(rng.random())
                 rgb = np.array(colorsys.hsv_to_rgb(hue, float(rng.uniform(0.3, 0.8)), float(rng.uniform(0.3, 0.8))))
@@ -484,9 +484,7 @@ def generate_apartment(seed: int, cfg: ProceduralSceneConfig, scene_id: Optional
         "footprint": [0.0, 0.0, W, D],
         "rooms": [list(map(float, r)) for r in rooms],
         # doorway openings on wall centre lines: [x0, z0, x1, z1], width = segment length
-        "doors": [
-            [line, a, line, b] if axis == 0 else [a, line, b, line] for axis, line, a, b, _, _ in doors
-        ],
+        "doors": [[line, a, line, b] if axis == 0 else [a, line, b, line] for axis, line, a, b, _, _ in doors],
         "door_rooms": [[i, j] for *_, i, j in doors],
         "door_height": door_top,
         "furniture_boxes": furniture_boxes,

@@ -162,8 +162,10 @@ class Scene:
         self.face_patterns = np.ascontiguousarray(self.face_patterns, dtype=np.int8).reshape(n)
         self.face_pattern_scales = np.ascontiguousarray(self.face_pattern_scales, dtype=np.float32).reshape(n)
         self.floor_height = float(self.floor_height)
-        if self.boxes is not None and len(self.boxes.triangles) and (
-            self.boxes.triangles.min() < 0 or self.boxes.triangles.max() >= n
+        if (
+            self.boxes is not None
+            and len(self.boxes.triangles)
+            and (self.boxes.triangles.min() < 0 or self.boxes.triangles.max() >= n)
         ):
             raise ValueError(
                 f"scene {self.scene_id!r}: boxes.triangles index triangles "

@@ -94,7 +94,6 @@ class RgbSensor(Sensor):
         return inp.render.rgb
 
 
-
 @njit(parallel=True, cache=True)
 def _depth_kernel(d, lo, hi, normalize):  # pragma: no cover - jitted
     """One pass: no hit (0) means "farther than anything" (the max, as a real sensor saturates),
@@ -111,6 +110,7 @@ def depth_reference(depth: np.ndarray, lo: float, hi: float, normalize: bool) ->
     """The depth sensor's transform in plain numpy (the kernel's test reference)."""
     d = np.clip(np.where(depth > 0, depth, np.float32(hi)), lo, hi).astype(np.float32)
     return ((d - np.float32(lo)) / np.float32(hi - lo)).astype(np.float32) if normalize else d
+
 
 @dataclass
 class DepthSensorConfig:

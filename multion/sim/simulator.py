@@ -89,13 +89,15 @@ class Simulator(SimulatorBase):
             raise ValueError("Simulator needs at least one scene")
         self.scenes = list(scenes)
         self.nav_cfg = navigation if navigation is not None else NavigationConfig()
-        self.navgrids = list(navgrids) if navgrids is not None else [
-            NavGrid.from_scene(s, self.nav_cfg) for s in self.scenes
-        ]
+        self.navgrids = (
+            list(navgrids) if navgrids is not None else [NavGrid.from_scene(s, self.nav_cfg) for s in self.scenes]
+        )
         # no renderer config: "auto" (the heightmap renderer for scenes of boxes, open3d otherwise)
         rcfg = renderer if renderer is not None else RENDERERS.make_config("auto")
         if not hasattr(rcfg, "name") or isinstance(rcfg, dict):
-            raise TypeError(f"Simulator takes a typed renderer config (RENDERERS.typed(...)), got {type(rcfg).__name__}")
+            raise TypeError(
+                f"Simulator takes a typed renderer config (RENDERERS.typed(...)), got {type(rcfg).__name__}"
+            )
         self.renderer = RENDERERS.get(rcfg.name)(rcfg, self.scenes)
         self.sensors = build_sensors(sensors, SensorContext(self.renderer.width, self.renderer.height, oracle))
         n = self.num_envs = int(num_envs)
@@ -116,7 +118,10 @@ class Simulator(SimulatorBase):
         depth = self.sensors.get("depth")
         d = depth.cfg if depth is not None else None
         return CameraSpec(
-            width=r.width, height=r.height, hfov=r.hfov, camera_height=float(r.cfg.camera_height),
+            width=r.width,
+            height=r.height,
+            hfov=r.hfov,
+            camera_height=float(r.cfg.camera_height),
             min_depth=float(d.min_depth) if d is not None else None,
             max_depth=float(d.max_depth) if d is not None else None,
             depth_normalized=bool(d.normalize) if d is not None else True,

@@ -16,7 +16,8 @@ Reference lengths (SPL's L* and PPL's prefixes): an episode's own ``reference_le
 has them (an episode file's ``info.reference_lengths``, generated episodes), else measured at
 reset in the direction generator and validator use: leg j is the geodesic field of goal j looked
 up at the previous point (``multion.sim.episodes.leg_lengths``), the fields the task computes
-anyway for the distance to the goal; so leg 1 equals the agent's initial distance to goal 1.  The task is the only writer of episode state (``EpisodeStats``); metrics and
+anyway for the distance to the goal; so leg 1 equals the agent's initial distance to goal 1.  The task is the
+only writer of episode state (``EpisodeStats``); metrics and
 sensors only read it.
 """
 
@@ -87,16 +88,24 @@ class MultiONTask:
             raise ValueError(f"task.max_steps must be >= 1, got {cfg.max_steps}")
         for key, least in (("field_cache_size", 1), ("field_cache_mb", 0)):
             v = getattr(cfg, key)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not least <= v < np.inf:
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float, np.integer, np.floating))
+                or not least <= v < np.inf
+            ):
                 raise ValueError(f"task.{key}={v!r} is invalid: valid: a finite number >= {least}")
         p = cfg.wrong_found_penalty
         if isinstance(p, bool) or not isinstance(p, (int, float, np.integer, np.floating)) or not 0 <= p < np.inf:
-            raise ValueError(f"task.wrong_found_penalty={p!r} is invalid: valid: a finite number >= 0 "
-                             "(subtracted from the reward of a wrong FOUND; 0: no penalty, the reference)")
+            raise ValueError(
+                f"task.wrong_found_penalty={p!r} is invalid: valid: a finite number >= 0 "
+                "(subtracted from the reward of a wrong FOUND; 0: no penalty, the reference)"
+            )
         w = cfg.wrong_found_window
         if w is not None and (isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 1):
-            raise ValueError(f"task.wrong_found_window={w!r} is invalid: valid: null (every wrong FOUND) or an "
-                             "integer >= 1 (actions after a correct FOUND)")
+            raise ValueError(
+                f"task.wrong_found_window={w!r} is invalid: valid: null (every wrong FOUND) or an "
+                "integer >= 1 (actions after a correct FOUND)"
+            )
         self.cfg = cfg
         self.sim = sim
         n, k = sim.num_envs, len(GOAL_CLASSES)
@@ -123,7 +132,7 @@ class MultiONTask:
             f = self.sim.navgrids[scene_index].geodesic_field(point)
             self._cache[key] = f
             self._cache_bytes += f.distances.nbytes
-            budget = float(self.cfg.field_cache_mb) * 2 ** 20
+            budget = float(self.cfg.field_cache_mb) * 2**20
             while len(self._cache) > 1 and (len(self._cache) > self.cfg.field_cache_size or self._cache_bytes > budget):
                 self._cache_bytes -= self._cache.popitem(last=False)[1].distances.nbytes
         else:
@@ -136,8 +145,10 @@ class MultiONTask:
         return self._fields[env][min(int(self.stats.goals_found[env]), k - 1)]
 
     def _current_distances(self, envs: np.ndarray, positions: np.ndarray) -> np.ndarray:
-        return np.array([self.current_field(int(e)).lookup_xz(float(p[0]), float(p[2])) for e, p in zip(envs, positions)],
-                        dtype=np.float64)
+        return np.array(
+            [self.current_field(int(e)).lookup_xz(float(p[0]), float(p[2])) for e, p in zip(envs, positions)],
+            dtype=np.float64,
+        )
 
     def _goal_near(self, env: int, point: np.ndarray) -> int:
         """The index of the episode's goal nearest ``point`` (geodesic) if it lies within the

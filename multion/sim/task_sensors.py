@@ -65,7 +65,9 @@ class OracleSensor(Sensor):
     def __init__(self, cfg, ctx):
         super().__init__(cfg, ctx)
         if ctx.oracle is None:
-            raise ValueError(f"sensor {type(self).registry_name!r} needs the oracle maps: configure `oracle` in the env")
+            raise ValueError(
+                f"sensor {type(self).registry_name!r} needs the oracle maps: configure `oracle` in the env"
+            )
         self.oracle_cfg: OracleMapConfig = ctx.oracle
 
     @property

@@ -28,8 +28,20 @@ import os
 from typing import Any, Dict, List, Optional, Tuple
 
 #: Keys a stage cannot set: they belong to the job as a whole (or would break the weight transfer).
-JOB_KEYS = ("agent", "stages", "stage", "stage_base", "resume", "checkpoint_dir", "tracking", "run_name",
-            "sweep_name", "seed", "distributed", "device")
+JOB_KEYS = (
+    "agent",
+    "stages",
+    "stage",
+    "stage_base",
+    "resume",
+    "checkpoint_dir",
+    "tracking",
+    "run_name",
+    "sweep_name",
+    "seed",
+    "distributed",
+    "device",
+)
 
 
 def _leaves(node: Any, prefix: str = "") -> List[Tuple[str, Any]]:
@@ -62,14 +74,18 @@ def stage_name(stages: List[Dict[str, Any]], i: int) -> str:
 
 def _overrides(stage: Any, i: int) -> Dict[str, Any]:
     if not isinstance(stage, dict):
-        raise ValueError(f"stages[{i}]={stage!r} is invalid: valid: a mapping of overrides with its own "
-                         "total_steps, e.g. {name: 2on, total_steps: 1000000, dataset: {num_goals: 2}}")
+        raise ValueError(
+            f"stages[{i}]={stage!r} is invalid: valid: a mapping of overrides with its own "
+            "total_steps, e.g. {name: 2on, total_steps: 1000000, dataset: {num_goals: 2}}"
+        )
     if "total_steps" not in stage:
         raise ValueError(f"stages[{i}] has no total_steps: each stage names its own env steps")
     bad = [k for k in stage if k in JOB_KEYS]
     if bad:
-        raise ValueError(f"stages[{i}].{bad[0]} cannot be set per stage: {', '.join(JOB_KEYS)} belong to the "
-                         "job (set them outside stages)")
+        raise ValueError(
+            f"stages[{i}].{bad[0]} cannot be set per stage: {', '.join(JOB_KEYS)} belong to the "
+            "job (set them outside stages)"
+        )
     if i > 0 and "init_from" in stage:
         raise ValueError(f"stages[{i}].init_from cannot be set: stage {i} starts from stage {i - 1}'s final weights")
     return {k: v for k, v in stage.items() if k != "name"}
@@ -93,8 +109,10 @@ def stage_configs(cfg: Dict[str, Any]) -> List[Dict[str, Any]]:
                 keys = sorted(_get(base, parent)) if parent else sorted(base)
             except (KeyError, TypeError):
                 keys = []
-            raise ValueError(f"stages[{i}].{p}: the job's config has no such key"
-                             + (f"; keys of {parent or 'the config'}: {', '.join(map(str, keys))}" if keys else ""))
+            raise ValueError(
+                f"stages[{i}].{p}: the job's config has no such key"
+                + (f"; keys of {parent or 'the config'}: {', '.join(map(str, keys))}" if keys else "")
+            ) from None
     for key in ("init_from", "checkpoint_dir", "run_name"):  # the job's: a chain sets them per stage
         restore[key] = base.get(key)
     out = []
@@ -133,8 +151,12 @@ def stage_dir(chain_dir: str, stages: List[Dict[str, Any]], i: int) -> str:
     return os.path.join(chain_dir, f"{i}-{stage_name(stages, i)}")
 
 
-def run_chain(cfg: Dict[str, Any], tags: Optional[Dict[str, str]] = None, parent_run_id: Optional[str] = None,
-              resume: Optional[str] = None) -> Tuple[Any, Dict[str, Any]]:
+def run_chain(
+    cfg: Dict[str, Any],
+    tags: Optional[Dict[str, str]] = None,
+    parent_run_id: Optional[str] = None,
+    resume: Optional[str] = None,
+) -> Tuple[Any, Dict[str, Any]]:
     """Train every stage of ``cfg`` in turn (from ``resume``'s stage when given); returns the last
     stage's ``Trainer`` and its ``train`` result, with ``stages`` (each stage's name, steps and
     status) added."""
@@ -153,8 +175,10 @@ def run_chain(cfg: Dict[str, Any], tags: Optional[Dict[str, str]] = None, parent
     trainer = result = None
     history: List[Dict[str, Any]] = []
     prev_planned = 0
-    done: List[Dict[str, Any]] = [{"stage": i, "name": stage_name(stages, i), "env_steps": planned_steps(c),
-                                   "status": "FINISHED"} for i, c in enumerate(configs[:first])]
+    done: List[Dict[str, Any]] = [
+        {"stage": i, "name": stage_name(stages, i), "env_steps": planned_steps(c), "status": "FINISHED"}
+        for i, c in enumerate(configs[:first])
+    ]
     for i in range(first, len(configs)):
         c = configs[i]
         c["checkpoint_dir"] = stage_dir(chain_dir, stages, i)
@@ -162,8 +186,10 @@ def run_chain(cfg: Dict[str, Any], tags: Optional[Dict[str, str]] = None, parent
             c["init_from"] = os.path.join(stage_dir(chain_dir, stages, i - 1), "final.pt")
         c["run_name"] = base.get("run_name")
         if trainer is not None and trainer.is_main:
-            print(f"\nstage {i} ({stage_name(stages, i)}): from stage {i - 1}'s final weights "
-                  f"({c['init_from']}), {planned_steps(c)} env steps")
+            print(
+                f"\nstage {i} ({stage_name(stages, i)}): from stage {i - 1}'s final weights "
+                f"({c['init_from']}), {planned_steps(c)} env steps"
+            )
         trainer = Trainer(c, tags=tags, parent_run_id=parent_run_id)
         if i > first:  # the stage before ran here: its own planned steps (all ranks together)
             offsets[i] = offsets[i - 1] + prev_planned
@@ -175,8 +201,9 @@ def run_chain(cfg: Dict[str, Any], tags: Optional[Dict[str, str]] = None, parent
         result = trainer.train(resume=resume if i == first else None)
         history += result["history"]
         run_id = result.get("run_id") or run_id
-        done.append({"stage": i, "name": stage_name(stages, i), "env_steps": trainer.env_steps,
-                     "status": result["status"]})
+        done.append(
+            {"stage": i, "name": stage_name(stages, i), "env_steps": trainer.env_steps, "status": result["status"]}
+        )
         if result["status"] != "FINISHED":
             break
         last = result.get("checkpoint") or (resume if i == first else None)  # a resumed stage already done

@@ -33,8 +33,9 @@ def to_torch(obs: Dict[str, np.ndarray], device: torch.device) -> Dict[str, torc
 CHECKPOINT_ENV_KEYS = ENV_WORLD_KEYS
 
 
-def checkpoint_env_config(ckpt: Dict[str, Any], dataset: Optional[Dict[str, Any]] = None,
-                          extra_sensors: Sequence[str] = ()) -> Dict[str, Any]:
+def checkpoint_env_config(
+    ckpt: Dict[str, Any], dataset: Optional[Dict[str, Any]] = None, extra_sensors: Sequence[str] = ()
+) -> Dict[str, Any]:
     """The env config of a checkpoint's training run, for evaluating it: its scene, camera,
     sensors (plus ``extra_sensors``), navigation, task, oracle and metrics, and episodes like its
     training ones (k, distances) with the ``dataset`` keys (split, num_episodes, ...) replaced."""
@@ -61,8 +62,17 @@ def load_policy(ckpt: Dict[str, Any], env, device: torch.device, precision: str 
 
 #: Keys every multion checkpoint holds (``Trainer.state_dict``), with the type each must have.
 CHECKPOINT_KEYS = {
-    "config": dict, "agent_name": str, "model": dict, "aux": dict, "optimizer": dict, "update": int,
-    "env_steps": int, "rng": dict, "env": dict, "storage": dict, "windows": dict,
+    "config": dict,
+    "agent_name": str,
+    "model": dict,
+    "aux": dict,
+    "optimizer": dict,
+    "update": int,
+    "env_steps": int,
+    "rng": dict,
+    "env": dict,
+    "storage": dict,
+    "windows": dict,
 }
 
 
@@ -75,8 +85,22 @@ def checkpoint_safe_globals() -> List[Any]:
     except ImportError:  # pragma: no cover - numpy < 2
         from numpy.core import multiarray  # type: ignore[no-redef]
     types: List[Any] = [np.ndarray, np.dtype, multiarray._reconstruct, multiarray.scalar]
-    for name in ("bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64",
-                 "float16", "float32", "float64", "complex64", "complex128"):
+    for name in (
+        "bool",
+        "int8",
+        "int16",
+        "int32",
+        "int64",
+        "uint8",
+        "uint16",
+        "uint32",
+        "uint64",
+        "float16",
+        "float32",
+        "float64",
+        "complex64",
+        "complex128",
+    ):
         types.append(type(np.dtype(name)))
     return types
 
@@ -118,10 +142,15 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
         refused = _refused_globals(path) or re.findall(r"GLOBAL ([\w.]+)", str(e))
         if refused or "weights only" in str(e).lower():
             detail = re.search(r"WeightsUnpickler error: \s*(.+)", str(e))
-            what = (", ".join(refused) if refused else
-                    f"a pickle the safe loader cannot read ({detail.group(1).strip() if detail else 'unsupported'})")
-            raise ValueError(f"checkpoint {path} is refused: it holds {what}, which a multion checkpoint never "
-                             "holds (only tensors, numpy arrays and plain values); nothing in it was run") from None
+            what = (
+                ", ".join(refused)
+                if refused
+                else f"a pickle the safe loader cannot read ({detail.group(1).strip() if detail else 'unsupported'})"
+            )
+            raise ValueError(
+                f"checkpoint {path} is refused: it holds {what}, which a multion checkpoint never "
+                "holds (only tensors, numpy arrays and plain values); nothing in it was run"
+            ) from None
         raise ValueError(f"checkpoint {path} is corrupt or not a torch file (UnpicklingError: {e})") from None
     except Exception as e:  # noqa: BLE001 - torch raises many kinds for a broken file
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
@@ -130,15 +159,21 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
 
     fmt = ckpt.get("format") if isinstance(ckpt, dict) else None
     if fmt not in (CHECKPOINT_FORMAT, WEIGHTS_FORMAT):
-        raise ValueError(f"{path} is not a multion checkpoint (expected format {CHECKPOINT_FORMAT!r}, "
-                         f"or {WEIGHTS_FORMAT!r} for a weights file)")
+        raise ValueError(
+            f"{path} is not a multion checkpoint (expected format {CHECKPOINT_FORMAT!r}, "
+            f"or {WEIGHTS_FORMAT!r} for a weights file)"
+        )
     keys = CHECKPOINT_KEYS if fmt == CHECKPOINT_FORMAT else WEIGHTS_KEYS
     missing = sorted(k for k in keys if k not in ckpt)
     wrong = sorted(k for k, t in keys.items() if k in ckpt and not isinstance(ckpt[k], t))
     if missing or wrong:
-        raise ValueError(f"checkpoint {path} is incomplete or damaged: "
-                         + "; ".join(([f"missing key(s) {', '.join(missing)}"] if missing else [])
-                                     + ([f"wrong type of {', '.join(wrong)}"] if wrong else [])))
+        raise ValueError(
+            f"checkpoint {path} is incomplete or damaged: "
+            + "; ".join(
+                ([f"missing key(s) {', '.join(missing)}"] if missing else [])
+                + ([f"wrong type of {', '.join(wrong)}"] if wrong else [])
+            )
+        )
     if not isinstance(ckpt["config"].get("agent"), dict):
         raise ValueError(f"checkpoint {path} is damaged: its config has no agent")
     return ckpt if fmt == CHECKPOINT_FORMAT else from_weights_file(ckpt)
@@ -185,7 +220,8 @@ def check_checkpoint_dir(folder: str) -> None:
         raise RuntimeError(
             f"checkpoint_dir={folder} is in use by another run (pid {holder[0]} on {holder[1]}; lock "
             f"{os.path.join(folder, LOCK_FILE)}): two runs in one folder overwrite each other's checkpoints. "
-            "Give another checkpoint_dir, or stop that run (the lock of a run that died is taken over)")
+            "Give another checkpoint_dir, or stop that run (the lock of a run that died is taken over)"
+        )
     probe = os.path.abspath(folder)
     while not os.path.exists(probe):
         probe = os.path.dirname(probe)

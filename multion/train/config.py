@@ -41,7 +41,8 @@ class PPOConfig:
     normalize_advantage: bool = True
     """Normalise advantages to mean 0, std 1 over the rollout (all ranks'); the reference's multinav: False."""
     bootstrap_truncated: bool = False
-    """At a time-limit cut add gamma * V(final observation) to the step's reward (False: no bootstrap, as the reference)."""
+    """At a time-limit cut add gamma * V(final observation) to the step's reward (False: no bootstrap, as the
+    reference)."""
     diagnostics_every: int = 10
     """Per-loss gradient norms (diag/grad_norm/ppo, aux, aux/<name>), measured on the first minibatch
     of every N-th update (0: never). Cost: one extra backward pass per weighted aux loss on that
@@ -50,8 +51,10 @@ class PPOConfig:
     def __post_init__(self) -> None:
         d = self.decay_steps
         if d is not None and (isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d <= 0):
-            raise ValueError(f"ppo.decay_steps={d!r} is invalid: valid: an integer > 0 (env steps) or null "
-                             "(decay over the run's planned steps)")
+            raise ValueError(
+                f"ppo.decay_steps={d!r} is invalid: valid: an integer > 0 (env steps) or null "
+                "(decay over the run's planned steps)"
+            )
         for key in ("linear_decay", "normalize_advantage", "bootstrap_truncated"):
             v = getattr(self, key)
             if not isinstance(v, (bool, np.bool_)):
@@ -87,14 +90,18 @@ class LossConfig:
         if self.aux_grad_mode not in GRAD_MODES:
             raise ValueError(f"loss.aux_grad_mode={self.aux_grad_mode!r} is invalid: valid: {', '.join(GRAD_MODES)}")
         m = self.aux_max_grad_norm
-        if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float, np.integer, np.floating))
-                              or not 0 < m < math.inf):
-            raise ValueError(f"loss.aux_max_grad_norm={m!r} is invalid: valid: a number > 0 or null "
-                             "(then ppo.max_grad_norm)")
+        if m is not None and (
+            isinstance(m, bool) or not isinstance(m, (int, float, np.integer, np.floating)) or not 0 < m < math.inf
+        ):
+            raise ValueError(
+                f"loss.aux_max_grad_norm={m!r} is invalid: valid: a number > 0 or null (then ppo.max_grad_norm)"
+            )
         e = self.aux_clip_every
         if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e < 1:
-            raise ValueError(f"loss.aux_clip_every={e!r} is invalid: valid: an integer >= 1 (minibatches; 1: "
-                             "measure the clip factors on every minibatch, exact)")
+            raise ValueError(
+                f"loss.aux_clip_every={e!r} is invalid: valid: an integer >= 1 (minibatches; 1: "
+                "measure the clip factors on every minibatch, exact)"
+            )
 
 
 def planned_env_steps(total_steps: int, steps_per_update: int) -> int:

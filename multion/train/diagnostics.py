@@ -27,18 +27,25 @@ ACTION_NAMES = ("found", "forward", "left", "right")
 _N, _R, _R2, _D, _D2, _ENDED, _WRONG, _ACTIONS = range(8)
 
 
-def rollout_sums(values: torch.Tensor, returns: torch.Tensor, actions: torch.Tensor,
-                 episodes_ended: int, wrong_found: int) -> torch.Tensor:
+def rollout_sums(
+    values: torch.Tensor, returns: torch.Tensor, actions: torch.Tensor, episodes_ended: int, wrong_found: int
+) -> torch.Tensor:
     """The moments the rollout diagnostics need, as one float64 vector (summable over ranks):
     count, sums of returns and returns^2, of ``returns - values`` and its square, the episodes
     ended and those ended by a wrong FOUND, then the count of each action."""
     ret = returns.detach().double().reshape(-1)
     res = ret - values.detach().double().reshape(-1)
     counts = torch.bincount(actions.detach().reshape(-1).long().cpu(), minlength=len(ACTION_NAMES))
-    head = torch.stack([ret.new_tensor(float(ret.numel())), ret.sum(), (ret * ret).sum(), res.sum(),
-                        (res * res).sum()]).cpu()
-    return torch.cat([head, torch.tensor([float(episodes_ended), float(wrong_found)], dtype=torch.float64),
-                      counts[: len(ACTION_NAMES)].double()])
+    head = torch.stack(
+        [ret.new_tensor(float(ret.numel())), ret.sum(), (ret * ret).sum(), res.sum(), (res * res).sum()]
+    ).cpu()
+    return torch.cat(
+        [
+            head,
+            torch.tensor([float(episodes_ended), float(wrong_found)], dtype=torch.float64),
+            counts[: len(ACTION_NAMES)].double(),
+        ]
+    )
 
 
 def _variance(n: float, s: float, s2: float) -> float:
@@ -51,8 +58,10 @@ def rollout_diagnostics(sums: torch.Tensor) -> Dict[str, float]:
     n = v[_N]
     var_ret = _variance(n, v[_R], v[_R2])
     var_res = _variance(n, v[_D], v[_D2])
-    logs = {"diag/explained_variance": 1.0 - var_res / var_ret if var_ret > 0 else float("nan"),
-            "diag/episodes_ended": v[_ENDED]}
+    logs = {
+        "diag/explained_variance": 1.0 - var_res / var_ret if var_ret > 0 else float("nan"),
+        "diag/episodes_ended": v[_ENDED],
+    }
     if v[_ENDED] > 0:
         logs["diag/wrong_found"] = v[_WRONG] / v[_ENDED]
     acted = sum(v[_ACTIONS:])
@@ -64,7 +73,8 @@ def rollout_diagnostics(sums: torch.Tensor) -> Dict[str, float]:
 def explained_variance(values: torch.Tensor, returns: torch.Tensor) -> float:
     """``1 - Var[returns - values] / Var[returns]`` over all elements (NaN when Var[returns] is 0)."""
     return rollout_diagnostics(rollout_sums(values, returns, torch.zeros(1, dtype=torch.long), 0, 0))[
-        "diag/explained_variance"]
+        "diag/explained_variance"
+    ]
 
 
 def action_shares(actions: torch.Tensor) -> Dict[str, float]:

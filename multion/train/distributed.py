@@ -60,11 +60,16 @@ def launch_info(environ: Optional[Mapping[str, str]] = None) -> LaunchInfo:
             raise ValueError(f"environment variable {key}={env[key]!r} is not an integer") from None
 
     if "WORLD_SIZE" in env and "RANK" in env:
-        info = LaunchInfo(integer("RANK"), integer("WORLD_SIZE"), integer("LOCAL_RANK") if "LOCAL_RANK" in env else 0,
-                          "torchrun")
+        info = LaunchInfo(
+            integer("RANK"), integer("WORLD_SIZE"), integer("LOCAL_RANK") if "LOCAL_RANK" in env else 0, "torchrun"
+        )
     elif "SLURM_PROCID" in env and "SLURM_NTASKS" in env:
-        info = LaunchInfo(integer("SLURM_PROCID"), integer("SLURM_NTASKS"),
-                          integer("SLURM_LOCALID") if "SLURM_LOCALID" in env else 0, "slurm")
+        info = LaunchInfo(
+            integer("SLURM_PROCID"),
+            integer("SLURM_NTASKS"),
+            integer("SLURM_LOCALID") if "SLURM_LOCALID" in env else 0,
+            "slurm",
+        )
     else:
         return LaunchInfo()
     if info.world_size < 1 or not 0 <= info.rank < info.world_size:
@@ -116,7 +121,7 @@ class Distributed:
         offset = 0
         for p in params:
             n = p.numel()
-            p.grad.copy_(flat[offset: offset + n].view_as(p.grad))
+            p.grad.copy_(flat[offset : offset + n].view_as(p.grad))
             offset += n
         return float(flat[-1])
 
@@ -139,8 +144,9 @@ class Distributed:
         t = self.all_reduce_sum_(torch.tensor([float(values[k]) for k in keys], dtype=torch.float64))
         return {k: float(v) / self.world_size for k, v in zip(keys, t.tolist())}
 
-    def reduce_weighted(self, values: Mapping[str, float], weight: float,
-                        keys: Sequence[str]) -> Tuple[Dict[str, float], float]:
+    def reduce_weighted(
+        self, values: Mapping[str, float], weight: float, keys: Sequence[str]
+    ) -> Tuple[Dict[str, float], float]:
         """For each of ``keys``: sum over ranks of ``weight * value`` / total weight, and the total
         weight; the dict is empty where the total weight is 0 (no rank has any episodes yet)."""
         if not self.enabled:
@@ -204,8 +210,9 @@ class Distributed:
                 dist.destroy_process_group()
 
 
-def setup(cfg: Optional[Mapping] = None, device: Optional[torch.device] = None,
-          environ: Optional[Mapping[str, str]] = None) -> Distributed:
+def setup(
+    cfg: Optional[Mapping] = None, device: Optional[torch.device] = None, environ: Optional[Mapping[str, str]] = None
+) -> Distributed:
     """Join the job's process group when launched with more than one rank.
 
     ``device``: the trainer's device; with CUDA each rank takes ``cuda:<local rank>``.
@@ -231,15 +238,22 @@ def setup(cfg: Optional[Mapping] = None, device: Optional[torch.device] = None,
         torch.cuda.set_device(device)
     backend = dc.backend if dc.backend != "auto" else ("nccl" if device.type == "cuda" else "gloo")
     if backend == "nccl" and device.type != "cuda":
-        raise ValueError("distributed.backend=nccl needs CUDA (device=cuda or device=auto on a GPU machine); "
-                         "use distributed.backend=gloo or auto on CPU")
+        raise ValueError(
+            "distributed.backend=nccl needs CUDA (device=cuda or device=auto on a GPU machine); "
+            "use distributed.backend=gloo or auto on CPU"
+        )
     if info.source == "slurm":
         # srun sets no rendezvous address: the launch node's, unless the user set one.
         os.environ.setdefault("MASTER_ADDR", env.get("SLURM_LAUNCH_NODE_IPADDR", "127.0.0.1"))
         os.environ.setdefault("MASTER_PORT", str(29500 + int(env.get("SLURM_JOB_ID", "0")) % 1000))
     if not dist.is_initialized():
-        dist.init_process_group(backend, init_method="env://", rank=info.rank, world_size=info.world_size,
-                                timeout=datetime.timedelta(seconds=dc.timeout_s))
+        dist.init_process_group(
+            backend,
+            init_method="env://",
+            rank=info.rank,
+            world_size=info.world_size,
+            timeout=datetime.timedelta(seconds=dc.timeout_s),
+        )
     d = Distributed(info, backend, device)
     signal.signal(signal.SIGTERM, _stop_on_sigterm(d.rank))
     return d
@@ -250,7 +264,6 @@ def _stop_on_sigterm(rank: int):
         raise RankStopped(f"rank {rank}: stopped by SIGTERM (torchrun / SLURM stop every rank when one fails)")
 
     return handler
-
 
 
 def lost_rank_message(error: BaseException, d: Distributed, checkpoint_dir: str) -> Optional[str]:
@@ -266,6 +279,9 @@ def lost_rank_message(error: BaseException, d: Distributed, checkpoint_dir: str)
     else:
         return None
     latest = os.path.join(checkpoint_dir, "latest.pt")
-    keep = (f"the last checkpoint is intact: {latest} (continue with resume={latest})" if os.path.isfile(latest)
-            else "no checkpoint had been written yet")
+    keep = (
+        f"the last checkpoint is intact: {latest} (continue with resume={latest})"
+        if os.path.isfile(latest)
+        else "no checkpoint had been written yet"
+    )
     return f"training stopped: {reason}. The job ends; {keep}"

@@ -15,7 +15,9 @@ from tqdm.auto import tqdm
 TABLE_METRICS = ("success", "progress", "spl", "ppl")
 
 
-def evaluate(env: Any, agent: Any, num_episodes: Optional[int] = None, seed: int = 0, progress: bool = True) -> List[Dict[str, Any]]:
+def evaluate(
+    env: Any, agent: Any, num_episodes: Optional[int] = None, seed: int = 0, progress: bool = True
+) -> List[Dict[str, Any]]:
     """Per-episode metrics of ``agent`` on the first ``num_episodes`` episodes of ``env``."""
     e = env.num_envs
     total = len(env.episodes) if num_episodes is None else int(num_episodes)
@@ -97,13 +99,20 @@ def format_found_breakdown(b: Dict[str, Any]) -> str:
     lengths = ", ".join(f"{n} found: {v:.0f}" for n, v in b["median_length"].items())
     lines = [f"episodes by goals found: {found}", f"ends: {ends}"]
     if lengths:
-        lines.append(f"median length of unfinished episodes: {lengths}"
-                     + (f"; a wrong FOUND came a median {b['median_steps_to_wrong_found']:.0f} steps after "
-                        "the last correct one" if b["median_steps_to_wrong_found"] is not None else ""))
+        lines.append(
+            f"median length of unfinished episodes: {lengths}"
+            + (
+                f"; a wrong FOUND came a median {b['median_steps_to_wrong_found']:.0f} steps after the last correct one"
+                if b["median_steps_to_wrong_found"] is not None
+                else ""
+            )
+        )
     return "\n".join(lines)
 
 
-def format_table(summaries: Dict[str, Dict[str, float]], metrics: Sequence[str] = TABLE_METRICS, n: Optional[int] = None) -> str:
+def format_table(
+    summaries: Dict[str, Dict[str, float]], metrics: Sequence[str] = TABLE_METRICS, n: Optional[int] = None
+) -> str:
     """A Markdown table, one row per agent, metrics in percent as in the paper."""
     head = "| agent | " + " | ".join(m.upper() if len(m) <= 3 else m.capitalize() for m in metrics) + " |"
     if n is not None:

@@ -11,7 +11,8 @@ summed gradient is clipped is ``loss.aux_grad_mode``:
   the RL part is scaled by about 1/4.
 - ``separate``: PPO's gradient and the auxiliary terms' summed gradient are taken apart, by two
   ``torch.autograd.grad`` calls over the same graph (the first with ``retain_graph``: two backward
-  passes instead of one, an update x1.5 for NoMap and x1.6 for ProjNeuralMap, measured); PPO's is clipped to ``ppo.max_grad_norm``, the auxiliary one to
+  passes instead of one, an update x1.5 for NoMap and x1.6 for ProjNeuralMap, measured); PPO's is clipped to
+  ``ppo.max_grad_norm``, the auxiliary one to
   ``loss.aux_max_grad_norm``, and the two are added.  Without auxiliary terms it is ``joint``.
   ``loss.aux_clip_every=N`` > 1 measures the two factors so only on every N-th minibatch of an
   update (the first included) and reuses them in between: one backward pass of the sum with each
@@ -88,16 +89,18 @@ def _add(a: Grads, b: Grads, scale_a: float = 1.0, scale_b: float = 1.0) -> Grad
     return out
 
 
-def average_over_ranks(dist, pieces: List[Grads], params: Sequence[torch.Tensor],
-                       loss: torch.Tensor) -> Tuple[List[Grads], float]:
+def average_over_ranks(
+    dist, pieces: List[Grads], params: Sequence[torch.Tensor], loss: torch.Tensor
+) -> Tuple[List[Grads], float]:
     """Each list of gradients in ``pieces`` averaged over the ranks (a ``None`` counts as zero and
     becomes one), and the ranks' mean ``loss``, in one all-reduce; unchanged with one rank."""
     if dist is None or not dist.enabled:
         return pieces, float(loss.detach())
     dtype = params[0].dtype
-    flat = torch.cat([(g if g is not None else torch.zeros_like(p)).reshape(-1)
-                      for piece in pieces for g, p in zip(piece, params)]
-                     + [loss.detach().reshape(1).to(device=params[0].device, dtype=dtype)])
+    flat = torch.cat(
+        [(g if g is not None else torch.zeros_like(p)).reshape(-1) for piece in pieces for g, p in zip(piece, params)]
+        + [loss.detach().reshape(1).to(device=params[0].device, dtype=dtype)]
+    )
     dist.all_reduce_sum_(flat).div_(dist.world_size)
     out: List[Grads] = []
     offset = 0
@@ -105,17 +108,24 @@ def average_over_ranks(dist, pieces: List[Grads], params: Sequence[torch.Tensor]
         piece: Grads = []
         for p in params:
             n = p.numel()
-            piece.append(flat[offset: offset + n].view_as(p))
+            piece.append(flat[offset : offset + n].view_as(p))
             offset += n
         out.append(piece)
     return out, float(flat[-1])
 
 
-def minibatch_gradient(params: Sequence[torch.nn.Parameter], terms: Mapping[str, torch.Tensor],
-                       total: torch.Tensor, *, max_norm: float, mode: str = "joint",
-                       aux_max_norm: Optional[float] = None, dist=None,
-                       per_loss: bool = False,
-                       factors: Optional[Tuple[float, float]] = None) -> Tuple[float, Dict[str, float]]:
+def minibatch_gradient(
+    params: Sequence[torch.nn.Parameter],
+    terms: Mapping[str, torch.Tensor],
+    total: torch.Tensor,
+    *,
+    max_norm: float,
+    mode: str = "joint",
+    aux_max_norm: Optional[float] = None,
+    dist=None,
+    per_loss: bool = False,
+    factors: Optional[Tuple[float, float]] = None,
+) -> Tuple[float, Dict[str, float]]:
     """Set ``p.grad`` of ``params`` to the clipped gradient of one minibatch (``zero_grad`` first).
 
     Args:
@@ -185,8 +195,9 @@ def minibatch_gradient(params: Sequence[torch.nn.Parameter], terms: Mapping[str,
             aux_total = terms[aux[0]]
             for k in aux[1:]:
                 aux_total = aux_total + terms[k]
-            pieces, loss = average_over_ranks(dist, [ppo_g, loss_grads(aux_total, params, retain_graph=False)],
-                                              params, total)
+            pieces, loss = average_over_ranks(
+                dist, [ppo_g, loss_grads(aux_total, params, retain_graph=False)], params, total
+            )
             ppo_g, aux_g = pieces
         n_ppo, n_aux = grad_norm(ppo_g), grad_norm(aux_g)
         norm = grad_norm(_add(ppo_g, aux_g))

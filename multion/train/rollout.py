@@ -104,7 +104,9 @@ def state_batch_dim(key: str, batch_dims: Optional[Mapping[str, int]] = None) ->
     return 1 if key.startswith("h") else 0
 
 
-def select_state(state: Mapping[str, torch.Tensor], envs: torch.Tensor, batch_dims: Optional[Mapping[str, int]] = None) -> State:
+def select_state(
+    state: Mapping[str, torch.Tensor], envs: torch.Tensor, batch_dims: Optional[Mapping[str, int]] = None
+) -> State:
     """The state of the envs ``envs`` (an index tensor), each entry indexed on its batch dim."""
     return {k: v.index_select(state_batch_dim(k, batch_dims), envs.to(v.device)) for k, v in state.items()}
 
@@ -237,8 +239,9 @@ class RolloutStorage:
         self.advantages, self.returns = gae(self.rewards, self.values, self.dones, gamma, lam)
 
     @torch.no_grad()
-    def final_values(self, policy, final_obs: Mapping[str, Array], state: Mapping[str, torch.Tensor],
-                     cut: np.ndarray) -> torch.Tensor:
+    def final_values(
+        self, policy, final_obs: Mapping[str, Array], state: Mapping[str, torch.Tensor], cut: np.ndarray
+    ) -> torch.Tensor:
         """(N,) V(final observation) of the envs in ``cut`` ((N,) bool; 0 elsewhere), in one
         batched forward pass of ``policy`` over those envs, for ``add_truncation_bootstrap``.
 
@@ -251,8 +254,10 @@ class RolloutStorage:
         """
         envs = np.flatnonzero(np.asarray(cut, bool))
         idx = torch.from_numpy(envs).to(self.device)
-        obs = {k: _as_tensor(np.asarray(final_obs[k])[envs]).to(device=self.device, dtype=buf.dtype)[None]
-               for k, buf in self.obs.items()}
+        obs = {
+            k: _as_tensor(np.asarray(final_obs[k])[envs]).to(device=self.device, dtype=buf.dtype)[None]
+            for k, buf in self.obs.items()
+        }
         start = torch.zeros(1, len(envs), dtype=torch.bool, device=self.device)
         out = policy(obs, select_state(state, idx, self.batch_dims), start)
         values = torch.zeros(self.num_envs, dtype=out.value.dtype, device=self.device)
@@ -340,11 +345,15 @@ class RolloutStorage:
             raise ValueError(f"stored observation keys {sorted(obs)} differ from this storage's {sorted(self.obs)}")
         for k, buf in self.obs.items():
             if tuple(obs[k].shape) != tuple(buf[0].shape):
-                raise ValueError(f"stored observation {k!r} has shape {tuple(obs[k].shape)}, expected {tuple(buf[0].shape)}")
+                raise ValueError(
+                    f"stored observation {k!r} has shape {tuple(obs[k].shape)}, expected {tuple(buf[0].shape)}"
+                )
             buf[0].copy_(obs[k])
         self.episode_start[0].copy_(sd["episode_start"])
         state = sd["initial_state"]
         if set(state) != set(self.initial_state):
-            raise ValueError(f"stored state keys {sorted(state)} differ from this storage's {sorted(self.initial_state)}")
+            raise ValueError(
+                f"stored state keys {sorted(state)} differ from this storage's {sorted(self.initial_state)}"
+            )
         self._set_state(state)
         self.advantages = self.returns = None

@@ -58,8 +58,11 @@ class StopSignals:
                 pending = check()
                 if pending is not None and self.signum is None:
                     self.signum, self._first_at = int(pending), time.monotonic()
-                    tqdm.write(f"multion: {signal.Signals(self.signum).name} came before training: it stops "
-                               "after its first update and writes a checkpoint", file=sys.stderr)
+                    tqdm.write(
+                        f"multion: {signal.Signals(self.signum).name} came before training: it stops "
+                        "after its first update and writes a checkpoint",
+                        file=sys.stderr,
+                    )
         return self
 
     def restore(self) -> None:
@@ -89,5 +92,8 @@ class StopSignals:
         self.signum = self.signum or signum
         if self.immediate or not first:
             raise KeyboardInterrupt(f"stopped by {signal.Signals(signum).name}")
-        tqdm.write(f"multion: {signal.Signals(signum).name}: training stops after this update and writes a "
-                   "checkpoint (send it again to stop at once)", file=sys.stderr)
+        tqdm.write(
+            f"multion: {signal.Signals(signum).name}: training stops after this update and writes a "
+            "checkpoint (send it again to stop at once)",
+            file=sys.stderr,
+        )

@@ -1,4 +1,4 @@
-"""Experiment tracking: every training run is an mlflow run (STYLE.md, rule 1: one registry).
+"""Experiment tracking: every training run is an mlflow run (docs/architecture.md, rule 1: one registry).
 
 ``TRACKERS`` holds the tracker plugins, picked by ``tracking=<name>``:
 
@@ -128,6 +128,7 @@ __all__ = [
     "RUN_STATUSES",
 ]
 
+
 # -- trackers ---------------------------------------------------------------------------------
 class Tracker:
     """Base tracker: every method is a safe no-op (the ``none`` tracker uses it as is).
@@ -218,7 +219,8 @@ class MlflowTrackerConfig:
     run_name: Optional[str] = None
     """Run name; None = the name given to start(), else mlflow's generated one."""
     pending_dir: Optional[str] = None
-    """Folder of the pending file (logging calls the server did not take); None = the run config's checkpoint_dir, else ./mlflow_pending."""
+    """Folder of the pending file (logging calls the server did not take); None = the run config's
+    checkpoint_dir, else ./mlflow_pending."""
     retry_interval_s: float = 30.0
     """While the server is unreachable, resend the kept calls at most this often (seconds; and at end())."""
     http_max_retries: Optional[int] = 2
@@ -293,8 +295,10 @@ class MlflowTracker(Tracker):
         except Exception as e:
             if not _unreachable(e):
                 raise
-            raise RuntimeError(f"tracking.uri={self.tracking_uri}: the mlflow server does not answer "
-                               f"({_short_error(e)}); start it, fix tracking.uri, or use tracking=none") from None
+            raise RuntimeError(
+                f"tracking.uri={self.tracking_uri}: the mlflow server does not answer "
+                f"({_short_error(e)}); start it, fix tracking.uri, or use tracking=none"
+            ) from None
         return run_id
 
     def _start(self, cfg, nested, params, tags, run_name, parent_run_id, run_id, artifact_location) -> str:
@@ -395,8 +399,7 @@ class MlflowTracker(Tracker):
         if new_skipped:
             self._warned_nonfinite.update(new_skipped)
             warnings.warn(
-                f"skipping non-finite or non-numeric metric(s) {new_skipped} at step {step} "
-                "(warned once per key)",
+                f"skipping non-finite or non-numeric metric(s) {new_skipped} at step {step} (warned once per key)",
                 RuntimeWarning,
                 stacklevel=2,
             )
@@ -405,7 +408,9 @@ class MlflowTracker(Tracker):
 
     def log_artifact(self, local_path: str, artifact_path: Optional[str] = None) -> None:
         self._require_active()
-        self._call({"op": "log_artifact", "local_path": os.path.abspath(str(local_path)), "artifact_path": artifact_path})
+        self._call(
+            {"op": "log_artifact", "local_path": os.path.abspath(str(local_path)), "artifact_path": artifact_path}
+        )
 
     def log_dict(self, obj: Any, artifact_file: str) -> None:
         self._require_active()
@@ -431,8 +436,7 @@ class MlflowTracker(Tracker):
         exp = client.get_experiment_by_name(name)
         if exp is None:
             try:
-                return client.create_experiment(name, artifact_location=artifact_location,
-                                                tags=dict([EXPERIMENT_KIND]))
+                return client.create_experiment(name, artifact_location=artifact_location, tags=dict([EXPERIMENT_KIND]))
             except Exception:  # created concurrently by another process
                 exp = client.get_experiment_by_name(name)
                 if exp is None:
@@ -499,8 +503,10 @@ class MlflowTracker(Tracker):
         if ops:
             self._flush()
             if self._pending:
-                _note(f"mlflow server {self.tracking_uri}: {_describe_ops(self._pending)} of an earlier "
-                      f"process of run {self._run_id} are still in {file}; sent again with the next calls")
+                _note(
+                    f"mlflow server {self.tracking_uri}: {_describe_ops(self._pending)} of an earlier "
+                    f"process of run {self._run_id} are still in {file}; sent again with the next calls"
+                )
 
     def _call(self, op: Dict[str, Any], force: bool = False) -> None:
         """Send one logging call; keep it (and every later one) while the server is unreachable."""
@@ -537,8 +543,10 @@ class MlflowTracker(Tracker):
                 f.write(json.dumps(op) + "\n")
         except (OSError, TypeError, ValueError) as e:
             self._file_ok = False
-            _note(f"cannot write the pending file {self._pending_file} ({_short_error(e)}); "
-                  "the calls the server did not take are kept in memory only")
+            _note(
+                f"cannot write the pending file {self._pending_file} ({_short_error(e)}); "
+                "the calls the server did not take are kept in memory only"
+            )
 
     def _flush(self, **http: Any) -> None:
         """Resend the kept calls in order; stop at the first that cannot reach the server."""
@@ -554,8 +562,10 @@ class MlflowTracker(Tracker):
                             self._last_error = _short_error(e)
                             return
                         # The server answered and refused it: resending cannot help.
-                        _note(f"mlflow server {self.tracking_uri} refused a kept {op['op']} call of run "
-                              f"{self._run_id} ({_short_error(e)}); dropped: {json.dumps(op)[:300]}")
+                        _note(
+                            f"mlflow server {self.tracking_uri} refused a kept {op['op']} call of run "
+                            f"{self._run_id} ({_short_error(e)}); dropped: {json.dumps(op)[:300]}"
+                        )
                     self._pending.pop(0)
                     sent += 1
         finally:
@@ -573,15 +583,17 @@ def check_reachable(cfg: Any = None, timeout_s: float = 5.0) -> None:
         return
     c = config_to_dict(cfg)
     uri = str(c.get("uri") or "")
-    if c.get("name") != "mlflow" or not uri.split(":", 1)[0].lower() in ("http", "https"):
+    if c.get("name") != "mlflow" or uri.split(":", 1)[0].lower() not in ("http", "https"):
         return
     try:
         with _http_env(uri, {"http_max_retries": 0, "http_backoff_factor": 0, "http_timeout_s": timeout_s}):
             _client(uri).search_experiments(max_results=1)
     except Exception as e:  # noqa: BLE001 - any answer but a working one
         reason = _short_error(e) if _unreachable(e) else f"{type(e).__name__}: {_short_error(e)}"
-        raise RuntimeError(f"tracking.uri={uri}: the mlflow server does not answer ({reason}); start it, "
-                           "fix tracking.uri, or use tracking=none") from None
+        raise RuntimeError(
+            f"tracking.uri={uri}: the mlflow server does not answer ({reason}); start it, "
+            "fix tracking.uri, or use tracking=none"
+        ) from None
 
 
 def build_tracker(cfg: Any = None) -> Tracker:
@@ -601,6 +613,7 @@ def build_tracker(cfg: Any = None) -> Tracker:
 
 # -- reading back -----------------------------------------------------------------------------
 
+
 def _main(argv: Optional[Sequence[str]] = None) -> int:
     import argparse
 
@@ -612,8 +625,11 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     rp = sub.add_parser("replay", help="send a pending file's calls to its run")
     rp.add_argument("files", nargs="+", help="mlflow_pending_<run id>.jsonl files")
     rp.add_argument("--uri", default=None, help="tracking URI to send them to (default: the one in the file)")
-    rp.add_argument("--artifact-root", default=None,
-                    help="a folder artifacts may be uploaded from besides the file's own (the run's checkpoint folder)")
+    rp.add_argument(
+        "--artifact-root",
+        default=None,
+        help="a folder artifacts may be uploaded from besides the file's own (the run's checkpoint folder)",
+    )
     args = parser.parse_args(argv)
     for name in args.files:
         try:
@@ -621,8 +637,10 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
         except (OSError, ValueError, RuntimeError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 1
-        print(f"uploaded {res['calls']} calls ({res['metrics']} metric values) of run {res['run_id']} to "
-              f"{res['uri']}; the file is now {name}.uploaded")
+        print(
+            f"uploaded {res['calls']} calls ({res['metrics']} metric values) of run {res['run_id']} to "
+            f"{res['uri']}; the file is now {name}.uploaded"
+        )
     return 0
 
 

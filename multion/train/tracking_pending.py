@@ -22,8 +22,6 @@ import warnings
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Sequence
 
-
-
 from multion.train.tracking_store import (
     _HTTP_DEFAULTS,
     PENDING_PREFIX,
@@ -55,7 +53,7 @@ def run_id_of_pending_file(path: Path) -> str:
     name = path.name
     if not (name.startswith(PENDING_PREFIX) and name.endswith(".jsonl")) or len(name) <= len(PENDING_PREFIX) + 6:
         raise PendingFileError(f"{path}: not a pending file name (expected {PENDING_PREFIX}<run id>.jsonl)")
-    run_id = name[len(PENDING_PREFIX):-len(".jsonl")]
+    run_id = name[len(PENDING_PREFIX) : -len(".jsonl")]
     if not run_id.replace("-", "").isalnum():
         raise PendingFileError(f"{path}: {run_id!r} in the file name is not an mlflow run id")
     return run_id
@@ -64,8 +62,13 @@ def run_id_of_pending_file(path: Path) -> str:
 def _relative_artifact_path(value: Any, where: str, key: str, optional: bool) -> None:
     if value is None and optional:
         return
-    if not isinstance(value, str) or not value or value.startswith(("/", "\\")) or ":" in value \
-            or any(part in ("..", "") for part in value.replace("\\", "/").split("/")):
+    if (
+        not isinstance(value, str)
+        or not value
+        or value.startswith(("/", "\\"))
+        or ":" in value
+        or any(part in ("..", "") for part in value.replace("\\", "/").split("/"))
+    ):
         raise PendingFileError(f"{where}: {key}={value!r} is not a relative artifact path inside the run")
 
 
@@ -74,8 +77,14 @@ def _within(path: str, roots: Sequence[Path]) -> bool:
     return any(real == r or r in real.parents for r in roots)
 
 
-def check_ops(file: Path, ops: Sequence[Mapping[str, Any]], lines: Sequence[int], run_id: str, uri: Optional[str],
-              artifact_roots: Sequence[Path]) -> None:
+def check_ops(
+    file: Path,
+    ops: Sequence[Mapping[str, Any]],
+    lines: Sequence[int],
+    run_id: str,
+    uri: Optional[str],
+    artifact_roots: Sequence[Path],
+) -> None:
     """Refuse (``PendingFileError`` naming the line) any call that the tracker of run ``run_id``
     at ``uri`` would not have written; ``uri=None``: the first record's, which must be http(s)."""
     roots = [Path(os.path.realpath(r)) for r in artifact_roots]
@@ -91,13 +100,17 @@ def check_ops(file: Path, ops: Sequence[Mapping[str, Any]], lines: Sequence[int]
         if extra:
             raise PendingFileError(f"{where}: {kind} has unexpected field(s) {', '.join(extra)}")
         if op.get("run_id") != run_id:
-            raise PendingFileError(f"{where}: run_id={op.get('run_id')!r}, but the file is run {run_id!r}'s "
-                                   "(its name and first record); a pending file only logs to its own run")
+            raise PendingFileError(
+                f"{where}: run_id={op.get('run_id')!r}, but the file is run {run_id!r}'s "
+                "(its name and first record); a pending file only logs to its own run"
+            )
         if first_uri is None:
             first_uri = op.get("uri")
             if uri is None and not (isinstance(first_uri, str) and first_uri.startswith(("http://", "https://"))):
-                raise PendingFileError(f"{where}: uri={first_uri!r} is not an mlflow server (http:// or https://); "
-                                       "give the store with --uri")
+                raise PendingFileError(
+                    f"{where}: uri={first_uri!r} is not an mlflow server (http:// or https://); "
+                    "give the store with --uri"
+                )
         elif op.get("uri") != first_uri:
             raise PendingFileError(f"{where}: uri={op.get('uri')!r} differs from the file's {first_uri!r}")
         if kind == "log_batch":
@@ -106,8 +119,12 @@ def check_ops(file: Path, ops: Sequence[Mapping[str, Any]], lines: Sequence[int]
                 if not isinstance(items, list) or not all(isinstance(i, list) and len(i) == arity for i in items):
                     raise PendingFileError(f"{where}: log_batch {key} must be a list of {arity}-item lists")
             for k, v, ts, st in op.get("metrics", []):
-                if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, (int, float)) \
-                        or not all(isinstance(x, int) and not isinstance(x, bool) for x in (ts, st)):
+                if (
+                    not isinstance(k, str)
+                    or isinstance(v, bool)
+                    or not isinstance(v, (int, float))
+                    or not all(isinstance(x, int) and not isinstance(x, bool) for x in (ts, st))
+                ):
                     raise PendingFileError(f"{where}: metric {k!r} must be [name, number, timestamp, step]")
             for k, v in op.get("params", []) + op.get("tags", []):
                 if not (isinstance(k, str) and isinstance(v, str)):
@@ -120,9 +137,11 @@ def check_ops(file: Path, ops: Sequence[Mapping[str, Any]], lines: Sequence[int]
             if not isinstance(local, str) or not os.path.isabs(local):
                 raise PendingFileError(f"{where}: local_path={local!r} must be an absolute path")
             if not _within(local, roots):
-                raise PendingFileError(f"{where}: local_path={local!r} is outside the run's folder "
-                                       f"({', '.join(map(str, roots))}); refused (give --artifact-root if the "
-                                       "run kept its checkpoints elsewhere)")
+                raise PendingFileError(
+                    f"{where}: local_path={local!r} is outside the run's folder "
+                    f"({', '.join(map(str, roots))}); refused (give --artifact-root if the "
+                    "run kept its checkpoints elsewhere)"
+                )
             _relative_artifact_path(op.get("artifact_path"), where, "artifact_path", optional=True)
         elif kind in ("log_text", "log_dict"):
             _relative_artifact_path(op.get("artifact_file"), where, "artifact_file", optional=False)
@@ -137,6 +156,7 @@ def check_ops(file: Path, ops: Sequence[Mapping[str, Any]], lines: Sequence[int]
             if n != lines[-1]:
                 raise PendingFileError(f"{where}: set_terminated must be the file's last call")
 
+
 class _MissingArtifact(FileNotFoundError):
     """A buffered artifact whose local file is gone."""
 
@@ -149,7 +169,9 @@ def _apply_op(client: Any, op: Mapping[str, Any]) -> None:
     if kind == "log_batch":
         client.log_batch(
             run_id,
-            metrics=[Metric(key=k, value=float(v), timestamp=int(t), step=int(st)) for k, v, t, st in op.get("metrics", [])],
+            metrics=[
+                Metric(key=k, value=float(v), timestamp=int(t), step=int(st)) for k, v, t, st in op.get("metrics", [])
+            ],
             params=[Param(k, v) for k, v in op.get("params", [])],
             tags=[RunTag(k, v) for k, v in op.get("tags", [])],
         )
@@ -234,15 +256,17 @@ def _note(message: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
 
-def replay_pending(path: str, uri: Optional[str] = None, artifact_root: Optional[str] = None,
-                   **http: Any) -> Dict[str, Any]:
+def replay_pending(
+    path: str, uri: Optional[str] = None, artifact_root: Optional[str] = None, **http: Any
+) -> Dict[str, Any]:
     """Upload a pending file (the logging calls a run could not send to its server) to the run.
 
     ``uri`` overrides the tracking URI written in the file (the server moved); ``artifact_root``
     is a folder besides the file's own that artifacts may be uploaded from (the run's checkpoint
     folder when ``pending_dir`` put the file elsewhere); ``http`` the ``http_*`` settings of
     :class:`MlflowTrackerConfig`.  The file is checked first (``check_ops``): anything its run's
-    tracker would not have written refuses the whole file (``PendingFileError``, with the line).  The calls are sent in order; on success
+    tracker would not have written refuses the whole file (``PendingFileError``, with the line).  The calls
+    are sent in order; on success
     the file is renamed ``<name>.uploaded`` (so it is not sent twice), and the result is
     ``{"run_id", "uri", "calls", "metrics", "skipped"}``.  When a call fails the calls sent so far
     are removed from the file, the rest stay, and a ``RuntimeError`` says so: run it again.
@@ -270,8 +294,10 @@ def replay_pending(path: str, uri: Optional[str] = None, artifact_root: Optional
             except Exception:  # noqa: BLE001 - unreachable or unknown: the first call says so below
                 status = None
             if status is not None and status != "RUNNING":
-                raise PendingFileError(f"{file}:{lines[-1]}: set_terminated {ops[-1]['status']} of run {run_id}, "
-                                       f"which the server already shows {status}; refused (nothing was sent)")
+                raise PendingFileError(
+                    f"{file}:{lines[-1]}: set_terminated {ops[-1]['status']} of run {run_id}, "
+                    f"which the server already shows {status}; refused (nothing was sent)"
+                )
         for op in ops:
             try:
                 _apply_op(client, op)
@@ -288,5 +314,10 @@ def replay_pending(path: str, uri: Optional[str] = None, artifact_root: Optional
             done += 1
     os.replace(file, file.with_name(file.name + ".uploaded"))
     n_metrics = sum(len(op.get("metrics", [])) for op in ops if op["op"] == "log_batch")
-    return {"run_id": ops[0]["run_id"], "uri": tracking_uri, "calls": len(ops), "metrics": n_metrics,
-            "skipped": skipped}
+    return {
+        "run_id": ops[0]["run_id"],
+        "uri": tracking_uri,
+        "calls": len(ops),
+        "metrics": n_metrics,
+        "skipped": skipped,
+    }

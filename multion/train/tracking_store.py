@@ -16,7 +16,6 @@ import warnings
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
-
 from multion.core.registry import config_to_dict
 
 MAX_PARAM_VAL_LENGTH = 6000
@@ -107,9 +106,7 @@ def git_commit() -> str:
     sha = "unknown"
     for where in (Path(__file__).resolve().parent, Path.cwd()):
         try:
-            res = subprocess.run(
-                ["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=10
-            )
+            res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=10)
         except (OSError, subprocess.SubprocessError):
             continue
         if res.returncode == 0 and res.stdout.strip():
@@ -141,7 +138,7 @@ def resolve_tracking_uri(uri: str = "") -> Tuple[str, Optional[str]]:
         folder.mkdir(parents=True, exist_ok=True)
         return f"sqlite:///{folder / DB_FILE}", (folder / ARTIFACT_DIR).as_uri()
     if uri.startswith("sqlite:///"):
-        path, sep, query = uri[len("sqlite:///"):].partition("?")
+        path, sep, query = uri[len("sqlite:///") :].partition("?")
         if path and path != ":memory:":
             db = Path(path).expanduser().resolve()  # a relative path is against the current dir
             db.parent.mkdir(parents=True, exist_ok=True)
@@ -312,9 +309,7 @@ def read_runs(uri: str, experiment: str, filter_string: str = "") -> List[Dict[s
     out: List[Dict[str, Any]] = []
     token = None
     while True:
-        page = client.search_runs(
-            [exp.experiment_id], filter_string=filter_string, max_results=1000, page_token=token
-        )
+        page = client.search_runs([exp.experiment_id], filter_string=filter_string, max_results=1000, page_token=token)
         for run in page:
             out.append(
                 {

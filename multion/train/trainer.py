@@ -1,7 +1,7 @@
 """PPO training of a recurrent Multi-ON agent with auxiliary losses (Marza et al. 2022, Sec. IV).
 
 The loop reads top to bottom (cleanrl style): rollout -> GAE -> recurrent PPO update (+ the
-auxiliary heads on the GRU features) -> log -> checkpoint.  Reference values (DESIGN.md):
+auxiliary heads on the GRU features) -> log -> checkpoint.  Reference values (docs/architecture.md):
 16 envs, 128-step rollouts, 2 epochs x 4 minibatches of whole env sequences, Adam 2.5e-4
 (eps 1e-5), clip 0.2 with linear decay of lr and clip, gamma 0.99, GAE lambda 0.95, max grad
 norm 0.2.
@@ -39,14 +39,12 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from multion.train import distributed
-from multion.train.gradients import minibatch_gradient, sum_terms
-from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.agents.build import build_agent
 from multion.agents.gru import resolve_gru_impl
-from multion.core.precision import Precision
 from multion.core.build import check_required_sensors
+from multion.core.precision import Precision
 from multion.core.registry import config_to_dict
+from multion.train import distributed
 from multion.train.checkpoint import (
     CHECKPOINT_FORMAT,
     acquire_checkpoint_lock,
@@ -55,7 +53,10 @@ from multion.train.checkpoint import (
     to_torch,
 )
 from multion.train.config import LossConfig, PPOConfig, planned_env_steps
+from multion.train.gradients import minibatch_gradient, sum_terms
+from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.train.stops import StopSignals, TrainingStopped
+
 
 def seed_everything(seed: int) -> None:
     random.seed(seed)
@@ -119,12 +120,13 @@ def share_of_cores() -> int:
 class Trainer:
     """One training run: ``Trainer(cfg).train()``; ``cfg`` is the composed ``train`` config."""
 
-    def __init__(self, cfg: Any, tracker: Any = None, tags: Optional[Dict[str, str]] = None,
-                 parent_run_id: Optional[str] = None):
-        from multion.train.rollout import RolloutStorage
-        from multion.train.tracking import NullTracker, build_tracker
+    def __init__(
+        self, cfg: Any, tracker: Any = None, tags: Optional[Dict[str, str]] = None, parent_run_id: Optional[str] = None
+    ):
         from multion.losses import AUX_LOSSES, RL_LOSSES
         from multion.sim.env import make_vector_env
+        from multion.train.rollout import RolloutStorage
+        from multion.train.tracking import NullTracker, build_tracker
 
         self.cfg = cfg
         c = config_to_dict(cfg)
@@ -166,10 +168,15 @@ class Trainer:
         progress = bool(c.get("progress", True)) and self.is_main
 
         # -- experiment: env, agent, losses (all sensor needs checked before any step) --------
-        self.env = make_vector_env(env_cfg, num_envs=self.num_envs, split=c.get("train_split", "train"),
-                                   shuffle=True, progress=progress,
-                                   shard=(self.rank, self.dist.world_size) if self.dist.enabled else None,
-                                   final_obs=self.ppo.bootstrap_truncated)
+        self.env = make_vector_env(
+            env_cfg,
+            num_envs=self.num_envs,
+            split=c.get("train_split", "train"),
+            shuffle=True,
+            progress=progress,
+            shard=(self.rank, self.dist.world_size) if self.dist.enabled else None,
+            final_obs=self.ppo.bootstrap_truncated,
+        )
         sensors = list(self.env.single_observation_space.spaces)
         self.agent = build_agent(c["agent"], self.env.single_observation_space, self.env.camera).to(self.device)
         self.precision = Precision.resolve(c.get("precision", "auto"), self.device)
@@ -182,13 +189,16 @@ class Trainer:
         for key, aux_cfg in (loss.get("aux") or {}).items():
             cls = AUX_LOSSES.get(aux_cfg.get("name", key))
             check_required_sensors("auxiliary loss", key, cls.required_sensors, sensors)
-            self.aux_losses[key] = cls(AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg), self.agent.hidden_size)
+            self.aux_losses[key] = cls(
+                AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg), self.agent.hidden_size
+            )
         self.init_info: Optional[Dict[str, Any]] = None  # what init_from loaded (weights only)
         if c.get("init_from") and not c.get("resume"):  # a resumed run's checkpoint holds its weights
             from multion.train.weights import apply_init, observation_shapes
 
-            self.init_info = apply_init(c["init_from"], self.agent, self.aux_losses,
-                                        config_to_dict(c["agent"])["name"], observation_shapes(c))
+            self.init_info = apply_init(
+                c["init_from"], self.agent, self.aux_losses, config_to_dict(c["agent"])["name"], observation_shapes(c)
+            )
         self.aux_losses.to(self.device)
         # Every rank starts from rank 0's weights, then draws its own actions and episodes.
         self.dist.broadcast_module_(self.agent)
@@ -198,8 +208,11 @@ class Trainer:
         self.params = list(self.agent.parameters()) + list(self.aux_losses.parameters())
         self.optimizer = torch.optim.Adam(self.params, lr=self.ppo.lr, eps=self.ppo.eps)
         self.storage = RolloutStorage(
-            self.ppo.num_steps, self.num_envs, self.env.single_observation_space,
-            self.agent.initial_state(self.num_envs, self.device), device=self.device,
+            self.ppo.num_steps,
+            self.num_envs,
+            self.env.single_observation_space,
+            self.agent.initial_state(self.num_envs, self.device),
+            device=self.device,
         )
         if self.dist.enabled and self.ppo.normalize_advantage:  # normalised over all ranks' rollouts
             self.storage.stats_fn = self.dist.mean_std
@@ -261,13 +274,20 @@ class Trainer:
             cut = trunc & ~term
             if self.ppo.bootstrap_truncated and cut.any():  # rewards[t] += gamma V(final obs); done stays
                 rewards = add_truncation_bootstrap(
-                    rewards, torch.from_numpy(cut).to(self.device),
-                    st.final_values(self.agent, infos["final_obs"], state, cut), self.ppo.gamma,
+                    rewards,
+                    torch.from_numpy(cut).to(self.device),
+                    st.final_values(self.agent, infos["final_obs"], state, cut),
+                    self.ppo.gamma,
                 )
             st.insert(
-                t, actions, log_probs, values,
-                rewards, torch.from_numpy(done).to(self.device),
-                obs, torch.from_numpy(done).to(self.device),
+                t,
+                actions,
+                log_probs,
+                values,
+                rewards,
+                torch.from_numpy(done).to(self.device),
+                obs,
+                torch.from_numpy(done).to(self.device),
             )
         with torch.no_grad():
             obs_t = {k: v[self.ppo.num_steps] for k, v in st.obs.items()}
@@ -279,8 +299,10 @@ class Trainer:
         from multion.train.diagnostics import rollout_diagnostics, rollout_sums
 
         sums = rollout_sums(st.values[: self.ppo.num_steps], st.returns, st.actions, ended, wrong)
-        return {"rollout_time": rollout_time,
-                **rollout_diagnostics(self.dist.all_reduce_sum_(sums.to(self.device)).cpu())}
+        return {
+            "rollout_time": rollout_time,
+            **rollout_diagnostics(self.dist.all_reduce_sum_(sums.to(self.device)).cpu()),
+        }
 
     def minibatch_loss(self, mb: Dict[str, Any], clip: float, data_step: int):
         """The objective on one minibatch (PPO + weighted auxiliary losses) and its logs."""
@@ -295,9 +317,14 @@ class Trainer:
         out = self.agent(mb["obs"], mb["state"], mb["episode_start"])
         T, B = out.value.shape
         total, logs = self.rl_loss(
-            out.logits.reshape(T * B, -1), out.value.reshape(-1), mb["actions"].reshape(-1),
-            mb["old_log_probs"].reshape(-1), mb["old_values"].reshape(-1),
-            mb["advantages"].reshape(-1), mb["returns"].reshape(-1), clip,
+            out.logits.reshape(T * B, -1),
+            out.value.reshape(-1),
+            mb["actions"].reshape(-1),
+            mb["old_log_probs"].reshape(-1),
+            mb["old_values"].reshape(-1),
+            mb["advantages"].reshape(-1),
+            mb["returns"].reshape(-1),
+            clip,
         )
         logs = {f"loss/{k}": float(v) for k, v in logs.items()}
         terms = {"ppo": total}
@@ -327,8 +354,9 @@ class Trainer:
         counts: Dict[str, int] = {}
         t0 = time.perf_counter()
         for _ in range(self.ppo.epochs):
-            for mb in self.storage.recurrent_minibatches(self.ppo.num_minibatches, self.generator,
-                                                         normalize_advantage=self.ppo.normalize_advantage):
+            for mb in self.storage.recurrent_minibatches(
+                self.ppo.num_minibatches, self.generator, normalize_advantage=self.ppo.normalize_advantage
+            ):
                 terms, logs = self.minibatch_terms(mb, clip, data_step)
                 total = sum_terms(terms)
                 self.optimizer.zero_grad(set_to_none=True)
@@ -336,9 +364,16 @@ class Trainer:
                 # loss: a non-finite loss on any rank stops every rank at the same minibatch.
                 measure = count % clip_every == 0
                 total_value, grad_logs = minibatch_gradient(
-                    self.params, terms, total, max_norm=self.ppo.max_grad_norm, mode=self.loss_cfg.aux_grad_mode,
-                    aux_max_norm=self.loss_cfg.aux_max_grad_norm, dist=self.dist,
-                    per_loss=diag_update and count == 0, factors=None if measure else factors)
+                    self.params,
+                    terms,
+                    total,
+                    max_norm=self.ppo.max_grad_norm,
+                    mode=self.loss_cfg.aux_grad_mode,
+                    aux_max_norm=self.loss_cfg.aux_max_grad_norm,
+                    dist=self.dist,
+                    per_loss=diag_update and count == 0,
+                    factors=None if measure else factors,
+                )
                 if measure and "diag/clip_factor_aux" in grad_logs:
                     factors = (grad_logs["diag/clip_factor"], grad_logs["diag/clip_factor_aux"])
                 if not math.isfinite(total_value):
@@ -381,8 +416,11 @@ class Trainer:
             },
             "env": self.env.get_state(),
             "storage": self.storage.state_dict(),
-            "windows": {"episodes": list(self.episode_window), "rewards": list(self.reward_window),
-                        "episode_reward": self._episode_reward.copy()},
+            "windows": {
+                "episodes": list(self.episode_window),
+                "rewards": list(self.reward_window),
+                "episode_reward": self._episode_reward.copy(),
+            },
         }
 
     def state_dict(self, rank_states: Optional[List[Dict[str, Any]]] = None) -> Dict[str, Any]:
@@ -433,8 +471,9 @@ class Trainer:
         keep = self.c.get("keep_checkpoints")
         if not keep:
             return
-        found = sorted((int(m.group(1)), f) for f in os.listdir(self.checkpoint_dir)
-                       if (m := re.fullmatch(r"ckpt_(\d+)\.pt", f)))
+        found = sorted(
+            (int(m.group(1)), f) for f in os.listdir(self.checkpoint_dir) if (m := re.fullmatch(r"ckpt_(\d+)\.pt", f))
+        )
         for _, f in found[: max(0, len(found) - int(keep))]:
             try:
                 os.remove(os.path.join(self.checkpoint_dir, f))
@@ -444,8 +483,10 @@ class Trainer:
     def load_checkpoint(self, path: str) -> None:
         ckpt = load_checkpoint_file(path)
         if ckpt.get("weights_only"):
-            raise ValueError(f"checkpoint {path} is a weights file (no optimizer, step count or envs): it cannot be "
-                             f"resumed; start from it with init_from={path}")
+            raise ValueError(
+                f"checkpoint {path} is a weights file (no optimizer, step count or envs): it cannot be "
+                f"resumed; start from it with init_from={path}"
+            )
         want = config_to_dict(self.c["agent"])["name"]
         if ckpt["agent_name"] != want:
             raise ValueError(f"checkpoint {path} holds agent {ckpt['agent_name']!r}, this run trains {want!r}")
@@ -465,9 +506,11 @@ class Trainer:
         # N ranks -> M ranks (or other envs per rank): the learning state carries over exactly;
         # the episodes in flight belonged to envs that no longer exist, so each rank starts anew.
         if self.is_main:
-            print(f"checkpoint {path} was written by {world} rank(s) x {envs} envs; resuming on "
-                  f"{self.dist.world_size} rank(s) x {self.num_envs} envs: model, optimizer, step count and "
-                  "schedules restored, episodes start afresh")
+            print(
+                f"checkpoint {path} was written by {world} rank(s) x {envs} envs; resuming on "
+                f"{self.dist.world_size} rank(s) x {self.num_envs} envs: model, optimizer, step count and "
+                "schedules restored, episodes start afresh"
+            )
         seed_everything(self.rank_seed + self.update)
         self.generator.manual_seed(self.rank_seed + self.update)
         obs, _ = self.env.reset(seed=self.rank_seed + self.update)
@@ -509,19 +552,27 @@ class Trainer:
             obs, _ = self.env.reset(seed=self.rank_seed)
             self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
         if self.dist.enabled and self.is_main:
-            print(f"data-parallel training: {self.dist.world_size} ranks ({self.dist.source}, {self.dist.backend}) x "
-                  f"{self.num_envs} envs = {self.num_envs * self.dist.world_size} envs")
-        self.tracker.start(params=None if self.continue_run_id else c,
-                           tags={**run_tags(c), "precision": self.precision.name,
-                                 "gru_impl": self.agent.gru_impl, **self.extra_tags},
-                           run_name=c.get("run_name") or run_name_of(c), parent_run_id=self.parent_run_id,
-                           run_id=self.continue_run_id or (getattr(self, "resumed_run_id", None) if resume else None))
+            print(
+                f"data-parallel training: {self.dist.world_size} ranks ({self.dist.source}, {self.dist.backend}) x "
+                f"{self.num_envs} envs = {self.num_envs * self.dist.world_size} envs"
+            )
+        self.tracker.start(
+            params=None if self.continue_run_id else c,
+            tags={**run_tags(c), "precision": self.precision.name, "gru_impl": self.agent.gru_impl, **self.extra_tags},
+            run_name=c.get("run_name") or run_name_of(c),
+            parent_run_id=self.parent_run_id,
+            run_id=self.continue_run_id or (getattr(self, "resumed_run_id", None) if resume else None),
+        )
         history: List[Dict[str, float]] = []
         every = int(c.get("checkpoint_every", 10))
-        bar = tqdm(total=self.planned_steps, initial=min(self.env_steps, self.planned_steps), unit="step",
-                   desc=f"train {config_to_dict(c['agent'])['name']}",
-                   disable=not (c.get("progress", True) and self.is_main),
-                   dynamic_ncols=True)
+        bar = tqdm(
+            total=self.planned_steps,
+            initial=min(self.env_steps, self.planned_steps),
+            unit="step",
+            desc=f"train {config_to_dict(c['agent'])['name']}",
+            disable=not (c.get("progress", True) and self.is_main),
+            dynamic_ncols=True,
+        )
         status = "FINISHED"
         stop = StopSignals(enabled=not self.dist.enabled).install()  # data-parallel: distributed's handler
         try:
@@ -539,30 +590,39 @@ class Trainer:
                 self.update += 1
                 done_updates += 1
                 # The job is as fast as its slowest rank.
-                dt, rollout_time, update_time = self.dist.max(time.perf_counter() - t0, r["rollout_time"],
-                                                              u["update_time"])
+                dt, rollout_time, update_time = self.dist.max(
+                    time.perf_counter() - t0, r["rollout_time"], u["update_time"]
+                )
 
                 logs = {k: v for k, v in {**r, **u}.items() if "/" in k}
-                logs.update({
-                    "train/fps": self.steps_per_update / dt,
-                    "train/rollout_fps": self.steps_per_update / rollout_time,
-                    "train/update_fps": self.steps_per_update / update_time,
-                    "train/lr": lr, "train/clip": clip, "train/update": self.update,
-                })
+                logs.update(
+                    {
+                        "train/fps": self.steps_per_update / dt,
+                        "train/rollout_fps": self.steps_per_update / rollout_time,
+                        "train/update_fps": self.steps_per_update / update_time,
+                        "train/lr": lr,
+                        "train/clip": clip,
+                        "train/update": self.update,
+                    }
+                )
                 logs.update(self.episode_stats())
                 if c.get("stage") is not None:
                     logs["train/stage"] = int(c["stage"])
                 self.tracker.log_metrics(logs, step=self.step_offset + self.env_steps)
                 history.append(dict(logs, env_steps=self.env_steps, step=self.step_offset + self.env_steps))
                 bar.update(self.steps_per_update)
-                bar.set_postfix({
-                    "fps": f"{logs['train/fps']:.0f}",
-                    "R": f"{logs.get('train/reward', float('nan')):.2f}",
-                    "succ": f"{logs.get('train/success', float('nan')):.2f}",
-                    "pi": f"{logs['loss/policy_loss']:.3f}", "v": f"{logs['loss/value_loss']:.3f}",
-                    "ev": f"{logs['diag/explained_variance']:.2f}", "clipx": f"{logs['diag/clip_factor']:.2f}",
-                    "wrongF": f"{logs.get('diag/wrong_found', float('nan')):.2f}",
-                })
+                bar.set_postfix(
+                    {
+                        "fps": f"{logs['train/fps']:.0f}",
+                        "R": f"{logs.get('train/reward', float('nan')):.2f}",
+                        "succ": f"{logs.get('train/success', float('nan')):.2f}",
+                        "pi": f"{logs['loss/policy_loss']:.3f}",
+                        "v": f"{logs['loss/value_loss']:.3f}",
+                        "ev": f"{logs['diag/explained_variance']:.2f}",
+                        "clipx": f"{logs['diag/clip_factor']:.2f}",
+                        "wrongF": f"{logs.get('diag/wrong_found', float('nan')):.2f}",
+                    }
+                )
                 if self.update % every == 0 or self.env_steps >= self.planned_steps:
                     self.save_checkpoint()
                 elif stop.signum is not None:
@@ -596,8 +656,12 @@ class Trainer:
             return {"history": history, "checkpoint": None, "status": status, "run_id": None, "rank": self.rank}
         if self.last_checkpoint:
             self.tracker.log_artifact(self.last_checkpoint, "checkpoints")
-        result = {"history": history, "checkpoint": self.last_checkpoint, "status": status,
-                  "run_id": getattr(self.tracker, "run_id", None)}
+        result = {
+            "history": history,
+            "checkpoint": self.last_checkpoint,
+            "status": status,
+            "run_id": getattr(self.tracker, "run_id", None),
+        }
         stop.immediate = True  # nothing left to checkpoint: a signal now stops at once
         try:
             if status == "FINISHED" and int(c.get("eval_episodes", 0)) > 0:
@@ -610,9 +674,11 @@ class Trainer:
         self.tracker.end("FINISHED" if status == "FINISHED" else "KILLED")
         if stop.signum is not None and status == "KILLED":
             ckpt = self.last_checkpoint
-            raise TrainingStopped(f"training stopped by {stop.name} after update {self.update} ({self.env_steps} "
-                                  f"env steps); checkpoint {ckpt}; continue with: multion train resume={ckpt}",
-                                  stop.signum)
+            raise TrainingStopped(
+                f"training stopped by {stop.name} after update {self.update} ({self.env_steps} "
+                f"env steps); checkpoint {ckpt}; continue with: multion train resume={ckpt}",
+                stop.signum,
+            )
         return result
 
     def episode_stats(self) -> Dict[str, float]:
@@ -630,15 +696,21 @@ class Trainer:
         return {**{f"train/{k}": v for k, v in stats.items()}, "train/episodes": episodes}
 
     def evaluate_final(self) -> Dict[str, Any]:
-        from multion.train.evaluate import evaluate, summarize, write_json
         from multion.sim.env import make_vector_env
+        from multion.train.evaluate import evaluate, summarize, write_json
 
         c = self.c
         env = make_vector_env(c, num_envs=int(c.get("eval_envs", self.num_envs)), split=c.get("eval_split", "val"))
-        actor = PolicyActor(self.agent, env.num_envs, self.device,
-                            deterministic=bool(c.get("eval_deterministic", True)))
-        rows = evaluate(env, actor, min(int(c["eval_episodes"]), len(env.episodes)), seed=self.seed,
-                        progress=c.get("progress", True))
+        actor = PolicyActor(
+            self.agent, env.num_envs, self.device, deterministic=bool(c.get("eval_deterministic", True))
+        )
+        rows = evaluate(
+            env,
+            actor,
+            min(int(c["eval_episodes"]), len(env.episodes)),
+            seed=self.seed,
+            progress=c.get("progress", True),
+        )
         summary = summarize(rows)
         self.tracker.log_metrics({f"eval/{k}": v for k, v in summary.items()}, step=self.step_offset + self.env_steps)
         path = os.path.join(self.checkpoint_dir, "eval.json")
@@ -646,5 +718,3 @@ class Trainer:
         write_json(path, {"summary": summary, "episodes": rows})
         self.tracker.log_artifact(path, "eval")
         return {"summary": summary, "episodes": rows, "path": path}
-
-

@@ -61,8 +61,9 @@ def export_weights(ckpt: Dict[str, Any], path: str, info: Optional[Dict[str, Any
 
 def from_weights_file(ckpt: Dict[str, Any]) -> Dict[str, Any]:
     """A loaded weights file as the fields a checkpoint reader uses (fp32 tensors, ``weights_only``)."""
-    return dict(ckpt, model=_cast(ckpt["model"], torch.float32), aux=_cast(ckpt["aux"], torch.float32),
-                weights_only=True)
+    return dict(
+        ckpt, model=_cast(ckpt["model"], torch.float32), aux=_cast(ckpt["aux"], torch.float32), weights_only=True
+    )
 
 
 def resolve_weights_path(spec: str) -> str:
@@ -83,16 +84,16 @@ def _mismatch(have: Dict[str, Any], want: Dict[str, Any]) -> Optional[str]:
     missing = [k for k in want if k not in have]
     extra = [k for k in have if k not in want]
     if missing or extra:
-        return (f"tensors {', '.join(missing[:3]) or '-'} missing there, {', '.join(extra[:3]) or '-'} not in "
-                "this run")
+        return f"tensors {', '.join(missing[:3]) or '-'} missing there, {', '.join(extra[:3]) or '-'} not in this run"
     for k, v in want.items():
         if torch.is_tensor(v) and torch.is_tensor(have[k]) and have[k].shape != v.shape:
             return f"{k} is {_shape(have[k])} there, {_shape(v)} here"
     return None
 
 
-def apply_init(spec: str, agent: torch.nn.Module, aux_losses: torch.nn.ModuleDict, agent_name: str,
-               obs_shapes: Dict[str, tuple]) -> Dict[str, Any]:
+def apply_init(
+    spec: str, agent: torch.nn.Module, aux_losses: torch.nn.ModuleDict, agent_name: str, obs_shapes: Dict[str, tuple]
+) -> Dict[str, Any]:
     """Load the weights of ``spec`` (``init_from``) into ``agent`` (and ``aux_losses`` when the loss
     set matches); a ``ValueError`` in one line naming both sides when they do not fit.  Returns what
     was loaded (``source``, ``env_steps``, ``aux``: loaded or not)."""
@@ -103,17 +104,23 @@ def apply_init(spec: str, agent: torch.nn.Module, aux_losses: torch.nn.ModuleDic
     except (FileNotFoundError, ValueError) as e:
         raise type(e)(f"init_from={spec}: {e}") from None
     if src["agent_name"] != agent_name:
-        raise ValueError(f"init_from={spec} holds agent {src['agent_name']!r}; this run trains {agent_name!r}: "
-                         f"give a {agent_name} checkpoint, or agent={src['agent_name']}")
+        raise ValueError(
+            f"init_from={spec} holds agent {src['agent_name']!r}; this run trains {agent_name!r}: "
+            f"give a {agent_name} checkpoint, or agent={src['agent_name']}"
+        )
     theirs = observation_shapes(src["config"])
     for key, shape in obs_shapes.items():
         if key in theirs and tuple(theirs[key]) != tuple(shape):
-            raise ValueError(f"init_from={spec} was trained on {key} observations of shape "
-                             f"{'x'.join(map(str, theirs[key]))}; this run's are {'x'.join(map(str, shape))}")
+            raise ValueError(
+                f"init_from={spec} was trained on {key} observations of shape "
+                f"{'x'.join(map(str, theirs[key]))}; this run's are {'x'.join(map(str, shape))}"
+            )
     bad = _mismatch(src["model"], agent.state_dict())
     if bad:
-        raise ValueError(f"init_from={spec}: its {src['agent_name']} weights do not fit this run's agent ({bad}): "
-                         "the agent's sizes (hidden size, map size, sensors) must be the same")
+        raise ValueError(
+            f"init_from={spec}: its {src['agent_name']} weights do not fit this run's agent ({bad}): "
+            "the agent's sizes (hidden size, map size, sensors) must be the same"
+        )
     agent.load_state_dict(src["model"])
     src_aux = sorted({k.split(".", 1)[0] for k in src["aux"]})
     run_aux = sorted(aux_losses.keys())
@@ -121,8 +128,12 @@ def apply_init(spec: str, agent: torch.nn.Module, aux_losses: torch.nn.ModuleDic
     if aux_loaded:
         aux_losses.load_state_dict(src["aux"])
     elif run_aux:
-        warnings.warn(f"init_from={spec}: its auxiliary heads ({', '.join(src_aux) or 'none'}) are not this run's "
-                      f"({', '.join(run_aux)}): the heads start fresh", RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"init_from={spec}: its auxiliary heads ({', '.join(src_aux) or 'none'}) are not this run's "
+            f"({', '.join(run_aux)}): the heads start fresh",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     return {"source": spec, "env_steps": int(src["env_steps"]), "aux": aux_loaded}
 
 

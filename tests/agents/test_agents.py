@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from multion.agents import AGENTS, ProjNeuralMapAgent, check_sensors
-from multion.agents.nets import RgbdEncoder, min_input_size, RGBD_SPEC
+from multion.agents.nets import RGBD_SPEC, RgbdEncoder, min_input_size
 from multion.agents.policy import Policy
 
 torch.set_num_threads(2)
@@ -22,8 +22,12 @@ HIDDEN = 32
 
 
 def shapes(size: int, crop: int = 20):
-    return {"rgb": (size, size, 3), "depth": (size, size, 1), "oracle_map": (crop, crop, 2),
-            "oracle_ego_map": (crop, crop, 1)}
+    return {
+        "rgb": (size, size, 3),
+        "depth": (size, size, 1),
+        "oracle_map": (crop, crop, 2),
+        "oracle_ego_map": (crop, crop, 1),
+    }
 
 
 def make(name: str, size: int = 64, seed: int = 0, **overrides):
@@ -41,7 +45,10 @@ def random_obs(T: int, B: int, size: int = 64, crop: int = 20, seed: int = 0):
         "gps": torch.randn(T, B, 2, generator=g) * 2,
         "compass": (torch.rand(T, B, 1, generator=g) * 2 - 1) * math.pi,
         "oracle_map": torch.stack(
-            [torch.randint(0, 3, (T, B, crop, crop), generator=g), torch.randint(0, 9, (T, B, crop, crop), generator=g)],
+            [
+                torch.randint(0, 3, (T, B, crop, crop), generator=g),
+                torch.randint(0, 9, (T, B, crop, crop), generator=g),
+            ],
             -1,
         ).to(torch.uint8),
         "oracle_ego_map": torch.randint(0, 10, (T, B, crop, crop, 1), generator=g, dtype=torch.uint8),
@@ -139,6 +146,7 @@ def test_sequence_equals_stepping_and_reset_equals_fresh(name):
 
 
 # -- ProjNeuralMap geometry ------------------------------------------------------------------------
+
 
 def pnm(**overrides) -> ProjNeuralMapAgent:
     """ProjNeuralMap at 64 x 64 projecting f_o's own 4 x 4 grid (the reference's rule), unless
@@ -287,6 +295,7 @@ def test_map_zeroed_at_episode_start():
 
 # -- sensors, gradients, registry ---------------------------------------------------------------
 
+
 def test_check_sensors_names_the_missing_ones():
     cls = AGENTS.get("proj_neural_map")
     check_sensors(cls, ["rgb", "depth", "target_class", "previous_action", "gps", "compass"])
@@ -433,16 +442,18 @@ def test_agents_take_their_sizes_from_a_gymnasium_dict_space(name):
     from gymnasium import spaces
 
     size, crop = 96, 30
-    space = spaces.Dict({
-        "rgb": spaces.Box(0, 255, (size, size, 3), np.uint8),
-        "depth": spaces.Box(0, 1, (size, size, 1), np.float32),
-        "target_class": spaces.Box(0, 7, (1,), np.int64),
-        "previous_action": spaces.Box(0, 4, (1,), np.int64),
-        "gps": spaces.Box(-1e3, 1e3, (2,), np.float32),
-        "compass": spaces.Box(-4, 4, (1,), np.float32),
-        "oracle_map": spaces.Box(0, 9, (crop, crop, 2), np.uint8),
-        "oracle_ego_map": spaces.Box(0, 9, (crop, crop, 1), np.uint8),
-    })
+    space = spaces.Dict(
+        {
+            "rgb": spaces.Box(0, 255, (size, size, 3), np.uint8),
+            "depth": spaces.Box(0, 1, (size, size, 1), np.float32),
+            "target_class": spaces.Box(0, 7, (1,), np.int64),
+            "previous_action": spaces.Box(0, 4, (1,), np.int64),
+            "gps": spaces.Box(-1e3, 1e3, (2,), np.float32),
+            "compass": spaces.Box(-4, 4, (1,), np.float32),
+            "oracle_map": spaces.Box(0, 9, (crop, crop, 2), np.uint8),
+            "oracle_ego_map": spaces.Box(0, 9, (crop, crop, 1), np.uint8),
+        }
+    )
     agent = AGENTS.get(name)(AGENTS.make_config(name, {"hidden_size": HIDDEN}), space, seed=0)
     assert agent.image_size == (size, size)
     obs = random_obs(2, 2, size=size, crop=crop)

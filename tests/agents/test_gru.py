@@ -54,8 +54,12 @@ def test_unrolled_gru_state_carries_nothing_across_a_reset():
 
 def test_unrolled_gru_refuses_what_it_does_not_compute():
     with pytest.raises(ValueError, match="one-layer, unidirectional"):
-        unrolled_gru(torch.nn.GRU(3, 4, num_layers=2), torch.randn(2, 1, 3), torch.zeros(2, 1, 4),
-                     torch.zeros(2, 1, dtype=torch.bool))
+        unrolled_gru(
+            torch.nn.GRU(3, 4, num_layers=2),
+            torch.randn(2, 1, 3),
+            torch.zeros(2, 1, 4),
+            torch.zeros(2, 1, dtype=torch.bool),
+        )
 
 
 def test_gru_impl_resolution_and_its_error():

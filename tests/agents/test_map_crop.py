@@ -27,8 +27,13 @@ def sequence(seed: int, T=9, B=3, C=5, P=30, M=10, S=7):
     theta = torch.rand(T * B, generator=g) * 2 * math.pi
     k = S / M
     shift = torch.rand(T * B, 2, generator=g) - 0.5
-    mat = torch.stack([torch.stack([k * theta.cos(), k * theta.sin(), shift[:, 0]], -1),
-                       torch.stack([-k * theta.sin(), k * theta.cos(), shift[:, 1]], -1)], 1)
+    mat = torch.stack(
+        [
+            torch.stack([k * theta.cos(), k * theta.sin(), shift[:, 0]], -1),
+            torch.stack([-k * theta.sin(), k * theta.cos(), shift[:, 1]], -1),
+        ],
+        1,
+    )
     grids = F.affine_grid(mat, [T * B, 1, S, S], align_corners=False)
     return feats, cells, starts, init, grids, (T, B, C, P, M, S)
 
@@ -76,8 +81,9 @@ def test_crop_taps_reproduce_grid_sample(mode):
     taps, weights = crop_taps(grids, M, mode)
     assert taps.shape == weights.shape == (T * B, S * S, 4 if mode == "bilinear" else 1)
     flat = maps.flatten(2)  # (N, C, M * M)
-    mine = (flat.gather(2, taps.flatten(1).unsqueeze(1).expand(-1, C, -1)).view(T * B, C, S * S, -1)
-            * weights.unsqueeze(1)).sum(-1)
+    mine = (
+        flat.gather(2, taps.flatten(1).unsqueeze(1).expand(-1, C, -1)).view(T * B, C, S * S, -1) * weights.unsqueeze(1)
+    ).sum(-1)
     ref = F.grid_sample(maps, grids, mode=mode, padding_mode="zeros", align_corners=False).flatten(2)
     torch.testing.assert_close(mine, ref, atol=1e-6, rtol=1e-5)
     assert (weights == 0).any()  # some taps fell off the map

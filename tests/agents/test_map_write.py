@@ -66,10 +66,12 @@ def test_a_reset_ends_every_source_of_that_env(dtype):
 
 def _pair(update: str = "fast", **overrides):
     cfg = {"hidden_size": HIDDEN, "map_size": 32, "crop_size": 21, "projection_grid": 12, **overrides}
-    fast = AGENTS.get("proj_neural_map")(AGENTS.make_config("proj_neural_map", {**cfg, "map_update": update}),
-                                         obs_shapes=shapes(64), seed=0)
-    ref = AGENTS.get("proj_neural_map")(AGENTS.make_config("proj_neural_map", {**cfg, "map_update": "reference"}),
-                                        obs_shapes=shapes(64), seed=0)
+    fast = AGENTS.get("proj_neural_map")(
+        AGENTS.make_config("proj_neural_map", {**cfg, "map_update": update}), obs_shapes=shapes(64), seed=0
+    )
+    ref = AGENTS.get("proj_neural_map")(
+        AGENTS.make_config("proj_neural_map", {**cfg, "map_update": "reference"}), obs_shapes=shapes(64), seed=0
+    )
     ref.load_state_dict(fast.state_dict())
     return fast, ref
 
@@ -92,7 +94,7 @@ def test_agent_outputs_losses_and_gradients_equal_the_reference(seed, update, cr
     for agent in (fast, ref):
         agent.zero_grad()
         out = agent(obs, {k: v.clone() for k, v in state.items()}, starts)
-        loss = out.logits.logsumexp(-1).sum() + (out.value ** 2).sum() + out.features.pow(2).mean()
+        loss = out.logits.logsumexp(-1).sum() + (out.value**2).sum() + out.features.pow(2).mean()
         loss.backward()
         outs.append((out, loss, {n: p.grad.clone() for n, p in agent.named_parameters() if p.grad is not None}))
     (of, lf, gf), (orf, lr, gr) = outs

@@ -21,9 +21,18 @@ from multion.sim.scene import GoalObject
 from tests.cli.test_cli import compose_cfg
 
 OVERRIDES = [
-    "agent=proj_neural_map", "agent.hidden_size=32", "scene.min_rooms=2", "scene.max_rooms=2",
-    "scene.min_area=30", "scene.max_area=40", "scene.furniture=false", "scene.num_train_scenes=1",
-    "dataset.num_episodes=2", "dataset.max_distance=3", "num_envs=1", "renderer.width=64",
+    "agent=proj_neural_map",
+    "agent.hidden_size=32",
+    "scene.min_rooms=2",
+    "scene.max_rooms=2",
+    "scene.min_area=30",
+    "scene.max_area=40",
+    "scene.furniture=false",
+    "scene.num_train_scenes=1",
+    "dataset.num_episodes=2",
+    "dataset.max_distance=3",
+    "num_envs=1",
+    "renderer.width=64",
     "renderer.height=64",
 ]
 
@@ -123,7 +132,7 @@ def test_a_goal_cylinder_seen_from_several_headings_lands_in_its_cell():
     c = agent.map_size // 2
     assert expected == (c - 3, c)
     seen_from = 0
-    for k, theta in enumerate([0.0, 0.6, -0.6, 2.5]):
+    for theta in [0.0, 0.6, -0.6, 2.5]:
         # stand 1.5 m from the goal, facing it (heading theta looks along (-sin t, -cos t))
         viewer = goal - 1.5 * np.array([-math.sin(theta), 0.0, -math.cos(theta)])
         if not env.sim.navgrids[0].is_navigable(viewer[None])[0]:

@@ -40,7 +40,8 @@ def files(tmp_path_factory):
     (root / EVIL_DIR / "preset").mkdir(parents=True)
     (root / EVIL_DIR / "preset" / "evil.yaml").write_text(
         "# @package _global_\nhydra:\n  callbacks:\n    pwn:\n      _target_: os.system\n"
-        f"      _args_: ['touch {root / 'RAN'}']\n")
+        f"      _args_: ['touch {root / 'RAN'}']\n"
+    )
     (root / "locked").mkdir()
     (root / "locked" / ".multion.lock").write_text(f"{os.getpid()} {os.uname().nodename}\n")  # this test: alive
     return {"root": root, "ckpt": res["checkpoint"]}
@@ -159,8 +160,14 @@ def test_bad_input_is_one_line(files, tmp_path, name, command, args, key):
         args = T + args
     env = dict(os.environ, MULTION_PLUGINS="")
     env.pop("HYDRA_FULL_ERROR", None)
-    p = subprocess.run([sys.executable, "-m", "multion", command, *args, f"hydra.run.dir={tmp_path}"],
-                       cwd=tmp_path, capture_output=True, text=True, env=env, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "multion", command, *args, f"hydra.run.dir={tmp_path}"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     err = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode != 0, f"accepted: {p.stdout[-2000:]}{p.stderr[-2000:]}"
     assert "Traceback" not in p.stderr and "HYDRA_FULL_ERROR" not in p.stderr, p.stderr[-3000:]

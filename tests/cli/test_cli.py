@@ -17,11 +17,28 @@ from multion.cli.main import load_plugins
 load_plugins()
 
 TINY = [
-    "scene.min_rooms=2", "scene.max_rooms=2", "scene.min_area=30", "scene.max_area=40",
-    "scene.num_train_scenes=2", "scene.num_val_scenes=1", "renderer.width=64", "renderer.height=64",
-    "dataset.num_episodes=4", "dataset.max_distance=3", "task.max_steps=10", "agent.hidden_size=32",
-    "ppo.num_steps=8", "ppo.epochs=1", "ppo.num_minibatches=2", "num_envs=2", "total_steps=32",
-    "eval_episodes=3", "eval_envs=2", "threads=1", "progress=false", "checkpoint_every=1",
+    "scene.min_rooms=2",
+    "scene.max_rooms=2",
+    "scene.min_area=30",
+    "scene.max_area=40",
+    "scene.num_train_scenes=2",
+    "scene.num_val_scenes=1",
+    "renderer.width=64",
+    "renderer.height=64",
+    "dataset.num_episodes=4",
+    "dataset.max_distance=3",
+    "task.max_steps=10",
+    "agent.hidden_size=32",
+    "ppo.num_steps=8",
+    "ppo.epochs=1",
+    "ppo.num_minibatches=2",
+    "num_envs=2",
+    "total_steps=32",
+    "eval_episodes=3",
+    "eval_envs=2",
+    "threads=1",
+    "progress=false",
+    "checkpoint_every=1",
 ]
 
 
@@ -32,8 +49,9 @@ def compose_cfg(name: str, overrides):
 
 def run_cli(args, cwd: Path, ok: bool = True) -> subprocess.CompletedProcess:
     env = dict(os.environ, MULTION_PLUGINS="")
-    p = subprocess.run([sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True,
-                       env=env, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True, env=env, timeout=600
+    )
     if ok:
         assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     return p
@@ -63,7 +81,9 @@ def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():
     assert three.dataset.num_goals == 3 and three.task.max_steps == 400
     # a chain: 2-ON for 1.5M env steps, then 3-ON from its weights for 1M (docs/multi_on.md)
     assert [(s.name, s.total_steps, s.get("dataset", {}).get("num_goals")) for s in three.stages] == [
-        ("2on", 1_500_000, 2), ("3on", 1_000_000, None)]
+        ("2on", 1_500_000, 2),
+        ("3on", 1_000_000, None),
+    ]
     assert three.stages[0].task.max_steps == 300
     ev = compose_cfg("eval", ["preset=paper"])
     assert ev.dataset.num_episodes == 1000 and ev.task.max_steps == 2500
@@ -80,8 +100,18 @@ def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
     from multion.train.tracking import metric_history, read_runs, resolve_tracking_uri
 
     store = tmp_path / "mlruns"
-    p = run_cli(["train", *TINY, f"tracking.uri={store}", "run_name=cli_test", "seed=3",
-                 f"checkpoint_dir={tmp_path / 'ckpt'}", f"hydra.run.dir={tmp_path}"], tmp_path)
+    p = run_cli(
+        [
+            "train",
+            *TINY,
+            f"tracking.uri={store}",
+            "run_name=cli_test",
+            "seed=3",
+            f"checkpoint_dir={tmp_path / 'ckpt'}",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        tmp_path,
+    )
     out = p.stdout
     assert "| random |" in out and "no_map + aux direction,distance,observed" in out
     assert "trained 32 env steps in 2 updates" in out
@@ -95,9 +125,21 @@ def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
     assert "git_commit" in tags
     assert run["params"]["agent.hidden_size"] == "32" and run["params"]["ppo.num_steps"] == "8"
     m = run["metrics"]
-    for key in ["train/fps", "train/lr", "loss/policy_loss", "loss/value_loss", "loss/entropy",
-                "aux/direction/loss", "aux/direction/accuracy", "aux/distance/accuracy", "aux/observed/accuracy",
-                "eval/success", "eval/spl", "eval/progress", "eval/ppl"]:
+    for key in [
+        "train/fps",
+        "train/lr",
+        "loss/policy_loss",
+        "loss/value_loss",
+        "loss/entropy",
+        "aux/direction/loss",
+        "aux/direction/accuracy",
+        "aux/distance/accuracy",
+        "aux/observed/accuracy",
+        "eval/success",
+        "eval/spl",
+        "eval/progress",
+        "eval/ppl",
+    ]:
         assert key in m, f"metric {key} missing; logged: {sorted(m)}"
     assert [s for s, _ in metric_history(str(store), run["run_id"], "loss/policy_loss")] == [16, 32]
 
@@ -111,8 +153,18 @@ def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
 
     ckpt = tmp_path / "ckpt" / "latest.pt"
     out_json = tmp_path / "ev.json"
-    p = run_cli(["eval", f"checkpoint={ckpt}", "dataset.num_episodes=3", "num_envs=2", f"out={out_json}",
-                 "progress=false", f"hydra.run.dir={tmp_path}"], tmp_path)
+    p = run_cli(
+        [
+            "eval",
+            f"checkpoint={ckpt}",
+            "dataset.num_episodes=3",
+            "num_envs=2",
+            f"out={out_json}",
+            "progress=false",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        tmp_path,
+    )
     assert "no_map (latest.pt, 32 steps)" in p.stdout and "| Success |" in p.stdout
     data = json.loads(out_json.read_text())
     assert len(data["episodes"]) == 3 and set(data["summary"]) >= {"success", "spl", "progress", "ppl"}
@@ -139,15 +191,42 @@ def test_episodes_command_writes_a_file_that_eval_reads(tmp_path):
     from multion.sim.episode_files import load_episodes
 
     out = tmp_path / "val.json.gz"
-    p = run_cli(["episodes", "scene.min_rooms=2", "scene.max_rooms=2", "scene.min_area=30", "scene.max_area=40",
-                 "scene.num_val_scenes=1", "dataset.num_episodes=3", "dataset.num_goals=2", "progress=false",
-                 f"out={out}", f"hydra.run.dir={tmp_path}"], tmp_path)
+    p = run_cli(
+        [
+            "episodes",
+            "scene.min_rooms=2",
+            "scene.max_rooms=2",
+            "scene.min_area=30",
+            "scene.max_area=40",
+            "scene.num_val_scenes=1",
+            "dataset.num_episodes=3",
+            "dataset.num_goals=2",
+            "progress=false",
+            f"out={out}",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        tmp_path,
+    )
     assert "3 2-ON episodes of split 'val' on 1 scenes" in p.stdout
     eps = load_episodes(str(out))
     assert len(eps) == 3 and all(e.num_goals == 2 and e.scene_id == "procedural/val/0" for e in eps)
-    p = run_cli(["eval", "agent=follower", f"dataset.path={out}", "dataset.num_episodes=3", "scene.min_rooms=2",
-                 "scene.max_rooms=2", "scene.min_area=30", "scene.max_area=40", "scene.num_val_scenes=1",
-                 "progress=false", f"out={tmp_path / 'e.json'}", f"hydra.run.dir={tmp_path}"], tmp_path)
+    p = run_cli(
+        [
+            "eval",
+            "agent=follower",
+            f"dataset.path={out}",
+            "dataset.num_episodes=3",
+            "scene.min_rooms=2",
+            "scene.max_rooms=2",
+            "scene.min_area=30",
+            "scene.max_area=40",
+            "scene.num_val_scenes=1",
+            "progress=false",
+            f"out={tmp_path / 'e.json'}",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        tmp_path,
+    )
     assert "| follower | 100.0 | 100.0 |" in p.stdout
 
 
@@ -155,7 +234,9 @@ def test_group_options_are_checked_before_composition():
     from multion.cli.overrides import check
 
     check("train", ["agent=oracle_map", "loss/aux=[],[observed]", "seed=1,2", "ppo.lr=1e-4", "loss/aux=null"])
-    with pytest.raises(ValueError, match=r"loss/aux='directoin'.*valid: direction, distance, observed.*did you mean 'direction'"):
+    with pytest.raises(
+        ValueError, match=r"loss/aux='directoin'.*valid: direction, distance, observed.*did you mean 'direction'"
+    ):
         check("train", ["-m", "loss/aux=[observed],[directoin]"])
     with pytest.raises(ValueError, match=r"agent='nomap'.*did you mean 'no_map'"):
         check("train", ["agent=no_map,nomap"])

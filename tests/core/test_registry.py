@@ -50,7 +50,9 @@ def test_unknown_name_lists_known_and_closest():
     with pytest.raises(RegistryError) as e:
         reg.get("foo_baz")
     msg = str(e.value)
-    assert "unknown widget 'foo_baz'" in msg and "did you mean 'foo_bar'" in msg and "Known widget names: foo_bar" in msg
+    assert (
+        "unknown widget 'foo_baz'" in msg and "did you mean 'foo_bar'" in msg and "Known widget names: foo_bar" in msg
+    )
 
 
 def test_unknown_config_key_suggests():

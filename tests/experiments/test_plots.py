@@ -24,6 +24,7 @@ def test_mean_std_on_common_grid():
 
 def test_plot_writes_png(tmp_path):
     out = tmp_path / "c.png"
-    plot_learning_curves({"x": [[(0, 0.0), (1, 1.0)], [(0, 0.2), (1, 0.8)]]}, "train/success", str(out),
-                         references={"random": 0.0})
+    plot_learning_curves(
+        {"x": [[(0, 0.0), (1, 1.0)], [(0, 0.2), (1, 0.8)]]}, "train/success", str(out), references={"random": 0.0}
+    )
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

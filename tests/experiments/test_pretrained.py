@@ -14,8 +14,9 @@ from multion.train.checkpoint import load_checkpoint_file
 
 
 def _cli(args, cwd):
-    return subprocess.run([sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=900)
+    return subprocess.run(
+        [sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True, timeout=900
+    )
 
 
 def test_every_shipped_model_is_a_small_weights_file_matching_its_entry():
@@ -43,8 +44,17 @@ def test_multion_pretrained_lists_and_a_model_plays_episodes(tmp_path):
     p = _cli(["pretrained"], tmp_path)
     assert p.returncode == 0, p.stderr[-2000:]
     assert "| pretrained:learn_1on | learn_1on | no_map | direction,distance,observed | 641024 |" in p.stdout
-    p = _cli(["eval", "checkpoint=pretrained:learn_1on", "dataset.num_episodes=2", "num_envs=2", "progress=false",
-              f"out={tmp_path / 'e.json'}"], tmp_path)
+    p = _cli(
+        [
+            "eval",
+            "checkpoint=pretrained:learn_1on",
+            "dataset.num_episodes=2",
+            "num_envs=2",
+            "progress=false",
+            f"out={tmp_path / 'e.json'}",
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "no_map (pretrained:learn_1on, 641024 steps)" in p.stdout and "| Success |" in p.stdout
     p = _cli(["eval", "checkpoint=pretrained:nosuch", "dataset.num_episodes=2"], tmp_path)

@@ -18,8 +18,13 @@ def synthetic(n_eps=40, steps=30, hidden=16, seed=0):
     observed = (x[:, 0] > 0).astype(np.int64)  # linear in the features
     direction = np.where(observed == 1, (x[:, 1] > 0).astype(np.int64) * 6 + (x[:, 2] > 0), -1)
     distance = np.where(observed == 1, rng.integers(0, 5, len(x)), -1)  # unrelated to the features
-    return {"features": x, "observed": observed, "direction": direction, "distance": distance,
-            "episode": np.repeat(np.arange(n_eps), steps)}
+    return {
+        "features": x,
+        "observed": observed,
+        "direction": direction,
+        "distance": distance,
+        "episode": np.repeat(np.arange(n_eps), steps),
+    }
 
 
 def test_decodable_labels_are_decoded_and_noise_is_not():
@@ -41,10 +46,25 @@ def test_probe_command_on_a_tiny_checkpoint(tmp_path):
     from tests.train.test_trainer import tiny_cfg
 
     res = Trainer(tiny_cfg(tmp_path, total_steps=12)).train()
-    p = subprocess.run([sys.executable, "-m", "multion", "probe", f"checkpoints=[{res['checkpoint']}]",
-                        "num_episodes=4", "num_envs=2", "progress=false", f"out={tmp_path / 'p.png'}",
-                        f"json_out={tmp_path / 'p.json'}", f"hydra.run.dir={tmp_path}"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "multion",
+            "probe",
+            f"checkpoints=[{res['checkpoint']}]",
+            "num_episodes=4",
+            "num_envs=2",
+            "progress=false",
+            f"out={tmp_path / 'p.png'}",
+            f"json_out={tmp_path / 'p.json'}",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "| observed acc (majority) |" in p.stdout
     data = json.loads((tmp_path / "p.json").read_text())

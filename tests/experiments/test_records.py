@@ -11,20 +11,25 @@ import sys
 
 import pytest
 
-from multion.experiments.records import (
-    RECORD_FORMAT, read_records, record_name, records_as_runs, training_curve)
+from multion.experiments.records import RECORD_FORMAT, read_records, record_name, records_as_runs, training_curve
 from tests.experiments.test_sweep import TINY_SWEEP, run_sweep
 
 
 def _cli(args, cwd):
-    return subprocess.run([sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=900)
+    return subprocess.run(
+        [sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True, timeout=900
+    )
 
 
 def test_a_grid_writes_records_that_a_fresh_clone_skips_and_tables_read(tmp_path):
     rec_dir = tmp_path / "results" / "mini"
     grid = [o for o in TINY_SWEEP if not o.startswith("total_steps")] + [
-        "total_steps=32", "seed=0,1", "sweep_name=mini", f"record_dir={rec_dir}", "record_weights=true"]
+        "total_steps=32",
+        "seed=0,1",
+        "sweep_name=mini",
+        f"record_dir={rec_dir}",
+        "record_weights=true",
+    ]
     p = run_sweep([*grid, f"tracking.uri={tmp_path / 'mlruns'}", f"hydra.sweep.dir={tmp_path / 'sweep'}"], tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     names = sorted(f.name for f in rec_dir.iterdir())
@@ -49,7 +54,11 @@ def test_a_grid_writes_records_that_a_fresh_clone_skips_and_tables_read(tmp_path
     # The next stage of a chain cut at its boundary: each job from its own record's weights.
     rec2 = tmp_path / "results" / "next"
     nxt = [o for o in grid if not o.startswith(("record_dir", "sweep_name", "total_steps"))] + [
-        "total_steps=16", "sweep_name=next", f"record_dir={rec2}", f"init_from=record:{rec_dir}"]
+        "total_steps=16",
+        "sweep_name=next",
+        f"record_dir={rec2}",
+        f"init_from=record:{rec_dir}",
+    ]
     p = run_sweep([*nxt, f"tracking.uri={tmp_path / 'mlruns'}", f"hydra.sweep.dir={tmp_path / 'sweep3'}"], tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     for s in ("s0", "s1"):
@@ -66,22 +75,41 @@ def test_a_grid_writes_records_that_a_fresh_clone_skips_and_tables_read(tmp_path
     assert p.returncode == 0 and "1 curves, 2 runs" in p.stdout and png.read_bytes()[:4] == b"\x89PNG"
 
     # The fp16 weights beside a record evaluate like a checkpoint.
-    p = _cli(["eval", f"checkpoint={rec_dir / 's1.weights.pt'}", "dataset.num_episodes=2", "num_envs=2",
-              "progress=false", f"out={tmp_path / 'e.json'}"], tmp_path)
+    p = _cli(
+        [
+            "eval",
+            f"checkpoint={rec_dir / 's1.weights.pt'}",
+            "dataset.num_episodes=2",
+            "num_envs=2",
+            "progress=false",
+            f"out={tmp_path / 'e.json'}",
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "no_map (s1.weights.pt, 32 steps)" in p.stdout and "episodes by goals found" in p.stdout
 
 
 def test_record_names_runs_and_curves_without_mlflow():
-    assert record_name({"agent": "no_map", "loss/aux": "[direction,distance,observed]", "seed": "1"}) == \
-        "no_map-direction+distance+observed-s1"
+    assert (
+        record_name({"agent": "no_map", "loss/aux": "[direction,distance,observed]", "seed": "1"})
+        == "no_map-direction+distance+observed-s1"
+    )
     assert record_name({"seed": "1", "task.max_steps": "300"}) == "s1-task.max_steps=300"
     assert record_name({}, fallback="a b/c") == "a_b_c"
     history = [{"step": 16, "train/reward": 0.5}, {"step": 32, "train/reward": 0.25}, {"step": 32, "train/reward": 0.3}]
     assert training_curve(history) == {"train/reward": [[16, 0.5], [32, 0.3]]}  # one point per step, the last
-    runs = records_as_runs([{"job": "s0", "factors": {"seed": "0"}, "status": "FINISHED",
-                             "config": {"agent": {"name": "no_map"}, "seed": 0},
-                             "eval": {"summary": {"success": 0.5}}}])
+    runs = records_as_runs(
+        [
+            {
+                "job": "s0",
+                "factors": {"seed": "0"},
+                "status": "FINISHED",
+                "config": {"agent": {"name": "no_map"}, "seed": 0},
+                "eval": {"summary": {"success": 0.5}},
+            }
+        ]
+    )
     assert runs[0]["tags"]["factor.seed"] == "0" and runs[0]["tags"]["agent"] == "no_map"
     assert runs[0]["metrics"] == {"eval/success": 0.5}
 
@@ -101,8 +129,11 @@ def test_sweep_resume_on_a_fresh_clone_starts_a_grid_that_writes_records(tmp_pat
     args = ["-m", "ablation=learn_2on_base", "sweep_resume=latest"]
     assert sweep_state.resume_args(args) == ["-m", "ablation=learn_2on_base"]
     assert "the grid starts anew; its jobs with a record in record_dir are skipped" in capsys.readouterr().out
-    assert sweep_state.resume_args(["-m", "seed=0,1", "record_dir=r", "sweep_resume=x"]) == ["-m", "seed=0,1",
-                                                                                            "record_dir=r"]
+    assert sweep_state.resume_args(["-m", "seed=0,1", "record_dir=r", "sweep_resume=x"]) == [
+        "-m",
+        "seed=0,1",
+        "record_dir=r",
+    ]
     with pytest.raises(ValueError, match="no sweep directory, sweep name or sweep id 'x'"):  # no records: an error
         sweep_state.resume_args(["-m", "seed=0,1", "sweep_resume=x"])
 
@@ -113,12 +144,23 @@ def test_several_record_folders_are_kept_apart_as_grids(tmp_path):
     for grid, success in (("base", 0.5), ("cost", 0.25)):
         d = tmp_path / grid
         d.mkdir()
-        (d / "s0.json").write_text(json.dumps({"format": RECORD_FORMAT, "job": "s0", "factors": {"seed": "0"},
-                                               "status": "FINISHED", "config": {"agent": {"name": "no_map"}},
-                                               "eval": {"summary": {"success": success}}}))
+        (d / "s0.json").write_text(
+            json.dumps(
+                {
+                    "format": RECORD_FORMAT,
+                    "job": "s0",
+                    "factors": {"seed": "0"},
+                    "status": "FINISHED",
+                    "config": {"agent": {"name": "no_map"}},
+                    "eval": {"summary": {"success": success}},
+                }
+            )
+        )
     runs = runs_of_record_dirs(f"{tmp_path / 'base'}:{tmp_path / 'cost'}")
     assert [(r["run_name"], r["tags"]["factor.grid"], r["metrics"]["eval/success"]) for r in runs] == [
-        ("base/s0", "base", 0.5), ("cost/s0", "cost", 0.25)]
+        ("base/s0", "base", 0.5),
+        ("cost/s0", "cost", 0.25),
+    ]
     assert "factor.grid" not in runs_of_record_dirs(str(tmp_path / "base"))[0]["tags"]
 
 

@@ -44,9 +44,16 @@ def test_slurm_launcher_composes_with_multions_job_shape():
     assert str(lc.submitit_folder) == f"{c.hydra.sweep.dir}/.submitit/%j"
     assert len(c.hydra.sweeper.params) == 8  # the ablation's grid is still there
 
-    mine = _compose_hydra(["hydra/launcher=slurm", "hydra.launcher.partition=gpu", "hydra.launcher.array_parallelism=4",
-                           "hydra.launcher.timeout_min=60", "hydra.launcher.mem_gb=16",
-                           "+hydra.launcher.additional_parameters={mail-type:END}"]).hydra.launcher
+    mine = _compose_hydra(
+        [
+            "hydra/launcher=slurm",
+            "hydra.launcher.partition=gpu",
+            "hydra.launcher.array_parallelism=4",
+            "hydra.launcher.timeout_min=60",
+            "hydra.launcher.mem_gb=16",
+            "+hydra.launcher.additional_parameters={mail-type:END}",
+        ]
+    ).hydra.launcher
     assert (mine.partition, mine.array_parallelism, mine.timeout_min, mine.mem_gb) == ("gpu", 4, 60, 16)
     assert mine.additional_parameters == {"mail-type": "END"}
 
@@ -75,15 +82,29 @@ def test_slurm_launcher_writes_the_expected_sbatch_array(tmp_path, monkeypatch, 
     launcher = instantiate(_compose_hydra(over).hydra.launcher)  # what Hydra builds (resolved params)
     params = dict(launcher.params)
     # as BaseSubmititLauncher.launch does it
-    executor = submitit.AutoExecutor(cluster="slurm", folder=params.pop("submitit_folder"),
-                                     slurm_max_num_timeout=params.pop("max_num_timeout"))
+    executor = submitit.AutoExecutor(
+        cluster="slurm", folder=params.pop("submitit_folder"), slurm_max_num_timeout=params.pop("max_num_timeout")
+    )
     base = set(OmegaConf.structured(BaseQueueConf).keys())
     executor.update_parameters(**{k if k in base else f"slurm_{k}": v for k, v in params.items()})
-    script = _make_sbatch_string(command="python -u -m submitit.core._submit x", folder=str(tmp_path / "sweep/.submitit/%j"),
-                                 map_count=24, **executor._executor.parameters)
+    script = _make_sbatch_string(
+        command="python -u -m submitit.core._submit x",
+        folder=str(tmp_path / "sweep/.submitit/%j"),
+        map_count=24,
+        **executor._executor.parameters,
+    )
     lines = {ln for ln in script.splitlines() if ln.startswith("#SBATCH")}
-    for want in ["--array=0-23%8", "--gpus-per-node=1", "--cpus-per-task=10", "--ntasks-per-node=1", "--nodes=1",
-                 "--mem=32GB", "--time=4320", "--job-name=multion_train", "--signal=USR2@120"]:
+    for want in [
+        "--array=0-23%8",
+        "--gpus-per-node=1",
+        "--cpus-per-task=10",
+        "--ntasks-per-node=1",
+        "--nodes=1",
+        "--mem=32GB",
+        "--time=4320",
+        "--job-name=multion_train",
+        "--signal=USR2@120",
+    ]:
         assert f"#SBATCH {want}" in lines, (want, script)
     assert (f"#SBATCH --partition={partition}" in lines) if partition else not any("--partition" in ln for ln in lines)
 
@@ -106,8 +127,13 @@ def test_submitit_local_sweep_parent_children_and_table(tmp_path):
 
     store = tmp_path / "mlruns"
     args = [*TINY_SWEEP, f"tracking.uri={store}", "seed=1,2", "sweep_name=subm", "hydra/launcher=local"]
-    p = subprocess.run([sys.executable, "-m", "multion", "train", "-m", *args], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=900)
+    p = subprocess.run(
+        [sys.executable, "-m", "multion", "train", "-m", *args],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "Submitit 'local' sweep output dir" in p.stdout + p.stderr
     assert "2 of 2 jobs finished" in p.stdout
@@ -129,8 +155,13 @@ def test_submitit_local_sweep_parent_children_and_table(tmp_path):
         assert {"eval/success", "eval/progress", "eval/spl", "eval/ppl"} <= set(c["metrics"])
 
     # the table: the seed is not a factor of a row, so the two seeds make one row over 2 seeds
-    p = subprocess.run([sys.executable, "-m", "multion", "table", "subm", f"tracking.uri={store}"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "multion", "table", "subm", f"tracking.uri={store}"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "2 finished runs" in p.stdout
     rows = [ln for ln in p.stdout.splitlines() if ln.startswith("| no_map |")]

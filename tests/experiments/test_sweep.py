@@ -13,13 +13,17 @@ import pytest
 
 from tests.cli.test_cli import TINY
 
-TINY_SWEEP = [o for o in TINY if not o.startswith("eval_episodes")] + ["eval_episodes=2", "compare_random=false",
-                                                                       "total_steps=16"]
+TINY_SWEEP = [o for o in TINY if not o.startswith("eval_episodes")] + [
+    "eval_episodes=2",
+    "compare_random=false",
+    "total_steps=16",
+]
 
 
 def run_sweep(args, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "multion", "train", "-m", *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=900)
+    return subprocess.run(
+        [sys.executable, "-m", "multion", "train", "-m", *args], cwd=cwd, capture_output=True, text=True, timeout=900
+    )
 
 
 def finished_sweep(store: Path, name: str, jobs: int):
@@ -43,8 +47,13 @@ def test_two_job_sweep_parent_and_children(tmp_path):
     from multion.train.tracking import read_runs
 
     store = tmp_path / "mlruns"
-    args = [*TINY_SWEEP, f"tracking.uri={store}", "loss/aux=[],[observed]", "sweep_name=mini",
-            f"hydra.sweep.dir={tmp_path / 'sweep'}"]
+    args = [
+        *TINY_SWEEP,
+        f"tracking.uri={store}",
+        "loss/aux=[],[observed]",
+        "sweep_name=mini",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+    ]
     p = run_sweep(args, tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "2 of 2 jobs finished" in p.stdout
@@ -57,8 +66,13 @@ def test_two_job_sweep_parent_and_children(tmp_path):
     assert (tmp_path / "sweep" / "1" / "checkpoints" / "latest.pt").is_file()
 
     # the paper-style table of the sweep, printed, written and logged to the parent run
-    p = subprocess.run([sys.executable, "-m", "multion", "table", "mini", f"tracking.uri={store}",
-                        f"out_dir={tmp_path / 'tab'}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "multion", "table", "mini", f"tracking.uri={store}", f"out_dir={tmp_path / 'tab'}"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("| [")]
     assert len(lines) == 2 and lines[0].startswith("| [] |") and lines[1].startswith("| [observed] |")
@@ -71,14 +85,33 @@ def test_two_job_sweep_parent_and_children(tmp_path):
     client = MlflowClient(tracking_uri=resolve_tracking_uri(str(store))[0])
     logged = {a.path for a in client.list_artifacts(parent["run_id"], "table")}
     assert logged == {"table/table.md", "table/table.tex", "table/table.csv"}
-    p = subprocess.run([sys.executable, "-m", "multion", "table", "nosuch", f"tracking.uri={store}"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "multion", "table", "nosuch", f"tracking.uri={store}"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode != 0 and "no sweep 'nosuch'" in p.stderr and "mini (" in p.stderr
 
     # its learning curves, one per factor combination, written and logged
     png = tmp_path / "curves.png"
-    p = subprocess.run([sys.executable, "-m", "multion", "plot", "mini", f"tracking.uri={store}",
-                        "metric=loss/value_loss", f"out={png}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "multion",
+            "plot",
+            "mini",
+            f"tracking.uri={store}",
+            "metric=loss/value_loss",
+            f"out={png}",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "2 curves, 2 runs" in p.stdout and png.read_bytes()[:4] == b"\x89PNG"
     assert {a.path for a in client.list_artifacts(parent["run_id"], "plots")} == {"plots/curves.png"}
@@ -93,8 +126,14 @@ def test_two_job_sweep_parent_and_children(tmp_path):
 
 def test_failed_job_does_not_stop_the_grid(tmp_path):
     # in parallel worker processes (Hydra's joblib launcher): the failure is reported across processes
-    args = [*TINY_SWEEP, "tracking=none", "agent.hidden_size=-1,16", f"hydra.sweep.dir={tmp_path / 's'}",
-            "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
+    args = [
+        *TINY_SWEEP,
+        "tracking=none",
+        "agent.hidden_size=-1,16",
+        f"hydra.sweep.dir={tmp_path / 's'}",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+    ]
     p = run_sweep(args, tmp_path)
     assert p.returncode != 0
     assert "1 of 2 jobs finished" in p.stdout
@@ -137,13 +176,17 @@ def test_the_small_reproduction_grids_fix_their_protocol():
             if name == "learn_1on":
                 assert {(j.dataset.num_goals, j.total_steps, j.eval_split) for j in cfgs} == {(1, 640_000, "val")}
             else:
-                assert {(j.dataset.num_goals, j.total_steps, j.eval_split, j.loss.aux_clip_every, j.agent.map_size)
-                        for j in cfgs if j.agent.name == "proj_neural_map"} == {(2, 300_000, "test", 1, 32)}
+                assert {
+                    (j.dataset.num_goals, j.total_steps, j.eval_split, j.loss.aux_clip_every, j.agent.map_size)
+                    for j in cfgs
+                    if j.agent.name == "proj_neural_map"
+                } == {(2, 300_000, "test", 1, 32)}
 
 
 def test_the_learning_grids_fix_their_protocol():
     """learn_1on_agents: ProjNeuralMap small (first, slowest factor) and NoMap on learn_1on, whose
-    NoMap jobs are learn_1on's own; learn_3on: NoMap + aux on 3-ON at its preset's 300k, val; recipe_1on_c: the reference's recipe against train.yaml's (README, Results)."""
+    NoMap jobs are learn_1on's own; learn_3on: NoMap + aux on 3-ON at its preset's 300k, val; recipe_1on_c:
+    the reference's recipe against train.yaml's (README, Results)."""
     from hydra import compose, initialize_config_module
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -161,7 +204,11 @@ def test_the_learning_grids_fix_their_protocol():
     with initialize_config_module("multion.configs", version_base=None):
         agents = jobs_of("learn_1on_agents")
         assert [(j.agent.name, j.agent.get("map_size"), j.seed) for j in agents] == [
-            ("proj_neural_map", 32, 0), ("proj_neural_map", 32, 1), ("no_map", None, 0), ("no_map", None, 1)]
+            ("proj_neural_map", 32, 0),
+            ("proj_neural_map", 32, 1),
+            ("no_map", None, 0),
+            ("no_map", None, 1),
+        ]
         for j in agents:
             assert sorted(j.loss.aux) == ["direction", "distance", "observed"] and j.threads == 1
             assert (j.dataset.num_goals, j.total_steps, j.eval_split, j.eval_episodes) == (1, 640_000, "val", 200)
@@ -177,21 +224,43 @@ def test_the_learning_grids_fix_their_protocol():
 
         recipe = jobs_of("recipe_1on_c")  # the reference's recipe against train.yaml's, seed slowest
         assert [(j.seed, j.ppo.linear_decay, j.ppo.max_grad_norm, j.loss.aux_grad_mode) for j in recipe] == [
-            (0, True, 0.2, "joint"), (0, False, 0.5, "separate"), (1, True, 0.2, "joint"), (1, False, 0.5, "separate")]
+            (0, True, 0.2, "joint"),
+            (0, False, 0.5, "separate"),
+            (1, True, 0.2, "joint"),
+            (1, False, 0.5, "separate"),
+        ]
         for j in recipe:
             assert (j.dataset.num_goals, j.total_steps, j.eval_split, j.eval_episodes) == (1, 300_000, "val", 200)
             assert j.ppo.decay_steps is None and sorted(j.loss.aux) == ["direction", "distance", "observed"]
-        plain = compose("train", overrides=["preset=learn_1on", "total_steps=300000", "seed=1", "threads=1",
-                                            "renderer.num_threads=1", "compare_random=false"])
+        plain = compose(
+            "train",
+            overrides=[
+                "preset=learn_1on",
+                "total_steps=300000",
+                "seed=1",
+                "threads=1",
+                "renderer.num_threads=1",
+                "compare_random=false",
+            ],
+        )
         recipe[3].sweep_name = plain.sweep_name
         assert recipe[3] == plain  # recipe_change=none is train.yaml's recipe itself
 
         batch = jobs_of("learn_1on_batch")  # the recurrent batch shape: 4 x 4 against 2 x 8 sequences
         assert [(j.ppo.num_minibatches, j.ppo.epochs, j.seed) for j in batch] == [
-            (4, 2, 0), (4, 2, 1), (2, 2, 0), (2, 2, 1)]
+            (4, 2, 0),
+            (4, 2, 1),
+            (2, 2, 0),
+            (2, 2, 1),
+        ]
         for j in batch:
             assert (j.agent.name, j.dataset.num_goals, j.total_steps, j.eval_split, j.eval_episodes) == (
-                "no_map", 1, 640_000, "val", 200)
+                "no_map",
+                1,
+                640_000,
+                "val",
+                200,
+            )
             assert (j.precision, j.gru_impl, j.threads) == ("auto", "auto", 1)
         fp32 = jobs_of("learn_1on_fp32")  # its fp32 arm: the same jobs as learn_1on_batch's first two
         assert [(j.precision, j.seed) for j in fp32] == [("fp32", 0), ("fp32", 1)]
@@ -204,12 +273,20 @@ def test_the_learning_grids_fix_their_protocol():
         for j in base:
             assert (j.agent.name, j.dataset.num_goals, j.task.max_steps, j.total_steps) == ("no_map", 2, 300, 1_500_000)
             assert (j.eval_split, j.eval_episodes, j.record_dir, j.record_weights) == (
-                "val", 200, "docs/results/learn_2on_base", True)
+                "val",
+                200,
+                "docs/results/learn_2on_base",
+                True,
+            )
             assert sorted(j.loss.aux) == ["direction", "distance", "observed"] and j.task.wrong_found_penalty == 0
         longer = jobs_of("learn_2on_2m")  # the same jobs at 2M env steps
         for mine, theirs in zip(longer, base):
             assert mine.total_steps == 2_000_000
-            mine.total_steps, mine.sweep_name, mine.record_dir = theirs.total_steps, theirs.sweep_name, theirs.record_dir
+            mine.total_steps, mine.sweep_name, mine.record_dir = (
+                theirs.total_steps,
+                theirs.sweep_name,
+                theirs.record_dir,
+            )
             assert mine == theirs
         cost = jobs_of("learn_2on_goalcost")  # one change: a cost for a wrong FOUND at another goal
         for mine, theirs in zip(cost, base):
@@ -249,15 +326,25 @@ def test_table2_on_the_3on_chain_fixes_its_protocol():
                 assert j.agent.get("map_size") in (None, 32)
         for j in first:  # the chain's first stage: preset=learn_3on's stages[0]
             assert (j.dataset.num_goals, j.task.max_steps, j.total_steps, j.eval_split, j.init_from) == (
-                2, 300, 1_500_000, "val", None)
+                2,
+                300,
+                1_500_000,
+                "val",
+                None,
+            )
             assert j.record_dir == "docs/results/table2_2on" and not j.stages
         for j in second:  # its second stage, from each job's own first-stage record
             assert (j.dataset.num_goals, j.task.max_steps, j.total_steps, j.eval_split) == (3, 400, 1_000_000, "test")
             assert j.init_from == "record:docs/results/table2_2on" and not j.stages
             assert j.record_dir == "docs/results/table2_3on" and j.dataset.seed == 0
         chain = compose("train", overrides=["preset=learn_3on"]).stages
-        assert [(s.total_steps, s.get("dataset", {}).get("num_goals")) for s in chain] == [(1_500_000, 2), (1_000_000, None)]
-        for mine, theirs in zip([j for j in first if j.agent.name == "no_map" and j.loss.aux][:2], jobs_of("learn_2on_base")):
+        assert [(s.total_steps, s.get("dataset", {}).get("num_goals")) for s in chain] == [
+            (1_500_000, 2),
+            (1_000_000, None),
+        ]
+        for mine, theirs in zip(
+            [j for j in first if j.agent.name == "no_map" and j.loss.aux][:2], jobs_of("learn_2on_base")
+        ):
             mine.sweep_name, mine.record_dir = theirs.sweep_name, theirs.record_dir
             assert mine == theirs
 
@@ -281,8 +368,9 @@ def test_named_ablations_expand_to_the_papers_grids():
             for job in (jobs[0], jobs[-1]):  # every job's overrides compose
                 job_cfg = compose("train", overrides=[f"ablation={name}", *job])
                 assert job_cfg.seed in (1, 2, 3)
-            aux_sets = {tuple(sorted(dict(compose("train", overrides=[f"ablation={name}", *j]).loss.aux)))
-                        for j in jobs[:: 3]}
+            aux_sets = {
+                tuple(sorted(dict(compose("train", overrides=[f"ablation={name}", *j]).loss.aux))) for j in jobs[::3]
+            }
             want = 6 if name.startswith("aux") else 2
             assert len(aux_sets) == want, (name, aux_sets)
 
@@ -309,7 +397,13 @@ def test_a_config_group_added_with_plus_is_an_option_not_a_key():
 def test_a_job_refused_by_the_config_check_is_recorded_with_its_reason(tmp_path):
     """Each job of this grid fails validation (seed=-5): the sweep's end names the reason for each,
     where it said 'its process ended without one'; the '+group' factor is named without its '+'."""
-    args = [*TINY_SWEEP, "tracking=none", "seed=-5", "+recipe_change=reference,none", f"hydra.sweep.dir={tmp_path / 's'}"]
+    args = [
+        *TINY_SWEEP,
+        "tracking=none",
+        "seed=-5",
+        "+recipe_change=reference,none",
+        f"hydra.sweep.dir={tmp_path / 's'}",
+    ]
     p = run_sweep(args, tmp_path)
     assert p.returncode != 0 and "0 of 2 jobs finished" in p.stdout
     assert p.stdout.count("ConfigError: seed=-5 is invalid; valid: an integer in [0, 2**32)") == 2, p.stdout[-3000:]

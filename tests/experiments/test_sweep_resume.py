@@ -29,12 +29,16 @@ from multion.experiments import sweep_progress
 from tests.cli.test_cli import TINY
 
 GRID = [o for o in TINY if not o.startswith(("eval_episodes", "total_steps"))] + [
-    "eval_episodes=2", "compare_random=false", "total_steps=64"]  # 4 updates of 16 steps, a checkpoint each
+    "eval_episodes=2",
+    "compare_random=false",
+    "total_steps=64",
+]  # 4 updates of 16 steps, a checkpoint each
 
 
 def _cli(args, cwd, **kw):
-    return subprocess.run([sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=900, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True, timeout=900, **kw
+    )
 
 
 def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 600) -> None:
@@ -63,7 +67,9 @@ def _sweep_runs(store: Path):
 
 
 def _history(client, run_id: str, key: str):
-    return [(m.step, m.value) for m in sorted(client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp))]
+    return [
+        (m.step, m.value) for m in sorted(client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp))
+    ]
 
 
 def _table_rows(store: Path, cwd: Path):
@@ -146,7 +152,9 @@ def test_sigterm_to_a_joblib_sweep_checkpoints_its_workers_jobs(tmp_path):
     update once."""
     pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
     grid = [o for o in GRID if not o.startswith(("total_steps", "checkpoint_every"))] + [
-        "total_steps=800", "checkpoint_every=3"]
+        "total_steps=800",
+        "checkpoint_every=3",
+    ]
     args = ["train", "-m", *grid, "seed=1,2,3", "sweep_name=res"]
     store, sweep = tmp_path / "mlruns", tmp_path / "sweep"
     joblib = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
@@ -163,6 +171,7 @@ def test_sigterm_to_a_joblib_sweep_checkpoints_its_workers_jobs(tmp_path):
     jobs = {j["job"]: j for j in json.loads((sweep / "jobs.json").read_text())}
     assert [jobs[i]["status"] for i in range(3)] == ["STOPPED", "STOPPED", "NOT_STARTED"], jobs
     from multion.train.checkpoint import load_checkpoint_file
+
     for num in (0, 1):
         ckpt = load_checkpoint_file(str(sweep / str(num) / "checkpoints" / "latest.pt"))
         assert 48 <= ckpt["env_steps"] == jobs[num]["step"] < 800  # the stop's own checkpoint
@@ -206,8 +215,19 @@ def test_a_repeated_stop_signal_is_the_same_stop_and_a_pending_stop_counts(monke
 def test_usr2_in_a_submitit_job_checkpoints_requeues_and_continues(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
     store, sweep = tmp_path / "mlruns", tmp_path / "sweep"
-    run = [sys.executable, "-m", "multion", "train", "-m", *GRID, "seed=1,2", "sweep_name=preempt",
-           f"tracking.uri={store}", f"hydra.sweep.dir={sweep}", "hydra/launcher=local"]
+    run = [
+        sys.executable,
+        "-m",
+        "multion",
+        "train",
+        "-m",
+        *GRID,
+        "seed=1,2",
+        "sweep_name=preempt",
+        f"tracking.uri={store}",
+        f"hydra.sweep.dir={sweep}",
+        "hydra/launcher=local",
+    ]
     proc = subprocess.Popen(run, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     ckpts = sweep / "0" / "checkpoints"
     _wait_for(ckpts / "ckpt_000001.pt", proc)
@@ -246,8 +266,15 @@ def state(monkeypatch):
 def _fake_sweep(root: Path, name: str, sweep_id: str, started: str, grid=None) -> Path:
     d = root / sweep_id
     (d / "jobs").mkdir(parents=True)
-    info = {"sweep": name, "sweep_id": sweep_id, "started": started, "factors": ["seed"], "parent_run_id": None,
-            "grid": grid or [["seed=1"], ["seed=2"]], "command": f"multion train -m seed=1,2 sweep_name={name}"}
+    info = {
+        "sweep": name,
+        "sweep_id": sweep_id,
+        "started": started,
+        "factors": ["seed"],
+        "parent_run_id": None,
+        "grid": grid or [["seed=1"], ["seed=2"]],
+        "command": f"multion train -m seed=1,2 sweep_name={name}",
+    }
     (d / "sweep.json").write_text(json.dumps(info))
     return d
 
@@ -264,8 +291,11 @@ def test_sweep_resume_argument_names_a_sweep(tmp_path, monkeypatch, state):
     out = state.resume_args(["-m", "seed=1,2", f"hydra.sweep.dir={old}", f"sweep_resume={old}"])
     assert out == ["-m", "seed=1,2", f"hydra.sweep.dir={old}"]
 
-    with pytest.raises(ValueError, match=r"sweep_resume=nosuch: no sweep directory, sweep name or sweep id 'nosuch'.*"
-                                         r"mini \(id-2, .*valid: a sweep directory, a sweep name or id, or latest"):
+    with pytest.raises(
+        ValueError,
+        match=r"sweep_resume=nosuch: no sweep directory, sweep name or sweep id 'nosuch'.*"
+        r"mini \(id-2, .*valid: a sweep directory, a sweep name or id, or latest",
+    ):
         state.resume_args(["-m", "sweep_resume=nosuch"])
     with pytest.raises(ValueError, match="give it with -m and the sweep's own overrides"):
         state.resume_args(["seed=1", "sweep_resume=mini"])
@@ -279,15 +309,21 @@ def test_sweep_resume_argument_names_a_sweep(tmp_path, monkeypatch, state):
 
 def test_a_used_sweep_dir_and_another_grid_are_refused(tmp_path, state):
     d = _fake_sweep(tmp_path, "mini", "id-1", "2026-01-01T00:00:00")
-    with pytest.raises(ValueError, match=f"hydra.sweep.dir={d} already holds sweep 'mini' \\(id-1\\): continue it "
-                                         f"with sweep_resume={d}, or give another hydra.sweep.dir"):
+    with pytest.raises(
+        ValueError,
+        match=f"hydra.sweep.dir={d} already holds sweep 'mini' \\(id-1\\): continue it "
+        f"with sweep_resume={d}, or give another hydra.sweep.dir",
+    ):
         state.previous_sweep(d, [["seed=1"], ["seed=2"]])
     assert state.previous_sweep(tmp_path / "fresh", [["seed=1"]]) is None
     state._STATE["resuming"] = str(d)
     assert state.previous_sweep(d, [["seed=1"], ["seed=2"]])["sweep_id"] == "id-1"
-    with pytest.raises(ValueError, match=r"grid is not the sweep's \(job 1 is \[seed=3\], in the sweep \[seed=2\]\); "
-                                         r"rerun the sweep's own command: multion train -m seed=1,2 sweep_name=mini "
-                                         f"sweep_resume={d}"):
+    with pytest.raises(
+        ValueError,
+        match=r"grid is not the sweep's \(job 1 is \[seed=3\], in the sweep \[seed=2\]\); "
+        r"rerun the sweep's own command: multion train -m seed=1,2 sweep_name=mini "
+        f"sweep_resume={d}",
+    ):
         state.previous_sweep(d, [["seed=1"], ["seed=3"]])
     with pytest.raises(ValueError, match=r"\(3 jobs, the sweep has 2\)"):
         state.previous_sweep(d, [["seed=1"], ["seed=2"], ["seed=3"]])
@@ -299,33 +335,53 @@ def _fake_checkpoint(folder: Path, update: int, t: float, latest: bool = False, 
     from multion.train.checkpoint import CHECKPOINT_FORMAT
 
     folder.mkdir(parents=True, exist_ok=True)
-    ckpt = {"format": CHECKPOINT_FORMAT, "agent_name": "no_map", "model": {}, "aux": {}, "optimizer": {},
-            "update": update, "env_steps": 16 * update, "rng": {}, "env": {}, "storage": {}, "windows": {},
-            "world_size": 1, "num_envs": 2,
-            "config": {"agent": {"name": "no_map"}, "ppo": {"num_steps": 8}, "num_envs": 2, "total_steps": total}}
+    ckpt = {
+        "format": CHECKPOINT_FORMAT,
+        "agent_name": "no_map",
+        "model": {},
+        "aux": {},
+        "optimizer": {},
+        "update": update,
+        "env_steps": 16 * update,
+        "rng": {},
+        "env": {},
+        "storage": {},
+        "windows": {},
+        "world_size": 1,
+        "num_envs": 2,
+        "config": {"agent": {"name": "no_map"}, "ppo": {"num_steps": 8}, "num_envs": 2, "total_steps": total},
+    }
     for name in [f"ckpt_{update:06d}.pt"] + (["latest.pt"] if latest else []):
         torch.save(ckpt, folder / name)
         os.utime(folder / name, (t, t))
 
 
 def test_sweep_status_of_a_stopped_sweep(tmp_path, state):
-    d = _fake_sweep(tmp_path, "mini", "id-1", "2026-01-01T00:00:00",
-                    grid=[["seed=1"], ["seed=2"], ["seed=3"], ["seed=4"], ["seed=5"]])
+    d = _fake_sweep(
+        tmp_path,
+        "mini",
+        "id-1",
+        "2026-01-01T00:00:00",
+        grid=[["seed=1"], ["seed=2"], ["seed=3"], ["seed=4"], ["seed=5"]],
+    )
     now = time.time()
     _fake_checkpoint(d / "0" / "checkpoints", 10, now - 100, latest=True)  # finished: 160 of 160 steps
-    (d / "jobs" / "0000.json").write_text(json.dumps({"job": 0, "overrides": ["seed=1"], "status": "FINISHED",
-                                                      "run_id": "r0"}))
+    (d / "jobs" / "0000.json").write_text(
+        json.dumps({"job": 0, "overrides": ["seed=1"], "status": "FINISHED", "run_id": "r0"})
+    )
     for u in range(1, 5):  # stopped at update 4: 8 s per update, then a long gap before the last (a stop)
         _fake_checkpoint(d / "1" / "checkpoints", u, now - 1000 + 8 * u + (500 if u == 4 else 0), latest=u == 4)
-    (d / "jobs" / "0001.json").write_text(json.dumps({"job": 1, "overrides": ["seed=2"], "status": "STOPPED",
-                                                      "signal": "SIGTERM", "step": 64}))
+    (d / "jobs" / "0001.json").write_text(
+        json.dumps({"job": 1, "overrides": ["seed=2"], "status": "STOPPED", "signal": "SIGTERM", "step": 64})
+    )
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
         for u in (1, 2, 3):  # running: 4 s per update
             _fake_checkpoint(d / "2" / "checkpoints", u, now - 12 + 4 * u, latest=u == 3)
         (d / "2" / "checkpoints" / ".multion.lock").write_text(f"{sleeper.pid} {os.uname().nodename}\n")
-        (d / "jobs" / "0003.json").write_text(json.dumps({"job": 3, "overrides": ["seed=4"], "status": "FAILED",
-                                                          "error": "ValueError: bad"}))
+        (d / "jobs" / "0003.json").write_text(
+            json.dumps({"job": 3, "overrides": ["seed=4"], "status": "FAILED", "error": "ValueError: bad"})
+        )
         st = sweep_progress.sweep_status(d)
         text = sweep_progress.format_status(st)
     finally:
@@ -405,8 +461,9 @@ def test_sweep_status_times_a_waiting_job_by_the_jobs_most_like_it(tmp_path, sta
     for job, per_update in ((0, 2.0), (1, 8.0)):  # stopped: 16 steps per update -> 8 and 2 steps/s
         for u in range(1, 4):
             _fake_checkpoint(d / str(job) / "checkpoints", u, now - 100 + per_update * u, latest=u == 3)
-        (d / "jobs" / f"{job:04d}.json").write_text(json.dumps({"job": job, "overrides": grid[job],
-                                                               "status": "STOPPED", "step": 48}))
+        (d / "jobs" / f"{job:04d}.json").write_text(
+            json.dumps({"job": job, "overrides": grid[job], "status": "STOPPED", "step": 48})
+        )
     st = sweep_progress.sweep_status(d)
     rows = {r["job"]: r for r in st["jobs"]}
     assert rows[0]["rate"] == pytest.approx(8.0) and rows[1]["rate"] == pytest.approx(2.0)
@@ -416,9 +473,8 @@ def test_sweep_status_times_a_waiting_job_by_the_jobs_most_like_it(tmp_path, sta
 
 
 def test_slurm_launcher_requeues_by_default_and_the_commands_know_sweep_status():
-    from tests.experiments.test_submitit import _compose_hydra
-
     from multion.cli.main import COMMANDS
+    from tests.experiments.test_submitit import _compose_hydra
 
     lc = _compose_hydra(["hydra/launcher=slurm"]).hydra.launcher
     assert lc.max_num_timeout == 3 and lc.signal_delay_s == 120
@@ -446,11 +502,9 @@ def test_sweep_extend_continues_finished_jobs_to_a_larger_budget(tmp_path):
     p = _cli([*args, "total_steps=64", f"tracking.uri={store}", f"sweep_resume={sweep}"], tmp_path)
     assert p.returncode != 0 and "changes total_steps (the sweep's [32]); to continue" in p.stderr + p.stdout
     assert "add sweep_extend=true" in p.stderr + p.stdout
-    p = _cli([*args, "total_steps=16", f"tracking.uri={store}", f"sweep_resume={sweep}", "sweep_extend=true"],
-             tmp_path)
+    p = _cli([*args, "total_steps=16", f"tracking.uri={store}", f"sweep_resume={sweep}", "sweep_extend=true"], tmp_path)
     assert p.returncode != 0 and "total_steps must grow for every job" in p.stderr + p.stdout
-    p = _cli([*args, "total_steps=64", f"tracking.uri={store}", f"sweep_resume={sweep}", "sweep_extend=true"],
-             tmp_path)
+    p = _cli([*args, "total_steps=64", f"tracking.uri={store}", f"sweep_resume={sweep}", "sweep_extend=true"], tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "job 0: finished at 32 env steps; continues to total_steps=64" in p.stdout
     info = json.loads((sweep / "sweep.json").read_text())

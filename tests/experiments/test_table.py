@@ -8,9 +8,18 @@ from multion.experiments.table import TableError, mean_std, sweep_table, to_csv,
 def run(name, aux, seed, success, status="FINISHED", **extra):
     m = {"eval/success": success, "eval/progress": success + 0.1, "eval/spl": success / 2, "eval/ppl": success / 4}
     m.update(extra)
-    return {"run_id": f"id-{name}", "run_name": name, "status": status, "metrics": m,
-            "tags": {"factor.loss/aux": aux, "factor.seed": str(seed), "agent": "proj_neural_map",
-                     "aux_losses": aux.strip("[]") or "none"}}
+    return {
+        "run_id": f"id-{name}",
+        "run_name": name,
+        "status": status,
+        "metrics": m,
+        "tags": {
+            "factor.loss/aux": aux,
+            "factor.seed": str(seed),
+            "agent": "proj_neural_map",
+            "aux_losses": aux.strip("[]") or "none",
+        },
+    }
 
 
 def test_mean_std_sample_std():
@@ -20,15 +29,25 @@ def test_mean_std_sample_std():
 
 
 def test_rows_grouped_over_seeds():
-    runs = [run("a1", "[]", 1, 0.2), run("a2", "[]", 2, 0.4), run("b1", "[observed]", 1, 0.5),
-            run("b2", "[observed]", 2, 0.5), run("b3", "[observed]", 3, 0.8), run("c", "[]", 3, 0.9, status="FAILED")]
+    runs = [
+        run("a1", "[]", 1, 0.2),
+        run("a2", "[]", 2, 0.4),
+        run("b1", "[observed]", 1, 0.5),
+        run("b2", "[observed]", 2, 0.5),
+        run("b3", "[observed]", 3, 0.8),
+        run("c", "[]", 3, 0.9, status="FAILED"),
+    ]
     t = sweep_table(runs, sweep="s")
     assert t["columns"] == ["loss/aux"] and t["unfinished"] == ["c"]
     (ra, rb) = t["rows"]
     assert ra["key"] == ("[]",) and ra["n"] == 2
     assert ra["eval/success"][0] == pytest.approx(30.0) and ra["eval/success"][1] == pytest.approx(14.1421, abs=1e-3)
     assert ra["eval/progress"][0] == pytest.approx(40.0) and ra["eval/spl"][0] == pytest.approx(15.0)
-    assert rb["n"] == 3 and rb["eval/success"][0] == pytest.approx(60.0) and rb["eval/success"][1] == pytest.approx(17.3205, abs=1e-3)
+    assert (
+        rb["n"] == 3
+        and rb["eval/success"][0] == pytest.approx(60.0)
+        and rb["eval/success"][1] == pytest.approx(17.3205, abs=1e-3)
+    )
     md = to_markdown(t, paper="aux_losses")
     assert "| [] | 30.0 ± 14.1 | 40.0 ± 14.1 | 15.0 ± 7.1 | 7.5 ± 3.5 | 2 | 21.8 / 38.6 / 15.4 / 27.0 |" in md
     assert "| [observed] | 60.0 ± 17.3 |" in md and "22.4 / 40.2 / 16.2 / 28.9" in md
@@ -58,37 +77,104 @@ def test_table_command_on_a_store_with_known_metrics(tmp_path):
 
     def sweep(sweep_id, values):
         parent = build_tracker({"name": "mlflow", "uri": store})
-        pid = parent.start(params={"sweep": "known"}, tags={"sweep": "known", "sweep_id": sweep_id,
-                                                             "multion.role": "sweep"})
+        pid = parent.start(
+            params={"sweep": "known"}, tags={"sweep": "known", "sweep_id": sweep_id, "multion.role": "sweep"}
+        )
         for aux, seed, success, status in values:
             child = build_tracker({"name": "mlflow", "uri": store})
-            child.start(params={"seed": seed}, parent_run_id=pid, run_name=f"{aux}-{seed}",
-                        tags={"factor.loss/aux": aux, "factor.seed": str(seed), "agent": "no_map",
-                              "aux_losses": aux.strip("[]") or "none"})
+            child.start(
+                params={"seed": seed},
+                parent_run_id=pid,
+                run_name=f"{aux}-{seed}",
+                tags={
+                    "factor.loss/aux": aux,
+                    "factor.seed": str(seed),
+                    "agent": "no_map",
+                    "aux_losses": aux.strip("[]") or "none",
+                },
+            )
             if status == "FINISHED":
-                child.log_metrics({"eval/success": success, "eval/progress": success, "eval/spl": success / 2,
-                                   "eval/ppl": success / 2}, step=100)
+                child.log_metrics(
+                    {
+                        "eval/success": success,
+                        "eval/progress": success,
+                        "eval/spl": success / 2,
+                        "eval/ppl": success / 2,
+                    },
+                    step=100,
+                )
             child.end(status)
         parent.end("FINISHED")
 
     sweep("old", [("[]", 1, 0.9, "FINISHED")])
-    sweep("new", [("[]", 1, 0.1, "FINISHED"), ("[]", 2, 0.3, "FINISHED"), ("[observed]", 1, 0.5, "FINISHED"),
-                  ("[observed]", 2, 0.7, "FINISHED"), ("[observed]", 3, 0.0, "FAILED")])
-    p = subprocess.run([sys.executable, "-m", "multion", "table", "known", f"tracking.uri={store}", "format=csv",
-                        f"hydra.run.dir={tmp_path}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    sweep(
+        "new",
+        [
+            ("[]", 1, 0.1, "FINISHED"),
+            ("[]", 2, 0.3, "FINISHED"),
+            ("[observed]", 1, 0.5, "FINISHED"),
+            ("[observed]", 2, 0.7, "FINISHED"),
+            ("[observed]", 3, 0.0, "FAILED"),
+        ],
+    )
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "multion",
+            "table",
+            "known",
+            f"tracking.uri={store}",
+            "format=csv",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "4 finished runs, not finished: [observed]-3" in p.stdout
     rows = [ln for ln in p.stdout.splitlines() if ln.startswith("[")]
     # [] : success 10, 30 -> 20 +/- 14.1421; [observed]: 50, 70 -> 60 +/- 14.1421; SPL half of it
     assert rows[0].startswith("[],20.0000,14.1421,20.0000,14.1421,10.0000,7.0711")
     assert rows[1].startswith("[observed],60.0000,14.1421") and rows[1].endswith(",2")
-    p = subprocess.run([sys.executable, "-m", "multion", "table", "known", "sweep_id=old", f"tracking.uri={store}",
-                        f"hydra.run.dir={tmp_path}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "multion",
+            "table",
+            "known",
+            "sweep_id=old",
+            f"tracking.uri={store}",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert "| [] | 90.0 ± 0.0 | 90.0 ± 0.0 | 45.0 ± 0.0 | 45.0 ± 0.0 | 1 |" in p.stdout
     # the effect of the auxiliary losses with its Welch interval, and the paper's Table 2 beside it
-    p = subprocess.run([sys.executable, "-m", "multion", "table", "known", f"tracking.uri={store}", "contrast=loss/aux",
-                        "paper=agents", f"out_dir={tmp_path / 'out'}", f"hydra.run.dir={tmp_path}"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "multion",
+            "table",
+            "known",
+            f"tracking.uri={store}",
+            "contrast=loss/aux",
+            "paper=agents",
+            f"out_dir={tmp_path / 'out'}",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "| [] | 20.0 ± 14.1 | 20.0 ± 14.1 | 10.0 ± 7.1 | 10.0 ± 7.1 | 2 | 16.7 / 33.7 / 13.1 / 26.0 |" in p.stdout
     assert "| [observed] | +40.0 [-20.8, +100.8] | +40.0 [-20.8, +100.8] | 2 vs 2 |" in p.stdout
@@ -106,10 +192,12 @@ def test_welch_interval_by_hand():
     # unequal sizes: a = [1, 2, 3] (var 1), b = [0, 4] (var 8): se^2 = 1/3 + 4, df = se^4 / ((1/3)^2/2 + 4^2/1)
     d, lo, hi, df = welch_interval([1.0, 2.0, 3.0], [0.0, 4.0])
     se2 = 1 / 3 + 4
-    assert d == pytest.approx(0.0) and df == pytest.approx(se2 ** 2 / ((1 / 3) ** 2 / 2 + 16), rel=1e-9)
+    assert d == pytest.approx(0.0) and df == pytest.approx(se2**2 / ((1 / 3) ** 2 / 2 + 16), rel=1e-9)
     from scipy import stats
-    assert hi == pytest.approx(stats.t.ppf(0.975, df) * se2 ** 0.5, rel=1e-9) and lo == pytest.approx(-hi)
+
+    assert hi == pytest.approx(stats.t.ppf(0.975, df) * se2**0.5, rel=1e-9) and lo == pytest.approx(-hi)
     import math
+
     assert math.isnan(welch_interval([1.0], [2.0, 3.0])[1])  # one seed: no interval
     assert welch_interval([5.0, 5.0], [2.0, 2.0])[1:3] == (3.0, 3.0)
 
@@ -122,8 +210,15 @@ def test_contrasts_per_agent():
         x["tags"]["factor.agent"] = agent
         return x
 
-    runs = [r("no_map", "[]", 0, 0.1), r("no_map", "[]", 1, 0.3), r("no_map", "[d]", 0, 0.5), r("no_map", "[d]", 1, 0.7),
-            r("pnm", "[]", 0, 0.2), r("pnm", "[d]", 0, 0.2), r("pnm", "[d]", 1, 0.4)]
+    runs = [
+        r("no_map", "[]", 0, 0.1),
+        r("no_map", "[]", 1, 0.3),
+        r("no_map", "[d]", 0, 0.5),
+        r("no_map", "[d]", 1, 0.7),
+        r("pnm", "[]", 0, 0.2),
+        r("pnm", "[d]", 0, 0.2),
+        r("pnm", "[d]", 1, 0.4),
+    ]
     c = contrasts(runs, "loss/aux", sweep="s")
     assert c["baseline"] == "[]" and c["others"] == ["agent"]
     (a, b) = c["rows"]
@@ -131,10 +226,17 @@ def test_contrasts_per_agent():
     assert a["eval/success"][0] == pytest.approx(40.0) and a["eval/success"][1] == pytest.approx(-20.8487, abs=1e-3)
     assert b["key"] == ("pnm",) and b["eval/success"][0] == pytest.approx(10.0)
     md = contrasts_markdown(c)
-    assert "| no_map | [d] | +40.0 [-20.8, +100.8] | 2 vs 2 |" in md and "| pnm | [d] | +10.0 [n/a: < 2 seeds] | 2 vs 1 |" in md
-    with pytest.raises(TableError, match=r"contrast='seedz' is not a factor of sweep 's'; its factors: agent, loss/aux"):
+    assert (
+        "| no_map | [d] | +40.0 [-20.8, +100.8] | 2 vs 2 |" in md
+        and "| pnm | [d] | +10.0 [n/a: < 2 seeds] | 2 vs 1 |" in md
+    )
+    with pytest.raises(
+        TableError, match=r"contrast='seedz' is not a factor of sweep 's'; its factors: agent, loss/aux"
+    ):
         contrasts(runs, "seedz", sweep="s")
-    with pytest.raises(TableError, match=r"contrast_baseline='\[x\]' is not a level of 'loss/aux'.*levels: \[\], \[d\]"):
+    with pytest.raises(
+        TableError, match=r"contrast_baseline='\[x\]' is not a level of 'loss/aux'.*levels: \[\], \[d\]"
+    ):
         contrasts(runs, "loss/aux", baseline="[x]", sweep="s")
 
 

@@ -45,9 +45,24 @@ def test_video_of_a_trained_checkpoint(tmp_path):
 
     res = Trainer(tiny_cfg(tmp_path, total_steps=12)).train()
     out, strip = tmp_path / "ep.gif", tmp_path / "strip.png"
-    p = subprocess.run([sys.executable, "-m", "multion", "video", f"checkpoint={res['checkpoint']}", "episode=0",
-                        f"out={out}", f"strip={strip}", "strip_steps=[0,2,100]", f"hydra.run.dir={tmp_path}"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "multion",
+            "video",
+            f"checkpoint={res['checkpoint']}",
+            "episode=0",
+            f"out={out}",
+            f"strip={strip}",
+            "strip_steps=[0,2,100]",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     import imageio.v2 as imageio
     from PIL import Image
@@ -58,7 +73,19 @@ def test_video_of_a_trained_checkpoint(tmp_path):
     assert frames[0].shape[0] == 256 + 22 and frames[0].shape[1] > 3 * 256
     w, h = Image.open(strip).size
     assert w == frames[0].shape[1] and h == (256 + 22) * len({0, min(2, n - 1), n - 1})
-    bad = subprocess.run([sys.executable, "-m", "multion", "video", f"checkpoint={res['checkpoint']}",
-                          "out=x.avi", f"hydra.run.dir={tmp_path}"], cwd=tmp_path, capture_output=True, text=True,
-                         timeout=300)
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "multion",
+            "video",
+            f"checkpoint={res['checkpoint']}",
+            "out=x.avi",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert bad.returncode != 0 and ".gif or .mp4" in bad.stderr

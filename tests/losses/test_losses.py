@@ -8,6 +8,7 @@ import pytest
 import torch
 from torch import nn
 
+import multion.sim.task_sensors  # noqa: F401  (registers the label sensors)
 from multion.core.registry import RegistryError
 from multion.losses import (
     AUX_LOSSES,
@@ -23,7 +24,6 @@ from multion.losses import (
     weight_at,
 )
 from multion.sim.sensors import SENSORS
-import multion.sim.task_sensors  # noqa: F401  (registers the label sensors)
 
 
 # -- PPO ------------------------------------------------------------------------------------
@@ -135,10 +135,13 @@ def build(name, **overrides):
     return AUX_LOSSES.build(name, AUX_LOSSES.make_config(name, overrides), H)
 
 
-@pytest.mark.parametrize("name,cls,key,classes", [
-    ("direction", DirectionLoss, "direction_label", 12),
-    ("distance", DistanceLoss, "distance_label", 36),
-])
+@pytest.mark.parametrize(
+    "name,cls,key,classes",
+    [
+        ("direction", DirectionLoss, "direction_label", 12),
+        ("distance", DistanceLoss, "distance_label", 36),
+    ],
+)
 def test_direction_distance_count_only_observed_steps(name, cls, key, classes):
     torch.manual_seed(1)
     loss_fn = build(name)
@@ -235,7 +238,7 @@ def test_aux_heads_are_initialised_as_the_reference_or_as_torch(name):
 
 
 def test_every_registered_aux_loss_config_matches_constructor():
-    # STYLE rule 4 and rule 7: config built by name, first field the name, required sensors exist.
+    # docs/architecture.md, rule 4 and rule 7: config built by name, first field the name, required sensors exist.
     for name in AUX_LOSSES.names():
         cfg_cls = AUX_LOSSES.config_class(name)
         first = dataclasses.fields(cfg_cls)[0]

@@ -128,7 +128,7 @@ def test_mixed_goal_counts_in_one_batch():
     np.testing.assert_allclose(v["spl"], [1, 0.75, 0.5, 0, 0])
     np.testing.assert_allclose(v["ppl"], [1, 0.75, 0.5, 0.25, 2 / 3 * 7 / 9])
     # The same values as computing each episode alone (no cross-env leakage).
-    for i, ep in enumerate(episodes):
+    for i in range(len(episodes)):
         alone = compute_metrics(ALL, stats.select([i]))
         for name in ALL:
             assert alone[name] == pytest.approx(v[name][i])
@@ -212,9 +212,7 @@ def test_build_metrics_from_hydra_style_mapping():
 
 def test_summarize_means_over_episodes():
     # Per-episode final values from the worked cases: mean SPL over (1, 0.5, 0, 0) = 0.375.
-    per_episode = [
-        {k: float(a[0]) for k, a in values([ep]).items()} for ep in (PERFECT, DOUBLE, WRONG_FOUND, TIMEOUT)
-    ]
+    per_episode = [{k: float(a[0]) for k, a in values([ep]).items()} for ep in (PERFECT, DOUBLE, WRONG_FOUND, TIMEOUT)]
     table = summarize(per_episode)
     assert table["spl"] == pytest.approx(0.375)
     assert table["success"] == pytest.approx(0.5)
@@ -234,7 +232,7 @@ def test_all_standard_metrics_registered():
 
 
 def test_every_registered_config_matches_its_constructor():
-    # STYLE rule 4: config dataclass and constructor cannot drift; build each through the
+    # docs/architecture.md, rule 4: config dataclass and constructor cannot drift; build each through the
     # Hydra-style path and check the first field is the registered name.
     metrics = build_metrics({n: {"name": n} for n in METRICS.names()})
     stats = make_stats([PERFECT, TIMEOUT])

@@ -25,8 +25,10 @@ def storey(y: float) -> List[trimesh.Trimesh]:
     t, h = WALL_T, WALL_H
     return [
         box((0, y - 0.1, 0), (W, y, D)),  # slab
-        box((0, y, 0), (W, y + h, t)), box((0, y, D - t), (W, y + h, D)),
-        box((0, y, 0), (t, y + h, D)), box((W - t, y, 0), (W, y + h, D)),
+        box((0, y, 0), (W, y + h, t)),
+        box((0, y, D - t), (W, y + h, D)),
+        box((0, y, 0), (t, y + h, D)),
+        box((W - t, y, 0), (W, y + h, D)),
         box((W / 2 - t / 2, y, 0), (W / 2 + t / 2, y + h, 2.0)),
         box((W / 2 - t / 2, y, 3.0), (W / 2 + t / 2, y + h, D)),
     ]
@@ -58,13 +60,21 @@ def write_episodes(path, episodes: Sequence[dict]) -> str:
         info = {"geodesic_distance": 1.0}
         if e.get("reference_lengths"):
             info["reference_lengths"] = list(e["reference_lengths"])
-        out.append({
-            "episode_id": str(e.get("episode_id", i)), "scene_id": e["scene_id"],
-            "start_position": list(e["start"]), "start_rotation": [0, 0, 0, 1], "info": info,
-            "start_room": None, "shortest_paths": [[]],
-            "goals": [{"object_category": c, "position": list(p), "radius": None, "room_id": None,
-                       "room_name": None} for c, p in e["goals"]],
-        })
+        out.append(
+            {
+                "episode_id": str(e.get("episode_id", i)),
+                "scene_id": e["scene_id"],
+                "start_position": list(e["start"]),
+                "start_rotation": [0, 0, 0, 1],
+                "info": info,
+                "start_room": None,
+                "shortest_paths": [[]],
+                "goals": [
+                    {"object_category": c, "position": list(p), "radius": None, "room_id": None, "room_name": None}
+                    for c, p in e["goals"]
+                ],
+            }
+        )
     with gzip.open(path, "wt") as f:
         json.dump({"episodes": out}, f)
     return str(path)

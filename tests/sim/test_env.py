@@ -7,16 +7,29 @@ import pytest
 
 import multion  # noqa: F401  (registers multion/MultiON-v0)
 from multion.agents import AGENTS
-from multion.train.evaluate import evaluate, summarize
 from multion.sim.env import make_vector_env
+from multion.train.evaluate import evaluate, summarize
 
 SMALL = {
     "scene": {"name": "procedural", "min_rooms": 2, "max_rooms": 3, "min_area": 30.0, "max_area": 45.0},
     "dataset": {"split": "val", "num_episodes": 6, "num_scenes": 2, "num_goals": 2, "max_distance": 8.0},
     "renderer": {"name": "open3d", "width": 32, "height": 32},
-    "sensors": {k: {"name": k} for k in ["rgb", "depth", "target_class", "previous_action", "gps", "compass",
-                                            "oracle_map", "oracle_ego_map", "observed_label", "direction_label",
-                                            "distance_label"]},
+    "sensors": {
+        k: {"name": k}
+        for k in [
+            "rgb",
+            "depth",
+            "target_class",
+            "previous_action",
+            "gps",
+            "compass",
+            "oracle_map",
+            "oracle_ego_map",
+            "observed_label",
+            "direction_label",
+            "distance_label",
+        ]
+    },
     "task": {"max_steps": 40},
 }
 
@@ -33,7 +46,7 @@ def test_spaces_and_observations(venv):
         assert obs[k].shape == (3,) + space.shape, k
         for i in range(3):
             assert space.contains(obs[k][i]), k
-    assert venv.observation_space[ "rgb"].shape == (3, 32, 32, 3)
+    assert venv.observation_space["rgb"].shape == (3, 32, 32, 3)
     assert list(info["episode_id"]) == [venv.episodes[i].episode_id for i in range(3)]
     assert (obs["previous_action"] == 0).all()
 
@@ -42,7 +55,7 @@ def test_step_autoreset_same_step(venv):
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
     ended = 0
-    for t in range(60):
+    for _ in range(60):
         obs, rew, term, trunc, infos = venv.step(rng.integers(1, 4, size=3))
         assert rew.shape == (3,) and rew.dtype == np.float32
         if "final_info" in infos:
@@ -61,7 +74,7 @@ def test_gymnasium_make_single_env():
     obs, info = env.reset(seed=1)
     assert env.observation_space.contains(obs)
     total = 0
-    for t in range(100):
+    for _ in range(100):
         obs, r, term, trunc, info = env.step(1)
         total += 1
         if term or trunc:

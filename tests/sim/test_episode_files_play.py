@@ -11,7 +11,6 @@ import pytest
 from multion.sim.dataset import DatasetConfig, SceneMismatchError, load_dataset
 from multion.sim.episode_files import load_episode_file, save_episodes
 from multion.sim.navigation import NavigationConfig
-
 from tests.sim.house_meshes import STOREY, WALL_T, house, to_z_up, write_episodes
 
 SMALL = dict(name="procedural", min_rooms=2, max_rooms=2, min_area=30, max_area=40, num_val_scenes=1)
@@ -47,20 +46,31 @@ def test_round_trip_procedural_records_its_scene_config(tmp_path):
     ef = load_episode_file(str(path))
     assert ef.scene["min_rooms"] == 2 and ef.navigation["cell_size"] == 0.05
     # another procedural config is named, not reported as a start off the grid
-    with pytest.raises(SceneMismatchError, match=r"scene procedural/val/0 was generated with scene.min_rooms=2 "
-                                                 r"scene.max_rooms=2 scene.min_area=30 scene.max_area=40, this run "
-                                                 r"has scene.min_rooms=4 scene.max_rooms=7"):
+    with pytest.raises(
+        SceneMismatchError,
+        match=r"scene procedural/val/0 was generated with scene.min_rooms=2 "
+        r"scene.max_rooms=2 scene.min_area=30 scene.max_area=40, this run "
+        r"has scene.min_rooms=4 scene.max_rooms=7",
+    ):
         load_dataset(DatasetConfig(path=str(path)), None)
     # the scene counts do not change a scene: not a mismatch
     load_dataset(DatasetConfig(path=str(path)), {**SMALL, "num_val_scenes": 5})
-    with pytest.raises(SceneMismatchError, match=r"made with navigation.cell_size=0.05, this run has "
-                                                 r"navigation.cell_size=0.1"):
+    with pytest.raises(
+        SceneMismatchError,
+        match=r"made with navigation.cell_size=0.05, this run has "
+        r"navigation.cell_size=0.1",
+    ):
         load_dataset(DatasetConfig(path=str(path)), SMALL, NavigationConfig(cell_size=0.1))
 
 
-@pytest.mark.parametrize("name,options", [
-    ("house.glb", {}), ("house_zup.ply", {"up_axis": "z"}), ("house_cm.obj", {"scale": 0.01}),
-])
+@pytest.mark.parametrize(
+    "name,options",
+    [
+        ("house.glb", {}),
+        ("house_zup.ply", {"up_axis": "z"}),
+        ("house_cm.obj", {"scale": 0.01}),
+    ],
+)
 def test_round_trip_meshes(tmp_path, meshes, name, options):
     cfg = {"name": "mesh", "path": str(meshes / name), **options}
     # played with the options the file records, whatever the run's default scene is
@@ -80,16 +90,20 @@ def test_a_relative_scene_path_resolves_from_the_current_folder(tmp_path, meshes
 
 
 def test_a_file_made_elsewhere_plays_with_the_run_s_mesh_options(tmp_path, meshes):
-    path = write_episodes(tmp_path / "ext.json.gz", [
-        {"scene_id": "house_zup.ply", "start": (1.5, 0.0, 2.5), "goals": [("cylinder_red", (6.5, 0.0, 2.5))]},
-    ])
-    from multion.sim.floors import MeshWarning, _REGISTRY
+    path = write_episodes(
+        tmp_path / "ext.json.gz",
+        [
+            {"scene_id": "house_zup.ply", "start": (1.5, 0.0, 2.5), "goals": [("cylinder_red", (6.5, 0.0, 2.5))]},
+        ],
+    )
+    from multion.sim.floors import _REGISTRY, MeshWarning
 
     _REGISTRY.clear()
     with pytest.warns(MeshWarning, match=r"house_zup.ply: .*the up axis looks wrong; try scene.up_axis=z"):
         load_dataset(DatasetConfig(path=path, scenes_dir=str(meshes)), None)  # y-up: the house lies on its side
-    eps, _, _ = load_dataset(DatasetConfig(path=path, scenes_dir=str(meshes)),
-                             {"name": "mesh", "path": "unused", "up_axis": "z"})
+    eps, _, _ = load_dataset(
+        DatasetConfig(path=path, scenes_dir=str(meshes)), {"name": "mesh", "path": "unused", "up_axis": "z"}
+    )
     assert len(eps) == 1 and eps[0].reference_lengths[0] > 4.9
 
 
@@ -104,14 +118,37 @@ def test_empty_episode_file_is_named(tmp_path):
 def test_snapping_skipping_and_strict(tmp_path, meshes, capsys):
     sid = "house.glb"
     near_wall = (WALL_T + 0.12, 0.0, 2.5)  # 12 cm from a wall: valid for a 0.1 m agent, not on the eroded grid
-    path = write_episodes(tmp_path / "f.json.gz", [
-        {"episode_id": "snapped", "scene_id": sid, "start": near_wall, "goals": [("cylinder_red", (6.5, 0.0, 2.5))],
-         "reference_lengths": [99.0]},
-        {"episode_id": "exact", "scene_id": sid, "start": (1.5, 0.0, 2.5), "goals": [("cylinder_red", (6.5, 0.0, 2.5))],
-         "reference_lengths": [99.0]},
-        {"episode_id": "outside", "scene_id": sid, "start": (1.5, 0.0, 2.5), "goals": [("cylinder_red", (9.0, 0.0, 2.5))]},
-        {"episode_id": "floating", "scene_id": sid, "start": (1.5, 1.2, 2.5), "goals": [("cylinder_red", (6.5, 1.2, 2.5))]},
-    ])
+    path = write_episodes(
+        tmp_path / "f.json.gz",
+        [
+            {
+                "episode_id": "snapped",
+                "scene_id": sid,
+                "start": near_wall,
+                "goals": [("cylinder_red", (6.5, 0.0, 2.5))],
+                "reference_lengths": [99.0],
+            },
+            {
+                "episode_id": "exact",
+                "scene_id": sid,
+                "start": (1.5, 0.0, 2.5),
+                "goals": [("cylinder_red", (6.5, 0.0, 2.5))],
+                "reference_lengths": [99.0],
+            },
+            {
+                "episode_id": "outside",
+                "scene_id": sid,
+                "start": (1.5, 0.0, 2.5),
+                "goals": [("cylinder_red", (9.0, 0.0, 2.5))],
+            },
+            {
+                "episode_id": "floating",
+                "scene_id": sid,
+                "start": (1.5, 1.2, 2.5),
+                "goals": [("cylinder_red", (6.5, 1.2, 2.5))],
+            },
+        ],
+    )
     eps, _, grids = load_dataset(DatasetConfig(path=path, scenes_dir=str(meshes)), None)
     out = capsys.readouterr().out
     assert [e.episode_id for e in eps] == ["snapped", "exact"]
@@ -128,7 +165,9 @@ def test_snapping_skipping_and_strict(tmp_path, meshes, capsys):
     # a larger snap distance takes the goal outside the house back in
     eps, _, _ = load_dataset(DatasetConfig(path=path, scenes_dir=str(meshes), snap_distance=1.5), None)
     assert "outside" in [e.episode_id for e in eps]
-    with pytest.raises(ValueError, match=r"episode 'snapped'.*1 point\(s\) off the navigable area.*dataset.strict=true"):
+    with pytest.raises(
+        ValueError, match=r"episode 'snapped'.*1 point\(s\) off the navigable area.*dataset.strict=true"
+    ):
         load_dataset(DatasetConfig(path=path, scenes_dir=str(meshes), strict=True), None)
     with pytest.raises(ValueError, match=r"dataset.snap_distance=-1 is invalid"):
         load_dataset(DatasetConfig(path=path, scenes_dir=str(meshes), snap_distance=-1), None)
@@ -138,20 +177,42 @@ def test_episodes_on_the_upper_floor_play_there(tmp_path, meshes, capsys):
     from multion.sim.env import make_vector_env
 
     up = STOREY + 0.07  # a navmesh point a little above the floor, as habitat writes them
-    path = write_episodes(tmp_path / "two.json.gz", [
-        {"episode_id": "ground", "scene_id": "two.glb", "start": (1.5, 0.07, 2.5), "goals": [("cylinder_red", (6.5, 0.07, 2.5))]},
-        {"episode_id": "upstairs", "scene_id": "two.glb", "start": (1.5, up, 2.5),
-         "goals": [("cylinder_red", (6.5, up, 2.5)), ("cylinder_blue", (6.5, up, 0.8))]},
-        {"episode_id": "stairs", "scene_id": "two.glb", "start": (1.5, up, 2.5), "goals": [("cylinder_red", (6.5, 0.07, 2.5))]},
-    ])
+    path = write_episodes(
+        tmp_path / "two.json.gz",
+        [
+            {
+                "episode_id": "ground",
+                "scene_id": "two.glb",
+                "start": (1.5, 0.07, 2.5),
+                "goals": [("cylinder_red", (6.5, 0.07, 2.5))],
+            },
+            {
+                "episode_id": "upstairs",
+                "scene_id": "two.glb",
+                "start": (1.5, up, 2.5),
+                "goals": [("cylinder_red", (6.5, up, 2.5)), ("cylinder_blue", (6.5, up, 0.8))],
+            },
+            {
+                "episode_id": "stairs",
+                "scene_id": "two.glb",
+                "start": (1.5, up, 2.5),
+                "goals": [("cylinder_red", (6.5, 0.07, 2.5))],
+            },
+        ],
+    )
     eps, scenes, grids = load_dataset(DatasetConfig(path=path, scenes_dir=str(meshes)), None)
     out = capsys.readouterr().out
     assert "skipped episode 'stairs'" in out and "stairs are not modelled" in out and "is on floor 0" in out
     assert [e.scene_id for e in eps] == ["two.glb", "two.glb#floor1"]
     assert [s.scene_id for s in scenes] == ["two.glb", "two.glb#floor1"]
     assert [g.floor_height for g in grids] == pytest.approx([0.0, STOREY])
-    env = make_vector_env({"dataset": {"path": path, "scenes_dir": str(meshes)}, "num_envs": 2,
-                           "renderer": {"name": "open3d", "width": 16, "height": 16}})
+    env = make_vector_env(
+        {
+            "dataset": {"path": path, "scenes_dir": str(meshes)},
+            "num_envs": 2,
+            "renderer": {"name": "open3d", "width": 16, "height": 16},
+        }
+    )
     env.reset(seed=0)
     eps = env.episodes
     assert env.sim.scene_index.tolist() == [0, 1]
@@ -174,9 +235,15 @@ def test_generated_on_the_upper_floor(tmp_path, meshes):
 
 
 def test_challenge_like_file_without_its_scenes_still_names_the_missing_house(tmp_path):
-    path = write_episodes(tmp_path / "val.json.gz", [
-        {"scene_id": "mp3d/QUCTc6BB5sX/QUCTc6BB5sX.glb", "start": (0.0, 0.155, 0.0),
-         "goals": [("cylinder_red", (3.0, 0.155, 0.0))]},
-    ])
+    path = write_episodes(
+        tmp_path / "val.json.gz",
+        [
+            {
+                "scene_id": "mp3d/QUCTc6BB5sX/QUCTc6BB5sX.glb",
+                "start": (0.0, 0.155, 0.0),
+                "goals": [("cylinder_red", (3.0, 0.155, 0.0))],
+            },
+        ],
+    )
     with pytest.raises(ValueError, match=r"scene 'mp3d/QUCTc6BB5sX/QUCTc6BB5sX.glb' not found.*licence"):
         load_dataset(DatasetConfig(path=path, scenes_dir=str(tmp_path)), None)

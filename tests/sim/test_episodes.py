@@ -11,19 +11,19 @@ import numpy as np
 import pytest
 import trimesh
 
+from multion.sim.episode_files import load_episodes, save_episodes
 from multion.sim.episodes import (
+    MIN_SEPARATION,
     Episode,
     EpisodeDataset,
     EpisodeFileError,
     EpisodeGeneratorConfig,
-    MIN_SEPARATION,
     generate_episodes,
     heading_to_quaternion,
     quaternion_to_heading,
     resolve_scene_source,
     validate_episode,
 )
-from multion.sim.episode_files import load_episodes, save_episodes
 from multion.sim.navigation import NavGrid
 from multion.sim.procedural import ProceduralSceneConfig, ProceduralSceneSource
 from multion.sim.scene import GoalObject, Scene, SceneError, SceneSource
@@ -154,7 +154,9 @@ def test_generated_episodes_and_the_task_measure_the_same_lengths(source, val3):
     from multion.sim.task import MultiONTask, TaskConfig
 
     scene_ids = sorted({e.scene_id for e in val3})
-    sim = Simulator([source.load(s) for s in scene_ids], 1, renderer=RENDERERS.typed({"name": "open3d", "width": 16, "height": 16}))
+    sim = Simulator(
+        [source.load(s) for s in scene_ids], 1, renderer=RENDERERS.typed({"name": "open3d", "width": 16, "height": 16})
+    )
     task = MultiONTask(TaskConfig(), sim, None)
     for ep in val3:
         bare = Episode(ep.episode_id, ep.scene_id, ep.start_position, ep.start_rotation, ep.goals, [], ep.info)
@@ -167,14 +169,22 @@ def test_an_episode_file_is_played_with_its_stored_lengths(tmp_path, grids, val3
     from multion.sim.env import make_vector_env
 
     stored = [[round(v + 1.0 + 0.5 * j, 3) for j, v in enumerate(ep.reference_lengths)] for ep in val3[:2]]
-    eps = [Episode(ep.episode_id, ep.scene_id, ep.start_position, ep.start_rotation, ep.goals, lengths, {})
-           for ep, lengths in zip(val3, stored)]
+    eps = [
+        Episode(ep.episode_id, ep.scene_id, ep.start_position, ep.start_rotation, ep.goals, lengths, {})
+        for ep, lengths in zip(val3, stored)
+    ]
     path = tmp_path / "stored.json.gz"
     save_episodes(str(path), eps)
     scene = {"name": "procedural", **{f.name: getattr(SMALL, f.name) for f in dataclasses.fields(SMALL)}}
-    env = make_vector_env({"scene": scene, "dataset": {"path": str(path), "split": "val"},
-                           "renderer": {"name": "open3d", "width": 16, "height": 16},
-                           "sensors": {"target_class": {"name": "target_class"}}}, num_envs=2)
+    env = make_vector_env(
+        {
+            "scene": scene,
+            "dataset": {"path": str(path), "split": "val"},
+            "renderer": {"name": "open3d", "width": 16, "height": 16},
+            "sensors": {"target_class": {"name": "target_class"}},
+        },
+        num_envs=2,
+    )
     env.reset(seed=0)
     for i, ep in enumerate(val3[:2]):
         assert env.task.episodes[i].episode_id == ep.episode_id
@@ -271,7 +281,9 @@ def _challenge_episode(**overrides):
 
 
 def _write_challenge(path, episodes):
-    table = {f"cylinder_{c}": i for i, c in enumerate(["red", "green", "blue", "yellow", "white", "pink", "black", "cyan"])}
+    table = {
+        f"cylinder_{c}": i for i, c in enumerate(["red", "green", "blue", "yellow", "white", "pink", "black", "cyan"])
+    }
     data = {"category_to_task_category_id": table, "category_to_mp3d_category_id": table, "episodes": episodes}
     with gzip.open(path, "wt") as f:
         json.dump(data, f)
@@ -394,8 +406,7 @@ def two_rooms():
 
 
 def _ep(start, goals):
-    return Episode("ep7", "test/two_rooms", start, heading_to_quaternion(0.0),
-                   [GoalObject(c, p) for c, p in goals])
+    return Episode("ep7", "test/two_rooms", start, heading_to_quaternion(0.0), [GoalObject(c, p) for c, p in goals])
 
 
 def test_validate_episode_accepts_a_good_episode(two_rooms):
@@ -407,7 +418,9 @@ def test_validate_episode_accepts_a_good_episode(two_rooms):
 
 def test_validate_episode_catches_goal_off_the_navigable_area(two_rooms):
     ep = _ep([-3.5, 0, 0], [(0, [-2.5, 0, 0]), (2, [0.0, 0, 0])])  # between the rooms: no floor
-    with pytest.raises(ValueError, match=r"'ep7'.*goal 2 \(cylinder_blue at \(0\.000, 0\.000, 0\.000\)\).*not on the navigable"):
+    with pytest.raises(
+        ValueError, match=r"'ep7'.*goal 2 \(cylinder_blue at \(0\.000, 0\.000, 0\.000\)\).*not on the navigable"
+    ):
         validate_episode(ep, two_rooms)
     ep = _ep([-3.5, 0, 0], [(4, [-1.0, 0, 0])])  # inside room A's wall
     with pytest.raises(ValueError, match=r"cylinder_white.*not on the navigable"):

@@ -19,7 +19,6 @@ from multion.sim.floors import (
 from multion.sim.mesh_scene import MeshSceneConfig, MeshSceneSource, load_mesh_scene
 from multion.sim.navigation import NavGrid
 from multion.sim.scene import SceneError
-
 from tests.sim.house_meshes import STOREY, WALL_T, box, floating_box, house, to_z_up
 
 
@@ -83,8 +82,10 @@ def test_house_on_its_side_warns_that_the_up_axis_looks_wrong(tmp_path, written,
     _, warned = _load(path, up_axis=written)
     assert warned == []
     _, warned = _load(path, up_axis=read)
-    assert any("faces sideways" in w and "up axis looks wrong" in w and f"scene.up_axis={written}" in w
-               and path.name in w for w in warned), warned
+    assert any(
+        "faces sideways" in w and "up axis looks wrong" in w and f"scene.up_axis={written}" in w and path.name in w
+        for w in warned
+    ), warned
 
 
 def test_small_navigable_share_warns(tmp_path):
@@ -99,21 +100,32 @@ def test_small_navigable_share_warns(tmp_path):
 
 def test_malformed_ply_names_the_file_and_the_missing_property(tmp_path):
     path = tmp_path / "bad.ply"
-    path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float a\nproperty float b\nproperty float c\n"
-                    "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 0 1\n3 0 1 2\n")
-    with pytest.raises(SceneError, match=r"bad.ply: it is not a valid PLY file: its vertex element lacks the "
-                                         r"properties x, y, z \(it has: a, b, c\)"):
+    path.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float a\nproperty float b\nproperty float c\n"
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 0 1\n3 0 1 2\n"
+    )
+    with pytest.raises(
+        SceneError,
+        match=r"bad.ply: it is not a valid PLY file: its vertex element lacks the "
+        r"properties x, y, z \(it has: a, b, c\)",
+    ):
         load_mesh_scene(str(path))
     path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n")
     with pytest.raises(SceneError, match=r"bad.ply: it is not a valid PLY file: its header has no 'end_header'"):
         load_mesh_scene(str(path))
 
 
-@pytest.mark.parametrize("content,message", [
-    (b"", r"empty.glb is empty \(0 bytes\)"),
-    (b"glTF\x02\x00\x00\x00", r"empty.glb: it is truncated"),
-    (b"glTF\x02\x00\x00\x00\xff\xff\x00\x00" + b"\x00" * 12, r"empty.glb: it is truncated: its header says 65535 bytes"),
-])
+@pytest.mark.parametrize(
+    "content,message",
+    [
+        (b"", r"empty.glb is empty \(0 bytes\)"),
+        (b"glTF\x02\x00\x00\x00", r"empty.glb: it is truncated"),
+        (
+            b"glTF\x02\x00\x00\x00\xff\xff\x00\x00" + b"\x00" * 12,
+            r"empty.glb: it is truncated: its header says 65535 bytes",
+        ),
+    ],
+)
 def test_empty_or_truncated_glb_is_named(tmp_path, content, message):
     path = tmp_path / "empty.glb"
     path.write_bytes(content)

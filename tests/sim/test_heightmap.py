@@ -83,13 +83,16 @@ def check(stats):
 
 
 def pair(scenes, **cfg):
-    return (Open3DRenderer(Open3DRendererConfig(**cfg), scenes),
-            HeightmapRenderer(HeightmapRendererConfig(**cfg), scenes))
+    return (
+        Open3DRenderer(Open3DRendererConfig(**cfg), scenes),
+        HeightmapRenderer(HeightmapRendererConfig(**cfg), scenes),
+    )
 
 
 # -- equality with open3d -------------------------------------------------------------------------
-@pytest.mark.parametrize("case,size,hfov", [(0, 32, 60.0), (1, 64, 79.0), (2, 128, 90.0), (3, 64, 60.0),
-                                            (4, 128, 79.0), (5, 32, 90.0)])
+@pytest.mark.parametrize(
+    "case,size,hfov", [(0, 32, 60.0), (1, 64, 79.0), (2, 128, 90.0), (3, 64, 60.0), (4, 128, 79.0), (5, 32, 90.0)]
+)
 def test_equal_to_open3d_on_random_poses(houses, case, size, hfov):
     scenes, grids = houses
     rng = np.random.default_rng(case)
@@ -139,8 +142,9 @@ def test_axis_aligned_rays_odd_sizes_and_cameras_outside(houses):
     th = np.tile([0.0, np.pi / 2, np.pi, -np.pi / 2], 2)
     lo, hi = scenes[0].bounds
     mid = (lo + hi) / 2
-    outside = np.array([[lo[0] - 3.0, 0.0, mid[2]], [mid[0], 0.0, hi[2] + 2.0], [mid[0], 4.0, mid[2]],
-                        [hi[0] + 1.0, 3.0, hi[2] + 1.0]])
+    outside = np.array(
+        [[lo[0] - 3.0, 0.0, mid[2]], [mid[0], 0.0, hi[2] + 2.0], [mid[0], 4.0, mid[2]], [hi[0] + 1.0, 3.0, hi[2] + 1.0]]
+    )
     pos = np.concatenate([pos, outside])
     th = np.concatenate([th, [-np.pi / 2, 0.0, 0.3, np.pi / 4]])
     si = np.zeros(len(pos), np.int64)
@@ -155,7 +159,9 @@ def test_registered_config_checked_like_open3d(houses):
     assert RENDERERS.get("heightmap") is HeightmapRenderer
     cfg = RENDERERS.make_config("heightmap", {"width": 40, "height": 24, "hfov": 90.0})
     r = RENDERERS.get("heightmap")(cfg, scenes[:1])
-    assert r.intrinsics() == Open3DRenderer(Open3DRendererConfig(width=40, height=24, hfov=90.0), scenes[:1]).intrinsics()
+    assert (
+        r.intrinsics() == Open3DRenderer(Open3DRendererConfig(width=40, height=24, hfov=90.0), scenes[:1]).intrinsics()
+    )
     for key, value in [("width", 4), ("hfov", 170.0), ("camera_height", 0.0), ("ambient", 2.0), ("num_threads", -1)]:
         with pytest.raises(ValueError, match=f"{key}={value!r}"):
             HeightmapRenderer(HeightmapRendererConfig(**{key: value}), scenes[:1])
@@ -189,16 +195,31 @@ def test_heightmap_refuses_a_mesh_scene(houses):
 ENV = {
     "scene": {"name": "procedural", "min_rooms": 2, "max_rooms": 3, "min_area": 30.0, "max_area": 45.0},
     "dataset": {"split": "val", "num_episodes": 3, "num_scenes": 2, "num_goals": 2, "max_distance": 8.0},
-    "sensors": {k: {"name": k} for k in ["rgb", "depth", "semantic", "target_class", "gps", "compass",
-                                            "oracle_map", "oracle_ego_map", "observed_label",
-                                            "direction_label", "distance_label"]},
+    "sensors": {
+        k: {"name": k}
+        for k in [
+            "rgb",
+            "depth",
+            "semantic",
+            "target_class",
+            "gps",
+            "compass",
+            "oracle_map",
+            "oracle_ego_map",
+            "observed_label",
+            "direction_label",
+            "distance_label",
+        ]
+    },
     "task": {"max_steps": 40},
 }
 
 
 def test_env_steps_with_heightmap_like_open3d():
-    envs = {name: make_vector_env(dict(ENV, renderer={"name": name, "width": 32, "height": 24}), num_envs=3)
-            for name in ("heightmap", "open3d")}
+    envs = {
+        name: make_vector_env(dict(ENV, renderer={"name": name, "width": 32, "height": 24}), num_envs=3)
+        for name in ("heightmap", "open3d")
+    }
     assert isinstance(envs["heightmap"].sim.renderer, HeightmapRenderer)
     for env in envs.values():
         env.reset(seed=0)
@@ -208,8 +229,16 @@ def test_env_steps_with_heightmap_like_open3d():
         steps = {name: env.step(actions) for name, env in envs.items()}
         a, b = steps["open3d"], steps["heightmap"]
         assert np.array_equal(a[1], b[1])  # rewards
-        for k in ("target_class", "gps", "compass", "oracle_map", "oracle_ego_map", "observed_label",
-                  "direction_label", "distance_label"):
+        for k in (
+            "target_class",
+            "gps",
+            "compass",
+            "oracle_map",
+            "oracle_ego_map",
+            "observed_label",
+            "direction_label",
+            "distance_label",
+        ):
             assert np.array_equal(a[0][k], b[0][k]), k
         assert (np.abs(a[0]["rgb"].astype(int) - b[0]["rgb"]).max(-1) <= 1).mean() >= 0.99
         assert (np.abs(a[0]["depth"] - b[0]["depth"]) <= 1e-3).mean() >= 0.995

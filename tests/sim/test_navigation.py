@@ -165,8 +165,10 @@ def test_no_floor_raises():
 def test_wall_through_floor_is_blocked():
     # Walls that pierce the floor slab: a down ray from inside a wall hits the floor's top face.
     hx = 2.0
-    boxes = [_box((-hx - 0.5, -0.1, -hx - 0.5), (hx + 0.5, 0.0, hx + 0.5)),
-             _box((-0.15, -0.3, -hx), (0.15, WALL_H, hx))]
+    boxes = [
+        _box((-hx - 0.5, -0.1, -hx - 0.5), (hx + 0.5, 0.0, hx + 0.5)),
+        _box((-0.15, -0.3, -hx), (0.15, WALL_H, hx)),
+    ]
     g = NavGrid.from_scene(_scene(boxes), CFG)
     assert not g.is_navigable(np.array([[0.0, 0, 0], [0.1, 0, 1.0]])).any()
     assert g.is_navigable(np.array([[1.0, 0, 0], [-1.0, 0, 0]])).all()

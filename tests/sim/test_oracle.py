@@ -46,9 +46,21 @@ def _pose(maps, scene, row, col):
 # -- config ------------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     "key,value",
-    [("cell_size", 0.0), ("crop_size", 2), ("fov", 0.0), ("fov", 361.0), ("view_range", -1.0), ("num_direction_bins", 1),
-     ("object_cells", 0), ("object_cells", 2), ("object_cells", -1), ("object_cells", 1.0), ("object_cells", True),
-     ("direction_bins_centered", "yes"), ("see_through_walls", 1)],
+    [
+        ("cell_size", 0.0),
+        ("crop_size", 2),
+        ("fov", 0.0),
+        ("fov", 361.0),
+        ("view_range", -1.0),
+        ("num_direction_bins", 1),
+        ("object_cells", 0),
+        ("object_cells", 2),
+        ("object_cells", -1),
+        ("object_cells", 1.0),
+        ("object_cells", True),
+        ("direction_bins_centered", "yes"),
+        ("see_through_walls", 1),
+    ],
 )
 def test_config_validation_names_the_key(key, value):
     cfg = OracleMapConfig(**{key: value})
@@ -60,7 +72,9 @@ def test_config_validation_names_the_key(key, value):
 def test_config_validation_says_what_is_valid():
     with pytest.raises(ValueError, match=r"object_cells must be an odd integer >= 1 .*1, 3, 5.*got 4"):
         OracleMaps(OracleMapConfig(object_cells=4), [_grid(40, 40)], 1)
-    with pytest.raises(ValueError, match=r"num_direction_bins must be divisible by 4 with direction_bins_centered.*got 10"):
+    with pytest.raises(
+        ValueError, match=r"num_direction_bins must be divisible by 4 with direction_bins_centered.*got 10"
+    ):
         OracleMaps(OracleMapConfig(direction_bins_centered=True, num_direction_bins=10), [_grid(40, 40)], 1)
     OracleMaps(OracleMapConfig(object_cells=3, direction_bins_centered=True, num_direction_bins=8), [_grid(40, 40)], 1)
 
@@ -348,46 +362,50 @@ def test_mean_of_the_visible_target_cells():
 # A 7 x 7 crop (c = 3) at coarse (27, 27), heading 0: crop cell (i, j) is map cell (24 + i, 24 + j).
 # Objects, in goal order: A class 2 at (x, y) = (1, 2) -> crop (1, 4); B class 5 at (2, 0) ->
 # crop (3, 5); C class 7 at (0, -2) -> crop (5, 3).
-_SEEN7 = np.array([[int(ch) for ch in row] for row in
-                   ["0011100",
-                    "0111110",
-                    "1111111",
-                    "0111110",
-                    "0011100",
-                    "0000000",
-                    "0000000"]], dtype=bool)
+_SEEN7 = np.array(
+    [[int(ch) for ch in row] for row in ["0011100", "0111110", "1111111", "0111110", "0011100", "0000000", "0000000"]],
+    dtype=bool,
+)
 _OBJECTS7 = {  # expected object channel (0 none, 1 + class id)
-    1: [[0, 0, 0, 0, 0, 0, 0],
+    1: [
+        [0, 0, 0, 0, 0, 0, 0],
         [0, 0, 0, 0, 3, 0, 0],
         [0, 0, 0, 0, 0, 0, 0],
         [0, 0, 0, 0, 0, 6, 0],
         [0, 0, 0, 0, 0, 0, 0],
         [0, 0, 0, 8, 0, 0, 0],
-        [0, 0, 0, 0, 0, 0, 0]],
+        [0, 0, 0, 0, 0, 0, 0],
+    ],
     # 3 x 3 blocks; B overwrites A at (2, 4), (2, 5); C overwrites B at (4, 4): later goals win.
-    3: [[0, 0, 0, 3, 3, 3, 0],
+    3: [
+        [0, 0, 0, 3, 3, 3, 0],
         [0, 0, 0, 3, 3, 3, 0],
         [0, 0, 0, 3, 6, 6, 6],
         [0, 0, 0, 0, 6, 6, 6],
         [0, 0, 8, 8, 8, 6, 6],
         [0, 0, 8, 8, 8, 0, 0],
-        [0, 0, 8, 8, 8, 0, 0]],
+        [0, 0, 8, 8, 8, 0, 0],
+    ],
 }
 _EGO7 = {  # expected oracle_ego_map: 0 never seen, 1 seen and empty, 2 + class id
-    1: [[0, 0, 1, 1, 1, 0, 0],
+    1: [
+        [0, 0, 1, 1, 1, 0, 0],
         [0, 1, 1, 1, 4, 1, 0],
         [1, 1, 1, 1, 1, 1, 1],
         [0, 1, 1, 1, 1, 7, 0],
         [0, 0, 1, 1, 1, 0, 0],
         [0, 0, 0, 0, 0, 0, 0],
-        [0, 0, 0, 0, 0, 0, 0]],
-    3: [[0, 0, 1, 4, 4, 0, 0],
+        [0, 0, 0, 0, 0, 0, 0],
+    ],
+    3: [
+        [0, 0, 1, 4, 4, 0, 0],
         [0, 1, 1, 4, 4, 4, 0],
         [1, 1, 1, 4, 7, 7, 7],
         [0, 1, 1, 1, 7, 7, 0],
         [0, 0, 9, 9, 9, 0, 0],
         [0, 0, 0, 0, 0, 0, 0],
-        [0, 0, 0, 0, 0, 0, 0]],
+        [0, 0, 0, 0, 0, 0, 0],
+    ],
 }
 
 
@@ -448,7 +466,11 @@ def test_labels_from_the_visible_cells_of_object_blocks(object_cells, centered, 
 def test_object_blocks_on_the_global_map_clip_at_its_border_and_later_goals_win():
     grid = _grid(400, 400)  # coarse 25 x 25
     maps = OracleMaps(OracleMapConfig(object_cells=5), [grid], 1)
-    objs = [GoalObject(0, _pose(maps, 0, 0, 1)), GoalObject(3, _pose(maps, 0, 3, 3)), GoalObject(7, _pose(maps, 0, 24, 24))]
+    objs = [
+        GoalObject(0, _pose(maps, 0, 0, 1)),
+        GoalObject(3, _pose(maps, 0, 3, 3)),
+        GoalObject(7, _pose(maps, 0, 24, 24)),
+    ]
     maps.reset(0, 0, objs, _pose(maps, 0, 12, 12), 0.0)
     expected = np.zeros((25, 25), np.uint8)
     expected[0:3, 0:4] = 1  # rows -2..2, cols -1..3 clipped to the map
@@ -580,14 +602,18 @@ def test_crop_kernel_equals_the_numpy_reference():
     with random walls, from off-map poses and headings of every kind (the line of sight is
     compared through the seen mask, below)."""
     rng = np.random.default_rng(7)
-    walls = [tuple(int(v) for v in (r, r + rng.integers(2, 40), c, c + rng.integers(2, 40)))
-             for r, c in rng.integers(10, 360, size=(25, 2))]
+    walls = [
+        tuple(int(v) for v in (r, r + rng.integers(2, 40), c, c + rng.integers(2, 40)))
+        for r, c in rng.integers(10, 360, size=(25, 2))
+    ]
     grids = [_grid(400, 400, walls=walls), _grid(300, 420, walls=walls[:10], scene_id="test/other")]
     maps = OracleMaps(OracleMapConfig(), grids, 6)
     for env in range(6):
         scene = env % 2
-        objs = [GoalObject(int(k), _pose(maps, scene, int(rng.integers(2, 18)), int(rng.integers(2, 18))))
-                for k in rng.choice(8, 3, replace=False)]
+        objs = [
+            GoalObject(int(k), _pose(maps, scene, int(rng.integers(2, 18)), int(rng.integers(2, 18))))
+            for k in rng.choice(8, 3, replace=False)
+        ]
         maps.reset(env, scene, objs, _pose(maps, scene, 10, 10), float(rng.uniform(-np.pi, np.pi)))
     for _ in range(20):
         pos = np.stack([_pose(maps, e % 2, int(rng.integers(-3, 30)), int(rng.integers(-3, 30))) for e in range(6)])
@@ -599,12 +625,15 @@ def test_crop_kernel_equals_the_numpy_reference():
             assert fast[k].dtype == ref[k].dtype and np.array_equal(fast[k], ref[k]), k
 
 
-@pytest.mark.parametrize("cfg", [OracleMapConfig(), OracleMapConfig(see_through_walls=True),
-                                 OracleMapConfig(fov=360.0, view_range=3.0)])
+@pytest.mark.parametrize(
+    "cfg", [OracleMapConfig(), OracleMapConfig(see_through_walls=True), OracleMapConfig(fov=360.0, view_range=3.0)]
+)
 def test_seen_kernel_equals_the_numpy_reference(cfg):
     rng = np.random.default_rng(11)
-    walls = [tuple(int(v) for v in (r, r + rng.integers(2, 40), c, c + rng.integers(2, 40)))
-             for r, c in rng.integers(10, 360, size=(25, 2))]
+    walls = [
+        tuple(int(v) for v in (r, r + rng.integers(2, 40), c, c + rng.integers(2, 40)))
+        for r, c in rng.integers(10, 360, size=(25, 2))
+    ]
     grids = [_grid(400, 400, walls=walls), _grid(300, 420, walls=walls[:10], scene_id="test/other")]
     fast, ref = OracleMaps(cfg, grids, 5), OracleMaps(cfg, grids, 5)
     for env in range(5):

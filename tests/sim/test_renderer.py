@@ -96,8 +96,15 @@ def test_registered_and_intrinsics():
 
 @pytest.mark.parametrize(
     "key,value",
-    [("width", 4), ("width", 4096), ("height", 7), ("hfov", 0.0), ("hfov", 170.0), ("camera_height", 0.0),
-     ("camera_height", -1.0)],
+    [
+        ("width", 4),
+        ("width", 4096),
+        ("height", 7),
+        ("hfov", 0.0),
+        ("hfov", 170.0),
+        ("camera_height", 0.0),
+        ("camera_height", -1.0),
+    ],
 )
 def test_bad_config_raises_naming_key(key, value):
     with pytest.raises(ValueError) as err:
@@ -249,10 +256,22 @@ def test_object_at_fov_edge_lands_on_expected_column(hfov, side):
 
 # -- batching --------------------------------------------------------------------------------
 def two_scenes():
-    a = make_scene([floor(size=20.0, colour=(0.6, 0.5, 0.4)), wall_z(4.0, colour=(0.9, 0.1, 0.1), width=20.0, height=6.0)],
-                   scene_id="a", pattern=PATTERN_CHECKER, scale=0.5)
-    b = make_scene([floor(size=12.0, colour=(0.3, 0.6, 0.3)), wall_z(2.5, colour=(0.1, 0.2, 0.9), width=12.0, height=6.0),
-                    (box((0.5, 2.0, 0.5), (1.0, 1.0, -1.5)), (0.8, 0.8, 0.1))], scene_id="b", pattern=PATTERN_NOISE, scale=0.3)
+    a = make_scene(
+        [floor(size=20.0, colour=(0.6, 0.5, 0.4)), wall_z(4.0, colour=(0.9, 0.1, 0.1), width=20.0, height=6.0)],
+        scene_id="a",
+        pattern=PATTERN_CHECKER,
+        scale=0.5,
+    )
+    b = make_scene(
+        [
+            floor(size=12.0, colour=(0.3, 0.6, 0.3)),
+            wall_z(2.5, colour=(0.1, 0.2, 0.9), width=12.0, height=6.0),
+            (box((0.5, 2.0, 0.5), (1.0, 1.0, -1.5)), (0.8, 0.8, 0.1)),
+        ],
+        scene_id="b",
+        pattern=PATTERN_NOISE,
+        scale=0.3,
+    )
     return [a, b]
 
 
@@ -287,8 +306,13 @@ def test_two_scenes_in_one_call_equal_each_alone():
 
 def test_deterministic():
     scenes = two_scenes()
-    args = (np.array([1, 0, 1]), np.array([[0, 0, 0], [1, 0, 1], [0.5, 0, -0.5]], np.float32), np.array([0.0, 1.0, -2.0]),
-            np.array([[[0, 0, -2.0]]] * 3, np.float32), np.array([[2], [0], [-1]]))
+    args = (
+        np.array([1, 0, 1]),
+        np.array([[0, 0, 0], [1, 0, 1], [0.5, 0, -0.5]], np.float32),
+        np.array([0.0, 1.0, -2.0]),
+        np.array([[[0, 0, -2.0]]] * 3, np.float32),
+        np.array([[2], [0], [-1]]),
+    )
     r = renderer(scenes)
     a, b = r.render(*args), r.render(*args)
     c = renderer(scenes).render(*args)
@@ -305,8 +329,11 @@ def test_patterns():
     np.testing.assert_allclose(checker, [0.75, 1.0, 0.75, 1.0])
     stripes = pattern_brightness(pts, np.full(4, PATTERN_STRIPES, np.int8), s)
     np.testing.assert_allclose(stripes, [1.0, 0.8, 1.0, 1.0])  # cells of x+z: 0, 1, 2, 0
-    noise = pattern_brightness(np.random.default_rng(0).uniform(-5, 5, (500, 3)).astype(np.float32),
-                               np.full(500, PATTERN_NOISE, np.int8), np.full(500, 0.5, np.float32))
+    noise = pattern_brightness(
+        np.random.default_rng(0).uniform(-5, 5, (500, 3)).astype(np.float32),
+        np.full(500, PATTERN_NOISE, np.int8),
+        np.full(500, 0.5, np.float32),
+    )
     assert noise.min() >= 0.7 and noise.max() <= 1.0 and noise.std() > 0.03
     np.testing.assert_array_equal(pattern_brightness(pts, np.zeros(4, np.int8), s), 1.0)
 
@@ -353,8 +380,10 @@ def test_timing_print(size):
     for _ in range(reps):
         r.cast(rays)
     t_cast = (time.perf_counter() - t0) / reps
-    print(f"\n{n} envs {size}x{size}: render {t_render * 1e3:.2f} ms ({n / t_render:.0f} frames/s), "
-          f"raw cast_rays {t_cast * 1e3:.2f} ms ({n / t_cast:.0f} frames/s)")
+    print(
+        f"\n{n} envs {size}x{size}: render {t_render * 1e3:.2f} ms ({n / t_render:.0f} frames/s), "
+        f"raw cast_rays {t_cast * 1e3:.2f} ms ({n / t_cast:.0f} frames/s)"
+    )
 
 
 # -- numba kernels vs the numpy reference ------------------------------------------------------
@@ -414,7 +443,9 @@ def test_numba_matches_numpy_on_box_scenes_and_caps(camera_height):
     idx = np.arange(n) % 2
     pos = np.c_[rng.uniform(-1, 1, n), np.zeros(n), rng.uniform(-0.5, 1.5, n)].astype(np.float32)
     hd = rng.uniform(-0.8, 0.8, n)
-    objs = np.c_[rng.uniform(-1.5, 1.5, (n, 3, 1)), np.zeros((n, 3, 1)), rng.uniform(-2.0, 0.5, (n, 3, 1))].astype(np.float32)
+    objs = np.c_[rng.uniform(-1.5, 1.5, (n, 3, 1)), np.zeros((n, 3, 1)), rng.uniform(-2.0, 0.5, (n, 3, 1))].astype(
+        np.float32
+    )
     # a goal 1 m straight ahead of env 0: from 2 m up its top cap is in view
     objs[0, 0] = pos[0] + np.array([-np.sin(hd[0]), 0.0, -np.cos(hd[0])]) * 1.0
     cls = rng.integers(-1, 8, (n, 3))

@@ -24,8 +24,13 @@ def inp(positions, headings, start_positions, start_headings, depth=None, class_
         depth=np.zeros((n, 3, 4), np.float32) if depth is None else depth,
         class_id=np.full((n, 3, 4), -1, np.int16) if class_id is None else class_id,
     )
-    return SensorInput(render, np.asarray(positions, float), np.asarray(headings, float),
-                       np.asarray(start_positions, float), np.asarray(start_headings, float))
+    return SensorInput(
+        render,
+        np.asarray(positions, float),
+        np.asarray(headings, float),
+        np.asarray(start_positions, float),
+        np.asarray(start_headings, float),
+    )
 
 
 def test_registered_and_spaces():

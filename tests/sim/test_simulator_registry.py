@@ -12,8 +12,14 @@ from multion.sim.env import make_vector_env
 from multion.sim.simulator import SIMULATORS, BatchedSimulatorConfig, Simulator
 
 SMALL = {
-    "scene": {"name": "procedural", "min_rooms": 2, "max_rooms": 2, "min_area": 30, "max_area": 40,
-              "num_train_scenes": 1},
+    "scene": {
+        "name": "procedural",
+        "min_rooms": 2,
+        "max_rooms": 2,
+        "min_area": 30,
+        "max_area": 40,
+        "num_train_scenes": 1,
+    },
     "dataset": {"num_episodes": 2, "max_distance": 3.0},
     "renderer": {"name": "auto", "width": 16, "height": 16},
 }

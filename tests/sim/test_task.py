@@ -11,8 +11,8 @@ import pytest
 from multion.metrics import build_metrics, compute_metrics
 from multion.sim.episodes import Episode, heading_to_quaternion
 from multion.sim.oracle import OracleMapConfig
-from multion.sim.scene import GoalObject
 from multion.sim.render import RENDERERS
+from multion.sim.scene import GoalObject
 from multion.sim.simulator import Simulator
 from multion.sim.task import MultiONTask, TaskConfig
 from tests.sim.world_fixtures import room_scene
@@ -23,7 +23,9 @@ METRICS = build_metrics({k: {"name": k} for k in ["success", "progress", "spl", 
 
 @pytest.fixture(scope="module")
 def sim():
-    return Simulator([room_scene(12.0, 4.0)], 1, renderer=RENDERERS.typed({"name": "open3d", "width": 16, "height": 16}))
+    return Simulator(
+        [room_scene(12.0, 4.0)], 1, renderer=RENDERERS.typed({"name": "open3d", "width": 16, "height": 16})
+    )
 
 
 def episode(num_goals=3, heading=-np.pi / 2, start=(1.0, 0.0, 2.0)):
@@ -102,18 +104,25 @@ def test_the_found_log_names_each_found_step_and_where_a_wrong_found_was_called(
 
 
 def test_found_breakdown_counts_the_ways_episodes_ended():
-    from multion.train.evaluate import found_breakdown, format_found_breakdown
+    from multion.train.evaluate import format_found_breakdown, found_breakdown
 
-    rows = [{"episode_length": 12, "found_log": {"end": "success", "found_steps": [5, 12], "wrong_found_goal": None}},
-            {"episode_length": 11, "found_log": {"end": "wrong_found", "found_steps": [10], "wrong_found_goal": 0}},
-            {"episode_length": 7, "found_log": {"end": "wrong_found", "found_steps": [4], "wrong_found_goal": 0}},
-            {"episode_length": 9, "found_log": {"end": "wrong_found", "found_steps": [], "wrong_found_goal": 1}},
-            {"episode_length": 3, "found_log": {"end": "wrong_found", "found_steps": [], "wrong_found_goal": -1}},
-            {"episode_length": 300, "found_log": {"end": "time_limit", "found_steps": [], "wrong_found_goal": None}}]
+    rows = [
+        {"episode_length": 12, "found_log": {"end": "success", "found_steps": [5, 12], "wrong_found_goal": None}},
+        {"episode_length": 11, "found_log": {"end": "wrong_found", "found_steps": [10], "wrong_found_goal": 0}},
+        {"episode_length": 7, "found_log": {"end": "wrong_found", "found_steps": [4], "wrong_found_goal": 0}},
+        {"episode_length": 9, "found_log": {"end": "wrong_found", "found_steps": [], "wrong_found_goal": 1}},
+        {"episode_length": 3, "found_log": {"end": "wrong_found", "found_steps": [], "wrong_found_goal": -1}},
+        {"episode_length": 300, "found_log": {"end": "time_limit", "found_steps": [], "wrong_found_goal": None}},
+    ]
     b = found_breakdown(rows)
     assert b["goals_found"] == {0: 3, 1: 2, 2: 1}
-    assert b["ends"] == {"success": 1, "time_limit": 1, "wrong_found_at_found_goal": 2,
-                         "wrong_found_at_later_goal": 1, "wrong_found_at_no_goal": 1}
+    assert b["ends"] == {
+        "success": 1,
+        "time_limit": 1,
+        "wrong_found_at_found_goal": 2,
+        "wrong_found_at_later_goal": 1,
+        "wrong_found_at_no_goal": 1,
+    }
     assert b["median_length"] == {0: 9.0, 1: 9.0}
     assert b["median_steps_to_wrong_found"] == 2.0  # (11 - 10, 7 - 4)
     text = format_found_breakdown(b)
@@ -266,7 +275,7 @@ def test_field_cache_keeps_the_recent_fields_within_its_bounds(sim):
     assert task.field(0, points[0]) is fields[0] and task.field(0, points[2]) is fields[2]
     assert task.field(0, points[1]) is not fields[1] and len(task._cache) == 3
     one = fields[0].distances.nbytes
-    task = MultiONTask(TaskConfig(field_cache_mb=2.5 * one / 2 ** 20), sim, None)
+    task = MultiONTask(TaskConfig(field_cache_mb=2.5 * one / 2**20), sim, None)
     fields = [task.field(0, p) for p in points[:3]]
     assert len(task._cache) == 2 and task._cache_bytes == 2 * one
     assert task.field(0, points[0]) is not fields[0]  # evicted by the byte bound

@@ -1,7 +1,8 @@
 """A rank of a data-parallel test job (run by ``torchrun`` from tests/train/test_distributed.py).
 
     torchrun --nproc_per_node=2 tests/train/dist_worker.py grad <config.json> <rollout.pt> <out_dir>
-    torchrun --nproc_per_node=2 tests/train/dist_worker.py train <config.json> <out_dir> [resume=<ckpt>] [tag=<name>] [stop=<n>]
+    torchrun --nproc_per_node=2 tests/train/dist_worker.py train <config.json> <out_dir> \
+        [resume=<ckpt>] [tag=<name>] [stop=<n>]
 
 ``grad``: each rank takes its half of a 16-env rollout (envs 8r..8r+7), computes the trainer's
 minibatch loss on it and the ranks' averaged gradient, and saves it.  ``train``: the trainer's
@@ -19,8 +20,8 @@ from omegaconf import OmegaConf
 
 
 def build(cfg_path: str):
-    from multion.train.trainer import Trainer
     from multion.cli.main import load_plugins
+    from multion.train.trainer import Trainer
 
     load_plugins()
     with open(cfg_path) as f:
@@ -75,12 +76,21 @@ def main() -> None:
         trainer = build(cfg_path)
         rank = trainer.rank
         before = {k: v.clone() for k, v in trainer.agent.state_dict().items()}
-        result = trainer.train(resume=opts.get("resume"),
-                               stop_after_updates=int(opts["stop"]) if "stop" in opts else None)
-        torch.save({"before": before, "after": trainer.agent.state_dict(), "update": trainer.update,
-                    "env_steps": trainer.env_steps, "episodes": len(trainer.env.episodes),
-                    "scenes": sorted({e.scene_id for e in trainer.env.episodes}),
-                    "history": result["history"]}, os.path.join(out, f"{tag}_rank{rank}.pt"))
+        result = trainer.train(
+            resume=opts.get("resume"), stop_after_updates=int(opts["stop"]) if "stop" in opts else None
+        )
+        torch.save(
+            {
+                "before": before,
+                "after": trainer.agent.state_dict(),
+                "update": trainer.update,
+                "env_steps": trainer.env_steps,
+                "episodes": len(trainer.env.episodes),
+                "scenes": sorted({e.scene_id for e in trainer.env.episodes}),
+                "history": result["history"],
+            },
+            os.path.join(out, f"{tag}_rank{rank}.pt"),
+        )
     else:
         raise SystemExit(f"unknown mode {mode!r} (grad, train)")
 

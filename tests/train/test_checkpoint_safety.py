@@ -28,13 +28,23 @@ def plain_checkpoint() -> dict:
     import random
 
     return {
-        "format": CHECKPOINT_FORMAT, "config": {"agent": {"name": "no_map"}}, "agent_name": "no_map",
-        "model": {"w": torch.zeros(2)}, "aux": {}, "optimizer": {"state": {}, "param_groups": []},
-        "update": 1, "env_steps": 8,
-        "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
-                "generator": torch.Generator().get_state()},
+        "format": CHECKPOINT_FORMAT,
+        "config": {"agent": {"name": "no_map"}},
+        "agent_name": "no_map",
+        "model": {"w": torch.zeros(2)},
+        "aux": {},
+        "optimizer": {"state": {}, "param_groups": []},
+        "update": 1,
+        "env_steps": 8,
+        "rng": {
+            "torch": torch.get_rng_state(),
+            "numpy": np.random.get_state(),
+            "python": random.getstate(),
+            "generator": torch.Generator().get_state(),
+        },
         "env": {"positions": np.zeros((2, 3)), "flags": np.ones(2, bool), "step": np.int64(3)},
-        "storage": {}, "windows": {"episodes": [], "rewards": [], "episode_reward": np.zeros(2)},
+        "storage": {},
+        "windows": {"episodes": [], "rewards": [], "episode_reward": np.zeros(2)},
     }
 
 

@@ -40,8 +40,12 @@ def test_action_shares_of_a_known_rollout():
     assert ACTION_NAMES == tuple(a.name.lower() for a in Action)
     actions = torch.tensor([[0, 1, 1], [2, 3, 1]])
     assert action_shares(actions) == pytest.approx({"found": 1 / 6, "forward": 3 / 6, "left": 1 / 6, "right": 1 / 6})
-    assert action_shares(torch.ones(4, 2, dtype=torch.long)) == {"found": 0.0, "forward": 1.0, "left": 0.0,
-                                                                 "right": 0.0}
+    assert action_shares(torch.ones(4, 2, dtype=torch.long)) == {
+        "found": 0.0,
+        "forward": 1.0,
+        "left": 0.0,
+        "right": 0.0,
+    }
 
 
 def test_wrong_found_share_and_summing_over_ranks():
@@ -79,7 +83,7 @@ G_Y = [0.5 * Q, np.zeros(2), np.zeros(2)]
 
 
 def norm(parts):
-    return float(np.sqrt(sum((p ** 2).sum() for p in parts)))
+    return float(np.sqrt(sum((p**2).sum() for p in parts)))
 
 
 def add(*gs, scales=None):
@@ -122,8 +126,9 @@ def test_separate_clips_ppo_and_aux_apart():
     g_aux = add(G_X, G_Y)
     for per_loss in (False, True):
         params, terms = tiny()
-        _, logs = minibatch_gradient(params, terms, sum_terms(terms), max_norm=1.0, mode="separate",
-                                     aux_max_norm=0.5, per_loss=per_loss)
+        _, logs = minibatch_gradient(
+            params, terms, sum_terms(terms), max_norm=1.0, mode="separate", aux_max_norm=0.5, per_loss=per_loss
+        )
         f_ppo, f_aux = 1.0 / norm(G_PPO), 0.5 / norm(g_aux)
         assert logs["diag/clip_factor"] == pytest.approx(f_ppo) and logs["diag/clip_factor_aux"] == pytest.approx(f_aux)
         assert logs["diag/grad_norm/ppo"] == pytest.approx(norm(G_PPO))
@@ -152,8 +157,15 @@ def test_lagged_factors_take_one_backward_pass_of_the_scaled_sum():
     p2, t2 = tiny()
     calls = []
     hook = torch.autograd.graph.register_multi_grad_hook(p2, lambda g: calls.append(1), mode="any")
-    _, lagged = minibatch_gradient(p2, t2, sum_terms(t2), max_norm=1.0, mode="separate", aux_max_norm=0.5,
-                                   factors=(exact["diag/clip_factor"], exact["diag/clip_factor_aux"]))
+    _, lagged = minibatch_gradient(
+        p2,
+        t2,
+        sum_terms(t2),
+        max_norm=1.0,
+        mode="separate",
+        aux_max_norm=0.5,
+        factors=(exact["diag/clip_factor"], exact["diag/clip_factor_aux"]),
+    )
     hook.remove()
     assert len(calls) == 1  # one backward pass
     for got, w in zip(grads(p2), want):
@@ -161,8 +173,9 @@ def test_lagged_factors_take_one_backward_pass_of_the_scaled_sum():
     assert lagged["diag/clip_factor"] == exact["diag/clip_factor"] and "diag/grad_norm/ppo" not in lagged
     # stale factors (1, 1) on a big gradient: the scaled sum is clipped to 1.0 + 0.5
     p3, t3 = tiny()
-    _, logs = minibatch_gradient(p3, t3, sum_terms(t3), max_norm=1.0, mode="separate", aux_max_norm=0.5,
-                                 factors=(1.0, 1.0))
+    _, logs = minibatch_gradient(
+        p3, t3, sum_terms(t3), max_norm=1.0, mode="separate", aux_max_norm=0.5, factors=(1.0, 1.0)
+    )
     full = add(G_PPO, g_aux)
     assert logs["diag/grad_norm/scaled"] == pytest.approx(norm(full), rel=1e-6)
     assert norm(grads(p3)) == pytest.approx(1.5, rel=1e-5)
@@ -170,8 +183,9 @@ def test_lagged_factors_take_one_backward_pass_of_the_scaled_sum():
         np.testing.assert_allclose(got, w * 1.5 / norm(full), rtol=1e-5, atol=1e-7)
     # per-loss norms (a diagnostic minibatch) always measure: factors are ignored there
     p4, t4 = tiny()
-    _, logs = minibatch_gradient(p4, t4, sum_terms(t4), max_norm=1.0, mode="separate", aux_max_norm=0.5,
-                                 factors=(1.0, 1.0), per_loss=True)
+    _, logs = minibatch_gradient(
+        p4, t4, sum_terms(t4), max_norm=1.0, mode="separate", aux_max_norm=0.5, factors=(1.0, 1.0), per_loss=True
+    )
     assert logs["diag/clip_factor"] == pytest.approx(exact["diag/clip_factor"]) and "diag/grad_norm/aux/x" in logs
 
 
@@ -209,8 +223,11 @@ def data_terms(params, rows):
     s, a, b = params
     x = DATA[rows]
     h = torch.tanh(x * s)  # a shared trunk
-    return {"ppo": ((h @ a) ** 2).mean(), "aux/x": 0.25 * ((h @ b - 1.0) ** 2).mean(),
-            "aux/y": 0.25 * (h.sum(1) ** 2).mean()}
+    return {
+        "ppo": ((h @ a) ** 2).mean(),
+        "aux/x": 0.25 * ((h @ b - 1.0) ** 2).mean(),
+        "aux/y": 0.25 * (h.sum(1) ** 2).mean(),
+    }
 
 
 def fresh():
@@ -228,8 +245,9 @@ def _rank(rank, path, mode, per_loss, out):
         d = Distributed(LaunchInfo(rank, 2, rank, "torchrun"), "gloo", torch.device("cpu"))
         params = fresh()
         terms = data_terms(params, slice(2 * rank, 2 * rank + 2))
-        loss, logs = minibatch_gradient(params, terms, sum_terms(terms), max_norm=0.3, mode=mode,
-                                        aux_max_norm=0.1, dist=d, per_loss=per_loss)
+        loss, logs = minibatch_gradient(
+            params, terms, sum_terms(terms), max_norm=0.3, mode=mode, aux_max_norm=0.1, dist=d, per_loss=per_loss
+        )
         torch.save({"grads": [p.grad for p in params], "loss": loss, "logs": logs}, f"{out}.{rank}")
     finally:
         tdist.destroy_process_group()
@@ -243,8 +261,9 @@ def test_two_ranks_clip_the_mean_gradient_as_one_rank_with_all_the_data(tmp_path
     mp.spawn(_rank, args=(str(tmp_path / "pg"), mode, per_loss, out), nprocs=2, join=True)
     params = fresh()
     terms = data_terms(params, slice(0, 4))
-    loss, logs = minibatch_gradient(params, terms, sum_terms(terms), max_norm=0.3, mode=mode, aux_max_norm=0.1,
-                                    per_loss=per_loss)
+    loss, logs = minibatch_gradient(
+        params, terms, sum_terms(terms), max_norm=0.3, mode=mode, aux_max_norm=0.1, per_loss=per_loss
+    )
     for r in (0, 1):
         res = torch.load(f"{out}.{r}")
         assert res["loss"] == pytest.approx(loss, rel=1e-5)

@@ -22,16 +22,23 @@ from multion.core.sharding import shard
 from multion.train import distributed
 from multion.train.checkpoint import load_checkpoint_file
 from multion.train.trainer import Trainer
-from tests.train.dist_worker import load_rollout_slice, synced_gradient
 from tests.cli.test_cli import TINY, compose_cfg
+from tests.train.dist_worker import load_rollout_slice, synced_gradient
 
 WORKER = Path(__file__).with_name("dist_worker.py")
 ROOT = Path(__file__).resolve().parents[2]
 # the lr / clip decay on (the main job's recipe keeps them constant): its schedule must survive N -> M resume
 # fp32: the gradients of 2 ranks x 8 envs and of 1 x 16 are compared to 1e-4, which bf16 convolutions
 # (precision=auto on a CPU with AMX) do not keep across batch shapes
-BASE = [*TINY, "tracking=none", "eval_episodes=0", "dataset.num_episodes=16", "ppo.num_minibatches=1", "ppo.linear_decay=true",
-        "precision=fp32"]
+BASE = [
+    *TINY,
+    "tracking=none",
+    "eval_episodes=0",
+    "dataset.num_episodes=16",
+    "ppo.num_minibatches=1",
+    "ppo.linear_decay=true",
+    "precision=fp32",
+]
 
 
 def free_port() -> int:
@@ -42,10 +49,17 @@ def free_port() -> int:
 
 def torchrun(args, nproc: int = 2, timeout: float = 600, **kw) -> subprocess.Popen:
     env = dict(os.environ, MULTION_PLUGINS="", PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={nproc}",
-           f"--master_port={free_port()}", *args]
-    return subprocess.Popen(cmd, cwd=kw.get("cwd", ROOT), env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        f"--nproc_per_node={nproc}",
+        f"--master_port={free_port()}",
+        *args,
+    ]
+    return subprocess.Popen(
+        cmd, cwd=kw.get("cwd", ROOT), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
 
 
 def finish(p: subprocess.Popen, timeout: float = 600) -> str:
@@ -63,10 +77,12 @@ def write_cfg(path: Path, overrides) -> Path:
 # -- without a process group ---------------------------------------------------------------------
 def test_launch_info_reads_torchrun_and_slurm_variables():
     assert distributed.launch_info({}) == distributed.LaunchInfo(0, 1, 0, "single")
-    assert distributed.launch_info({"RANK": "3", "WORLD_SIZE": "4", "LOCAL_RANK": "1"}) == \
-        distributed.LaunchInfo(3, 4, 1, "torchrun")
-    assert distributed.launch_info({"SLURM_PROCID": "5", "SLURM_NTASKS": "8", "SLURM_LOCALID": "1"}) == \
-        distributed.LaunchInfo(5, 8, 1, "slurm")
+    assert distributed.launch_info({"RANK": "3", "WORLD_SIZE": "4", "LOCAL_RANK": "1"}) == distributed.LaunchInfo(
+        3, 4, 1, "torchrun"
+    )
+    assert distributed.launch_info(
+        {"SLURM_PROCID": "5", "SLURM_NTASKS": "8", "SLURM_LOCALID": "1"}
+    ) == distributed.LaunchInfo(5, 8, 1, "slurm")
     with pytest.raises(ValueError, match="rank 4 of world size 4"):
         distributed.launch_info({"RANK": "4", "WORLD_SIZE": "4"})
     with pytest.raises(ValueError, match="SLURM_NTASKS='x'"):
@@ -98,11 +114,16 @@ def test_two_ranks_of_8_envs_give_the_gradient_of_one_rank_of_16(tmp_path):
     trainer.storage.set_first(obs)
     trainer.collect_rollout()
     st = trainer.storage
-    data = {"obs": {k: v.clone() for k, v in st.obs.items()},
-            **{k: getattr(st, k).clone() for k in ("actions", "log_probs", "values", "rewards", "dones",
-                                                   "episode_start", "advantages", "returns")},
-            "initial_state": {k: v.clone() for k, v in st.initial_state.items()},
-            "model": trainer.agent.state_dict(), "aux": trainer.aux_losses.state_dict()}
+    data = {
+        "obs": {k: v.clone() for k, v in st.obs.items()},
+        **{
+            k: getattr(st, k).clone()
+            for k in ("actions", "log_probs", "values", "rewards", "dones", "episode_start", "advantages", "returns")
+        },
+        "initial_state": {k: v.clone() for k, v in st.initial_state.items()},
+        "model": trainer.agent.state_dict(),
+        "aux": trainer.aux_losses.state_dict(),
+    }
     torch.save(data, tmp_path / "rollout.pt")
     # The one-process reference, through the same code path.
     load_rollout_slice(trainer, data, slice(0, 16))
@@ -143,8 +164,9 @@ def test_ranks_stay_identical_and_a_two_rank_checkpoint_resumes_on_two_exactly_a
     # 2 ranks -> 2 ranks continues exactly: 3 updates + resume to 4 = 4 updates without a stop.
     resumed = write_cfg(tmp_path / "resumed.json", [*overrides, f"checkpoint_dir={tmp_path / 'resumed'}"])
     straight = write_cfg(tmp_path / "straight.json", [*overrides, f"checkpoint_dir={tmp_path / 'straight'}"])
-    finish(torchrun([str(WORKER), "train", str(resumed), str(tmp_path), f"resume={ckpt_dir / 'latest.pt'}",
-                     "tag=resumed"]))
+    finish(
+        torchrun([str(WORKER), "train", str(resumed), str(tmp_path), f"resume={ckpt_dir / 'latest.pt'}", "tag=resumed"])
+    )
     finish(torchrun([str(WORKER), "train", str(straight), str(tmp_path), "tag=straight"]))
     a, b = (torch.load(tmp_path / f"{tag}_rank0.pt", weights_only=False) for tag in ("resumed", "straight"))
     assert a["env_steps"] == b["env_steps"] == 128
@@ -157,10 +179,12 @@ def test_ranks_stay_identical_and_a_two_rank_checkpoint_resumes_on_two_exactly_a
     one.load_checkpoint(str(ckpt_dir / "latest.pt"))
     for k, v in one.agent.state_dict().items():
         assert torch.equal(v, ckpt["model"][k]), k
-    assert one.env_steps == 96 and one.optimizer.state_dict()["state"][0]["step"] == \
-        ckpt["optimizer"]["state"][0]["step"]
-    result = Trainer(compose_cfg("train", [*overrides, f"checkpoint_dir={tmp_path / 'one'}"])) \
-        .train(resume=str(ckpt_dir / "latest.pt"))
+    assert (
+        one.env_steps == 96 and one.optimizer.state_dict()["state"][0]["step"] == ckpt["optimizer"]["state"][0]["step"]
+    )
+    result = Trainer(compose_cfg("train", [*overrides, f"checkpoint_dir={tmp_path / 'one'}"])).train(
+        resume=str(ckpt_dir / "latest.pt")
+    )
     assert result["status"] == "FINISHED"
     # 1 rank x 2 envs x 8 steps = 16 per update: 96 -> 128 is two more updates.
     assert [h["env_steps"] for h in result["history"]] == [112, 128]
@@ -187,8 +211,18 @@ def _rank_pid(rank: int, marker: str, timeout: float = 120) -> int:
 @pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="finds the rank's process through /proc")
 def test_killing_a_rank_ends_the_job_clearly_and_keeps_the_last_checkpoint(tmp_path):
     ckpt_dir = tmp_path / "killed"
-    p = torchrun(["-m", "multion", "train", *BASE, "num_envs=2", "total_steps=10000000",
-                  f"checkpoint_dir={ckpt_dir}", "checkpoint_every=1"])
+    p = torchrun(
+        [
+            "-m",
+            "multion",
+            "train",
+            *BASE,
+            "num_envs=2",
+            "total_steps=10000000",
+            f"checkpoint_dir={ckpt_dir}",
+            "checkpoint_every=1",
+        ]
+    )
     try:
         deadline = time.time() + 300
         while not (ckpt_dir / "ckpt_000002.pt").exists():
@@ -211,20 +245,41 @@ def test_killing_a_rank_ends_the_job_clearly_and_keeps_the_last_checkpoint(tmp_p
 def test_ranks_from_slurm_variables_train_together(tmp_path):
     """What ``srun --ntasks=2 python -m multion train ...`` gives each task: SLURM_PROCID /
     SLURM_NTASKS / SLURM_LOCALID and the launch node's address, no torchrun variables."""
-    cfg = write_cfg(tmp_path / "cfg.json", [*BASE, "num_envs=2", "total_steps=32",
-                                           f"checkpoint_dir={tmp_path / 'ckpt'}"])
-    base = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR",
-                                                             "MASTER_PORT")}
+    cfg = write_cfg(
+        tmp_path / "cfg.json", [*BASE, "num_envs=2", "total_steps=32", f"checkpoint_dir={tmp_path / 'ckpt'}"]
+    )
+    base = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
+    }
     port = free_port()
-    procs = [subprocess.Popen(
-        [sys.executable, str(WORKER), "train", str(cfg), str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True,
-        env=dict(base, SLURM_PROCID=str(r), SLURM_NTASKS="2", SLURM_LOCALID=str(r), SLURM_NTASKS_PER_NODE="2",
-                 SLURM_LAUNCH_NODE_IPADDR="127.0.0.1", MASTER_PORT=str(port), MULTION_PLUGINS="",
-                 PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1"))
-        for r in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, str(WORKER), "train", str(cfg), str(tmp_path)],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=dict(
+                base,
+                SLURM_PROCID=str(r),
+                SLURM_NTASKS="2",
+                SLURM_LOCALID=str(r),
+                SLURM_NTASKS_PER_NODE="2",
+                SLURM_LAUNCH_NODE_IPADDR="127.0.0.1",
+                MASTER_PORT=str(port),
+                MULTION_PLUGINS="",
+                PYTHONPATH=str(ROOT),
+                OMP_NUM_THREADS="1",
+            ),
+        )
+        for r in range(2)
+    ]
     outs = [p.communicate(timeout=600)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs[0][-3000:] + outs[1][-3000:]
     assert "data-parallel training: 2 ranks (slurm, gloo)" in outs[0]
     ranks = [torch.load(tmp_path / f"train_rank{r}.pt", weights_only=False) for r in range(2)]
-    assert ranks[0]["env_steps"] == 32 and all(torch.equal(v, ranks[1]["after"][k]) for k, v in ranks[0]["after"].items())
+    assert ranks[0]["env_steps"] == 32 and all(
+        torch.equal(v, ranks[1]["after"][k]) for k, v in ranks[0]["after"].items()
+    )

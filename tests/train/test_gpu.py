@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 
-
 @pytest.mark.gpu
 def test_device_auto_picks_cuda():
     from multion.train.trainer import resolve_device
@@ -54,15 +53,19 @@ def test_the_cuda_comparison_helper_runs_on_the_cpu():
 
 
 @pytest.mark.gpu
-@pytest.mark.skipif(not __import__("torch").cuda.is_available() or __import__("torch").cuda.device_count() < 2,
-                    reason="needs 2 CUDA devices (nccl puts one rank on each)")
+@pytest.mark.skipif(
+    not __import__("torch").cuda.is_available() or __import__("torch").cuda.device_count() < 2,
+    reason="needs 2 CUDA devices (nccl puts one rank on each)",
+)
 def test_two_ranks_on_two_gpus_pick_nccl_and_stay_identical(tmp_path):
     import torch
 
     from tests.train.test_distributed import BASE, WORKER, finish, torchrun, write_cfg
 
-    cfg = write_cfg(tmp_path / "cfg.json", [*BASE, "num_envs=2", "total_steps=64", "device=auto",
-                                           f"checkpoint_dir={tmp_path / 'ckpt'}"])
+    cfg = write_cfg(
+        tmp_path / "cfg.json",
+        [*BASE, "num_envs=2", "total_steps=64", "device=auto", f"checkpoint_dir={tmp_path / 'ckpt'}"],
+    )
     out = finish(torchrun([str(WORKER), "train", str(cfg), str(tmp_path)]))
     assert "2 ranks (torchrun, nccl)" in out
     ranks = [torch.load(tmp_path / f"train_rank{r}.pt", weights_only=False, map_location="cpu") for r in range(2)]

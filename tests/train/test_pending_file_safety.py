@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from multion.train.tracking import MlflowTracker, MlflowTrackerConfig, PENDING_PREFIX, read_runs, replay_pending
+from multion.train.tracking import PENDING_PREFIX, MlflowTracker, MlflowTrackerConfig, read_runs, replay_pending
 from multion.train.tracking_pending import PendingFileError
 
 RUN = "0123456789abcdef0123456789abcdef"
@@ -32,15 +32,27 @@ def metrics(step: int = 1):
 
 
 CRAFTED = {
-    "passwd": ({"op": "log_artifact", "local_path": "/etc/passwd", "artifact_path": "x"}, r":2: local_path='/etc/passwd' is outside the run's folder"),
+    "passwd": (
+        {"op": "log_artifact", "local_path": "/etc/passwd", "artifact_path": "x"},
+        r":2: local_path='/etc/passwd' is outside the run's folder",
+    ),
     "other run": ({"op": "log_batch", "run_id": "f" * 32, "metrics": []}, r":2: run_id='f{32}', but the file is run"),
     "mlflow tag": ({"op": "log_batch", "tags": [["mlflow.user", "someone"]]}, r":2: tag 'mlflow.user' is mlflow's own"),
     "parent tag": ({"op": "log_batch", "tags": [["mlflow.parentRunId", "f" * 32]]}, r":2: tag 'mlflow.parentRunId'"),
     "unknown op": ({"op": "delete_run"}, r":2: op='delete_run' is not a logging call"),
-    "extra field": ({"op": "log_text", "text": "x", "artifact_file": "a.txt", "code": "rm"}, r":2: log_text has unexpected field\(s\) code"),
-    "escape path": ({"op": "log_text", "text": "x", "artifact_file": "../../other/a.txt"}, r":2: artifact_file='../../other/a.txt' is not a relative"),
+    "extra field": (
+        {"op": "log_text", "text": "x", "artifact_file": "a.txt", "code": "rm"},
+        r":2: log_text has unexpected field\(s\) code",
+    ),
+    "escape path": (
+        {"op": "log_text", "text": "x", "artifact_file": "../../other/a.txt"},
+        r":2: artifact_file='../../other/a.txt' is not a relative",
+    ),
     "abs path": ({"op": "log_dict", "obj": {}, "artifact_file": "/tmp/a.json"}, r":2: artifact_file='/tmp/a.json'"),
-    "other uri": ({"op": "log_batch", "uri": "sqlite:////tmp/multion_forged.db", "metrics": []}, r":2: uri='sqlite:////tmp/multion_forged.db' differs"),
+    "other uri": (
+        {"op": "log_batch", "uri": "sqlite:////tmp/multion_forged.db", "metrics": []},
+        r":2: uri='sqlite:////tmp/multion_forged.db' differs",
+    ),
     "bad status": ({"op": "set_terminated", "status": "DELETED", "end_time": 1}, r":2: status='DELETED'"),
     "bad metric": ({"op": "log_batch", "metrics": [["m", "1; drop", 1, 1]]}, r":2: metric 'm' must be"),
 }
@@ -98,8 +110,11 @@ def test_a_finished_run_is_not_flipped_and_a_genuine_file_replays(store, tmp_pat
     art = folder / "ckpt_000001.pt"
     write(folder, [])
     art.write_bytes(b"w" * 10)
-    ops = [metrics(8), {"op": "log_artifact", "local_path": str(art), "artifact_path": "checkpoints"},
-           {"op": "set_terminated", "status": "FAILED", "end_time": 1}]
+    ops = [
+        metrics(8),
+        {"op": "log_artifact", "local_path": str(art), "artifact_path": "checkpoints"},
+        {"op": "set_terminated", "status": "FAILED", "end_time": 1},
+    ]
     path = write(folder, ops, run_id=run_id)
     with pytest.raises(PendingFileError, match=r":3: set_terminated FAILED of run .* already shows FINISHED"):
         replay_pending(str(path), uri=store)

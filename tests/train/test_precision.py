@@ -29,8 +29,12 @@ def test_auto_resolves_by_the_cpu_flags(monkeypatch):
     assert Precision.resolve("fp32", cpu).dtype is None
     assert Precision.resolve("bf16", cpu).dtype is torch.bfloat16
     monkeypatch.delenv("MULTION_CPU_BF16")
-    for flags, native in (({"avx512f", "avx2"}, False), ({"avx512f", "avx512_bf16"}, True), ({"amx_bf16"}, True),
-                          (set(), False)):
+    for flags, native in (
+        ({"avx512f", "avx2"}, False),
+        ({"avx512f", "avx512_bf16"}, True),
+        ({"amx_bf16"}, True),
+        (set(), False),
+    ):
         monkeypatch.setattr(precision, "cpu_flags", lambda: frozenset(flags))
         assert cpu_has_native_bf16() is native
         assert resolve_precision("auto", cpu) == ("bf16" if native else "fp32")
@@ -40,8 +44,9 @@ def test_auto_resolves_by_the_cpu_flags(monkeypatch):
 
 def full_size_cfg(tmp_path, agent: str, precision: str):
     """The default network sizes (hidden 512 or 768, 64 x 64 images), tiny envs and rollout."""
-    cfg = tiny_cfg(tmp_path, agent=agent, precision=precision, num_envs=4,
-                   ppo={"num_steps": 16, "epochs": 1, "num_minibatches": 2})
+    cfg = tiny_cfg(
+        tmp_path, agent=agent, precision=precision, num_envs=4, ppo={"num_steps": 16, "epochs": 1, "num_minibatches": 2}
+    )
     cfg["agent"] = {"name": agent}
     return cfg
 
@@ -54,8 +59,9 @@ def minibatch_terms_and_grads(trainer: Trainer, precision: str):
     params = [p for p in trainer.params if p.requires_grad]
     total = sum(terms.values())
     grads = torch.autograd.grad(total, params, allow_unused=True)
-    names = [n for n, _ in trainer.agent.named_parameters()] + [f"aux.{n}" for n, _ in
-                                                                  trainer.aux_losses.named_parameters()]
+    names = [n for n, _ in trainer.agent.named_parameters()] + [
+        f"aux.{n}" for n, _ in trainer.aux_losses.named_parameters()
+    ]
     return {k: float(v.detach()) for k, v in terms.items()}, dict(zip(names, grads))
 
 
@@ -105,7 +111,9 @@ def test_bf16_acting_returns_float32_and_inference_tensors(tmp_path):
     obs, _ = t.env.reset(seed=0)
     t.storage.set_first(obs, torch.ones(t.num_envs, dtype=torch.bool))
     obs_t = {k: v[0] for k, v in t.storage.obs.items()}
-    actions, log_probs, values, state = t.agent.act(obs_t, t.agent.initial_state(t.num_envs), t.storage.episode_start[0])
+    actions, log_probs, values, state = t.agent.act(
+        obs_t, t.agent.initial_state(t.num_envs), t.storage.episode_start[0]
+    )
     assert log_probs.dtype == values.dtype == torch.float32
     assert all(v.dtype == torch.float32 for v in state.values())
     assert values.is_inference()

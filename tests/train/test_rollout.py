@@ -63,8 +63,12 @@ def test_truncation_bootstrap_hand_worked_example():
     np.testing.assert_allclose(adv[:, 1], [0.68, -1.0, 2.43], atol=1e-12)
     np.testing.assert_allclose(ret[:, 1], [1.18, 0.0, 2.63], atol=1e-12)
     # torch, one step at a time (as the trainer calls it): the same numbers
-    rows = [add_truncation_bootstrap(torch.tensor(rewards[t]), torch.tensor(truncated[t]),
-                                     torch.tensor(final_values[t]), 0.9) for t in range(3)]
+    rows = [
+        add_truncation_bootstrap(
+            torch.tensor(rewards[t]), torch.tensor(truncated[t]), torch.tensor(final_values[t]), 0.9
+        )
+        for t in range(3)
+    ]
     adv_t, ret_t = gae(torch.stack(rows), torch.tensor(values), torch.tensor(dones), 0.9, 0.8)
     np.testing.assert_allclose(adv_t.numpy(), adv, atol=1e-12)
     np.testing.assert_allclose(ret_t.numpy(), ret, atol=1e-12)
@@ -189,7 +193,10 @@ def test_minibatches_hold_whole_env_sequences():
         for j, n in enumerate(envs):
             # its T steps, in order
             assert mb["obs"]["target_class"][:, j, 0].tolist() == [10 * t + n for t in range(T)]
-            assert torch.all(mb["obs"]["rgb"][:, j] == torch.tensor([10 * t + n for t in range(T)], dtype=torch.uint8)[:, None, None, None])
+            assert torch.all(
+                mb["obs"]["rgb"][:, j]
+                == torch.tensor([10 * t + n for t in range(T)], dtype=torch.uint8)[:, None, None, None]
+            )
             assert mb["actions"][:, j].tolist() == [100 * t + n for t in range(T)]
             assert torch.equal(mb["episode_start"][:, j], st.episode_start[:T, n])
             assert torch.equal(mb["old_values"][:, j], st.values[:T, n])
@@ -201,7 +208,9 @@ def test_minibatches_hold_whole_env_sequences():
         assert mb["obs"]["depth"].shape == (T, N // 3, 4, 4, 1)
     assert sorted(seen) == list(range(N))  # each env in exactly one minibatch per epoch
     # the permutation follows the generator
-    order = lambda s: [i for mb in st.recurrent_minibatches(3, torch.Generator().manual_seed(s)) for i in mb["env_indices"].tolist()]
+    order = lambda s: [
+        i for mb in st.recurrent_minibatches(3, torch.Generator().manual_seed(s)) for i in mb["env_indices"].tolist()
+    ]
     assert order(5) == order(5)
     assert any(order(s) != list(range(N)) for s in range(5))
 
@@ -315,7 +324,9 @@ def test_replaying_minibatches_reproduces_the_acted_log_probs():
             nxt = dict(obs, depth=rng.random((N, 4, 4, 1)).astype(np.float32))
             st.insert(t, actions, logp, values, rng.normal(size=N), dones, nxt, dones)
         with torch.no_grad():
-            next_value = policy({k: v[T : T + 1] for k, v in st.obs.items()}, state, st.episode_start[T : T + 1]).value[0]
+            next_value = policy({k: v[T : T + 1] for k, v in st.obs.items()}, state, st.episode_start[T : T + 1]).value[
+                0
+            ]
         st.compute(next_value, 0.99, 0.95)
         for mb in st.recurrent_minibatches(3, torch.Generator().manual_seed(rollout)):
             out = policy(mb["obs"], mb["state"], mb["episode_start"])

@@ -13,9 +13,7 @@ import sys
 import pytest
 
 from multion.train.checkpoint import LOCK_FILE
-
 from multion.train.stops import TrainingStopped
-
 from multion.train.trainer import Trainer
 from tests.train.test_trainer import losses, tiny_cfg
 

@@ -87,8 +87,12 @@ def test_run_tags():
         "dataset": {"num_goals": 3},
     }
     assert run_tags(cfg) == {
-        "agent": "no_map", "seed": "7", "scene": "procedural", "rl_loss": "ppo",
-        "aux_losses": "direction,distance", "num_goals": "3",
+        "agent": "no_map",
+        "seed": "7",
+        "scene": "procedural",
+        "rl_loss": "ppo",
+        "aux_losses": "direction,distance",
+        "num_goals": "3",
     }
     assert run_tags({"loss": {"aux": {}}}) == {"aux_losses": "none"}
     assert run_tags(None) == {}
@@ -200,7 +204,7 @@ def test_failed_status_and_context_manager(store):
     with pytest.raises(ZeroDivisionError):
         with t:
             t.start(params={"a": 1})
-            1 / 0
+            _ = 1 / 0
     t2 = _tracker(store, "status")
     t2.start(params={"a": 2})
     t2.end("KILLED")
@@ -308,13 +312,20 @@ def test_many_params_and_long_values(store):
 def test_run_names():
     from multion.train.naming import aux_set_name, job_run_name, run_name_of
 
-    cfg = {"agent": {"name": "no_map"}, "seed": 3,
-           "loss": {"aux": {"observed": {"name": "observed"}, "direction": {"name": "direction"}}}}
+    cfg = {
+        "agent": {"name": "no_map"},
+        "seed": 3,
+        "loss": {"aux": {"observed": {"name": "observed"}, "direction": {"name": "direction"}}},
+    }
     assert run_name_of(cfg) == "no_map-direction+observed-s3"
     assert run_name_of({"agent": {"name": "oracle_map"}, "loss": {"aux": {}}, "seed": 0}) == "oracle_map-noaux-s0"
     assert run_name_of({"agent": "x"}) == "x-noaux-s0" and run_name_of({"seed": 1}) is None
     assert [aux_set_name(a) for a in ("[]", "[distance,direction]", ["observed"], None)] == [
-        "noaux", "direction+distance", "observed", "noaux"]
+        "noaux",
+        "direction+distance",
+        "observed",
+        "noaux",
+    ]
     # a sweep job: its factors, agent / aux / seed first (in the single run's order), then the rest
     assert job_run_name({"seed": "2", "loss/aux": "[direction,distance]"}) == "direction+distance-s2"
     assert job_run_name({"loss/aux": "[]", "agent": "no_map", "seed": "1"}) == "no_map-noaux-s1"
@@ -333,9 +344,11 @@ def test_experiment_kind_is_custom_model_development(store):
     t.end()
     assert client.get_experiment_by_name("kind_new").tags[key] == kind
     run_ids = {}
-    for name, before, after in [("kind_old", None, kind),  # made elsewhere: tagged when opened
-                                ("kind_inferred", "genai_development_inferred", kind),
-                                ("kind_chosen", "genai_development", "genai_development")]:  # a choice stays
+    for name, before, after in [
+        ("kind_old", None, kind),  # made elsewhere: tagged when opened
+        ("kind_inferred", "genai_development_inferred", kind),
+        ("kind_chosen", "genai_development", "genai_development"),
+    ]:  # a choice stays
         client.create_experiment(name, tags={key: before} if before else None)
         t = _tracker(store, name)
         run_ids[name] = t.start(params={})

@@ -66,21 +66,39 @@ class MlflowServer:
     def start(self) -> None:
         assert self.proc is None, "server already running"
         self.starts += 1
-        cmd = [sys.executable, "-m", "mlflow", "server",
-               "--backend-store-uri", f"sqlite:///{self.db}", "--artifacts-destination", str(self.artifacts),
-               "--host", "127.0.0.1", "--port", str(self.port), "--workers", "1"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "mlflow",
+            "server",
+            "--backend-store-uri",
+            f"sqlite:///{self.db}",
+            "--artifacts-destination",
+            str(self.artifacts),
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(self.port),
+            "--workers",
+            "1",
+        ]
         # No job runner (it starts ~8 huey consumers that this test does not need).
         env = dict(os.environ, MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false")
-        with open(self.root / f"server{self.starts}.out", "w") as out, \
-                open(self.root / f"server{self.starts}.err", "w") as err:
-            self.proc = subprocess.Popen(cmd, stdout=out, stderr=err, env=env, cwd=self.root,
-                                         start_new_session=True)  # its own group: uvicorn is a child
+        with (
+            open(self.root / f"server{self.starts}.out", "w") as out,
+            open(self.root / f"server{self.starts}.err", "w") as err,
+        ):
+            self.proc = subprocess.Popen(
+                cmd, stdout=out, stderr=err, env=env, cwd=self.root, start_new_session=True
+            )  # its own group: uvicorn is a child
         deadline = time.monotonic() + START_TIMEOUT_S
         while True:
             if self.proc.poll() is not None:
                 code, self.proc = self.proc.returncode, None
-                pytest.fail(f"mlflow server exited with code {code} before answering on {self.uri}/health; "
-                            f"stderr:\n{self._stderr_tail()}")
+                pytest.fail(
+                    f"mlflow server exited with code {code} before answering on {self.uri}/health; "
+                    f"stderr:\n{self._stderr_tail()}"
+                )
             try:
                 with urllib.request.urlopen(f"{self.uri}/health", timeout=2) as r:
                     if r.status == 200 and r.read().strip() == b"OK":
@@ -89,8 +107,10 @@ class MlflowServer:
                 pass
             if time.monotonic() > deadline:
                 self.stop()
-                pytest.fail(f"mlflow server did not answer on {self.uri}/health within {START_TIMEOUT_S} s; "
-                            f"stderr:\n{self._stderr_tail()}")
+                pytest.fail(
+                    f"mlflow server did not answer on {self.uri}/health within {START_TIMEOUT_S} s; "
+                    f"stderr:\n{self._stderr_tail()}"
+                )
             time.sleep(0.5)
 
     def stop(self, kill: bool = False) -> None:
@@ -158,11 +178,22 @@ def test_two_concurrent_train_jobs_log_to_one_server(live, tmp_path):
     env = dict(os.environ, MULTION_PLUGINS="")
     procs = []
     for i in range(2):
-        args = [sys.executable, "-m", "multion", "train", *TINY, f"tracking.uri={live.uri}",
-                "tracking.experiment=two_jobs", f"run_name=job{i}", f"seed={i}",
-                f"checkpoint_dir={tmp_path / f'ckpt{i}'}", f"hydra.run.dir={tmp_path / f'hydra{i}'}"]
-        procs.append(subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-                                      stderr=subprocess.PIPE, text=True))
+        args = [
+            sys.executable,
+            "-m",
+            "multion",
+            "train",
+            *TINY,
+            f"tracking.uri={live.uri}",
+            "tracking.experiment=two_jobs",
+            f"run_name=job{i}",
+            f"seed={i}",
+            f"checkpoint_dir={tmp_path / f'ckpt{i}'}",
+            f"hydra.run.dir={tmp_path / f'hydra{i}'}",
+        ]
+        procs.append(
+            subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        )
     outs = [p.communicate(timeout=900) for p in procs]
     for p, (out, err) in zip(procs, outs):
         assert p.returncode == 0, out[-3000:] + err[-3000:]

@@ -8,17 +8,34 @@ import pytest
 import torch
 
 from multion.train.checkpoint import load_checkpoint_file
-
 from multion.train.trainer import Trainer
 
-ALL_SENSORS = ["rgb", "depth", "target_class", "previous_action", "gps", "compass", "oracle_map",
-               "oracle_ego_map", "observed_label", "direction_label", "distance_label"]
+ALL_SENSORS = [
+    "rgb",
+    "depth",
+    "target_class",
+    "previous_action",
+    "gps",
+    "compass",
+    "oracle_map",
+    "oracle_ego_map",
+    "observed_label",
+    "direction_label",
+    "distance_label",
+]
 
 
 def tiny_cfg(tmp_path, agent="no_map", aux=("direction", "distance", "observed"), **over):
     cfg = {
-        "scene": {"name": "procedural", "min_rooms": 2, "max_rooms": 2, "min_area": 30.0, "max_area": 40.0,
-                  "num_train_scenes": 2, "num_val_scenes": 1},
+        "scene": {
+            "name": "procedural",
+            "min_rooms": 2,
+            "max_rooms": 2,
+            "min_area": 30.0,
+            "max_area": 40.0,
+            "num_train_scenes": 2,
+            "num_val_scenes": 1,
+        },
         "renderer": {"name": "open3d", "width": 64, "height": 64},
         "sensors": {k: {"name": k} for k in ALL_SENSORS},
         "metrics": {k: {"name": k} for k in ["success", "progress", "spl", "ppl"]},
@@ -87,16 +104,31 @@ def test_resume_reproduces_uninterrupted_run(tmp_path):
 
 
 def test_aux_schedule_turns_losses_off(tmp_path):
-    hist = Trainer(tiny_cfg(tmp_path, total_steps=36, loss={
-        "rl": {"name": "ppo"}, "aux": {"direction": {"name": "direction"}}, "aux_until_step": 24})).train()["history"]
+    hist = Trainer(
+        tiny_cfg(
+            tmp_path,
+            total_steps=36,
+            loss={"rl": {"name": "ppo"}, "aux": {"direction": {"name": "direction"}}, "aux_until_step": 24},
+        )
+    ).train()["history"]
     weights = [h["aux/direction/weight"] for h in hist]
     assert weights == [0.25, 0.25, 0.0]
 
 
 def test_missing_sensor_is_reported_before_any_step(tmp_path):
     cfg = tiny_cfg(tmp_path, "proj_neural_map")
-    cfg["sensors"] = {k: {"name": k} for k in ["rgb", "depth", "target_class", "previous_action",
-                                                 "observed_label", "direction_label", "distance_label"]}
+    cfg["sensors"] = {
+        k: {"name": k}
+        for k in [
+            "rgb",
+            "depth",
+            "target_class",
+            "previous_action",
+            "observed_label",
+            "direction_label",
+            "distance_label",
+        ]
+    }
     with pytest.raises(ValueError, match=r"agent 'proj_neural_map' needs sensor\(s\) \['gps', 'compass'\]"):
         Trainer(cfg)
     cfg = tiny_cfg(tmp_path)
@@ -172,14 +204,17 @@ def test_decay_steps_sets_the_horizon_of_lr_and_clip(tmp_path):
     assert [h["train/lr"] for h in hist] == pytest.approx([2.5e-4 * (1 - s / 48) for s in (0, 12, 24, 36)])
 
 
-@pytest.mark.parametrize("over, match", [
-    ({"decay_steps": 0}, r"ppo.decay_steps=0 is invalid: valid: an integer > 0 .* or null"),
-    ({"decay_steps": -5}, r"ppo.decay_steps=-5 is invalid"),
-    ({"decay_steps": 1.5}, r"ppo.decay_steps=1.5 is invalid"),
-    ({"decay_steps": True}, r"ppo.decay_steps=True is invalid"),
-    ({"normalize_advantage": "no"}, r"ppo.normalize_advantage='no' is invalid: valid: true or false"),
-    ({"bootstrap_truncated": 1}, r"ppo.bootstrap_truncated=1 is invalid: valid: true or false"),
-])
+@pytest.mark.parametrize(
+    "over, match",
+    [
+        ({"decay_steps": 0}, r"ppo.decay_steps=0 is invalid: valid: an integer > 0 .* or null"),
+        ({"decay_steps": -5}, r"ppo.decay_steps=-5 is invalid"),
+        ({"decay_steps": 1.5}, r"ppo.decay_steps=1.5 is invalid"),
+        ({"decay_steps": True}, r"ppo.decay_steps=True is invalid"),
+        ({"normalize_advantage": "no"}, r"ppo.normalize_advantage='no' is invalid: valid: true or false"),
+        ({"bootstrap_truncated": 1}, r"ppo.bootstrap_truncated=1 is invalid: valid: true or false"),
+    ],
+)
 def test_bad_ppo_options_are_named(over, match):
     from multion.train.config import PPOConfig
 
@@ -243,9 +278,13 @@ def test_bootstrap_truncated_adds_gamma_times_the_value_of_the_final_observation
             diff = float(a.rewards[t, i] - b.rewards[t, i])
             if trunc[i] and not term[i]:
                 assert bool(a.dones[t, i])  # still cut for GAE
-                obs = {k: torch.as_tensor(np.asarray(v[i : i + 1]))[None].to(a.obs[k].dtype) for k, v in final_obs.items()}
+                obs = {
+                    k: torch.as_tensor(np.asarray(v[i : i + 1]))[None].to(a.obs[k].dtype) for k, v in final_obs.items()
+                }
                 with torch.no_grad():
-                    value = on.agent(obs, select_state(states[t], torch.tensor([i])), torch.zeros(1, 1, dtype=torch.bool)).value
+                    value = on.agent(
+                        obs, select_state(states[t], torch.tensor([i])), torch.zeros(1, 1, dtype=torch.bool)
+                    ).value
                 assert diff == pytest.approx(gamma * float(value), abs=1e-5)
                 cuts += 1
             else:
@@ -254,15 +293,19 @@ def test_bootstrap_truncated_adds_gamma_times_the_value_of_the_final_observation
 
 
 def test_reference_ppo_options_resume_exactly(tmp_path):
-    over = dict(task={"max_steps": 3},
-                ppo=dict(PPO, decay_steps=96, normalize_advantage=False, bootstrap_truncated=True))
+    over = dict(
+        task={"max_steps": 3}, ppo=dict(PPO, decay_steps=96, normalize_advantage=False, bootstrap_truncated=True)
+    )
     full = Trainer(tiny_cfg(tmp_path / "full", **over)).train()["history"]
     cfg = tiny_cfg(tmp_path / "cut", **over)
     first = Trainer(cfg).train(stop_after_updates=2)
     rest = Trainer(copy.deepcopy(cfg)).train(resume=os.path.join(cfg["checkpoint_dir"], "ckpt_000002.pt"))["history"]
     assert losses(first["history"]) + losses(rest) == losses(full)
-    assert [h["train/lr"] for h in rest] == [h["train/lr"] for h in full[2:]] == pytest.approx(
-        [2.5e-4 * (1 - 24 / 96), 2.5e-4 * (1 - 36 / 96)])
+    assert (
+        [h["train/lr"] for h in rest]
+        == [h["train/lr"] for h in full[2:]]
+        == pytest.approx([2.5e-4 * (1 - 24 / 96), 2.5e-4 * (1 - 36 / 96)])
+    )
 
 
 # -- diagnostics (diag/*) and the options of the "learning at CPU scale" review ------------------
@@ -287,11 +330,24 @@ class RecordingTracker:
         self.status = status
 
 
-CHEAP_DIAG = {"diag/explained_variance", "diag/episodes_ended", "diag/action/found", "diag/action/forward",
-              "diag/action/left", "diag/action/right", "diag/grad_norm/total", "diag/clip_factor",
-              "diag/clip_factor_aux"}
-PER_LOSS = {"diag/grad_norm/ppo", "diag/grad_norm/aux", "diag/grad_norm/aux/direction",
-            "diag/grad_norm/aux/distance", "diag/grad_norm/aux/observed"}
+CHEAP_DIAG = {
+    "diag/explained_variance",
+    "diag/episodes_ended",
+    "diag/action/found",
+    "diag/action/forward",
+    "diag/action/left",
+    "diag/action/right",
+    "diag/grad_norm/total",
+    "diag/clip_factor",
+    "diag/clip_factor_aux",
+}
+PER_LOSS = {
+    "diag/grad_norm/ppo",
+    "diag/grad_norm/aux",
+    "diag/grad_norm/aux/direction",
+    "diag/grad_norm/aux/distance",
+    "diag/grad_norm/aux/observed",
+}
 
 
 def test_diagnostics_are_logged_every_update_and_per_loss_norms_every_n(tmp_path):
@@ -328,12 +384,17 @@ def test_aux_clip_every_measures_the_factors_on_every_nth_minibatch(tmp_path, mo
 
     monkeypatch.setattr(trainer_mod, "minibatch_gradient", spy)
     ppo = dict(PPO, num_minibatches=2, epochs=4, diagnostics_every=2)
-    loss = {"rl": {"name": "ppo"}, "aux": {a: {"name": a} for a in ("direction", "distance", "observed")},
-            "aux_until_step": None, "aux_grad_mode": "separate", "aux_clip_every": 3}
+    loss = {
+        "rl": {"name": "ppo"},
+        "aux": {a: {"name": a} for a in ("direction", "distance", "observed")},
+        "aux_until_step": None,
+        "aux_grad_mode": "separate",
+        "aux_clip_every": 3,
+    }
     Trainer(tiny_cfg(tmp_path, ppo=ppo, loss=loss, total_steps=24)).train()  # 2 updates x 8 minibatches
     assert len(seen) == 16
     for u in range(2):
-        mbs = seen[8 * u: 8 * u + 8]
+        mbs = seen[8 * u : 8 * u + 8]
         assert [f is None for f, *_ in mbs] == [True, False, False, True, False, False, True, False]
         assert [p for _, p, *_ in mbs] == [u == 0] + [False] * 7
         for i, (f, _, *_) in enumerate(mbs):
@@ -385,8 +446,12 @@ def test_wrong_found_share_and_action_shares_of_a_scripted_policy(tmp_path, acti
 def test_separate_aux_gradients_train_and_equal_joint_when_no_clip_binds(tmp_path):
     big = dict(PPO, max_grad_norm=1e6)
     joint = Trainer(tiny_cfg(tmp_path / "j", ppo=big, total_steps=24)).train()["history"]
-    loss = {"rl": {"name": "ppo"}, "aux": {a: {"name": a} for a in ("direction", "distance", "observed")},
-            "aux_grad_mode": "separate", "aux_max_grad_norm": 1e6}
+    loss = {
+        "rl": {"name": "ppo"},
+        "aux": {a: {"name": a} for a in ("direction", "distance", "observed")},
+        "aux_grad_mode": "separate",
+        "aux_max_grad_norm": 1e6,
+    }
     sep = Trainer(tiny_cfg(tmp_path / "s", ppo=big, total_steps=24, loss=loss)).train()["history"]
     np.testing.assert_allclose(np.array(losses(sep)), np.array(losses(joint)), rtol=1e-4, atol=1e-6)
     # binding clips: PPO's gradient scaled on its own, the aux one to its own clip (one minibatch
@@ -400,12 +465,15 @@ def test_separate_aux_gradients_train_and_equal_joint_when_no_clip_binds(tmp_pat
     assert h["diag/clip_factor_aux"] < 1.0
 
 
-@pytest.mark.parametrize("over, match", [
-    ({"aux_grad_mode": "split"}, r"loss.aux_grad_mode='split' is invalid: valid: joint, separate"),
-    ({"aux_max_grad_norm": 0.0}, r"loss.aux_max_grad_norm=0.0 is invalid: valid: a number > 0 or null"),
-    ({"aux_max_grad_norm": -1}, r"loss.aux_max_grad_norm=-1 is invalid"),
-    ({"aux_max_grad_norm": True}, r"loss.aux_max_grad_norm=True is invalid"),
-])
+@pytest.mark.parametrize(
+    "over, match",
+    [
+        ({"aux_grad_mode": "split"}, r"loss.aux_grad_mode='split' is invalid: valid: joint, separate"),
+        ({"aux_max_grad_norm": 0.0}, r"loss.aux_max_grad_norm=0.0 is invalid: valid: a number > 0 or null"),
+        ({"aux_max_grad_norm": -1}, r"loss.aux_max_grad_norm=-1 is invalid"),
+        ({"aux_max_grad_norm": True}, r"loss.aux_max_grad_norm=True is invalid"),
+    ],
+)
 def test_bad_loss_options_are_named(tmp_path, over, match):
     from multion.train.config import LossConfig
 
@@ -433,7 +501,10 @@ def test_defaults_are_the_reference_behaviour():
     from multion.train.trainer import LossConfig
 
     assert (LossConfig().aux_grad_mode, LossConfig().aux_max_grad_norm, TaskConfig().wrong_found_penalty) == (
-        "joint", None, 0.0)
+        "joint",
+        None,
+        0.0,
+    )
     load_plugins()
     with initialize_config_module("multion.configs", version_base=None):
         cfg = compose("train", overrides=["preset=paper"])

@@ -18,6 +18,7 @@ import numpy as np
 from multion.core.registry import Registry
 from multion.sim.scene import Scene
 
+
 @dataclass
 class RenderOutput:
     """The observations of a batch of N cameras.
@@ -89,4 +90,3 @@ class Renderer:
 
 
 RENDERERS: Registry = Registry("renderer", group="renderer", base=Renderer)
-

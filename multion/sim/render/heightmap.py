@@ -15,7 +15,8 @@ that face containing the hit point (the two triangles of a face may look differe
 diagonal tells them apart); the normal is the face's axis, facing the camera; the patterns, the
 shading and the analytic goal cylinders are the very kernels of the open3d path (``shading``:
 ``_nb_pattern_xz`` / ``_nb_pattern_y``, ``_nb_write``, ``_nb_cylinder_sides``,
-``_nb_shade_goals``), so goals are inserted or removed per call without rebuilding anything.  Depth is the z-distance (the ray's
+``_nb_shade_goals``), so goals are inserted or removed per call without rebuilding anything.  Depth is the
+z-distance (the ray's
 parameter, its forward component being 1), 0 where nothing is hit, as open3d's ``inf`` becomes
 there.  Pixels differ only where two float32 ray-surface intersections disagree at a silhouette
 edge, a triangle diagonal or a pattern cell boundary (``tests/sim/test_heightmap.py`` measures
@@ -41,13 +42,13 @@ from multion.sim.render.open3d_renderer import Open3DRendererConfig, _check_conf
 from multion.sim.render.shading import (
     _GOAL_COLORS_F,
     _PATTERN_EPS,
-    _ShortOmpSpin,
     _nb_cylinder_sides,
-    _nb_shade_goals,
     _nb_pattern_xz,
     _nb_pattern_y,
     _nb_shade,
+    _nb_shade_goals,
     _nb_write_lit,
+    _ShortOmpSpin,
 )
 from multion.sim.scene import GOAL_HEIGHT, GOAL_RADIUS, Scene
 
@@ -106,9 +107,31 @@ def _no_boxes_error(scene: Scene) -> ValueError:
 # -- kernel -------------------------------------------------------------------------------------
 @njit(cache=True)
 def _nb_march_column(
-    ox, oy, oz, dx, dz, inv_w, fy, cy, height,
-    gx0, gz0, cs, nxc, nzc, cbase, cell_start, cell_box, bbase, stamp, stamp_id,
-    box_lo, box_hi, best_t, best_box, best_face,
+    ox,
+    oy,
+    oz,
+    dx,
+    dz,
+    inv_w,
+    fy,
+    cy,
+    height,
+    gx0,
+    gz0,
+    cs,
+    nxc,
+    nzc,
+    cbase,
+    cell_start,
+    cell_box,
+    bbase,
+    stamp,
+    stamp_id,
+    box_lo,
+    box_hi,
+    best_t,
+    best_box,
+    best_face,
 ):  # pragma: no cover - jitted
     """best_* (H,) <- the nearest box entry of every row of one image column (t = inf: none)."""
     inf32 = np.float32(np.inf)
@@ -239,10 +262,39 @@ def _nb_march_column(
 
 @njit(parallel=True, cache=True)
 def _nb_render_boxes(
-    scene_index, origins, cos_t, sin_t, u, w, inv_w, fy, cy, height, width,
-    grid_origin, grid_cell, grid_dims, cell_base, cell_start, cell_box, box_base, max_boxes,
-    box_lo, box_hi, box_tri, box_diag, face_colors, face_patterns, face_inv_scales, light, ambient,
-    rgb, depth, t_hit, class_id, object_index,
+    scene_index,
+    origins,
+    cos_t,
+    sin_t,
+    u,
+    w,
+    inv_w,
+    fy,
+    cy,
+    height,
+    width,
+    grid_origin,
+    grid_cell,
+    grid_dims,
+    cell_base,
+    cell_start,
+    cell_box,
+    box_base,
+    max_boxes,
+    box_lo,
+    box_hi,
+    box_tri,
+    box_diag,
+    face_colors,
+    face_patterns,
+    face_inv_scales,
+    light,
+    ambient,
+    rgb,
+    depth,
+    t_hit,
+    class_id,
+    object_index,
 ):  # pragma: no cover - jitted
     """Every pixel as the boxes (or the void) show it; ``t_hit`` (N, R) keeps inf for a miss.
 
@@ -275,10 +327,31 @@ def _nb_render_boxes(
         for cb in range(nb):
             uj = u[c0 + cb]
             _nb_march_column(
-                ox, oy, oz, uj * c - sn, -uj * sn - c, inv_w, fy, cy, height,
-                np.float64(grid_origin[s, 0]), np.float64(grid_origin[s, 1]), np.float64(grid_cell[s]),
-                grid_dims[s, 0], grid_dims[s, 1], cell_base[s], cell_start, cell_box, bbase, stamp, cb,
-                box_lo, box_hi, best_t[cb], best_box[cb], best_face[cb],
+                ox,
+                oy,
+                oz,
+                uj * c - sn,
+                -uj * sn - c,
+                inv_w,
+                fy,
+                cy,
+                height,
+                np.float64(grid_origin[s, 0]),
+                np.float64(grid_origin[s, 1]),
+                np.float64(grid_cell[s]),
+                grid_dims[s, 0],
+                grid_dims[s, 1],
+                cell_base[s],
+                cell_start,
+                cell_box,
+                bbase,
+                stamp,
+                cb,
+                box_lo,
+                box_hi,
+                best_t[cb],
+                best_box[cb],
+                best_face[cb],
             )
         # shading, row by row over the block; a run of rows that meets one wall at one t (one
         # vertical line of it) shares the x / z part of the pattern (same floats, same integers).
@@ -332,8 +405,17 @@ def _nb_render_boxes(
                     run_tri[cbu] = tri
                     run_key[cbu] = key
                 bright = _nb_pattern_y(key, (oy + t * dy) - eps * ny, pattern, inv)
-                _nb_write_lit(rgb, depth, iu, j, t, face_colors[tri, 0], face_colors[tri, 1], face_colors[tri, 2],
-                              shade[fu] * bright)
+                _nb_write_lit(
+                    rgb,
+                    depth,
+                    iu,
+                    j,
+                    t,
+                    face_colors[tri, 0],
+                    face_colors[tri, 1],
+                    face_colors[tri, 2],
+                    shade[fu] * bright,
+                )
 
 
 # -- the renderer -------------------------------------------------------------------------------
@@ -475,8 +557,23 @@ class HeightmapRenderer(Renderer):
         object_index = np.empty((n, H * W), dtype=np.int16)
         t_hit = np.empty((n, H * W), dtype=np.float32)
         with NumbaThreads(int(self.cfg.num_threads)):
-            self._draw(scene_index, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots,
-                       rgb, depth, t_hit, class_id, object_index)
+            self._draw(
+                scene_index,
+                origins,
+                cos_t,
+                sin_t,
+                H,
+                W,
+                opos,
+                ocls,
+                slots,
+                n_slots,
+                rgb,
+                depth,
+                t_hit,
+                class_id,
+                object_index,
+            )
         return RenderOutput(
             rgb=rgb.reshape(n, H, W, 3),
             depth=depth.reshape(n, H, W),
@@ -484,15 +581,59 @@ class HeightmapRenderer(Renderer):
             object_index=object_index.reshape(n, H, W),
         )
 
-    def _draw(self, scene_index, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots,
-              rgb, depth, t_hit, class_id, object_index) -> None:
+    def _draw(
+        self,
+        scene_index,
+        origins,
+        cos_t,
+        sin_t,
+        H,
+        W,
+        opos,
+        ocls,
+        slots,
+        n_slots,
+        rgb,
+        depth,
+        t_hit,
+        class_id,
+        object_index,
+    ) -> None:
         """The boxes, then the goal cylinders composited over them (open3d's goal pass)."""
         _nb_render_boxes(
-            scene_index, origins, cos_t, sin_t, self._u, self._w, self._inv_w[:H], self._fy, self._cy, H, W,
-            self._grid_origin, self._grid_cell, self._grid_dims, self._cell_base, self._cell_start,
-            self._cell_box, self._box_base, self._max_boxes, self._box_lo, self._box_hi, self._box_tri,
-            self._box_diag, self._face_colors, self._face_patterns, self._face_inv_scales, self._light,
-            self._ambient, rgb, depth, t_hit, class_id, object_index,
+            scene_index,
+            origins,
+            cos_t,
+            sin_t,
+            self._u,
+            self._w,
+            self._inv_w[:H],
+            self._fy,
+            self._cy,
+            H,
+            W,
+            self._grid_origin,
+            self._grid_cell,
+            self._grid_dims,
+            self._cell_base,
+            self._cell_start,
+            self._cell_box,
+            self._box_base,
+            self._max_boxes,
+            self._box_lo,
+            self._box_hi,
+            self._box_tri,
+            self._box_diag,
+            self._face_colors,
+            self._face_patterns,
+            self._face_inv_scales,
+            self._light,
+            self._ambient,
+            rgb,
+            depth,
+            t_hit,
+            class_id,
+            object_index,
         )
         k = max(int(n_slots.max(initial=0)), 1)
         side_t = np.empty((len(origins), k, W), dtype=np.float32)
@@ -500,9 +641,29 @@ class HeightmapRenderer(Renderer):
         radius, height = np.float32(GOAL_RADIUS), np.float32(GOAL_HEIGHT)
         _nb_cylinder_sides(origins, cos_t, sin_t, self._u_col[:W], opos, slots, n_slots, radius, side_t, span)
         _nb_shade_goals(
-            t_hit, origins, cos_t, sin_t, self._u, self._w, H, W, self._light, self._ambient,
-            opos, ocls, slots, n_slots, side_t, span, _GOAL_COLORS_F, radius, height,
-            rgb, depth, class_id, object_index,
+            t_hit,
+            origins,
+            cos_t,
+            sin_t,
+            self._u,
+            self._w,
+            H,
+            W,
+            self._light,
+            self._ambient,
+            opos,
+            ocls,
+            slots,
+            n_slots,
+            side_t,
+            span,
+            _GOAL_COLORS_F,
+            radius,
+            height,
+            rgb,
+            depth,
+            class_id,
+            object_index,
         )
 
     def _warm_up(self) -> None:
@@ -511,10 +672,21 @@ class HeightmapRenderer(Renderer):
             warnings.filterwarnings("ignore", message=".*TBB threading layer")  # as in open3d's
             one = np.zeros(1, np.int64)
             self._draw(
-                one, np.zeros((1, 3), np.float32), np.ones(1, np.float32), np.zeros(1, np.float32), 1, 1,
-                np.zeros((1, 1, 3), np.float32), np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64),
-                np.ones(1, np.int64), np.empty((1, 1, 3), np.uint8), np.empty((1, 1), np.float32),
-                np.empty((1, 1), np.float32), np.empty((1, 1), np.int16), np.empty((1, 1), np.int16),
+                one,
+                np.zeros((1, 3), np.float32),
+                np.ones(1, np.float32),
+                np.zeros(1, np.float32),
+                1,
+                1,
+                np.zeros((1, 1, 3), np.float32),
+                np.zeros((1, 1), np.int64),
+                np.zeros((1, 1), np.int64),
+                np.ones(1, np.int64),
+                np.empty((1, 1, 3), np.uint8),
+                np.empty((1, 1), np.float32),
+                np.empty((1, 1), np.float32),
+                np.empty((1, 1), np.int16),
+                np.empty((1, 1), np.int16),
             )
 
 

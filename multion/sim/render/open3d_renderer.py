@@ -21,12 +21,12 @@ from multion.core.threads import NumbaThreads
 from multion.sim.render.base import RENDERERS, Renderer, RenderOutput
 from multion.sim.render.shading import (
     _GOAL_COLORS_F,
-    _ShortOmpSpin,
     _nb_build_rays,
     _nb_cylinder_sides,
     _nb_shade_goals,
     _nb_shade_mesh,
     _pattern_xyz,
+    _ShortOmpSpin,
 )
 from multion.sim.scene import GOAL_HEIGHT, GOAL_RADIUS, Scene
 
@@ -111,8 +111,7 @@ class Open3DRenderer(Renderer):
             self._rc_scene = o3d.t.geometry.RaycastingScene(nthreads=int(cfg.num_threads), device=self._device)
         except Exception as exc:
             raise ValueError(
-                f"renderer config device={cfg.device!r} cannot hold a RaycastingScene in this "
-                f"open3d build ({exc})"
+                f"renderer config device={cfg.device!r} cannot hold a RaycastingScene in this open3d build ({exc})"
             ) from None
         self._on_cpu = self._device.get_type() == o3d.core.Device.DeviceType.CPU
 
@@ -190,8 +189,14 @@ class Open3DRenderer(Renderer):
             rays = np.empty((len(origins), self.height * self.width, 6), dtype=np.float32)
             with self._numba_threads():
                 _nb_build_rays(
-                    origins + self._offsets[scene_index].astype(np.float32), cos_t, sin_t, self._u, self._w,
-                    self.height, self.width, rays,
+                    origins + self._offsets[scene_index].astype(np.float32),
+                    cos_t,
+                    sin_t,
+                    self._u,
+                    self._w,
+                    self.height,
+                    self.width,
+                    rays,
                 )
             return rays
         origins, (dx, dy, dz) = self._rays_local(positions, headings)
@@ -287,7 +292,9 @@ class Open3DRenderer(Renderer):
             rays = self._ray_buffer(n)
             _nb_build_rays(shifted, cos_t, sin_t, self._u, self._w, H, W, rays)
             res = self.cast(rays)
-            self._shade(res, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots, rgb, depth, class_id, object_index)
+            self._shade(
+                res, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots, rgb, depth, class_id, object_index
+            )
         return RenderOutput(
             rgb=rgb.reshape(n, H, W, 3),
             depth=depth.reshape(n, H, W),
@@ -298,10 +305,27 @@ class Open3DRenderer(Renderer):
     def _shade(self, res, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots, rgb, depth, class_id, object_index):
         """Both shading passes on ``cast``'s results ``res`` into the output arrays."""
         _nb_shade_mesh(
-            res["t_hit"], res["geometry_ids"], res["primitive_ids"], res["primitive_normals"],
-            origins, cos_t, sin_t, self._u, self._w, H, W,
-            self._geom_face_offset, self._face_colors, self._face_patterns, self._face_inv_scales,
-            self._light, self._ambient, rgb, depth, class_id, object_index,
+            res["t_hit"],
+            res["geometry_ids"],
+            res["primitive_ids"],
+            res["primitive_normals"],
+            origins,
+            cos_t,
+            sin_t,
+            self._u,
+            self._w,
+            H,
+            W,
+            self._geom_face_offset,
+            self._face_colors,
+            self._face_patterns,
+            self._face_inv_scales,
+            self._light,
+            self._ambient,
+            rgb,
+            depth,
+            class_id,
+            object_index,
         )
         k = max(int(n_slots.max(initial=0)), 1)
         side_t = np.empty((len(origins), k, W), dtype=np.float32)
@@ -309,9 +333,29 @@ class Open3DRenderer(Renderer):
         radius, height = np.float32(GOAL_RADIUS), np.float32(GOAL_HEIGHT)
         _nb_cylinder_sides(origins, cos_t, sin_t, self._u_col[:W], opos, slots, n_slots, radius, side_t, span)
         _nb_shade_goals(
-            res["t_hit"], origins, cos_t, sin_t, self._u, self._w, H, W, self._light, self._ambient,
-            opos, ocls, slots, n_slots, side_t, span, _GOAL_COLORS_F, radius, height,
-            rgb, depth, class_id, object_index,
+            res["t_hit"],
+            origins,
+            cos_t,
+            sin_t,
+            self._u,
+            self._w,
+            H,
+            W,
+            self._light,
+            self._ambient,
+            opos,
+            ocls,
+            slots,
+            n_slots,
+            side_t,
+            span,
+            _GOAL_COLORS_F,
+            radius,
+            height,
+            rgb,
+            depth,
+            class_id,
+            object_index,
         )
 
     def _warm_up(self) -> None:
@@ -325,9 +369,20 @@ class Open3DRenderer(Renderer):
             _nb_build_rays(origins, cs, cs * 0, self._u[:1], self._w[:1], 1, 1, rays)
             res = self.cast(rays)
             self._shade(
-                res, origins, cs, cs * 0, 1, 1, np.zeros((1, 1, 3), np.float32), np.zeros((1, 1), np.int64),
-                np.zeros((1, 1), np.int64), np.ones(1, np.int64), np.empty((1, 1, 3), np.uint8),
-                np.empty((1, 1), np.float32), np.empty((1, 1), np.int16), np.empty((1, 1), np.int16),
+                res,
+                origins,
+                cs,
+                cs * 0,
+                1,
+                1,
+                np.zeros((1, 1, 3), np.float32),
+                np.zeros((1, 1), np.int64),
+                np.zeros((1, 1), np.int64),
+                np.ones(1, np.int64),
+                np.empty((1, 1, 3), np.uint8),
+                np.empty((1, 1), np.float32),
+                np.empty((1, 1), np.int16),
+                np.empty((1, 1), np.int16),
             )
 
     def _render_numpy(self, scene_index, positions, headings, object_positions, object_classes) -> RenderOutput:

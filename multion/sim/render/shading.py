@@ -21,13 +21,10 @@ from multion.sim.scene import (
 
 _GOAL_COLORS_F = GOAL_COLORS_U8.astype(np.float32) / np.float32(255.0)
 
+
 def _hash01(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray) -> np.ndarray:
     """A deterministic hash of integer cells to [0, 1] (value noise without a table)."""
-    h = (
-        ix.astype(np.int64) * 73856093
-        ^ iy.astype(np.int64) * 19349663
-        ^ iz.astype(np.int64) * 83492791
-    ) & 0xFFFFFFFF
+    h = (ix.astype(np.int64) * 73856093 ^ iy.astype(np.int64) * 19349663 ^ iz.astype(np.int64) * 83492791) & 0xFFFFFFFF
     h = h.astype(np.uint32)
     # xorshift-multiply finaliser so that neighbouring cells decorrelate
     h ^= h >> np.uint32(16)
@@ -141,7 +138,9 @@ def _nb_pattern(x, y, z, pattern, inv):  # pragma: no cover - jitted
 
 
 @njit(cache=True, fastmath=_FASTMATH)
-def _nb_cylinder_sides(origins, cos_t, sin_t, u_col, obj_pos, slots, n_slots, goal_radius, side_t, span):  # pragma: no cover
+def _nb_cylinder_sides(
+    origins, cos_t, sin_t, u_col, obj_pos, slots, n_slots, goal_radius, side_t, span
+):  # pragma: no cover
     """side_t (N, K, W) <- ray length to the side of each valid slot's infinite cylinder (inf if
     missed or behind) and span (N, K, 2) <- the columns [first, last + 1) where it is finite.
     Both depend on the image column only: dx, dz (and dx^2 + dz^2) do not vary by row."""
@@ -199,10 +198,27 @@ def _nb_write(rgb, depth, i, j, d, br, bg, bb, nx, ny, nz, bright, lx, ly, lz, a
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
 def _nb_shade_mesh(
-    t_hit, geometry_ids, primitive_ids, normals,  # cast_rays results (N, R[, 3])
-    origins, cos_t, sin_t, u, w, height, width,  # scene-local cameras and camera-frame rays
-    geom_face_offset, face_colors, face_patterns, face_inv_scales, light, ambient,
-    rgb, depth, class_id, object_index,  # outputs (N, R, 3) u8, (N, R) f32, i16, i16
+    t_hit,
+    geometry_ids,
+    primitive_ids,
+    normals,  # cast_rays results (N, R[, 3])
+    origins,
+    cos_t,
+    sin_t,
+    u,
+    w,
+    height,
+    width,  # scene-local cameras and camera-frame rays
+    geom_face_offset,
+    face_colors,
+    face_patterns,
+    face_inv_scales,
+    light,
+    ambient,
+    rgb,
+    depth,
+    class_id,
+    object_index,  # outputs (N, R, 3) u8, (N, R) f32, i16, i16
 ):  # pragma: no cover - jitted
     """Pass 1: every pixel as the mesh (or the void) shows it."""
     n = origins.shape[0]
@@ -240,18 +256,57 @@ def _nb_shade_mesh(
                 nx, ny, nz = -nx, -ny, -nz
             # pattern at the hit point pushed just inside the surface (no flicker between cells)
             bright = _nb_pattern(
-                (ox + t * dx) - eps * nx, (oy + t * dy) - eps * ny, (oz + t * dz) - eps * nz,
-                face_patterns[f], face_inv_scales[f],
+                (ox + t * dx) - eps * nx,
+                (oy + t * dy) - eps * ny,
+                (oz + t * dz) - eps * nz,
+                face_patterns[f],
+                face_inv_scales[f],
             )
-            _nb_write(rgb, depth, i, j, t, face_colors[f, 0], face_colors[f, 1], face_colors[f, 2],
-                      nx, ny, nz, bright, lx, ly, lz, ambient)
+            _nb_write(
+                rgb,
+                depth,
+                i,
+                j,
+                t,
+                face_colors[f, 0],
+                face_colors[f, 1],
+                face_colors[f, 2],
+                nx,
+                ny,
+                nz,
+                bright,
+                lx,
+                ly,
+                lz,
+                ambient,
+            )
 
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
 def _nb_shade_goals(
-    t_hit, origins, cos_t, sin_t, u, w, height, width, light, ambient,
-    obj_pos, obj_cls, slots, n_slots, side_t, span, goal_colors, goal_radius, goal_height,
-    rgb, depth, class_id, object_index,
+    t_hit,
+    origins,
+    cos_t,
+    sin_t,
+    u,
+    w,
+    height,
+    width,
+    light,
+    ambient,
+    obj_pos,
+    obj_cls,
+    slots,
+    n_slots,
+    side_t,
+    span,
+    goal_colors,
+    goal_radius,
+    goal_height,
+    rgb,
+    depth,
+    class_id,
+    object_index,
 ):  # pragma: no cover - jitted
     """Pass 2: overwrite the pixels where a goal cylinder is nearer than the mesh.
 
@@ -312,6 +367,7 @@ def _nb_shade_goals(
                     class_id[i, j] = g
                     object_index[i, j] = k
                     _nb_write(rgb, depth, i, j, tk, br, bg, bb, nx, ny, nz, _F1, lx, ly, lz, ambient)
+
 
 #: spin iterations of idle libgomp workers after a parallel region (libgomp's default, 300,000,
 #: is milliseconds of busy-waiting that take the cores from open3d's ray casting threads)
