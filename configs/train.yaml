@@ -25,9 +25,9 @@ defaults:
 # The main job (`multion train` with no arguments): NoMap with the three auxiliary losses on
 # small generated houses (2-3 rooms, 30-50 m^2), 1-ON with goals 2-6 m away, a 150-step limit,
 # 64x64 RGB-D, 16 envs x 128 steps; the small-budget recipe found by ablation=recipe_1on and
-# recipe_1on_b (README, Results): a constant lr and clip, max grad norm 0.5, the auxiliary
+# recipe_1on_b (docs/results.md): a constant lr and clip, max grad norm 0.5, the auxiliary
 # gradients clipped apart from PPO's (their factors measured once per update), 400k env steps
-# (the throughput work's time spent on learning: 320k before; README, Quick start).
+# (README, Quick start).
 # Then 100 val episodes, argmax, next to the random agent.
 num_envs: 16
 total_steps: 400000

@@ -1,5 +1,5 @@
 # @package _global_
-# The learning preset's measurement (README "Results"): NoMap with the three auxiliary losses on
+# The learning preset's measurement (docs/results.md): NoMap with the three auxiliary losses on
 # preset=learn_1on (1-ON in the main job's houses, the main job's recipe from train.yaml), 640k
 # env steps (twice the main job), seeds 0 and 1 side by side with one thread each (two jobs at a
 # time on a 2-core machine: the 45-minute budget is for both), then 200 val episodes with argmax

@@ -1,5 +1,5 @@
 # @package _global_
-# Both learned agents on the learning preset (README "Results"): ProjNeuralMap
+# Both learned agents on the learning preset (docs/results.md): ProjNeuralMap
 # (agent=proj_neural_map_small, its map sized for these houses) and NoMap, each with the three
 # auxiliary losses, on preset=learn_1on (1-ON in the main job's houses, the main job's recipe),
 # 640k env steps, seeds 0 and 1, one thread per job, two jobs at a time; each job ends with 200

@@ -1,5 +1,5 @@
 # @package _global_
-# Does the learning recipe learn 3-ON at the preset's own budget (README, Results)? NoMap with the
+# Does the learning recipe learn 3-ON at the preset's own budget (docs/results.md)? NoMap with the
 # three auxiliary losses (the learning preset's agent) on preset=learn_3on (the main job's houses,
 # three goals, a 400-step limit), its recipe's 300k env steps (configs/recipe/learn_3on.yaml: the
 # budget at which 2-ON learned its first goal in ablation=table2_small), seeds 0 and 1, one thread

@@ -1,5 +1,5 @@
 # @package _global_
-# The small-budget recipe with two seeds (README, Results): NoMap with the three auxiliary losses
+# The small-budget recipe with two seeds (docs/results.md): NoMap with the three auxiliary losses
 # on learn_1on, 300k env steps, train.yaml's recipe (constant lr and clip, max grad norm 0.5, the
 # auxiliary gradients clipped apart) against the reference's (lr and clip decayed to 0 over the
 # run, max grad norm 0.2, one joint clip: configs/recipe_change/reference.yaml), seeds 0 and 1

@@ -1,6 +1,6 @@
 # @package _global_
-# Table 1 of the paper at a 2-core CPU's scale, with the protocol of table2_small (README
-# "Results"): ProjNeuralMap (agent=proj_neural_map_small) x the paper's six auxiliary-loss sets x
+# Table 1 of the paper at a 2-core CPU's scale, with the protocol of table2_small (docs/results.md,
+# "Earlier results"): ProjNeuralMap (agent=proj_neural_map_small) x the paper's six auxiliary-loss sets x
 # 3 seeds = 18 jobs, 2-ON (preset=learn_2on), 300k env steps per job, the main job's recipe with
 # the clip factors measured on every minibatch; trained on the train split, evaluated on 200 TEST
 # episodes with argmax actions. One thread per job, two jobs at a time (about 5-6 h here).

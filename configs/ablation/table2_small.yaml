@@ -1,5 +1,5 @@
 # @package _global_
-# Table 2 of the paper at a 2-core CPU's scale (the reproduction, README "Results"): NoMap and
+# Table 2 of the paper at a 2-core CPU's scale (the reproduction, docs/results.md): NoMap and
 # ProjNeuralMap (agent=proj_neural_map_small, its map sized for these houses), each without and
 # with the three auxiliary losses, x 3 seeds = 12 jobs. 2-ON (preset=learn_2on), 300k env steps
 # per job, the main job's recipe; trained on the train split, evaluated on 200 TEST episodes with

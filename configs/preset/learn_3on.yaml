@@ -3,7 +3,7 @@
 # 30-50 m^2), three goals of distinct classes, each 2-6 m (geodesic) from the point before it, a
 # 400-step limit, 64x64 RGB-D, 16 envs x 128 steps and the main job's recipe (train.yaml).
 # With agent=proj_neural_map_small the map (32 cells of 0.8 m) covers these houses.
-# What it reaches at its 300k: ablation=learn_3on (README, Results).
+# What it reaches at its 300k: ablation=learn_3on (docs/results.md).
 #   multion train preset=learn_3on agent=no_map seed=0
 # Its training keys (the budget: steps, rollout, evaluation episodes) are only in configs/recipe/learn_3on.yaml: eval
 # shares this file.

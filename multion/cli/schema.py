@@ -13,14 +13,13 @@ from typing import Any, Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from multion.agents.gru import GRU_IMPLS
 from multion.core.precision import PRECISIONS
+from multion.core.rules import check_rules, lookup, one_of
 from multion.sim.dataset import DatasetConfig
 from multion.sim.navigation import NavigationConfig
 from multion.sim.oracle import OracleMapConfig
 from multion.sim.task import TaskConfig
-from multion.train.config import LossConfig, PPOConfig
-from multion.train.distributed import DistributedConfig
+from multion.train.config import TRAIN_RULES, TrainConfig
 
 
 @dataclass
@@ -111,79 +110,9 @@ class EvalCommandConfig(EnvSchema):
 
 
 @dataclass
-class TrainCommandConfig(EnvSchema):
-    """``multion train``: PPO (+ auxiliary losses) on the train split, evaluation on val."""
-
-    agent: Any = MISSING
-    """Learned agent (no_map, proj_neural_map, oracle_map, oracle_ego_map)."""
-    loss: LossConfig = field(default_factory=LossConfig)
-    """RL loss, auxiliary losses and their schedule."""
-    ppo: PPOConfig = field(default_factory=PPOConfig)
-    """PPO optimisation."""
-    tracking: Any = MISSING
-    """Experiment tracking: mlflow (local ./mlruns by default, tracking.uri=...) or none."""
-    total_steps: int = 20_000
-    """Environment steps to train for (all envs together)."""
-    seed: int = 0
-    """Seed of everything (torch, numpy, the episode order)."""
-    device: str = "cpu"
-    """Torch device: cpu, cuda, cuda:1 or auto (CUDA when there is one)."""
-    threads: int = 0
-    """torch CPU threads (0: torch's default; under torchrun, the machine's cores / ranks on it)."""
-    precision: str = "auto"
-    """Precision of the conv encoders (f_o, f_m) in the rollout, the update and the final evaluation:
-    auto (bf16 where the CPU has AMX or AVX512-BF16, or the GPU supports bf16; else fp32), fp32 or
-    bf16. The GRU, the heads, the losses and the optimizer stay fp32."""
-    gru_impl: str = "auto"
-    """How the PPO update runs the GRU over a rollout: unrolled (one autograd node, a hand-written
-    backward), packed (torch.nn.GRU over packed episode segments) or auto (packed on CUDA, else unrolled)."""
-    distributed: DistributedConfig = field(default_factory=DistributedConfig)
-    """Data-parallel training, active when launched by torchrun or srun with more than one rank."""
-    train_split: str = "train"
-    """Split the agent trains on."""
-    checkpoint_dir: Optional[str] = None
-    """Where checkpoints (and the final evaluation JSON) go; None: ``checkpoints/<date>_<time>``,
-    or ``<sweep dir>/<job>/checkpoints`` for a job of a sweep."""
-    sweep_name: Optional[str] = None
-    """Name of a sweep (``-m``): the parent mlflow run's ``sweep`` tag (default: the ablation's name)."""
-    checkpoint_every: int = 10
-    """Write a checkpoint every N updates (and at the end)."""
-    keep_checkpoints: Optional[int] = None
-    """Keep only the newest N periodic checkpoints ``ckpt_*.pt`` (``latest.pt`` always); None: keep all."""
-    resume: Optional[str] = None
-    """Continue exactly from this checkpoint (step count, optimizer, lr schedule, RNG, envs)."""
-    stages: List[Any] = field(default_factory=list)
-    """A curriculum run as one job (``multion.train.chain``): a list of override mappings, each with its
-    own ``total_steps`` (and a ``name``); stage i > 0 starts from stage i - 1's final weights."""
-    stage: Optional[int] = None
-    """Set by a chain: the index of the stage this config is (in its checkpoints)."""
-    stage_base: Dict[str, Any] = field(default_factory=dict)
-    """Set by a chain: the job's value of every key a stage overrides (to rebuild the stages on resume)."""
-    record_dir: Optional[str] = None
-    """Write the finished job's record (config, commit, per-episode evaluation, training curve) to
-    ``<record_dir>/<job>.json`` (``multion.experiments.records``); a job whose record exists is skipped."""
-    record_weights: bool = False
-    """Also write the final weights (fp16, weights only) beside the record: ``<job>.weights.pt``."""
-    init_from: Optional[str] = None
-    """Start from the weights of this checkpoint, weights file or ``pretrained:<name>`` (weights only:
-    the optimizer, the step count and the schedules start fresh; the auxiliary heads are kept when
-    the set of auxiliary losses is the same)."""
-    eval_episodes: int = 20
-    """Episodes of eval_split evaluated at the end (0: none)."""
-    eval_split: str = "val"
-    """Split of the final evaluation."""
-    eval_envs: int = 4
-    """Envs of the final evaluation."""
-    eval_deterministic: bool = True
-    """The final evaluation acts by argmax (the paper's protocol); False samples from the policy."""
-    compare_random: bool = True
-    """Also evaluate the random agent on the same episodes and print both rows."""
-    run_name: Optional[str] = None
-    """mlflow run name."""
-    stats_window: int = 50
-    """Episodes averaged in the train/* statistics."""
-    progress: bool = True
-    """Show progress bars."""
+class TrainCommandConfig(EnvSchema, TrainConfig):
+    """``multion train``: the world's keys (``EnvSchema``) and the training run's (``TrainConfig``,
+    owned by ``multion.train.config``: its defaults and rules are stated there)."""
 
 
 @dataclass
@@ -309,39 +238,6 @@ class ConfigError(ValueError):
     """A composed config value that the command cannot run with (named key, value and what is valid)."""
 
 
-SPLITS = ("train", "val", "test")
-
-
-def _int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-#: (check, what is valid) by rule name.
-_RULES = {
-    ">=0": (lambda v: _int(v) and v >= 0, "an integer >= 0"),
-    ">=1": (lambda v: _int(v) and v >= 1, "an integer >= 1"),
-    "null|>=1": (lambda v: v is None or (_int(v) and v >= 1), "null or an integer >= 1"),
-    "null|>=0": (lambda v: v is None or (_int(v) and v >= 0), "null or an integer >= 0"),
-    "seed": (lambda v: _int(v) and 0 <= v < 2**32, "an integer in [0, 2**32)"),
-    ">0": (lambda v: _num(v) and v > 0 and v == v and v != float("inf"), "a number > 0"),
-    "float>=0": (lambda v: _num(v) and v >= 0 and v == v and v != float("inf"), "a finite number >= 0"),
-    "(0,1]": (lambda v: _num(v) and 0 < v <= 1, "a number in (0, 1]"),
-    "[0,1]": (lambda v: _num(v) and 0 <= v <= 1, "a number in [0, 1]"),
-    "(0,1)": (lambda v: _num(v) and 0 < v < 1, "a number in (0, 1)"),
-    "split": (lambda v: v in SPLITS, f"one of {', '.join(SPLITS)}"),
-    "device": (
-        lambda v: isinstance(v, str) and (v in ("auto", "cpu", "cuda", "mps") or v.startswith("cuda:")),
-        "auto, cpu, cuda or cuda:<index>",
-    ),
-    "format": (lambda v: v in ("markdown", "latex", "csv"), "markdown, latex or csv"),
-    "precision": (lambda v: v in PRECISIONS, ", ".join(PRECISIONS)),
-    "gru_impl": (lambda v: v in GRU_IMPLS, ", ".join(GRU_IMPLS)),
-}
-
 _ENV_RULES = [
     ("num_envs", ">=1"),
     ("dataset.num_episodes", ">=1"),
@@ -350,39 +246,14 @@ _ENV_RULES = [
     ("dataset.split", "split"),
     ("task.max_steps", ">=1"),
 ]
-_TRAIN_RULES = _ENV_RULES[:4] + [
-    ("task.max_steps", ">=1"),
-    ("total_steps", ">=1"),
-    ("checkpoint_every", ">=1"),
-    ("keep_checkpoints", "null|>=1"),
-    ("threads", ">=0"),
-    ("seed", "seed"),
-    ("stats_window", ">=1"),
-    ("eval_episodes", ">=0"),
-    ("eval_envs", ">=1"),
-    ("train_split", "split"),
-    ("eval_split", "split"),
-    ("device", "device"),
-    ("precision", "precision"),
-    ("gru_impl", "gru_impl"),
-    ("ppo.num_steps", ">=1"),
-    ("ppo.epochs", ">=1"),
-    ("ppo.num_minibatches", ">=1"),
-    ("ppo.lr", ">0"),
-    ("ppo.eps", ">0"),
-    ("ppo.gamma", "(0,1]"),
-    ("ppo.gae_lambda", "[0,1]"),
-    ("ppo.max_grad_norm", ">0"),
-    ("loss.rl.clip", ">0"),
-    ("loss.rl.value_coef", "float>=0"),
-    ("loss.rl.entropy_coef", "float>=0"),
-    ("loss.aux.*.weight", "float>=0"),
-    ("loss.aux_until_step", "null|>=0"),
-]
+_PRECISION = one_of("precision", PRECISIONS)
+#: train: the env's keys it shares with eval (not dataset.split: a run picks its splits with
+#: train_split / eval_split), and the training keys' own (``multion.train.config``).
+_TRAIN_RULES = [r for r in _ENV_RULES if r[0] not in ("num_envs", "dataset.split")] + TRAIN_RULES
 #: The value rules of each command, by dotted key (``*``: every child).
 COMMAND_RULES = {
     "train": _TRAIN_RULES,
-    "eval": _ENV_RULES + [("seed", "seed"), ("device", "device"), ("precision", "precision")],
+    "eval": _ENV_RULES + [("seed", "seed"), ("device", "device"), ("precision", _PRECISION)],
     "episodes": [
         ("dataset.num_episodes", ">=1"),
         ("dataset.num_goals", ">=1"),
@@ -397,7 +268,7 @@ COMMAND_RULES = {
         ("fps", ">=1"),
         ("max_steps", "null|>=1"),
         ("device", "device"),
-        ("precision", "precision"),
+        ("precision", _PRECISION),
     ],
     "probe": [
         ("split", "split"),
@@ -406,27 +277,11 @@ COMMAND_RULES = {
         ("seed", "seed"),
         ("train_fraction", "(0,1)"),
         ("device", "device"),
-        ("precision", "precision"),
+        ("precision", _PRECISION),
     ],
     "table": [("format", "format")],
     "plot": [("window", ">=1")],
 }
-
-
-def _lookup(cfg: Any, path: str) -> List[tuple]:
-    """``[(dotted key, value)]`` of ``path`` in ``cfg`` (``*`` expands to every child; absent: [])."""
-    out = [("", cfg)]
-    for part in path.split("."):
-        nxt = []
-        for key, node in out:
-            if not hasattr(node, "keys"):
-                continue
-            children = list(node.keys()) if part == "*" else [part]
-            for c in children:
-                if c in node:
-                    nxt.append((f"{key}.{c}" if key else str(c), node[c]))
-        out = nxt
-    return out
 
 
 def _added_keys(cfg: Any, overrides: List[str]) -> None:
@@ -441,7 +296,7 @@ def _added_keys(cfg: Any, overrides: List[str]) -> None:
         if not key or key.startswith("hydra.") or key == "hydra" or "/" in key or _is_config_group(key):
             continue  # +group=option adds a config (configs/<group>/option.yaml), not a key
         parent_path, _, leaf = key.rpartition(".")
-        parent = _lookup(cfg, parent_path)[0][1] if parent_path else cfg
+        parent = lookup(cfg, parent_path)[0][1] if parent_path else cfg
         if parent is None or not hasattr(parent, "keys"):
             continue
         fixed = parent_path == "" or "name" in parent or _is_structured(parent)
@@ -513,11 +368,7 @@ def validate(command: str, cfg: Any, overrides: Optional[List[str]] = None) -> N
 
 
 def _check_rules(command: str, cfg: Any, prefix: str = "") -> None:
-    for path, rule in COMMAND_RULES.get(command, []):
-        check, valid = _RULES[rule]
-        for key, value in _lookup(cfg, path):
-            if not check(value):
-                raise ConfigError(f"{prefix}{key}={value!r} is invalid; valid: {valid}")
+    check_rules(COMMAND_RULES.get(command, []), cfg, prefix=prefix, error=ConfigError)
 
 
 def _validate_stages(cfg: Any) -> None:

@@ -1,5 +1,9 @@
-"""The training recipe's typed configs: ``PPOConfig`` (``ppo.*``) and ``LossConfig`` (``loss.*``),
-validated when they are built (the key, the bad value and what is valid).
+"""A training run's typed config: ``TrainConfig`` (every key a run reads besides the world's, which
+``multion.sim.env_config.EnvConfig`` types), with ``PPOConfig`` (``ppo.*``) and ``LossConfig``
+(``loss.*``) inside; each validated when it is built (the key, the bad value and what is valid).
+``TrainConfig.from_config`` is the one place a composed config (a Hydra DictConfig, a dict, a
+checkpoint's saved config) becomes the trainer's; its defaults and ``TRAIN_RULES`` are the
+``multion train`` command's (``multion.cli.schema`` composes and checks them before anything is built).
 
 Reference values (Marza et al. 2022's ``ppo_multinav.yaml``) are the defaults; where a default
 differs from the reference, ``configs/recipe/paper.yaml`` sets the reference's value.
@@ -8,10 +12,15 @@ differs from the reference, ``configs/recipe/paper.yaml`` sets the reference's v
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any, Dict, Optional
+from dataclasses import dataclass, field, fields
+from typing import Any, Dict, List, Optional
 
 import numpy as np
+
+from multion.agents.gru import GRU_IMPLS
+from multion.core.precision import PRECISIONS
+from multion.core.rules import check_rules, one_of
+from multion.train.distributed import DistributedConfig
 
 
 @dataclass
@@ -102,6 +111,156 @@ class LossConfig:
                 f"loss.aux_clip_every={e!r} is invalid: valid: an integer >= 1 (minibatches; 1: "
                 "measure the clip factors on every minibatch, exact)"
             )
+
+
+#: The value rules of the training keys (the env's: ``multion.cli.schema``), checked by the command
+#: line before anything is built and by ``TrainConfig.from_config``.
+TRAIN_RULES = [
+    ("num_envs", ">=1"),
+    ("total_steps", ">=1"),
+    ("checkpoint_every", ">=1"),
+    ("keep_checkpoints", "null|>=1"),
+    ("threads", ">=0"),
+    ("seed", "seed"),
+    ("stats_window", ">=1"),
+    ("eval_episodes", ">=0"),
+    ("eval_envs", ">=1"),
+    ("train_split", "split"),
+    ("eval_split", "split"),
+    ("device", "device"),
+    ("precision", one_of("precision", PRECISIONS)),
+    ("gru_impl", one_of("gru_impl", GRU_IMPLS)),
+    ("ppo.num_steps", ">=1"),
+    ("ppo.epochs", ">=1"),
+    ("ppo.num_minibatches", ">=1"),
+    ("ppo.lr", ">0"),
+    ("ppo.eps", ">0"),
+    ("ppo.gamma", "(0,1]"),
+    ("ppo.gae_lambda", "[0,1]"),
+    ("ppo.max_grad_norm", ">0"),
+    ("loss.rl.clip", ">0"),
+    ("loss.rl.value_coef", "float>=0"),
+    ("loss.rl.entropy_coef", "float>=0"),
+    ("loss.aux.*.weight", "float>=0"),
+    ("loss.aux_until_step", "null|>=0"),
+]
+
+#: The world's keys of a composed train config: typed by ``EnvConfig``, not here.
+ENV_KEYS = ("scene", "simulator", "renderer", "sensors", "metrics", "navigation", "task", "oracle", "dataset")
+
+
+def _no_map() -> Dict[str, Any]:
+    return {"name": "no_map"}
+
+
+def _no_tracking() -> Dict[str, Any]:
+    return {"name": "none"}
+
+
+@dataclass
+class TrainConfig:
+    """``multion train``: PPO (+ auxiliary losses) on the train split, then an evaluation.
+
+    The world (``scene``, ``simulator``, ``renderer``, ``sensors``, ``metrics``, ``navigation``,
+    ``task``, ``oracle``, ``dataset``) is the env's config (``EnvConfig``); every other key is here."""
+
+    agent: Any = field(default_factory=_no_map)
+    """Agent to train (``agent=no_map``, ``proj_neural_map``, ``oracle_map``, ``oracle_ego_map``)."""
+    loss: LossConfig = field(default_factory=LossConfig)
+    """RL loss, auxiliary losses and their schedule."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO optimisation."""
+    tracking: Any = field(default_factory=_no_tracking)
+    """Experiment tracking: mlflow (local ./mlruns by default, tracking.uri=...) or none."""
+    num_envs: int = 4
+    """Environments stepped together by each rank (one batched render per step)."""
+    total_steps: int = 20_000
+    """Environment steps to train for (all envs together)."""
+    seed: int = 0
+    """Seed of everything (torch, numpy, the episode order)."""
+    device: str = "cpu"
+    """Torch device: cpu, cuda, cuda:1 or auto (CUDA when there is one)."""
+    threads: int = 0
+    """torch CPU threads (0: torch's default; under torchrun, the machine's cores / ranks on it)."""
+    precision: str = "auto"
+    """Precision of the conv encoders (f_o, f_m) in the rollout, the update and the final evaluation:
+    auto (bf16 where the CPU has AMX or AVX512-BF16, or the GPU supports bf16; else fp32), fp32 or
+    bf16. The GRU, the heads, the losses and the optimizer stay fp32."""
+    gru_impl: str = "auto"
+    """How the PPO update runs the GRU over a rollout: unrolled (one autograd node, a hand-written
+    backward), packed (torch.nn.GRU over packed episode segments) or auto (packed on CUDA, else unrolled)."""
+    distributed: DistributedConfig = field(default_factory=DistributedConfig)
+    """Data-parallel training, active when launched by torchrun or srun with more than one rank."""
+    train_split: str = "train"
+    """Split the agent trains on."""
+    checkpoint_dir: Optional[str] = None
+    """Where checkpoints (and the final evaluation JSON) go; None: ``checkpoints/<date>_<time>``,
+    or ``<sweep dir>/<job>/checkpoints`` for a job of a sweep."""
+    sweep_name: Optional[str] = None
+    """Name of a sweep (``-m``): the parent mlflow run's ``sweep`` tag (default: the ablation's name)."""
+    checkpoint_every: int = 10
+    """Write a checkpoint every N updates (and at the end)."""
+    keep_checkpoints: Optional[int] = 3
+    """Keep only the newest N periodic checkpoints ``ckpt_*.pt`` (the last, written at the end, is the
+    newest; ``latest.pt`` and a chain's ``final.pt`` are always kept); None: keep all."""
+    resume: Optional[str] = None
+    """Continue exactly from this checkpoint (step count, optimizer, lr schedule, RNG, envs)."""
+    stages: List[Any] = field(default_factory=list)
+    """A curriculum run as one job (``multion.train.chain``): a list of override mappings, each with its
+    own ``total_steps`` (and a ``name``); stage i > 0 starts from stage i - 1's final weights."""
+    stage: Optional[int] = None
+    """Set by a chain: the index of the stage this config is (in its checkpoints)."""
+    stage_base: Dict[str, Any] = field(default_factory=dict)
+    """Set by a chain: the job's value of every key a stage overrides (to rebuild the stages on resume)."""
+    record_dir: Optional[str] = None
+    """Write the finished job's record (config, commit, per-episode evaluation, training curve) to
+    ``<record_dir>/<job>.json`` (``multion.experiments.records``); a job whose record exists is skipped."""
+    record_weights: bool = False
+    """Also write the final weights (fp16, weights only) beside the record: ``<job>.weights.pt``."""
+    init_from: Optional[str] = None
+    """Start from the weights of this checkpoint, weights file, ``pretrained:<name>`` or
+    ``record:<folder>`` (this job's record there; weights only: the optimizer, the step count and the
+    schedules start fresh; the auxiliary heads are kept when the set of auxiliary losses is the same)."""
+    eval_episodes: int = 20
+    """Episodes of eval_split evaluated at the end (0: none)."""
+    eval_split: str = "val"
+    """Split of the final evaluation."""
+    eval_envs: int = 4
+    """Envs of the final evaluation."""
+    eval_deterministic: bool = True
+    """The final evaluation acts by argmax (the paper's protocol); False samples from the policy."""
+    compare_random: bool = True
+    """Also evaluate the random agent on the same episodes and print both rows."""
+    run_name: Optional[str] = None
+    """mlflow run name."""
+    stats_window: int = 50
+    """Episodes averaged in the train/* statistics."""
+    progress: bool = True
+    """Show progress bars."""
+
+    @classmethod
+    def from_config(cls, config: Any) -> "TrainConfig":
+        """The typed config of a composed ``train`` config (the world's keys left to ``EnvConfig``):
+        an unknown key or a value out of its range is refused, naming it and what would be valid."""
+        from multion.core.build import to_dataclass
+        from multion.core.registry import config_to_dict
+
+        if isinstance(config, TrainConfig):
+            return config
+        c = config_to_dict(config)
+        check_rules(TRAIN_RULES, c)
+        mine = {f.name for f in fields(cls)}
+        unknown = sorted(set(c) - mine - set(ENV_KEYS))
+        if unknown:
+            valid = sorted(mine | set(ENV_KEYS))
+            raise ValueError(f"unknown key(s) {unknown} in the train config; valid keys: {valid}")
+        kw = {k: v for k, v in c.items() if k in mine}
+        kw["ppo"] = to_dataclass(PPOConfig, c.get("ppo") or {}, "ppo")
+        kw["loss"] = to_dataclass(LossConfig, c.get("loss") or {}, "loss")
+        kw["distributed"] = to_dataclass(DistributedConfig, c.get("distributed") or {}, "distributed")
+        for key, default in (("agent", _no_map), ("tracking", _no_tracking)):
+            kw[key] = c.get(key) or default()
+        return cls(**kw)
 
 
 def planned_env_steps(total_steps: int, steps_per_update: int) -> int:

@@ -23,7 +23,7 @@ import datetime
 import os
 import signal
 from dataclasses import dataclass
-from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import torch
 
@@ -211,17 +211,20 @@ class Distributed:
 
 
 def setup(
-    cfg: Optional[Mapping] = None, device: Optional[torch.device] = None, environ: Optional[Mapping[str, str]] = None
+    cfg: Any = None, device: Optional[torch.device] = None, environ: Optional[Mapping[str, str]] = None
 ) -> Distributed:
     """Join the job's process group when launched with more than one rank.
 
     ``device``: the trainer's device; with CUDA each rank takes ``cuda:<local rank>``.
     """
-    cfg = dict(cfg or {})
-    unknown = sorted(set(cfg) - {"backend", "timeout_s"})
-    if unknown:
-        raise ValueError(f"distributed: unknown key(s) {unknown} (valid: backend, timeout_s)")
-    dc = DistributedConfig(**cfg)
+    if isinstance(cfg, DistributedConfig):
+        dc = cfg
+    else:
+        cfg = dict(cfg or {})
+        unknown = sorted(set(cfg) - {"backend", "timeout_s"})
+        if unknown:
+            raise ValueError(f"distributed: unknown key(s) {unknown} (valid: backend, timeout_s)")
+        dc = DistributedConfig(**cfg)
     if dc.backend not in BACKENDS:
         raise ValueError(f"distributed.backend={dc.backend!r} is not valid (valid: {', '.join(BACKENDS)})")
     if not dc.timeout_s > 0:

@@ -52,7 +52,7 @@ from multion.train.checkpoint import (
     release_checkpoint_lock,
     to_torch,
 )
-from multion.train.config import LossConfig, PPOConfig, planned_env_steps
+from multion.train.config import TrainConfig, planned_env_steps
 from multion.train.gradients import minibatch_gradient, sum_terms
 from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.train.stops import StopSignals, TrainingStopped
@@ -117,34 +117,58 @@ def share_of_cores() -> int:
     return max(1, (os.cpu_count() or 1) // max(1, local))
 
 
+def rank_env_config(config: Any, local_rank: int) -> Any:
+    """The world's config for one rank of a data-parallel job on a shared machine: the renderer gets
+    its share of the cores (unless set) and, when it renders on CUDA, this rank's GPU."""
+    import dataclasses
+
+    from multion.core.plugins import load_all
+    from multion.sim.env_config import EnvConfig
+
+    load_all()
+    env = EnvConfig.from_config(config)
+    r, changes = env.renderer, {}
+    if hasattr(r, "num_threads") and not r.num_threads:
+        changes["num_threads"] = share_of_cores()
+    if str(getattr(r, "device", "CPU:0")).upper().startswith("CUDA"):
+        changes["device"] = f"CUDA:{local_rank}"
+    return env.replace(renderer=dataclasses.replace(r, **changes)) if changes else env
+
+
 class Trainer:
     """One training run: ``Trainer(cfg).train()``; ``cfg`` is the composed ``train`` config."""
 
     def __init__(
-        self, cfg: Any, tracker: Any = None, tags: Optional[Dict[str, str]] = None, parent_run_id: Optional[str] = None
+        self,
+        config: Any,
+        tracker: Any = None,
+        tags: Optional[Dict[str, str]] = None,
+        parent_run_id: Optional[str] = None,
     ):
         from multion.losses import AUX_LOSSES, RL_LOSSES
         from multion.sim.env import make_vector_env
         from multion.train.rollout import RolloutStorage
         from multion.train.tracking import NullTracker, build_tracker
 
-        self.cfg = cfg
-        c = config_to_dict(cfg)
+        self.cfg = cfg = TrainConfig.from_config(config)
+        """The run's typed config (every key it reads; the world's keys go to the env as they are)."""
+        c = config_to_dict(config)
         self.c = c
-        self.ppo = PPOConfig(**c.get("ppo", {}))
-        loss = c.get("loss", {}) or {}
-        self.loss_cfg = LossConfig(**loss)
-        self.aux_until_step = loss.get("aux_until_step")
-        self.device = resolve_device(c.get("device", "cpu"))
+        """The composed config as given (the env is built from it; checkpoints and records keep it)."""
+        self.agent_name = str(config_to_dict(cfg.agent)["name"])
+        self.ppo = cfg.ppo
+        self.loss_cfg = cfg.loss
+        self.aux_until_step = cfg.loss.aux_until_step
+        self.device = resolve_device(cfg.device)
         # A launch mode, not a second trainer: with torchrun / srun each rank runs this trainer
         # on its own envs, and the ranks meet in the gradient all-reduce (core.distributed).
-        self.dist = distributed.setup(c.get("distributed"), self.device)
+        self.dist = distributed.setup(cfg.distributed, self.device)
         self.device = self.dist.device
         self.rank = self.dist.rank
-        self.seed = int(c.get("seed", 0))
+        self.seed = int(cfg.seed)
         self.rank_seed = self.seed + RANK_SEED_STRIDE * self.rank
-        self.total_steps = int(c["total_steps"])
-        self.num_envs = int(c.get("num_envs", 16))
+        self.total_steps = int(cfg.total_steps)
+        self.num_envs = int(cfg.num_envs)
         """Envs stepped by this rank (the job steps ``num_envs x world_size``)."""
         if self.num_envs % self.ppo.num_minibatches:
             raise ValueError(
@@ -152,52 +176,48 @@ class Trainer:
                 "minibatches hold whole env sequences"
             )
         seed_everything(self.seed)
-        threads = int(c.get("threads") or 0)
+        threads = int(cfg.threads)
         if not threads and self.dist.enabled and self.device.type == "cpu":
             threads = share_of_cores()  # N ranks on one machine: no oversubscription by default
         if threads:
             torch.set_num_threads(threads)
-        env_cfg = c
+        env_cfg: Any = c
         if self.dist.enabled:  # each rank its share of the cores, and its own GPU for a CUDA renderer
-            rend = dict(c.get("renderer") or {})
-            rend["num_threads"] = rend.get("num_threads") or share_of_cores()
-            if str(rend.get("device", "CPU:0")).upper().startswith("CUDA"):
-                rend["device"] = f"CUDA:{self.dist.local_rank}"
-            env_cfg = dict(c, renderer=rend)
+            env_cfg = rank_env_config(c, self.dist.local_rank)
         self.is_main = self.dist.is_main
-        progress = bool(c.get("progress", True)) and self.is_main
+        progress = bool(cfg.progress) and self.is_main
 
         # -- experiment: env, agent, losses (all sensor needs checked before any step) --------
         self.env = make_vector_env(
             env_cfg,
             num_envs=self.num_envs,
-            split=c.get("train_split", "train"),
+            split=cfg.train_split,
             shuffle=True,
             progress=progress,
             shard=(self.rank, self.dist.world_size) if self.dist.enabled else None,
             final_obs=self.ppo.bootstrap_truncated,
         )
         sensors = list(self.env.single_observation_space.spaces)
-        self.agent = build_agent(c["agent"], self.env.single_observation_space, self.env.camera).to(self.device)
-        self.precision = Precision.resolve(c.get("precision", "auto"), self.device)
+        self.agent = build_agent(cfg.agent, self.env.single_observation_space, self.env.camera).to(self.device)
+        self.precision = Precision.resolve(cfg.precision, self.device)
         """The conv encoders' precision on this machine (a runtime fact: the config keeps ``auto``)."""
         self.agent.set_precision(self.precision)
-        self.agent.gru_impl = resolve_gru_impl(c.get("gru_impl", "auto"), self.device.type)
-        rl = loss.get("rl") or {"name": "ppo"}
+        self.agent.gru_impl = resolve_gru_impl(cfg.gru_impl, self.device.type)
+        rl = config_to_dict(cfg.loss.rl) or {"name": "ppo"}
         self.rl_loss = RL_LOSSES.get(rl["name"])(RL_LOSSES.make_config(rl["name"], rl)).to(self.device)
         self.aux_losses = torch.nn.ModuleDict()
-        for key, aux_cfg in (loss.get("aux") or {}).items():
+        for key, aux_cfg in config_to_dict(cfg.loss.aux or {}).items():
             cls = AUX_LOSSES.get(aux_cfg.get("name", key))
             check_required_sensors("auxiliary loss", key, cls.required_sensors, sensors)
             self.aux_losses[key] = cls(
                 AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg), self.agent.hidden_size
             )
         self.init_info: Optional[Dict[str, Any]] = None  # what init_from loaded (weights only)
-        if c.get("init_from") and not c.get("resume"):  # a resumed run's checkpoint holds its weights
+        if cfg.init_from and not cfg.resume:  # a resumed run's checkpoint holds its weights
             from multion.train.weights import apply_init, observation_shapes
 
             self.init_info = apply_init(
-                c["init_from"], self.agent, self.aux_losses, config_to_dict(c["agent"])["name"], observation_shapes(c)
+                cfg.init_from, self.agent, self.aux_losses, self.agent_name, observation_shapes(c)
             )
         self.aux_losses.to(self.device)
         # Every rank starts from rank 0's weights, then draws its own actions and episodes.
@@ -227,16 +247,15 @@ class Trainer:
         """Env steps at which the lr / clip schedules reach 0 (``ppo.decay_steps``, else planned_steps)."""
         self.update = 0
         self.env_steps = 0
-        self.episode_window: deque = deque(maxlen=int(c.get("stats_window", 50)))
-        self.reward_window: deque = deque(maxlen=int(c.get("stats_window", 50)))
+        self.episode_window: deque = deque(maxlen=int(cfg.stats_window))
+        self.reward_window: deque = deque(maxlen=int(cfg.stats_window))
         self._episode_reward = np.zeros(self.num_envs)
-        if not c.get("checkpoint_dir"):
-            c["checkpoint_dir"] = os.path.join("checkpoints", time.strftime("%Y-%m-%d_%H-%M-%S"))
-        c["checkpoint_dir"] = self.dist.broadcast_object(c["checkpoint_dir"])  # rank 0's clock names it
-        self.checkpoint_dir = c["checkpoint_dir"]
+        folder = cfg.checkpoint_dir or os.path.join("checkpoints", time.strftime("%Y-%m-%d_%H-%M-%S"))
+        self.checkpoint_dir = self.dist.broadcast_object(folder)  # rank 0's clock names it
+        c["checkpoint_dir"] = cfg.checkpoint_dir = self.checkpoint_dir
         if not self.is_main:  # only rank 0 logs
             tracker = NullTracker()
-        self.tracker = tracker if tracker is not None else build_tracker(c.get("tracking") or {"name": "none"})
+        self.tracker = tracker if tracker is not None else build_tracker(cfg.tracking)
         self.extra_tags = dict(tags or {})
         self.parent_run_id = parent_run_id
         self.last_checkpoint: Optional[str] = None
@@ -430,7 +449,7 @@ class Trainer:
         return {
             "format": CHECKPOINT_FORMAT,
             "config": self.c,
-            "agent_name": config_to_dict(self.c["agent"])["name"],
+            "agent_name": self.agent_name,
             "model": self.agent.state_dict(),
             "aux": self.aux_losses.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -468,7 +487,7 @@ class Trainer:
         """``keep_checkpoints=N``: remove all but the newest N periodic ``ckpt_*.pt`` files."""
         import re
 
-        keep = self.c.get("keep_checkpoints")
+        keep = self.cfg.keep_checkpoints
         if not keep:
             return
         found = sorted(
@@ -487,7 +506,7 @@ class Trainer:
                 f"checkpoint {path} is a weights file (no optimizer, step count or envs): it cannot be "
                 f"resumed; start from it with init_from={path}"
             )
-        want = config_to_dict(self.c["agent"])["name"]
+        want = self.agent_name
         if ckpt["agent_name"] != want:
             raise ValueError(f"checkpoint {path} holds agent {ckpt['agent_name']!r}, this run trains {want!r}")
         try:
@@ -559,18 +578,18 @@ class Trainer:
         self.tracker.start(
             params=None if self.continue_run_id else c,
             tags={**run_tags(c), "precision": self.precision.name, "gru_impl": self.agent.gru_impl, **self.extra_tags},
-            run_name=c.get("run_name") or run_name_of(c),
+            run_name=self.cfg.run_name or run_name_of(c),
             parent_run_id=self.parent_run_id,
             run_id=self.continue_run_id or (getattr(self, "resumed_run_id", None) if resume else None),
         )
         history: List[Dict[str, float]] = []
-        every = int(c.get("checkpoint_every", 10))
+        every = int(self.cfg.checkpoint_every)
         bar = tqdm(
             total=self.planned_steps,
             initial=min(self.env_steps, self.planned_steps),
             unit="step",
-            desc=f"train {config_to_dict(c['agent'])['name']}",
-            disable=not (c.get("progress", True) and self.is_main),
+            desc=f"train {self.agent_name}",
+            disable=not (self.cfg.progress and self.is_main),
             dynamic_ncols=True,
         )
         status = "FINISHED"
@@ -606,8 +625,8 @@ class Trainer:
                     }
                 )
                 logs.update(self.episode_stats())
-                if c.get("stage") is not None:
-                    logs["train/stage"] = int(c["stage"])
+                if self.cfg.stage is not None:
+                    logs["train/stage"] = int(self.cfg.stage)
                 self.tracker.log_metrics(logs, step=self.step_offset + self.env_steps)
                 history.append(dict(logs, env_steps=self.env_steps, step=self.step_offset + self.env_steps))
                 bar.update(self.steps_per_update)
@@ -664,7 +683,7 @@ class Trainer:
         }
         stop.immediate = True  # nothing left to checkpoint: a signal now stops at once
         try:
-            if status == "FINISHED" and int(c.get("eval_episodes", 0)) > 0:
+            if status == "FINISHED" and int(self.cfg.eval_episodes) > 0:
                 result["eval"] = self.evaluate_final()
         except BaseException as e:
             self.tracker.end("KILLED" if isinstance(e, (KeyboardInterrupt, SystemExit)) else "FAILED")
@@ -699,17 +718,11 @@ class Trainer:
         from multion.sim.env import make_vector_env
         from multion.train.evaluate import evaluate, summarize, write_json
 
-        c = self.c
-        env = make_vector_env(c, num_envs=int(c.get("eval_envs", self.num_envs)), split=c.get("eval_split", "val"))
-        actor = PolicyActor(
-            self.agent, env.num_envs, self.device, deterministic=bool(c.get("eval_deterministic", True))
-        )
+        cfg = self.cfg
+        env = make_vector_env(self.c, num_envs=int(cfg.eval_envs), split=cfg.eval_split)
+        actor = PolicyActor(self.agent, env.num_envs, self.device, deterministic=bool(cfg.eval_deterministic))
         rows = evaluate(
-            env,
-            actor,
-            min(int(c["eval_episodes"]), len(env.episodes)),
-            seed=self.seed,
-            progress=c.get("progress", True),
+            env, actor, min(int(cfg.eval_episodes), len(env.episodes)), seed=self.seed, progress=cfg.progress
         )
         summary = summarize(rows)
         self.tracker.log_metrics({f"eval/{k}": v for k, v in summary.items()}, step=self.step_offset + self.env_steps)

@@ -72,7 +72,7 @@ def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():
     assert mine.task.max_steps == 7
     learn = compose_cfg("train", ["preset=learn_1on"])
     assert learn.num_envs == 16 and learn.ppo.num_steps == 128 and learn.dataset.max_distance == 6.0
-    assert learn.total_steps == 640_000  # the measured learning preset (README, Results)
+    assert learn.total_steps == 640_000  # the measured learning preset (docs/results.md)
     two = compose_cfg("train", ["preset=learn_2on", "agent=proj_neural_map_small"])
     assert two.dataset.num_goals == 2 and two.task.max_steps == 300 and two.scene.max_rooms == 3
     assert two.agent.name == "proj_neural_map" and (two.agent.map_size, two.agent.crop_size) == (32, 25)

@@ -151,7 +151,7 @@ def test_unknown_option_fails_before_any_job(tmp_path):
 
 
 def test_the_small_reproduction_grids_fix_their_protocol():
-    """table1_small / table2_small (README, Results): 2-ON, 300k steps, 200 test episodes with
+    """table1_small / table2_small (docs/results.md): 2-ON, 300k steps, 200 test episodes with
     argmax, exact separate clipping, seeds 0-2 varying slowest; learn_1on: the learning preset."""
     from hydra import compose, initialize_config_module
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
@@ -186,7 +186,7 @@ def test_the_small_reproduction_grids_fix_their_protocol():
 def test_the_learning_grids_fix_their_protocol():
     """learn_1on_agents: ProjNeuralMap small (first, slowest factor) and NoMap on learn_1on, whose
     NoMap jobs are learn_1on's own; learn_3on: NoMap + aux on 3-ON at its preset's 300k, val; recipe_1on_c:
-    the reference's recipe against train.yaml's (README, Results)."""
+    the reference's recipe against train.yaml's (docs/results.md)."""
     from hydra import compose, initialize_config_module
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser

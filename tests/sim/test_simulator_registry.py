@@ -1,4 +1,4 @@
-"""Simulators are plugins: ``simulator=<name>`` picks a registered class (README: "Add a simulator")."""
+"""Simulators are plugins: ``simulator=<name>`` picks a registered class (docs/plugins.md: "Add a simulator")."""
 
 from __future__ import annotations
 

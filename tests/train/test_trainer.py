@@ -498,7 +498,7 @@ def test_defaults_are_the_reference_behaviour():
 
     from multion.cli.main import load_plugins
     from multion.sim.task import TaskConfig
-    from multion.train.trainer import LossConfig
+    from multion.train.config import LossConfig
 
     assert (LossConfig().aux_grad_mode, LossConfig().aux_max_grad_norm, TaskConfig().wrong_found_penalty) == (
         "joint",
