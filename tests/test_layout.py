@@ -125,3 +125,79 @@ def test_long_modules_are_named():
     }
     for name, n in sorted(long.items()):
         warnings.warn(f"{name} has {n} lines (over {MAX_LINES}): does it hold more than one concept?", stacklevel=1)
+
+
+def _import_graph(package: Path = PACKAGE):
+    """``{module: {multion modules it imports}}`` (imports inside functions included; an import of
+    ``multion.a.b.name`` counts as one of the module ``multion.a.b``)."""
+    files = sorted(p for p in package.rglob("*.py") if "__pycache__" not in p.parts)
+    mods = {_module_name(p, package): p for p in files}
+    graph = {m: set() for m in mods}
+    for m, p in mods.items():
+        for imp in _imported_modules(p, package):
+            while imp and imp not in mods:
+                imp = imp.rpartition(".")[0]
+            if imp and imp != m:
+                graph[m].add(imp)
+    return graph
+
+
+def _imported_modules(path: Path, package: Path):
+    """``_imports`` with ``from package import module`` read as an import of ``package.module``."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    names = {}  # line -> imported names of a from-import
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            names.setdefault(node.lineno, []).extend(a.name for a in node.names)
+    for line, mod in _imports(path, package):
+        yield mod
+        for n in names.get(line, []):
+            yield f"{mod}.{n}"
+
+
+def _cycles(graph):
+    """The import circles of ``graph``: its strongly connected components of more than one module."""
+    index, low, stack, on, found = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_two_modules_import_each_other():
+    """No import circle, through function-level imports too: two modules that need each other are
+    one concept cut in the wrong place (docs/architecture.md, rule 15)."""
+    assert _cycles(_import_graph()) == []
+
+
+def test_the_cycle_check_sees_a_circle(tmp_path):
+    fake = tmp_path / "multion"
+    (fake / "sim").mkdir(parents=True)
+    (fake / "__init__.py").write_text("")
+    (fake / "sim" / "__init__.py").write_text("")
+    (fake / "sim" / "a.py").write_text("from multion.sim.b import x\n")
+    (fake / "sim" / "b.py").write_text("def f():\n    from multion.sim import c\n")
+    (fake / "sim" / "c.py").write_text("from .a import y\n")
+    assert _cycles(_import_graph(fake)) == [["multion.sim.a", "multion.sim.b", "multion.sim.c"]]

@@ -63,6 +63,19 @@ def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
             dst[keys[-1]] = src[keys[-1]]
         except (KeyError, TypeError):
             continue  # a key the config has no node for (Hydra already validated it)
+    # A run goes to a tracking server only when this command names it: a checkpoint that names a
+    # remote one (a shared checkpoint could name someone else's) is tracked as this command says.
+    theirs, mine = base.get("tracking") or {}, new.get("tracking") or {}
+    named_here = any(p == "tracking" or p.startswith("tracking.") for p in _overridden_paths())
+    uri = str(theirs.get("uri") or "")
+    if not named_here and theirs.get("name") == "mlflow" and "://" in uri and not uri.startswith("file:"):
+        print(
+            f"resume: the checkpoint was tracked at {uri}; this run is tracked as this command says "
+            f"({mine.get('name')}, uri {mine.get('uri') or 'local ./mlruns'}); add tracking.uri={uri} to continue there"
+        )
+        base["tracking"] = mine
+    elif not named_here and theirs.get("name") == "mlflow":
+        print(f"resume: tracking in the checkpoint's store ({uri or 'local ./mlruns'})")
     base["resume"] = checkpoint
     return base
 
@@ -266,13 +279,22 @@ def train(cfg: DictConfig) -> None:
     """Train ``cfg.agent`` with PPO + ``cfg.loss.aux``; evaluate it (and the random agent) on val."""
     from multion.agents import AGENTS
     from multion.core.registry import config_to_dict
-    from multion.experiments.sweep import job_context, record_job
+    from multion.experiments.sweep import job_context
+    from multion.experiments.sweep_state import record_job
     from multion.sim.env import make_vector_env
     from multion.train.evaluate import evaluate as run_eval
     from multion.train.evaluate import format_found_breakdown, format_table, found_breakdown, summarize
 
     if cfg.resume:
+        from multion.cli.schema import ConfigError, validate
+
         cfg = OmegaConf.create(resume_config(cfg, cfg.resume))
+        try:  # a checkpoint's config is checked as strictly as the command line
+            validate("train", cfg)
+        except ConfigError as e:
+            raise ConfigError(
+                f"resume={cfg.resume}: in the checkpoint's config (with this command's overrides), {e}"
+            ) from None
         print(f"resuming {cfg.resume} (its config, with the command line's overrides)")
     ctx = job_context()  # a job of a sweep (multirun): child of the sweep's parent run
     record = _record_of(cfg, ctx)

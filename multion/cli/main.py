@@ -166,7 +166,8 @@ def _failed_sweep_job(error: BaseException) -> bool:
     """A job of a sweep refused by ``validate`` (one value of the grid is invalid): record it as
     failed with its message, as a job failing in training is, so that the sweep's end names the
     reason. False outside a sweep."""
-    from multion.experiments.sweep import job_context, record_job
+    from multion.experiments.sweep import job_context
+    from multion.experiments.sweep_state import record_job
 
     ctx = job_context()
     if ctx is None:

@@ -13,7 +13,7 @@ sets ``docs/results/<grid>``) each finished job writes ``<folder>/<job>.json``:
   from the job's own history;
 - ``note`` (optional): how the record was made when not by the job itself;
 - ``weights`` (with ``record_weights=true``): the file name of the final weights beside it
-  (``multion.train.weights``: fp16, a few MB), from which a later job starts with ``init_from``.
+  (``multion.train.weights_file``: fp16, a few MB), from which a later job starts with ``init_from``.
 
 A sweep skips a job whose record exists (on a fresh clone too: ``sweep_resume`` / a new run of
 the same grid), and ``multion table`` / ``multion plot`` read a folder of records as they read an
@@ -164,7 +164,7 @@ def write_record(
         rec["note"] = note
     if weights and checkpoint:
         from multion.train.checkpoint import load_checkpoint_file
-        from multion.train.weights import export_weights
+        from multion.train.weights_file import export_weights
 
         wname = f"{name}.weights.pt"
         export_weights(

@@ -15,8 +15,9 @@ processes); this module adds what a researcher needs around it:
   its tags (``sweep``, ``sweep_id``, ``job``, and one ``factor.<key>`` per swept override, e.g.
   ``factor.loss/aux=[direction,distance]``, ``factor.seed=2``) and a run name after its factors
   (``direction+distance-s2``: ``multion.train.naming.job_run_name``).
-* ``record_job()`` writes the job's outcome; a job that raises is recorded as failed and does not
-  stop the grid; a job stopped by a signal is recorded ``STOPPED`` at its step.
+* ``multion.experiments.sweep_state.record_job()`` writes the job's outcome; a job that raises is
+  recorded as failed and does not stop the grid; a job stopped by a signal is recorded ``STOPPED``
+  at its step.  The sweep directory's files: ``multion.experiments.sweep_files``.
 * Stops, ``sweep_resume=`` and requeue on SLURM: ``multion.experiments.sweep_state`` (a stopped
   sweep's parent run ends ``KILLED``; the same command with ``sweep_resume=<sweep>`` reopens it,
   skips the finished jobs and continues the others from their ``latest.pt``).
@@ -29,10 +30,8 @@ from __future__ import annotations
 
 import atexit
 import json
-import os
 import sys
 import time
-import traceback
 import uuid
 from pathlib import Path
 from typing import Any, Dict, List, Optional
@@ -40,10 +39,8 @@ from typing import Any, Dict, List, Optional
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
+from multion.experiments.sweep_files import JOBS_DIR, SWEEP_FILE, command_line, read_jobs, read_sweep, resume_hint
 from multion.train.naming import job_run_name
-
-SWEEP_FILE = "sweep.json"
-JOBS_DIR = "jobs"
 
 
 def _sweep_dir(config: DictConfig) -> Path:
@@ -119,7 +116,7 @@ class SweepCallback(Callback):
             "tracking": config_to_dict(config.get("tracking")),
             "grid": grid,
             "started": now,
-            "command": sweep_state.command_line(),
+            "command": command_line(),
         }
         if previous:
             info = dict(previous, resumes=list(previous.get("resumes") or []) + [now])
@@ -216,7 +213,7 @@ class SweepCallback(Callback):
                 )
             tracker.log_artifact(str(path))
             tracker.end("KILLED" if stopped else "FAILED" if failed else "FINISHED")
-        hint = sweep_state.resume_hint(info, sweep_dir)
+        hint = resume_hint(info, sweep_dir)
         if signum is not None:
             from multion.train.stops import TrainingStopped
 
@@ -232,18 +229,6 @@ class SweepCallback(Callback):
                 + ", ".join(f"{j['job']} [{' '.join(j['overrides'])}]" for j in failed)
                 + f"; rerun them (finished jobs are kept) with: {hint}"
             )
-
-
-def read_sweep(sweep_dir: Any) -> Dict[str, Any]:
-    p = Path(sweep_dir) / SWEEP_FILE
-    return json.loads(p.read_text()) if p.exists() else {}
-
-
-def read_jobs(sweep_dir: Any) -> List[Dict[str, Any]]:
-    d = Path(sweep_dir) / JOBS_DIR
-    if not d.is_dir():
-        return []
-    return sorted((json.loads(p.read_text()) for p in d.glob("*.json")), key=lambda j: j["job"])
 
 
 def job_context() -> Optional[Dict[str, Any]]:
@@ -275,38 +260,3 @@ def job_context() -> Optional[Dict[str, Any]]:
         "job": int(hc.job.num),
         "overrides": overrides,
     }
-
-
-def record_job(
-    ctx: Dict[str, Any],
-    status: str,
-    run_id: Optional[str] = None,
-    error: Optional[BaseException] = None,
-    summary: Optional[Dict[str, float]] = None,
-    note: Optional[str] = None,
-) -> str:
-    """Write a job's outcome into the sweep directory (read by ``SweepCallback.on_multirun_end``);
-    returns the status recorded (a job stopped by a signal: STOPPED, whatever ``status`` said)."""
-    d = Path(ctx["sweep_dir"]) / JOBS_DIR
-    d.mkdir(parents=True, exist_ok=True)
-    from multion.experiments.sweep_state import after_record, job_outcome
-
-    status, stop = job_outcome(status, error)  # stopped by a signal: STOPPED, at its step
-    rec: Dict[str, Any] = {
-        "job": ctx["job"],
-        "overrides": ctx["overrides"],
-        "status": status,
-        "run_id": run_id,
-        "pid": os.getpid(),
-        **stop,
-    }
-    if error is not None:
-        rec["error"] = f"{type(error).__name__}: {error}"
-        rec["traceback"] = "".join(traceback.format_exception(type(error), error, error.__traceback__))[-4000:]
-    if summary:
-        rec["summary"] = summary
-    if note:
-        rec["note"] = note
-    (d / f"{ctx['job']:04d}.json").write_text(json.dumps(rec, indent=2, default=str))
-    after_record(ctx, rec)  # a submitit job stopped by its time-limit / preemption signal is requeued here
-    return status

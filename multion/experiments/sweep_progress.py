@@ -10,7 +10,7 @@ import re
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
-from multion.experiments.sweep_state import SWEEP_FILE, _read_info, resume_hint
+from multion.experiments.sweep_files import SWEEP_FILE, read_info, resume_hint
 
 # -- the state of a sweep (multion sweep_status) -----------------------------------------------------
 _CKPT = re.compile(r"ckpt_(\d+)\.pt")
@@ -69,7 +69,7 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
     from multion.train.checkpoint import checkpoint_lock_holder
 
     sweep_dir = Path(sweep_dir)
-    info = _read_info(sweep_dir)
+    info = read_info(sweep_dir)
     if info is None:
         raise ValueError(f"sweep={sweep_dir}: {sweep_dir / SWEEP_FILE} is missing or unreadable")
     grid = info.get("grid") or []

@@ -35,17 +35,30 @@ from __future__ import annotations
 import json
 import os
 import re
-import shlex
 import signal
 import sys
 import time
+import traceback
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
-RESUME_KEY = "sweep_resume"
-EXTEND_KEY = "sweep_extend"
-DEFAULT_ROOT = "multirun"
-SWEEP_FILE = "sweep.json"
+from multion.experiments.sweep_files import (
+    DEFAULT_ROOT,
+    EXTEND_KEY,
+    JOBS_DIR,
+    RESUME_KEY,
+    SWEEP_FILE,
+    command_line,
+    job_record_path,
+    known_sweeps,
+    quote_override,
+    read_info,
+    read_job_record,
+    resolve_sweep,
+    resume_hint,
+    without_resume_args,
+)
+from multion.experiments.sweep_progress import checkpoint_progress
 
 # -- this process's state ----------------------------------------------------------------------------
 _STATE: Dict[str, Any] = {
@@ -74,57 +87,6 @@ def signal_name(signum: Optional[int]) -> str:
         return signal.Signals(int(signum)).name if signum else ""
     except ValueError:
         return f"signal {signum}"
-
-
-# -- finding a sweep ---------------------------------------------------------------------------------
-def _read_info(d: Path) -> Optional[Dict[str, Any]]:
-    try:
-        return json.loads((d / SWEEP_FILE).read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def known_sweeps(root: str = DEFAULT_ROOT, extra: Sequence[Path] = ()) -> List[Tuple[Path, Dict[str, Any]]]:
-    """``(directory, sweep.json)`` of every sweep under ``root`` (and ``extra``), oldest first."""
-    dirs = [p.parent for p in Path(root).glob(f"*/{SWEEP_FILE}")] + [Path(e) for e in extra]
-    found, seen = [], set()
-    for d in dirs:
-        key = os.path.abspath(d)
-        info = _read_info(d)
-        if info is None or key in seen:
-            continue
-        seen.add(key)
-        found.append((d, info))
-    return sorted(found, key=lambda x: (x[1].get("started") or "", x[1].get("sweep_id") or "", str(x[0])))
-
-
-def resolve_sweep(value: str, key: str = "sweep", root: str = DEFAULT_ROOT, extra: Sequence[Path] = ()) -> Path:
-    """The directory of the sweep ``value`` names: a sweep directory, a sweep name or sweep id (the
-    newest under ``root``) or ``latest`` (the newest sweep under ``root``)."""
-    p = Path(value).expanduser()
-    if p.is_dir():
-        if not (p / SWEEP_FILE).is_file():
-            raise ValueError(
-                f"{key}={value}: {p} holds no {SWEEP_FILE}, so it is not a sweep directory "
-                f"(valid: a sweep directory, a sweep name or id, or latest)"
-            )
-        return p
-    sweeps = known_sweeps(root, extra)
-    if value == "latest":
-        matches = sweeps
-    else:
-        matches = [(d, i) for d, i in sweeps if value in (i.get("sweep"), i.get("sweep_id"))]
-    if not matches:
-        listing = ", ".join(f"{i.get('sweep')} ({i.get('sweep_id')}, {d})" for d, i in sweeps[-10:]) or "none"
-        raise ValueError(
-            f"{key}={value}: no sweep directory, sweep name or sweep id {value!r} (sweeps under "
-            f"{os.path.abspath(root)}: {listing}); valid: a sweep directory, a sweep name or id, or latest"
-        )
-    return matches[-1][0]
-
-
-def _quote_override(path: str) -> str:
-    return path if re.fullmatch(r"[\w/.:@+-]+", path) else "'" + path.replace("\\", "\\\\").replace("'", "\\'") + "'"
 
 
 def _writes_records(args: List[str]) -> bool:
@@ -198,31 +160,13 @@ def resume_args(args: List[str]) -> List[str]:
         )
     _STATE["resuming"] = os.path.abspath(sweep_dir)
     rest = [a for a in args if a not in mine and not a.startswith("hydra.sweep.dir=")]
-    return rest + [f"hydra.sweep.dir={_quote_override(_STATE['resuming'])}"]
-
-
-def command_line() -> str:
-    """This invocation's command (for the ``sweep_resume=`` hint)."""
-    argv = list(sys.argv)
-    head = argv[0] if argv and argv[0].startswith("multion ") else "multion train"
-    return " ".join([head, *(shlex.quote(a) for a in argv[1:])])
-
-
-def _without_resume_args(cmd: str) -> str:
-    """``cmd`` less its ``sweep_resume=`` and ``sweep_extend=`` arguments."""
-    keep = [a for a in shlex.split(cmd) if a.split("=", 1)[0].lstrip("+~") not in (RESUME_KEY, EXTEND_KEY)]
-    return " ".join(shlex.quote(a) if i >= 2 else a for i, a in enumerate(keep))
-
-
-def resume_hint(info: Dict[str, Any], sweep_dir: Any) -> str:
-    cmd = info.get("command") or "multion train -m <the sweep's overrides>"
-    return f"{cmd} {RESUME_KEY}={_quote_override(str(sweep_dir))}"
+    return rest + [f"hydra.sweep.dir={quote_override(_STATE['resuming'])}"]
 
 
 def previous_sweep(sweep_dir: Path, grid: Optional[List[List[str]]]) -> Optional[Dict[str, Any]]:
     """The sweep.json of the sweep this invocation resumes, its grid checked against ``grid``
     (``None``: a new sweep; refused in a directory that already holds one)."""
-    info = _read_info(sweep_dir)
+    info = read_info(sweep_dir)
     if resuming() is None:
         if info is not None:
             raise ValueError(
@@ -246,7 +190,7 @@ def previous_sweep(sweep_dir: Path, grid: Optional[List[List[str]]]) -> Optional
             return dict(
                 info,
                 grid=[list(j) for j in grid],
-                command=_without_resume_args(command_line()),
+                command=without_resume_args(command_line()),
                 extensions=list(info.get("extensions") or [])
                 + [
                     {
@@ -416,17 +360,6 @@ def restore_sweep_signals() -> None:
 
 
 # -- a job: skip, resume, requeue -------------------------------------------------------------------
-def job_record_path(sweep_dir: Any, job: int) -> Path:
-    return Path(sweep_dir) / "jobs" / f"{int(job):04d}.json"
-
-
-def read_record(sweep_dir: Any, job: int) -> Optional[Dict[str, Any]]:
-    try:
-        return json.loads(job_record_path(sweep_dir, job).read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
     """Before a sweep's job trains: ``False`` when it finished in an earlier run of the sweep or
     the sweep is stopping (not run); else sets ``cfg.resume`` to its ``latest.pt`` if it has one,
@@ -439,19 +372,15 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
         print(f"job {num}: not started (the sweep is stopping: {signal_name(_STATE['signum'])})")
         return False
     if draining(ctx["sweep_dir"]):
-        from multion.experiments.sweep import record_job
-
-        if (read_record(ctx["sweep_dir"], num) or {}).get("status") != "FINISHED":
+        if (read_job_record(ctx["sweep_dir"], num) or {}).get("status") != "FINISHED":
             record_job(ctx, "NOT_STARTED", note="not started: the sweep was drained (multion sweep_drain)")
         print(f"job {num}: not started (the sweep is draining: its jobs in training finish, no new one starts)")
         return False
-    rec = read_record(ctx["sweep_dir"], num)
+    rec = read_job_record(ctx["sweep_dir"], num)
     latest = Path(str(cfg.checkpoint_dir)) / "latest.pt"
     if rec is not None and rec.get("status") == "FINISHED":
         # Below this job's total_steps only when sweep_extend=true raised it (the sweep's process
         # refuses any other change of the grid); the flag itself lives in that process only.
-        from multion.experiments.sweep_progress import checkpoint_progress
-
         reached = (checkpoint_progress(latest) or {}).get("step") if latest.is_file() else None
         if reached is None or reached >= int(cfg.total_steps):
             print(
@@ -524,19 +453,15 @@ def requeue(signum: int) -> str:
     return "submitit did not requeue it"
 
 
-_STOP_LINE = re.compile(r"after update (\d+) \((\d+) env steps\)")
-
-
 def job_outcome(status: str, error: Optional[BaseException]) -> Tuple[str, Dict[str, Any]]:
-    """A job's recorded status: ``STOPPED`` (with its step and signal) for a stop by a signal."""
+    """A job's recorded status: ``STOPPED`` (with its update, step and signal) for a stop by a signal."""
     from multion.train.stops import TrainingStopped
 
     if not isinstance(error, TrainingStopped):
         return status, {}
-    m = _STOP_LINE.search(str(error))
-    extra: Dict[str, Any] = {"signal": signal_name(error.exit_code - 128)}
-    if m:
-        extra.update(update=int(m.group(1)), step=int(m.group(2)))
+    extra: Dict[str, Any] = {"signal": signal_name(error.signum)}
+    if error.update is not None:
+        extra.update(update=int(error.update), step=int(error.env_steps))
     return "STOPPED", extra
 
 
@@ -586,3 +511,36 @@ def job_ended(config: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rec, indent=2))
     after_record({"sweep_dir": sweep_dir, "job": num}, rec)
+
+
+def record_job(
+    ctx: Dict[str, Any],
+    status: str,
+    run_id: Optional[str] = None,
+    error: Optional[BaseException] = None,
+    summary: Optional[Dict[str, float]] = None,
+    note: Optional[str] = None,
+) -> str:
+    """Write a job's outcome into the sweep directory (read by ``SweepCallback.on_multirun_end``);
+    returns the status recorded (a job stopped by a signal: STOPPED, whatever ``status`` said)."""
+    d = Path(ctx["sweep_dir"]) / JOBS_DIR
+    d.mkdir(parents=True, exist_ok=True)
+    status, stop = job_outcome(status, error)  # stopped by a signal: STOPPED, at its step
+    rec: Dict[str, Any] = {
+        "job": ctx["job"],
+        "overrides": ctx["overrides"],
+        "status": status,
+        "run_id": run_id,
+        "pid": os.getpid(),
+        **stop,
+    }
+    if error is not None:
+        rec["error"] = f"{type(error).__name__}: {error}"
+        rec["traceback"] = "".join(traceback.format_exception(type(error), error, error.__traceback__))[-4000:]
+    if summary:
+        rec["summary"] = summary
+    if note:
+        rec["note"] = note
+    (d / f"{ctx['job']:04d}.json").write_text(json.dumps(rec, indent=2, default=str))
+    after_record(ctx, rec)  # a submitit job stopped by its time-limit / preemption signal is requeued here
+    return status

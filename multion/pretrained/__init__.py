@@ -1,4 +1,4 @@
-"""Pretrained models shipped with the package: weights files (``multion.train.weights``, fp16,
+"""Pretrained models shipped with the package: weights files (``multion.train.weights_file``, fp16,
 a few MB each) and ``index.json``, which says for each model its preset, agent, auxiliary
 losses, env steps, measured val / test figures and the committed record they come from.
 

@@ -496,20 +496,6 @@ class EpisodeDataset:
         return out
 
     @classmethod
-    def from_file(cls, path: str) -> "EpisodeDataset":
-        """Read a MultiON episode file (see ``episode_files.load_episodes``)."""
-        from multion.sim.episode_files import load_episodes
-
-        return cls(load_episodes(path))
-
-    def save(self, path: str, scene: Any = None, navigation: Any = None) -> None:
-        """Write the episodes in the MultiON format, recording the scene and navigation configs
-        they were made with (see ``episode_files.save_episodes``)."""
-        from multion.sim.episode_files import save_episodes
-
-        save_episodes(path, self.episodes, scene=scene, navigation=navigation)
-
-    @classmethod
     def generate(
         cls,
         source: SceneSource,

@@ -3,7 +3,7 @@
 * ``load_checkpoint_file`` unpickles with ``weights_only=True`` and an allow-list of the numpy
   types a checkpoint holds (RNG states included), then checks the format tag and the required
   keys; anything else is refused with the path and the type it held, and nothing in it runs.
-  It reads weights files too (``multion.train.weights``: weights and config only, marked
+  It reads weights files too (``multion.train.weights_file``: weights and config only, marked
   ``weights_only``), which can be evaluated and fine-tuned from but not resumed.
 * ``checkpoint_env_config`` / ``load_policy`` rebuild a checkpoint's env and its learned agent
   (``multion eval``, ``video``, ``probe``).
@@ -128,7 +128,7 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
     """
     import pickle
 
-    from multion.train.weights import resolve_weights_path
+    from multion.train.weights_file import resolve_weights_path
 
     path = resolve_weights_path(path)  # pretrained:<name>: the package's file
     if not os.path.isfile(path):
@@ -155,7 +155,7 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
     except Exception as e:  # noqa: BLE001 - torch raises many kinds for a broken file
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise ValueError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}: {first})") from None
-    from multion.train.weights import WEIGHTS_FORMAT, WEIGHTS_KEYS, from_weights_file
+    from multion.train.weights_file import WEIGHTS_FORMAT, WEIGHTS_KEYS, from_weights_file
 
     fmt = ckpt.get("format") if isinstance(ckpt, dict) else None
     if fmt not in (CHECKPOINT_FORMAT, WEIGHTS_FORMAT):

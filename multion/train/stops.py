@@ -13,11 +13,24 @@ from tqdm.auto import tqdm
 
 
 class TrainingStopped(SystemExit):
-    """Training stopped by a signal after writing a checkpoint; ``exit_code`` is 128 + the signal."""
+    """Training (or a sweep) stopped by a signal after writing a checkpoint; ``exit_code`` is 128 +
+    the signal.  ``signum``, and for a training run the ``update`` and ``env_steps`` it stopped after
+    and its ``checkpoint``, are fields (a sweep records them; nothing parses the message)."""
 
-    def __init__(self, message: str, signum: int):
+    def __init__(
+        self,
+        message: str,
+        signum: int,
+        update: Optional[int] = None,
+        env_steps: Optional[int] = None,
+        checkpoint: Optional[str] = None,
+    ):
         super().__init__(message)
-        self.exit_code = 128 + int(signum)
+        self.signum = int(signum)
+        self.exit_code = 128 + self.signum
+        self.update = update
+        self.env_steps = env_steps
+        self.checkpoint = checkpoint
 
 
 #: Signals that stop training like SIGTERM, besides SIGTERM and SIGINT (a submitit job of a sweep adds

@@ -317,7 +317,17 @@ class MlflowTracker(Tracker):
             try:
                 run = client.get_run(run_id)
             except Exception as e:
-                raise RuntimeError(f"cannot resume mlflow run {run_id!r} at {self.tracking_uri}: {e}") from e
+                if getattr(e, "error_code", None) != "RESOURCE_DOES_NOT_EXIST":
+                    raise RuntimeError(f"cannot resume mlflow run {run_id!r} at {self.tracking_uri}: {e}") from e
+                # A checkpoint from another store (a shared one, another machine's): its run is not
+                # here, and nothing is sent anywhere but this run's own store.
+                print(
+                    f"mlflow run {run_id} of the checkpoint is not in {self.tracking_uri}: the resumed run "
+                    "is logged there as a new run",
+                    flush=True,
+                )
+                run_id = None
+        if run_id:
             self._run_id = run.info.run_id
             self._ended = False
             self._pending_file = self._pending_path(nested)

@@ -697,6 +697,9 @@ class Trainer:
                 f"training stopped by {stop.name} after update {self.update} ({self.env_steps} "
                 f"env steps); checkpoint {ckpt}; continue with: multion train resume={ckpt}",
                 stop.signum,
+                update=self.update,
+                env_steps=self.env_steps,
+                checkpoint=ckpt,
             )
         return result
 

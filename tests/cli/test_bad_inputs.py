@@ -37,6 +37,13 @@ def files(tmp_path_factory):
     ckpt["extra"] = _Payload(str(root / "RAN"))
     torch.save(ckpt, root / "evil.pt")
     (root / "plain_file").write_text("x")
+    for name, section, key, value in (
+        ("gamma", "ppo", "gamma", 5.0),
+        ("clip", "loss", "rl", {"name": "ppo", "clip": -0.2}),
+    ):
+        bad = torch.load(res["checkpoint"], weights_only=False)  # the run's own checkpoint: plain values
+        bad["config"].setdefault(section, {})[key] = value  # a value the command line refuses
+        torch.save(bad, root / f"{name}.pt")
     (root / EVIL_DIR / "preset").mkdir(parents=True)
     (root / EVIL_DIR / "preset" / "evil.yaml").write_text(
         "# @package _global_\nhydra:\n  callbacks:\n    pwn:\n      _target_: os.system\n"
@@ -109,6 +116,8 @@ CASES = [
     ("resume missing", "train", ["resume={root}/missing.pt"], "resume"),
     ("resume crafted", "train", ["resume={root}/evil.pt"], "resume"),
     ("resume not a checkpoint", "train", ["resume={root}/plain_file"], "resume"),
+    ("resume with a bad gamma", "train", ["resume={root}/gamma.pt", *T], "ppo.gamma=5.0 is invalid"),
+    ("resume with a bad clip", "train", ["resume={root}/clip.pt", *T], "loss.rl.clip=-0.2 is invalid"),
     ("callback override", "train", ["+hydra.callbacks.x._target_=os.getcwd"], "hydra.callbacks"),
     ("callback in user config", "train", ["--config-dir", "{root}/" + EVIL_DIR, "preset=evil"], "hydra.callbacks"),
     ("missing config dir", "train", ["--config-dir", "{root}/nowhere"], "config-dir"),

@@ -178,6 +178,33 @@ def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
     assert len(runs) == 1 and runs[0]["run_id"] == run["run_id"]  # appended to the same run
 
 
+def test_resume_tracks_where_this_command_says_not_where_the_checkpoint_does(tmp_path):
+    """A checkpoint that names a tracking server (someone else's, say) is resumed into this command's
+    own store, as a new run there, with one line saying so; nothing is sent to the server."""
+    import torch
+
+    from multion.train.tracking import read_runs
+    from multion.train.trainer import Trainer
+    from tests.train.test_trainer import tiny_cfg
+
+    res = Trainer(tiny_cfg(tmp_path / "a", total_steps=12)).train()
+    ckpt = torch.load(res["checkpoint"], weights_only=False)
+    ckpt["config"]["tracking"] = {"name": "mlflow", "uri": "http://192.0.2.1:5000", "experiment": "theirs"}
+    ckpt["run_id"] = "0123456789abcdef0123456789abcdef"
+    torch.save(ckpt, tmp_path / "shared.pt")
+    store = tmp_path / "mine"
+    args = ["train", f"resume={tmp_path / 'shared.pt'}", "progress=false", f"hydra.run.dir={tmp_path}"]
+    p = run_cli([*args, "total_steps=24", f"tracking.uri={store}"], tmp_path)
+    assert "trained 24 env steps" in p.stdout and "http://192.0.2.1" not in p.stdout
+    assert "mlflow run 0123456789abcdef0123456789abcdef of the checkpoint is not in" in p.stdout
+    assert len(read_runs(str(store), "theirs")) == 1  # a new run in this command's store (experiment: the checkpoint's)
+    p = run_cli([*args, "total_steps=36"], tmp_path)  # no tracking named: this command's default store
+    assert "resume: the checkpoint was tracked at http://192.0.2.1:5000; this run is tracked as this command says" in (
+        p.stdout
+    )
+    assert "trained 36 env steps" in p.stdout and len(read_runs(str(tmp_path / "mlruns"), "multion")) == 1
+
+
 def test_bad_input_is_named(tmp_path):
     p = run_cli(["train", "agent=no_mapp", f"hydra.run.dir={tmp_path}"], tmp_path, ok=False)
     assert p.returncode == 2 and "valid: follower, no_map, " in p.stderr and "did you mean 'no_map'?" in p.stderr

@@ -548,3 +548,16 @@ def test_sweep_drain_lets_the_job_in_training_finish_and_starts_no_other(tmp_pat
     assert (jobs[0]["status"], jobs[1]["status"]) == ("FINISHED", "NOT_STARTED")
     assert sweep_progress.checkpoint_progress(sweep / "0" / "checkpoints" / "latest.pt")["step"] == 960
     assert not (sweep / "1" / "checkpoints").exists() and not (sweep / ".draining").exists()
+
+
+def test_a_stop_is_recorded_from_the_exceptions_fields_not_its_text():
+    import signal
+
+    from multion.experiments.sweep_state import job_outcome
+    from multion.train.stops import TrainingStopped
+
+    e = TrainingStopped("any words at all", signal.SIGTERM, update=3, env_steps=48, checkpoint="c.pt")
+    assert (e.exit_code, e.signum, e.checkpoint) == (128 + signal.SIGTERM, signal.SIGTERM, "c.pt")
+    assert job_outcome("FAILED", e) == ("STOPPED", {"signal": "SIGTERM", "update": 3, "step": 48})
+    assert job_outcome("FAILED", TrainingStopped("a sweep's stop", signal.SIGINT)) == ("STOPPED", {"signal": "SIGINT"})
+    assert job_outcome("FAILED", ValueError("x")) == ("FAILED", {})

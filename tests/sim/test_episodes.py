@@ -254,8 +254,8 @@ def test_save_load_round_trip(tmp_path, val3, name):
         assert raw["episodes"][0]["goals"][0]["object_category"].startswith("cylinder_")
         assert len(raw["episodes"][0]["info"]["reference_lengths"]) == 3
     ds = EpisodeDataset(val3)
-    ds.save(str(tmp_path / "ds.json.gz"))
-    assert all(_same(a, b, exact=False) for a, b in zip(val3, EpisodeDataset.from_file(str(tmp_path / "ds.json.gz"))))
+    save_episodes(str(tmp_path / "ds.json.gz"), ds.episodes)
+    assert all(_same(a, b, exact=False) for a, b in zip(val3, load_episodes(str(tmp_path / "ds.json.gz"))))
 
 
 def _challenge_episode(**overrides):

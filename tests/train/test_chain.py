@@ -9,7 +9,7 @@ import torch
 from multion.train.chain import chain_base, planned_steps, run_chain, stage_configs
 from multion.train.checkpoint import load_checkpoint_file
 from multion.train.trainer import Trainer
-from multion.train.weights import export_weights
+from multion.train.weights_file import export_weights
 from tests.train.test_trainer import tiny_cfg
 
 
