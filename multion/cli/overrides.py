@@ -35,6 +35,15 @@ def _values(override) -> List[str]:
     return flat(v)
 
 
+def _selections(override) -> List[List[str]]:
+    """The option lists an override selects, one per value of a sweep (``loss/aux=[a,b],[a]``)."""
+    from hydra.core.override_parser.types import ChoiceSweep
+
+    v = override.value()
+    items = v.list if isinstance(v, ChoiceSweep) else [v]
+    return [[str(x) for x in item] for item in items if isinstance(item, (list, tuple))]
+
+
 def config_dir_of(args: Sequence[str]) -> Optional[str]:
     """The ``--config-dir`` / ``-cd`` folder of a command line (``None``: none)."""
     for i, a in enumerate(args):
@@ -190,6 +199,13 @@ def check(config_name: str, args: Sequence[str], config_module: str = "multion.c
             options = loader.get_group_options(key)
             if not options:
                 continue
+            for chosen in _selections(o):  # a set of plugins names each one once
+                twice = sorted({v for v in chosen if chosen.count(v) > 1})
+                if twice:
+                    raise ValueError(
+                        f"{key}={o.input_line.split('=', 1)[1]} names {', '.join(twice)} twice; a set of "
+                        f"{key.split('/')[-1]} names each option once"
+                    )
             for value in _values(o):
                 if value in options or value == "null":
                     continue

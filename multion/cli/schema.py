@@ -351,6 +351,44 @@ def _targets(node: Any, path: str = "") -> List[str]:
     return found
 
 
+#: The files (and folders) each command writes: checked before any work, so that nothing is lost
+#: at the end to a path that cannot be written.
+OUTPUT_KEYS = {
+    "render": [("out", "file")],
+    "episodes": [("out", "file")],
+    "eval": [("out", "file")],
+    "plot": [("out", "file")],
+    "video": [("out", "file"), ("strip", "file")],
+    "probe": [("out", "file")],
+    "table": [("out_dir", "folder")],
+}
+
+
+def check_outputs(command: str, cfg: Any) -> None:
+    """Every output path of ``command`` can be written: its folder is created when missing, and a
+    path that is a folder where a file is meant, or a folder that cannot be written, is refused
+    (``ConfigError`` naming the key and the path)."""
+    import os
+    import tempfile
+
+    for key, kind in OUTPUT_KEYS.get(command, []):
+        value = cfg.get(key) if hasattr(cfg, "get") else None
+        if not value:
+            continue
+        path = os.path.abspath(os.path.expanduser(str(value)))
+        if kind == "file" and os.path.isdir(path):
+            raise ConfigError(f"{key}={value}: {path} is a folder; give a file path")
+        folder = path if kind == "folder" else os.path.dirname(path)
+        try:
+            os.makedirs(folder, exist_ok=True)
+            with tempfile.NamedTemporaryFile(dir=folder, prefix=".multion-write-check-"):
+                pass
+        except OSError as e:
+            raise ConfigError(
+                f"{key}={value}: cannot write in {folder} ({e.strerror or e}); give a path in a writable folder"
+            ) from None
+
+
 def validate(command: str, cfg: Any, overrides: Optional[List[str]] = None) -> None:
     """Refuse a composed ``command`` config that cannot run (``ConfigError``): a key added with
     ``+`` to a fixed node, a ``_target_`` anywhere (nothing here instantiates one), a value out
@@ -365,6 +403,7 @@ def validate(command: str, cfg: Any, overrides: Optional[List[str]] = None) -> N
     _check_rules(command, cfg)
     if command == "train" and cfg.get("stages"):
         _validate_stages(cfg)
+    check_outputs(command, cfg)
 
 
 def _check_rules(command: str, cfg: Any, prefix: str = "") -> None:

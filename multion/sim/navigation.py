@@ -46,22 +46,32 @@ class NavigationConfig:
 
 
 def validate_navigation_config(cfg: NavigationConfig) -> None:
-    """Raise ``ValueError`` naming the field, its value and the valid range if ``cfg`` is unusable."""
+    """Raise ``ValueError`` naming the key (``navigation.<field>``), its value and the valid range if
+    ``cfg`` is unusable (NaN and infinite lengths included)."""
+
+    def finite(v) -> bool:
+        return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
+
+    for key in ("agent_radius", "cell_size", "agent_height", "forward_step", "turn_angle", "step_height"):
+        if not finite(getattr(cfg, key)):
+            raise ValueError(f"navigation.{key}={getattr(cfg, key)!r} is invalid; valid: a finite number")
     if not cfg.agent_radius > 0:
-        raise ValueError(f"agent_radius must be > 0 (metres), got {cfg.agent_radius}")
+        raise ValueError(f"navigation.agent_radius must be > 0 (metres), got {cfg.agent_radius}")
     if not (cfg.cell_size > 0 and cfg.cell_size <= cfg.agent_radius):
         raise ValueError(
-            f"cell_size={cfg.cell_size} is invalid: it must be in (0, agent_radius={cfg.agent_radius}] "
+            f"navigation.cell_size={cfg.cell_size} is invalid: it must be in (0, agent_radius={cfg.agent_radius}] "
             f"metres, otherwise a cell is too coarse to resolve the agent's clearance to walls"
         )
     if not cfg.agent_height > 0:
-        raise ValueError(f"agent_height must be > 0 (metres), got {cfg.agent_height}")
+        raise ValueError(f"navigation.agent_height must be > 0 (metres), got {cfg.agent_height}")
     if not cfg.forward_step > 0:
-        raise ValueError(f"forward_step must be > 0 (metres), got {cfg.forward_step}")
+        raise ValueError(f"navigation.forward_step must be > 0 (metres), got {cfg.forward_step}")
     if not 0 < cfg.turn_angle < 180:
-        raise ValueError(f"turn_angle must be in (0, 180) degrees, got {cfg.turn_angle}")
+        raise ValueError(f"navigation.turn_angle must be in (0, 180) degrees, got {cfg.turn_angle}")
     if not 0 <= cfg.step_height < cfg.agent_height:
-        raise ValueError(f"step_height={cfg.step_height} must be in [0, agent_height={cfg.agent_height}) metres")
+        raise ValueError(
+            f"navigation.step_height={cfg.step_height} must be in [0, agent_height={cfg.agent_height}) metres"
+        )
 
 
 # -- motion helpers ---------------------------------------------------------------------------

@@ -78,28 +78,33 @@ class OracleMapConfig:
 
 
 def validate_oracle_config(cfg: OracleMapConfig) -> None:
-    """Raise ``ValueError`` naming the field, its value and the valid range if ``cfg`` is unusable."""
+    """Raise ``ValueError`` naming the key (``oracle.<field>``), its value and the valid range if
+    ``cfg`` is unusable (NaN and infinite values included)."""
+    for key in ("cell_size", "fov", "view_range"):
+        v = getattr(cfg, key)
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v):
+            raise ValueError(f"oracle.{key}={v!r} is invalid; valid: a finite number")
     if not cfg.cell_size > 0:
-        raise ValueError(f"cell_size must be > 0 (metres), got {cfg.cell_size}")
+        raise ValueError(f"oracle.cell_size must be > 0 (metres), got {cfg.cell_size}")
     if not (_is_int(cfg.crop_size) and cfg.crop_size >= 3):
-        raise ValueError(f"crop_size must be an integer >= 3 (cells), got {cfg.crop_size!r}")
+        raise ValueError(f"oracle.crop_size must be an integer >= 3 (cells), got {cfg.crop_size!r}")
     if not 0 < cfg.fov <= 360:
-        raise ValueError(f"fov must be in (0, 360] degrees, got {cfg.fov}")
+        raise ValueError(f"oracle.fov must be in (0, 360] degrees, got {cfg.fov}")
     if not cfg.view_range > 0:
-        raise ValueError(f"view_range must be > 0 (metres), got {cfg.view_range}")
+        raise ValueError(f"oracle.view_range must be > 0 (metres), got {cfg.view_range}")
     if not (_is_int(cfg.num_direction_bins) and cfg.num_direction_bins >= 2):
-        raise ValueError(f"num_direction_bins must be an integer >= 2, got {cfg.num_direction_bins!r}")
+        raise ValueError(f"oracle.num_direction_bins must be an integer >= 2, got {cfg.num_direction_bins!r}")
     for key in ("see_through_walls", "direction_bins_centered"):
         if not isinstance(getattr(cfg, key), (bool, np.bool_)):
-            raise ValueError(f"{key} must be true or false, got {getattr(cfg, key)!r}")
+            raise ValueError(f"oracle.{key} must be true or false, got {getattr(cfg, key)!r}")
     if cfg.direction_bins_centered and cfg.num_direction_bins % 4:
         raise ValueError(
-            f"num_direction_bins must be divisible by 4 with direction_bins_centered=true (the reference's "
+            f"oracle.num_direction_bins must be divisible by 4 with direction_bins_centered=true (the reference's "
             f"bins put ahead, left, behind and right on bin centres only then), got {cfg.num_direction_bins}"
         )
     if not (_is_int(cfg.object_cells) and cfg.object_cells >= 1 and cfg.object_cells % 2 == 1):
         raise ValueError(
-            f"object_cells must be an odd integer >= 1 (the edge in cells of each object's square block: "
+            f"oracle.object_cells must be an odd integer >= 1 (the edge in cells of each object's square block: "
             f"1, 3, 5, ...), got {cfg.object_cells!r}"
         )
 

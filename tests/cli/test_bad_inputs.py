@@ -55,6 +55,7 @@ def files(tmp_path_factory):
 
 
 T = ["tracking=none", "progress=false"]  # train cases: no store is created
+SMALL = ["dataset.num_episodes=2", "num_envs=1", "scene.num_val_scenes=1", "progress=false"]  # eval: small
 CASES = [
     # (id, command, args, text the message must name)
     ("misspelled ppo key", "train", ["ppo.lrr=1e-4"], "ppo.lr"),
@@ -116,8 +117,9 @@ CASES = [
     ("resume missing", "train", ["resume={root}/missing.pt"], "resume"),
     ("resume crafted", "train", ["resume={root}/evil.pt"], "resume"),
     ("resume not a checkpoint", "train", ["resume={root}/plain_file"], "resume"),
-    ("resume with a bad gamma", "train", ["resume={root}/gamma.pt", *T], "ppo.gamma=5.0 is invalid"),
-    ("resume with a bad clip", "train", ["resume={root}/clip.pt", *T], "loss.rl.clip=-0.2 is invalid"),
+    ("resume with a bad gamma", "train", ["resume={root}/gamma.pt"], "ppo.gamma=5.0 is invalid"),
+    ("resume with a bad clip", "train", ["resume={root}/clip.pt"], "loss.rl.clip=-0.2 is invalid"),
+    ("aux loss twice", "train", ["loss/aux=[direction,direction]"], "names direction twice"),
     ("callback override", "train", ["+hydra.callbacks.x._target_=os.getcwd"], "hydra.callbacks"),
     ("callback in user config", "train", ["--config-dir", "{root}/" + EVIL_DIR, "preset=evil"], "hydra.callbacks"),
     ("missing config dir", "train", ["--config-dir", "{root}/nowhere"], "config-dir"),
@@ -131,6 +133,13 @@ CASES = [
     ("eval checkpoint fixes task", "eval", ["checkpoint={ckpt}", "task.max_steps=5"], "task.max_steps"),
     ("eval checkpoint fixes sensors", "eval", ["checkpoint={ckpt}", "sensors=[rgb]"], "sensors"),
     ("eval split typo", "eval", ["dataset.split=tset"], "dataset.split"),
+    ("nan success distance", "eval", ["task.success_distance=nan", *SMALL], "task.success_distance=nan is invalid"),
+    ("inf forward step", "eval", ["navigation.forward_step=inf", *SMALL], "navigation.forward_step=inf is invalid"),
+    ("inf view range", "eval", ["oracle.view_range=inf", *SMALL], "oracle.view_range=inf is invalid"),
+    ("oracle cell size 0", "eval", ["oracle.cell_size=0", *SMALL], "oracle.cell_size must be > 0"),
+    ("eval out unwritable", "eval", ["out=/proc/multion/e.json"], "out=/proc/multion/e.json: cannot write in"),
+    ("eval out is a folder", "eval", ["out={root}"], "is a folder; give a file path"),
+    ("video strip unwritable", "video", ["strip=/proc/multion/s.png"], "strip=/proc/multion/s.png: cannot write"),
     ("eval num_envs 0", "eval", ["num_envs=0"], "num_envs"),
     ("eval agent typo", "eval", ["agent=folower"], "agent"),
     ("eval seed text", "eval", ["seed=abc"], "seed"),

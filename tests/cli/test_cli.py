@@ -271,3 +271,17 @@ def test_group_options_are_checked_before_composition():
         check("eval", ["sensors=[rgb,dept]"])
     with pytest.raises(ValueError, match=r"preset='papr'.*learn_1on, learn_2on, learn_3on, none, paper"):
         check("train", ["preset=papr"])
+
+
+def test_output_folders_are_made_and_checked_before_the_work(tmp_path):
+    from multion.cli.schema import ConfigError, check_outputs
+
+    check_outputs("eval", {"out": str(tmp_path / "a" / "b" / "e.json")})
+    check_outputs("table", {"out_dir": str(tmp_path / "tables")})
+    assert (tmp_path / "a" / "b").is_dir() and (tmp_path / "tables").is_dir()
+    assert sorted(p.name for p in (tmp_path / "a" / "b").iterdir()) == []  # the write check leaves nothing
+    with pytest.raises(ConfigError, match=r"out=.*: .* is a folder; give a file path"):
+        check_outputs("plot", {"out": str(tmp_path)})
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ConfigError, match=r"strip=.*file/s.png: cannot write in .*file"):
+        check_outputs("video", {"out": str(tmp_path / "v.gif"), "strip": str(tmp_path / "file" / "s.png")})
