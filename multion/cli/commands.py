@@ -271,7 +271,18 @@ def evaluate(cfg: DictConfig) -> None:
     print(format_found_breakdown(found_breakdown(rows)))
     steps = int(sum(r["episode_length"] for r in rows))
     print(f"setup {t1 - t0:.1f} s, {steps} steps in {t2 - t1:.1f} s ({steps / max(t2 - t1, 1e-9):.0f} env-steps/s)")
-    write_json(cfg.out, {"agent": name, "config": config_to_dict(cfg), "summary": summary, "episodes": rows})
+    write_json(
+        cfg.out,
+        # "dataset": the episodes played (with checkpoint=, the checkpoint's own, split and overrides
+        # applied), which "config" (this command's) does not show
+        {
+            "agent": name,
+            "config": config_to_dict(cfg),
+            "dataset": config_to_dict(env_cfg["dataset"]),
+            "summary": summary,
+            "episodes": rows,
+        },
+    )
     print(f"wrote {cfg.out}")
 
 
