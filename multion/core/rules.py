@@ -43,6 +43,7 @@ RULES: Dict[str, Tuple[Callable[[Any], bool], str]] = {
         "auto, cpu, cuda or cuda:<index>",
     ),
     "format": (lambda v: v in ("markdown", "latex", "csv"), "markdown, latex or csv"),
+    "name": (lambda v: isinstance(v, str) and v.strip() != "", "a non-empty name"),
 }
 
 

@@ -56,8 +56,8 @@ class TaskConfig:
     set False to reproduce that bug)."""
     field_cache_size: int = 8192
     """Most geodesic fields kept in memory (one per goal position), so repeated episodes reset
-    fast; the least recently used go first. With 256 (the earlier default), 2-ON training on 1,000
-    episodes spent 53 % of its time recomputing fields at resets."""
+    fast; the least recently used go first (a cache too small for the episodes' goals makes resets
+    recompute fields, which can take most of a rollout's time)."""
     field_cache_mb: float = 1024.0
     """And at most this many MiB of them (a 70 m^2 house's field at 5 cm: ~0.1 MiB)."""
     wrong_found_penalty: float = 0.0

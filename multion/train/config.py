@@ -55,7 +55,7 @@ class PPOConfig:
     diagnostics_every: int = 10
     """Per-loss gradient norms (diag/grad_norm/ppo, aux, aux/<name>), measured on the first minibatch
     of every N-th update (0: never). Cost: one extra backward pass per weighted aux loss on that
-    minibatch (with 2 x 4 minibatches, about +2 % update time at 10). Every other diag/ key is free."""
+    minibatch. Every other diag/ key is free."""
 
     def __post_init__(self) -> None:
         d = self.decay_steps
@@ -91,7 +91,7 @@ class LossConfig:
     """aux_grad_mode=separate: measure PPO's and the aux gradient's norms apart (two backward passes)
     on every N-th minibatch of an update, the first included, and reuse those clip factors on the
     minibatches between (one backward pass; the scaled sum clipped to the two clips' sum). 1: every
-    minibatch (exact). 8 (one measure per update of 2 x 4 minibatches): update x1.3 faster, NoMap."""
+    minibatch (exact); 8: one measure per update of 2 x 4 minibatches (one backward pass on the others)."""
 
     def __post_init__(self) -> None:
         from multion.train.gradients import GRAD_MODES
@@ -143,6 +143,7 @@ TRAIN_RULES = [
     ("loss.rl.entropy_coef", "float>=0"),
     ("loss.aux.*.weight", "float>=0"),
     ("loss.aux_until_step", "null|>=0"),
+    ("tracking.experiment", "name"),
 ]
 
 #: The world's keys of a composed train config: typed by ``EnvConfig``, not here.

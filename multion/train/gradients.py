@@ -11,9 +11,9 @@ summed gradient is clipped is ``loss.aux_grad_mode``:
   the RL part is scaled by about 1/4.
 - ``separate``: PPO's gradient and the auxiliary terms' summed gradient are taken apart, by two
   ``torch.autograd.grad`` calls over the same graph (the first with ``retain_graph``: two backward
-  passes instead of one, an update x1.5 for NoMap and x1.6 for ProjNeuralMap, measured); PPO's is clipped to
-  ``ppo.max_grad_norm``, the auxiliary one to
-  ``loss.aux_max_grad_norm``, and the two are added.  Without auxiliary terms it is ``joint``.
+  passes instead of one); PPO's is clipped to
+  ``ppo.max_grad_norm``, the auxiliary one to ``loss.aux_max_grad_norm``, and the two are added.
+  Without auxiliary terms it is ``joint``.
   ``loss.aux_clip_every=N`` > 1 measures the two factors so only on every N-th minibatch of an
   update (the first included) and reuses them in between: one backward pass of the sum with each
   term scaled by its factor, then clipped as a whole to the two clips' sum (the most the exact
@@ -22,13 +22,12 @@ summed gradient is clipped is ``loss.aux_grad_mode``:
 Per-loss norms (``per_loss=True``, the trainer's ``ppo.diagnostics_every``) take one backward pass
 per auxiliary term (``torch.autograd.grad`` over the retained graph): in ``joint`` mode on top of
 the one backward (PPO's gradient is the total minus the auxiliary ones), in ``separate`` mode in
-place of the one pass of the auxiliary sum (with three auxiliary losses an update x2.6 for NoMap,
-x2.9 for ProjNeuralMap, against joint without them).  The gradient the optimizer steps with is the same
-with or without them.
+place of the one pass of the auxiliary sum.  The gradient the
+optimizer steps with is the same with or without them.
 
 Data-parallel runs: every gradient is averaged over the ranks before any norm or clip, so each
 rank clips the job's mean gradient, as one rank with all the envs would.  ``joint`` goes through
-``Distributed.average_gradients`` as before; the pieces of ``separate`` (and the per-loss
+``Distributed.average_gradients``; the pieces of ``separate`` (and the per-loss
 gradients) go through one ``Distributed.all_reduce_sum_`` of them all and the loss.
 """
 

@@ -51,7 +51,7 @@ Costs (mlflow 3.18, sqlite, CPU): ``import mlflow`` 2-4 s, so it is imported laz
 ``tracking=none`` costs nothing; the first ``start`` on a *new* store runs mlflow's ~70 alembic
 schema migrations (3 s idle, much longer on a loaded machine); opening an existing store ~1 s
 the first time in a process, then ``start`` ~0.1 s; ``log_metrics`` one small sqlite write
-(~10-30 ms), so log once per update, not per env step.
+(tens of milliseconds), so log once per update, not per env step.
 """
 
 from __future__ import annotations
