@@ -223,7 +223,7 @@ def test_failed_status_and_context_manager(store):
     t3.end()
 
 
-def test_resume_appends_to_the_same_run(store):
+def test_resume_appends_to_the_same_run(store, capsys):
     first = _tracker(store, "resume")
     run_id = first.start(params=NESTED, tags={"agent": "ppo"})
     first.log_metrics({"train/reward": 1.0}, step=10)
@@ -247,8 +247,12 @@ def test_resume_appends_to_the_same_run(store):
         third.start(params={**NESTED, "seed": 4}, run_id=run_id)
     third.end()
     assert client.get_run(run_id).data.params["seed"] == "3"
-    with pytest.raises(RuntimeError, match="cannot resume"):
-        _tracker(store, "resume").start(run_id="0" * 32)
+    # A run id the store does not hold (a checkpoint from another store): a new run here, said in one line.
+    other = _tracker(store, "resume")
+    new_id = other.start(params={"a": 1}, run_id="0" * 32)
+    other.end()
+    assert new_id != "0" * 32 and len(read_runs(str(store), "resume")) == 2
+    assert f"mlflow run {'0' * 32} of the checkpoint is not in" in capsys.readouterr().out
 
 
 def test_parent_run(store):
