@@ -239,8 +239,8 @@ def evaluate(cfg: DictConfig) -> None:
                 f"{'it' if len(given) == 1 else 'them'} (dataset.*, metrics, num_envs, seed, device, "
                 "deterministic and out can be)"
             )
+        from multion.train.acting import PolicyActor, resolve_device
         from multion.train.checkpoint import checkpoint_env_config, load_policy
-        from multion.train.trainer import PolicyActor, resolve_device
 
         ckpt = load_checkpoint("checkpoint", cfg.checkpoint)
         # Episodes like the training ones, on the split asked for; dataset.* keys given on the

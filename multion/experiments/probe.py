@@ -39,8 +39,8 @@ def collect(
     from tqdm.auto import tqdm
 
     from multion.sim.env import make_vector_env
+    from multion.train.acting import resolve_device
     from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
-    from multion.train.trainer import resolve_device
 
     ckpt = load_checkpoint_file(checkpoint)
     # the label sensors too, even if the agent trained without them

@@ -143,8 +143,8 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
 
     from multion.losses import AUX_LOSSES
     from multion.sim.env import make_vector_env
+    from multion.train.acting import resolve_device
     from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
-    from multion.train.trainer import resolve_device
 
     ckpt = load_checkpoint_file(checkpoint)
     train_cfg = ckpt["config"]

@@ -288,3 +288,32 @@ def lost_rank_message(error: BaseException, d: Distributed, checkpoint_dir: str)
         else "no checkpoint had been written yet"
     )
     return f"training stopped: {reason}. The job ends; {keep}"
+
+
+# -- ranks sharing one machine ----------------------------------------------------------------
+RANK_SEED_STRIDE = 10_007
+"""Rank r of a data-parallel job seeds its envs, actions and minibatches with seed + r * this."""
+
+
+def share_of_cores() -> int:
+    """CPU threads per rank when ``LOCAL_WORLD_SIZE`` ranks share this machine."""
+    local = int(os.environ.get("LOCAL_WORLD_SIZE", os.environ.get("SLURM_NTASKS_PER_NODE", "1")) or 1)
+    return max(1, (os.cpu_count() or 1) // max(1, local))
+
+
+def rank_env_config(config: Any, local_rank: int) -> Any:
+    """The world's config for one rank of a data-parallel job on a shared machine: the renderer gets
+    its share of the cores (unless set) and, when it renders on CUDA, this rank's GPU."""
+    import dataclasses
+
+    from multion.core.plugins import load_all
+    from multion.sim.env_config import EnvConfig
+
+    load_all()
+    env = EnvConfig.from_config(config)
+    r, changes = env.renderer, {}
+    if hasattr(r, "num_threads") and not r.num_threads:
+        changes["num_threads"] = share_of_cores()
+    if str(getattr(r, "device", "CPU:0")).upper().startswith("CUDA"):
+        changes["device"] = f"CUDA:{local_rank}"
+    return env.replace(renderer=dataclasses.replace(r, **changes)) if changes else env

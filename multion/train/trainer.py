@@ -45,14 +45,15 @@ from multion.core.build import check_required_sensors
 from multion.core.precision import Precision
 from multion.core.registry import config_to_dict
 from multion.train import distributed
+from multion.train.acting import PolicyActor, resolve_device
 from multion.train.checkpoint import (
     CHECKPOINT_FORMAT,
     acquire_checkpoint_lock,
     load_checkpoint_file,
     release_checkpoint_lock,
-    to_torch,
 )
 from multion.train.config import TrainConfig, planned_env_steps
+from multion.train.distributed import RANK_SEED_STRIDE, rank_env_config, share_of_cores
 from multion.train.gradients import minibatch_gradient, sum_terms
 from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.train.stops import StopSignals, TrainingStopped
@@ -64,75 +65,8 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def resolve_device(name: str) -> torch.device:
-    """``auto`` picks CUDA when there is one."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        dev = torch.device(name)
-    except RuntimeError as e:
-        raise ValueError(f"device={name!r} is not a torch device (valid: auto, cpu, cuda, cuda:0, ...)") from e
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"device={name!r} but CUDA is not available here; use device=cpu or device=auto")
-    return dev
-
-
-class PolicyActor:
-    """Adapts a learned ``Policy`` to the evaluation loop's ``act(obs, task)`` interface."""
-
-    learned = True
-
-    def __init__(self, policy, num_envs: int, device: torch.device, deterministic: bool = True):
-        self.policy = policy.eval()
-        self.device = device
-        self.deterministic = deterministic
-        self.state = policy.initial_state(num_envs, device)
-        self.start = torch.ones(num_envs, dtype=torch.bool, device=device)
-
-    def reset(self, done: Optional[np.ndarray] = None) -> None:
-        if done is None:
-            self.start[:] = True
-        else:
-            self.start |= torch.as_tensor(np.asarray(done), device=self.device)
-
-    def act(self, observations, task) -> np.ndarray:
-        actions, _, _, self.state = self.policy.act(
-            to_torch(observations, self.device), self.state, self.start, deterministic=self.deterministic
-        )
-        self.start[:] = False
-        return actions.cpu().numpy()
-
-
 class NonFiniteLossError(RuntimeError):
     pass
-
-
-RANK_SEED_STRIDE = 10_007
-"""Rank r of a data-parallel job seeds its envs, actions and minibatches with seed + r * this."""
-
-
-def share_of_cores() -> int:
-    """CPU threads per rank when ``LOCAL_WORLD_SIZE`` ranks share this machine."""
-    local = int(os.environ.get("LOCAL_WORLD_SIZE", os.environ.get("SLURM_NTASKS_PER_NODE", "1")) or 1)
-    return max(1, (os.cpu_count() or 1) // max(1, local))
-
-
-def rank_env_config(config: Any, local_rank: int) -> Any:
-    """The world's config for one rank of a data-parallel job on a shared machine: the renderer gets
-    its share of the cores (unless set) and, when it renders on CUDA, this rank's GPU."""
-    import dataclasses
-
-    from multion.core.plugins import load_all
-    from multion.sim.env_config import EnvConfig
-
-    load_all()
-    env = EnvConfig.from_config(config)
-    r, changes = env.renderer, {}
-    if hasattr(r, "num_threads") and not r.num_threads:
-        changes["num_threads"] = share_of_cores()
-    if str(getattr(r, "device", "CPU:0")).upper().startswith("CUDA"):
-        changes["device"] = f"CUDA:{local_rank}"
-    return env.replace(renderer=dataclasses.replace(r, **changes)) if changes else env
 
 
 class Trainer:

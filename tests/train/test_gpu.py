@@ -9,7 +9,7 @@ import pytest
 
 @pytest.mark.gpu
 def test_device_auto_picks_cuda():
-    from multion.train.trainer import resolve_device
+    from multion.train.acting import resolve_device
 
     assert resolve_device("auto").type == "cuda"
 

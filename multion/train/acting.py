@@ -1,0 +1,52 @@
+"""A trained policy acting in the envs, outside training: the torch device it runs on
+(``resolve_device``) and ``PolicyActor``, which the evaluation loop drives (the trainer's final
+evaluation, ``multion eval checkpoint=``, ``video``, ``probe``).
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+import torch
+
+from multion.train.checkpoint import to_torch
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` picks CUDA when there is one."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError as e:
+        raise ValueError(f"device={name!r} is not a torch device (valid: auto, cpu, cuda, cuda:0, ...)") from e
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={name!r} but CUDA is not available here; use device=cpu or device=auto")
+    return dev
+
+
+class PolicyActor:
+    """Adapts a learned ``Policy`` to the evaluation loop's ``act(obs, task)`` interface."""
+
+    learned = True
+
+    def __init__(self, policy, num_envs: int, device: torch.device, deterministic: bool = True):
+        self.policy = policy.eval()
+        self.device = device
+        self.deterministic = deterministic
+        self.state = policy.initial_state(num_envs, device)
+        self.start = torch.ones(num_envs, dtype=torch.bool, device=device)
+
+    def reset(self, done: Optional[np.ndarray] = None) -> None:
+        if done is None:
+            self.start[:] = True
+        else:
+            self.start |= torch.as_tensor(np.asarray(done), device=self.device)
+
+    def act(self, observations, task) -> np.ndarray:
+        actions, _, _, self.state = self.policy.act(
+            to_torch(observations, self.device), self.state, self.start, deterministic=self.deterministic
+        )
+        self.start[:] = False
+        return actions.cpu().numpy()
