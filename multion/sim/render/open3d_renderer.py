@@ -20,13 +20,12 @@ import numpy as np
 from multion.core.threads import NumbaThreads
 from multion.sim.render.base import RENDERERS, Renderer, RenderOutput
 from multion.sim.render.shading import (
-    _GOAL_COLORS_F,
-    _nb_build_rays,
-    _nb_cylinder_sides,
-    _nb_shade_goals,
-    _nb_shade_mesh,
-    _pattern_xyz,
-    _ShortOmpSpin,
+    GOAL_COLORS_F,
+    ShortOmpSpin,
+    nb_build_rays,
+    nb_shade_mesh,
+    pattern_xyz,
+    shade_goal_cylinders,
 )
 from multion.sim.scene import GOAL_HEIGHT, GOAL_RADIUS, Scene
 
@@ -62,7 +61,7 @@ class Open3DRendererConfig:
     backend: str = "numba"
 
 
-def _check_config(cfg: Open3DRendererConfig) -> None:
+def check_renderer_config(cfg: Open3DRendererConfig) -> None:
     def bad(key: str, value, valid: str) -> ValueError:
         return ValueError(f"renderer config {key}={value!r} is invalid; valid range: {valid}")
 
@@ -91,7 +90,7 @@ class Open3DRenderer(Renderer):
 
     def __init__(self, cfg: Open3DRendererConfig, scenes: List[Scene]):
         super().__init__(cfg, scenes)
-        _check_config(cfg)
+        check_renderer_config(cfg)
         import open3d as o3d
 
         self._o3d = o3d
@@ -188,7 +187,7 @@ class Open3DRenderer(Renderer):
             origins, cos_t, sin_t = self._camera(positions, headings)
             rays = np.empty((len(origins), self.height * self.width, 6), dtype=np.float32)
             with self._numba_threads():
-                _nb_build_rays(
+                nb_build_rays(
                     origins + self._offsets[scene_index].astype(np.float32),
                     cos_t,
                     sin_t,
@@ -290,7 +289,7 @@ class Open3DRenderer(Renderer):
         object_index = np.empty((n, R), dtype=np.int16)
         with self._numba_threads():
             rays = self._ray_buffer(n)
-            _nb_build_rays(shifted, cos_t, sin_t, self._u, self._w, H, W, rays)
+            nb_build_rays(shifted, cos_t, sin_t, self._u, self._w, H, W, rays)
             res = self.cast(rays)
             self._shade(
                 res, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots, rgb, depth, class_id, object_index
@@ -304,7 +303,7 @@ class Open3DRenderer(Renderer):
 
     def _shade(self, res, origins, cos_t, sin_t, H, W, opos, ocls, slots, n_slots, rgb, depth, class_id, object_index):
         """Both shading passes on ``cast``'s results ``res`` into the output arrays."""
-        _nb_shade_mesh(
+        nb_shade_mesh(
             res["t_hit"],
             res["geometry_ids"],
             res["primitive_ids"],
@@ -327,46 +326,20 @@ class Open3DRenderer(Renderer):
             class_id,
             object_index,
         )
-        k = max(int(n_slots.max(initial=0)), 1)
-        side_t = np.empty((len(origins), k, W), dtype=np.float32)
-        span = np.zeros((len(origins), k, 2), dtype=np.int64)
-        radius, height = np.float32(GOAL_RADIUS), np.float32(GOAL_HEIGHT)
-        _nb_cylinder_sides(origins, cos_t, sin_t, self._u_col[:W], opos, slots, n_slots, radius, side_t, span)
-        _nb_shade_goals(
-            res["t_hit"],
-            origins,
-            cos_t,
-            sin_t,
-            self._u,
-            self._w,
-            H,
-            W,
-            self._light,
-            self._ambient,
-            opos,
-            ocls,
-            slots,
-            n_slots,
-            side_t,
-            span,
-            _GOAL_COLORS_F,
-            radius,
-            height,
-            rgb,
-            depth,
-            class_id,
-            object_index,
-        )
+        shade_goal_cylinders(
+            res["t_hit"], origins, cos_t, sin_t, self._u, self._w, self._u_col, H, W, self._light, self._ambient,
+            opos, ocls, slots, n_slots, (rgb, depth, class_id, object_index),
+        )  # fmt: skip
 
     def _warm_up(self) -> None:
         """Compile (or load from numba's cache) the kernels on a one-ray input."""
         rays = np.zeros((1, 1, 6), dtype=np.float32)
         origins = np.zeros((1, 3), dtype=np.float32)
         cs = np.ones(1, dtype=np.float32)
-        with _ShortOmpSpin(), self._numba_threads(), warnings.catch_warnings():
+        with ShortOmpSpin(), self._numba_threads(), warnings.catch_warnings():
             # numba probes its TBB layer first and warns when TBB is too old; it then uses OpenMP
             warnings.filterwarnings("ignore", message=".*TBB threading layer")
-            _nb_build_rays(origins, cs, cs * 0, self._u[:1], self._w[:1], 1, 1, rays)
+            nb_build_rays(origins, cs, cs * 0, self._u[:1], self._w[:1], 1, 1, rays)
             res = self.cast(rays)
             self._shade(
                 res,
@@ -480,7 +453,7 @@ class Open3DRenderer(Renderer):
         bright = np.ones(n * R, dtype=np.float32)
         if len(idx) and len(self._face_patterns):
             f = face.ravel()[idx]
-            bright[idx] = _pattern_xyz(
+            bright[idx] = pattern_xyz(
                 (px - eps * nx).ravel()[idx],
                 (py - eps * ny).ravel()[idx],
                 (pz - eps * nz).ravel()[idx],
@@ -491,7 +464,7 @@ class Open3DRenderer(Renderer):
             base = self._face_colors[face]  # (N, R, 3)
         else:
             base = np.zeros((n, R, 3), dtype=np.float32)
-        base = np.where(goal[..., None], _GOAL_COLORS_F[gcls], base)
+        base = np.where(goal[..., None], GOAL_COLORS_F[gcls], base)
         light = np.where(hit, shade * bright.reshape(n, R), 0.0).astype(np.float32)
         rgb = base * light[..., None]
 

@@ -1,7 +1,7 @@
 """Surface patterns, shading and the numba kernels shared by the renderers.
 
-``pattern_brightness`` / ``_pattern_xyz`` are the vectorised numpy reference of the surface
-patterns (checker, stripes, value noise); the ``_nb_*`` kernels fuse the per-pixel work of the
+``pattern_brightness`` / ``pattern_xyz`` are the vectorised numpy reference of the surface
+patterns (checker, stripes, value noise); the ``nb_*`` kernels fuse the per-pixel work of the
 numba backend (ray building, pattern, Lambert shading, analytic goal cylinders, compositing).
 """
 
@@ -14,12 +14,14 @@ from numba import njit, prange
 
 from multion.sim.scene import (
     GOAL_COLORS_U8,
+    GOAL_HEIGHT,
+    GOAL_RADIUS,
     PATTERN_CHECKER,
     PATTERN_NOISE,
     PATTERN_STRIPES,
 )
 
-_GOAL_COLORS_F = GOAL_COLORS_U8.astype(np.float32) / np.float32(255.0)
+GOAL_COLORS_F = GOAL_COLORS_U8.astype(np.float32) / np.float32(255.0)
 
 
 def _hash01(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray) -> np.ndarray:
@@ -38,10 +40,10 @@ def _hash01(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray) -> np.ndarray:
 def pattern_brightness(points: np.ndarray, patterns: np.ndarray, scales: np.ndarray) -> np.ndarray:
     """Brightness factor (M,) of the surface patterns at scene-local points (M, 3)."""
     points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    return _pattern_xyz(points[:, 0], points[:, 1], points[:, 2], np.asarray(patterns), np.asarray(scales))
+    return pattern_xyz(points[:, 0], points[:, 1], points[:, 2], np.asarray(patterns), np.asarray(scales))
 
 
-def _pattern_xyz(x, y, z, patterns, scales) -> np.ndarray:
+def pattern_xyz(x, y, z, patterns, scales) -> np.ndarray:
     """``pattern_brightness`` on flat coordinate arrays (M,) each."""
     out = np.ones(x.shape, dtype=np.float32)
     for pattern in (PATTERN_CHECKER, PATTERN_STRIPES, PATTERN_NOISE):
@@ -72,11 +74,11 @@ _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
 #: A surface's pattern is read this far (m) inside it, against its normal, so that a point on
 #: an axis-aligned face does not flicker between two pattern cells.
-_PATTERN_EPS = np.float32(1e-3)
+PATTERN_EPS = np.float32(1e-3)
 
 
 @njit(parallel=True, cache=True)  # no FMA contraction: the same float32 rays as numpy's
-def _nb_build_rays(origins, cos_t, sin_t, u, w, height, width, out):  # pragma: no cover - jitted
+def nb_build_rays(origins, cos_t, sin_t, u, w, height, width, out):  # pragma: no cover - jitted
     """out (N, H*W, 6) <- origin and direction of every camera ray (shared frame)."""
     n = origins.shape[0]
     for job in prange(n * height):
@@ -98,8 +100,8 @@ def _nb_build_rays(origins, cos_t, sin_t, u, w, height, width, out):  # pragma: 
 
 
 @njit(inline="always", cache=True, fastmath=_FASTMATH)
-def _nb_pattern_xz(x, z, pattern, inv):  # pragma: no cover - jitted
-    """The part of a pattern that depends on x and z only, as an int64 key for ``_nb_pattern_y``
+def nb_pattern_xz(x, z, pattern, inv):  # pragma: no cover - jitted
+    """The part of a pattern that depends on x and z only, as an int64 key for ``nb_pattern_y``
     (a renderer that shades many points of one vertical line computes it once)."""
     if pattern == 1:  # PATTERN_CHECKER: x and z cells of the cell sum
         return np.int64(np.floor(x * inv)) + np.int64(np.floor(z * inv))
@@ -111,9 +113,9 @@ def _nb_pattern_xz(x, z, pattern, inv):  # pragma: no cover - jitted
 
 
 @njit(inline="always", cache=True, fastmath=_FASTMATH)
-def _nb_pattern_y(key, y, pattern, inv):  # pragma: no cover - jitted
-    """Brightness of the point at height ``y`` whose ``_nb_pattern_xz`` key is ``key`` (the same
-    integers as ``_nb_pattern``: integer sums and xors do not depend on the order)."""
+def nb_pattern_y(key, y, pattern, inv):  # pragma: no cover - jitted
+    """Brightness of the point at height ``y`` whose ``nb_pattern_xz`` key is ``key`` (the same
+    integers as ``nb_pattern``: integer sums and xors do not depend on the order)."""
     if pattern == 1:  # PATTERN_CHECKER
         cell = key + np.int64(np.floor(y * inv))
         return _F1 if (cell & 1) == 0 else np.float32(0.75)
@@ -132,13 +134,13 @@ def _nb_pattern_y(key, y, pattern, inv):  # pragma: no cover - jitted
 
 
 @njit(inline="always", cache=True, fastmath=_FASTMATH)
-def _nb_pattern(x, y, z, pattern, inv):  # pragma: no cover - jitted
-    """Brightness of one surface point (same cells and values as ``_pattern_xyz``)."""
-    return _nb_pattern_y(_nb_pattern_xz(x, z, pattern, inv), y, pattern, inv)
+def nb_pattern(x, y, z, pattern, inv):  # pragma: no cover - jitted
+    """Brightness of one surface point (same cells and values as ``pattern_xyz``)."""
+    return nb_pattern_y(nb_pattern_xz(x, z, pattern, inv), y, pattern, inv)
 
 
 @njit(cache=True, fastmath=_FASTMATH)
-def _nb_cylinder_sides(
+def nb_cylinder_sides(
     origins, cos_t, sin_t, u_col, obj_pos, slots, n_slots, goal_radius, side_t, span
 ):  # pragma: no cover
     """side_t (N, K, W) <- ray length to the side of each valid slot's infinite cylinder (inf if
@@ -176,13 +178,13 @@ def _nb_cylinder_sides(
 
 
 @njit(inline="always", cache=True, fastmath=_FASTMATH)
-def _nb_shade(nx, ny, nz, lx, ly, lz, ambient):  # pragma: no cover - jitted
+def nb_shade(nx, ny, nz, lx, ly, lz, ambient):  # pragma: no cover - jitted
     """Lambert shading factor of unit normal n under the unit light l: ambient + the rest by n.l."""
     return ambient + (_F1 - ambient) * max(nx * lx + ny * ly + nz * lz, _F0)
 
 
 @njit(inline="always", cache=True, fastmath=_FASTMATH)
-def _nb_write_lit(rgb, depth, i, j, d, br, bg, bb, lit):  # pragma: no cover - jitted
+def nb_write_lit(rgb, depth, i, j, d, br, bg, bb, lit):  # pragma: no cover - jitted
     """Store one pixel of colour (br, bg, bb) times ``lit`` (shade x pattern) and its depth."""
     depth[i, j] = d
     rgb[i, j, 0] = np.uint8(min(max(br * lit, _F0), _F1) * np.float32(255.0) + np.float32(0.5))
@@ -191,13 +193,13 @@ def _nb_write_lit(rgb, depth, i, j, d, br, bg, bb, lit):  # pragma: no cover - j
 
 
 @njit(inline="always", cache=True, fastmath=_FASTMATH)
-def _nb_write(rgb, depth, i, j, d, br, bg, bb, nx, ny, nz, bright, lx, ly, lz, ambient):  # pragma: no cover
+def nb_write(rgb, depth, i, j, d, br, bg, bb, nx, ny, nz, bright, lx, ly, lz, ambient):  # pragma: no cover
     """Lambert-shade one pixel of colour (br, bg, bb) and store it with its depth."""
-    _nb_write_lit(rgb, depth, i, j, d, br, bg, bb, _nb_shade(nx, ny, nz, lx, ly, lz, ambient) * bright)
+    nb_write_lit(rgb, depth, i, j, d, br, bg, bb, nb_shade(nx, ny, nz, lx, ly, lz, ambient) * bright)
 
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
-def _nb_shade_mesh(
+def nb_shade_mesh(
     t_hit,
     geometry_ids,
     primitive_ids,
@@ -224,7 +226,7 @@ def _nb_shade_mesh(
     n = origins.shape[0]
     n_gid = geom_face_offset.shape[0]
     lx, ly, lz = light[0], light[1], light[2]
-    eps = _PATTERN_EPS
+    eps = PATTERN_EPS
     for job in prange(n * height):
         i = job // height
         row = job - i * height
@@ -255,14 +257,14 @@ def _nb_shade_mesh(
             if nx * dx + ny * dy + nz * dz > _F0:  # face the camera
                 nx, ny, nz = -nx, -ny, -nz
             # pattern at the hit point pushed just inside the surface (no flicker between cells)
-            bright = _nb_pattern(
+            bright = nb_pattern(
                 (ox + t * dx) - eps * nx,
                 (oy + t * dy) - eps * ny,
                 (oz + t * dz) - eps * nz,
                 face_patterns[f],
                 face_inv_scales[f],
             )
-            _nb_write(
+            nb_write(
                 rgb,
                 depth,
                 i,
@@ -283,7 +285,7 @@ def _nb_shade_mesh(
 
 
 @njit(parallel=True, cache=True, fastmath=_FASTMATH)
-def _nb_shade_goals(
+def nb_shade_goals(
     t_hit,
     origins,
     cos_t,
@@ -366,7 +368,28 @@ def _nb_shade_goals(
                         nx, ny, nz = gx / nrm, _F0, gz / nrm
                     class_id[i, j] = g
                     object_index[i, j] = k
-                    _nb_write(rgb, depth, i, j, tk, br, bg, bb, nx, ny, nz, _F1, lx, ly, lz, ambient)
+                    nb_write(rgb, depth, i, j, tk, br, bg, bb, nx, ny, nz, _F1, lx, ly, lz, ambient)
+
+
+def shade_goal_cylinders(
+    t_hit, origins, cos_t, sin_t, u, w, u_col, height, width, light, ambient, obj_pos, obj_cls, slots, n_slots, out
+) -> None:
+    """Composite the analytic goal cylinders over a rendered batch (both renderers' second pass).
+
+    ``t_hit`` (N, H*W) is the first pass's ray parameter (inf for a miss); ``u`` / ``w`` the camera
+    rays' x / y per pixel and ``u_col`` their x per column; ``obj_pos`` (N, K, 3), ``obj_cls``
+    (N, K), ``slots`` / ``n_slots`` the valid goals of each view; ``out`` the
+    ``(rgb, depth, class_id, object_index)`` arrays written in place."""
+    rgb, depth, class_id, object_index = out
+    k = max(int(n_slots.max(initial=0)), 1)
+    side_t = np.empty((len(origins), k, width), dtype=np.float32)
+    span = np.zeros((len(origins), k, 2), dtype=np.int64)
+    radius, goal_height = np.float32(GOAL_RADIUS), np.float32(GOAL_HEIGHT)
+    nb_cylinder_sides(origins, cos_t, sin_t, u_col[:width], obj_pos, slots, n_slots, radius, side_t, span)
+    nb_shade_goals(
+        t_hit, origins, cos_t, sin_t, u, w, height, width, light, ambient, obj_pos, obj_cls, slots, n_slots,
+        side_t, span, GOAL_COLORS_F, radius, goal_height, rgb, depth, class_id, object_index,
+    )  # fmt: skip
 
 
 #: spin iterations of idle libgomp workers after a parallel region (libgomp's default, 300,000,
@@ -374,7 +397,7 @@ def _nb_shade_goals(
 _GOMP_SPINCOUNT = "1000"
 
 
-class _ShortOmpSpin:
+class ShortOmpSpin:
     """Start numba's OpenMP threading layer with a short spin-wait, leaving the environment as it was.
 
     libgomp reads ``GOMP_SPINCOUNT`` once, when it is loaded: numba's first parallel kernel.  The
