@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -41,6 +42,37 @@ def finished_sweep(store: Path, name: str, jobs: int):
     assert {c["tags"]["mlflow.parentRunId"] for c in children} == {parent["run_id"]}
     assert {c["tags"]["sweep_id"] for c in children} == {parent["tags"]["sweep_id"]}
     return parent, children
+
+
+@contextmanager
+def packaged_configs():
+    """Compose the package's configs (plugins registered) inside this block."""
+    from hydra import initialize_config_module
+
+    from multion.cli.main import load_plugins
+
+    load_plugins()
+    with initialize_config_module("multion.configs", version_base=None):
+        yield
+
+
+def grid_of(name):
+    """``ablation=name``'s composed config (with ``hydra``) and each job's overrides, in the
+    sweeper's order (inside ``packaged_configs``)."""
+    from hydra import compose
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    c = compose("train", overrides=[f"ablation={name}"], return_hydra_config=True)
+    params = [f"{k}={v}" for k, v in c.hydra.sweeper.params.items()]
+    return c, BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(params), None)[0]
+
+
+def jobs_of(name):
+    """Each job's composed config of ``ablation=name`` (inside ``packaged_configs``)."""
+    from hydra import compose
+
+    return [compose("train", overrides=[f"ablation={name}", *j]) for j in grid_of(name)[1]]
 
 
 def test_two_job_sweep_parent_and_children(tmp_path):
@@ -153,19 +185,12 @@ def test_unknown_option_fails_before_any_job(tmp_path):
 def test_the_small_reproduction_grids_fix_their_protocol():
     """table1_small / table2_small (docs/results.md): 2-ON, 300k steps, 200 test episodes with
     argmax, exact separate clipping, seeds 0-2 varying slowest; learn_1on: the learning preset."""
-    from hydra import compose, initialize_config_module
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra import compose
 
-    from multion.cli.main import load_plugins
-
-    load_plugins()
     grids = {"table1_small": (18, 6), "table2_small": (12, 2), "learn_1on": (2, 1)}
-    with initialize_config_module("multion.configs", version_base=None):
+    with packaged_configs():
         for name, (n, n_aux) in grids.items():
-            c = compose("train", overrides=[f"ablation={name}"], return_hydra_config=True)
-            params = [f"{k}={v}" for k, v in c.hydra.sweeper.params.items()]
-            jobs = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(params), None)[0]
+            c, jobs = grid_of(name)
             assert len(jobs) == n and c.sweep_name == name and c.threads == 1, name
             factors = [dict(o.split("=", 1) for o in j) for j in jobs]
             seeds = [int(f["seed"]) for f in factors]
@@ -187,21 +212,9 @@ def test_the_learning_grids_fix_their_protocol():
     """learn_1on_agents: ProjNeuralMap small (first, slowest factor) and NoMap on learn_1on, whose
     NoMap jobs are learn_1on's own; learn_3on: NoMap + aux on 3-ON at its preset's 300k, val; recipe_1on_c:
     the reference's recipe against train.yaml's (docs/results.md)."""
-    from hydra import compose, initialize_config_module
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra import compose
 
-    from multion.cli.main import load_plugins
-
-    load_plugins()
-
-    def jobs_of(name):
-        c = compose("train", overrides=[f"ablation={name}"], return_hydra_config=True)
-        params = [f"{k}={v}" for k, v in c.hydra.sweeper.params.items()]
-        jobs = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(params), None)[0]
-        return [compose("train", overrides=[f"ablation={name}", *j]) for j in jobs]
-
-    with initialize_config_module("multion.configs", version_base=None):
+    with packaged_configs():
         agents = jobs_of("learn_1on_agents")
         assert [(j.agent.name, j.agent.get("map_size"), j.seed) for j in agents] == [
             ("proj_neural_map", 32, 0),
@@ -301,22 +314,10 @@ def test_table2_on_the_3on_chain_fixes_its_protocol():
     the same 12 jobs (ProjNeuralMap + aux first, seed slowest); the first stage's NoMap + aux jobs
     of seeds 0 and 1 are learn_2on_base's (their records were copied); the second starts each job
     from its own record and evaluates on 200 test episodes."""
-    from hydra import compose, initialize_config_module
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    from multion.cli.main import load_plugins
-
-    load_plugins()
-
-    def jobs_of(name):
-        c = compose("train", overrides=[f"ablation={name}"], return_hydra_config=True)
-        params = [f"{k}={v}" for k, v in c.hydra.sweeper.params.items()]
-        jobs = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(params), None)[0]
-        return [compose("train", overrides=[f"ablation={name}", *j]) for j in jobs]
-
     arms = [(a, aux, s) for s in (0, 1, 2) for a in ("proj_neural_map", "no_map") for aux in (True, False)]
-    with initialize_config_module("multion.configs", version_base=None):
+    from hydra import compose
+
+    with packaged_configs():
         first, second = jobs_of("table2_2on"), jobs_of("table2_3on")
         for jobs in (first, second):
             assert [(j.agent.name, bool(j.loss.aux), j.seed) for j in jobs] == arms
@@ -350,19 +351,12 @@ def test_table2_on_the_3on_chain_fixes_its_protocol():
 
 
 def test_named_ablations_expand_to_the_papers_grids():
-    from hydra import compose, initialize_config_module
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra import compose
 
-    from multion.cli.main import load_plugins
-
-    load_plugins()
     sizes = {"aux_losses": 18, "aux_losses_paper": 18, "agents": 24, "agents_paper": 24}
-    with initialize_config_module("multion.configs", version_base=None):
+    with packaged_configs():
         for name, n in sizes.items():
-            c = compose("train", overrides=[f"ablation={name}"], return_hydra_config=True)
-            params = [f"{k}={v}" for k, v in c.hydra.sweeper.params.items()]
-            jobs = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(params), None)[0]
+            c, jobs = grid_of(name)
             assert len(jobs) == n, name
             assert c.sweep_name == name and c.compare_random is False
             for job in (jobs[0], jobs[-1]):  # every job's overrides compose
@@ -378,13 +372,11 @@ def test_named_ablations_expand_to_the_papers_grids():
 def test_a_config_group_added_with_plus_is_an_option_not_a_key():
     """+recipe_change=reference selects configs/recipe_change/reference.yaml (ablation=recipe_1on_c
     sweeps it); a '+' key on a fixed node is still refused."""
-    from hydra import compose, initialize_config_module
+    from hydra import compose
 
-    from multion.cli.main import load_plugins
     from multion.cli.schema import ConfigError, validate
 
-    load_plugins()
-    with initialize_config_module("multion.configs", version_base=None):
+    with packaged_configs():
         cfg = compose("train", overrides=["+recipe_change=reference"])
         validate("train", cfg, ["+recipe_change=reference"])
         assert (cfg.ppo.linear_decay, cfg.ppo.max_grad_norm, cfg.loss.aux_grad_mode) == (True, 0.2, "joint")
