@@ -204,10 +204,11 @@ def main(argv: Optional[List[str]] = None) -> None:
             raise
         print(f"multion {cmd}: {_one_line(str(e.code))}", file=sys.stderr)
         raise SystemExit(getattr(e, "exit_code", 1)) from None
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         if debug:
             raise
-        print(f"multion {cmd}: interrupted (Ctrl-C)", file=sys.stderr)
+        how = str(e.args[0]) if e.args else "Ctrl-C"  # StopSignals names the signal ("stopped by SIGTERM")
+        print(f"multion {cmd}: interrupted ({how})", file=sys.stderr)
         raise SystemExit(130) from None
     except Exception as e:  # noqa: BLE001 - every error becomes one line
         if debug:

@@ -621,6 +621,16 @@ class Trainer:
                 result["eval"] = self.evaluate_final()
         except BaseException as e:
             self.tracker.end("KILLED" if isinstance(e, (KeyboardInterrupt, SystemExit)) else "FAILED")
+            if isinstance(e, KeyboardInterrupt) and stop.signum is not None:
+                ckpt = self.last_checkpoint
+                raise TrainingStopped(
+                    f"training finished ({self.env_steps} env steps; checkpoint {ckpt}), its final evaluation "
+                    f"was stopped by {stop.name}; evaluate it with: multion train resume={ckpt} (no more training)",
+                    stop.signum,
+                    update=self.update,
+                    env_steps=self.env_steps,
+                    checkpoint=ckpt,
+                ) from None
             raise
         finally:
             stop.restore()

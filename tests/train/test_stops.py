@@ -45,6 +45,31 @@ def test_sigterm_checkpoints_ends_killed_and_resumes_exactly(tmp_path):
     assert losses(rest) == losses(full[2:])
 
 
+def test_a_stop_during_the_final_evaluation_names_the_finished_checkpoint(tmp_path):
+    """SIGTERM while the trained agent is evaluated: the message says training finished and how to
+    evaluate it (not "interrupted (Ctrl-C)"); that resume trains nothing and evaluates."""
+    cfg = tiny_cfg(tmp_path, total_steps=24, eval_episodes=2, eval_envs=1)
+    tr = Trainer(copy.deepcopy(cfg))
+    evaluate_final = tr.evaluate_final
+
+    def signalled():
+        os.kill(os.getpid(), signal.SIGTERM)
+        return evaluate_final()
+
+    tr.evaluate_final = signalled
+    with pytest.raises(
+        TrainingStopped,
+        match=r"training finished \(24 env steps; checkpoint .*final evaluation was "
+        r"stopped by SIGTERM; evaluate it with: multion train resume=.*ckpt_000002.pt",
+    ) as e:
+        tr.train()
+    assert e.value.exit_code == 128 + signal.SIGTERM and e.value.checkpoint.endswith("ckpt_000002.pt")
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    again = Trainer(copy.deepcopy(cfg)).train(resume=e.value.checkpoint)
+    assert again["history"] == [] and again["status"] == "FINISHED"
+    assert len(again["eval"]["episodes"]) == 2
+
+
 def test_an_exception_ends_the_run_failed(tmp_path, monkeypatch):
     from multion.train.tracking import MlflowTracker, MlflowTrackerConfig, read_runs
 
