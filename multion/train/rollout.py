@@ -125,6 +125,42 @@ def _as_tensor(x) -> torch.Tensor:
     return torch.from_numpy(arr)
 
 
+def rollout_nbytes(num_steps: int, num_envs: int, observation_space: spaces.Dict) -> int:
+    """Bytes of the buffers of a ``RolloutStorage(num_steps, num_envs, observation_space, ...)``
+    once ``compute`` has run (its recurrent state aside): the observations (T + 1, N) of every
+    space's shape and dtype; actions (int64), log-probs, rewards, advantages, returns (float32) and
+    dones (bool) of (T, N); values (float32) and episode starts (bool) of (T + 1, N)."""
+    T, N = int(num_steps), int(num_envs)
+    obs = sum(int(np.prod(s.shape)) * np.dtype(s.dtype).itemsize for s in observation_space.spaces.values())
+    return (T + 1) * N * (obs + 4 + 1) + T * N * (8 + 4 + 4 + 4 + 4 + 1)
+
+
+#: Share of the available memory the rollout's buffers may take (the rest: the update's activations,
+#: the envs, the network).
+ROLLOUT_MEMORY_SHARE = 0.5
+
+
+def check_rollout_fits(
+    num_steps: int, num_envs: int, observation_space: spaces.Dict, device: str, available: Optional[int] = None
+) -> None:
+    """Refuse, before anything is allocated, a rollout whose buffers need more than
+    ``ROLLOUT_MEMORY_SHARE`` of ``device``'s available memory (``available`` bytes, measured when
+    None; unknown memory passes), naming ``ppo.num_steps`` and the largest value that fits."""
+    from multion.core.memory import available_memory, format_bytes
+
+    have = available_memory(str(device)) if available is None else int(available)
+    need = rollout_nbytes(num_steps, num_envs, observation_space)
+    if have is None or need <= ROLLOUT_MEMORY_SHARE * have:
+        return
+    per_step = rollout_nbytes(2, num_envs, observation_space) - rollout_nbytes(1, num_envs, observation_space)
+    fits = int((ROLLOUT_MEMORY_SHARE * have - rollout_nbytes(0, num_envs, observation_space)) // per_step)
+    raise ValueError(
+        f"ppo.num_steps={num_steps} with num_envs={num_envs}: the rollout's buffers need {format_bytes(need)} "
+        f"({format_bytes(per_step)} per step of all envs), more than {ROLLOUT_MEMORY_SHARE:.0%} of the "
+        f"{format_bytes(have)} of {device} memory available; ppo.num_steps <= {max(fits, 0)} fits"
+    )
+
+
 class RolloutStorage:
     """Fixed-size buffers of one rollout of T steps of N envs, on ``device``.
 

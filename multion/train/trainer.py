@@ -81,7 +81,7 @@ class Trainer:
     ):
         from multion.losses import AUX_LOSSES, RL_LOSSES
         from multion.sim.env import make_vector_env
-        from multion.train.rollout import RolloutStorage
+        from multion.train.rollout import RolloutStorage, check_rollout_fits
         from multion.train.tracking import NullTracker, build_tracker
 
         self.cfg = cfg = TrainConfig.from_config(config)
@@ -161,6 +161,7 @@ class Trainer:
             seed_everything(self.rank_seed)
         self.params = list(self.agent.parameters()) + list(self.aux_losses.parameters())
         self.optimizer = torch.optim.Adam(self.params, lr=self.ppo.lr, eps=self.ppo.eps)
+        check_rollout_fits(self.ppo.num_steps, self.num_envs, self.env.single_observation_space, str(self.device))
         self.storage = RolloutStorage(
             self.ppo.num_steps,
             self.num_envs,

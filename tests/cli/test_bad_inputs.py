@@ -68,6 +68,7 @@ CASES = [
     ("misspelled aux key", "train", ["loss.aux.direction.weigth=1"], "loss.aux.direction.weight"),
     ("total_steps 0", "train", ["total_steps=0"], "total_steps"),
     ("total_steps negative", "train", ["total_steps=-5"], "total_steps"),
+    ("rollout beyond memory", "train", ["ppo.num_steps=40000000"], "ppo.num_steps <= "),
     ("total_steps text", "train", ["total_steps=abc"], "total_steps"),
     ("total_steps float", "train", ["total_steps=1.5"], "total_steps"),
     ("checkpoint_every 0", "train", ["checkpoint_every=0"], "checkpoint_every"),

@@ -12,8 +12,10 @@ from multion.agents.policy import Policy, PolicyOutput
 from multion.train.rollout import (
     RolloutStorage,
     add_truncation_bootstrap,
+    check_rollout_fits,
     gae,
     linear_decay,
+    rollout_nbytes,
     select_state,
     state_batch_dim,
 )
@@ -181,6 +183,24 @@ def test_buffers_keep_compact_dtypes_and_shapes():
     assert torch.equal(st.dones, st.episode_start[1:])
     mb = next(st.recurrent_minibatches(2, torch.Generator().manual_seed(0)))
     assert mb["obs"]["rgb"].dtype == torch.uint8
+
+
+def test_rollout_nbytes_is_what_the_storage_allocates():
+    st = filled_storage()  # compute has run: advantages and returns exist
+    tensors = [*st.obs.values(), st.actions, st.log_probs, st.values, st.rewards, st.dones, st.episode_start]
+    held = sum(t.nbytes for t in tensors + [st.advantages, st.returns])
+    assert rollout_nbytes(T, N, SPACE) == held
+    # per env step: 48 + 64 + 8 bytes of observations, 5 of value + start, 25 of the rest
+    assert rollout_nbytes(T, N, SPACE) == (T + 1) * N * (48 + 64 + 8 + 5) + T * N * 25
+
+
+def test_a_rollout_over_half_the_memory_is_refused_naming_what_fits():
+    need = rollout_nbytes(1000, N, SPACE)
+    check_rollout_fits(1000, N, SPACE, "cpu", available=2 * need)  # exactly half: fits
+    with pytest.raises(ValueError, match=r"ppo.num_steps=1000 with num_envs=6: .* ppo.num_steps <= (\d+) fits") as e:
+        check_rollout_fits(1000, N, SPACE, "cpu", available=need)
+    fits = int(e.value.args[0].rsplit("<= ", 1)[1].split()[0])
+    assert rollout_nbytes(fits, N, SPACE) <= need / 2 < rollout_nbytes(fits + 1, N, SPACE)
 
 
 def test_minibatches_hold_whole_env_sequences():
