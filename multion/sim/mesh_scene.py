@@ -31,6 +31,8 @@ DEFAULT_GREY = 0.7
 #: Checker period (m) on colourless meshes.
 DEFAULT_CHECKER_SCALE = 0.5
 _UP_NY = _floors.UP_NY
+#: Largest vertex coordinate (m, after scaling) a mesh may have: float32 resolves 1 mm up to here.
+MAX_COORDINATE = 10_000.0
 
 
 @dataclass
@@ -240,6 +242,13 @@ def load_mesh_scene(
     if not np.all(np.isfinite(vertices)):
         raise SceneError(f"mesh file {abspath} has non-finite vertex coordinates")
     vertices = vertices * float(scale)
+    reach = float(np.abs(vertices).max(initial=0.0))
+    if reach > MAX_COORDINATE:
+        raise SceneError(
+            f"mesh file {abspath} has vertex coordinates up to {reach:.3g} m (scale={scale}): beyond the "
+            f"+-{MAX_COORDINATE:.0f} m that float32 geometry resolves to a millimetre; check scale (file units "
+            "to metres) or move the mesh near the origin"
+        )
     if up_axis == "z":
         vertices = np.stack([vertices[:, 0], vertices[:, 2], -vertices[:, 1]], axis=1)
     # bad indices would crash the renderer later, far from the file that caused them

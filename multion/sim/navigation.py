@@ -138,6 +138,26 @@ class GeodesicField:
         return math.inf
 
 
+#: Peak bytes per cell of building a grid (14 probe rays of 24 bytes, their hits, the coordinates).
+GRID_BUILD_BYTES_PER_CELL = 800
+
+
+def _check_grid_fits(scene: Scene, width: int, height: int, cell_size: float, extent: np.ndarray) -> None:
+    """Refuse a grid whose build would take more memory than the machine has, naming the scene,
+    its extent and ``navigation.cell_size`` (a mesh in millimetres read as metres spans km)."""
+    from multion.core.memory import available_memory, format_bytes
+
+    need = float(width) * float(height) * GRID_BUILD_BYTES_PER_CELL
+    have = available_memory("cpu")
+    if have is not None and need > have:
+        raise SceneError(
+            f"scene {scene.scene_id!r} spans {extent[0]:.1f} m x {extent[2]:.1f} m: its navigation grid at "
+            f"navigation.cell_size={cell_size} has {width * height:.3g} cells, about {format_bytes(need)} to "
+            f"build, more than the {format_bytes(have)} available; check the mesh's scale (file units to "
+            "metres) and up_axis, or give a larger navigation.cell_size"
+        )
+
+
 class NavGrid:
     """Top-down navigability raster of a scene's floor, eroded by the agent radius.
 
@@ -211,6 +231,7 @@ class NavGrid:
         origin = np.array([lo[0] - margin, lo[2] - margin], dtype=np.float64)
         width = int(math.ceil((hi[0] - lo[0] + 2 * margin) / cs)) + 1
         height = int(math.ceil((hi[2] - lo[2] + 2 * margin) / cs)) + 1
+        _check_grid_fits(scene, width, height, cs, hi - lo)
         rows, cols = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
         x = (origin[0] + cols * cs).ravel()
         z = (origin[1] + rows * cs).ravel()

@@ -138,6 +138,39 @@ def test_no_floor(tmp_path):
         load_mesh_scene(str(path))
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered in cast:RuntimeWarning")  # trimesh, exporting
+def test_a_mesh_far_from_the_origin_is_refused_naming_its_coordinates(tmp_path):
+    """A floor at 1e30 m (float32 cannot tell its corners apart): named as such, not "no face points up"."""
+    path = tmp_path / "far.ply"
+    box_room(offset=(1e30, 0.0, 0.0)).export(path)
+    with pytest.raises(SceneError, match=r"far.ply has vertex coordinates up to 1e\+30 m \(scale=1.0\).*check scale"):
+        load_mesh_scene(str(path))
+    with pytest.raises(SceneError, match=r"up to 4e\+04 m \(scale=10000.0\)"):  # millimetres read as ...
+        load_mesh_scene(_room(tmp_path), scale=1e4)
+
+
+def test_a_floor_too_large_for_memory_is_refused_before_its_grid_is_built(tmp_path):
+    """A 19 km floor (within the coordinate bound): its 0.05 m grid would take ~1e14 bytes to build."""
+    from multion.sim.navigation import NavGrid
+
+    v = np.array([[-9500, 0, -9500], [9500, 0, -9500], [9500, 0, 9500], [-9500, 0, 9500]], dtype=float)
+    path = tmp_path / "huge.ply"
+    trimesh.Trimesh(v, [[0, 2, 1], [0, 3, 2]], process=False).export(path)
+    scene = load_mesh_scene(str(path))
+    with pytest.raises(
+        SceneError,
+        match=r"huge.ply' spans 19000.0 m x 19000.0 m: .*navigation.cell_size=0.05 has "
+        r"1.44e\+11 cells, about .* TiB to build, more than the .* available",
+    ):
+        NavGrid.from_scene(scene)
+
+
+def _room(tmp_path) -> str:
+    path = tmp_path / "room.ply"
+    box_room().export(path)
+    return str(path)
+
+
 def test_bad_options(tmp_path):
     path = tmp_path / "room.glb"
     box_room().export(path)
