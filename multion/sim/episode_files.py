@@ -107,20 +107,31 @@ def save_episodes(path: str, episodes: Sequence[Episode], scene: Any = None, nav
             f.write(text)
 
 
+#: Most JSON text (bytes, after decompression) an episode file may hold: the challenge's largest
+#: per-scene file is a few MB.
+MAX_EPISODE_JSON_BYTES = 512 * 2**20
+
+
 def _read_json(path: str) -> Any:
     if not os.path.isfile(path):
         raise FileNotFoundError(f"episode file {path} does not exist (absolute path: {os.path.abspath(path)})")
     with open(path, "rb") as f:
-        raw = f.read()
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
+        gz = f.read(2) == b"\x1f\x8b"
+        f.seek(0)
+        if not gz and path.endswith(".gz"):
+            raise EpisodeFileError(
+                f"episode file {path} is not a valid gzip file: it does not start with the gzip magic "
+                f"bytes (starts with {f.read(8)!r})"
+            )
+        try:  # at most one byte past the bound: a small file that expands to GBs stops here
+            raw = (gzip.GzipFile(fileobj=f) if gz else f).read(MAX_EPISODE_JSON_BYTES + 1)
         except (OSError, EOFError, zlib.error) as e:
             raise EpisodeFileError(f"episode file {path} is not a valid gzip file: {type(e).__name__}: {e}") from None
-    elif path.endswith(".gz"):
+    if len(raw) > MAX_EPISODE_JSON_BYTES:
         raise EpisodeFileError(
-            f"episode file {path} is not a valid gzip file: it does not start with the gzip magic "
-            f"bytes (starts with {raw[:8]!r})"
+            f"episode file {path} holds more than {MAX_EPISODE_JSON_BYTES // 2**20} MiB of JSON"
+            f"{' once decompressed' if gz else ''}, the most one file may hold; split it into per-scene "
+            "files (content/<scene>.json.gz, as the challenge's datasets are)"
         )
     try:
         return json.loads(raw.decode("utf-8"))

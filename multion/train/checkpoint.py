@@ -117,6 +117,38 @@ def _refused_globals(path: str) -> List[str]:
     return sorted(set(held) - allowed)
 
 
+#: Most bytes a checkpoint's pickle (``data.pkl``: everything but the tensors' data) may hold.  A
+#: multion checkpoint's is under 100 KB (config, RNG and env states); millions of small objects
+#: would take GBs of memory to unpickle.
+MAX_CHECKPOINT_PICKLE_BYTES = 16 * 2**20
+
+
+def _check_expansion(path: str) -> None:
+    """Refuse, before unpickling, a checkpoint whose pickle exceeds ``MAX_CHECKPOINT_PICKLE_BYTES``
+    or whose members (tensors included) expand to more than the memory available."""
+    import zipfile
+
+    from multion.core.memory import available_memory, format_bytes
+
+    if not zipfile.is_zipfile(path):
+        return  # torch names what it cannot read
+    with zipfile.ZipFile(path) as z:
+        members = z.infolist()
+    pickle_bytes = sum(m.file_size for m in members if m.filename.endswith(".pkl"))
+    if pickle_bytes > MAX_CHECKPOINT_PICKLE_BYTES:
+        raise ValueError(
+            f"checkpoint {path} is refused: its pickle holds {format_bytes(pickle_bytes)}, more than the "
+            f"{format_bytes(MAX_CHECKPOINT_PICKLE_BYTES)} a multion checkpoint's may (its config and states take "
+            "under 100 KB); nothing in it was loaded"
+        )
+    total, have = sum(m.file_size for m in members), available_memory("cpu")
+    if have is not None and total > have:
+        raise ValueError(
+            f"checkpoint {path} expands to {format_bytes(total)}, more than the {format_bytes(have)} of memory "
+            "available; nothing in it was loaded"
+        )
+
+
 def load_checkpoint_file(path: str) -> Dict[str, Any]:
     """Read a multion checkpoint or weights file (``path``, or ``pretrained:<name>``), with a clear
     error for a missing, corrupt, foreign or unsafe file.
@@ -133,6 +165,7 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
     path = resolve_weights_path(path)  # pretrained:<name>: the package's file
     if not os.path.isfile(path):
         raise FileNotFoundError(f"checkpoint {os.path.abspath(path)} does not exist")
+    _check_expansion(path)
     try:
         with torch.serialization.safe_globals(checkpoint_safe_globals()):
             ckpt = torch.load(path, map_location="cpu", weights_only=True)

@@ -361,6 +361,29 @@ def test_garbage_files_raise_naming_the_file(tmp_path):
         load_episodes(str(tmp_path / "nowhere.json.gz"))
 
 
+def test_an_episode_file_that_expands_past_the_bound_is_refused_reading_no_further(tmp_path, monkeypatch):
+    """8 MiB of JSON in a few KiB of gzip, against a bound of 4: reading stops at the bound + 1 byte."""
+    from multion.sim import episode_files
+
+    bomb = tmp_path / "bomb.json.gz"
+    with gzip.open(bomb, "wb", compresslevel=9) as f:
+        f.write(b'{"episodes": [' + b" " * (2**20) * 8)
+    assert bomb.stat().st_size < 2**20
+    monkeypatch.setattr(episode_files, "MAX_EPISODE_JSON_BYTES", 4 * 2**20)  # 8 MiB of JSON: over 4
+    read = []
+    real = gzip.GzipFile.read
+    monkeypatch.setattr(gzip.GzipFile, "read", lambda self, n=-1: read.append(n) or real(self, n))
+    with pytest.raises(
+        EpisodeFileError, match=r"bomb\.json\.gz holds more than 4 MiB of JSON once decompressed.*split"
+    ):
+        load_episodes(str(bomb))
+    assert read == [4 * 2**20 + 1]
+    plain = tmp_path / "plain.json"
+    plain.write_bytes(b" " * (5 * 2**20))
+    with pytest.raises(EpisodeFileError, match=r"plain\.json holds more than 4 MiB of JSON, the most"):
+        load_episodes(str(plain))
+
+
 # -- scenes -----------------------------------------------------------------------------------
 def test_resolve_scene_source(tmp_path):
     with pytest.raises(SceneError) as e:

@@ -56,6 +56,23 @@ def test_plain_checkpoint_loads(tmp_path):
     np.random.set_state(ckpt["rng"]["numpy"])  # the states restore as they were saved
 
 
+def test_a_checkpoint_of_millions_of_small_objects_is_refused_before_unpickling(tmp_path, monkeypatch):
+    """4M small ints in the pickle (about 20 MB, the shape of a memory bomb) against the 16 MiB bound;
+    unpickling never starts (torch.load is not called)."""
+    bomb = plain_checkpoint()
+    bomb["windows"]["episodes"] = list(range(4_000_000))
+    path = tmp_path / "bomb.pt"
+    torch.save(bomb, path)
+    monkeypatch.setattr(torch, "load", lambda *a, **k: pytest.fail("torch.load ran"))
+    with pytest.raises(ValueError, match=r"bomb.pt is refused: its pickle holds 1\d.\d MiB, more than the 16.0 MiB"):
+        load_checkpoint_file(str(path))
+    monkeypatch.setattr("multion.core.memory.available_memory", lambda device: 1000)
+    small = tmp_path / "small.pt"
+    torch.save(plain_checkpoint(), small)
+    with pytest.raises(ValueError, match=r"small.pt expands to .* more than the 1000 B of memory available"):
+        load_checkpoint_file(str(small))
+
+
 @pytest.mark.parametrize("where", ["top", "config", "rng"])
 def test_crafted_checkpoint_is_refused_and_runs_nothing(tmp_path, where):
     marker = tmp_path / "ran"
