@@ -26,8 +26,9 @@ import json
 import os
 import platform
 import re
-import uuid
 from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+from multion.core.files import atomic_path
 
 RECORD_FORMAT = "multion-record-v1"
 
@@ -47,7 +48,7 @@ CURVE_KEYS = (
 def record_name(factors: Dict[str, str], fallback: str = "job") -> str:
     """A record's file stem for a job with swept ``factors`` (as its run name; ``fallback`` when
     nothing is swept), with every character a file name should not hold replaced by ``_``."""
-    from multion.train.naming import job_run_name
+    from multion.train.tracking import job_run_name
 
     name = job_run_name(factors) or fallback
     return re.sub(r"[^A-Za-z0-9=,.+_-]", "_", name)
@@ -174,17 +175,10 @@ def write_record(
         )
         rec["weights"] = wname
     path = record_path(record_dir, name)
-    tmp = f"{path}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(
-                rec, f, indent=None, separators=(",", ":"), default=lambda o: o.item() if hasattr(o, "item") else str(o)
-            )
-            f.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    plain = lambda o: o.item() if hasattr(o, "item") else str(o)  # numpy scalars; anything else as text
+    with atomic_path(path, "job record") as tmp, open(tmp, "w", encoding="utf-8") as f:
+        json.dump(rec, f, indent=None, separators=(",", ":"), default=plain)
+        f.write("\n")
     return path
 
 
@@ -272,7 +266,7 @@ def is_record_dir(path: str) -> bool:
 def records_as_runs(records: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
     """Records in the shape ``tracking.read_runs`` gives runs (``run_id``, ``run_name``, ``status``,
     ``tags`` with ``factor.<key>``, ``metrics`` with ``eval/<metric>``), for the table code."""
-    from multion.train.naming import run_tags
+    from multion.train.tracking import run_tags
 
     runs = []
     for r in records:

@@ -210,9 +210,10 @@ def run_chain(
         if trainer.is_main and last:
             import shutil
 
-            final = os.path.join(c["checkpoint_dir"], "final.pt")
-            shutil.copyfile(last, final + ".tmp")
-            os.replace(final + ".tmp", final)
+            from multion.core.files import atomic_path
+
+            with atomic_path(os.path.join(c["checkpoint_dir"], "final.pt"), "checkpoint") as tmp:
+                shutil.copyfile(last, tmp)
     result["stages"] = done
     result["history"] = history
     return trainer, result

@@ -42,6 +42,7 @@ from tqdm.auto import tqdm
 from multion.agents.build import build_agent
 from multion.agents.gru import resolve_gru_impl
 from multion.core.build import check_required_sensors
+from multion.core.files import DiskFullError, atomic_path
 from multion.core.precision import Precision
 from multion.core.registry import config_to_dict
 from multion.train import distributed
@@ -403,17 +404,13 @@ class Trainer:
         if not self.is_main:
             return None
         os.makedirs(self.checkpoint_dir, exist_ok=True)
-        import uuid
-
         path = os.path.join(self.checkpoint_dir, name or f"ckpt_{self.update:06d}.pt")
-        unique = f".{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"  # no two writers share a temporary file
-        tmp = path + unique
-        torch.save(self.state_dict(ranks), tmp)
-        os.replace(tmp, path)  # atomic: a kill mid-write never leaves a broken checkpoint
+        with atomic_path(path, "checkpoint") as tmp:  # a kill or a full disk never leaves a broken one
+            torch.save(self.state_dict(ranks), tmp)
         latest = os.path.join(self.latest_dir or self.checkpoint_dir, "latest.pt")
         if os.path.abspath(path) != os.path.abspath(latest):
-            shutil.copyfile(path, latest + unique)
-            os.replace(latest + unique, latest)
+            with atomic_path(latest, "checkpoint") as tmp:
+                shutil.copyfile(path, tmp)
         self.last_checkpoint = path
         self._prune_checkpoints()
         return path
@@ -594,6 +591,18 @@ class Trainer:
             bar.close()
             self.tracker.end(status)
             raise SystemExit(f"training stopped: {e}. Last good checkpoint kept: {keep}") from None
+        except DiskFullError as e:
+            stop.restore()
+            bar.close()
+            try:  # the store may sit on the same full disk: its own error would hide this one
+                self.tracker.end("FAILED")
+            except Exception:  # noqa: BLE001
+                pass
+            keep = self.last_checkpoint
+            then = f"; free space and continue with: multion train resume={keep}" if keep else "; free space and rerun"
+            raise SystemExit(
+                f"training stopped: {e}; the last checkpoint is kept: {keep or '(none written yet)'}{then}"
+            ) from None
         except BaseException as e:
             stop.restore()
             # Stopped (Ctrl-C, a signal, a lost rank): KILLED; any other exception: FAILED.

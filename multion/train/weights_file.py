@@ -11,10 +11,11 @@ and ``probe`` take either, and ``pretrained:<name>`` (``multion.pretrained``, ``
 from __future__ import annotations
 
 import os
-import uuid
 from typing import Any, Dict, Optional
 
 import torch
+
+from multion.core.files import atomic_path
 
 WEIGHTS_FORMAT = "multion-weights-v1"
 
@@ -42,13 +43,8 @@ def weights_payload(ckpt: Dict[str, Any], info: Optional[Dict[str, Any]] = None)
 def export_weights(ckpt: Dict[str, Any], path: str, info: Optional[Dict[str, Any]] = None) -> str:
     """Write ``ckpt``'s weights (fp16) with its config to ``path`` (atomically); returns ``path``."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
-    try:
+    with atomic_path(path, "weights file") as tmp:
         torch.save(weights_payload(ckpt, info), tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
     return path
 
 

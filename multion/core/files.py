@@ -1,0 +1,60 @@
+"""Writing files whole or not at all, and saying so in one line when the disk is full."""
+
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+import uuid
+from contextlib import contextmanager
+from typing import Iterator
+
+
+class DiskFullError(OSError):
+    """A file could not be written for want of space; nothing half-written was left behind."""
+
+    def __str__(self) -> str:
+        return str(self.strerror)  # the message alone, without "[Errno 28]"
+
+
+def is_disk_full(e: BaseException) -> bool:
+    """Whether ``e`` is a write that failed for want of space: ``ENOSPC`` / ``EDQUOT``, or torch's
+    zip writer reporting a failed write (it raises a ``RuntimeError`` without the errno)."""
+    if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    text = str(e)
+    return isinstance(e, RuntimeError) and ("file write failed" in text or "No space left" in text)
+
+
+def free_space(path: str) -> str:
+    """Free space of the file system holding ``path`` (its nearest existing folder), as text."""
+    from multion.core.memory import format_bytes
+
+    folder = os.path.dirname(os.path.abspath(path))
+    while folder and not os.path.isdir(folder):
+        folder = os.path.dirname(folder)
+    try:
+        return f"{format_bytes(shutil.disk_usage(folder).free)} free"
+    except OSError:
+        return "free space unknown"
+
+
+@contextmanager
+def atomic_path(path: str, what: str = "file") -> Iterator[str]:
+    """Yield a unique temporary path beside ``path`` to write; on success it replaces ``path``
+    (atomically), on any failure it is removed, and a full disk becomes a ``DiskFullError`` that
+    names ``what``, ``path`` and the free space (the previous ``path``, if any, is untouched)."""
+    tmp = f"{path}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"  # no two writers share a temporary file
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException as e:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        if is_disk_full(e):
+            raise DiskFullError(
+                errno.ENOSPC,
+                f"could not write the {what} {path}: no space left on its disk ({free_space(path)}); "
+                "nothing half-written was left",
+            ) from None
+        raise
