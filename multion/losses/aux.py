@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Dict, Tuple
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -64,6 +65,18 @@ class _LinearHeadLoss(AuxLoss):
     @property
     def num_classes(self) -> int:
         return int(self.cfg.num_bins)
+
+    def check_observation_space(self, space) -> None:
+        """The head's classes must be the label sensor's (its Box runs from -1, unseen, to the last bin)."""
+        box = space.spaces.get(self.label_key)
+        if box is None:
+            return  # check_required_sensors names a missing sensor
+        classes = int(np.max(box.high)) + 1
+        if classes != self.num_classes:
+            raise ValueError(
+                f"loss.aux.{self.uuid}.num_bins={self.num_classes} is invalid: the {self.label_key} sensor gives "
+                f"{classes} classes (labels 0..{classes - 1}); set loss.aux.{self.uuid}.num_bins={classes}"
+            )
 
     def forward(self, features: torch.Tensor, obs: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Logs]:
         labels = label_vector(obs, self.label_key, features.shape[0])

@@ -147,6 +147,7 @@ class Trainer:
             self.aux_losses[key] = cls(
                 AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg), self.agent.hidden_size
             )
+            self.aux_losses[key].check_observation_space(self.env.single_observation_space)
         self.init_info: Optional[Dict[str, Any]] = None  # what init_from loaded (weights only)
         if cfg.init_from and not cfg.resume:  # a resumed run's checkpoint holds its weights
             from multion.train.weights import apply_init, observation_shapes

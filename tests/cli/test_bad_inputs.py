@@ -121,6 +121,7 @@ CASES = [
     ("resume with a bad gamma", "train", ["resume={root}/gamma.pt"], "ppo.gamma=5.0 is invalid"),
     ("resume with a bad clip", "train", ["resume={root}/clip.pt"], "loss.rl.clip=-0.2 is invalid"),
     ("aux loss twice", "train", ["loss/aux=[direction,direction]"], "names direction twice"),
+    ("aux bins off the sensor", "train", ["loss.aux.direction.num_bins=5"], "set loss.aux.direction.num_bins=12"),
     ("empty experiment name", "train", ["tracking=mlflow", "tracking.experiment="], "tracking.experiment=''"),
     ("callback override", "train", ["+hydra.callbacks.x._target_=os.getcwd"], "hydra.callbacks"),
     ("callback in user config", "train", ["--config-dir", "{root}/" + EVIL_DIR, "preset=evil"], "hydra.callbacks"),

@@ -208,6 +208,21 @@ def test_label_out_of_range_and_missing_sensor_are_explained():
         loss_fn(torch.randn(2, H), {"distance_label": torch.tensor([1, 2])})
 
 
+@pytest.mark.parametrize("name,key,classes", [("direction", "direction_label", 12), ("distance", "distance_label", 36)])
+def test_num_bins_other_than_the_sensors_classes_is_refused_before_training(name, key, classes):
+    from gymnasium import spaces
+
+    space = spaces.Dict({key: spaces.Box(-1, classes - 1, (1,), dtype="int64")})
+    build(name, num_bins=classes).check_observation_space(space)  # the default: fits
+    build("observed").check_observation_space(spaces.Dict({"observed_label": spaces.Box(0, 1, (1,), "int64")}))
+    with pytest.raises(
+        ValueError,
+        match=rf"loss.aux.{name}.num_bins=5 is invalid: the {key} sensor gives "
+        rf"{classes} classes \(labels 0..{classes - 1}\); set loss.aux.{name}.num_bins={classes}",
+    ):
+        build(name, num_bins=5).check_observation_space(space)
+
+
 def test_weight_schedule():
     assert weight_at(0.25, 0, None) == 0.25
     assert weight_at(0.25, 10**9, None) == 0.25
