@@ -2,9 +2,11 @@
 
 A mesh's walkable floors are found per level: the upward-facing faces (normal y > 0.9) are
 binned by height (5 cm, area-weighted); a bin holding at least 20 % of the biggest bin's area is
-a floor candidate, and candidates less than ``MIN_LEVEL_GAP`` above the level below belong to
-that level (table tops, steps, beds).  Each level then gets its own navigable grid and geodesic
-fields; an episode plays on the level of its start (``level_of``), and stairs are not modelled.
+a floor candidate; candidates less than ``MIN_LEVEL_GAP`` above the level below belong to that
+level (table tops, steps, beds), and a candidate with less than ``LEVEL_HEADROOM`` of free space
+above most of its area is no level (the top of a ceiling slab just under the next floor).  Each
+level then gets its own navigable grid and geodesic fields; an episode plays on the level of its
+start (``level_of``), and stairs are not modelled.
 
 In an env, the scene of level ``k > 0`` of scene ``house.glb`` is the same mesh with
 ``floor_height`` at that level and the id ``house.glb#floor1`` (``floor_scene_id``); an episode
@@ -30,6 +32,12 @@ FLOOR_BIN = 0.05
 LEVEL_SHARE = 0.2
 #: Two floor levels are at least this far apart (m); closer candidates are things on a floor.
 MIN_LEVEL_GAP = 0.5
+#: A surface is a floor only where nothing lies less than this (m) above it over most of its area:
+#: the agent's height (``NavigationConfig.agent_height``'s default), as a navmesh requires.
+LEVEL_HEADROOM = 0.88
+#: Points sampled on a candidate level to measure its headroom; rays start this far (m) above it.
+HEADROOM_SAMPLES = 2048
+HEADROOM_LIFT = 0.02
 #: A point belongs to a level when its y is within [level - POINT_BELOW, level + POINT_ABOVE].
 POINT_BELOW = 0.25
 POINT_ABOVE = 0.5
@@ -74,8 +82,9 @@ def detect_floor_levels(vertices: np.ndarray, faces: np.ndarray) -> List[Tuple[f
 
     Area-weighted histogram (5 cm bins) of the centroid y of faces whose normal has y > 0.9; a
     bin with at least 20 % of the biggest bin's area is a candidate; going up, a candidate at
-    least ``MIN_LEVEL_GAP`` above the last level starts a new level, at the area-weighted mean
-    height of its bin (so the lowest level is the lowest large upward surface: small steps and
+    least ``MIN_LEVEL_GAP`` above the last level, with headroom over at least half of its area
+    (``LEVEL_HEADROOM``, upward rays from sampled points), starts a new level, at the area-weighted
+    mean height of its bin (so the lowest level is the lowest large upward surface: small steps and
     stray triangles below the floor are ignored, a table top is higher than its floor).
     """
     normals, area, centroids = _faces(vertices, faces)
@@ -86,14 +95,53 @@ def detect_floor_levels(vertices: np.ndarray, faces: np.ndarray) -> List[Tuple[f
     bins = np.floor((y - y.min()) / FLOOR_BIN).astype(np.int64)
     totals = np.bincount(bins, weights=a)
     levels: List[Tuple[float, float]] = []
+    caster = _UpwardCaster(vertices, faces)
     for b in np.flatnonzero(totals >= LEVEL_SHARE * totals.max()):
         sel = bins == b
         h = float(np.average(y[sel], weights=a[sel]))
         if levels and h < levels[-1][0] + MIN_LEVEL_GAP:
             continue
+        if caster.covered_share(np.flatnonzero(up)[sel]) > 0.5:
+            continue  # no headroom: the top of a ceiling slab under the next floor, not a floor
         near = np.abs(y - h) <= FLOOR_BIN
         levels.append((h, float(a[near].sum())))
     return levels
+
+
+class _UpwardCaster:
+    """Upward rays from points sampled on a mesh's faces, against the whole mesh (open3d)."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        self.vertices = np.asarray(vertices, np.float64)
+        self.faces = np.asarray(faces, np.int64)
+        self._scene = None
+
+    def covered_share(self, face_ids: np.ndarray, samples: int = HEADROOM_SAMPLES) -> float:
+        """Area share of the faces ``face_ids`` with geometry less than ``LEVEL_HEADROOM`` above
+        them (points sampled by area, a fixed seed: the same share on every run)."""
+        import open3d as o3d
+
+        if self._scene is None:
+            self._scene = o3d.t.geometry.RaycastingScene()
+            self._scene.add_triangles(
+                o3d.core.Tensor(self.vertices.astype(np.float32)), o3d.core.Tensor(self.faces.astype(np.uint32))
+            )
+        tri = self.vertices[self.faces[face_ids]]  # (F, 3, 3)
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        if area.sum() <= 0:
+            return 0.0
+        rng = np.random.default_rng(0)
+        pick = rng.choice(len(face_ids), size=samples, p=area / area.sum())
+        r1, r2 = rng.random(samples), rng.random(samples)
+        flip = r1 + r2 > 1  # uniform on the triangle: fold the far half of the square back
+        r1[flip], r2[flip] = 1 - r1[flip], 1 - r2[flip]
+        t = tri[pick]
+        points = t[:, 0] + r1[:, None] * (t[:, 1] - t[:, 0]) + r2[:, None] * (t[:, 2] - t[:, 0])
+        rays = np.zeros((samples, 6), np.float32)
+        rays[:, :3] = points + [0.0, HEADROOM_LIFT, 0.0]
+        rays[:, 4] = 1.0
+        hit = self._scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        return float(np.mean(hit < LEVEL_HEADROOM - HEADROOM_LIFT))
 
 
 def _largest_patch(vertices: np.ndarray, faces: np.ndarray, area: np.ndarray) -> float:

@@ -19,7 +19,7 @@ from multion.sim.floors import (
 from multion.sim.mesh_scene import MeshSceneConfig, MeshSceneSource, load_mesh_scene
 from multion.sim.navigation import NavGrid
 from multion.sim.scene import SceneError
-from tests.sim.house_meshes import STOREY, WALL_T, box, floating_box, house, to_z_up
+from tests.sim.house_meshes import STOREY, WALL_T, box, floating_box, house, storey, to_z_up
 
 
 def _load(path, **kw):
@@ -54,6 +54,26 @@ def test_two_storey_house_has_two_levels_each_with_its_grid(tmp_path):
     # a given floor height is the one floor
     fixed, _ = _load(path, floor_height=STOREY)
     assert scene_floors(fixed) == [STOREY]
+
+
+def test_a_ceiling_slab_just_under_the_next_floor_is_no_level(tmp_path):
+    """Ground floor at 0, its ceiling a slab 2.5..2.7 m, the upper floor's slab 3.0..3.1 m: the
+    ceiling's top (0.3 m under the upper slab) has no headroom, so the levels are 0 and 3.1 (the
+    gap rule alone took 2.7 as the level and the upper floor as a thing on it)."""
+    from multion.sim.floors import LEVEL_HEADROOM
+    from multion.sim.navigation import NavigationConfig
+
+    assert LEVEL_HEADROOM == NavigationConfig().agent_height
+    ground = storey(0.0)
+    ceiling = box((0, 2.5, 0), (8.0, 2.7, 5.0))
+    upper = [box((0, 3.0, 0), (8.0, 3.1, 5.0)), *storey(3.1)[1:]]  # its own slab, then walls
+    mesh = trimesh.util.concatenate([*ground, ceiling, *upper])
+    levels = [h for h, _ in detect_floor_levels(mesh.vertices, mesh.faces)]
+    assert levels == pytest.approx([0.0, 3.1], abs=1e-5)
+    path = tmp_path / "slabs.glb"
+    mesh.export(path)
+    scene, _ = _load(path)
+    assert scene_floors(scene) == pytest.approx([0.0, 3.1], abs=1e-5)
 
 
 def test_level_of_points_and_ids():
