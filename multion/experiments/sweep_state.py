@@ -39,6 +39,7 @@ import signal
 import sys
 import time
 import traceback
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
@@ -60,26 +61,49 @@ from multion.experiments.sweep_files import (
 )
 from multion.experiments.sweep_progress import checkpoint_progress
 
+
 # -- this process's state ----------------------------------------------------------------------------
-_STATE: Dict[str, Any] = {
-    "resuming": None,  # the sweep directory this invocation resumes (resume_args)
-    "signum": None,  # a stop signal (SIGTERM, SIGINT) this process received: later jobs do not start
-    "requeue": None,  # SIGUSR2 received in a submitit job: requeue after the checkpoint
-    "submitit": None,  # submitit's SignalHandler of this job process
-    "job": None,  # (job number, start time) of the job in progress here
-    "old_handlers": {},  # the sweep process's signal handlers before SweepCallback's
-    "sweep_dir": None,  # the sweep's directory, in the sweep's process
-    "extend": False,  # sweep_extend=true: finished jobs continue to a larger total_steps
-}
+@dataclass
+class SweepState:
+    """What this process knows of the sweep it runs or is a job of (one instance, ``STATE``: signal
+    handlers and Hydra's callbacks are per process; tests build their own)."""
+
+    #: the sweep directory this invocation resumes (``resume_args``)
+    resuming: Optional[str] = None
+    #: a stop signal (SIGTERM, SIGINT) this process received: later jobs do not start
+    signum: Optional[int] = None
+    #: SIGUSR2 received in a submitit job: requeue after the checkpoint
+    requeue: Optional[int] = None
+    #: submitit's SignalHandler of this job process
+    submitit: Any = None
+    #: (job number, start time) of the job in progress here
+    job: Optional[Tuple[int, float]] = None
+    #: the sweep process's signal handlers before ``SweepCallback``'s
+    old_handlers: Dict[int, Any] = field(default_factory=dict)
+    #: the sweep's directory, in the sweep's process
+    sweep_dir: Optional[str] = None
+    #: ``sweep_extend=true``: finished jobs continue to a larger total_steps
+    extend: bool = False
+
+    def note_signal(self, signum: int) -> None:
+        """A stop signal reached this process (a ``StopHooks`` listener): SIGUSR2 in a submitit job
+        asks for a requeue, any other signal stops the sweep."""
+        if signum == getattr(signal, "SIGUSR2", None) and self.submitit is not None:
+            self.requeue = signum
+        else:
+            self.signum = self.signum or signum
+
+
+STATE = SweepState()
 
 
 def resuming() -> Optional[str]:
-    return _STATE["resuming"]
+    return STATE.resuming
 
 
 def stop_signal() -> Optional[int]:
     """The stop signal this process received during the sweep (``None``: none)."""
-    return _STATE["signum"]
+    return STATE.signum
 
 
 def signal_name(signum: Optional[int]) -> str:
@@ -118,17 +142,17 @@ def resume_args(args: List[str]) -> List[str]:
     """``multion train`` arguments with ``sweep_resume=<sweep>`` replaced by ``hydra.sweep.dir=<its
     directory>``; the directory is remembered for ``SweepCallback`` (unchanged without the key).
     ``sweep_extend=true`` (removed here, remembered) lets the resumed grid raise ``total_steps``."""
-    _STATE["extend"] = False
+    STATE.extend = False
     ext = [a for a in args if a.split("=", 1)[0].lstrip("+") == EXTEND_KEY and "=" in a]
     if ext:
         flag = ext[-1].split("=", 1)[1].strip("'\"").lower()
         if flag not in ("true", "false"):
             raise ValueError(f"{EXTEND_KEY}={flag} is invalid: valid: true or false (with {RESUME_KEY}=)")
-        _STATE["extend"] = flag == "true"
+        STATE.extend = flag == "true"
         args = [a for a in args if a not in ext]
     mine = [a for a in args if a.split("=", 1)[0].lstrip("+") == RESUME_KEY and "=" in a]
     if not mine:
-        if _STATE["extend"]:
+        if STATE.extend:
             raise ValueError(
                 f"{EXTEND_KEY}=true continues the finished jobs of a sweep to more steps: give it "
                 f"with {RESUME_KEY}=<the sweep> and a larger total_steps="
@@ -158,9 +182,9 @@ def resume_args(args: List[str]) -> List[str]:
             f"{RESUME_KEY}={value} is the sweep in {sweep_dir}, but hydra.sweep.dir={given[-1]}: "
             f"drop hydra.sweep.dir or give the same directory"
         )
-    _STATE["resuming"] = os.path.abspath(sweep_dir)
+    STATE.resuming = os.path.abspath(sweep_dir)
     rest = [a for a in args if a not in mine and not a.startswith("hydra.sweep.dir=")]
-    return rest + [f"hydra.sweep.dir={quote_override(_STATE['resuming'])}"]
+    return rest + [f"hydra.sweep.dir={quote_override(STATE.resuming)}"]
 
 
 def previous_sweep(sweep_dir: Path, grid: Optional[List[List[str]]]) -> Optional[Dict[str, Any]]:
@@ -180,7 +204,7 @@ def previous_sweep(sweep_dir: Path, grid: Optional[List[List[str]]]) -> Optional
     old = info.get("grid")
     if old is not None and grid is not None and [list(j) for j in old] != [list(j) for j in grid]:
         budget = _budget_change(old, grid)
-        if budget is not None and _STATE["extend"]:
+        if budget is not None and STATE.extend:
             if not all(b > a for a, b in budget):
                 raise ValueError(
                     f"{EXTEND_KEY}=true: total_steps must grow for every job (the sweep's "
@@ -242,13 +266,6 @@ def _budget_change(old: List[List[str]], new: List[List[str]]) -> Optional[List[
 
 
 # -- the sweep process: SIGTERM / Ctrl-C stop the sweep -------------------------------------------------
-def _note_signal(signum: int) -> None:
-    if signum == getattr(signal, "SIGUSR2", None) and _STATE["submitit"] is not None:
-        _STATE["requeue"] = signum
-    else:
-        _STATE["signum"] = _STATE["signum"] or signum
-
-
 #: In a sweep's directory while it stops: later jobs, in any process, do not start, and a job that
 #: reaches training stops after its first update (with a checkpoint). Removed when the sweep resumes.
 STOP_FILE = ".stopping"
@@ -296,9 +313,9 @@ def _sweep_handler(signum, frame) -> None:  # noqa: ARG001
     passes the signal to each, so that they checkpoint and stop, and waits for them; otherwise (the
     jobs run in this process, or none trains now) it stops the job in progress at once. A second
     signal stops at once."""
-    first = _STATE["signum"] is None
-    _note_signal(signum)
-    sweep_dir = _STATE.get("sweep_dir")
+    first = STATE.signum is None
+    STATE.note_signal(signum)
+    sweep_dir = STATE.sweep_dir
     if first and sweep_dir is not None:
         try:
             (Path(sweep_dir) / STOP_FILE).write_text(signal_name(signum) + "\n")
@@ -339,24 +356,23 @@ def install_sweep_signals(sweep_dir: Any = None) -> None:
     from multion.train import stops as trainer_stops
 
     if sweep_dir is not None:
-        _STATE["sweep_dir"] = str(sweep_dir)
+        STATE.sweep_dir = str(sweep_dir)
         _remove_marks(sweep_dir)
-    if _note_signal not in trainer_stops.STOP_LISTENERS:
-        trainer_stops.STOP_LISTENERS.append(_note_signal)
-    if threading.current_thread() is not threading.main_thread() or _STATE["old_handlers"]:
+    trainer_stops.HOOKS.listen(STATE.note_signal)
+    if threading.current_thread() is not threading.main_thread() or STATE.old_handlers:
         return
     for s in (signal.SIGTERM, signal.SIGINT):
-        _STATE["old_handlers"][s] = signal.signal(s, _sweep_handler)
+        STATE.old_handlers[s] = signal.signal(s, _sweep_handler)
 
 
 def restore_sweep_signals() -> None:
     """At the sweep's end: its handlers go, and so does its stop mark (the stop is recorded in the
     jobs' outcomes; a resume starts afresh)."""
-    for s, old in _STATE["old_handlers"].items():
+    for s, old in STATE.old_handlers.items():
         signal.signal(s, old)
-    _STATE["old_handlers"] = {}
-    if _STATE.get("sweep_dir"):
-        _remove_marks(_STATE["sweep_dir"])
+    STATE.old_handlers = {}
+    if STATE.sweep_dir:
+        _remove_marks(STATE.sweep_dir)
 
 
 # -- a job: skip, resume, requeue -------------------------------------------------------------------
@@ -365,11 +381,11 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
     the sweep is stopping (not run); else sets ``cfg.resume`` to its ``latest.pt`` if it has one,
     arms the requeue of a submitit job, and returns ``True``."""
     num = ctx["job"]
-    _STATE["job"] = None
-    if _STATE["signum"] is None:  # a stop the sweep's process marked (the jobs run in other processes)
-        _STATE["signum"] = stopping_signal(ctx["sweep_dir"])
-    if _STATE["signum"] is not None:
-        print(f"job {num}: not started (the sweep is stopping: {signal_name(_STATE['signum'])})")
+    STATE.job = None
+    if STATE.signum is None:  # a stop the sweep's process marked (the jobs run in other processes)
+        STATE.signum = stopping_signal(ctx["sweep_dir"])
+    if STATE.signum is not None:
+        print(f"job {num}: not started (the sweep is stopping: {signal_name(STATE.signum)})")
         return False
     if draining(ctx["sweep_dir"]):
         if (read_job_record(ctx["sweep_dir"], num) or {}).get("status") != "FINISHED":
@@ -401,27 +417,26 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
         cfg.resume = str(latest)
         print(f"job {num}: continues from {latest}")
     _install_job_signals(ctx["sweep_dir"])
-    _STATE["job"] = (num, time.time())
+    STATE.job = (num, time.time())
     return True
 
 
 def _install_job_signals(sweep_dir: Any) -> None:
     from multion.train import stops as trainer_stops
 
-    if _note_signal not in trainer_stops.STOP_LISTENERS:
-        trainer_stops.STOP_LISTENERS.append(_note_signal)
+    trainer_stops.HOOKS.listen(STATE.note_signal)
     # A stop that came while this job set up (the sweep marked it): training stops after one update.
-    trainer_stops.PENDING_STOPS[:] = [lambda: stopping_signal(sweep_dir)]
+    trainer_stops.HOOKS.pending[:] = [lambda: stopping_signal(sweep_dir)]
     usr2 = getattr(signal, "SIGUSR2", None)
-    if usr2 is None or _STATE["submitit"] is not None:
+    if usr2 is None or STATE.submitit is not None:
         return
     handler = signal.getsignal(usr2)
     owner = getattr(handler, "__self__", None)
     if owner is None or not hasattr(owner, "checkpoint_and_try_requeue"):
         return  # not a submitit job
-    _STATE["submitit"] = owner
-    if usr2 not in trainer_stops.EXTRA_STOP_SIGNALS:
-        trainer_stops.EXTRA_STOP_SIGNALS.append(usr2)
+    STATE.submitit = owner
+    if usr2 not in trainer_stops.HOOKS.extra_signals:
+        trainer_stops.HOOKS.extra_signals.append(usr2)
     signal.signal(usr2, _usr2_outside_training)
 
 
@@ -437,7 +452,7 @@ def _usr2_outside_training(signum, frame) -> None:  # noqa: ARG001
 def requeue(signum: int) -> str:
     """Checkpoint the submitit callable and requeue this job (the process ends here); the reason
     when submitit does not requeue it (timed out ``max_num_timeout`` times)."""
-    owner = _STATE["submitit"]
+    owner = STATE.submitit
     try:
         owner.checkpoint_and_try_requeue(signum)
     except SystemExit as e:  # requeued: leave now, past the commands' error handling
@@ -467,9 +482,9 @@ def job_outcome(status: str, error: Optional[BaseException]) -> Tuple[str, Dict[
 
 def after_record(ctx: Dict[str, Any], rec: Dict[str, Any]) -> None:
     """After a job's outcome is written: a submitit job stopped by SIGUSR2 is requeued (and ends)."""
-    if rec.get("status") != "STOPPED" or _STATE["requeue"] is None or _STATE["submitit"] is None:
+    if rec.get("status") != "STOPPED" or STATE.requeue is None or STATE.submitit is None:
         return
-    signum = _STATE["requeue"]
+    signum = STATE.requeue
     rec["requeued"] = True
     job_record_path(ctx["sweep_dir"], ctx["job"]).write_text(json.dumps(rec, indent=2, default=str))
     print(
@@ -489,16 +504,16 @@ def job_ended(config: Any) -> None:
     requeued in a submitit job."""
     from multion.train import stops as trainer_stops
 
-    trainer_stops.PENDING_STOPS.clear()
-    cur, _STATE["job"] = _STATE["job"], None
-    if cur is None or (_STATE["signum"] is None and _STATE["requeue"] is None):
+    trainer_stops.HOOKS.pending.clear()
+    cur, STATE.job = STATE.job, None
+    if cur is None or (STATE.signum is None and STATE.requeue is None):
         return
     num, started = cur
     sweep_dir, overrides = str(config.hydra.sweep.dir), list(config.hydra.overrides.task)
     path = job_record_path(sweep_dir, num)
     if path.is_file() and path.stat().st_mtime >= started:
         return  # recorded by the job itself
-    signum = _STATE["requeue"] or _STATE["signum"]
+    signum = STATE.requeue or STATE.signum
     rec = {
         "job": num,
         "overrides": overrides,

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 from tqdm.auto import tqdm
 
@@ -33,14 +33,32 @@ class TrainingStopped(SystemExit):
         self.checkpoint = checkpoint
 
 
-#: Signals that stop training like SIGTERM, besides SIGTERM and SIGINT (a submitit job of a sweep adds
-#: SIGUSR2, its time-limit / preemption signal: multion.experiments.sweep_state).
-EXTRA_STOP_SIGNALS: List[int] = []
-#: Called with the number of every stop signal a run receives, before it is handled (a sweep notes it).
-STOP_LISTENERS: List[Any] = []
-#: Called when a run's stop signals are installed: a signal number if a stop was asked for before
-#: (a sweep stopping while this job set up), which the run then treats as received; None if not.
-PENDING_STOPS: List[Any] = []
+class StopHooks:
+    """What a caller around the training loop (a sweep) adds to how a run stops, held in one object
+    (``HOOKS``, this process's: signal handlers are per process):
+
+    - ``extra_signals``: signals that stop training like SIGTERM, besides SIGTERM and SIGINT (a
+      submitit job of a sweep adds SIGUSR2, its time-limit / preemption signal);
+    - ``listeners``: called with the number of every stop signal a run receives, before it is
+      handled (a sweep notes it);
+    - ``pending``: called when a run's stop signals are installed; each returns a signal number if a
+      stop was asked for before (a sweep stopping while this job set up), which the run then treats
+      as received, else None.
+    """
+
+    def __init__(self) -> None:
+        self.extra_signals: List[int] = []
+        self.listeners: List[Callable[[int], None]] = []
+        self.pending: List[Callable[[], Optional[int]]] = []
+
+    def listen(self, listener: Callable[[int], None]) -> None:
+        """Add ``listener`` once."""
+        if listener not in self.listeners:
+            self.listeners.append(listener)
+
+
+#: This process's stop hooks (the sweep machinery fills them; a plain run leaves them empty).
+HOOKS = StopHooks()
 #: A second stop signal within this many seconds of the first is the same stop (a terminal's Ctrl-C
 #: reaches every process of its group, and a sweep passes it on to its jobs), not a "stop at once".
 REPEAT_WINDOW_S = 2.0
@@ -52,9 +70,10 @@ class StopSignals:
     (``KeyboardInterrupt``: the last periodic checkpoint stays).  ``immediate``: every signal
     stops at once (after the loop, when nothing is left to checkpoint)."""
 
-    def __init__(self, enabled: bool = True):
+    def __init__(self, enabled: bool = True, hooks: Optional[StopHooks] = None):
         import threading
 
+        self.hooks = hooks if hooks is not None else HOOKS
         self.enabled = enabled and threading.current_thread() is threading.main_thread()
         self.signum: Optional[int] = None
         self._first_at = 0.0
@@ -65,9 +84,9 @@ class StopSignals:
         import signal
 
         if self.enabled and not self._old:
-            for s in (signal.SIGTERM, signal.SIGINT, *EXTRA_STOP_SIGNALS):
+            for s in (signal.SIGTERM, signal.SIGINT, *self.hooks.extra_signals):
                 self._old[s] = signal.signal(s, self._handle)
-            for check in PENDING_STOPS:
+            for check in self.hooks.pending:
                 pending = check()
                 if pending is not None and self.signum is None:
                     self.signum, self._first_at = int(pending), time.monotonic()
@@ -95,7 +114,7 @@ class StopSignals:
         import signal
         import sys
 
-        for listener in STOP_LISTENERS:
+        for listener in self.hooks.listeners:
             listener(signum)
         first = self.signum is None
         if not first and not self.immediate and time.monotonic() - self._first_at < REPEAT_WINDOW_S:

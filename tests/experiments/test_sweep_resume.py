@@ -189,10 +189,10 @@ def test_sigterm_to_a_joblib_sweep_checkpoints_its_workers_jobs(tmp_path):
     # (that a resumed job equals the unstopped one is the in-process test's: the same resume path)
 
 
-def test_a_repeated_stop_signal_is_the_same_stop_and_a_pending_stop_counts(monkeypatch):
+def test_a_repeated_stop_signal_is_the_same_stop_and_a_pending_stop_counts():
     """A second SIGTERM within REPEAT_WINDOW_S of the first (Ctrl-C reaching every process, and the
     sweep passing it on) does not stop at once; a later one does. A stop asked for before training
-    (PENDING_STOPS) is received at install."""
+    (HOOKS.pending) is received at install."""
     from multion.train import stops
 
     s = stops.StopSignals(enabled=False)
@@ -202,8 +202,9 @@ def test_a_repeated_stop_signal_is_the_same_stop_and_a_pending_stop_counts(monke
     s._first_at -= stops.REPEAT_WINDOW_S + 0.1
     with pytest.raises(KeyboardInterrupt):
         s._handle(signal.SIGTERM, None)
-    monkeypatch.setattr(stops, "PENDING_STOPS", [lambda: None, lambda: int(signal.SIGTERM)])
-    s = stops.StopSignals(enabled=True)
+    hooks = stops.StopHooks()
+    hooks.pending[:] = [lambda: None, lambda: int(signal.SIGTERM)]
+    s = stops.StopSignals(enabled=True, hooks=hooks)
     try:
         s.install()
         assert s.signum == signal.SIGTERM
@@ -259,7 +260,7 @@ def test_usr2_in_a_submitit_job_checkpoints_requeues_and_continues(tmp_path):
 def state(monkeypatch):
     from multion.experiments import sweep_state
 
-    monkeypatch.setitem(sweep_state._STATE, "resuming", None)
+    monkeypatch.setattr(sweep_state, "STATE", sweep_state.SweepState())
     return sweep_state
 
 
@@ -316,7 +317,7 @@ def test_a_used_sweep_dir_and_another_grid_are_refused(tmp_path, state):
     ):
         state.previous_sweep(d, [["seed=1"], ["seed=2"]])
     assert state.previous_sweep(tmp_path / "fresh", [["seed=1"]]) is None
-    state._STATE["resuming"] = str(d)
+    state.STATE.resuming = str(d)
     assert state.previous_sweep(d, [["seed=1"], ["seed=2"]])["sweep_id"] == "id-1"
     with pytest.raises(
         ValueError,
@@ -435,7 +436,7 @@ def test_the_end_of_a_sweep_counts_a_job_of_an_earlier_budget_as_unfinished(tmp_
 
     from multion.experiments.sweep import SweepCallback
 
-    monkeypatch.setitem(state._STATE, "signum", None)
+    monkeypatch.setattr(state.STATE, "signum", None)
     grid = [["seed=1", "total_steps=64"], ["seed=2", "total_steps=64"]]
     d = _fake_sweep(tmp_path, "ext", "id-4", "2026-01-01T00:00:00", grid=grid)
     for job, steps in ((0, 32), (1, 64)):
