@@ -398,7 +398,7 @@ def train(cfg: DictConfig) -> None:
 def _record_name_of(cfg: DictConfig, ctx: Optional[dict]) -> tuple:
     """``(name, factors)``: this job's record name (its swept factors, as its run name) and factors."""
     from multion.experiments.records import record_name
-    from multion.train.naming import run_name_of
+    from multion.train.tracking import run_name_of
 
     factors = {k[len("factor.") :]: v for k, v in (ctx or {}).get("tags", {}).items() if k.startswith("factor.")}
     return record_name(factors, fallback=str(cfg.get("run_name") or run_name_of(cfg))), factors

@@ -14,7 +14,7 @@ processes); this module adds what a researcher needs around it:
 * ``job_context()`` (called by ``multion train`` in a multirun job) gives the job's parent run id,
   its tags (``sweep``, ``sweep_id``, ``job``, and one ``factor.<key>`` per swept override, e.g.
   ``factor.loss/aux=[direction,distance]``, ``factor.seed=2``) and a run name after its factors
-  (``direction+distance-s2``: ``multion.train.naming.job_run_name``).
+  (``direction+distance-s2``: ``multion.train.tracking.naming.job_run_name``).
 * ``multion.experiments.sweep_state.record_job()`` writes the job's outcome; a job that raises is
   recorded as failed and does not stop the grid; a job stopped by a signal is recorded ``STOPPED``
   at its step.  The sweep directory's files: ``multion.experiments.sweep_files``.
@@ -40,7 +40,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from multion.experiments.sweep_files import JOBS_DIR, SWEEP_FILE, command_line, read_jobs, read_sweep, resume_hint
-from multion.train.naming import job_run_name
+from multion.train.tracking import job_run_name
 
 
 def _sweep_dir(config: DictConfig) -> Path:

@@ -11,8 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from multion.train.tracking import PENDING_PREFIX, MlflowTracker, MlflowTrackerConfig, read_runs, replay_pending
-from multion.train.tracking_pending import PendingFileError
+from multion.train.tracking import (
+    PENDING_PREFIX,
+    MlflowTracker,
+    MlflowTrackerConfig,
+    PendingFileError,
+    read_runs,
+    replay_pending,
+)
 
 RUN = "0123456789abcdef0123456789abcdef"
 SERVER = "http://127.0.0.1:9"  # the discard port: nothing answers

@@ -314,7 +314,7 @@ def test_many_params_and_long_values(store):
 
 # -- experiments and runs a person can tell apart in `mlflow ui` ----------------------------------
 def test_run_names():
-    from multion.train.naming import aux_set_name, job_run_name, run_name_of
+    from multion.train.tracking.naming import aux_set_name, job_run_name, run_name_of
 
     cfg = {
         "agent": {"name": "no_map"},

@@ -1,5 +1,11 @@
-"""The pending file: logging calls a run kept while its tracking server was unreachable, as JSON
-lines, and ``replay_pending`` which uploads them later (``python -m multion.train.tracking replay``).
+"""The pending file: the offline buffer of logging calls a run kept while its tracking server was
+unreachable, as JSON lines (``mlflow_pending_<run id>.jsonl``: one op of
+``multion.train.tracking.store.apply_op`` a line), and ``replay_pending`` which uploads them later
+(``python -m multion.train.tracking replay``).
+
+The tracker appends to the file (``append_op``) while the server is away, rewrites it with what is
+still unsent after each resend (``write_ops``, which removes it when nothing is left), and on a
+resume reads back the calls an earlier process of the run left there (``read_ops``, ``check_ops``).
 
 A pending file is read as untrusted input (``check_ops``): every line must be one of the calls a
 tracker writes (``log_batch``, ``log_artifact``, ``log_text``, ``log_dict``, ``set_terminated``),
@@ -17,20 +23,25 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import sys
 import warnings
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Sequence
 
-from multion.train.tracking_store import (
-    _HTTP_DEFAULTS,
-    PENDING_PREFIX,
+from multion.train.tracking.store import (
+    HTTP_DEFAULTS,
     RUN_STATUSES,
-    _client,
-    _http_env,
-    _short_error,
+    MissingArtifact,
+    apply_op,
+    http_env,
+    mlflow_client,
     resolve_tracking_uri,
+    short_error,
 )
+
+PENDING_PREFIX = "mlflow_pending_"
+DEFAULT_PENDING_DIR = "mlflow_pending"
+"""Folder of the pending file when the tracker config has no ``pending_dir`` and the run no
+``checkpoint_dir`` (relative to the current directory)."""
 
 #: The fields of each call a tracker writes (``run_id``, ``uri`` and ``op`` on every line).
 OP_FIELDS = {
@@ -57,6 +68,11 @@ def run_id_of_pending_file(path: Path) -> str:
     if not run_id.replace("-", "").isalnum():
         raise PendingFileError(f"{path}: {run_id!r} in the file name is not an mlflow run id")
     return run_id
+
+
+def pending_file_path(folder: Any, run_id: str) -> Path:
+    """The pending file of run ``run_id`` in ``folder`` (made absolute): ``mlflow_pending_<run id>.jsonl``."""
+    return Path(str(folder)).expanduser().resolve() / f"{PENDING_PREFIX}{run_id}.jsonl"
 
 
 def _relative_artifact_path(value: Any, where: str, key: str, optional: bool) -> None:
@@ -157,43 +173,7 @@ def check_ops(
                 raise PendingFileError(f"{where}: set_terminated must be the file's last call")
 
 
-class _MissingArtifact(FileNotFoundError):
-    """A buffered artifact whose local file is gone."""
-
-
-def _apply_op(client: Any, op: Mapping[str, Any]) -> None:
-    """Send one recorded logging call (a line of a pending file) to ``client``."""
-    from mlflow.entities import Metric, Param, RunTag
-
-    run_id, kind = op["run_id"], op["op"]
-    if kind == "log_batch":
-        client.log_batch(
-            run_id,
-            metrics=[
-                Metric(key=k, value=float(v), timestamp=int(t), step=int(st)) for k, v, t, st in op.get("metrics", [])
-            ],
-            params=[Param(k, v) for k, v in op.get("params", [])],
-            tags=[RunTag(k, v) for k, v in op.get("tags", [])],
-        )
-    elif kind == "log_artifact":
-        path = op["local_path"]
-        if not os.path.exists(path):
-            raise _MissingArtifact(f"artifact {path} no longer exists")
-        if os.path.isdir(path):
-            client.log_artifacts(run_id, path, op.get("artifact_path"))
-        else:
-            client.log_artifact(run_id, path, op.get("artifact_path"))
-    elif kind == "log_text":
-        client.log_text(run_id, op["text"], op["artifact_file"])
-    elif kind == "log_dict":
-        client.log_dict(run_id, op["obj"], op["artifact_file"])
-    elif kind == "set_terminated":
-        client.set_terminated(run_id, status=op["status"], end_time=op.get("end_time"))
-    else:
-        raise ValueError(f"unknown logging call {kind!r} in a pending file")
-
-
-def _describe_ops(ops: Sequence[Mapping[str, Any]]) -> str:
+def describe_ops(ops: Sequence[Mapping[str, Any]]) -> str:
     """``"12 calls: metrics of steps 16..192, 1 artifact, the final status"``."""
     steps = sorted({int(m[3]) for op in ops if op["op"] == "log_batch" for m in op.get("metrics", [])})
     parts = []
@@ -211,7 +191,7 @@ def _describe_ops(ops: Sequence[Mapping[str, Any]]) -> str:
     return f"{n} call{'s' if n != 1 else ''}" + (f" ({', '.join(parts)})" if parts else "")
 
 
-def _write_ops(path: Path, ops: Sequence[Mapping[str, Any]]) -> None:
+def write_ops(path: Path, ops: Sequence[Mapping[str, Any]]) -> None:
     """Replace ``path`` with ``ops`` as JSON lines (atomically); remove it when ``ops`` is empty."""
     if not ops:
         with contextlib.suppress(FileNotFoundError):
@@ -224,7 +204,15 @@ def _write_ops(path: Path, ops: Sequence[Mapping[str, Any]]) -> None:
     os.replace(tmp, path)
 
 
-def _read_ops(path: Path, with_lines: bool = False):
+def append_op(path: Path, op: Mapping[str, Any]) -> None:
+    """Add one call at the end of the pending file ``path`` (its folder created); ``OSError``, or
+    ``TypeError`` / ``ValueError`` for a call that is not JSON-safe, when it cannot."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(op) + "\n")
+
+
+def read_ops(path: Path, with_lines: bool = False):
     """The calls of a pending file (and, ``with_lines``, their line numbers).  Only the last line
     may be cut short (a kill mid-write): it is skipped with a warning; a broken line before it
     refuses the file."""
@@ -243,17 +231,6 @@ def _read_ops(path: Path, with_lines: bool = False):
     if bad is not None:  # a line cut short by a kill mid-write
         warnings.warn(f"{path}:{bad[0]}: skipping a line that is not JSON ({bad[1]})", RuntimeWarning, stacklevel=3)
     return (ops, numbers) if with_lines else ops
-
-
-def _note(message: str) -> None:
-    """One line for the user on stderr, on its own line above a running progress bar."""
-    line = f"multion: {message}"
-    try:
-        from tqdm import tqdm
-
-        tqdm.write(line, file=sys.stderr)
-    except ImportError:  # pragma: no cover - tqdm is a dependency
-        print(line, file=sys.stderr, flush=True)
 
 
 def replay_pending(
@@ -278,16 +255,16 @@ def replay_pending(
     if not file.is_file():
         raise FileNotFoundError(f"pending file {file} does not exist")
     run_id = run_id_of_pending_file(file)
-    ops, lines = _read_ops(file, with_lines=True)
+    ops, lines = read_ops(file, with_lines=True)
     if not ops:
         raise ValueError(f"pending file {file} holds no logging calls")
     roots = [file.parent] + ([Path(artifact_root).expanduser().resolve()] if artifact_root else [])
     check_ops(file, ops, lines, run_id, uri, roots)
     tracking_uri = resolve_tracking_uri(uri)[0] if uri else ops[0]["uri"]
-    settings = {**_HTTP_DEFAULTS, **http}
-    client = _client(tracking_uri)
+    settings = {**HTTP_DEFAULTS, **http}
+    client = mlflow_client(tracking_uri)
     done, skipped = 0, []
-    with _http_env(tracking_uri, settings):
+    with http_env(tracking_uri, settings):
         if ops[-1]["op"] == "set_terminated":
             try:
                 status = client.get_run(run_id).info.status
@@ -300,16 +277,16 @@ def replay_pending(
                 )
         for op in ops:
             try:
-                _apply_op(client, op)
-            except _MissingArtifact as e:
+                apply_op(client, op)
+            except MissingArtifact as e:
                 warnings.warn(f"{file}: {e}; skipped", RuntimeWarning, stacklevel=2)
                 skipped.append(op.get("local_path"))
             except Exception as e:
-                _write_ops(file, ops[done:])
+                write_ops(file, ops[done:])
                 raise RuntimeError(
                     f"replay of {file} to {tracking_uri} stopped at call {done + 1} of {len(ops)} "
-                    f"({op['op']} of run {op['run_id']}): {_short_error(e)}. The calls sent so far are "
-                    f"removed from the file; {_describe_ops(ops[done:])} stay in it: run the replay again"
+                    f"({op['op']} of run {op['run_id']}): {short_error(e)}. The calls sent so far are "
+                    f"removed from the file; {describe_ops(ops[done:])} stay in it: run the replay again"
                 ) from e
             done += 1
     os.replace(file, file.with_name(file.name + ".uploaded"))

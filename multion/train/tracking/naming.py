@@ -1,8 +1,4 @@
-"""Runs a person can tell apart in ``mlflow ui``: run names, searchable tags, and the experiment's kind.
-
-``mlflow ui`` (mlflow 3) opens an experiment without an ``mlflow.experimentKind`` tag in its GenAI
-view; the tracker tags the experiment ``custom_model_development`` (``EXPERIMENT_KIND``) when it
-creates or opens it (``tag_experiment_kind``), so that it opens on the runs and their metrics.
+"""Runs a person can tell apart in ``mlflow ui``: run names, searchable tags, and the code version.
 
 Run names (a run given ``run_name=`` keeps its own):
 
@@ -12,14 +8,19 @@ Run names (a run given ``run_name=`` keeps its own):
 - A job of a sweep: its factors, the same parts first (``noaux-s1`` in ``ablation=aux_losses``,
   ``no_map-direction+distance+observed-s1`` in ``ablation=agents``), then any other swept key as
   ``key=value`` (``job_run_name``); its parent run names the sweep.
+
+Tags: ``run_tags`` of the config, and the code version every run is tagged with (``git_commit``,
+``multion_version``), which job records also carry.
 """
 
 from __future__ import annotations
 
+import subprocess
+from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional
 
 from multion.core.registry import config_to_dict
-from multion.train.tracking_store import _nested
+from multion.train.tracking.params import plain_config
 
 
 def aux_set_name(aux: Any) -> str:
@@ -62,19 +63,6 @@ def job_run_name(factors: Mapping[str, str]) -> Optional[str]:
     return "-".join(parts) or None
 
 
-EXPERIMENT_KIND = ("mlflow.experimentKind", "custom_model_development")
-"""The experiment tag (key, value) that makes ``mlflow ui`` open an experiment on its runs."""
-
-
-def tag_experiment_kind(client: Any, experiment: Any) -> None:
-    """Set ``EXPERIMENT_KIND`` on an mlflow experiment that has no kind, or only one the UI inferred
-    (``*_inferred``, ``no_inferred_type``); a kind someone chose is kept."""
-    key, value = EXPERIMENT_KIND
-    kind = (experiment.tags or {}).get(key)
-    if kind is None or kind.endswith("_inferred") or kind == "no_inferred_type":
-        client.set_experiment_tag(experiment.experiment_id, key, value)
-
-
 def run_tags(cfg: Any) -> Dict[str, str]:
     """Searchable tags of a composed ``train`` / ``eval`` config (only the keys it has).
 
@@ -82,7 +70,7 @@ def run_tags(cfg: Any) -> Dict[str, str]:
     ``"none"`` for none), ``scene``, ``renderer``, ``num_goals`` (the k of k-ON), ``device``.
     ``git_commit`` and ``multion_version`` are added by ``Tracker.start`` itself.
     """
-    c = _nested(cfg) if cfg is not None else {}
+    c = plain_config(cfg) if cfg is not None else {}
 
     def name_of(node: Any) -> Optional[str]:
         if isinstance(node, Mapping):
@@ -111,3 +99,38 @@ def run_tags(cfg: Any) -> Dict[str, str]:
     if isinstance(dataset, Mapping) and dataset.get("num_goals") is not None:
         tags["num_goals"] = str(dataset["num_goals"])
     return {k: v for k, v in tags.items() if v is not None}
+
+
+_GIT_COMMIT: Optional[str] = None
+
+
+def git_commit() -> str:
+    """HEAD sha of the git repository holding the ``multion`` sources, else ``"unknown"``.
+
+    Falls back to the current directory's repository when the package is not in one
+    (an installed wheel).  Cached per process.
+    """
+    global _GIT_COMMIT
+    if _GIT_COMMIT is not None:
+        return _GIT_COMMIT
+    sha = "unknown"
+    for where in (Path(__file__).resolve().parent, Path.cwd()):
+        try:
+            res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            continue
+        if res.returncode == 0 and res.stdout.strip():
+            sha = res.stdout.strip()
+            break
+    _GIT_COMMIT = sha
+    return sha
+
+
+def multion_version() -> str:
+    """``multion.__version__`` (``"unknown"`` if it cannot be read)."""
+    try:
+        import multion
+
+        return str(multion.__version__)
+    except Exception:  # pragma: no cover - the package always has a version
+        return "unknown"

@@ -1,51 +1,34 @@
-"""Experiment tracking: every training run is an mlflow run (docs/architecture.md, rule 1: one registry).
+"""The trackers: what the trainer logs a run with (docs/architecture.md, rule 1: one registry).
 
 ``TRACKERS`` holds the tracker plugins, picked by ``tracking=<name>``:
 
 - ``none`` (:class:`NullTracker`): every method is a no-op; ``tracking=none`` turns tracking off.
-- ``mlflow`` (:class:`MlflowTracker`): logs to an mlflow tracking store through an explicit
+- ``mlflow`` (:class:`MlflowTracker`): logs to an mlflow tracking store
+  (``multion.train.tracking.store``: the URI forms, the client) through an explicit
   ``mlflow.MlflowClient`` and run id, never through mlflow's global "active run", so that two
   trackers (two runs) can live side by side in one process.
-
-Store format.  mlflow 3.x refuses the plain file store (``file:///.../mlruns``: "the filesystem
-tracking backend is in maintenance mode", an ``MlflowException`` unless
-``MLFLOW_ALLOW_FILE_STORE=true``), so the local default is a SQLite database inside a folder:
-
-    uri=""            -> ./mlruns/mlflow.db (sqlite, resolved against the current directory at
-                         ``start``) with artifacts under ./mlruns/artifacts/<exp id>/<run id>/
-    uri="some/dir"    -> the same layout inside that folder (a bare path, no ``scheme://``)
-    uri="sqlite:///abs/path/x.db"
-                      -> that database, artifacts under ``<db folder>/artifacts``
-    uri="http://host:port" (or any other URI mlflow accepts)
-                      -> passed through; the server decides where artifacts go
-
-Works offline, needs no server; ``mlflow ui --backend-store-uri sqlite:///mlruns/mlflow.db``
-browses it.  ``MLFLOW_TRACKING_URI`` is not consulted: the config's ``uri`` says where runs go.
-
-One tracking server.  ``uri="http://host:5000"`` sends every job's run to an ``mlflow server``
-(sqlite or another database behind it, artifacts proxied to ``--artifacts-destination``).  For an
-http(s) URI mlflow's own HTTP retries are bounded by the config (``http_max_retries=2``,
-``http_backoff_factor=1``, ``http_timeout_s=10``, set as mlflow's ``MLFLOW_HTTP_REQUEST_*``
-variables for the duration of each call only; ``null`` leaves mlflow's value, 7 retries and 120 s
-by default, which would stall training for minutes).  When a logging call (metrics, params, tags,
-artifacts, the final status) fails because the server cannot be reached (connection refused or
-reset, timeout, 5xx after the retries), training goes on: the tracker prints one line (the URI,
-the error, where the calls are kept), keeps the call and every later one in memory and appends
-them to a JSON-lines *pending file* ``mlflow_pending_<run id>.jsonl`` in ``pending_dir`` (default:
-the run config's ``checkpoint_dir``, else ``./mlflow_pending``), and resends them, in order, on
-the first logging call ``retry_interval_s`` (30 s) after the last failed try, and at ``end()``.
-When they all went through the file is removed; when the server is still away at ``end()`` the
-file stays and the tracker prints the command that uploads it later::
-
-    python -m multion.train.tracking replay checkpoints/<run>/mlflow_pending_<run id>.jsonl [--uri URI]
-
-(:func:`replay_pending`).  Checkpoints are local files and are never affected.  The run must
-exist on the server, so ``start`` itself still fails when the server cannot be reached then.
 
 Logged per run: the nested config flattened to params (``flatten_config``: ``{"ppo.clip": 0.2}``),
 the nested config as the artifact ``config.yaml``, tags (always ``git_commit`` and
 ``multion_version``), namespaced metrics (``train/reward``, ``loss/value``, ``eval/success``;
-non-finite values are skipped with a warning) and any artifacts.
+non-finite values are skipped with a warning) and any artifacts.  ``start(run_id=...)`` resumes a
+run: new params are added, changed ones keep their logged value (mlflow params are immutable) and
+the resumed config is then saved as ``resume/config.yaml``.
+
+A server that goes away.  When a logging call (metrics, params, tags, artifacts, the final status)
+fails because an http(s) server cannot be reached (connection refused or reset, timeout, 5xx after
+the bounded retries of ``store.http_env``), training goes on: the tracker prints one line (the
+URI, the error, where the calls are kept), keeps the call and every later one in memory and
+appends them to the pending file ``mlflow_pending_<run id>.jsonl`` in ``pending_dir`` (default:
+the run config's ``checkpoint_dir``, else ``./mlflow_pending``; ``multion.train.tracking.pending``),
+and resends them, in order, on the first logging call ``retry_interval_s`` (30 s) after the last
+failed try, and at ``end()``.  When they all went through the file is removed; when the server is
+still away at ``end()`` the file stays and the tracker prints the command that uploads it later::
+
+    python -m multion.train.tracking replay checkpoints/<run>/mlflow_pending_<run id>.jsonl [--uri URI]
+
+(``replay_pending``).  Checkpoints are local files and are never affected.  The run must exist on
+the server, so ``start`` itself still fails when the server cannot be reached then.
 
 Costs (mlflow 3.18, sqlite, CPU): ``import mlflow`` 2-4 s, so it is imported lazily and
 ``tracking=none`` costs nothing; the first ``start`` on a *new* store runs mlflow's ~70 alembic
@@ -65,68 +48,61 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, Iterable, List, Mapping, Optional
 
 import yaml
 
 from multion.core.registry import Registry, config_to_dict
-from multion.train.naming import EXPERIMENT_KIND, run_name_of, run_tags, tag_experiment_kind
-from multion.train.tracking_pending import (
-    _apply_op,
-    _describe_ops,
-    _note,
-    _read_ops,
-    _write_ops,
-    check_ops,
-    replay_pending,
-)
-from multion.train.tracking_store import (
-    _HTTP_DEFAULTS,
+from multion.train.tracking.naming import git_commit, multion_version
+from multion.train.tracking.params import flatten_config, plain_config, plain_value
+from multion.train.tracking.pending import (
     DEFAULT_PENDING_DIR,
+    append_op,
+    check_ops,
+    describe_ops,
+    pending_file_path,
+    read_ops,
+    write_ops,
+)
+from multion.train.tracking.store import (
+    HTTP_DEFAULTS,
     MAX_METRICS_PER_BATCH,
     MAX_PARAM_VAL_LENGTH,
     MAX_PARAMS_TAGS_PER_BATCH,
     MAX_TAG_VAL_LENGTH,
-    PENDING_PREFIX,
     RUN_STATUSES,
-    _chunks,
-    _client,
-    _http_env,
-    _multion_version,
-    _nested,
-    _plain,
-    _short_error,
-    _to_float,
-    _unreachable,
-    flatten_config,
-    git_commit,
-    log_artifacts_to_run,
-    metric_history,
-    read_runs,
+    apply_op,
+    get_or_create_experiment,
+    http_env,
+    is_unreachable,
+    mlflow_client,
     resolve_tracking_uri,
+    short_error,
+    tag_experiment_kind,
 )
 
-__all__ = [
-    "TRACKERS",
-    "Tracker",
-    "NullTracker",
-    "NullTrackerConfig",
-    "MlflowTracker",
-    "MlflowTrackerConfig",
-    "build_tracker",
-    "flatten_config",
-    "git_commit",
-    "run_tags",
-    "run_name_of",
-    "EXPERIMENT_KIND",
-    "resolve_tracking_uri",
-    "read_runs",
-    "metric_history",
-    "replay_pending",
-    "log_artifacts_to_run",
-    "PENDING_PREFIX",
-    "RUN_STATUSES",
-]
+
+def _note(message: str) -> None:
+    """One line for the user on stderr, on its own line above a running progress bar."""
+    line = f"multion: {message}"
+    try:
+        from tqdm import tqdm
+
+        tqdm.write(line, file=sys.stderr)
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        print(line, file=sys.stderr, flush=True)
+
+
+def _chunks(items: List[Any], size: int) -> Iterable[List[Any]]:
+    for i in range(0, len(items), size):
+        yield items[i : i + size]
+
+
+def _to_float(value: Any) -> Optional[float]:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
 
 
 # -- trackers ---------------------------------------------------------------------------------
@@ -286,18 +262,18 @@ class MlflowTracker(Tracker):
             raise RuntimeError(f"tracker already has an active run {self._run_id}; call end() first")
         cfg = self.config
         self.tracking_uri, artifact_location = resolve_tracking_uri(cfg.uri)
-        self._client = _client(self.tracking_uri)
-        nested = _nested(params) if params is not None else {}
+        self._client = mlflow_client(self.tracking_uri)
+        nested = plain_config(params) if params is not None else {}
         self._reset_pending()
         try:
             with self._http():
                 run_id = self._start(cfg, nested, params, tags, run_name, parent_run_id, run_id, artifact_location)
         except Exception as e:
-            if not _unreachable(e):
+            if not is_unreachable(e):
                 raise
             raise RuntimeError(
                 f"tracking.uri={self.tracking_uri}: the mlflow server does not answer "
-                f"({_short_error(e)}); start it, fix tracking.uri, or use tracking=none"
+                f"({short_error(e)}); start it, fix tracking.uri, or use tracking=none"
             ) from None
         return run_id
 
@@ -307,7 +283,7 @@ class MlflowTracker(Tracker):
         all_tags = {str(k): str(v) for k, v in (tags or {}).items()}
         sha = git_commit()
         all_tags.setdefault("git_commit", sha)
-        all_tags.setdefault("multion_version", _multion_version())
+        all_tags.setdefault("multion_version", multion_version())
         if sha != "unknown":
             all_tags.setdefault("mlflow.source.git.commit", sha)
         if parent_run_id:
@@ -358,7 +334,7 @@ class MlflowTracker(Tracker):
                 self._log_yaml(nested, "resume/config.yaml" if changed else None)
             return self._run_id
 
-        experiment_id = self._experiment_id(cfg.experiment, artifact_location)
+        experiment_id = get_or_create_experiment(client, cfg.experiment, artifact_location)
         name = cfg.run_name or run_name
         run = client.create_run(experiment_id, tags=self._tag_strings(all_tags), run_name=name)
         self._run_id = run.info.run_id
@@ -382,13 +358,13 @@ class MlflowTracker(Tracker):
         if self._pending and self._file_ok:
             _note(
                 f"mlflow server {self.tracking_uri} still unreachable at the end of run {self._run_id} "
-                f"({self._last_error}); {_describe_ops(self._pending)} are kept in {self._pending_file}. "
+                f"({self._last_error}); {describe_ops(self._pending)} are kept in {self._pending_file}. "
                 f"Upload them later with: python -m multion.train.tracking replay {self._pending_file}"
             )
         elif self._pending:
             _note(
                 f"mlflow server {self.tracking_uri} still unreachable at the end of run {self._run_id} "
-                f"({self._last_error}); {_describe_ops(self._pending)} could not be written to "
+                f"({self._last_error}); {describe_ops(self._pending)} could not be written to "
                 f"{self._pending_file} and are lost"
             )
 
@@ -424,7 +400,7 @@ class MlflowTracker(Tracker):
 
     def log_dict(self, obj: Any, artifact_file: str) -> None:
         self._require_active()
-        self._call({"op": "log_dict", "obj": _plain(obj), "artifact_file": artifact_file})
+        self._call({"op": "log_dict", "obj": plain_value(obj), "artifact_file": artifact_file})
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         self._require_active()
@@ -440,21 +416,6 @@ class MlflowTracker(Tracker):
             raise RuntimeError("MlflowTracker: call start() before logging")
         if self._ended:
             raise RuntimeError(f"MlflowTracker: run {self._run_id} has ended; start() a new run first")
-
-    def _experiment_id(self, name: str, artifact_location: Optional[str]) -> str:
-        client = self._client
-        exp = client.get_experiment_by_name(name)
-        if exp is None:
-            try:
-                return client.create_experiment(name, artifact_location=artifact_location, tags=dict([EXPERIMENT_KIND]))
-            except Exception:  # created concurrently by another process
-                exp = client.get_experiment_by_name(name)
-                if exp is None:
-                    raise
-        if exp.lifecycle_stage == "deleted":
-            client.restore_experiment(exp.experiment_id)
-        tag_experiment_kind(client, exp)
-        return exp.experiment_id
 
     @staticmethod
     def _param_strings(nested: Mapping[str, Any]) -> Dict[str, str]:
@@ -486,13 +447,13 @@ class MlflowTracker(Tracker):
 
     def _http(self, **override: Any):
         cfg = self.config
-        settings = {f: getattr(cfg, f, _HTTP_DEFAULTS[f]) for f in _HTTP_DEFAULTS}
-        return _http_env(self.tracking_uri, {**settings, **override})
+        settings = {f: getattr(cfg, f, HTTP_DEFAULTS[f]) for f in HTTP_DEFAULTS}
+        return http_env(self.tracking_uri, {**settings, **override})
 
     def _pending_path(self, nested: Mapping[str, Any]) -> Path:
         folder = self.config.pending_dir or nested.get("checkpoint_dir") or DEFAULT_PENDING_DIR
         self._artifact_roots = [nested["checkpoint_dir"]] if nested.get("checkpoint_dir") else []
-        return Path(str(folder)).expanduser().resolve() / f"{PENDING_PREFIX}{self._run_id}.jsonl"
+        return pending_file_path(folder, self._run_id)
 
     def _adopt_pending_file(self) -> None:
         """On resume: the calls an earlier process of this run could not send go out first (its
@@ -501,7 +462,7 @@ class MlflowTracker(Tracker):
         if file is None or not file.is_file():
             return
         # Read as untrusted input: only this run's calls, artifacts from its own folders.
-        ops, lines = _read_ops(file, with_lines=True)
+        ops, lines = read_ops(file, with_lines=True)
         roots = [file.parent] + [Path(str(d)).expanduser().resolve() for d in self._artifact_roots]
         check_ops(file, ops, lines, self._run_id, self.tracking_uri, roots)
         ops = [op for op in ops if op.get("op") != "set_terminated"]
@@ -509,12 +470,12 @@ class MlflowTracker(Tracker):
             op["uri"] = self.tracking_uri
         self._pending = ops
         with contextlib.suppress(OSError):
-            _write_ops(file, ops)
+            write_ops(file, ops)
         if ops:
             self._flush()
             if self._pending:
                 _note(
-                    f"mlflow server {self.tracking_uri}: {_describe_ops(self._pending)} of an earlier "
+                    f"mlflow server {self.tracking_uri}: {describe_ops(self._pending)} of an earlier "
                     f"process of run {self._run_id} are still in {file}; sent again with the next calls"
                 )
 
@@ -530,12 +491,12 @@ class MlflowTracker(Tracker):
             return
         try:
             with self._http():
-                _apply_op(self._client, op)
+                apply_op(self._client, op)
         except Exception as e:
-            if not _unreachable(e):
+            if not is_unreachable(e):
                 raise
             self._last_try = time.monotonic()
-            self._last_error = _short_error(e)
+            self._last_error = short_error(e)
             self._keep(op)
             _note(
                 f"mlflow server {self.tracking_uri} unreachable ({self._last_error}); training continues. "
@@ -548,13 +509,11 @@ class MlflowTracker(Tracker):
         if self._pending_file is None or not self._file_ok:
             return
         try:
-            self._pending_file.parent.mkdir(parents=True, exist_ok=True)
-            with open(self._pending_file, "a", encoding="utf-8") as f:
-                f.write(json.dumps(op) + "\n")
+            append_op(self._pending_file, op)
         except (OSError, TypeError, ValueError) as e:
             self._file_ok = False
             _note(
-                f"cannot write the pending file {self._pending_file} ({_short_error(e)}); "
+                f"cannot write the pending file {self._pending_file} ({short_error(e)}); "
                 "the calls the server did not take are kept in memory only"
             )
 
@@ -566,15 +525,15 @@ class MlflowTracker(Tracker):
                 while self._pending:
                     op = self._pending[0]
                     try:
-                        _apply_op(self._client, op)
+                        apply_op(self._client, op)
                     except Exception as e:
-                        if _unreachable(e):
-                            self._last_error = _short_error(e)
+                        if is_unreachable(e):
+                            self._last_error = short_error(e)
                             return
                         # The server answered and refused it: resending cannot help.
                         _note(
                             f"mlflow server {self.tracking_uri} refused a kept {op['op']} call of run "
-                            f"{self._run_id} ({_short_error(e)}); dropped: {json.dumps(op)[:300]}"
+                            f"{self._run_id} ({short_error(e)}); dropped: {json.dumps(op)[:300]}"
                         )
                     self._pending.pop(0)
                     sent += 1
@@ -582,7 +541,7 @@ class MlflowTracker(Tracker):
             self._last_try = time.monotonic()
             if sent and self._pending_file is not None and self._file_ok:
                 with contextlib.suppress(OSError):
-                    _write_ops(self._pending_file, self._pending)
+                    write_ops(self._pending_file, self._pending)
         _note(f"mlflow server {self.tracking_uri} reachable again: sent the {sent} kept call(s) of run {self._run_id}")
 
 
@@ -596,10 +555,10 @@ def check_reachable(cfg: Any = None, timeout_s: float = 5.0) -> None:
     if c.get("name") != "mlflow" or uri.split(":", 1)[0].lower() not in ("http", "https"):
         return
     try:
-        with _http_env(uri, {"http_max_retries": 0, "http_backoff_factor": 0, "http_timeout_s": timeout_s}):
-            _client(uri).search_experiments(max_results=1)
+        with http_env(uri, {"http_max_retries": 0, "http_backoff_factor": 0, "http_timeout_s": timeout_s}):
+            mlflow_client(uri).search_experiments(max_results=1)
     except Exception as e:  # noqa: BLE001 - any answer but a working one
-        reason = _short_error(e) if _unreachable(e) else f"{type(e).__name__}: {_short_error(e)}"
+        reason = short_error(e) if is_unreachable(e) else f"{type(e).__name__}: {short_error(e)}"
         raise RuntimeError(
             f"tracking.uri={uri}: the mlflow server does not answer ({reason}); start it, "
             "fix tracking.uri, or use tracking=none"
@@ -619,42 +578,3 @@ def build_tracker(cfg: Any = None) -> Tracker:
             raise ValueError(f"tracker config needs a 'name' ({', '.join(TRACKERS.names())}); got {overrides}")
         name = overrides["name"]
     return TRACKERS.build(name, TRACKERS.make_config(name, overrides))
-
-
-# -- reading back -----------------------------------------------------------------------------
-
-
-def _main(argv: Optional[Sequence[str]] = None) -> int:
-    import argparse
-
-    parser = argparse.ArgumentParser(
-        prog="python -m multion.train.tracking",
-        description="Upload pending files: the logging calls a run kept while its mlflow server was unreachable.",
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
-    rp = sub.add_parser("replay", help="send a pending file's calls to its run")
-    rp.add_argument("files", nargs="+", help="mlflow_pending_<run id>.jsonl files")
-    rp.add_argument("--uri", default=None, help="tracking URI to send them to (default: the one in the file)")
-    rp.add_argument(
-        "--artifact-root",
-        default=None,
-        help="a folder artifacts may be uploaded from besides the file's own (the run's checkpoint folder)",
-    )
-    args = parser.parse_args(argv)
-    for name in args.files:
-        try:
-            res = replay_pending(name, uri=args.uri, artifact_root=args.artifact_root)
-        except (OSError, ValueError, RuntimeError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 1
-        print(
-            f"uploaded {res['calls']} calls ({res['metrics']} metric values) of run {res['run_id']} to "
-            f"{res['uri']}; the file is now {name}.uploaded"
-        )
-    return 0
-
-
-if __name__ == "__main__":
-    from multion.train import tracking as _tracking  # the package's module, not a second copy
-
-    sys.exit(_tracking._main())
