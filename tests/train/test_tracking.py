@@ -255,6 +255,25 @@ def test_resume_appends_to_the_same_run(store, capsys):
     assert f"mlflow run {'0' * 32} of the checkpoint is not in" in capsys.readouterr().out
 
 
+def test_a_resume_from_an_older_checkpoint_does_not_log_held_points_twice(store):
+    """Killed at step 36 after a checkpoint at 24: the resumed run replays 36 (the same values, a
+    deterministic run) and goes on; each step is held once."""
+    first = _tracker(store, "replay")
+    run_id = first.start(params=NESTED)
+    for step in (12, 24, 36):
+        first.log_metrics({"train/reward": step / 10, "loss/value": -step}, step=step)
+    first.end("KILLED")
+    again = _tracker(store, "replay")
+    again.start(params=NESTED, run_id=run_id)
+    for step in (36, 48):
+        again.log_metrics({"train/reward": step / 10, "loss/value": -step, "eval/success": 0.5}, step=step)
+    again.end()
+    client = _client(store)
+    assert _history(client, run_id, "train/reward") == [(12, 1.2), (24, 2.4), (36, 3.6), (48, 4.8)]
+    assert [s for s, _ in _history(client, run_id, "loss/value")] == [12, 24, 36, 48]
+    assert _history(client, run_id, "eval/success") == [(36, 0.5), (48, 0.5)]  # a key it did not hold
+
+
 def test_parent_run(store):
     parent = _tracker(store, "nested")
     pid = parent.start(params={"sweep": 1})

@@ -277,3 +277,13 @@ def log_artifacts_to_run(uri: str, run_id: str, paths: Sequence[str], artifact_p
     client = mlflow_client(resolve_tracking_uri(uri)[0])
     for path in paths:
         client.log_artifact(run_id, path, artifact_path)
+
+
+def held_steps(client: Any, run: Any) -> Dict[str, int]:
+    """The last step of each metric ``run`` holds (one history read per metric key)."""
+    out: Dict[str, int] = {}
+    for key in run.data.metrics:
+        history = client.get_metric_history(run.info.run_id, key)
+        if history:
+            out[str(key)] = max(int(m.step) for m in history)
+    return out

@@ -73,6 +73,7 @@ from multion.train.tracking.store import (
     RUN_STATUSES,
     apply_op,
     get_or_create_experiment,
+    held_steps,
     http_env,
     is_unreachable,
     mlflow_client,
@@ -218,6 +219,10 @@ class MlflowTracker(Tracker):
         self._ended = False
         self._warned_nonfinite: set = set()
         self.tracking_uri: Optional[str] = None
+        self._held: Dict[str, int] = {}
+        """The last step of each metric a resumed run already held: a resume from a checkpoint older
+        than the run's last logged step (a kill between checkpoints) replays those updates, and a
+        deterministic run logs the same points again; they are not sent twice."""
         self._reset_pending()
 
     # -- properties -------------------------------------------------------------------------
@@ -309,6 +314,7 @@ class MlflowTracker(Tracker):
             self._pending_file = self._pending_path(nested)
             self._adopt_pending_file()  # checked first: a crafted file refuses the resume before anything changes
             client.update_run(self._run_id, status="RUNNING")
+            self._held = held_steps(client, run)
             tag_experiment_kind(client, client.get_experiment(run.info.experiment_id))
             existing = dict(run.data.params)
             new_params = self._param_strings(nested)
@@ -334,6 +340,7 @@ class MlflowTracker(Tracker):
                 self._log_yaml(nested, "resume/config.yaml" if changed else None)
             return self._run_id
 
+        self._held = {}
         experiment_id = get_or_create_experiment(client, cfg.experiment, artifact_location)
         name = cfg.run_name or run_name
         run = client.create_run(experiment_id, tags=self._tag_strings(all_tags), run_name=name)
@@ -380,6 +387,8 @@ class MlflowTracker(Tracker):
             if val is None or not math.isfinite(val):
                 skipped.append(str(key))
                 continue
+            if int(step) <= self._held.get(str(key), -1):
+                continue  # the resumed run holds this point already
             entities.append(Metric(key=str(key), value=val, timestamp=now, step=int(step)))
         new_skipped = sorted(set(skipped) - self._warned_nonfinite)
         if new_skipped:
