@@ -50,8 +50,12 @@ def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
     overrides on top (so ``multion train resume=<ckpt>`` alone continues the same run, and
     ``total_steps=...`` extends it)."""
     from multion.core.registry import config_to_dict
+    from multion.train.checkpoint import check_resumable
+    from multion.train.tracking import is_remote_uri
 
-    base = load_checkpoint("resume", checkpoint)["config"]
+    ckpt = load_checkpoint("resume", checkpoint)
+    check_resumable(ckpt, checkpoint)  # before any env is built
+    base = ckpt["config"]
     new = config_to_dict(cfg)
     for path in _overridden_paths():
         keys = path.split(".")
@@ -68,7 +72,7 @@ def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
     theirs, mine = base.get("tracking") or {}, new.get("tracking") or {}
     named_here = any(p == "tracking" or p.startswith("tracking.") for p in _overridden_paths())
     uri = str(theirs.get("uri") or "")
-    if not named_here and theirs.get("name") == "mlflow" and "://" in uri and not uri.startswith("file:"):
+    if not named_here and theirs.get("name") == "mlflow" and is_remote_uri(uri):
         print(
             f"resume: the checkpoint was tracked at {uri}; this run is tracked as this command says "
             f"({mine.get('name')}, uri {mine.get('uri') or 'local ./mlruns'}); add tracking.uri={uri} to continue there"
@@ -419,7 +423,7 @@ def _resolve_record_init(cfg: DictConfig, ctx: Optional[dict]) -> None:
     from multion.experiments.records import RECORD_INIT, record_init_weights
 
     spec = cfg.get("init_from")
-    if spec and str(spec).startswith(RECORD_INIT):
+    if spec and str(spec).startswith(RECORD_INIT) and not cfg.get("resume"):  # a resume has its weights
         cfg.init_from = record_init_weights(str(spec), _record_name_of(cfg, ctx)[0])
         print(f"init_from={spec}: {cfg.init_from}")
 

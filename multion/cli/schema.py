@@ -359,7 +359,7 @@ OUTPUT_KEYS = {
     "eval": [("out", "file")],
     "plot": [("out", "file")],
     "video": [("out", "file"), ("strip", "file")],
-    "probe": [("out", "file")],
+    "probe": [("out", "file"), ("json_out", "file")],
     "table": [("out_dir", "folder")],
 }
 

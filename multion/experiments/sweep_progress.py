@@ -5,12 +5,12 @@ stop / resume / requeue machinery)."""
 from __future__ import annotations
 
 import json
-import math
 import re
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 from multion.experiments.sweep_files import SWEEP_FILE, read_info, resume_hint
+from multion.train.config import PPOConfig, TrainConfig, planned_env_steps
 
 # -- the state of a sweep (multion sweep_status) -----------------------------------------------------
 _CKPT = re.compile(r"ckpt_(\d+)\.pt")
@@ -26,14 +26,14 @@ def checkpoint_progress(path: Path) -> Optional[Dict[str, Any]]:
         return None
     c = ckpt["config"]
     world = int(ckpt.get("world_size", 1) or 1)
-    spu = int((c.get("ppo") or {}).get("num_steps", 128)) * int(ckpt.get("num_envs", c.get("num_envs", 16))) * world
+    num_envs = int(ckpt.get("num_envs", c.get("num_envs", TrainConfig.num_envs)))
+    spu = int((c.get("ppo") or {}).get("num_steps", PPOConfig.num_steps)) * num_envs * world
     total = int(c.get("total_steps", 0))
-    planned = max(1, math.ceil(total / spu)) * spu if spu else total
     return {
         "step": int(ckpt["env_steps"]),
-        "planned": planned,
+        "planned": planned_env_steps(total, spu) if spu else total,
         "steps_per_update": spu,
-        "checkpoint_every": int(c.get("checkpoint_every", 10) or 10),
+        "checkpoint_every": int(c.get("checkpoint_every") or TrainConfig.checkpoint_every),
     }
 
 
@@ -105,7 +105,7 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
             target = total_steps_of(job_grid)
             if target is not None and prog["steps_per_update"]:  # the grid's budget (sweep_extend raises it)
                 spu = prog["steps_per_update"]
-                row["planned"] = max(1, math.ceil(target / spu)) * spu
+                row["planned"] = planned_env_steps(target, spu)
         earlier = earlier_budget(rec, job_grid)
         if holder is not None:
             row["state"] = "running"

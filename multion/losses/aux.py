@@ -66,16 +66,17 @@ class _LinearHeadLoss(AuxLoss):
     def num_classes(self) -> int:
         return int(self.cfg.num_bins)
 
-    def check_observation_space(self, space) -> None:
-        """The head's classes must be the label sensor's (its Box runs from -1, unseen, to the last bin)."""
+    def check_observation_space(self, space, key: str) -> None:
+        """The head's classes must be the label sensor's (its Box runs from -1, unseen, to the last
+        bin); a loss whose classes are fixed (``observed``) has nothing to configure."""
         box = space.spaces.get(self.label_key)
-        if box is None:
+        if box is None or not hasattr(self.cfg, "num_bins"):
             return  # check_required_sensors names a missing sensor
         classes = int(np.max(box.high)) + 1
         if classes != self.num_classes:
             raise ValueError(
-                f"loss.aux.{self.uuid}.num_bins={self.num_classes} is invalid: the {self.label_key} sensor gives "
-                f"{classes} classes (labels 0..{classes - 1}); set loss.aux.{self.uuid}.num_bins={classes}"
+                f"{key}.num_bins={self.num_classes} is invalid: the {self.label_key} sensor gives "
+                f"{classes} classes (labels 0..{classes - 1}); set {key}.num_bins={classes}"
             )
 
     def forward(self, features: torch.Tensor, obs: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Logs]:

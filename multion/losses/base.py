@@ -53,9 +53,10 @@ class AuxLoss(nn.Module):
         """The configured weight (``cfg.weight``); apply ``weight_at`` for the schedule."""
         return float(self.cfg.weight)
 
-    def check_observation_space(self, space: Any) -> None:
-        """Raise ``ValueError`` naming this loss's config key when the labels of the env's
-        ``space`` (a ``gymnasium.spaces.Dict``) do not fit it; called before the first step."""
+    def check_observation_space(self, space: Any, key: str) -> None:
+        """Raise ``ValueError`` naming this loss's config section ``key`` (``loss.aux.direction``)
+        when the labels of the env's ``space`` (a ``gymnasium.spaces.Dict``) do not fit it; called
+        before the first step."""
 
     def forward(self, features: torch.Tensor, obs: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Logs]:
         """Loss on M steps: ``features`` (M, H) float, ``obs`` a dict of (M, ...) tensors.

@@ -139,12 +139,13 @@ def chain_base(cfg: Dict[str, Any]) -> Dict[str, Any]:
     return base
 
 
-def planned_steps(cfg: Dict[str, Any]) -> int:
-    """Env steps a one-rank stage runs (``Trainer.planned_steps``)."""
-    from multion.train.config import planned_env_steps
+def planned_steps(cfg: Dict[str, Any], world_size: int = 1) -> int:
+    """Env steps a stage runs on ``world_size`` ranks (``Trainer.planned_steps``)."""
+    from multion.train.config import PPOConfig, TrainConfig, planned_env_steps
 
     ppo = cfg.get("ppo") or {}
-    return planned_env_steps(cfg["total_steps"], int(ppo.get("num_steps", 128)) * int(cfg.get("num_envs", 16)))
+    per_update = int(ppo.get("num_steps", PPOConfig.num_steps)) * int(cfg.get("num_envs", TrainConfig.num_envs))
+    return planned_env_steps(cfg["total_steps"], per_update * int(world_size))
 
 
 def stage_dir(chain_dir: str, stages: List[Dict[str, Any]], i: int) -> str:
@@ -170,7 +171,7 @@ def run_chain(
     configs = stage_configs(base)
     stages = list(base["stages"])
     first = int(cfg.get("stage") or 0) if resume else 0
-    offsets = [sum(planned_steps(c) for c in configs[:i]) for i in range(len(configs))]
+    offsets = [0] * len(configs)  # each stage's first env step, set once its trainer knows the ranks
     run_id = None
     trainer = result = None
     history: List[Dict[str, Any]] = []
@@ -191,7 +192,9 @@ def run_chain(
                 f"({c['init_from']}), {planned_steps(c)} env steps"
             )
         trainer = Trainer(c, tags=tags, parent_run_id=parent_run_id)
-        if i > first:  # the stage before ran here: its own planned steps (all ranks together)
+        if i == first:  # the stages before, on this run's ranks
+            offsets[i] = sum(planned_steps(b, trainer.dist.world_size) for b in configs[:i])
+        else:  # the stage before ran here: its own planned steps (all ranks together)
             offsets[i] = offsets[i - 1] + prev_planned
         trainer.step_offset = offsets[i]
         prev_planned = trainer.planned_steps

@@ -117,6 +117,15 @@ def _refused_globals(path: str) -> List[str]:
     return sorted(set(held) - allowed)
 
 
+def check_resumable(ckpt: Dict[str, Any], path: str) -> None:
+    """Refuse to resume from a weights file (fp16 weights and config only), naming ``init_from=``."""
+    if ckpt.get("weights_only"):
+        raise ValueError(
+            f"checkpoint {path} is a weights file (no optimizer, step count or envs): it cannot be "
+            f"resumed; start from it with init_from={path}"
+        )
+
+
 #: Most bytes a checkpoint's pickle (``data.pkl``: everything but the tensors' data) may hold.  A
 #: multion checkpoint's is under 100 KB (config, RNG and env states); millions of small objects
 #: would take GBs of memory to unpickle.

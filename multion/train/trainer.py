@@ -50,6 +50,7 @@ from multion.train.acting import PolicyActor, resolve_device
 from multion.train.checkpoint import (
     CHECKPOINT_FORMAT,
     acquire_checkpoint_lock,
+    check_resumable,
     load_checkpoint_file,
     release_checkpoint_lock,
 )
@@ -147,7 +148,7 @@ class Trainer:
             self.aux_losses[key] = cls(
                 AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg), self.agent.hidden_size
             )
-            self.aux_losses[key].check_observation_space(self.env.single_observation_space)
+            self.aux_losses[key].check_observation_space(self.env.single_observation_space, f"loss.aux.{key}")
         self.init_info: Optional[Dict[str, Any]] = None  # what init_from loaded (weights only)
         if cfg.init_from and not cfg.resume:  # a resumed run's checkpoint holds its weights
             from multion.train.weights import apply_init, observation_shapes
@@ -408,11 +409,11 @@ class Trainer:
         path = os.path.join(self.checkpoint_dir, name or f"ckpt_{self.update:06d}.pt")
         with atomic_path(path, "checkpoint") as tmp:  # a kill or a full disk never leaves a broken one
             torch.save(self.state_dict(ranks), tmp)
+        self.last_checkpoint = path  # whole on disk: a failure from here on keeps it
         latest = os.path.join(self.latest_dir or self.checkpoint_dir, "latest.pt")
         if os.path.abspath(path) != os.path.abspath(latest):
             with atomic_path(latest, "checkpoint") as tmp:
                 shutil.copyfile(path, tmp)
-        self.last_checkpoint = path
         self._prune_checkpoints()
         return path
 
@@ -434,11 +435,7 @@ class Trainer:
 
     def load_checkpoint(self, path: str) -> None:
         ckpt = load_checkpoint_file(path)
-        if ckpt.get("weights_only"):
-            raise ValueError(
-                f"checkpoint {path} is a weights file (no optimizer, step count or envs): it cannot be "
-                f"resumed; start from it with init_from={path}"
-            )
+        check_resumable(ckpt, path)
         want = self.agent_name
         if ckpt["agent_name"] != want:
             raise ValueError(f"checkpoint {path} holds agent {ckpt['agent_name']!r}, this run trains {want!r}")

@@ -164,6 +164,7 @@ CASES = [
     ("probe no checkpoints", "probe", ["checkpoints=[]"], "checkpoints"),
     ("probe fraction", "probe", ["checkpoints=[a.pt]", "train_fraction=1.5"], "train_fraction"),
     ("probe num_episodes 0", "probe", ["checkpoints=[a.pt]", "num_episodes=0"], "num_episodes"),
+    ("probe json unwritable", "probe", ["checkpoints=[a.pt]", "json_out=/proc/m/p.json"], "json_out=/proc/m/p"),
     ("table format", "table", ["aux_losses", "format=html"], "format"),
     ("table without mlflow", "table", ["aux_losses", "tracking=none"], "tracking"),
     ("plot window 0", "plot", ["aux_losses", "window=0"], "window"),

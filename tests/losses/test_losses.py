@@ -213,14 +213,14 @@ def test_num_bins_other_than_the_sensors_classes_is_refused_before_training(name
     from gymnasium import spaces
 
     space = spaces.Dict({key: spaces.Box(-1, classes - 1, (1,), dtype="int64")})
-    build(name, num_bins=classes).check_observation_space(space)  # the default: fits
-    build("observed").check_observation_space(spaces.Dict({"observed_label": spaces.Box(0, 1, (1,), "int64")}))
+    build(name, num_bins=classes).check_observation_space(space, f"loss.aux.{name}")  # the default: fits
+    build("observed").check_observation_space(spaces.Dict({"observed_label": spaces.Box(0, 2, (1,), "int64")}), "x")
     with pytest.raises(
         ValueError,
         match=rf"loss.aux.{name}.num_bins=5 is invalid: the {key} sensor gives "
         rf"{classes} classes \(labels 0..{classes - 1}\); set loss.aux.{name}.num_bins={classes}",
     ):
-        build(name, num_bins=5).check_observation_space(space)
+        build(name, num_bins=5).check_observation_space(space, f"loss.aux.{name}")
 
 
 def test_weight_schedule():

@@ -397,3 +397,14 @@ def test_trainer_names_its_run(store, tmp_path):
         assert run.info.run_name == want
         assert "diag/explained_variance" in run.data.metrics and "diag/clip_factor" in run.data.metrics
     assert client.get_experiment_by_name("named").tags["mlflow.experimentKind"] == "custom_model_development"
+
+
+def test_which_stores_are_remote():
+    """A checkpoint naming a remote store is not resumed into it unless the command says so; a
+    folder or a database file of this machine is local (``multion train resume=``)."""
+    from multion.train.tracking import is_remote_uri
+
+    for uri in ("http://host:5000", "https://x.org/mlflow", "postgresql://u@db/mlflow", "databricks://p"):
+        assert is_remote_uri(uri), uri
+    for uri in ("", None, "./mlruns", "/abs/mlruns", "file:///tmp/mlruns", "sqlite:///runs.db", "SQLITE:///a.db"):
+        assert not is_remote_uri(uri), uri

@@ -21,7 +21,13 @@ from multion.train.tracking.naming import git_commit, job_run_name, run_name_of,
 from multion.train.tracking.params import flatten_config
 from multion.train.tracking.pending import PENDING_PREFIX, PendingFileError, replay_pending
 from multion.train.tracking.readers import metric_history, read_runs
-from multion.train.tracking.store import EXPERIMENT_KIND, RUN_STATUSES, log_artifacts_to_run, resolve_tracking_uri
+from multion.train.tracking.store import (
+    EXPERIMENT_KIND,
+    RUN_STATUSES,
+    is_remote_uri,
+    log_artifacts_to_run,
+    resolve_tracking_uri,
+)
 from multion.train.tracking.tracker import (
     TRACKERS,
     MlflowTracker,
@@ -34,6 +40,7 @@ from multion.train.tracking.tracker import (
 )
 
 __all__ = [
+    "is_remote_uri",
     "TRACKERS",
     "Tracker",
     "NullTracker",

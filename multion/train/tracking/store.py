@@ -115,6 +115,17 @@ HTTP_DEFAULTS = {"http_max_retries": 2, "http_backoff_factor": 1, "http_timeout_
 """The ``http_*`` settings of ``MlflowTrackerConfig`` by default (``None`` there = mlflow's own)."""
 
 
+#: URI schemes of stores on this machine: a plain path, ``file:``, ``sqlite:`` (a database file).
+LOCAL_SCHEMES = ("", "file", "sqlite")
+
+
+def is_remote_uri(uri: Optional[str]) -> bool:
+    """Whether ``uri`` names a store elsewhere (an mlflow server, a database server), not a folder
+    or a database file of this machine."""
+    raw = str(uri or "").strip()
+    return "://" in raw and raw.split(":", 1)[0].lower() not in LOCAL_SCHEMES
+
+
 def _is_http(tracking_uri: Optional[str]) -> bool:
     return bool(tracking_uri) and tracking_uri.split(":", 1)[0].lower() in ("http", "https")
 
