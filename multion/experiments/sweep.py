@@ -90,18 +90,24 @@ class SweepCallback(Callback):
     """Parent mlflow run of a multirun (see the module doc)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        from multion.core.registry import config_to_dict
-        from multion.experiments import sweep_state
-        from multion.train.tracking import NullTracker, build_tracker
-
         sweep_dir = _sweep_dir(config)
         grid = _grid(config)
         try:
-            previous = sweep_state.previous_sweep(sweep_dir, grid)  # sweep_resume=: its sweep.json, checked
+            self._start_sweep(config, sweep_dir, grid)
         except ValueError as e:
             # Hydra turns a callback's exception into a warning and launches the jobs anyway; a
             # SystemExit (not an Exception) stops the sweep here, and the CLI prints it as one line.
             raise SystemExit(str(e)) from None
+        except Exception as e:  # noqa: BLE001 - no job runs unrecorded
+            first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+            raise SystemExit(f"the sweep in {sweep_dir} could not start ({type(e).__name__}: {first})") from None
+
+    def _start_sweep(self, config: DictConfig, sweep_dir: Path, grid: List[List[str]]) -> None:
+        from multion.core.registry import config_to_dict
+        from multion.experiments import sweep_state
+        from multion.train.tracking import NullTracker, build_tracker
+
+        previous = sweep_state.previous_sweep(sweep_dir, grid)  # sweep_resume=: its sweep.json, checked
         sweep_dir.mkdir(parents=True, exist_ok=True)
         (sweep_dir / JOBS_DIR).mkdir(exist_ok=True)
         name = previous["sweep"] if previous else sweep_name_of(config)

@@ -408,3 +408,26 @@ def test_which_stores_are_remote():
         assert is_remote_uri(uri), uri
     for uri in ("", None, "./mlruns", "/abs/mlruns", "file:///tmp/mlruns", "sqlite:///runs.db", "SQLITE:///a.db"):
         assert not is_remote_uri(uri), uri
+
+
+def _open_store(uri: str, barrier) -> str:
+    from multion.train.tracking.store import mlflow_client, resolve_tracking_uri
+
+    tracking_uri, _ = resolve_tracking_uri(uri)
+    barrier.wait()  # every process opens the new store at the same moment
+    client = mlflow_client(tracking_uri)
+    return str(len(client.search_experiments()))
+
+
+@pytest.mark.slow  # four processes importing mlflow: about a minute
+def test_processes_opening_one_new_store_at_once_all_succeed(tmp_path):
+    """Two sweeps started together in one folder both create ./mlruns' tables (mlflow does it on
+    open); the lock beside the database serialises that ("table ... already exists" otherwise)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("spawn")
+    barrier = ctx.Manager().Barrier(4)
+    with ProcessPoolExecutor(4, mp_context=ctx) as pool:
+        found = list(pool.map(_open_store, [str(tmp_path / "mlruns")] * 4, [barrier] * 4))
+    assert found == ["1"] * 4  # each sees the store whole: its Default experiment

@@ -95,7 +95,8 @@ def mlflow_client(tracking_uri: str):
             warnings.simplefilter("ignore", SADeprecationWarning)
         except ImportError:  # pragma: no cover - sqlalchemy ships with mlflow
             pass
-        client = MlflowClient(tracking_uri=tracking_uri)  # opens (and migrates) the store
+        with _sqlite_init_lock(tracking_uri):
+            client = MlflowClient(tracking_uri=tracking_uri)  # opens (and migrates) the store
         try:
             from sqlalchemy.orm import configure_mappers
 
@@ -103,6 +104,25 @@ def mlflow_client(tracking_uri: str):
         except Exception:  # pragma: no cover - best effort; real errors surface on use
             pass
     return client
+
+
+@contextlib.contextmanager
+def _sqlite_init_lock(tracking_uri: str):
+    """Hold an exclusive lock beside a sqlite store while it is opened: mlflow creates a new store's
+    tables on open, and two processes opening one new store at once (two sweeps started together)
+    would both create them ("table ... already exists")."""
+    if not tracking_uri.startswith("sqlite:///"):
+        yield
+        return
+    import fcntl
+
+    db = Path(tracking_uri[len("sqlite:///") :].partition("?")[0])
+    with open(db.with_name(f".{db.name}.lock"), "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 # -- a tracking server that goes away ---------------------------------------------------------
