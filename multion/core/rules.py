@@ -25,6 +25,17 @@ def _finite(v: Any) -> bool:
     return v == v and v not in (float("inf"), float("-inf"))
 
 
+def require_finite(cfg: Any, keys: Sequence[str], section: str) -> None:
+    """Raise ``ValueError`` naming ``<section>.<key>`` for the first of ``keys`` whose value in
+    ``cfg`` (attributes) is not a finite number (NaN, inf, text, a bool)."""
+    import numpy as np
+
+    for key in keys:
+        v = getattr(cfg, key)
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v):
+            raise ValueError(f"{section}.{key}={v!r} is invalid; valid: a finite number")
+
+
 #: (check, what is valid) by rule name.
 RULES: Dict[str, Tuple[Callable[[Any], bool], str]] = {
     ">=0": (lambda v: _int(v) and v >= 0, "an integer >= 0"),

@@ -101,7 +101,7 @@ def detect_floor_levels(vertices: np.ndarray, faces: np.ndarray) -> List[Tuple[f
         h = float(np.average(y[sel], weights=a[sel]))
         if levels and h < levels[-1][0] + MIN_LEVEL_GAP:
             continue
-        if caster.covered_share(np.flatnonzero(up)[sel]) > 0.5:
+        if levels and caster.covered_share(np.flatnonzero(up)[sel]) > 0.5:  # the lowest is the ground
             continue  # no headroom: the top of a ceiling slab under the next floor, not a floor
         near = np.abs(y - h) <= FLOOR_BIN
         levels.append((h, float(a[near].sum())))

@@ -27,6 +27,7 @@ from typing import Optional, Tuple
 import numpy as np
 from scipy import ndimage
 
+from multion.core.rules import require_finite
 from multion.sim.scene import Scene, SceneError
 
 # A downward ray may hit the floor this far below ``floor_height`` (mesh noise, slanted floors).
@@ -48,13 +49,8 @@ class NavigationConfig:
 def validate_navigation_config(cfg: NavigationConfig) -> None:
     """Raise ``ValueError`` naming the key (``navigation.<field>``), its value and the valid range if
     ``cfg`` is unusable (NaN and infinite lengths included)."""
-
-    def finite(v) -> bool:
-        return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
-
-    for key in ("agent_radius", "cell_size", "agent_height", "forward_step", "turn_angle", "step_height"):
-        if not finite(getattr(cfg, key)):
-            raise ValueError(f"navigation.{key}={getattr(cfg, key)!r} is invalid; valid: a finite number")
+    lengths = ("agent_radius", "cell_size", "agent_height", "forward_step", "turn_angle", "step_height")
+    require_finite(cfg, lengths, "navigation")
     if not cfg.agent_radius > 0:
         raise ValueError(f"navigation.agent_radius must be > 0 (metres), got {cfg.agent_radius}")
     if not (cfg.cell_size > 0 and cfg.cell_size <= cfg.agent_radius):

@@ -36,6 +36,7 @@ from typing import Dict, List, Sequence, Tuple
 
 import numpy as np
 
+from multion.core.rules import require_finite
 from multion.sim.navigation import NavGrid
 from multion.sim.oracle_kernels import crop_kernel, seen_kernel
 from multion.sim.oracle_labels import crop_labels, num_distance_bins
@@ -80,10 +81,7 @@ class OracleMapConfig:
 def validate_oracle_config(cfg: OracleMapConfig) -> None:
     """Raise ``ValueError`` naming the key (``oracle.<field>``), its value and the valid range if
     ``cfg`` is unusable (NaN and infinite values included)."""
-    for key in ("cell_size", "fov", "view_range"):
-        v = getattr(cfg, key)
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v):
-            raise ValueError(f"oracle.{key}={v!r} is invalid; valid: a finite number")
+    require_finite(cfg, ("cell_size", "fov", "view_range"), "oracle")
     if not cfg.cell_size > 0:
         raise ValueError(f"oracle.cell_size must be > 0 (metres), got {cfg.cell_size}")
     if not (_is_int(cfg.crop_size) and cfg.crop_size >= 3):

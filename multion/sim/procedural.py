@@ -24,6 +24,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from multion.core.registry import config_to_dict
+from multion.core.rules import SPLITS
 from multion.sim.scene import (
     PATTERN_CHECKER,
     PATTERN_NOISE,
@@ -36,7 +37,6 @@ from multion.sim.scene import (
     SceneSource,
 )
 
-SPLITS = ("train", "val", "test")
 #: Seeds per split; split ``s`` uses seeds ``[i * SEEDS_PER_SPLIT, (i + 1) * SEEDS_PER_SPLIT)``.
 SEEDS_PER_SPLIT = 1_000_000
 #: Height of a doorway's opening; a lintel closes the wall above it.

@@ -29,6 +29,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from multion.core.rules import require_finite
 from multion.metrics.base import EpisodeStats
 from multion.sim.episodes import Episode, leg_lengths
 from multion.sim.navigation import GeodesicField
@@ -83,10 +84,7 @@ class MultiONTask:
 
     def __init__(self, cfg: TaskConfig, sim: Simulator, oracle_cfg: Optional[OracleMapConfig] = None):
         rewards = ("slack_reward", "success_reward", "distance_reward_scale")  # wrong_found_penalty: below
-        for key in ("success_distance", *rewards):
-            v = getattr(cfg, key)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v):
-                raise ValueError(f"task.{key}={v!r} is invalid; valid: a finite number")
+        require_finite(cfg, ("success_distance", *rewards), "task")
         if cfg.success_distance <= 0:
             raise ValueError(f"task.success_distance must be > 0, got {cfg.success_distance}")
         if cfg.max_steps < 1:

@@ -20,6 +20,7 @@ import numpy as np
 from multion.agents.gru import GRU_IMPLS
 from multion.core.precision import PRECISIONS
 from multion.core.rules import check_rules, one_of
+from multion.sim.env_config import ENV_WORLD_KEYS
 from multion.train.distributed import DistributedConfig
 
 
@@ -147,7 +148,7 @@ TRAIN_RULES = [
 ]
 
 #: The world's keys of a composed train config: typed by ``EnvConfig``, not here.
-ENV_KEYS = ("scene", "simulator", "renderer", "sensors", "metrics", "navigation", "task", "oracle", "dataset")
+ENV_KEYS = (*ENV_WORLD_KEYS, "dataset")
 
 
 def _no_map() -> Dict[str, Any]:
