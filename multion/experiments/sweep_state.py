@@ -32,7 +32,6 @@ the periodic ``ckpt_*.pt`` for the recent steps/s) and its checkpoint lock (a li
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import signal
@@ -46,7 +45,6 @@ from typing import Any, Dict, List, Optional, Tuple
 from multion.experiments.sweep_files import (
     DEFAULT_ROOT,
     EXTEND_KEY,
-    JOBS_DIR,
     RESUME_KEY,
     SWEEP_FILE,
     command_line,
@@ -58,6 +56,7 @@ from multion.experiments.sweep_files import (
     resolve_sweep,
     resume_hint,
     without_resume_args,
+    write_job_record,
 )
 from multion.experiments.sweep_progress import checkpoint_progress
 
@@ -486,7 +485,7 @@ def after_record(ctx: Dict[str, Any], rec: Dict[str, Any]) -> None:
         return
     signum = STATE.requeue
     rec["requeued"] = True
-    job_record_path(ctx["sweep_dir"], ctx["job"]).write_text(json.dumps(rec, indent=2, default=str))
+    write_job_record(ctx["sweep_dir"], ctx["job"], rec)
     print(
         f"job {ctx['job']}: {signal_name(signum)} (time limit or preemption): checkpoint written at step "
         f"{rec.get('step')}; requeued",
@@ -495,7 +494,7 @@ def after_record(ctx: Dict[str, Any], rec: Dict[str, Any]) -> None:
     reason = requeue(signum)
     rec["requeued"] = False
     rec["error"] = f"stopped by {signal_name(signum)} and not requeued: {reason}"
-    job_record_path(ctx["sweep_dir"], ctx["job"]).write_text(json.dumps(rec, indent=2, default=str))
+    write_job_record(ctx["sweep_dir"], ctx["job"], rec)
 
 
 def job_ended(config: Any) -> None:
@@ -523,8 +522,7 @@ def job_ended(config: Any) -> None:
         "signal": signal_name(signum),
         "error": f"stopped by {signal_name(signum)} outside training",
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(rec, indent=2))
+    write_job_record(sweep_dir, num, rec)
     after_record({"sweep_dir": sweep_dir, "job": num}, rec)
 
 
@@ -538,8 +536,6 @@ def record_job(
 ) -> str:
     """Write a job's outcome into the sweep directory (read by ``SweepCallback.on_multirun_end``);
     returns the status recorded (a job stopped by a signal: STOPPED, whatever ``status`` said)."""
-    d = Path(ctx["sweep_dir"]) / JOBS_DIR
-    d.mkdir(parents=True, exist_ok=True)
     status, stop = job_outcome(status, error)  # stopped by a signal: STOPPED, at its step
     rec: Dict[str, Any] = {
         "job": ctx["job"],
@@ -556,6 +552,6 @@ def record_job(
         rec["summary"] = summary
     if note:
         rec["note"] = note
-    (d / f"{ctx['job']:04d}.json").write_text(json.dumps(rec, indent=2, default=str))
+    write_job_record(ctx["sweep_dir"], ctx["job"], rec)
     after_record(ctx, rec)  # a submitit job stopped by its time-limit / preemption signal is requeued here
     return status
