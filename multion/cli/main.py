@@ -242,12 +242,12 @@ def _run(cmd: str, args: List[str]) -> None:
     from multion.cli.overrides import check
     from multion.cli.schema import ConfigError
 
-    try:
-        check(cmd, args)
-    except ValueError as e:
-        raise ConfigError(str(e)) from None
     module, func, _ = COMMANDS[cmd]
     fn: Callable = getattr(importlib.import_module(module), func)
+    try:
+        check(cmd, args, task_function=fn, config_path=CONFIG_PATH)  # also what Hydra would run or touch
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     errors: List[BaseException] = []
 
     @functools.wraps(fn)

@@ -1,19 +1,46 @@
-"""Check the command line's config-group choices before Hydra composes anything.
+"""Check a command line before Hydra composes anything or runs it (``check``).
 
-Hydra answers an unknown option of a config group with "Could not load 'loss/aux/directoin'"
-and no list of what exists; for a sweep it says so only when it reaches that job.  ``check``
-reads every group override of the command line — plain (``agent=no_map``), list
+Config-group choices.  Hydra answers an unknown option of a config group with "Could not load
+'loss/aux/directoin'" and no list of what exists; for a sweep it says so only when it reaches that
+job.  ``check`` reads every group override of the command line — plain (``agent=no_map``), list
 (``loss/aux=[direction,distance]``) and sweeps (``loss/aux=[],[observed]``,
 ``agent=no_map,oracle_map``) — and raises one ``ValueError`` naming the bad value, the group, its
 valid options and the closest match, before any job starts.
+
+What a user may set under ``hydra.*``.  Hydra acts on its own node before the command starts: it
+instantiates ``hydra.callbacks`` and the launcher and sweeper ``_target_``s, exports
+``hydra.job.env_set`` to the jobs' processes, builds the ``hydra.job_logging`` handlers (a
+``FileHandler`` opens its file, ``mode: w`` empties it) and unpickles ``--experimental-rerun``.  So
+an override on the command line, a config file of the user's (a preset or other group option under
+``--config-dir`` / ``--config-path``, the ``--config-name`` file there) and a
+``hydra.sweeper.params`` entry (an override of each job) may set there only what the project's
+configs and docs use: ``HYDRA_SETTINGS`` (keys, with their valid values) and ``HYDRA_CHOICES``
+(options of Hydra's config groups).  Everything else under ``hydra.*`` is refused, with one
+``ValueError`` naming the key, where it came from (the override or the file) and what is allowed.
+
+Where the user's search path holds configs of its own (``--config-dir``, ``--config-path``), the
+command's config is composed as Hydra will compose it (the files, with the command line's group
+choices, packaged options included) and its ``hydra`` node is compared with the packaged default of
+the command, composed with the same ``hydra/*`` choices: every leaf added or changed must be a
+``HYDRA_SETTINGS`` key with a valid value.  In a multirun each value of a group sweep (command line
+or ``hydra.sweeper.params``) whose job composes a file of the user's is composed and compared the
+same way, as that job will be.  Without such a folder every file is the package's own (held to the
+same list by tests/cli/test_hydra_allow_list.py) and only the overrides need checking.
 """
 
 from __future__ import annotations
 
 import contextlib
 import difflib
+import io
 import os
-from typing import Any, List, Optional, Sequence
+from dataclasses import dataclass
+from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple
+
+#: The commands' configs (``configs/``, installed as ``multion.configs``).
+PACKAGED_CONFIGS = "pkg://multion.configs"
+#: The one Hydra callback a user config may name: multion's sweep bookkeeping (``configs/train.yaml``).
+SWEEP_CALLBACK = "multion.experiments.sweep.SweepCallback"
 
 
 def _values(override) -> List[str]:
@@ -44,186 +71,566 @@ def _selections(override) -> List[List[str]]:
     return [[str(x) for x in item] for item in items if isinstance(item, (list, tuple))]
 
 
-def config_dir_of(args: Sequence[str]) -> Optional[str]:
-    """The ``--config-dir`` / ``-cd`` folder of a command line (``None``: none)."""
-    for i, a in enumerate(args):
-        if a in ("--config-dir", "-cd") and i + 1 < len(args):
-            return args[i + 1]
-        if a.startswith("--config-dir="):
-            return a.split("=", 1)[1]
-    return None
+# ----------------------------------------------------------------------------- the allow-list
 
 
-def _override_args(args: Sequence[str]) -> List[str]:
-    """The ``key=value`` overrides of a command line (not the options or their values)."""
-    out, skip = [], False
-    for a in args:
-        if skip:
-            skip = False
-            continue
-        if a in (
-            "--config-dir",
-            "-cd",
-            "--config-path",
-            "-cp",
-            "--config-name",
-            "-cn",
-            "--package",
-            "-p",
-            "--info",
-            "-i",
-            "--cfg",
-            "-c",
-            "--experimental-rerun",
-        ):
-            skip = a not in ("--info", "-i")  # --info takes an optional value; never an override
-            continue
-        if "=" in a and not a.startswith("-"):
-            out.append(a)
-    return out
+def _scalar(v: Any) -> bool:
+    return v is None or isinstance(v, (str, int, float, bool))
 
 
-@contextlib.contextmanager
-def _loader(config_module: str, config_dir: Optional[str]):
-    """Hydra's config loader for the command's search path (the package's configs, and the
-    ``--config-dir`` folder ahead of them, as Hydra's app builds it)."""
-    from hydra._internal.hydra import Hydra
-    from hydra._internal.utils import create_config_search_path
+def _flag(v: Any) -> bool:
+    return v is None or isinstance(v, bool)
+
+
+def _folder_name(v: Any) -> bool:
+    """``null`` or one folder name: Hydra writes config.yaml, hydra.yaml and overrides.yaml there, so
+    not ``.`` (the run folder itself), ``..`` or a path (``/home/me``) that would overwrite others."""
+    return v is None or (isinstance(v, str) and v not in ("", ".", "..") and "/" not in v and os.sep not in v)
+
+
+def _logger_names(v: Any) -> bool:
+    return isinstance(v, (bool, str)) or (isinstance(v, list) and all(isinstance(x, str) for x in v))
+
+
+def _lines(v: Any) -> bool:
+    return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+
+def _run_mode(v: Any) -> bool:
+    return v is None or str(v).rsplit(".", 1)[-1] in ("RUN", "MULTIRUN")
+
+
+@dataclass(frozen=True)
+class Setting:
+    """A key under ``hydra.`` that a user may set: its path below ``hydra`` (``*``: any one key), what
+    a valid value is, and whether a config file may set it (``False``: only an override typed on the
+    command line, for options that are shell lines or raw scheduler options)."""
+
+    path: Tuple[str, ...]
+    valid: str
+    ok: Callable[[Any], bool]
+    in_files: bool = True
+
+    @property
+    def name(self) -> str:
+        return "hydra." + ".".join("<key>" if p == "*" else p for p in self.path)
+
+    def matches(self, path: Tuple[str, ...]) -> bool:
+        return len(path) == len(self.path) and all(p in ("*", k) for p, k in zip(self.path, path))
+
+
+#: Options of the joblib launcher (``hydra/launcher=joblib``) a user may set: how many jobs run at once
+#: and how joblib schedules them (docs/experiments.md); not its memmap folder options.
+JOBLIB_OPTIONS = ("n_jobs", "backend", "prefer", "require", "verbose", "timeout", "pre_dispatch", "batch_size")
+#: Options of the submitit launchers (``hydra/launcher=slurm|local``) a user may set: the resources and
+#: limits of each job (docs/scaling_out.md, configs/hydra/launcher/slurm.yaml).
+SUBMITIT_OPTIONS = (
+    "partition",
+    "account",
+    "qos",
+    "constraint",
+    "comment",
+    "exclude",
+    "gres",
+    "nodes",
+    "tasks_per_node",
+    "gpus_per_node",
+    "gpus_per_task",
+    "cpus_per_task",
+    "cpus_per_gpu",
+    "mem_gb",
+    "mem_per_gpu",
+    "mem_per_cpu",
+    "timeout_min",
+    "array_parallelism",
+    "max_num_timeout",
+    "signal_delay_s",
+    "name",
+)
+
+#: Everything a user may set under ``hydra.``: where runs and sweeps write (``run.dir``,
+#: ``sweep.dir``, ``sweep.subdir``; the commands' own defaults set them), the grid of a named sweep
+#: (``sweeper.params.<key>``, configs/ablation/; each entry is an override of every job, so one that
+#: names ``hydra.*`` is checked as an override), ``job.chdir``, ``verbose``, ``output_subdir``
+#: (null or one folder name) and ``mode``, the launcher options above, and multion's own sweep
+#: callback.  The SLURM launcher's ``setup`` (shell lines run before ``srun``) and
+#: ``additional_parameters`` (any sbatch option, ``output`` files included) are documented overrides
+#: (docs/scaling_out.md) and are taken from the command line only, never from a config file.
+HYDRA_SETTINGS: Tuple[Setting, ...] = (
+    Setting(("run", "dir"), "a folder", _scalar),
+    Setting(("sweep", "dir"), "a folder", _scalar),
+    Setting(("sweep", "subdir"), "a folder name", _scalar),
+    Setting(("sweeper", "params", "*"), "one value or a sweep", _scalar),
+    Setting(("job", "chdir"), "true or false", _flag),
+    Setting(("verbose",), "true, false or logger names", _logger_names),
+    Setting(("output_subdir",), "null or one folder name (not . or a path)", _folder_name),
+    Setting(("mode",), "RUN or MULTIRUN", _run_mode),
+    *(Setting(("launcher", k), "a number or a name", _scalar) for k in JOBLIB_OPTIONS + SUBMITIT_OPTIONS),
+    Setting(("launcher", "setup"), "a list of shell lines", _lines, in_files=False),
+    Setting(("launcher", "additional_parameters", "*"), "an sbatch option's value", _scalar, in_files=False),
+    Setting(("callbacks", "*", "_target_"), SWEEP_CALLBACK, lambda v: v == SWEEP_CALLBACK),
+)
+
+#: The options a user may choose for Hydra's config groups: the launchers the project documents
+#: (``basic``, ``joblib``, multion's ``local`` and ``slurm``), the basic sweeper, and Hydra's
+#: packaged logging configs (``hydra/job_logging=disabled`` ...; their handler definitions are not
+#: settable).  Hydra's other groups keep their defaults (``None``: no option chosen).
+HYDRA_CHOICES: Dict[str, Tuple[Optional[str], ...]] = {
+    "hydra/launcher": ("basic", "joblib", "local", "slurm"),
+    "hydra/sweeper": ("basic",),
+    "hydra/job_logging": ("default", "disabled", "none", "stdout"),
+    "hydra/hydra_logging": ("default", "disabled", "none"),
+    "hydra/env": ("default",),
+    "hydra/help": ("default",),
+    "hydra/hydra_help": ("default",),
+    "hydra/output": ("default",),
+    "hydra/callbacks": (None,),
+}
+
+#: Keys of the composed ``hydra`` node that Hydra itself assigns (over anything a file says) from the
+#: command line and the search path; not user settings.  (``hydra.overrides`` is compared apart: Hydra
+#: appends the command line's overrides to what a file put there.)
+_ASSIGNED_BY_HYDRA = (
+    ("runtime", "version"),
+    ("runtime", "version_base"),
+    ("runtime", "cwd"),
+    ("runtime", "config_sources"),
+    ("runtime", "choices"),
+    ("job", "config_name"),
+    ("job", "override_dirname"),
+)
+
+
+def allowed_summary() -> str:
+    """What may be set under ``hydra.*``, as the refusals say it."""
+    options = [s.path[1] for s in HYDRA_SETTINGS if s.path[0] == "launcher" and len(s.path) == 2 and s.in_files]
+    keys = [s.name for s in HYDRA_SETTINGS if s.in_files and not (s.path[0] == "launcher" and len(s.path) == 2)]
+    keys = [f"{k}={SWEEP_CALLBACK}" if k.startswith("hydra.callbacks") else k for k in keys]
+    typed = [s.name for s in HYDRA_SETTINGS if not s.in_files]
+    choices = [f"{g}={'|'.join(str(c) for c in opts)}" for g, opts in HYDRA_CHOICES.items() if len(opts) > 1]
+    return (
+        f"{', '.join(keys)}, hydra.launcher.<{'|'.join(options)}>, on the command line only {' and '.join(typed)}; "
+        f"choices {', '.join(choices)} (docs/training.md)"
+    )
+
+
+# ----------------------------------------------------------------------------- refusals
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where a setting came from, for the message (``where()`` is computed on a refusal only)."""
+
+    where: Callable[[], str]
+    in_file: bool
+
+
+def _typed(line: str) -> Source:
+    return Source(lambda: f"the override {line!r}", in_file=False)
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _setting_of(path: Tuple[str, ...]) -> Optional[Setting]:
+    return next((s for s in HYDRA_SETTINGS if s.matches(path)), None)
+
+
+def _check_setting(path: Tuple[str, ...], value: Any, source: Source) -> None:
+    """Refuse ``hydra.<path>=value`` unless ``HYDRA_SETTINGS`` allows it from ``source``; an entry of
+    ``hydra.sweeper.params`` is also checked as the override of each job that it is."""
+    key = ".".join(("hydra",) + path)
+    setting = _setting_of(path)
+    if setting is None:
+        raise ValueError(
+            f"{key}={_short(value)} (from {source.where()}) may not be set by a user config or override; "
+            f"allowed under hydra.*: {allowed_summary()}"
+        )
+    if not setting.ok(value):
+        raise ValueError(f"{key}={_short(value)} (from {source.where()}) is invalid; valid: {setting.valid}")
+    if source.in_file and not setting.in_files:
+        raise ValueError(
+            f"{key} (from {source.where()}) is taken from the command line only ({setting.valid}: a config "
+            f"file may not set it); give it as an override, '{key}=...'"
+        )
+    if path[:2] == ("sweeper", "params"):
+        _check_job_override(path[2], value, source)
+
+
+def _check_choice(group: str, choice: Any, source: Source) -> None:
+    allowed = HYDRA_CHOICES.get(group)
+    if allowed is None or choice not in allowed:
+        valid = "|".join(str(c) for c in allowed) if allowed else "none (Hydra's default)"
+        raise ValueError(f"{group}={choice} (from {source.where()}) is not an option a user may choose; valid: {valid}")
+
+
+def _under_hydra(key: str) -> bool:
+    return key == "hydra" or key.startswith(("hydra.", "hydra/"))
+
+
+def _sweep_items(override) -> List[Any]:
+    """The values an override gives, one per value of a sweep."""
+    from hydra.core.override_parser.types import ChoiceSweep, RangeSweep
+
+    v = override.value()
+    if isinstance(v, ChoiceSweep):
+        return list(v.list)
+    if isinstance(v, RangeSweep):
+        return list(v.range())
+    return [v]  # a value, or a glob (which no hydra.* key or option takes)
+
+
+def _leaves(node: Any, path: Tuple[str, ...] = ()) -> Iterator[Tuple[Tuple[str, ...], Any]]:
+    """``(path, value)`` of every leaf of a plain container (a list is one leaf; ``{}`` has none)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _leaves(v, path + (str(k),))
+    else:
+        yield path, node
+
+
+def _check_override(override, source: Optional[Source] = None) -> None:
+    """Refuse an override (parsed) that sets under ``hydra.*`` what a user may not set, places a config
+    group there (``agent@hydra.job=...``) or chooses an option ``HYDRA_CHOICES`` lacks."""
+    source = source or _typed(override.input_line)
+    key = override.key_or_group
+    if override.is_delete():
+        return  # taking a setting away runs nothing
+    if override.package and _under_hydra(override.package):
+        raise ValueError(
+            f"{override.input_line!r}: a config group may not be placed under hydra.* (@{override.package})"
+        )
+    if key.startswith("hydra/"):
+        for choice in _sweep_items(override):
+            _check_choice(key, choice, source)
+    elif _under_hydra(key):
+        path = tuple(key.split("."))[1:]
+        for value in _sweep_items(override):
+            for sub, leaf in _leaves(value):
+                _check_setting(path + sub, leaf, source)
+
+
+def _check_job_override(name: str, value: Any, source: Source) -> None:
+    """A ``hydra.sweeper.params`` entry is the override ``name=value`` of each job."""
+    if not _under_hydra(name.lstrip("+~")):
+        return
+    try:
+        (override,) = _parse([f"{name}={value}"])
+    except Exception:  # noqa: BLE001 - Hydra reports a malformed sweep itself
+        return
+    _check_override(override, Source(lambda: f"hydra.sweeper.params of {source.where()}", source.in_file))
+
+
+# ----------------------------------------------------------------------------- composition
+
+
+def _hydra_args(args: Sequence[str]):
+    """The command line as Hydra's own parser reads it (``None``: Hydra will refuse it itself).  Read
+    intermixed: an override after an option (``--config-dir d preset=x``), which Hydra's parser calls
+    unrecognized, is checked all the same."""
+    from hydra._internal.utils import get_args_parser
+
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            parsed, unknown = get_args_parser().parse_known_intermixed_args(list(args))
+    except SystemExit:
+        return None
+    return None if unknown else parsed
+
+
+def _search_path(config_path: str, config_dir: Optional[str], task_function: Callable):
+    """The command's config search path as Hydra's app builds it: the primary configs
+    (``--config-path``, relative to the task's package, else ``config_path``), then ``--config-dir``
+    ahead of the structured configs."""
+    from hydra._internal.utils import (
+        create_automatic_config_search_path,
+        detect_calling_file_or_module_from_task_function,
+        validate_config_path,
+    )
     from hydra.core.config_search_path import SearchPathQuery
-    from hydra.core.global_hydra import GlobalHydra
 
-    csp = create_config_search_path(f"pkg://{config_module}")
+    validate_config_path(config_path)
+    calling_file, calling_module = detect_calling_file_or_module_from_task_function(task_function)
+    csp = create_automatic_config_search_path(calling_file, calling_module, config_path)
     if config_dir is not None:
         folder = os.path.abspath(os.path.expanduser(config_dir))
         if not os.path.isdir(folder):
             raise ValueError(f"--config-dir {config_dir}: no such folder ({folder})")
         csp.prepend(provider="command-line", path=f"file://{folder}", anchor=SearchPathQuery(provider="schema"))
-    Hydra.create_main_hydra2(task_name="multion", config_search_path=csp)
-    try:
-        yield GlobalHydra.instance().config_loader()
-    finally:
-        GlobalHydra.instance().clear()
+    return csp
 
 
-#: What Hydra itself instantiates from ``hydra.*``: allowed targets (prefixes), per node.
-ALLOWED_HYDRA_TARGETS = {
-    "callbacks": ("multion.experiments.sweep.SweepCallback",),
-    "launcher": ("hydra._internal.core_plugins.", "hydra_plugins."),
-    "sweeper": ("hydra._internal.core_plugins.", "hydra_plugins."),
-}
-_SENSITIVE = (
-    "hydra.callbacks",
-    "hydra.launcher",
-    "hydra.sweeper",
-    "hydra.searchpath",
-    "hydra.job_logging",
-    "hydra.hydra_logging",
-    "hydra/launcher",
-    "hydra/sweeper",
-    "hydra/job_logging",
-    "hydra/hydra_logging",
-    "hydra/callbacks",
-)
+def _sources(loader) -> set:
+    return {(s.provider, s.path) for s in loader.get_sources()}
 
 
-def check_hydra_node(hydra_cfg: Any, source: str = "the config") -> None:
-    """Refuse what a user config could make Hydra run before the command starts: a callback that
-    is not multion's, a launcher / sweeper that is not an installed Hydra plugin, a logging
-    config that builds objects (``()`` factories, handler classes outside ``logging``)."""
+def _file_name(source, config_path: str) -> str:
+    folder = source.path if source.scheme() == "file" else f"{source.scheme()}://{source.path}"
+    return f"{folder}/{config_path}.yaml"
+
+
+def _has(node: Any, path: Tuple[str, ...]) -> bool:
+    for k in path:
+        if not isinstance(node, dict) or k not in node:
+            return False
+        node = node[k]
+    return True
+
+
+class _Compositions:
+    """The command's configs composed as Hydra will compose them (the user's search path) next to the
+    packaged default of the command (the package's configs only), for the checks of ``hydra.*``."""
+
+    def __init__(self, command: str, name: str, user, packaged):
+        self.command, self.name, self.user, self.packaged = command, name, user, packaged
+        self.user_sources = _sources(user) - _sources(packaged)
+        self._default: Dict[Tuple[str, ...], dict] = {}
+
+    def packaged_hydra(self, choices: Tuple[str, ...] = ()) -> dict:
+        """The packaged default's ``hydra`` node with ``hydra/*`` choices (``group=option``) applied."""
+        from hydra.types import RunMode
+
+        if choices not in self._default:
+            cfg = self.packaged.load_configuration(self.command, list(choices), run_mode=RunMode.RUN)
+            self._default[choices] = _plain_hydra(cfg)
+        return self._default[choices]
+
+    def _files(self, lines: List[str], run_mode) -> Iterator[Tuple[Any, Any]]:
+        """``(defaults entry, the config source it is read from)`` of each config file composed, in
+        merge order (the first source of the search path that has it, as Hydra's repository reads)."""
+        for d in self.user.compute_defaults_list(self.name, lines, run_mode).defaults:
+            source = next((s for s in self.user.get_sources() if s.is_config(d.config_path)), None)
+            if source is not None and d.config_path != "hydra/config":
+                yield d, source
+
+    def _mine(self, source) -> bool:
+        return (source.provider, source.path) in self.user_sources
+
+    def has_users_files(self, lines: List[str], run_mode) -> bool:
+        return any(self._mine(source) for _, source in self._files(lines, run_mode))
+
+    def users_files(self, lines: List[str], run_mode, group: str = "") -> str:
+        """The config files of the composition that come from the user's folders (not ``group``'s)."""
+        mine = [
+            _file_name(source, d.config_path)
+            for d, source in self._files(lines, run_mode)
+            if self._mine(source) and not d.config_path.startswith(f"{group}/")
+        ]
+        return f"the config files {', '.join(mine)}" if mine else f"the config {self.name!r}"
+
+    def file_of(self, lines: List[str], run_mode, path: Tuple[str, ...]) -> str:
+        """The config file that sets ``hydra.<path>`` (the last of the defaults list that has it)."""
+        from omegaconf import OmegaConf
+
+        full, found = ("hydra",) + path, []
+        for d, source in self._files(lines, run_mode):
+            package = tuple(d.package.split(".")) if d.package else ()
+            content = OmegaConf.to_container(source.load_config(d.config_path).config, resolve=False)
+            if full[: len(package)] == package and _has(content, full[len(package) :]):
+                found.append(_file_name(source, d.config_path))
+        return found[-1] if found else self.users_files(lines, run_mode)
+
+    def check(self, lines: List[str], run_mode) -> dict:
+        """Compose with the group choices ``lines``; refuse a ``hydra/*`` choice or a ``hydra.*`` leaf,
+        added or changed against the packaged default, that a config file may not set.  Returns the
+        composed ``hydra`` node."""
+        node = _plain_hydra(self.user.load_configuration(self.name, lines, run_mode=run_mode))
+        in_file = lambda path: Source(lambda: self.file_of(lines, run_mode, path), in_file=True)
+        if node.get("overrides") != _recorded(lines):
+            raise ValueError(
+                f"hydra.overrides (from {in_file(('overrides',)).where()}) may not be set by a user config: "
+                "Hydra fills it from the command line, and each job of a sweep applies it"
+            )
+        packaged = dict(_leaves(_without_assigned(self.packaged_hydra(self._checked_choices(node, lines, run_mode)))))
+        for path, value in _leaves(_without_assigned(node)):
+            if path not in packaged or packaged[path] != value:
+                _check_setting(path, value, in_file(path))
+        return node
+
+    def _checked_choices(self, node: dict, lines: List[str], run_mode) -> Tuple[str, ...]:
+        """Refuse a ``hydra/*`` choice of the composed ``node`` that ``HYDRA_CHOICES`` lacks; returns those
+        that differ from the packaged default's, as overrides (``hydra/launcher=joblib``)."""
+        typed = {o.key_or_group: o.input_line for o in _parse(lines)}
+        default = self.packaged_hydra()["runtime"]["choices"]
+        picked = []
+        for group, choice in sorted(node["runtime"]["choices"].items()):
+            if not group.startswith("hydra/"):
+                continue
+            files = Source(lambda g=group: self.users_files(lines, run_mode, g), in_file=True)
+            _check_choice(group, choice, _typed(typed[group]) if group in typed else files)
+            if default.get(group) != choice:
+                picked.append(f"{group}={'null' if choice is None else choice}")
+        return tuple(picked)
+
+
+def _parse(lines: Sequence[str]) -> list:
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    return OverridesParser.create().parse_overrides(list(lines))
+
+
+def _plain_hydra(cfg) -> dict:
     from omegaconf import OmegaConf
 
-    node = OmegaConf.to_container(hydra_cfg, resolve=False) if OmegaConf.is_config(hydra_cfg) else dict(hydra_cfg)
-    callbacks = node.get("callbacks") or {}
-    odd = [
-        f"hydra.callbacks.{k} (_target_={(v or {}).get('_target_')!r})"
-        for k, v in callbacks.items()
-        if not isinstance(v, dict) or v.get("_target_") not in ALLOWED_HYDRA_TARGETS["callbacks"]
-    ]
-    if odd:
-        raise ValueError(
-            f"{source} adds Hydra callback(s) {', '.join(odd)}; Hydra would run them before the "
-            f"command starts, so they are refused (allowed: "
-            f"{', '.join(ALLOWED_HYDRA_TARGETS['callbacks'])})"
-        )
-    for key in ("launcher", "sweeper"):
-        target = (node.get(key) or {}).get("_target_")
-        if target is not None and not str(target).startswith(ALLOWED_HYDRA_TARGETS[key]):
-            raise ValueError(
-                f"hydra.{key}._target_={target!r} (from {source}) is not an installed Hydra "
-                f"{key} plugin; refused (valid: classes under {', '.join(ALLOWED_HYDRA_TARGETS[key])})"
-            )
-
-    def walk(v: Any, path: str) -> None:
-        if isinstance(v, dict):
-            for k, sub in v.items():
-                if k == "()" or (k == "class" and not str(sub).startswith("logging.")):
-                    raise ValueError(
-                        f"{path}.{k}={sub!r} (from {source}): a logging config that builds objects "
-                        "is refused (handler classes must be logging.*)"
-                    )
-                walk(sub, f"{path}.{k}")
-        elif isinstance(v, list):
-            for i, sub in enumerate(v):
-                walk(sub, f"{path}[{i}]")
-
-    for key in ("job_logging", "hydra_logging"):
-        walk(node.get(key), f"hydra.{key}")
+    return OmegaConf.to_container(cfg.hydra, resolve=False)
 
 
-def check(config_name: str, args: Sequence[str], config_module: str = "multion.configs") -> None:
-    """Raise ``ValueError`` for a group option of ``args`` that ``config_name``'s groups lack
-    (the groups of ``--config-dir`` included), and for a user config (``--config-dir``) or
-    override that makes Hydra instantiate something (``check_hydra_node``)."""
-    from hydra.core.global_hydra import GlobalHydra
-    from hydra.core.object_type import ObjectType
-    from hydra.core.override_parser.overrides_parser import OverridesParser
+def _recorded(lines: List[str]) -> dict:
+    """``hydra.overrides`` as Hydra records the command line ``lines``."""
+    parsed = _parse(lines)
+    return {
+        "hydra": [o.input_line for o in parsed if o.is_hydra_override()],
+        "task": [o.input_line for o in parsed if not o.is_hydra_override()],
+    }
+
+
+def _without_assigned(node: dict) -> dict:
+    """``node`` less what Hydra assigns itself (``_ASSIGNED_BY_HYDRA``, ``hydra.overrides``)."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in node.items() if k != "overrides"}
+    for parent, key in _ASSIGNED_BY_HYDRA:
+        if isinstance(out.get(parent), dict):
+            out[parent].pop(key, None)
+    return out
+
+
+def _is_group(loader, override) -> bool:
+    key = override.key_or_group
+    return key.startswith("hydra/") or bool(loader.get_group_options(key))
+
+
+def _options(loader, override) -> Iterator[str]:
+    """Each option (``name`` or ``[a,b]``) that a group override selects, one per value of a sweep."""
+    from hydra.core.override_parser.types import Glob
+
+    value = override.value()
+    items = value.filter(loader.get_group_options(override.key_or_group)) if isinstance(value, Glob) else None
+    for item in items if items is not None else _sweep_items(override):
+        if isinstance(item, (list, tuple)):
+            yield "[" + ",".join(str(x) for x in item) + "]"
+        elif item is not None:
+            yield str(item)
+
+
+def _sweep_params(overrides, node: dict) -> Dict[str, Any]:
+    """``hydra.sweeper.params`` as the sweeper will read it: the files' (``node``), then the command
+    line's ``hydra.sweeper.params.<key>=...`` overrides."""
+    params = dict((node.get("sweeper") or {}).get("params") or {})
+    for o in overrides:
+        if o.is_hydra_override() and not o.is_delete() and not o.is_sweep_override():
+            top = tuple(o.key_or_group.split("."))[1:]
+            for path, value in _leaves(o.value(), top):
+                if path[:2] == ("sweeper", "params") and len(path) == 3:
+                    params[path[2]] = value
+    return params
+
+
+def _job_sweeps(loader, overrides, node: dict) -> list:
+    """The group overrides that the jobs of a multirun compose and the main config does not: the
+    command line's group sweeps and the groups of ``hydra.sweeper.params``."""
+    try:
+        from_params = _parse([f"{k}={v}" for k, v in _sweep_params(overrides, node).items()])
+    except Exception:  # noqa: BLE001 - Hydra reports a malformed sweep itself
+        from_params = []
+    swept = [o for o in overrides if o.is_sweep_override()]
+    return [o for o in swept + from_params if _is_group(loader, o)]
+
+
+def _check_files(command: str, parsed, overrides, user, config_path: str) -> None:
+    """The ``hydra.*`` check of what the user's config files set (``--config-dir``, ``--config-path``),
+    as Hydra will compose them, and, in a multirun, as each job will."""
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+    from hydra._internal.utils import create_config_search_path
     from hydra.types import RunMode
 
-    config_dir = config_dir_of(args)
-    candidates = _override_args(args)
-    if not candidates and config_dir is None:
+    if parsed.config_dir is None and parsed.config_path is None:
+        return  # the package's own files only: the overrides are all a user gave
+    packaged = ConfigLoaderImpl(create_config_search_path(config_path))
+    comps = _Compositions(command, parsed.config_name or command, user, packaged)
+    if not comps.user_sources:
+        return
+    run_mode = RunMode.MULTIRUN if parsed.multirun else RunMode.RUN
+    lines = [o.input_line for o in overrides if _is_group(user, o) and not o.is_sweep_override()]
+    node = comps.check(lines, run_mode)
+    if run_mode != RunMode.MULTIRUN:
+        return
+    seen = set()
+    for o in _job_sweeps(user, overrides, node):
+        others = [ln for ln in lines if _parse([ln])[0].key_or_group != o.key_or_group]
+        for option in _options(user, o):
+            job = others + [f"{o.get_key_element()}={option}"]  # +group=option where the sweep adds the group
+            if job[-1] not in seen and comps.has_users_files(job, RunMode.RUN):
+                comps.check(job, RunMode.RUN)  # a job that composes a file of the user's
+            seen.add(job[-1])
+
+
+# ----------------------------------------------------------------------------- the command line
+
+
+def _check_group_options(loader, overrides) -> None:
+    """Refuse a config-group option that the command's groups lack (and a plugin named twice)."""
+    from hydra.core.object_type import ObjectType
+
+    for o in overrides:
+        key = o.get_key_element().lstrip("+~")
+        if key.startswith("hydra") or o.is_delete():
+            continue
+        if not loader.get_group_options(key, results_filter=ObjectType.GROUP) and not loader.get_group_options(key):
+            continue  # not a config group: a value key (Hydra / the schema check those)
+        options = loader.get_group_options(key)
+        if not options:
+            continue
+        for chosen in _selections(o):  # a set of plugins names each one once
+            twice = sorted({v for v in chosen if chosen.count(v) > 1})
+            if twice:
+                raise ValueError(
+                    f"{key}={o.input_line.split('=', 1)[1]} names {', '.join(twice)} twice; a set of "
+                    f"{key.split('/')[-1]} names each option once"
+                )
+        for value in _values(o):
+            if value in options or value == "null":
+                continue
+            close = difflib.get_close_matches(value, options, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ValueError(
+                f"{key}={value!r} is not an option of the config group '{key}' (in {o.input_line!r}); "
+                f"valid: {', '.join(sorted(options))}{hint}"
+            )
+
+
+def check(
+    config_name: str,
+    args: Sequence[str],
+    task_function: Optional[Callable] = None,
+    config_path: str = PACKAGED_CONFIGS,
+) -> None:
+    """Raise ``ValueError`` for what ``multion <config_name> args`` must not run with: a group option
+    that the command's groups lack (``--config-dir`` / ``--config-path`` groups included), and a
+    ``hydra.*`` setting, ``hydra/*`` choice or ``--experimental-rerun`` that the allow-list refuses
+    (from an override or from the config files the command line chose).  ``config_path`` is the
+    app's primary configs (``--config-path`` replaces it, as in Hydra); ``task_function`` is the
+    command's function, from whose package Hydra reads a relative ``--config-path`` (default: this
+    module's, ``multion.cli``, where the commands live)."""
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+    parsed = _hydra_args(args)
+    if parsed is None:
+        return  # Hydra's parser refuses the command line itself
+    if parsed.experimental_rerun is not None:
+        raise ValueError(
+            f"--experimental-rerun {parsed.experimental_rerun}: refused, Hydra would unpickle that file (code in "
+            "it would run); run the command again with its overrides instead"
+        )
+    if not parsed.overrides and not (parsed.config_dir or parsed.config_path or parsed.config_name):
         return
     try:
-        overrides = OverridesParser.create().parse_overrides(candidates)
+        overrides = _parse(parsed.overrides)
     except Exception:  # noqa: BLE001 - Hydra reports a malformed override itself
         return
-    if GlobalHydra.instance().is_initialized():
-        return  # inside a running Hydra app: nothing to add
-    with _loader(config_module, config_dir) as loader:
-        for o in overrides:
-            key = o.get_key_element().lstrip("+~")
-            if key.startswith("hydra") or o.is_delete():
-                continue
-            if not loader.get_group_options(key, results_filter=ObjectType.GROUP) and not loader.get_group_options(key):
-                continue  # not a config group: a value key (Hydra / the schema check those)
-            options = loader.get_group_options(key)
-            if not options:
-                continue
-            for chosen in _selections(o):  # a set of plugins names each one once
-                twice = sorted({v for v in chosen if chosen.count(v) > 1})
-                if twice:
-                    raise ValueError(
-                        f"{key}={o.input_line.split('=', 1)[1]} names {', '.join(twice)} twice; a set of "
-                        f"{key.split('/')[-1]} names each option once"
-                    )
-            for value in _values(o):
-                if value in options or value == "null":
-                    continue
-                close = difflib.get_close_matches(value, options, n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else ""
-                raise ValueError(
-                    f"{key}={value!r} is not an option of the config group '{key}' (in {o.input_line!r}); "
-                    f"valid: {', '.join(sorted(options))}{hint}"
-                )
-        sensitive = [a for a in candidates if a.lstrip("+~").startswith(_SENSITIVE) or "_target_" in a]
-        if config_dir is None and not sensitive:
-            return
-        multirun = any(a in ("-m", "--multirun") for a in args)
-        try:
-            cfg = loader.load_configuration(
-                config_name, candidates, run_mode=RunMode.MULTIRUN if multirun else RunMode.RUN
-            )
-        except Exception:  # noqa: BLE001 - Hydra reports a composition error itself
-            return
-        source = f"--config-dir {config_dir}" if config_dir else "the command line"
-        check_hydra_node(cfg.hydra, source)
+    for o in overrides:
+        _check_override(o)
+    search_path = _search_path(parsed.config_path or config_path, parsed.config_dir, task_function or check)
+    user = ConfigLoaderImpl(search_path)
+    _check_group_options(user, overrides)
+    _check_files(config_name, parsed, overrides, user, config_path)
