@@ -29,7 +29,6 @@ key fails the whole sweep up front with the valid options).
 from __future__ import annotations
 
 import atexit
-import json
 import sys
 import time
 import uuid
@@ -39,7 +38,15 @@ from typing import Any, Dict, List, Optional
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from multion.experiments.sweep_files import JOBS_DIR, SWEEP_FILE, command_line, read_jobs, read_sweep, resume_hint
+from multion.experiments.sweep_files import (
+    JOBS_DIR,
+    SWEEP_FILE,
+    command_line,
+    read_jobs,
+    read_sweep,
+    resume_hint,
+    write_json,
+)
 from multion.train.tracking import job_run_name
 
 
@@ -137,7 +144,7 @@ class SweepCallback(Callback):
                 run_id=(previous or {}).get("parent_run_id"),
             )
             # The run stays RUNNING while the jobs run; on_multirun_end ends it by id.
-        (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2))
+        write_json(sweep_dir / SWEEP_FILE, info, "sweep file")
         print(
             f"sweep {name!r} ({sweep_id}){' resumed' if previous else ''}: factors {factors or 'none'}; "
             f"parent mlflow run {info['parent_run_id'] or '(tracking off)'}; jobs in {sweep_dir}"
@@ -209,8 +216,7 @@ class SweepCallback(Callback):
                 "NOT_STARTED": j.get("note") or "not started",
             }.get(j["status"]) or j.get("error", "?")
             print(f"  {j['status']} job {j['job']} [{' '.join(j['overrides'])}]: {what}")
-        path = sweep_dir / "jobs.json"
-        path.write_text(json.dumps(jobs, indent=2))
+        path = write_json(sweep_dir / "jobs.json", jobs, "sweep summary")
         tracker = getattr(self, "_tracker", None)
         if info.get("parent_run_id") and tracker is not None and tracker.active:
             if not stopped:  # one summary per run of the sweep that ran to its end (a resume: the next step)

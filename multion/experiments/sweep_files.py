@@ -105,15 +105,20 @@ def job_record_path(sweep_dir: Any, job: int) -> Path:
     return Path(sweep_dir) / JOBS_DIR / f"{int(job):04d}.json"
 
 
-def write_job_record(sweep_dir: Any, job: int, rec: Dict[str, Any]) -> Path:
-    """Write job ``job``'s record whole (atomically: a reader never sees half of it)."""
+def write_json(path: Path, obj: Any, what: str) -> Path:
+    """Write ``obj`` as JSON to ``path`` whole (atomically: a reader never sees half of it; a full
+    disk is a ``DiskFullError`` naming ``what``)."""
     from multion.core.files import atomic_path
 
-    path = job_record_path(sweep_dir, job)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(str(path), "job record") as tmp:
-        Path(tmp).write_text(json.dumps(rec, indent=2, default=str))
+    with atomic_path(str(path), what) as tmp:
+        Path(tmp).write_text(json.dumps(obj, indent=2, default=str))
     return path
+
+
+def write_job_record(sweep_dir: Any, job: int, rec: Dict[str, Any]) -> Path:
+    """Write job ``job``'s record whole."""
+    return write_json(job_record_path(sweep_dir, job), rec, "job record")
 
 
 def read_job_record(sweep_dir: Any, job: int) -> Optional[Dict[str, Any]]:

@@ -59,6 +59,7 @@ from multion.train.distributed import RANK_SEED_STRIDE, rank_env_config, share_o
 from multion.train.gradients import minibatch_gradient, sum_terms
 from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.train.stops import StopSignals, TrainingStopped
+from multion.train.tracking import TrackingStoreError
 
 
 def seed_everything(seed: int) -> None:
@@ -589,15 +590,16 @@ class Trainer:
             bar.close()
             self.tracker.end(status)
             raise SystemExit(f"training stopped: {e}. Last good checkpoint kept: {keep}") from None
-        except DiskFullError as e:
+        except (DiskFullError, TrackingStoreError) as e:
             stop.restore()
             bar.close()
-            try:  # the store may sit on the same full disk: its own error would hide this one
+            try:  # the store may be the failure (gone, or on the same full disk): its error would hide this one
                 self.tracker.end("FAILED")
             except Exception:  # noqa: BLE001
                 pass
             keep = self.last_checkpoint
-            then = f"; free space and continue with: multion train resume={keep}" if keep else "; free space and rerun"
+            fix = "free space and " if isinstance(e, DiskFullError) else ""
+            then = f"; {fix}continue with: multion train resume={keep}" if keep else f"; {fix}rerun"
             raise SystemExit(
                 f"training stopped: {e}; the last checkpoint is kept: {keep or '(none written yet)'}{then}"
             ) from None

@@ -71,3 +71,26 @@ def test_a_disk_that_fills_during_training_keeps_the_last_checkpoint_and_names_t
     assert f"the last checkpoint is kept: {kept}; free space and continue with: multion train resume={kept}" in text
     assert sorted(os.listdir(cfg["checkpoint_dir"])) == ["ckpt_000002.pt", "latest.pt"]  # no .tmp, no lock
     assert load_checkpoint_file(kept)["update"] == 2
+
+
+def test_a_store_that_fails_under_training_ends_it_in_one_line_keeping_the_checkpoint(tmp_path, monkeypatch):
+    from multion.train.tracking import TrackingStoreError
+
+    cfg = tiny_cfg(tmp_path, checkpoint_every=2)
+    tr = Trainer(cfg)
+    log = tr.tracker.log_metrics
+
+    def failing(metrics, step):
+        if tr.update >= 3:
+            raise TrackingStoreError("the mlflow store sqlite:///x/mlflow.db failed under run r: x no longer exists")
+        return log(metrics, step)
+
+    monkeypatch.setattr(tr.tracker, "log_metrics", failing)
+    monkeypatch.setattr(tr.tracker, "end", lambda status="FINISHED": (_ for _ in ()).throw(TrackingStoreError("end")))
+    with pytest.raises(SystemExit) as e:
+        tr.train()
+    kept = os.path.join(cfg["checkpoint_dir"], "ckpt_000002.pt")
+    assert str(e.value.code) == (
+        "training stopped: the mlflow store sqlite:///x/mlflow.db failed under run r: x no longer exists; "
+        f"the last checkpoint is kept: {kept}; continue with: multion train resume={kept}"
+    )

@@ -431,3 +431,20 @@ def test_processes_opening_one_new_store_at_once_all_succeed(tmp_path):
     with ProcessPoolExecutor(4, mp_context=ctx) as pool:
         found = list(pool.map(_open_store, [str(tmp_path / "mlruns")] * 4, [barrier] * 4))
     assert found == ["1"] * 4  # each sees the store whole: its Default experiment
+
+
+def test_a_store_deleted_under_a_run_is_named_in_one_error(tmp_path):
+    import shutil
+
+    from multion.train.tracking import TrackingStoreError
+
+    t = _tracker(tmp_path / "mlruns", "gone")
+    t.start(params={"a": 1})
+    t.log_metrics({"x": 1.0}, step=1)
+    shutil.rmtree(tmp_path / "mlruns")
+    with pytest.raises(
+        TrackingStoreError,
+        match=r"mlflow store sqlite:///.*mlflow.db failed under run \w+: .*"
+        r"mlflow.db no longer exists \(deleted or moved while the run trained\)",
+    ):
+        t.log_metrics({"x": 2.0}, step=2)

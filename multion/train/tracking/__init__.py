@@ -24,6 +24,7 @@ from multion.train.tracking.readers import metric_history, read_runs
 from multion.train.tracking.store import (
     EXPERIMENT_KIND,
     RUN_STATUSES,
+    TrackingStoreError,
     is_remote_uri,
     log_artifacts_to_run,
     resolve_tracking_uri,
@@ -40,6 +41,7 @@ from multion.train.tracking.tracker import (
 )
 
 __all__ = [
+    "TrackingStoreError",
     "is_remote_uri",
     "TRACKERS",
     "Tracker",

@@ -266,6 +266,28 @@ def get_or_create_experiment(client: Any, name: str, artifact_location: Optional
     return exp.experiment_id
 
 
+class TrackingStoreError(RuntimeError):
+    """A local store failed under a run (its folder or database deleted or moved while it logged)."""
+
+
+def local_store_path(tracking_uri: Optional[str]) -> Optional[Path]:
+    """The folder or database file of a store on this machine (``None`` for a remote one)."""
+    raw = str(tracking_uri or "")
+    if is_remote_uri(raw):
+        return None
+    if raw.startswith("sqlite:///"):
+        return Path(raw[len("sqlite:///") :].partition("?")[0])
+    return Path(raw[len("file://") :] if raw.startswith("file://") else raw)
+
+
+def store_failure(tracking_uri: Optional[str], run_id: Optional[str], error: BaseException) -> TrackingStoreError:
+    """The one-line error of a local store that failed while ``run_id`` logged to it."""
+    path = local_store_path(tracking_uri)
+    gone = path is not None and not path.exists()
+    why = f"{path} no longer exists (deleted or moved while the run trained)" if gone else short_error(error)
+    return TrackingStoreError(f"the mlflow store {tracking_uri} failed under run {run_id}: {why}")
+
+
 # -- the logging calls ------------------------------------------------------------------------
 class MissingArtifact(FileNotFoundError):
     """A kept ``log_artifact`` call whose local file is gone."""

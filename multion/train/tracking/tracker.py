@@ -76,9 +76,11 @@ from multion.train.tracking.store import (
     held_steps,
     http_env,
     is_unreachable,
+    local_store_path,
     mlflow_client,
     resolve_tracking_uri,
     short_error,
+    store_failure,
     tag_experiment_kind,
 )
 
@@ -503,6 +505,8 @@ class MlflowTracker(Tracker):
                 apply_op(self._client, op)
         except Exception as e:
             if not is_unreachable(e):
+                if local_store_path(self.tracking_uri) is not None:
+                    raise store_failure(self.tracking_uri, self._run_id, e) from None
                 raise
             self._last_try = time.monotonic()
             self._last_error = short_error(e)
