@@ -201,3 +201,30 @@ def test_the_cycle_check_sees_a_circle(tmp_path):
     (fake / "sim" / "b.py").write_text("def f():\n    from multion.sim import c\n")
     (fake / "sim" / "c.py").write_text("from .a import y\n")
     assert _cycles(_import_graph(fake)) == [["multion.sim.a", "multion.sim.b", "multion.sim.c"]]
+
+
+def _private_imports(package: Path = PACKAGE):
+    """``path:line imports module._name`` for every private name one module takes from another."""
+    found = []
+    for path in sorted(p for p in package.rglob("*.py") if "__pycache__" not in p.parts):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "multion":
+                for alias in node.names:
+                    if alias.name.startswith("_") and not alias.name.startswith("__"):
+                        where = f"{path.relative_to(package.parent)}:{node.lineno}"
+                        found.append(f"{where} imports {node.module}.{alias.name}")
+    return found
+
+
+def test_no_module_imports_another_modules_private_names():
+    """A private name another module needs is part of an interface: make it public, or the two
+    modules are one concept (docs/architecture.md, rule 15)."""
+    assert _private_imports() == []
+
+
+def test_the_private_import_check_sees_one(tmp_path):
+    fake = tmp_path / "multion"
+    fake.mkdir()
+    (fake / "a.py").write_text("def _helper():\n    pass\n")
+    (fake / "b.py").write_text("from multion.a import _helper, __version__\n")
+    assert _private_imports(fake) == ["multion/b.py:1 imports multion.a._helper"]

@@ -14,7 +14,7 @@ from multion.sim.env_config import ENV_WORLD_KEYS
 from multion.sim.scene import GOAL_CLASSES, GoalObject, build_scene_source
 
 
-def _overrides() -> list:
+def command_overrides() -> list:
     """The command line's ``key=value`` overrides (empty when not running under Hydra)."""
     try:
         from hydra.core.hydra_config import HydraConfig
@@ -28,7 +28,7 @@ def _overridden_paths() -> list:
     """Dotted config paths the command line set: ``ppo.lr=1e-4`` -> ``ppo.lr``, ``loss/aux=[..]``
     -> ``loss.aux``, ``agent=oracle_map`` -> ``agent``."""
     paths = []
-    for o in _overrides():
+    for o in command_overrides():
         key = o.split("=", 1)[0].lstrip("+~").replace("/", ".")
         if key and not key.startswith("hydra"):
             paths.append(key)

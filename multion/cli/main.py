@@ -253,12 +253,12 @@ def _run(cmd: str, args: List[str]) -> None:
     @functools.wraps(fn)
     def task(cfg):
         # The error is kept and raised once Hydra is done (Hydra would print its own report).
-        from multion.cli.commands import _overrides
+        from multion.cli.commands import command_overrides
         from multion.cli.schema import validate
 
         try:
             try:
-                validate(cmd, cfg, _overrides())
+                validate(cmd, cfg, command_overrides())
             except ConfigError as e:
                 if cmd == "train" and _failed_sweep_job(e):  # the grid goes on; the sweep's end names it
                     return None

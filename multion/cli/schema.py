@@ -415,12 +415,12 @@ def _validate_stages(cfg: Any) -> None:
     line: its keys exist, its types fit, its values are in range."""
     from omegaconf import OmegaConf
 
-    from multion.train.chain import _overrides
+    from multion.train.chain import stage_overrides
 
     for i, stage in enumerate(cfg.stages):
         plain = OmegaConf.to_container(stage, resolve=True) if OmegaConf.is_config(stage) else stage
         try:
-            over = _overrides(plain, i)
+            over = stage_overrides(plain, i)
         except ValueError as e:
             raise ConfigError(str(e)) from None
         try:

@@ -72,7 +72,7 @@ def stage_name(stages: List[Dict[str, Any]], i: int) -> str:
     return str(stages[i].get("name") or f"stage{i}")
 
 
-def _overrides(stage: Any, i: int) -> Dict[str, Any]:
+def stage_overrides(stage: Any, i: int) -> Dict[str, Any]:
     if not isinstance(stage, dict):
         raise ValueError(
             f"stages[{i}]={stage!r} is invalid: valid: a mapping of overrides with its own "
@@ -96,7 +96,7 @@ def stage_configs(cfg: Dict[str, Any]) -> List[Dict[str, Any]]:
     checkpoint config works too (its ``stage_base`` gives back the job's values)."""
     base = chain_base(cfg)
     stages = list(base.get("stages") or [])
-    overs = [_overrides(s, i) for i, s in enumerate(stages)]
+    overs = [stage_overrides(s, i) for i, s in enumerate(stages)]
     paths = sorted({p for o in overs for p, _ in _leaves(o)})
     restore: Dict[str, Any] = {}
     for p in paths:
