@@ -24,11 +24,23 @@ from multion.sim.scene import GOAL_CLASSES
 
 
 @dataclass
+class TaskObservations:
+    """What the task gives its sensors at one step (``SensorInput.task``), batched over N envs."""
+
+    target_class: np.ndarray
+    """(N,) int64: the class of each env's current goal."""
+    previous_action: np.ndarray
+    """(N,) int64: each env's last action (``Action``; FOUND at an episode's first step)."""
+    oracle: Optional[Dict[str, np.ndarray]] = None
+    """The oracle maps and labels of this step (``OracleMaps.labels``), when a sensor needs them."""
+
+
+@dataclass
 class SensorInput:
     """What sensors may read at one step, batched over N envs.
 
     ``render`` is a ``RenderOutput`` (rgb, depth, class_id, object_index); the poses are numpy
-    arrays.  Task-level sensors (added by the task) find their extra inputs in ``extra``.
+    arrays.  Task-level sensors (added by the task) read ``task``, which the task fills.
     """
 
     render: Any
@@ -36,7 +48,7 @@ class SensorInput:
     headings: np.ndarray  # (N,)
     start_positions: np.ndarray  # (N, 3)
     start_headings: np.ndarray  # (N,)
-    extra: Optional[Dict[str, Any]] = None
+    task: Optional[TaskObservations] = None
 
 
 @dataclass

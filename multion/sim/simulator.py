@@ -8,9 +8,10 @@ motion is vectorised per scene (``NavGrid.try_forward``), and all envs are rende
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any, Dict, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -19,7 +20,7 @@ from multion.core.types import CameraSpec
 from multion.sim.navigation import NavGrid, NavigationConfig, turn
 from multion.sim.render import RENDERERS, RenderOutput
 from multion.sim.scene import GOAL_CLASSES, GoalObject, Scene
-from multion.sim.sensors import SensorContext, SensorInput, build_sensors
+from multion.sim.sensors import SensorContext, SensorInput, TaskObservations, build_sensors
 
 
 class Action(IntEnum):
@@ -31,12 +32,54 @@ class Action(IntEnum):
     RIGHT = 3
 
 
-class SimulatorBase:
-    """Base of the simulator plugins (``SIMULATORS``): N agents in scenes, their motion, their
-    sensors and one batched render per step. The task (``multion.sim.task``) drives it through
-    ``set_agent``, ``set_objects``, ``step``, ``observe`` and the pose arrays; another backend
-    (a habitat-sim adapter, say) is one module with one ``@SIMULATORS.register(name, Config)``,
-    picked by ``simulator=<name>``."""
+class SimulatorBase(abc.ABC):
+    """The interface of the simulator plugins (``SIMULATORS``): N agents in scenes, their motion,
+    their sensors and one batched render per step.  The task (``multion.sim.task``) drives a
+    simulator through these methods and attributes only; another backend (a habitat-sim adapter,
+    say) is one module that implements them, with one ``@SIMULATORS.register(name, Config)``,
+    picked by ``simulator=<name>``.
+
+    Attributes a simulator holds (the task reads them; the arrays are updated in place):
+        scenes: the scenes the envs may live in (``Scene``).
+        navgrids: one ``NavGrid`` per scene (the task's geodesic distances and episode checks).
+        num_envs: N.
+        positions: (N, 3) float64 agent positions (y: the floor).
+        headings: (N,) float64 yaw in radians.
+        sensors: the configured sensors by name (``Sensor``).
+    """
+
+    scenes: List[Scene]
+    navgrids: List[NavGrid]
+    num_envs: int
+    positions: np.ndarray
+    headings: np.ndarray
+    sensors: Dict[str, Any]
+
+    @property
+    @abc.abstractmethod
+    def camera(self) -> CameraSpec:
+        """The camera the agents see through (the map agents' projection needs it)."""
+
+    @abc.abstractmethod
+    def set_agent(self, env: int, scene_index: int, position: Sequence[float], heading: float) -> None:
+        """Place env ``env``'s agent in scene ``scene_index`` (also its episode origin)."""
+
+    @abc.abstractmethod
+    def set_objects(self, env: int, objects: Sequence[GoalObject]) -> None:
+        """Put the goal ``objects`` into env ``env`` (replacing its previous ones)."""
+
+    @abc.abstractmethod
+    def step(self, actions: Sequence[int]) -> np.ndarray:
+        """Apply one ``Action`` per env; returns the (N,) collision flags of this step."""
+
+    @abc.abstractmethod
+    def observe(self, task: Optional[TaskObservations] = None) -> Dict[str, np.ndarray]:
+        """Every sensor's (N, ...) observation of the current poses; ``task`` is what the task
+        gives its sensors (``TaskObservations``)."""
+
+    @abc.abstractmethod
+    def observation_spaces(self) -> Dict[str, Any]:
+        """The Gymnasium space of each sensor (one env)."""
 
 
 #: The simulator plugins, picked by ``simulator=<name>`` (``batched``: this module's Simulator).
@@ -193,7 +236,7 @@ class Simulator(SimulatorBase):
         )
         return self.last_render
 
-    def observe(self, extra: Optional[Dict[str, Any]] = None) -> Dict[str, np.ndarray]:
+    def observe(self, task: Optional[TaskObservations] = None) -> Dict[str, np.ndarray]:
         """Render and read every sensor: a dict name -> (N, ...) array."""
         inp = SensorInput(
             render=self.render(),
@@ -201,7 +244,7 @@ class Simulator(SimulatorBase):
             headings=self.headings,
             start_positions=self.start_positions,
             start_headings=self.start_headings,
-            extra=extra,
+            task=task,
         )
         return {name: s.get(inp) for name, s in self.sensors.items()}
 

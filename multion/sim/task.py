@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -35,6 +35,7 @@ from multion.sim.episodes import Episode, leg_lengths
 from multion.sim.navigation import GeodesicField
 from multion.sim.oracle import OracleMapConfig, OracleMaps
 from multion.sim.scene import GOAL_CLASSES
+from multion.sim.sensors import TaskObservations
 from multion.sim.simulator import Action, Simulator
 
 
@@ -281,19 +282,17 @@ class MultiONTask:
             self.oracle.update_seen(self.sim.positions, self.sim.headings)
         return reward, st.done.copy()
 
-    def extra_observations(self) -> Dict[str, Any]:
-        """Task-level inputs for the task sensors (target, previous action, oracle outputs)."""
-        extra: Dict[str, Any] = {
-            "target_class": self.target_class,
-            "previous_action": self.previous_action,
-        }
+    def task_observations(self) -> TaskObservations:
+        """What the task sensors read this step: the target, the previous action and, when a
+        sensor needs them, the oracle maps and labels."""
+        oracle = None
         if self.oracle is not None and self._needs_oracle():
-            extra["oracle"] = self.oracle.labels(self.sim.positions, self.sim.headings, self.target_class)
-        return extra
+            oracle = self.oracle.labels(self.sim.positions, self.sim.headings, self.target_class)
+        return TaskObservations(self.target_class, self.previous_action, oracle)
 
     def _needs_oracle(self) -> bool:
         return any(getattr(s, "needs_oracle", False) for s in self.sim.sensors.values())
 
     def observe(self) -> Dict[str, np.ndarray]:
         """All sensors' observations for all envs (one batched render)."""
-        return self.sim.observe(self.extra_observations())
+        return self.sim.observe(self.task_observations())

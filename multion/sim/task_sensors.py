@@ -1,6 +1,6 @@
 """Task-level sensors: current target, previous action, oracle maps and auxiliary labels.
 
-They read what ``MultiONTask.extra_observations`` puts into ``SensorInput.extra``.  The oracle
+They read what ``MultiONTask.task_observations`` puts into ``SensorInput.task``.  The oracle
 sensors (``needs_oracle = True``) make the task compute the egocentric oracle crop and the
 labels once per step for all envs (Marza et al. 2022, Sec. IV-C and V).
 """
@@ -15,13 +15,15 @@ from gymnasium import spaces
 from multion.sim.oracle import OracleMapConfig
 from multion.sim.oracle_labels import num_distance_bins
 from multion.sim.scene import GOAL_CLASSES
-from multion.sim.sensors import SENSORS, Sensor, SensorInput
+from multion.sim.sensors import SENSORS, Sensor, SensorInput, TaskObservations
 
 
-def _extra(inp: SensorInput, key: str, sensor: str):
-    if not inp.extra or key not in inp.extra:
-        raise RuntimeError(f"sensor {sensor!r} needs the Multi-ON task ({key!r} missing): use it in a MultiON env")
-    return inp.extra[key]
+def _task(inp: SensorInput, sensor: str, oracle: bool = False) -> TaskObservations:
+    """The task's observations of this step (the oracle's included when ``oracle``)."""
+    if inp.task is None or (oracle and inp.task.oracle is None):
+        what = "the oracle maps" if inp.task is not None else "the Multi-ON task's observations"
+        raise RuntimeError(f"sensor {sensor!r} needs {what}: use it in a MultiON env")
+    return inp.task
 
 
 @dataclass
@@ -37,7 +39,7 @@ class TargetClassSensor(Sensor):
         return spaces.Box(0, len(GOAL_CLASSES) - 1, (1,), np.int64)
 
     def get(self, inp: SensorInput) -> np.ndarray:
-        return np.asarray(_extra(inp, "target_class", self.uuid), np.int64)[:, None]
+        return np.asarray(_task(inp, self.uuid).target_class, np.int64)[:, None]
 
 
 @dataclass
@@ -53,7 +55,7 @@ class PreviousActionSensor(Sensor):
         return spaces.Box(0, 4, (1,), np.int64)
 
     def get(self, inp: SensorInput) -> np.ndarray:
-        return np.asarray(_extra(inp, "previous_action", self.uuid), np.int64)[:, None]
+        return np.asarray(_task(inp, self.uuid).previous_action, np.int64)[:, None]
 
 
 class OracleSensor(Sensor):
@@ -75,7 +77,7 @@ class OracleSensor(Sensor):
         return int(self.oracle_cfg.crop_size)
 
     def get(self, inp: SensorInput) -> np.ndarray:
-        out = _extra(inp, "oracle", self.uuid)[self.key]
+        out = _task(inp, self.uuid, oracle=True).oracle[self.key]
         return out[..., None] if out.ndim in (1, 3) else out
 
 

@@ -66,3 +66,18 @@ def test_an_unknown_simulator_or_key_is_refused_with_the_known_names():
         make_vector_env({**SMALL, "simulator": {"name": "batchd"}}, num_envs=1, split="train")
     with pytest.raises(RegistryError, match="max_objects"):
         make_vector_env({**SMALL, "simulator": {"name": "batched", "max_object": 3}}, num_envs=1, split="train")
+
+
+def test_a_simulator_must_implement_the_interface():
+    """SimulatorBase is abstract: a plugin that leaves out a method the task calls is refused when
+    it is built, naming the method."""
+    import pytest
+
+    from multion.sim.simulator import SimulatorBase
+
+    class Half(SimulatorBase):
+        def step(self, actions):
+            return None
+
+    with pytest.raises(TypeError, match="abstract method.*observe"):
+        Half()
