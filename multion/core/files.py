@@ -9,6 +9,8 @@ import uuid
 from contextlib import contextmanager
 from typing import Iterator
 
+from multion.core.memory import format_bytes
+
 
 class DiskFullError(OSError):
     """A file could not be written for want of space; nothing half-written was left behind."""
@@ -28,8 +30,6 @@ def is_disk_full(e: BaseException) -> bool:
 
 def free_space(path: str) -> str:
     """Free space of the file system holding ``path`` (its nearest existing folder), as text."""
-    from multion.core.memory import format_bytes
-
     folder = os.path.dirname(os.path.abspath(path))
     while folder and not os.path.isdir(folder):
         folder = os.path.dirname(folder)

@@ -126,7 +126,8 @@ def _read_json(path: str) -> Any:
         try:  # at most one byte past the bound: a small file that expands to GBs stops here
             raw = (gzip.GzipFile(fileobj=f) if gz else f).read(MAX_EPISODE_JSON_BYTES + 1)
         except (OSError, EOFError, zlib.error) as e:
-            raise EpisodeFileError(f"episode file {path} is not a valid gzip file: {type(e).__name__}: {e}") from None
+            what = "is not a valid gzip file" if gz else "cannot be read"
+            raise EpisodeFileError(f"episode file {path} {what}: {type(e).__name__}: {e}") from None
     if len(raw) > MAX_EPISODE_JSON_BYTES:
         raise EpisodeFileError(
             f"episode file {path} holds more than {MAX_EPISODE_JSON_BYTES // 2**20} MiB of JSON"

@@ -267,6 +267,4 @@ class TrainConfig:
 
 def planned_env_steps(total_steps: int, steps_per_update: int) -> int:
     """Where a run stops: whole updates >= ``total_steps`` (at least one)."""
-    import math
-
     return max(1, math.ceil(int(total_steps) / steps_per_update)) * steps_per_update
