@@ -154,6 +154,7 @@ def test_sigterm_to_a_joblib_sweep_checkpoints_its_workers_jobs(tmp_path):
     grid = [o for o in GRID if not o.startswith(("total_steps", "checkpoint_every"))] + [
         "total_steps=800",
         "checkpoint_every=3",
+        "keep_checkpoints=null",  # ckpt_000003.pt, which the test waits for, stays (3 would prune it)
     ]
     args = ["train", "-m", *grid, "seed=1,2,3", "sweep_name=res"]
     store, sweep = tmp_path / "mlruns", tmp_path / "sweep"
