@@ -178,6 +178,7 @@ def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
     assert len(runs) == 1 and runs[0]["run_id"] == run["run_id"]  # appended to the same run
 
 
+@pytest.mark.slow  # three tiny training runs: about 40 s
 def test_resume_tracks_where_this_command_says_not_where_the_checkpoint_does(tmp_path):
     """A checkpoint that names a tracking server (someone else's, say) is resumed into this command's
     own store, as a new run there, with one line saying so; nothing is sent to the server."""

@@ -19,6 +19,7 @@ TINY_EVAL = [
 ]
 
 
+@pytest.mark.slow  # episodes and eval on three mesh files: about 1.5 minutes
 @pytest.mark.parametrize(
     "name,options",
     [
@@ -73,6 +74,7 @@ def test_episodes_then_eval_on_a_mesh(tmp_path, name, options):
         assert p.returncode != 0 and f"was generated with {options[0]}, this run has {key}=" in p.stderr, p.stderr
 
 
+@pytest.mark.slow  # episodes and eval on a mesh: about 30 s
 def test_episodes_then_eval_procedural_names_another_scene_config(tmp_path):
     small = [
         "scene.min_rooms=2",

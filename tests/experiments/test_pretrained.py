@@ -40,6 +40,7 @@ def test_an_unknown_model_is_named_with_the_known_ones():
         pretrained_path("learn_1")
 
 
+@pytest.mark.slow  # three CLI runs with a model: about 30 s
 def test_multion_pretrained_lists_and_a_model_plays_episodes(tmp_path):
     p = _cli(["pretrained"], tmp_path)
     assert p.returncode == 0, p.stderr[-2000:]

@@ -21,6 +21,7 @@ def _cli(args, cwd):
     )
 
 
+@pytest.mark.slow  # two tiny jobs, a fresh clone, tables and plots: about 1 minute
 def test_a_grid_writes_records_that_a_fresh_clone_skips_and_tables_read(tmp_path):
     rec_dir = tmp_path / "results" / "mini"
     grid = [o for o in TINY_SWEEP if not o.startswith("total_steps")] + [

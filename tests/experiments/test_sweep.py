@@ -75,6 +75,7 @@ def jobs_of(name):
     return [compose("train", overrides=[f"ablation={name}", *j]) for j in grid_of(name)[1]]
 
 
+@pytest.mark.slow  # two tiny jobs under mlflow: about 1 minute
 def test_two_job_sweep_parent_and_children(tmp_path):
     from multion.train.tracking import read_runs
 
@@ -156,6 +157,7 @@ def test_two_job_sweep_parent_and_children(tmp_path):
     assert len(ids) == 2
 
 
+@pytest.mark.slow  # a grid of three tiny jobs: about 30 s
 def test_failed_job_does_not_stop_the_grid(tmp_path):
     # in parallel worker processes (Hydra's joblib launcher): the failure is reported across processes
     args = [
