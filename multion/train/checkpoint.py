@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import os
+import re
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -115,6 +116,19 @@ def _refused_globals(path: str) -> List[str]:
     except Exception:  # noqa: BLE001 - an unreadable file: the caller names the error
         return []
     return sorted(set(held) - allowed)
+
+
+def prune_checkpoints(folder: str, keep: Optional[int]) -> None:
+    """``keep_checkpoints=N``: remove all but the newest N periodic ``ckpt_*.pt`` files of ``folder``
+    (``latest.pt`` and named checkpoints stay; None keeps all)."""
+    if not keep:
+        return
+    found = sorted((int(m.group(1)), f) for f in os.listdir(folder) if (m := re.fullmatch(r"ckpt_(\d+)\.pt", f)))
+    for _, f in found[: max(0, len(found) - int(keep))]:
+        try:
+            os.remove(os.path.join(folder, f))
+        except OSError:
+            pass
 
 
 def check_resumable(ckpt: Dict[str, Any], path: str) -> None:

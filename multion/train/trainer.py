@@ -52,6 +52,7 @@ from multion.train.checkpoint import (
     acquire_checkpoint_lock,
     check_resumable,
     load_checkpoint_file,
+    prune_checkpoints,
     release_checkpoint_lock,
 )
 from multion.train.config import TrainConfig, planned_env_steps
@@ -415,24 +416,8 @@ class Trainer:
         if os.path.abspath(path) != os.path.abspath(latest):
             with atomic_path(latest, "checkpoint") as tmp:
                 shutil.copyfile(path, tmp)
-        self._prune_checkpoints()
+        prune_checkpoints(self.checkpoint_dir, self.cfg.keep_checkpoints)
         return path
-
-    def _prune_checkpoints(self) -> None:
-        """``keep_checkpoints=N``: remove all but the newest N periodic ``ckpt_*.pt`` files."""
-        import re
-
-        keep = self.cfg.keep_checkpoints
-        if not keep:
-            return
-        found = sorted(
-            (int(m.group(1)), f) for f in os.listdir(self.checkpoint_dir) if (m := re.fullmatch(r"ckpt_(\d+)\.pt", f))
-        )
-        for _, f in found[: max(0, len(found) - int(keep))]:
-            try:
-                os.remove(os.path.join(self.checkpoint_dir, f))
-            except OSError:
-                pass
 
     def load_checkpoint(self, path: str) -> None:
         ckpt = load_checkpoint_file(path)
@@ -633,13 +618,10 @@ class Trainer:
             self.tracker.end("KILLED" if isinstance(e, (KeyboardInterrupt, SystemExit)) else "FAILED")
             if isinstance(e, KeyboardInterrupt) and stop.signum is not None:
                 ckpt = self.last_checkpoint
-                raise TrainingStopped(
+                raise self._stopped(
+                    stop,
                     f"training finished ({self.env_steps} env steps; checkpoint {ckpt}), its final evaluation "
                     f"was stopped by {stop.name}; evaluate it with: multion train resume={ckpt} (no more training)",
-                    stop.signum,
-                    update=self.update,
-                    env_steps=self.env_steps,
-                    checkpoint=ckpt,
                 ) from None
             raise
         finally:
@@ -647,15 +629,18 @@ class Trainer:
         self.tracker.end("FINISHED" if status == "FINISHED" else "KILLED")
         if stop.signum is not None and status == "KILLED":
             ckpt = self.last_checkpoint
-            raise TrainingStopped(
+            raise self._stopped(
+                stop,
                 f"training stopped by {stop.name} after update {self.update} ({self.env_steps} "
                 f"env steps); checkpoint {ckpt}; continue with: multion train resume={ckpt}",
-                stop.signum,
-                update=self.update,
-                env_steps=self.env_steps,
-                checkpoint=ckpt,
             )
         return result
+
+    def _stopped(self, stop: StopSignals, message: str) -> TrainingStopped:
+        """The ``TrainingStopped`` of a stop by a signal, with this run's step and last checkpoint."""
+        return TrainingStopped(
+            message, stop.signum, update=self.update, env_steps=self.env_steps, checkpoint=self.last_checkpoint
+        )
 
     def episode_stats(self) -> Dict[str, float]:
         """``train/reward`` and ``train/<metric>`` over the last episodes (of all ranks)."""
