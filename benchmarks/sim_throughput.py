@@ -125,7 +125,7 @@ TASK_SENSORS = [
 
 
 def build_task_env(num_envs: int, size: int, seed: int, renderer: str = "open3d"):
-    from multion.sim.env import make_vector_env
+    from multion.sim.envs.env import make_vector_env
 
     cfg = {
         "scene": {"name": "procedural", "num_val_scenes": 1},

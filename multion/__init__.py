@@ -13,7 +13,7 @@ def _register_gymnasium_envs() -> None:
     except ImportError:  # pragma: no cover - gymnasium is a dependency
         return
     if "multion/MultiON-v0" not in gymnasium.registry:
-        gymnasium.register(id="multion/MultiON-v0", entry_point="multion.sim.env:MultiONEnv")
+        gymnasium.register(id="multion/MultiON-v0", entry_point="multion.sim.envs.env:MultiONEnv")
 
 
 _register_gymnasium_envs()

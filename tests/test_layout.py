@@ -31,7 +31,7 @@ MAX_LINES = 650
 
 
 def _part(module: str) -> str:
-    """``multion.sim.env`` -> ``sim``; ``multion`` -> ``__init__``."""
+    """``multion.sim.envs.env`` -> ``sim``; ``multion`` -> ``__init__``."""
     parts = module.split(".")
     return parts[1] if len(parts) > 1 else "__init__"
 
@@ -97,6 +97,52 @@ def test_imports_point_down_only():
             if theirs > mine:
                 upward.append(f"{path.relative_to(PACKAGE.parent)}:{line} imports {target} (floor {theirs} > {mine})")
     assert not upward, "imports that point up:\n" + "\n".join(upward)
+
+
+#: Inside ``multion.sim``: the world (its own modules and ``render``) at the bottom, then the
+#: episodes, the task and the envs (multion/sim/__init__.py).
+SIM_FLOORS = {"episodes": 1, "task": 2, "envs": 3}
+
+
+def _sim_floor(module: str):
+    """Floor of a ``multion.sim`` module inside sim (0: the world), None outside sim."""
+    parts = module.split(".")
+    if parts[:2] != ["multion", "sim"]:
+        return None
+    return SIM_FLOORS.get(parts[2], 0) if len(parts) > 2 else 0
+
+
+def _upward_in_sim(package: Path = PACKAGE):
+    found = []
+    for path in sorted(p for p in package.rglob("*.py") if "__pycache__" not in p.parts):
+        mine = _sim_floor(_module_name(path, package))
+        if mine is None:
+            continue
+        for line, target in _imports(path, package):
+            theirs = _sim_floor(target)
+            if theirs is not None and theirs > mine:
+                found.append(
+                    f"{path.relative_to(package.parent)}:{line} imports {target} (sim floor {theirs} > {mine})"
+                )
+    return found
+
+
+def test_inside_sim_imports_point_down_only():
+    """The world never imports the episodes, the task or the envs; episodes never the task; the
+    task never the envs."""
+    assert _upward_in_sim() == []
+
+
+def test_the_sim_check_sees_the_world_importing_the_task(tmp_path):
+    fake = tmp_path / "multion"
+    (fake / "sim" / "task").mkdir(parents=True)
+    (fake / "sim" / "navigation.py").write_text("def f():\n    from multion.sim.task.oracle import OracleMaps\n")
+    (fake / "sim" / "task" / "oracle.py").write_text("from multion.sim.envs.env import make_vector_env\n")
+    (fake / "sim" / "task" / "labels.py").write_text("from multion.sim.episodes.episode import Episode\n")
+    assert _upward_in_sim(fake) == [
+        "multion/sim/navigation.py:2 imports multion.sim.task.oracle (sim floor 2 > 0)",
+        "multion/sim/task/oracle.py:1 imports multion.sim.envs.env (sim floor 3 > 2)",
+    ]
 
 
 def test_the_check_catches_upward_imports(tmp_path):

@@ -32,7 +32,7 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
 
-    from multion.sim.env import make_vector_env
+    from multion.sim.envs.env import make_vector_env
     from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
 
     ckpt = load_checkpoint_file(args.checkpoint)

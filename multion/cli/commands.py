@@ -10,7 +10,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from multion.core.build import to_dataclass
-from multion.sim.env_config import ENV_WORLD_KEYS
+from multion.sim.envs.config import ENV_WORLD_KEYS
 from multion.sim.scene import GOAL_CLASSES, GoalObject, build_scene_source
 
 
@@ -194,8 +194,8 @@ def render(cfg: DictConfig) -> None:
 def episodes(cfg: DictConfig) -> None:
     """Generate ``cfg.dataset`` episodes, write them as MultiON json.gz, print their statistics."""
     from multion.core.registry import config_to_dict
-    from multion.sim.dataset import DatasetConfig, load_dataset
-    from multion.sim.episode_files import save_episodes
+    from multion.sim.episodes.dataset import DatasetConfig, load_dataset
+    from multion.sim.episodes.files import save_episodes
     from multion.sim.navigation import NavigationConfig
 
     c = config_to_dict(cfg)
@@ -225,7 +225,7 @@ def evaluate(cfg: DictConfig) -> None:
     from multion.agents import AGENTS
     from multion.core.build import build_plugin
     from multion.core.registry import config_to_dict
-    from multion.sim.env import make_vector_env
+    from multion.sim.envs.env import make_vector_env
     from multion.train.evaluate import evaluate as run_eval
     from multion.train.evaluate import format_found_breakdown, format_table, found_breakdown, summarize, write_json
 
@@ -296,7 +296,7 @@ def train(cfg: DictConfig) -> None:
     from multion.core.registry import config_to_dict
     from multion.experiments.sweep import job_context
     from multion.experiments.sweep_state import record_job
-    from multion.sim.env import make_vector_env
+    from multion.sim.envs.env import make_vector_env
     from multion.train.evaluate import evaluate as run_eval
     from multion.train.evaluate import format_found_breakdown, format_table, found_breakdown, summarize
 

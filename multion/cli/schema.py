@@ -15,10 +15,10 @@ from omegaconf import MISSING
 
 from multion.core.precision import PRECISIONS
 from multion.core.rules import check_rules, lookup, one_of
-from multion.sim.dataset import DatasetConfig
+from multion.sim.episodes.dataset import DatasetConfig
 from multion.sim.navigation import NavigationConfig
-from multion.sim.oracle import OracleMapConfig
-from multion.sim.task import TaskConfig
+from multion.sim.task.multi_on import TaskConfig
+from multion.sim.task.oracle import OracleMapConfig
 from multion.train.config import TRAIN_RULES, TrainConfig
 
 

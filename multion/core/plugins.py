@@ -20,7 +20,7 @@ BUILTIN_MODULES = (
     "multion.sim.mesh_scene",
     "multion.sim.render",
     "multion.sim.sensors",
-    "multion.sim.task_sensors",
+    "multion.sim.task.sensors",
     "multion.metrics",
     "multion.agents",
     "multion.losses",

@@ -8,17 +8,22 @@ and what would be valid.
 
 from __future__ import annotations
 
+import numbers
 from typing import Any, Callable, Dict, List, Sequence, Tuple, Type
 
 SPLITS = ("train", "val", "test")
 
 
 def _int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
 
 def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _bool(v: Any) -> bool:
+    return isinstance(v, bool) or type(v).__name__ == "bool_"  # numpy's bool too
 
 
 def _finite(v: Any) -> bool:
@@ -44,6 +49,8 @@ RULES: Dict[str, Tuple[Callable[[Any], bool], str]] = {
     "null|>=0": (lambda v: v is None or (_int(v) and v >= 0), "null or an integer >= 0"),
     "seed": (lambda v: _int(v) and 0 <= v < 2**32, "an integer in [0, 2**32)"),
     ">0": (lambda v: _num(v) and v > 0 and _finite(v), "a number > 0"),
+    "null|>0": (lambda v: v is None or (_num(v) and v > 0 and _finite(v)), "null or a number > 0"),
+    "bool": (_bool, "true or false"),
     "float>=0": (lambda v: _num(v) and v >= 0 and _finite(v), "a finite number >= 0"),
     "(0,1]": (lambda v: _num(v) and 0 < v <= 1, "a number in (0, 1]"),
     "[0,1]": (lambda v: _num(v) and 0 <= v <= 1, "a number in [0, 1]"),
@@ -82,9 +89,15 @@ def lookup(cfg: Any, path: str) -> List[tuple]:
     return out
 
 
+def prefixed(rules: Sequence[Tuple[str, str]], section: str) -> List[Tuple[str, str]]:
+    """The rules of a config section (a dataclass's own keys) as keys of the config holding it."""
+    return [(f"{section}.{key}", rule) for key, rule in rules]
+
+
 def check_rules(rules: Sequence[Tuple[str, str]], cfg: Any, prefix: str = "", error: Type[Exception] = ValueError):
     """Raise ``error`` for the first value of ``cfg`` that breaks its rule (keys that are absent are
-    not checked: their defaults are valid)."""
+    not checked: their defaults are valid). A config dataclass checks itself in ``__post_init__``
+    with ``check_rules(ITS_RULES, vars(self), prefix="<section>.")``."""
     for path, rule in rules:
         check, valid = RULES[rule]
         for key, value in lookup(cfg, path):

@@ -38,7 +38,7 @@ def collect(
     labels ``observed``, ``direction``, ``distance`` (M,) and the ``episode`` index (M,)."""
     from tqdm.auto import tqdm
 
-    from multion.sim.env import make_vector_env
+    from multion.sim.envs.env import make_vector_env
     from multion.train.acting import resolve_device
     from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
 

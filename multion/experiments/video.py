@@ -31,8 +31,8 @@ def bins_to_crop_point(
 ) -> Tuple[float, float]:
     """Crop (row, col) of the centre of a (direction, distance) bin pair: the inverse of the
     labels' binning (direction: ``K`` bins, ``oracle.direction_bins_centered`` or not, see
-    ``oracle_labels.direction_bin_angle``; distance: cells)."""
-    from multion.sim.oracle_labels import direction_bin_angle
+    ``multion.sim.task.labels.direction_bin_angle``; distance: cells)."""
+    from multion.sim.task.labels import direction_bin_angle
 
     c = crop_size // 2
     angle = direction_bin_angle(direction_bin, num_direction_bins, centered)
@@ -142,7 +142,7 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     import torch
 
     from multion.losses import AUX_LOSSES
-    from multion.sim.env import make_vector_env
+    from multion.sim.envs.env import make_vector_env
     from multion.train.acting import resolve_device
     from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
 

@@ -1,6 +1,6 @@
 """Episode statistics (written by the task only) and the read-only metric plugin base.
 
-The Multi-ON task (``multion.sim.task``) owns the episode: it advances goals and records what
+The Multi-ON task (``multion.sim.task.multi_on``) owns the episode: it advances goals and records what
 happened in an ``EpisodeStats`` batch.  Metrics only *read* those arrays (docs/architecture.md, rule 8:
 in the reference code, metrics advance the goal index, so metric order changes behaviour;
 here they cannot).

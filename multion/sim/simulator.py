@@ -34,7 +34,7 @@ class Action(IntEnum):
 
 class SimulatorBase(abc.ABC):
     """The interface of the simulator plugins (``SIMULATORS``): N agents in scenes, their motion,
-    their sensors and one batched render per step.  The task (``multion.sim.task``) drives a
+    their sensors and one batched render per step.  The task (``multion.sim.task.multi_on``) drives a
     simulator through these methods and attributes only; another backend (a habitat-sim adapter,
     say) is one module that implements them, with one ``@SIMULATORS.register(name, Config)``,
     picked by ``simulator=<name>``.

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from multion.agents.build import build_agent
-from multion.sim.env_config import ENV_WORLD_KEYS
+from multion.sim.envs.config import ENV_WORLD_KEYS
 
 CHECKPOINT_FORMAT = "multion-checkpoint-v1"
 

@@ -1,5 +1,5 @@
 """A training run's typed config: ``TrainConfig`` (every key a run reads besides the world's, which
-``multion.sim.env_config.EnvConfig`` types), with ``PPOConfig`` (``ppo.*``) and ``LossConfig``
+``multion.sim.envs.config.EnvConfig`` types), with ``PPOConfig`` (``ppo.*``) and ``LossConfig``
 (``loss.*``) inside; each validated when it is built (the key, the bad value and what is valid).
 ``TrainConfig.from_config`` is the one place a composed config (a Hydra DictConfig, a dict, a
 checkpoint's saved config) becomes the trainer's; its defaults and ``TRAIN_RULES`` are the
@@ -15,13 +15,42 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Dict, List, Optional
 
-import numpy as np
-
 from multion.agents.gru import GRU_IMPLS
 from multion.core.precision import PRECISIONS
-from multion.core.rules import check_rules, one_of
-from multion.sim.env_config import ENV_WORLD_KEYS
-from multion.train.distributed import DistributedConfig
+from multion.core.rules import check_rules, one_of, prefixed
+from multion.sim.envs.config import ENV_WORLD_KEYS
+from multion.train.distributed import DISTRIBUTED_RULES, DistributedConfig
+from multion.train.gradients import GRAD_MODES
+
+#: The value rules of ``ppo.*`` (checked by ``PPOConfig`` itself and, in ``TRAIN_RULES``, by the
+#: command line before anything is built).
+PPO_RULES = [
+    ("num_steps", ">=1"),
+    ("epochs", ">=1"),
+    ("num_minibatches", ">=1"),
+    ("lr", ">0"),
+    ("eps", ">0"),
+    ("gamma", "(0,1]"),
+    ("gae_lambda", "[0,1]"),
+    ("max_grad_norm", ">0"),
+    ("linear_decay", "bool"),
+    ("decay_steps", "null|>=1"),
+    ("normalize_advantage", "bool"),
+    ("bootstrap_truncated", "bool"),
+    ("diagnostics_every", ">=0"),
+]
+
+#: The value rules of ``loss.*``.
+LOSS_RULES = [
+    ("rl.clip", ">0"),
+    ("rl.value_coef", "float>=0"),
+    ("rl.entropy_coef", "float>=0"),
+    ("aux.*.weight", "float>=0"),
+    ("aux_until_step", "null|>=0"),
+    ("aux_grad_mode", one_of("aux_grad_mode", GRAD_MODES)),
+    ("aux_max_grad_norm", "null|>0"),
+    ("aux_clip_every", ">=1"),
+]
 
 
 @dataclass
@@ -59,19 +88,7 @@ class PPOConfig:
     minibatch. Every other diag/ key is free."""
 
     def __post_init__(self) -> None:
-        d = self.decay_steps
-        if d is not None and (isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d <= 0):
-            raise ValueError(
-                f"ppo.decay_steps={d!r} is invalid: valid: an integer > 0 (env steps) or null "
-                "(decay over the run's planned steps)"
-            )
-        for key in ("linear_decay", "normalize_advantage", "bootstrap_truncated"):
-            v = getattr(self, key)
-            if not isinstance(v, (bool, np.bool_)):
-                raise ValueError(f"ppo.{key}={v!r} is invalid: valid: true or false")
-        e = self.diagnostics_every
-        if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e < 0:
-            raise ValueError(f"ppo.diagnostics_every={e!r} is invalid: valid: an integer >= 0 (updates; 0: never)")
+        check_rules(PPO_RULES, vars(self), prefix="ppo.")
 
 
 @dataclass
@@ -95,23 +112,7 @@ class LossConfig:
     minibatch (exact); 8: one measure per update of 2 x 4 minibatches (one backward pass on the others)."""
 
     def __post_init__(self) -> None:
-        from multion.train.gradients import GRAD_MODES
-
-        if self.aux_grad_mode not in GRAD_MODES:
-            raise ValueError(f"loss.aux_grad_mode={self.aux_grad_mode!r} is invalid: valid: {', '.join(GRAD_MODES)}")
-        m = self.aux_max_grad_norm
-        if m is not None and (
-            isinstance(m, bool) or not isinstance(m, (int, float, np.integer, np.floating)) or not 0 < m < math.inf
-        ):
-            raise ValueError(
-                f"loss.aux_max_grad_norm={m!r} is invalid: valid: a number > 0 or null (then ppo.max_grad_norm)"
-            )
-        e = self.aux_clip_every
-        if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e < 1:
-            raise ValueError(
-                f"loss.aux_clip_every={e!r} is invalid: valid: an integer >= 1 (minibatches; 1: "
-                "measure the clip factors on every minibatch, exact)"
-            )
+        check_rules(LOSS_RULES, vars(self), prefix="loss.")
 
 
 #: The value rules of the training keys (the env's: ``multion.cli.schema``), checked by the command
@@ -131,19 +132,9 @@ TRAIN_RULES = [
     ("device", "device"),
     ("precision", one_of("precision", PRECISIONS)),
     ("gru_impl", one_of("gru_impl", GRU_IMPLS)),
-    ("ppo.num_steps", ">=1"),
-    ("ppo.epochs", ">=1"),
-    ("ppo.num_minibatches", ">=1"),
-    ("ppo.lr", ">0"),
-    ("ppo.eps", ">0"),
-    ("ppo.gamma", "(0,1]"),
-    ("ppo.gae_lambda", "[0,1]"),
-    ("ppo.max_grad_norm", ">0"),
-    ("loss.rl.clip", ">0"),
-    ("loss.rl.value_coef", "float>=0"),
-    ("loss.rl.entropy_coef", "float>=0"),
-    ("loss.aux.*.weight", "float>=0"),
-    ("loss.aux_until_step", "null|>=0"),
+    *prefixed(PPO_RULES, "ppo"),
+    *prefixed(LOSS_RULES, "loss"),
+    *prefixed(DISTRIBUTED_RULES, "distributed"),
     ("tracking.experiment", "name"),
 ]
 

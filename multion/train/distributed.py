@@ -27,6 +27,13 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import torch
 
+from multion.core.rules import check_rules, one_of
+
+BACKENDS = ("auto", "gloo", "nccl")
+
+#: The value rules of ``distributed.*``.
+DISTRIBUTED_RULES = [("backend", one_of("distributed.backend", BACKENDS)), ("timeout_s", ">0")]
+
 
 @dataclass
 class DistributedConfig:
@@ -37,8 +44,8 @@ class DistributedConfig:
     timeout_s: float = 300.0
     """How long a collective waits for the other ranks before the job fails."""
 
-
-BACKENDS = ("auto", "gloo", "nccl")
+    def __post_init__(self) -> None:
+        check_rules(DISTRIBUTED_RULES, vars(self), prefix="distributed.")
 
 
 @dataclass
@@ -211,24 +218,16 @@ class Distributed:
 
 
 def setup(
-    cfg: Any = None, device: Optional[torch.device] = None, environ: Optional[Mapping[str, str]] = None
+    dc: Optional[DistributedConfig] = None,
+    device: Optional[torch.device] = None,
+    environ: Optional[Mapping[str, str]] = None,
 ) -> Distributed:
     """Join the job's process group when launched with more than one rank.
 
+    ``dc``: the typed ``distributed.*`` config (``TrainConfig.distributed``; None: the defaults).
     ``device``: the trainer's device; with CUDA each rank takes ``cuda:<local rank>``.
     """
-    if isinstance(cfg, DistributedConfig):
-        dc = cfg
-    else:
-        cfg = dict(cfg or {})
-        unknown = sorted(set(cfg) - {"backend", "timeout_s"})
-        if unknown:
-            raise ValueError(f"distributed: unknown key(s) {unknown} (valid: backend, timeout_s)")
-        dc = DistributedConfig(**cfg)
-    if dc.backend not in BACKENDS:
-        raise ValueError(f"distributed.backend={dc.backend!r} is not valid (valid: {', '.join(BACKENDS)})")
-    if not dc.timeout_s > 0:
-        raise ValueError(f"distributed.timeout_s must be > 0 seconds, got {dc.timeout_s}")
+    dc = dc or DistributedConfig()
     device = device or torch.device("cpu")
     info = launch_info(environ)
     if info.world_size == 1:
@@ -307,7 +306,7 @@ def rank_env_config(config: Any, local_rank: int) -> Any:
     import dataclasses
 
     from multion.core.plugins import load_all
-    from multion.sim.env_config import EnvConfig
+    from multion.sim.envs.config import EnvConfig
 
     load_all()
     env = EnvConfig.from_config(config)

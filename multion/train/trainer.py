@@ -84,7 +84,7 @@ class Trainer:
         parent_run_id: Optional[str] = None,
     ):
         from multion.losses import AUX_LOSSES, RL_LOSSES
-        from multion.sim.env import make_vector_env
+        from multion.sim.envs.env import make_vector_env
         from multion.train.rollout import RolloutStorage, check_rollout_fits
         from multion.train.tracking import NullTracker, build_tracker
 
@@ -657,7 +657,7 @@ class Trainer:
         return {**{f"train/{k}": v for k, v in stats.items()}, "train/episodes": episodes}
 
     def evaluate_final(self) -> Dict[str, Any]:
-        from multion.sim.env import make_vector_env
+        from multion.sim.envs.env import make_vector_env
         from multion.train.evaluate import evaluate, summarize, write_json
 
         cfg = self.cfg

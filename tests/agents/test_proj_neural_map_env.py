@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from multion.agents.build import build_agent
-from multion.sim.env import make_vector_env
+from multion.sim.envs.env import make_vector_env
 from multion.sim.scene import GoalObject
 from tests.cli.test_cli import compose_cfg
 

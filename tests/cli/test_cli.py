@@ -216,7 +216,7 @@ def test_bad_input_is_named(tmp_path):
 
 
 def test_episodes_command_writes_a_file_that_eval_reads(tmp_path):
-    from multion.sim.episode_files import load_episodes
+    from multion.sim.episodes.files import load_episodes
 
     out = tmp_path / "val.json.gz"
     p = run_cli(

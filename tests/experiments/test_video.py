@@ -30,7 +30,7 @@ def test_bin_centres_by_hand_and_round_trip_through_the_label_binning():
 
 def test_bin_centres_round_trip_through_the_centred_binning():
     """With oracle.direction_bins_centered (preset=paper) the drawn point falls in the same bin."""
-    from multion.sim.oracle_labels import direction_labels
+    from multion.sim.task.labels import direction_labels
 
     for k in range(12):
         r, c = bins_to_crop_point(k, 10, 12, 50, centered=True)

@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch import nn
 
-import multion.sim.task_sensors  # noqa: F401  (registers the label sensors)
+import multion.sim.task.sensors  # noqa: F401  (registers the label sensors)
 from multion.core.registry import RegistryError
 from multion.losses import (
     AUX_LOSSES,

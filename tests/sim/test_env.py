@@ -7,7 +7,7 @@ import pytest
 
 import multion  # noqa: F401  (registers multion/MultiON-v0)
 from multion.agents import AGENTS
-from multion.sim.env import make_vector_env
+from multion.sim.envs.env import make_vector_env
 from multion.train.evaluate import evaluate, summarize
 
 SMALL = {

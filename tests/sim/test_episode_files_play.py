@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from multion.sim.dataset import DatasetConfig, SceneMismatchError, load_dataset
-from multion.sim.episode_files import load_episode_file, save_episodes
+from multion.sim.episodes.dataset import DatasetConfig, SceneMismatchError, load_dataset
+from multion.sim.episodes.files import load_episode_file, save_episodes
 from multion.sim.navigation import NavigationConfig
 from tests.sim.house_meshes import STOREY, WALL_T, house, to_z_up, write_episodes
 
@@ -174,7 +174,7 @@ def test_snapping_skipping_and_strict(tmp_path, meshes, capsys):
 
 
 def test_episodes_on_the_upper_floor_play_there(tmp_path, meshes, capsys):
-    from multion.sim.env import make_vector_env
+    from multion.sim.envs.env import make_vector_env
 
     up = STOREY + 0.07  # a navmesh point a little above the floor, as habitat writes them
     path = write_episodes(

@@ -1,4 +1,4 @@
-"""Tests of multion.sim.episodes: generation, MultiON json.gz files, scene resolution, validation."""
+"""Tests of multion.sim.episodes.episode: generation, MultiON json.gz files, scene resolution, validation."""
 
 from __future__ import annotations
 
@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from multion.sim.episode_files import load_episodes, save_episodes
-from multion.sim.episodes import (
+from multion.sim.episodes.episode import (
     MIN_SEPARATION,
     Episode,
     EpisodeDataset,
@@ -24,6 +23,7 @@ from multion.sim.episodes import (
     resolve_scene_source,
     validate_episode,
 )
+from multion.sim.episodes.files import load_episodes, save_episodes
 from multion.sim.navigation import NavGrid
 from multion.sim.procedural import ProceduralSceneConfig, ProceduralSceneSource
 from multion.sim.scene import GoalObject, Scene, SceneError, SceneSource
@@ -151,7 +151,7 @@ def test_generated_episodes_and_the_task_measure_the_same_lengths(source, val3):
     # stored lengths gets, in the task, exactly the generator's.
     from multion.sim.render import RENDERERS
     from multion.sim.simulator import Simulator
-    from multion.sim.task import MultiONTask, TaskConfig
+    from multion.sim.task.multi_on import MultiONTask, TaskConfig
 
     scene_ids = sorted({e.scene_id for e in val3})
     sim = Simulator(
@@ -166,7 +166,7 @@ def test_generated_episodes_and_the_task_measure_the_same_lengths(source, val3):
 
 
 def test_an_episode_file_is_played_with_its_stored_lengths(tmp_path, grids, val3):
-    from multion.sim.env import make_vector_env
+    from multion.sim.envs.env import make_vector_env
 
     stored = [[round(v + 1.0 + 0.5 * j, 3) for j, v in enumerate(ep.reference_lengths)] for ep in val3[:2]]
     eps = [
@@ -363,7 +363,7 @@ def test_garbage_files_raise_naming_the_file(tmp_path):
 
 def test_an_episode_file_that_expands_past_the_bound_is_refused_reading_no_further(tmp_path, monkeypatch):
     """8 MiB of JSON in a few KiB of gzip, against a bound of 4: reading stops at the bound + 1 byte."""
-    from multion.sim import episode_files
+    from multion.sim.episodes import files as episode_files
 
     bomb = tmp_path / "bomb.json.gz"
     with gzip.open(bomb, "wb", compresslevel=9) as f:

@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from multion.sim.env import make_vector_env
+from multion.sim.envs.env import make_vector_env
 from multion.sim.navigation import NavGrid
 from multion.sim.procedural import ProceduralSceneConfig, generate_apartment
 from multion.sim.render import (

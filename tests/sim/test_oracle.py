@@ -1,4 +1,4 @@
-"""Tests of multion.sim.oracle on NavGrids built directly from hand-drawn arrays (no meshes)."""
+"""Tests of multion.sim.task.oracle on NavGrids built directly from hand-drawn arrays (no meshes)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from multion.sim.navigation import NavGrid
-from multion.sim.oracle import (
+from multion.sim.scene import GoalObject
+from multion.sim.task.labels import direction_bin_angle, direction_labels
+from multion.sim.task.oracle import (
     OCC_FREE,
     OCC_OBSTACLE,
     OCC_OUTSIDE,
@@ -17,8 +19,6 @@ from multion.sim.oracle import (
     OracleMaps,
     num_distance_bins,
 )
-from multion.sim.oracle_labels import direction_bin_angle, direction_labels
-from multion.sim.scene import GoalObject
 
 CS = 0.8  # coarse cell
 S = 50

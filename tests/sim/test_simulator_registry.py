@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from multion.core.registry import RegistryError
-from multion.sim.env import make_vector_env
+from multion.sim.envs.env import make_vector_env
 from multion.sim.simulator import SIMULATORS, BatchedSimulatorConfig, Simulator
 
 SMALL = {

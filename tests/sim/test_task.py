@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from multion.metrics import build_metrics, compute_metrics
-from multion.sim.episodes import Episode, heading_to_quaternion
-from multion.sim.oracle import OracleMapConfig
+from multion.sim.episodes.episode import Episode, heading_to_quaternion
 from multion.sim.render import RENDERERS
 from multion.sim.scene import GoalObject
 from multion.sim.simulator import Simulator
-from multion.sim.task import MultiONTask, TaskConfig
+from multion.sim.task.multi_on import MultiONTask, TaskConfig
+from multion.sim.task.oracle import OracleMapConfig
 from tests.sim.world_fixtures import room_scene
 
 F, FWD, L, R = 0, 1, 2, 3
@@ -87,7 +87,7 @@ def test_bad_wrong_found_penalty_is_named(sim, value):
 
 
 def test_the_found_log_names_each_found_step_and_where_a_wrong_found_was_called(sim):
-    from multion.sim.env import found_log
+    from multion.sim.envs.env import found_log
 
     task, _, _ = run(sim, PERFECT)
     assert found_log(task.stats)[0] == {"end": "success", "found_steps": [10, 25, 38], "wrong_found_goal": None}

@@ -90,10 +90,16 @@ def test_launch_info_reads_torchrun_and_slurm_variables():
 
 
 def test_bad_distributed_config_is_named():
-    with pytest.raises(ValueError, match="backend='mpi'.*auto, gloo, nccl"):
-        distributed.setup({"backend": "mpi"})
-    with pytest.raises(ValueError, match=r"unknown key\(s\) \['bakend'\]"):
-        distributed.setup({"bakend": "gloo"})
+    from multion.train.config import TrainConfig
+
+    with pytest.raises(ValueError, match=r"distributed.backend='mpi' is invalid; valid: auto, gloo, nccl"):
+        distributed.DistributedConfig(backend="mpi")
+    with pytest.raises(ValueError, match=r"distributed.timeout_s=0 is invalid; valid: a number > 0"):
+        distributed.DistributedConfig(timeout_s=0)
+    with pytest.raises(ValueError, match=r"distributed.backend='mpi' is invalid"):  # from a composed config
+        TrainConfig.from_config({"distributed": {"backend": "mpi"}})
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['bakend'\] in distributed"):
+        TrainConfig.from_config({"distributed": {"bakend": "gloo"}})
 
 
 def test_shard_gives_disjoint_scene_subsets_covering_everything():

@@ -207,12 +207,12 @@ def test_decay_steps_sets_the_horizon_of_lr_and_clip(tmp_path):
 @pytest.mark.parametrize(
     "over, match",
     [
-        ({"decay_steps": 0}, r"ppo.decay_steps=0 is invalid: valid: an integer > 0 .* or null"),
+        ({"decay_steps": 0}, r"ppo.decay_steps=0 is invalid; valid: null or an integer >= 1"),
         ({"decay_steps": -5}, r"ppo.decay_steps=-5 is invalid"),
         ({"decay_steps": 1.5}, r"ppo.decay_steps=1.5 is invalid"),
         ({"decay_steps": True}, r"ppo.decay_steps=True is invalid"),
-        ({"normalize_advantage": "no"}, r"ppo.normalize_advantage='no' is invalid: valid: true or false"),
-        ({"bootstrap_truncated": 1}, r"ppo.bootstrap_truncated=1 is invalid: valid: true or false"),
+        ({"normalize_advantage": "no"}, r"ppo.normalize_advantage='no' is invalid; valid: true or false"),
+        ({"bootstrap_truncated": 1}, r"ppo.bootstrap_truncated=1 is invalid; valid: true or false"),
     ],
 )
 def test_bad_ppo_options_are_named(over, match):
@@ -410,7 +410,7 @@ def test_aux_clip_every_measures_the_factors_on_every_nth_minibatch(tmp_path, mo
 def test_bad_aux_clip_every_is_named(value):
     from multion.train.config import LossConfig
 
-    with pytest.raises(ValueError, match=r"loss.aux_clip_every=.* is invalid: valid: an integer >= 1"):
+    with pytest.raises(ValueError, match=r"loss.aux_clip_every=.* is invalid; valid: an integer >= 1"):
         LossConfig(aux_clip_every=value)
 
 
@@ -468,8 +468,8 @@ def test_separate_aux_gradients_train_and_equal_joint_when_no_clip_binds(tmp_pat
 @pytest.mark.parametrize(
     "over, match",
     [
-        ({"aux_grad_mode": "split"}, r"loss.aux_grad_mode='split' is invalid: valid: joint, separate"),
-        ({"aux_max_grad_norm": 0.0}, r"loss.aux_max_grad_norm=0.0 is invalid: valid: a number > 0 or null"),
+        ({"aux_grad_mode": "split"}, r"loss.aux_grad_mode='split' is invalid; valid: joint, separate"),
+        ({"aux_max_grad_norm": 0.0}, r"loss.aux_max_grad_norm=0.0 is invalid; valid: null or a number > 0"),
         ({"aux_max_grad_norm": -1}, r"loss.aux_max_grad_norm=-1 is invalid"),
         ({"aux_max_grad_norm": True}, r"loss.aux_max_grad_norm=True is invalid"),
     ],
@@ -487,7 +487,7 @@ def test_bad_loss_options_are_named(tmp_path, over, match):
 def test_bad_diagnostics_every_is_named(value):
     from multion.train.config import PPOConfig
 
-    with pytest.raises(ValueError, match=rf"ppo.diagnostics_every={value!r} is invalid: valid: an integer >= 0"):
+    with pytest.raises(ValueError, match=rf"ppo.diagnostics_every={value!r} is invalid; valid: an integer >= 0"):
         PPOConfig(diagnostics_every=value)
 
 
@@ -497,7 +497,7 @@ def test_defaults_are_the_reference_behaviour():
     from hydra import compose, initialize_config_module
 
     from multion.cli.main import load_plugins
-    from multion.sim.task import TaskConfig
+    from multion.sim.task.multi_on import TaskConfig
     from multion.train.config import LossConfig
 
     assert (LossConfig().aux_grad_mode, LossConfig().aux_max_grad_norm, TaskConfig().wrong_found_penalty) == (

@@ -26,11 +26,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from multion.metrics import build_metrics, compute_metrics
-from multion.sim.env_config import EnvConfig, with_split
-from multion.sim.episodes import Episode
+from multion.sim.envs.config import EnvConfig, with_split
+from multion.sim.episodes.episode import Episode
 from multion.sim.scene import Scene
 from multion.sim.simulator import SIMULATORS
-from multion.sim.task import MultiONTask
+from multion.sim.task.multi_on import MultiONTask
 
 
 class MultiONVectorEnv(VectorEnv):
@@ -266,7 +266,7 @@ def make_vector_env(
     of the scenes (``multion.core.sharding.shard``).
     """
     from multion.core.plugins import load_all
-    from multion.sim.dataset import load_dataset
+    from multion.sim.episodes.dataset import load_dataset
 
     load_all()
     cfg = EnvConfig.from_config(config)  # the one coercion of the world's config

@@ -30,7 +30,7 @@ Episode files use the challenge's format (``data/3_ON_minival/val/val.json.gz``)
 
 ``info.reference_lengths`` is multion's addition (read back when present), and so is the
 top-level ``multion`` record of the scene and navigation configs a file was made with
-(``multion.sim.episode_files``; ``multion.sim.dataset`` plays the file with them).  The challenge's
+(``multion.sim.episodes.files``; ``multion.sim.episodes.dataset`` plays the file with them).  The challenge's
 ``start_rotation`` quaternions are yaw-only but not unit norm; they are normalised on load.
 
 World frame: metres, y up; heading ``theta`` about +y, ``theta = 0`` looks along -z, positive

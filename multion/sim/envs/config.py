@@ -62,14 +62,14 @@ class EnvConfig:
         """The typed env config of a composed command config (unknown keys and bad values are
         refused here, naming the key)."""
         from multion.metrics import METRICS
-        from multion.sim.dataset import DatasetConfig
+        from multion.sim.episodes.dataset import DatasetConfig
         from multion.sim.navigation import NavigationConfig
-        from multion.sim.oracle import OracleMapConfig
         from multion.sim.render import RENDERERS
         from multion.sim.scene import SCENE_SOURCES
         from multion.sim.sensors import SENSORS
         from multion.sim.simulator import SIMULATORS
-        from multion.sim.task import TaskConfig
+        from multion.sim.task.multi_on import TaskConfig
+        from multion.sim.task.oracle import OracleMapConfig
 
         if isinstance(config, EnvConfig):
             return config

@@ -15,7 +15,7 @@ negative jump.
 Reference lengths (SPL's L* and PPL's prefixes): an episode's own ``reference_lengths`` when it
 has them (an episode file's ``info.reference_lengths``, generated episodes), else measured at
 reset in the direction generator and validator use: leg j is the geodesic field of goal j looked
-up at the previous point (``multion.sim.episodes.leg_lengths``), the fields the task computes
+up at the previous point (``multion.sim.episodes.episode.leg_lengths``), the fields the task computes
 anyway for the distance to the goal; so leg 1 equals the agent's initial distance to goal 1.  The task is the
 only writer of episode state (``EpisodeStats``); metrics and
 sensors only read it.
@@ -31,12 +31,12 @@ import numpy as np
 
 from multion.core.rules import require_finite
 from multion.metrics.base import EpisodeStats
-from multion.sim.episodes import Episode, leg_lengths
+from multion.sim.episodes.episode import Episode, leg_lengths
 from multion.sim.navigation import GeodesicField
-from multion.sim.oracle import OracleMapConfig, OracleMaps
 from multion.sim.scene import GOAL_CLASSES
 from multion.sim.sensors import TaskObservations
 from multion.sim.simulator import Action, Simulator
+from multion.sim.task.oracle import OracleMapConfig, OracleMaps
 
 
 @dataclass
@@ -201,7 +201,7 @@ class MultiONTask:
         """The legs' reference lengths (SPL's L*, PPL's prefixes): the episode's stored
         ``reference_lengths`` when it has one per goal (an episode file's ``info.reference_lengths``:
         the challenge scores an episode against its own), else ``legs``, measured here with the
-        goals' geodesic fields (``multion.sim.episodes.leg_lengths``, as generator and validator)."""
+        goals' geodesic fields (``multion.sim.episodes.episode.leg_lengths``, as generator and validator)."""
         stored = list(episode.reference_lengths or [])
         if not stored:
             return [float(v) for v in legs]

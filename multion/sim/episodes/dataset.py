@@ -2,7 +2,7 @@
 file whose scenes are regenerated (``procedural/...`` ids) or loaded from ``scenes_dir``.
 
 An episode file is played with the scene options it was made with: a file ``multion episodes``
-wrote records its scene and navigation configs (``episode_files``), its procedural scenes are
+wrote records its scene and navigation configs (``multion.sim.episodes.files``), its procedural scenes are
 regenerated and its meshes loaded with them, and a run whose own options contradict them is
 refused naming both.  A file without that record (the challenge's, one made elsewhere) is played
 with the run's scene options: ``scene=procedural`` keys for its procedural ids, and for its mesh
@@ -10,7 +10,7 @@ files the ``up_axis``, ``scale`` and ``floor_height`` of ``scene=mesh`` (the def
 
 Every episode plays on the floor level of its start (``multion.sim.floors``); a file's points
 near the navigable area are snapped onto it and unplayable episodes skipped, each named
-(``multion.sim.placement``; ``dataset.strict=true`` refuses both).
+(``multion.sim.episodes.placement``; ``dataset.strict=true`` refuses both).
 """
 
 from __future__ import annotations
@@ -23,11 +23,11 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 import multion.sim.mesh_scene  # noqa: F401,E402 - registers scene=mesh (compared and loaded here)
 import multion.sim.procedural  # noqa: F401,E402 - registers scene=procedural
 from multion.core.registry import config_to_dict
-from multion.sim.episode_files import EpisodeFile, load_episode_file
-from multion.sim.episodes import Episode, EpisodeGeneratorConfig, generate_episodes, resolve_scene_source
+from multion.sim.episodes.episode import Episode, EpisodeGeneratorConfig, generate_episodes, resolve_scene_source
+from multion.sim.episodes.files import EpisodeFile, load_episode_file
+from multion.sim.episodes.placement import place_episode
 from multion.sim.floors import base_scene_id, floor_scene, scene_floors
 from multion.sim.navigation import NavGrid, NavigationConfig
-from multion.sim.placement import place_episode
 from multion.sim.scene import Scene, build_scene_source
 
 #: Navigation keys that change the grid (and so the points a file's episodes may use).

@@ -1,5 +1,5 @@
 """The numba kernels of the oracle maps' per-step path: the egocentric crop gather and the
-seen-mask update (``multion.sim.oracle.OracleMaps.egocentric`` / ``update_seen`` hold their
+seen-mask update (``multion.sim.task.oracle.OracleMaps.egocentric`` / ``update_seen`` hold their
 tested numpy references and the meaning of every argument)."""
 
 from __future__ import annotations

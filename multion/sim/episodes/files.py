@@ -1,5 +1,5 @@
 """MultiON episode files (json.gz): writing and reading them, with errors naming the file, the
-episode and the key. The format is described in ``multion.sim.episodes``.
+episode and the key. The format is described in ``multion.sim.episodes.episode``.
 
 A file multion writes also records what its episodes were made with, under the top-level key
 ``multion`` (other readers ignore it)::
@@ -7,7 +7,7 @@ A file multion writes also records what its episodes were made with, under the t
     "multion": {"scene": {"name": "mesh", "path": "house.ply", "up_axis": "z", "scale": 1.0, ...},
                 "navigation": {"cell_size": 0.05, "agent_radius": 0.1, ...}}
 
-``load_episode_file`` returns it with the episodes; ``multion.sim.dataset`` plays the file with
+``load_episode_file`` returns it with the episodes; ``multion.sim.episodes.dataset`` plays the file with
 those options and names any option of the run that contradicts them.
 """
 
@@ -23,7 +23,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from multion.sim.episodes import CATEGORY_TO_ID, Episode, EpisodeFileError
+from multion.sim.episodes.episode import CATEGORY_TO_ID, Episode, EpisodeFileError
 from multion.sim.floors import base_scene_id
 from multion.sim.scene import GoalObject, goal_class_id
 

@@ -16,8 +16,8 @@ Marza et al. 2022 ("Teaching Agents how to Map"), Sec. III-IV:
   cell; bin 0 starting straight ahead, or the reference's bins centred on ahead with
   ``direction_bins_centered``) and *distance* (floor of its Euclidean distance in cells).  The
   paper uses 36 distance bins; the reference code has 35 and overflows in the crop's corner, so
-  ``num_distance_bins`` covers the diagonal.  They are computed in ``multion.sim.oracle_labels``;
-  the numba kernels of the crops and of the seen mask are in ``multion.sim.oracle_kernels``.
+  ``num_distance_bins`` covers the diagonal.  They are computed in ``multion.sim.task.labels``;
+  the numba kernels of the crops and of the seen mask are in ``multion.sim.task.oracle_kernels``.
 
 Everything on the per-step path (``update_seen``, ``egocentric``, ``labels``) is vectorised over
 the batch of envs: the scenes' coarse maps and fine free-floor grids are stacked into padded
@@ -38,9 +38,9 @@ import numpy as np
 
 from multion.core.rules import require_finite
 from multion.sim.navigation import NavGrid
-from multion.sim.oracle_kernels import crop_kernel, seen_kernel
-from multion.sim.oracle_labels import crop_labels, num_distance_bins
 from multion.sim.scene import GoalObject
+from multion.sim.task.labels import crop_labels, num_distance_bins
+from multion.sim.task.oracle_kernels import crop_kernel, seen_kernel
 
 #: Occupancy codes of the coarse map.
 OCC_OUTSIDE = 0
@@ -72,7 +72,7 @@ class OracleMapConfig:
     direction_bins_centered: bool = False
     """False: bin 0 starts straight ahead (ahead on a bin edge). True: the reference's binning, bins
     centred on ahead / left / behind / right with its bin ids (12 bins: ahead 8, left 11, behind 2,
-    right 5); needs num_direction_bins divisible by 4. See ``oracle_labels.direction_labels``."""
+    right 5); needs num_direction_bins divisible by 4. See ``labels.direction_labels``."""
     object_cells: int = 1
     """Edge in cells (odd: 1, 3, 5, ...) of the square block each goal object marks on the object
     channel, centred on the object's cell; the reference marks 3 (2.4 m at 0.8 m cells)."""
@@ -468,7 +468,7 @@ class OracleMaps:
         the right, y ahead, in cells; with ``object_cells`` > 1 a block's visible cells):
 
         * ``observed`` = 1 if there is any visible target cell, else 0;
-        * ``direction`` = the bin of its angle (``oracle_labels.direction_labels``: bin 0
+        * ``direction`` = the bin of its angle (``labels.direction_labels``: bin 0
           starting straight ahead, counter-clockwise, or the reference's bins centred on ahead
           with ``direction_bins_centered``);
         * ``distance`` = ``min(floor(hypot(x, y)), num_distance_bins - 1)``;

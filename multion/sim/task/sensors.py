@@ -12,10 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium import spaces
 
-from multion.sim.oracle import OracleMapConfig
-from multion.sim.oracle_labels import num_distance_bins
 from multion.sim.scene import GOAL_CLASSES
 from multion.sim.sensors import SENSORS, Sensor, SensorInput, TaskObservations
+from multion.sim.task.labels import num_distance_bins
+from multion.sim.task.oracle import OracleMapConfig
 
 
 def _task(inp: SensorInput, sensor: str, oracle: bool = False) -> TaskObservations:

@@ -17,7 +17,7 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from multion.sim.episodes import Episode, validate_episode
+from multion.sim.episodes.episode import Episode, validate_episode
 from multion.sim.floors import POINT_ABOVE, POINT_BELOW, base_scene_id, describe_floors, floor_scene_id, level_of
 from multion.sim.navigation import NavGrid
 from multion.sim.scene import GoalObject
