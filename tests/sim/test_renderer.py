@@ -94,6 +94,29 @@ def test_registered_and_intrinsics():
     assert out.class_id.dtype == np.int16 and out.object_index.dtype == np.int16
 
 
+def test_camera_directions_and_lighting_by_hand():
+    """8 x 8 pixels at 90 degrees: fx = fy = 4, pixel centres u = (j + 0.5 - 4) / 4 and
+    v = (i + 0.5 - 4) / 4; y up (the top row looks up), forward -z with a unit component. The
+    heightmap renderer casts the same rays (the base's), so both backends agree pixel for pixel."""
+    from multion.sim.procedural import ProceduralSceneConfig, generate_apartment
+    from multion.sim.render import HeightmapRenderer
+
+    size = {"width": 8, "height": 8, "hfov": 90.0, "light_direction": [0, 3, 4]}
+    r = Open3DRenderer(RENDERERS.make_config("open3d", size), [make_scene([floor()])])
+    d = r.camera_directions()
+    assert d.shape == (64, 3) and d.dtype == np.float32
+    c = ((np.arange(8) + 0.5 - 4) / 4).astype(np.float32)
+    np.testing.assert_array_equal(d[:, 0].reshape(8, 8), np.tile(c, (8, 1)))
+    np.testing.assert_array_equal(d[:, 1].reshape(8, 8), np.tile(-c[:, None], (1, 8)))
+    np.testing.assert_array_equal(d[:, 2], np.full(64, -1.0, np.float32))
+    light, ambient = r.lighting()
+    np.testing.assert_allclose(light, [0.0, 0.6, 0.8], rtol=1e-6)
+    assert ambient == np.float32(r.cfg.ambient)
+    hm = HeightmapRenderer(RENDERERS.make_config("heightmap", size), [generate_apartment(0, ProceduralSceneConfig())])
+    np.testing.assert_array_equal(hm.camera_directions(), d)
+    np.testing.assert_array_equal(hm.lighting()[0], light)
+
+
 @pytest.mark.parametrize(
     "key,value",
     [

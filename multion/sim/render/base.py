@@ -68,6 +68,21 @@ class Renderer:
         fx = (self.width / 2.0) / math.tan(math.radians(self.hfov) / 2.0)
         return fx, fx, self.width / 2.0, self.height / 2.0
 
+    def camera_directions(self) -> np.ndarray:
+        """(H * W, 3) float32 ray direction of each pixel centre in the camera frame (x right, y up,
+        looking along -z), row-major; the forward component is 1, so a hit's ray parameter is its
+        z-depth. Every backend casts these rays, so their images agree to the bit."""
+        fx, fy, cx, cy = self.intrinsics()
+        u = (np.arange(self.width, dtype=np.float64) + 0.5 - cx) / fx
+        v = (np.arange(self.height, dtype=np.float64) + 0.5 - cy) / fy
+        uu, vv = np.meshgrid(u, v)  # (H, W)
+        return np.stack([uu, -vv, -np.ones_like(uu)], -1).reshape(-1, 3).astype(np.float32)
+
+    def lighting(self) -> Tuple[np.ndarray, np.float32]:
+        """``(unit direction towards the light (3,) float32, ambient fraction)`` of the config."""
+        light = np.asarray(list(self.cfg.light_direction), dtype=np.float32)
+        return light / np.linalg.norm(light), np.float32(self.cfg.ambient)
+
     def render(
         self,
         scene_index: np.ndarray,

@@ -141,21 +141,16 @@ class HeightmapRenderer(Renderer):
         self._box_base = np.asarray(box_base, dtype=np.int64)
         self._max_boxes = int(max(len(s.boxes) for s in self.scenes))
 
-        # -- camera rays in the camera frame: the open3d renderer's, to the bit -----------------
-        fx, fy, cx, cy = self.intrinsics()
-        u = (np.arange(self.width, dtype=np.float64) + 0.5 - cx) / fx
-        v = (np.arange(self.height, dtype=np.float64) + 0.5 - cy) / fy
-        uu, vv = np.meshgrid(u, v)
-        dirs = np.stack([uu, -vv, -np.ones_like(uu)], -1).reshape(-1, 3).astype(np.float32)
+        # -- camera rays in the camera frame (the base's: every backend casts the same rays) -----
+        _, fy, _, cy = self.intrinsics()
+        dirs = self.camera_directions()
         self._u, self._w = c(dirs[:, 0]), c(dirs[:, 1])
         self._u_col = c(self._u[: self.width])
         w_row = self._w[:: self.width]
         with np.errstate(divide="ignore"):  # a level row (odd height): +-1e30, finite for the band loop
             self._inv_w = c(np.clip(np.float32(1.0) / w_row, -1e30, 1e30), dtype=np.float32)
         self._fy, self._cy = float(fy), float(cy)
-        light = np.asarray(list(cfg.light_direction), dtype=np.float32)
-        self._light = light / np.linalg.norm(light)
-        self._ambient = np.float32(cfg.ambient)
+        self._light, self._ambient = self.lighting()
         self._warm_up()
 
     def render(self, scene_index, positions, headings, object_positions=None, object_classes=None) -> RenderOutput:

@@ -155,18 +155,11 @@ class Open3DRenderer(Renderer):
         self._face_scales = cat(scales, (0,), np.float32)
 
         # -- camera rays, once, in the camera frame (x right, y up, looking along -z) ----------
-        fx, fy, cx, cy = self.intrinsics()
-        u = (np.arange(self.width, dtype=np.float64) + 0.5 - cx) / fx
-        v = (np.arange(self.height, dtype=np.float64) + 0.5 - cy) / fy
-        uu, vv = np.meshgrid(u, v)  # (H, W)
-        # forward component 1, so open3d's t is the z-depth directly
-        self._dirs_cam = np.stack([uu, -vv, -np.ones_like(uu)], -1).reshape(-1, 3).astype(np.float32)
+        self._dirs_cam = self.camera_directions()  # forward component 1: open3d's t is the z-depth
         self._u = np.ascontiguousarray(self._dirs_cam[:, 0])
         self._w = np.ascontiguousarray(self._dirs_cam[:, 1])
         self._u_col = np.ascontiguousarray(self._u[: self.width])  # u varies by column only
-        light = np.asarray(list(cfg.light_direction), dtype=np.float32)
-        self._light = light / np.linalg.norm(light)
-        self._ambient = np.float32(cfg.ambient)
+        self._light, self._ambient = self.lighting()
         self._face_inv_scales = np.ascontiguousarray(
             1.0 / np.maximum(self._face_scales.astype(np.float32), np.float32(1e-6)), dtype=np.float32
         )
