@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from tests.cli.test_cli import TINY as CLI_TINY
+from tests.run_multion import run_multion
 
 ROOT = Path(__file__).resolve().parents[1]
 OVERRIDE = {
@@ -63,13 +64,5 @@ def test_plugins_train_through_the_cli(tmp_path):
 
 
 def test_unknown_plugin_module_is_named(tmp_path):
-    env = dict(os.environ, MULTION_PLUGINS="no_such_plugin_module")
-    p = subprocess.run(
-        [sys.executable, "-m", "multion", "train", "--cfg", "job"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-    )
+    p = run_multion(["train", "--cfg", "job"], tmp_path, timeout=300, env={"MULTION_PLUGINS": "no_such_plugin_module"})
     assert p.returncode != 0 and "no_such_plugin_module" in (p.stdout + p.stderr)

@@ -5,12 +5,12 @@ and no traceback.  Almost all are caught before any env is built (a few seconds 
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+
+from tests.run_multion import run_multion
 
 pytestmark = pytest.mark.slow  # ~85 cases x ~3 s of interpreter start
 
@@ -180,16 +180,7 @@ def test_bad_input_is_one_line(files, tmp_path, name, command, args, key):
     args = [a.format(root=files["root"], ckpt=files["ckpt"]) for a in args]
     if command == "train":
         args = T + args
-    env = dict(os.environ, MULTION_PLUGINS="")
-    env.pop("HYDRA_FULL_ERROR", None)
-    p = subprocess.run(
-        [sys.executable, "-m", "multion", command, *args, f"hydra.run.dir={tmp_path}"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-    )
+    p = run_multion([command, *args, f"hydra.run.dir={tmp_path}"], tmp_path, timeout=300)
     err = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode != 0, f"accepted: {p.stdout[-2000:]}{p.stderr[-2000:]}"
     assert "Traceback" not in p.stderr and "HYDRA_FULL_ERROR" not in p.stderr, p.stderr[-3000:]

@@ -3,16 +3,14 @@ temporary mlflow store (what landed there), ``multion eval checkpoint=`` and bad
 
 from __future__ import annotations
 
+import functools
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_module
 
 from multion.cli.main import load_plugins
+from tests.run_multion import run_multion
 
 load_plugins()
 
@@ -47,14 +45,8 @@ def compose_cfg(name: str, overrides):
         return compose(name, overrides=list(overrides))
 
 
-def run_cli(args, cwd: Path, ok: bool = True) -> subprocess.CompletedProcess:
-    env = dict(os.environ, MULTION_PLUGINS="")
-    p = subprocess.run(
-        [sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True, env=env, timeout=600
-    )
-    if ok:
-        assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    return p
+#: ``multion <args>`` in a subprocess, asserted to succeed unless ``ok=False``.
+run_cli = functools.partial(run_multion, ok=True)
 
 
 def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():

@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import os
 import pickle
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from multion.cli.main import load_plugins
 from multion.cli.overrides import check
+from tests.run_multion import run_multion
 
 load_plugins()
 
@@ -80,19 +79,6 @@ def user(tmp_path_factory):
         glob + f"hydra:\n  sweep:\n    dir: {root}/sweeps\n  job:\n    chdir: false\n  output_subdir: .hydra\n",
     )
     return root
-
-
-def _cli(args, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, MULTION_PLUGINS="")
-    env.pop("HYDRA_FULL_ERROR", None)
-    return subprocess.run(
-        [sys.executable, "-m", "multion", "train", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-    )
 
 
 REFUSED = [
@@ -164,7 +150,7 @@ REFUSED = [
 @pytest.mark.slow
 @pytest.mark.parametrize("name,args,key,source", REFUSED, ids=[c[0] for c in REFUSED])
 def test_refused_in_one_line_before_anything_runs(user, tmp_path, name, args, key, source):
-    p = _cli([a.format(root=user) for a in args] + [f"hydra.run.dir={tmp_path}"], tmp_path)
+    p = run_multion(["train", *(a.format(root=user) for a in args), f"hydra.run.dir={tmp_path}"], tmp_path)
     err = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode != 0, p.stdout[-2000:] + p.stderr[-2000:]
     assert "Traceback" not in p.stderr and "HYDRA_FULL_ERROR" not in p.stderr, p.stderr[-3000:]
@@ -197,7 +183,7 @@ ALLOWED = [
 @pytest.mark.parametrize("name,args,shown", ALLOWED, ids=[c[0] for c in ALLOWED])
 def test_allowed_settings_compose(user, tmp_path, name, args, shown):
     args = [a.format(root=user, tmp=tmp_path) for a in args]
-    p = _cli([f"hydra.run.dir={tmp_path}", *args, "--cfg", "hydra"], tmp_path)
+    p = run_multion(["train", f"hydra.run.dir={tmp_path}", *args, "--cfg", "hydra"], tmp_path)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
     assert shown.format(root=user, tmp=tmp_path) in p.stdout, p.stdout[-3000:]
 

@@ -4,19 +4,12 @@ entry, ``multion pretrained`` lists them, and one of them plays a few episodes t
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 
 import pytest
 
 from multion.pretrained import models, pretrained_path
 from multion.train.checkpoint import load_checkpoint_file
-
-
-def _cli(args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True, timeout=900
-    )
+from tests.run_multion import run_multion
 
 
 def test_every_shipped_model_is_a_small_weights_file_matching_its_entry():
@@ -42,10 +35,10 @@ def test_an_unknown_model_is_named_with_the_known_ones():
 
 @pytest.mark.slow  # three CLI runs with a model: about 30 s
 def test_multion_pretrained_lists_and_a_model_plays_episodes(tmp_path):
-    p = _cli(["pretrained"], tmp_path)
+    p = run_multion(["pretrained"], tmp_path)
     assert p.returncode == 0, p.stderr[-2000:]
     assert "| pretrained:learn_1on | learn_1on | no_map | direction,distance,observed | 641024 |" in p.stdout
-    p = _cli(
+    p = run_multion(
         [
             "eval",
             "checkpoint=pretrained:learn_1on",
@@ -58,5 +51,5 @@ def test_multion_pretrained_lists_and_a_model_plays_episodes(tmp_path):
     )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "no_map (pretrained:learn_1on, 641024 steps)" in p.stdout and "| Success |" in p.stdout
-    p = _cli(["eval", "checkpoint=pretrained:nosuch", "dataset.num_episodes=2"], tmp_path)
+    p = run_multion(["eval", "checkpoint=pretrained:nosuch", "dataset.num_episodes=2"], tmp_path)
     assert p.returncode != 0 and "pretrained:nosuch is not a shipped model" in p.stderr

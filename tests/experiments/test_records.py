@@ -6,19 +6,12 @@ with ``multion eval checkpoint=``."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
 from multion.experiments.records import RECORD_FORMAT, read_records, record_name, records_as_runs, training_curve
 from tests.experiments.test_sweep import TINY_SWEEP, run_sweep
-
-
-def _cli(args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True, timeout=900
-    )
+from tests.run_multion import run_multion
 
 
 @pytest.mark.slow  # two tiny jobs, a fresh clone, tables and plots: about 1 minute
@@ -66,17 +59,17 @@ def test_a_grid_writes_records_that_a_fresh_clone_skips_and_tables_read(tmp_path
         assert json.loads((rec2 / f"{s}.json").read_text())["config"]["init_from"] == str(rec_dir / f"{s}.weights.pt")
 
     # The table and the curves from the records alone.
-    p = _cli(["table", str(rec_dir)], tmp_path)
+    p = run_multion(["table", str(rec_dir)], tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     assert "records in" in p.stdout and "2 finished runs" in p.stdout
     rows = [ln for ln in p.stdout.splitlines() if ln.startswith("| no_map")]
     assert len(rows) == 1 and rows[0].endswith("| 2 |")  # one row, two seeds
     png = tmp_path / "curve.png"
-    p = _cli(["plot", str(rec_dir), "metric=train/reward", f"out={png}"], tmp_path)
+    p = run_multion(["plot", str(rec_dir), "metric=train/reward", f"out={png}"], tmp_path)
     assert p.returncode == 0 and "1 curves, 2 runs" in p.stdout and png.read_bytes()[:4] == b"\x89PNG"
 
     # The fp16 weights beside a record evaluate like a checkpoint.
-    p = _cli(
+    p = run_multion(
         [
             "eval",
             f"checkpoint={rec_dir / 's1.weights.pt'}",
@@ -119,7 +112,7 @@ def test_a_folder_without_records_is_named(tmp_path):
     (tmp_path / "table.json").write_text("{}")
     with pytest.raises(ValueError, match="holds no job record"):
         read_records(str(tmp_path))
-    p = _cli(["table", str(tmp_path)], tmp_path)
+    p = run_multion(["table", str(tmp_path)], tmp_path)
     assert p.returncode != 0 and "holds no job record" in p.stderr
 
 

@@ -9,14 +9,13 @@ import configparser
 import json
 import os
 import stat
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_module
 
 from tests.experiments.test_sweep import TINY_SWEEP, finished_sweep
+from tests.run_multion import run_multion
 
 pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
 
@@ -127,13 +126,7 @@ def test_submitit_local_sweep_parent_children_and_table(tmp_path):
 
     store = tmp_path / "mlruns"
     args = [*TINY_SWEEP, f"tracking.uri={store}", "seed=1,2", "sweep_name=subm", "hydra/launcher=local"]
-    p = subprocess.run(
-        [sys.executable, "-m", "multion", "train", "-m", *args],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    p = run_multion(["train", "-m", *args], tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "Submitit 'local' sweep output dir" in p.stdout + p.stderr
     assert "2 of 2 jobs finished" in p.stdout
@@ -155,13 +148,7 @@ def test_submitit_local_sweep_parent_children_and_table(tmp_path):
         assert {"eval/success", "eval/progress", "eval/spl", "eval/ppl"} <= set(c["metrics"])
 
     # the table: the seed is not a factor of a row, so the two seeds make one row over 2 seeds
-    p = subprocess.run(
-        [sys.executable, "-m", "multion", "table", "subm", f"tracking.uri={store}"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    p = run_multion(["table", "subm", f"tracking.uri={store}"], tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     assert "2 finished runs" in p.stdout
     rows = [ln for ln in p.stdout.splitlines() if ln.startswith("| no_map |")]

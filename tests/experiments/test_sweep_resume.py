@@ -27,18 +27,13 @@ import pytest
 
 from multion.experiments import sweep_progress
 from tests.cli.test_cli import TINY
+from tests.run_multion import multion_argv, multion_env, run_multion
 
 GRID = [o for o in TINY if not o.startswith(("eval_episodes", "total_steps"))] + [
     "eval_episodes=2",
     "compare_random=false",
     "total_steps=64",
 ]  # 4 updates of 16 steps, a checkpoint each
-
-
-def _cli(args, cwd, **kw):
-    return subprocess.run(
-        [sys.executable, "-m", "multion", *args], cwd=cwd, capture_output=True, text=True, timeout=900, **kw
-    )
 
 
 def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 600) -> None:
@@ -73,7 +68,7 @@ def _history(client, run_id: str, key: str):
 
 
 def _table_rows(store: Path, cwd: Path):
-    p = _cli(["table", "res", f"tracking.uri={store}", "log_artifact=false"], cwd)
+    p = run_multion(["table", "res", f"tracking.uri={store}", "log_artifact=false"], cwd)
     assert p.returncode == 0, p.stderr[-3000:]
     return [ln for ln in p.stdout.splitlines() if ln.startswith("| ")]
 
@@ -84,12 +79,14 @@ def test_sigterm_stops_a_sweep_and_sweep_resume_continues_it_exactly(tmp_path):
     ref_store, store, sweep = tmp_path / "ref_mlruns", tmp_path / "mlruns", tmp_path / "sweep"
 
     # the reference: the same sweep, never stopped
-    p = _cli([*args, f"tracking.uri={ref_store}", f"hydra.sweep.dir={tmp_path / 'ref'}"], tmp_path)
+    p = run_multion([*args, f"tracking.uri={ref_store}", f"hydra.sweep.dir={tmp_path / 'ref'}"], tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
 
     # SIGTERM while job 1 trains (after its first checkpoint)
-    run = [sys.executable, "-m", "multion", *args, f"tracking.uri={store}", f"hydra.sweep.dir={sweep}"]
-    proc = subprocess.Popen(run, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run = multion_argv([*args, f"tracking.uri={store}", f"hydra.sweep.dir={sweep}"])
+    proc = subprocess.Popen(
+        run, cwd=tmp_path, env=multion_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     _wait_for(sweep / "1" / "checkpoints" / "ckpt_000001.pt", proc)
     proc.send_signal(signal.SIGTERM)
     out = proc.communicate(timeout=600)[0]
@@ -105,7 +102,7 @@ def test_sigterm_stops_a_sweep_and_sweep_resume_continues_it_exactly(tmp_path):
     assert before[0]["status"] == "FINISHED" and before[1]["status"] == "KILLED"
 
     # multion sweep_status of the stopped sweep (by name, from the folder above the sweep)
-    p = _cli(["sweep_status", "res", f"root={tmp_path}"], tmp_path)
+    p = run_multion(["sweep_status", "res", f"root={tmp_path}"], tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     lines = {ln.split()[0]: ln for ln in p.stdout.splitlines() if ln[:1].isdigit()}
     assert lines["0"].split()[1:3] == ["finished", "64/64"], p.stdout
@@ -115,7 +112,7 @@ def test_sigterm_stops_a_sweep_and_sweep_resume_continues_it_exactly(tmp_path):
     assert "continue with: multion train -m" in p.stdout and "sweep_resume=" in p.stdout
 
     # the same command with sweep_resume=: job 0 skipped, job 1 continued, job 2 started
-    p = _cli([*args, f"tracking.uri={store}", f"sweep_resume={sweep}"], tmp_path)
+    p = run_multion([*args, f"tracking.uri={store}", f"sweep_resume={sweep}"], tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "job 0: finished in an earlier run of this sweep" in p.stdout
     assert "job 1: continues from" in p.stdout and "3 of 3 jobs finished" in p.stdout
@@ -137,9 +134,9 @@ def test_sigterm_stops_a_sweep_and_sweep_resume_continues_it_exactly(tmp_path):
         assert [s for s, _ in _history(client, after[job]["run_id"], "loss/total")] == [16, 32, 48, 64]
 
     # resuming it again: nothing left to run
-    p = _cli([*args, f"tracking.uri={store}", "sweep_resume=res"], tmp_path)
+    p = run_multion([*args, f"tracking.uri={store}", "sweep_resume=res"], tmp_path)
     assert p.returncode != 0 and "no sweep directory, sweep name or sweep id 'res'" in p.stderr  # not under ./multirun
-    p = _cli(["sweep_status", str(sweep)], tmp_path)
+    p = run_multion(["sweep_status", str(sweep)], tmp_path)
     assert "all jobs finished" in p.stdout and "3 finished" in p.stdout
 
 
@@ -159,8 +156,10 @@ def test_sigterm_to_a_joblib_sweep_checkpoints_its_workers_jobs(tmp_path):
     args = ["train", "-m", *grid, "seed=1,2,3", "sweep_name=res"]
     store, sweep = tmp_path / "mlruns", tmp_path / "sweep"
     joblib = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
-    run = [sys.executable, "-m", "multion", *args, *joblib, f"tracking.uri={store}", f"hydra.sweep.dir={sweep}"]
-    proc = subprocess.Popen(run, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run = multion_argv([*args, *joblib, f"tracking.uri={store}", f"hydra.sweep.dir={sweep}"])
+    proc = subprocess.Popen(
+        run, cwd=tmp_path, env=multion_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     for num in (0, 1):  # both jobs train (their first periodic checkpoint, at update 3)
         _wait_for(sweep / str(num) / "checkpoints" / "ckpt_000003.pt", proc)
     time.sleep(0.5)
@@ -178,7 +177,7 @@ def test_sigterm_to_a_joblib_sweep_checkpoints_its_workers_jobs(tmp_path):
         assert 48 <= ckpt["env_steps"] == jobs[num]["step"] < 800  # the stop's own checkpoint
     assert not (sweep / ".stopping").exists()
 
-    p = _cli([*args, *joblib, f"tracking.uri={store}", f"sweep_resume={sweep}"], tmp_path)
+    p = run_multion([*args, *joblib, f"tracking.uri={store}", f"sweep_resume={sweep}"], tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "3 of 3 jobs finished" in p.stdout
     _, after = _sweep_runs(store)
@@ -230,7 +229,9 @@ def test_usr2_in_a_submitit_job_checkpoints_requeues_and_continues(tmp_path):
         f"hydra.sweep.dir={sweep}",
         "hydra/launcher=local",
     ]
-    proc = subprocess.Popen(run, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        run, cwd=tmp_path, env=multion_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     ckpts = sweep / "0" / "checkpoints"
     _wait_for(ckpts / "ckpt_000001.pt", proc)
     pid = int((ckpts / ".multion.lock").read_text().split()[0])  # the job's submitit process
@@ -484,9 +485,9 @@ def test_slurm_launcher_requeues_by_default_and_the_commands_know_sweep_status()
 
 
 def test_cli_errors_name_the_key(tmp_path):
-    p = _cli(["train", "-m", "seed=1,2", "sweep_resume=nosuch", "tracking=none"], tmp_path)
+    p = run_multion(["train", "-m", "seed=1,2", "sweep_resume=nosuch", "tracking=none"], tmp_path)
     assert p.returncode == 1 and p.stderr.startswith("multion train: sweep_resume=nosuch: no sweep directory")
-    p = _cli(["sweep_status", "latest"], tmp_path)
+    p = run_multion(["sweep_status", "latest"], tmp_path)
     assert p.returncode == 1 and "sweep=latest: no sweep directory, sweep name or sweep id 'latest'" in p.stderr
 
 
@@ -498,22 +499,28 @@ def test_sweep_extend_continues_finished_jobs_to_a_larger_budget(tmp_path):
     base = [o for o in GRID if not o.startswith("total_steps")] + ["ppo.linear_decay=false"]
     args = ["train", "-m", *base, "seed=1,2", "sweep_name=res"]
     store, ref_store, sweep = tmp_path / "mlruns", tmp_path / "ref_mlruns", tmp_path / "sweep"
-    p = _cli([*args, "total_steps=32", f"tracking.uri={store}", f"hydra.sweep.dir={sweep}"], tmp_path)
+    p = run_multion([*args, "total_steps=32", f"tracking.uri={store}", f"hydra.sweep.dir={sweep}"], tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     _, before = _sweep_runs(store)
-    p = _cli([*args, "total_steps=64", f"tracking.uri={store}", f"sweep_resume={sweep}"], tmp_path)
+    p = run_multion([*args, "total_steps=64", f"tracking.uri={store}", f"sweep_resume={sweep}"], tmp_path)
     assert p.returncode != 0 and "changes total_steps (the sweep's [32]); to continue" in p.stderr + p.stdout
     assert "add sweep_extend=true" in p.stderr + p.stdout
-    p = _cli([*args, "total_steps=16", f"tracking.uri={store}", f"sweep_resume={sweep}", "sweep_extend=true"], tmp_path)
+    p = run_multion(
+        [*args, "total_steps=16", f"tracking.uri={store}", f"sweep_resume={sweep}", "sweep_extend=true"], tmp_path
+    )
     assert p.returncode != 0 and "total_steps must grow for every job" in p.stderr + p.stdout
-    p = _cli([*args, "total_steps=64", f"tracking.uri={store}", f"sweep_resume={sweep}", "sweep_extend=true"], tmp_path)
+    p = run_multion(
+        [*args, "total_steps=64", f"tracking.uri={store}", f"sweep_resume={sweep}", "sweep_extend=true"], tmp_path
+    )
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "job 0: finished at 32 env steps; continues to total_steps=64" in p.stdout
     info = json.loads((sweep / "sweep.json").read_text())
     assert info["extensions"][0]["total_steps"] == [64] and all("total_steps=64" in j for j in info["grid"])
     # a stop of the extension prints a resume line with the new budget (the old one would be refused)
     assert "total_steps=64" in info["command"] and "sweep_resume" not in info["command"], info["command"]
-    p = _cli([*args, "total_steps=64", f"tracking.uri={ref_store}", f"hydra.sweep.dir={tmp_path / 'ref'}"], tmp_path)
+    p = run_multion(
+        [*args, "total_steps=64", f"tracking.uri={ref_store}", f"hydra.sweep.dir={tmp_path / 'ref'}"], tmp_path
+    )
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     _, after = _sweep_runs(store)
     _, ref = _sweep_runs(ref_store)
@@ -535,10 +542,12 @@ def test_sweep_drain_lets_the_job_in_training_finish_and_starts_no_other(tmp_pat
     base = [o for o in GRID if not o.startswith(("total_steps", "checkpoint_every"))]
     args = ["train", "-m", *base, "total_steps=960", "checkpoint_every=5", "seed=1,2", "tracking=none"]
     sweep = tmp_path / "sweep"
-    run = [sys.executable, "-m", "multion", *args, f"hydra.sweep.dir={sweep}"]
-    proc = subprocess.Popen(run, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run = multion_argv([*args, f"hydra.sweep.dir={sweep}"])
+    proc = subprocess.Popen(
+        run, cwd=tmp_path, env=multion_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     _wait_for(sweep / "0" / "checkpoints" / "latest.pt", proc)  # at update 5 of 60
-    p = _cli(["sweep_drain", str(sweep)], tmp_path)
+    p = run_multion(["sweep_drain", str(sweep)], tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     assert "draining: job(s) 0 in training finish; job(s) 1 will not start" in p.stdout, p.stdout
     out = proc.communicate(timeout=600)[0]
