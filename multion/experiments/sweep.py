@@ -67,17 +67,22 @@ def sweep_name_of(config: DictConfig) -> str:
 
 
 def _swept_keys(config: DictConfig) -> List[str]:
-    """Keys of the sweep's overrides that take several values (the grid's factors)."""
+    """The grid's factors, each once: the keys that the ablation's ``hydra.sweeper.params`` or the
+    command line give several values.
+
+    A key the ablation sweeps stays a factor when the command line narrows it to one value
+    (``ablation=table2_3on agent=no_map seed=0`` runs a part of that grid): a job's factors, and so
+    its run and record names, do not depend on which part of its grid a command ran."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     args = list(config.hydra.overrides.task)
     params = config.hydra.sweeper.get("params") or {}
     args = [f"{k}={v}" for k, v in params.items()] + args
-    keys = []
+    swept: Dict[str, bool] = {}
     for o in OverridesParser.create().parse_overrides(args):
-        if o.is_sweep_override():
-            keys.append(o.get_key_element().lstrip("+~"))  # +group=a,b: the factor is the group
-    return keys
+        key = o.get_key_element().lstrip("+~")  # +group=a,b: the factor is the group
+        swept[key] = swept.get(key, False) or o.is_sweep_override()
+    return [key for key, is_sweep in swept.items() if is_sweep]
 
 
 def _grid(config: DictConfig) -> Optional[List[List[str]]]:

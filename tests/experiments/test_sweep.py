@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from tests.cli.test_cli import TINY
+from tests.run_multion import run_multion
 
 TINY_SWEEP = [o for o in TINY if not o.startswith("eval_episodes")] + [
     "eval_episodes=2",
@@ -22,9 +23,7 @@ TINY_SWEEP = [o for o in TINY if not o.startswith("eval_episodes")] + [
 
 
 def run_sweep(args, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "multion", "train", "-m", *args], cwd=cwd, capture_output=True, text=True, timeout=900
-    )
+    return run_multion(["train", "-m", *args], cwd)
 
 
 def finished_sweep(store: Path, name: str, jobs: int):
@@ -99,13 +98,7 @@ def test_two_job_sweep_parent_and_children(tmp_path):
     assert (tmp_path / "sweep" / "1" / "checkpoints" / "latest.pt").is_file()
 
     # the paper-style table of the sweep, printed, written and logged to the parent run
-    p = subprocess.run(
-        [sys.executable, "-m", "multion", "table", "mini", f"tracking.uri={store}", f"out_dir={tmp_path / 'tab'}"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    p = run_multion(["table", "mini", f"tracking.uri={store}", f"out_dir={tmp_path / 'tab'}"], tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("| [")]
     assert len(lines) == 2 and lines[0].startswith("| [] |") and lines[1].startswith("| [observed] |")
@@ -118,13 +111,7 @@ def test_two_job_sweep_parent_and_children(tmp_path):
     client = MlflowClient(tracking_uri=resolve_tracking_uri(str(store))[0])
     logged = {a.path for a in client.list_artifacts(parent["run_id"], "table")}
     assert logged == {"table/table.md", "table/table.tex", "table/table.csv"}
-    p = subprocess.run(
-        [sys.executable, "-m", "multion", "table", "nosuch", f"tracking.uri={store}"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    p = run_multion(["table", "nosuch", f"tracking.uri={store}"], tmp_path)
     assert p.returncode != 0 and "no sweep 'nosuch'" in p.stderr and "mini (" in p.stderr
 
     # its learning curves, one per factor combination, written and logged
@@ -369,6 +356,30 @@ def test_named_ablations_expand_to_the_papers_grids():
             }
             want = 6 if name.startswith("aux") else 2
             assert len(aux_sets) == want, (name, aux_sets)
+
+
+def test_the_factors_are_the_grids_keys_each_once():
+    """A key the ablation sweeps stays a factor when the command line replaces its values or fixes
+    one (``seed=1``: a part of the grid; the job's names do not change), and is named once; the
+    jobs are the sweeper's (the command line's values win)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf
+
+    from multion.experiments.sweep import _grid, _swept_keys
+
+    params = {"agent": "no_map,proj_neural_map", "loss/aux": "[],[observed]", "seed": "1,2,3"}
+    task = ["agent=no_map,oracle_map", "seed=1", "+recipe_change=none,reference"]
+    cfg = OmegaConf.create(
+        {"hydra": {"overrides": {"task": task}, "sweeper": {"_target_": "x.BasicSweeper", "params": params}}}
+    )
+    assert _swept_keys(cfg) == ["agent", "loss/aux", "seed", "recipe_change"]
+    jobs = _grid(cfg)
+    assert len(jobs) == 2 * 2 * 2
+    assert {tuple(o.split("=")[0] for o in j) for j in jobs} == {("agent", "loss/aux", "seed", "+recipe_change")}
+    assert {j[0] for j in jobs} == {"agent=no_map", "agent=oracle_map"} and {j[2] for j in jobs} == {"seed=1"}
+    args = [f"{k}={v}" for k, v in params.items()] + task
+    assert jobs == BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)[0]
 
 
 def test_a_config_group_added_with_plus_is_an_option_not_a_key():
