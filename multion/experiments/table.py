@@ -161,18 +161,27 @@ def paper_table(paper: Any, sweep: str) -> Optional[str]:
     return name
 
 
+def _cell(r: Dict[str, Any], m: str, pm: str = " ± ") -> str:
+    """``mean ± std`` of a row's metric; the mean alone for one run (its spread is unknown)."""
+    mean, std = r[m]
+    return f"{mean:.1f}{pm}{std:.1f}" if r["n"] > 1 else f"{mean:.1f}"
+
+
 def to_markdown(t: Dict[str, Any], paper: Optional[str] = None) -> str:
     head = [*t["columns"], *(_metric_name(m) for m in t["metrics"]), "seeds"]
     if paper:
         head.append("paper (S / P / SPL / PPL)")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in t["rows"]:
-        cells = [*r["key"], *(f"{r[m][0]:.1f} ± {r[m][1]:.1f}" for m in t["metrics"]), str(r["n"])]
+        cells = [*r["key"], *(_cell(r, m) for m in t["metrics"]), str(r["n"])]
         if paper:
             p = _paper_row(paper, r)
             cells.append(" / ".join(f"{v:.1f}" for v in p) if p else "—")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+TEX_PM = r" \pm "
 
 
 def _tex(s: str) -> str:
@@ -193,7 +202,7 @@ def to_latex(t: Dict[str, Any]) -> str:
     for r in t["rows"]:
         cells = [
             *(_tex(k) for k in r["key"]),
-            *(f"${r[m][0]:.1f} \\pm {r[m][1]:.1f}$" for m in t["metrics"]),
+            *("$" + _cell(r, m, TEX_PM) + "$" for m in t["metrics"]),
             str(r["n"]),
         ]
         lines.append(" & ".join(cells) + r" \\")
@@ -206,7 +215,8 @@ def to_csv(t: Dict[str, Any]) -> str:
     w = csv.writer(buf)
     w.writerow([*t["columns"], *(f"{_metric_name(m)} {s}" for m in t["metrics"] for s in ("mean", "std")), "seeds"])
     for r in t["rows"]:
-        w.writerow([*r["key"], *(f"{v:.4f}" for m in t["metrics"] for v in r[m]), r["n"]])
+        stats = [(f"{r[m][0]:.4f}", f"{r[m][1]:.4f}" if r["n"] > 1 else "") for m in t["metrics"]]
+        w.writerow([*r["key"], *(v for pair in stats for v in pair), r["n"]])  # one run: no std
     return buf.getvalue()
 
 

@@ -56,6 +56,16 @@ def test_rows_grouped_over_seeds():
     assert csv[0].startswith("loss/aux,Success mean,Success std") and csv[1].startswith("[],30.0000,14.1421")
 
 
+def test_a_row_of_one_run_shows_its_mean_without_a_spread():
+    """One seed has no sample std: the cell is the mean alone (not "± 0.0"), the CSV's std empty."""
+    t = sweep_table([run("a1", "[]", 1, 0.45), run("b1", "[observed]", 1, 0.2), run("b2", "[observed]", 2, 0.4)])
+    md = to_markdown(t)
+    assert "| [] | 45.0 | " in md and "± 0.0" not in md and "| [observed] | 30.0 ± 14.1 |" in md
+    assert "$45.0$" in to_latex(t) and r"$30.0 \pm 14.1$" in to_latex(t)
+    rows = to_csv(t).splitlines()
+    assert rows[1].startswith("[],45.0000,,") and rows[2].startswith("[observed],30.0000,14.1421,")
+
+
 def test_bad_sweeps_are_named():
     with pytest.raises(TableError, match=r"no finished run: a1 \(FAILED\), a2 \(RUNNING\)"):
         sweep_table([run("a1", "[]", 1, 0.1, status="FAILED"), run("a2", "[]", 2, 0.1, status="RUNNING")], sweep="s")
@@ -155,7 +165,7 @@ def test_table_command_on_a_store_with_known_metrics(tmp_path):
         text=True,
         timeout=300,
     )
-    assert "| [] | 90.0 ± 0.0 | 90.0 ± 0.0 | 45.0 ± 0.0 | 45.0 ± 0.0 | 1 |" in p.stdout
+    assert "| [] | 90.0 | 90.0 | 45.0 | 45.0 | 1 |" in p.stdout  # one run: its spread is unknown
     # the effect of the auxiliary losses with its Welch interval, and the paper's Table 2 beside it
     p = subprocess.run(
         [
