@@ -3,9 +3,6 @@ CLI with MULTION_PLUGINS, and the README shows them verbatim."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 from tests.cli.test_cli import TINY as CLI_TINY
@@ -35,12 +32,8 @@ def test_readme_shows_the_examples_verbatim():
 
 
 def test_plugins_train_through_the_cli(tmp_path):
-    env = dict(os.environ, PYTHONPATH=str(EXAMPLES), MULTION_PLUGINS="heading_loss,pose_agent")
-    p = subprocess.run(
+    p = run_multion(
         [
-            sys.executable,
-            "-m",
-            "multion",
             "train",
             *TINY,
             "agent=no_map_pose",
@@ -48,13 +41,11 @@ def test_plugins_train_through_the_cli(tmp_path):
             f"checkpoint_dir={tmp_path / 'ck'}",
             f"hydra.run.dir={tmp_path}",
         ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        env=env,
+        tmp_path,
+        ok=True,
         timeout=600,
+        env={"PYTHONPATH": str(EXAMPLES), "MULTION_PLUGINS": "heading_loss,pose_agent"},
     )
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "trained 8 env steps in 1 updates" in p.stdout
     import torch
 

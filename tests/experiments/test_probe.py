@@ -4,12 +4,11 @@ episode; the command on a tiny checkpoint."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 
 from multion.experiments.probe import confusion, probe
+from tests.run_multion import run_multion
 
 
 def synthetic(n_eps=40, steps=30, hidden=16, seed=0):
@@ -46,11 +45,8 @@ def test_probe_command_on_a_tiny_checkpoint(tmp_path):
     from tests.train.test_trainer import tiny_cfg
 
     res = Trainer(tiny_cfg(tmp_path, total_steps=12)).train()
-    p = subprocess.run(
+    p = run_multion(
         [
-            sys.executable,
-            "-m",
-            "multion",
             "probe",
             f"checkpoints=[{res['checkpoint']}]",
             "num_episodes=4",
@@ -60,9 +56,7 @@ def test_probe_command_on_a_tiny_checkpoint(tmp_path):
             f"json_out={tmp_path / 'p.json'}",
             f"hydra.run.dir={tmp_path}",
         ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
+        tmp_path,
         timeout=600,
     )
     assert p.returncode == 0, p.stderr[-3000:]

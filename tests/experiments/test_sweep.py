@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -116,20 +115,15 @@ def test_two_job_sweep_parent_and_children(tmp_path):
 
     # its learning curves, one per factor combination, written and logged
     png = tmp_path / "curves.png"
-    p = subprocess.run(
+    p = run_multion(
         [
-            sys.executable,
-            "-m",
-            "multion",
             "plot",
             "mini",
             f"tracking.uri={store}",
             "metric=loss/value_loss",
             f"out={png}",
         ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
+        tmp_path,
         timeout=300,
     )
     assert p.returncode == 0, p.stderr[-3000:]

@@ -216,19 +216,18 @@ def test_a_repeated_stop_signal_is_the_same_stop_and_a_pending_stop_counts():
 def test_usr2_in_a_submitit_job_checkpoints_requeues_and_continues(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
     store, sweep = tmp_path / "mlruns", tmp_path / "sweep"
-    run = [
-        sys.executable,
-        "-m",
-        "multion",
-        "train",
-        "-m",
-        *GRID,
-        "seed=1,2",
-        "sweep_name=preempt",
-        f"tracking.uri={store}",
-        f"hydra.sweep.dir={sweep}",
-        "hydra/launcher=local",
-    ]
+    run = multion_argv(
+        [
+            "train",
+            "-m",
+            *GRID,
+            "seed=1,2",
+            "sweep_name=preempt",
+            f"tracking.uri={store}",
+            f"hydra.sweep.dir={sweep}",
+            "hydra/launcher=local",
+        ]
+    )
     proc = subprocess.Popen(
         run, cwd=tmp_path, env=multion_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )

@@ -3,6 +3,7 @@
 import pytest
 
 from multion.experiments.table import TableError, mean_std, sweep_table, to_csv, to_latex, to_markdown
+from tests.run_multion import run_multion
 
 
 def run(name, aux, seed, success, status="FINISHED", **extra):
@@ -78,8 +79,6 @@ def test_bad_sweeps_are_named():
 def test_table_command_on_a_store_with_known_metrics(tmp_path):
     """Runs logged into a temporary mlflow store with known eval metrics: the table's means and
     stds are the hand-computed ones, the newest sweep of the name wins, unfinished runs are named."""
-    import subprocess
-    import sys
 
     from multion.train.tracking import build_tracker
 
@@ -127,20 +126,15 @@ def test_table_command_on_a_store_with_known_metrics(tmp_path):
             ("[observed]", 3, 0.0, "FAILED"),
         ],
     )
-    p = subprocess.run(
+    p = run_multion(
         [
-            sys.executable,
-            "-m",
-            "multion",
             "table",
             "known",
             f"tracking.uri={store}",
             "format=csv",
             f"hydra.run.dir={tmp_path}",
         ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
+        tmp_path,
         timeout=300,
     )
     assert p.returncode == 0, p.stderr[-3000:]
@@ -149,29 +143,21 @@ def test_table_command_on_a_store_with_known_metrics(tmp_path):
     # [] : success 10, 30 -> 20 +/- 14.1421; [observed]: 50, 70 -> 60 +/- 14.1421; SPL half of it
     assert rows[0].startswith("[],20.0000,14.1421,20.0000,14.1421,10.0000,7.0711")
     assert rows[1].startswith("[observed],60.0000,14.1421") and rows[1].endswith(",2")
-    p = subprocess.run(
+    p = run_multion(
         [
-            sys.executable,
-            "-m",
-            "multion",
             "table",
             "known",
             "sweep_id=old",
             f"tracking.uri={store}",
             f"hydra.run.dir={tmp_path}",
         ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
+        tmp_path,
         timeout=300,
     )
     assert "| [] | 90.0 | 90.0 | 45.0 | 45.0 | 1 |" in p.stdout  # one run: its spread is unknown
     # the effect of the auxiliary losses with its Welch interval, and the paper's Table 2 beside it
-    p = subprocess.run(
+    p = run_multion(
         [
-            sys.executable,
-            "-m",
-            "multion",
             "table",
             "known",
             f"tracking.uri={store}",
@@ -180,9 +166,7 @@ def test_table_command_on_a_store_with_known_metrics(tmp_path):
             f"out_dir={tmp_path / 'out'}",
             f"hydra.run.dir={tmp_path}",
         ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
+        tmp_path,
         timeout=300,
     )
     assert p.returncode == 0, p.stderr[-3000:]

@@ -4,13 +4,12 @@ trained checkpoint through the CLI."""
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from multion.experiments.video import bins_to_crop_point
+from tests.run_multion import run_multion
 
 
 def test_bin_centres_by_hand_and_round_trip_through_the_label_binning():
@@ -45,11 +44,8 @@ def test_video_of_a_trained_checkpoint(tmp_path):
 
     res = Trainer(tiny_cfg(tmp_path, total_steps=12)).train()
     out, strip = tmp_path / "ep.gif", tmp_path / "strip.png"
-    p = subprocess.run(
+    p = run_multion(
         [
-            sys.executable,
-            "-m",
-            "multion",
             "video",
             f"checkpoint={res['checkpoint']}",
             "episode=0",
@@ -58,9 +54,7 @@ def test_video_of_a_trained_checkpoint(tmp_path):
             "strip_steps=[0,2,100]",
             f"hydra.run.dir={tmp_path}",
         ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
+        tmp_path,
         timeout=600,
     )
     assert p.returncode == 0, p.stderr[-3000:]
@@ -73,19 +67,14 @@ def test_video_of_a_trained_checkpoint(tmp_path):
     assert frames[0].shape[0] == 256 + 22 and frames[0].shape[1] > 3 * 256
     w, h = Image.open(strip).size
     assert w == frames[0].shape[1] and h == (256 + 22) * len({0, min(2, n - 1), n - 1})
-    bad = subprocess.run(
+    bad = run_multion(
         [
-            sys.executable,
-            "-m",
-            "multion",
             "video",
             f"checkpoint={res['checkpoint']}",
             "out=x.avi",
             f"hydra.run.dir={tmp_path}",
         ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
+        tmp_path,
         timeout=300,
     )
     assert bad.returncode != 0 and ".gif or .mp4" in bad.stderr

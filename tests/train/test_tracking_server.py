@@ -33,6 +33,7 @@ from multion.train.tracking import (
     replay_pending,
 )
 from tests.cli.test_cli import TINY
+from tests.run_multion import multion_argv, multion_env
 
 pytestmark = pytest.mark.slow
 
@@ -175,14 +176,11 @@ def _artifacts(uri, run_id, path=None):
 
 # -- two jobs, one server -------------------------------------------------------------------------
 def test_two_concurrent_train_jobs_log_to_one_server(live, tmp_path):
-    env = dict(os.environ, MULTION_PLUGINS="")
+    env = multion_env()
     procs = []
     for i in range(2):
         args = [
-            sys.executable,
-            "-m",
-            "multion",
-            "train",
+            *multion_argv(["train"]),
             *TINY,
             f"tracking.uri={live.uri}",
             "tracking.experiment=two_jobs",
