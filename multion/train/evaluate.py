@@ -7,6 +7,7 @@ with E envs), so the result does not depend on which episodes happen to finish f
 from __future__ import annotations
 
 import json
+import os
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -127,3 +128,27 @@ def format_table(
 def write_json(path: str, payload: Dict[str, Any]) -> None:
     with open(path, "w") as f:
         json.dump(payload, f, indent=1, default=lambda o: o.item() if hasattr(o, "item") else str(o))
+
+
+def evaluate_trainer(trainer: Any) -> Dict[str, Any]:
+    """A training run's final evaluation: ``eval_episodes`` of ``eval_split`` with the trained
+    agent (argmax unless ``eval_deterministic=false``), logged as ``eval/*`` at the run's last
+    step and written to ``<checkpoint_dir>/eval.json`` (an mlflow artifact too)."""
+    from multion.sim.envs.env import make_vector_env
+    from multion.train.acting import PolicyActor
+
+    cfg = trainer.cfg
+    env = make_vector_env(trainer.c, num_envs=int(cfg.eval_envs), split=cfg.eval_split)
+    actor = PolicyActor(trainer.agent, env.num_envs, trainer.device, deterministic=bool(cfg.eval_deterministic))
+    rows = evaluate(
+        env, actor, min(int(cfg.eval_episodes), len(env.episodes)), seed=trainer.seed, progress=cfg.progress
+    )
+    summary = summarize(rows)
+    trainer.tracker.log_metrics(
+        {f"eval/{k}": v for k, v in summary.items()}, step=trainer.step_offset + trainer.env_steps
+    )
+    path = os.path.join(trainer.checkpoint_dir, "eval.json")
+    os.makedirs(trainer.checkpoint_dir, exist_ok=True)
+    write_json(path, {"summary": summary, "episodes": rows})
+    trainer.tracker.log_artifact(path, "eval")
+    return {"summary": summary, "episodes": rows, "path": path}

@@ -20,17 +20,14 @@ ppo.normalize_advantage=false ppo.bootstrap_truncated=false``):
   V(final_obs)`` with ``dones[t]`` still True for GAE; V is one batched forward pass at that
   step in the state *before* the reset (``RolloutStorage.final_values`` says why).
 
-Exact resume: a checkpoint holds the model, the auxiliary heads, the optimizer, the update and
-step counters, every RNG state, the envs' mid-episode state and the rollout's last observation
-and recurrent state, so ``resume=<path>`` continues as if the run had never stopped.
+Exact resume: a checkpoint holds the whole learning state and every rank's RNGs, envs and rollout
+position, so ``resume=<path>`` continues as if the run had never stopped (``trainer_state``).
 """
 
 from __future__ import annotations
 
 import math
 import os
-import random
-import shutil
 import time
 from collections import deque
 from typing import Any, Dict, List, Optional
@@ -42,31 +39,19 @@ from tqdm.auto import tqdm
 from multion.agents.build import build_agent
 from multion.agents.gru import resolve_gru_impl
 from multion.core.build import check_required_sensors
-from multion.core.files import DiskFullError, atomic_path
+from multion.core.files import DiskFullError
 from multion.core.precision import Precision
 from multion.core.registry import config_to_dict
 from multion.train import distributed
-from multion.train.acting import PolicyActor, resolve_device
-from multion.train.checkpoint import (
-    CHECKPOINT_FORMAT,
-    acquire_checkpoint_lock,
-    check_resumable,
-    load_checkpoint_file,
-    prune_checkpoints,
-    release_checkpoint_lock,
-)
+from multion.train.acting import resolve_device
+from multion.train.checkpoint import acquire_checkpoint_lock, release_checkpoint_lock
 from multion.train.config import TrainConfig, planned_env_steps
 from multion.train.distributed import RANK_SEED_STRIDE, rank_env_config, share_of_cores
 from multion.train.gradients import minibatch_gradient, sum_terms
 from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.train.stops import StopSignals, TrainingStopped
 from multion.train.tracking import TrackingStoreError
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
+from multion.train.trainer_state import restore_trainer, save_trainer_checkpoint, seed_everything
 
 
 class NonFiniteLossError(RuntimeError):
@@ -363,104 +348,14 @@ class Trainer:
         out["update_time"] = time.perf_counter() - t0
         return out
 
-    # -- checkpoints --------------------------------------------------------------------------
-    def rank_state(self) -> Dict[str, Any]:
-        """What only this rank knows: its RNGs, its envs mid-episode, its next rollout's start."""
-        return {
-            "rng": {
-                "torch": torch.get_rng_state(),
-                "numpy": np.random.get_state(),
-                "python": random.getstate(),
-                "generator": self.generator.get_state(),
-            },
-            "env": self.env.get_state(),
-            "storage": self.storage.state_dict(),
-            "windows": {
-                "episodes": list(self.episode_window),
-                "rewards": list(self.reward_window),
-                "episode_reward": self._episode_reward.copy(),
-            },
-        }
-
-    def state_dict(self, rank_states: Optional[List[Dict[str, Any]]] = None) -> Dict[str, Any]:
-        """The checkpoint: shared state, rank 0's state at the top level (as a one-rank run
-        writes it) and the other ranks' states under ``other_ranks``."""
-        ranks = rank_states if rank_states is not None else [self.rank_state()]
-        return {
-            "format": CHECKPOINT_FORMAT,
-            "config": self.c,
-            "agent_name": self.agent_name,
-            "model": self.agent.state_dict(),
-            "aux": self.aux_losses.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "update": self.update,
-            "env_steps": self.env_steps,
-            **ranks[0],
-            "world_size": len(ranks),
-            "num_envs": self.num_envs,
-            "other_ranks": ranks[1:],
-            "run_id": getattr(self.tracker, "run_id", None),
-        }
-
+    # -- checkpoints (what they hold and how they restore a run: trainer_state) ---------------
     def save_checkpoint(self, name: Optional[str] = None) -> Optional[str]:
         """Write a checkpoint (rank 0; every rank must call this: it gathers their states)."""
-        ranks = self.dist.gather_objects(self.rank_state())
-        if not self.is_main:
-            return None
-        os.makedirs(self.checkpoint_dir, exist_ok=True)
-        path = os.path.join(self.checkpoint_dir, name or f"ckpt_{self.update:06d}.pt")
-        with atomic_path(path, "checkpoint") as tmp:  # a kill or a full disk never leaves a broken one
-            torch.save(self.state_dict(ranks), tmp)
-        self.last_checkpoint = path  # whole on disk: a failure from here on keeps it
-        latest = os.path.join(self.latest_dir or self.checkpoint_dir, "latest.pt")
-        if os.path.abspath(path) != os.path.abspath(latest):
-            with atomic_path(latest, "checkpoint") as tmp:
-                shutil.copyfile(path, tmp)
-        prune_checkpoints(self.checkpoint_dir, self.cfg.keep_checkpoints)
-        return path
+        return save_trainer_checkpoint(self, name)
 
     def load_checkpoint(self, path: str) -> None:
-        ckpt = load_checkpoint_file(path)
-        check_resumable(ckpt, path)
-        want = self.agent_name
-        if ckpt["agent_name"] != want:
-            raise ValueError(f"checkpoint {path} holds agent {ckpt['agent_name']!r}, this run trains {want!r}")
-        try:
-            self.agent.load_state_dict(ckpt["model"])
-            self.aux_losses.load_state_dict(ckpt["aux"])
-        except RuntimeError as e:
-            raise ValueError(f"checkpoint {path} does not fit this agent / aux-loss config: {e}") from None
-        self.optimizer.load_state_dict(ckpt["optimizer"])
-        self.update = int(ckpt["update"])
-        self.env_steps = int(ckpt["env_steps"])
-        self.resumed_run_id = ckpt.get("run_id")
-        world, envs = int(ckpt.get("world_size", 1)), int(ckpt.get("num_envs", self.num_envs))
-        if world == self.dist.world_size and envs == self.num_envs:
-            self.load_rank_state(ckpt if self.rank == 0 else ckpt["other_ranks"][self.rank - 1])
-            return
-        # N ranks -> M ranks (or other envs per rank): the learning state carries over exactly;
-        # the episodes in flight belonged to envs that no longer exist, so each rank starts anew.
-        if self.is_main:
-            print(
-                f"checkpoint {path} was written by {world} rank(s) x {envs} envs; resuming on "
-                f"{self.dist.world_size} rank(s) x {self.num_envs} envs: model, optimizer, step count and "
-                "schedules restored, episodes start afresh"
-            )
-        seed_everything(self.rank_seed + self.update)
-        self.generator.manual_seed(self.rank_seed + self.update)
-        obs, _ = self.env.reset(seed=self.rank_seed + self.update)
-        self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
-
-    def load_rank_state(self, part: Dict[str, Any]) -> None:
-        torch.set_rng_state(part["rng"]["torch"])
-        np.random.set_state(part["rng"]["numpy"])
-        random.setstate(part["rng"]["python"])
-        self.generator.set_state(part["rng"]["generator"])
-        self.env.set_state(part["env"])
-        self.storage.load_state_dict(part["storage"])
-        self.episode_window.extend(part["windows"]["episodes"])
-        self.reward_window.extend(part["windows"]["rewards"])
-        self._episode_reward[:] = part["windows"]["episode_reward"]
+        """Restore this run from ``path`` exactly (``trainer_state.restore_trainer``)."""
+        restore_trainer(self, path)
 
     # -- the loop -----------------------------------------------------------------------------
     def train(self, resume: Optional[str] = None, stop_after_updates: Optional[int] = None) -> Dict[str, Any]:
@@ -657,19 +552,7 @@ class Trainer:
         return {**{f"train/{k}": v for k, v in stats.items()}, "train/episodes": episodes}
 
     def evaluate_final(self) -> Dict[str, Any]:
-        from multion.sim.envs.env import make_vector_env
-        from multion.train.evaluate import evaluate, summarize, write_json
+        """The run's final evaluation (``evaluate.evaluate_trainer``), logged and written to eval.json."""
+        from multion.train.evaluate import evaluate_trainer
 
-        cfg = self.cfg
-        env = make_vector_env(self.c, num_envs=int(cfg.eval_envs), split=cfg.eval_split)
-        actor = PolicyActor(self.agent, env.num_envs, self.device, deterministic=bool(cfg.eval_deterministic))
-        rows = evaluate(
-            env, actor, min(int(cfg.eval_episodes), len(env.episodes)), seed=self.seed, progress=cfg.progress
-        )
-        summary = summarize(rows)
-        self.tracker.log_metrics({f"eval/{k}": v for k, v in summary.items()}, step=self.step_offset + self.env_steps)
-        path = os.path.join(self.checkpoint_dir, "eval.json")
-        os.makedirs(self.checkpoint_dir, exist_ok=True)
-        write_json(path, {"summary": summary, "episodes": rows})
-        self.tracker.log_artifact(path, "eval")
-        return {"summary": summary, "episodes": rows, "path": path}
+        return evaluate_trainer(self)

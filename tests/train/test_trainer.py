@@ -173,17 +173,17 @@ def test_nan_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("flag", [True, False])
 def test_final_evaluation_acts_by_argmax_or_samples_as_configured(tmp_path, monkeypatch, flag):
-    import multion.train.trainer as trainer_mod
+    import multion.train.acting as acting  # the final evaluation (evaluate_trainer) builds its actor from here
 
     seen = []
-    real = trainer_mod.PolicyActor
+    real = acting.PolicyActor
 
     def recording(*a, **kw):
         actor = real(*a, **kw)
         seen.append(actor.deterministic)
         return actor
 
-    monkeypatch.setattr(trainer_mod, "PolicyActor", recording)
+    monkeypatch.setattr(acting, "PolicyActor", recording)
     result = Trainer(tiny_cfg(tmp_path, eval_episodes=2, eval_envs=1, eval_deterministic=flag)).train()
     assert seen == [flag] and len(result["eval"]["episodes"]) == 2
 
