@@ -5,7 +5,8 @@ target has been seen, its direction and its distance?
 episodes of a split, records the GRU output at every step with the three auxiliary labels of that
 step, splits the *episodes* (not the steps) into a training and a held-out part, fits one linear
 softmax classifier per label on the training part (direction and distance on observed steps
-only, as the losses do), and reports held-out accuracy next to the majority-class baseline, with
+only, as the losses do; its L2 penalty chosen by cross-validation over the training part's
+episodes, ``fit_linear_probe``), and reports held-out accuracy next to the majority-class baseline, with
 a confusion matrix per probe as PNG.  Comparing a checkpoint trained with the auxiliary losses to
 one trained without shows what the losses put into the state.
 """
@@ -88,36 +89,95 @@ def collect(
     }
 
 
-def fit_linear_probe(
-    x: np.ndarray,
-    y: np.ndarray,
-    num_classes: int,
-    epochs: int = 300,
-    lr: float = 0.05,
-    weight_decay: float = 1e-4,
-    seed: int = 0,
-):
-    """A softmax classifier on standardised ``x``; returns ``predict(x) -> labels``."""
-    g = torch.Generator().manual_seed(seed)
-    xt = torch.as_tensor(x, dtype=torch.float32)
-    mean, std = xt.mean(0), xt.std(0).clamp_min(1e-6)
-    xt = (xt - mean) / std
-    yt = torch.as_tensor(y, dtype=torch.long)
-    w = (torch.randn(xt.shape[1], num_classes, generator=g) * 0.01).requires_grad_()
-    b = torch.zeros(num_classes, requires_grad=True)
-    opt = torch.optim.Adam([w, b], lr=lr, weight_decay=weight_decay)
-    for _ in range(epochs):
-        opt.zero_grad()
-        loss = torch.nn.functional.cross_entropy(xt @ w + b, yt)
-        loss.backward()
-        opt.step()
-    w, b = w.detach(), b.detach()
+#: L2 strengths the probe chooses from (on standardised features, mean cross-entropy + l2/2 |W|^2).
+L2_GRID = (1e-3, 1e-2, 1e-1, 1.0, 10.0)
+#: Folds (of whole probe-train episodes) of the cross-validation that picks the L2 strength.
+CV_FOLDS = 3
+
+
+def _fit_softmax(
+    x: np.ndarray, y: np.ndarray, num_classes: int, l2: float, start: Optional[np.ndarray] = None, max_iter: int = 100
+) -> np.ndarray:
+    """The L2-regularised multinomial logistic regression on ``x`` (standardised): its parameters
+    ``theta`` (``split_theta`` gives ``W, b``).
+
+    Mean cross-entropy + l2/2 |W|^2 (the bias unpenalised) is convex with a unique optimum for
+    l2 > 0; scipy's L-BFGS finds it with the analytic gradient, from zeros or from ``start`` (the
+    optimum of a nearby penalty: the same optimum, sooner), so there is no seed.  The products run
+    in float32, the optimiser in float64."""
+    from scipy.optimize import minimize
+
+    n, d = x.shape
+    x32 = np.asarray(x, dtype=np.float32)
+    onehot = np.zeros((n, num_classes), np.float32)
+    onehot[np.arange(n), y] = 1.0
+
+    def loss_grad(theta: np.ndarray):
+        w, b = split_theta(theta.astype(np.float32), d, num_classes)
+        z = x32 @ w + b
+        z -= z.max(1, keepdims=True)
+        logp = z - np.log(np.exp(z).sum(1, keepdims=True))
+        err = (np.exp(logp) - onehot) / n  # d(mean CE)/dz
+        loss = -float((onehot * logp).sum()) / n + 0.5 * l2 * float((w * w).sum())
+        grad = np.concatenate([(x32.T @ err + l2 * w).ravel(), err.sum(0)])
+        return loss, grad.astype(np.float64)
+
+    theta = np.zeros(d * num_classes + num_classes) if start is None else start
+    return minimize(loss_grad, theta, jac=True, method="L-BFGS-B", options={"maxiter": max_iter}).x
+
+
+def split_theta(theta: np.ndarray, d: int, num_classes: int):
+    """``(W (d, k), b (k,))`` of ``_fit_softmax``'s flat parameters."""
+    return theta[: d * num_classes].reshape(d, num_classes), theta[d * num_classes :]
+
+
+def _scores(x: np.ndarray, theta: np.ndarray, num_classes: int) -> np.ndarray:
+    w, b = split_theta(theta, x.shape[1], num_classes)
+    return x @ w + b
+
+
+def choose_l2(x: np.ndarray, y: np.ndarray, groups: np.ndarray, num_classes: int, seed: int = 0) -> float:
+    """The strength in ``L2_GRID`` with the best accuracy over ``CV_FOLDS`` folds of whole episodes
+    (``groups``: each row's episode), fitted from the strongest to the weakest, each fit starting
+    from the previous one's optimum; a tie goes to the stronger.  With fewer than two episodes
+    there is nothing to validate on, and the middle of the grid is taken."""
+    episodes = np.unique(groups)
+    folds = min(CV_FOLDS, len(episodes))
+    if folds < 2:
+        return L2_GRID[len(L2_GRID) // 2]
+    np.random.default_rng(seed).shuffle(episodes)
+    fold_of = dict(zip(episodes.tolist(), np.arange(len(episodes)) % folds))
+    fold = np.array([fold_of[g] for g in groups.tolist()])
+    correct = {l2: 0 for l2 in L2_GRID}
+    for f in range(folds):
+        fit, val = fold != f, fold == f
+        theta = None
+        for l2 in sorted(L2_GRID, reverse=True):
+            theta = _fit_softmax(x[fit], y[fit], num_classes, l2, start=theta)
+            correct[l2] += int((_scores(x[val], theta, num_classes).argmax(1) == y[val]).sum())
+    return max(sorted(L2_GRID, reverse=True), key=lambda l2: correct[l2])
+
+
+def fit_linear_probe(x: np.ndarray, y: np.ndarray, num_classes: int, groups: np.ndarray, seed: int = 0):
+    """A linear softmax classifier on standardised ``x``, its L2 strength chosen by cross-validation
+    over whole episodes (``choose_l2``; ``groups``: each row's episode): ``(predict, l2)`` with
+    ``predict(x) -> labels``.
+
+    The GRU state has hundreds of dimensions and the steps of one episode are strongly correlated,
+    so an unregularised fit on a few dozen episodes learns the episodes and falls below the majority
+    class on new ones; the validated penalty is what makes held-out accuracy a reading of what the
+    state encodes rather than of the fit."""
+    x = np.asarray(x, dtype=np.float64)
+    mean, std = x.mean(0), np.maximum(x.std(0, ddof=1), 1e-6)
+    xs = (x - mean) / std
+    y = np.asarray(y, dtype=np.int64)
+    l2 = choose_l2(xs, y, np.asarray(groups), num_classes, seed)
+    theta = _fit_softmax(xs, y, num_classes, l2)
 
     def predict(x_new: np.ndarray) -> np.ndarray:
-        z = (torch.as_tensor(x_new, dtype=torch.float32) - mean) / std
-        return (z @ w + b).argmax(1).numpy()
+        return _scores((np.asarray(x_new, dtype=np.float64) - mean) / std, theta, num_classes).argmax(1)
 
-    return predict
+    return predict, l2
 
 
 def confusion(y_true: np.ndarray, y_pred: np.ndarray, num_classes: int) -> np.ndarray:
@@ -153,9 +213,10 @@ def probe(
                 "test_steps": int(te.sum()),
                 "confusion": None,
                 "num_classes": k,
+                "l2": None,
             }
             continue
-        predict = fit_linear_probe(data["features"][tr], y[tr], k, seed=seed)
+        predict, l2 = fit_linear_probe(data["features"][tr], y[tr], k, data["episode"][tr], seed=seed)
         pred = predict(data["features"][te])
         majority = np.bincount(y[tr], minlength=k).argmax()
         results[name] = {
@@ -165,6 +226,7 @@ def probe(
             "test_steps": int(te.sum()),
             "confusion": confusion(y[te], pred, k),
             "num_classes": k,
+            "l2": l2,
         }
     return results
 
