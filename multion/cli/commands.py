@@ -598,30 +598,26 @@ def video(cfg: DictConfig) -> None:
 
 
 def probe(cfg: DictConfig) -> None:
-    """Fit linear probes (observed / direction / distance) on the GRU state of each checkpoint."""
+    """Fit linear probes (observed / direction / distance) on the GRU state of each checkpoint, or
+    of each record's weights in a folder of job records (``records=``), with the grid's table."""
     import json
 
-    from multion.experiments.probe import collect, format_results, plot_confusions
+    from multion.experiments.probe import collect, format_results, plain_results, plot_confusions
     from multion.experiments.probe import probe as fit_probes
 
-    if not cfg.checkpoints:
-        raise ValueError("checkpoints=[...] is empty: give at least one checkpoint")
+    if bool(cfg.records) == bool(cfg.checkpoints):
+        given = "both are given" if cfg.records else "checkpoints=[...] is empty"
+        raise ValueError(f"give checkpoints=[one or more checkpoints] or records=<folder of job records>: {given}")
     if not 0 < cfg.train_fraction < 1:
         raise ValueError(f"train_fraction={cfg.train_fraction} must be in (0, 1)")
     if cfg.num_episodes < 2:
         raise ValueError(f"num_episodes={cfg.num_episodes}: need at least 2 (probe-train and held-out episodes)")
+    if cfg.records:
+        return _probe_records(cfg)
     results = {}
     for path in cfg.checkpoints:
-        data = collect(
-            path,
-            cfg.split,
-            int(cfg.num_episodes),
-            int(cfg.num_envs),
-            int(cfg.seed),
-            cfg.device,
-            progress=cfg.progress,
-            precision=cfg.precision,
-        )
+        n, envs, seed = int(cfg.num_episodes), int(cfg.num_envs), int(cfg.seed)
+        data = collect(path, cfg.split, n, envs, seed, cfg.device, progress=cfg.progress, precision=cfg.precision)
         label = str(path) if str(path) not in results else f"{path} ({len(results) + 1})"
         results[label] = fit_probes(data, float(cfg.train_fraction), int(cfg.seed))
     print(
@@ -632,16 +628,16 @@ def probe(cfg: DictConfig) -> None:
     plot_confusions(results, cfg.out)
     print(f"wrote {cfg.out}")
     if cfg.json_out:
-        payload = {
-            k: {
-                n: {
-                    **{m: v for m, v in r.items() if m != "confusion"},
-                    "confusion": None if r["confusion"] is None else r["confusion"].tolist(),
-                }
-                for n, r in res.items()
-            }
-            for k, res in results.items()
-        }
         with open(cfg.json_out, "w") as f:
-            json.dump(payload, f, indent=1)
+            json.dump({k: plain_results(res) for k, res in results.items()}, f, indent=1)
         print(f"wrote {cfg.json_out}")
+
+
+def _probe_records(cfg: DictConfig) -> None:
+    """``multion probe records=<folder>``: probe each record's weights, then the grid's table."""
+    from multion.experiments.probe import PROBE_SETTINGS, probe_grid
+
+    out_dir = cfg.out_dir or os.path.normpath(str(cfg.records)) + "_probe"
+    settings = {k: cfg[k] for k in PROBE_SETTINGS}
+    table, path = probe_grid(str(cfg.records), out_dir, settings, cfg.device, progress=cfg.progress)
+    print(f"\n{table}\nwrote {path}")

@@ -198,8 +198,14 @@ class VideoCommandConfig:
 class ProbeCommandConfig:
     """``multion probe checkpoints=[a.pt,b.pt]``: linear probes on the GRU state."""
 
-    checkpoints: List[str] = MISSING
+    checkpoints: List[str] = field(default_factory=list)
     """Checkpoints to compare (e.g. one trained with the auxiliary losses, one without)."""
+    records: Optional[str] = None
+    """Instead of ``checkpoints``: a folder of job records (a grid's, written with weights); each
+    record's weights are probed into ``out_dir`` and the grid's probe table is written there."""
+    out_dir: Optional[str] = None
+    """With ``records``: where the probe files (``<job>.json``, ``<job>.png``) and ``table.md`` go
+    (default ``<records>_probe``); a record probed there already with the same settings is skipped."""
     split: str = "val"
     """Split of the rollout episodes."""
     num_episodes: int = 50

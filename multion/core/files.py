@@ -58,3 +58,19 @@ def atomic_path(path: str, what: str = "file") -> Iterator[str]:
                 "nothing half-written was left",
             ) from None
         raise
+
+
+def read_format_json(path: str, fmt: str, what: str) -> dict:
+    """The JSON object in ``path`` whose ``format`` is ``fmt`` (a file format of multion's, such as
+    a job record's); a file that cannot be read, or that is not one (``what``: its name for people,
+    "multion job record"), raises ``ValueError`` naming the file and what is wrong."""
+    import json
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{what} {path} cannot be read: {e}") from None
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        raise ValueError(f"{path} is not a {what} (expected format {fmt!r})")
+    return data

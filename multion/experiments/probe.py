@@ -13,10 +13,15 @@ one trained without shows what the losses put into the state.
 
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional, Sequence
+import json
+import os
+import time
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
+
+from multion.core.files import atomic_path, read_format_json
 
 PROBES = {
     "observed": ("observed_label", 2),
@@ -268,3 +273,163 @@ def format_results(results: Dict[str, Dict[str, Dict[str, Any]]], names: Sequenc
         cells = [f"{100 * res[n]['accuracy']:.1f} ({100 * res[n]['baseline']:.1f})" for n in names]
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {res['observed']['test_steps']} |")
     return "\n".join(lines)
+
+
+def plain_results(res: Dict[str, Dict[str, Any]]) -> Dict[str, Dict[str, Any]]:
+    """One checkpoint's ``probe`` results as JSON-safe values (the confusion matrix as lists)."""
+    return {
+        n: {**{m: v for m, v in r.items() if m != "confusion"}, "confusion": _listed(r["confusion"])}
+        for n, r in res.items()
+    }
+
+
+def _listed(m: Optional[np.ndarray]) -> Optional[List[List[int]]]:
+    return None if m is None else np.asarray(m).tolist()
+
+
+# -- the probes of a folder of job records (a grid's weights) -----------------------------------
+
+PROBE_FORMAT = "multion-probe-v1"
+#: The probe command's keys that make two probes of one record comparable; a probe file holds them.
+PROBE_SETTINGS = ("split", "num_episodes", "num_envs", "train_fraction", "seed", "precision")
+#: The columns of a probe table: per probe its held-out accuracy and its majority-class baseline.
+PROBE_COLUMNS = tuple(f"{name} {kind}" for name in PROBES for kind in ("acc", "majority"))
+
+
+def probe_file_path(out_dir: str, job: str) -> str:
+    return os.path.join(out_dir, f"{job}.json")
+
+
+def read_probe_file(path: str) -> Dict[str, Any]:
+    """One probe file, checked: a file that is not one is named with what is wrong."""
+    return read_format_json(path, PROBE_FORMAT, "multion probe file")
+
+
+def probe_records(
+    record_dir: str,
+    out_dir: str,
+    settings: Dict[str, Any],
+    device: str = "cpu",
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> Tuple[List[Dict[str, Any]], List[Dict[str, Any]]]:
+    """Probe the weights of every record in ``record_dir`` that has them; ``(probe files, records)``.
+
+    Each record's probes go to ``<out_dir>/<job>.json`` (``PROBE_FORMAT``: the record's name,
+    factors and weights, ``settings``, the commit, the machine, the wall time and the three probes)
+    and its confusion matrices to ``<out_dir>/<job>.png``.  A record probed already with the same
+    ``settings`` is read back, not probed again (a grid probed across sittings, or on a fresh
+    clone, resumes); one probed with other settings is an error naming both."""
+    from multion.experiments.records import machine_info, read_records
+    from multion.train.tracking import git_commit
+
+    settings = {k: settings[k] for k in PROBE_SETTINGS}
+    records = read_records(record_dir)
+    todo = [r for r in records if r.get("weights")]
+    if not todo:
+        raise ValueError(
+            f"records={record_dir}: none of its {len(records)} records holds weights (a grid writes them with "
+            "record_weights=true); there is nothing to probe"
+        )
+    if len(todo) < len(records):
+        log(f"records without weights, not probed: {', '.join(r['job'] for r in records if not r.get('weights'))}")
+    os.makedirs(out_dir, exist_ok=True)
+    files = []
+    for rec in todo:
+        path = probe_file_path(out_dir, rec["job"])
+        if os.path.isfile(path):
+            done = read_probe_file(path)
+            if done.get("settings") != settings:
+                raise ValueError(
+                    f"{path} was probed with {done.get('settings')}, this run asks {settings}: remove the file "
+                    "to probe it again, or give another out_dir="
+                )
+            log(f"{rec['job']}: probed already ({path})")
+            files.append(done)
+            continue
+        weights = os.path.join(record_dir, str(rec["weights"]))
+        t0 = time.perf_counter()
+        data = collect(
+            weights,
+            settings["split"],
+            int(settings["num_episodes"]),
+            int(settings["num_envs"]),
+            int(settings["seed"]),
+            device,
+            progress=progress,
+            precision=settings["precision"],
+        )
+        res = probe(data, float(settings["train_fraction"]), int(settings["seed"]))
+        payload = {
+            "format": PROBE_FORMAT,
+            "job": rec["job"],
+            "factors": rec.get("factors") or {},
+            "weights": weights,
+            "settings": settings,
+            "commit": git_commit(),
+            "machine": machine_info(),
+            "wall_s": round(time.perf_counter() - t0, 1),
+            "probes": plain_results(res),
+        }
+        plot_confusions({rec["job"]: res}, os.path.join(out_dir, f"{rec['job']}.png"))
+        with atomic_path(path, "probe file") as tmp, open(tmp, "w", encoding="utf-8") as f:
+            json.dump(payload, f, indent=1)
+        accs = ", ".join(
+            f"{n} {100 * r['accuracy']:.1f} % (majority {100 * r['baseline']:.1f})" for n, r in res.items()
+        )
+        log(f"{rec['job']}: {accs} -> {path}")
+        files.append(payload)
+    return files, records
+
+
+def probe_runs(files: Sequence[Dict[str, Any]], records: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
+    """The probe files as runs for the table code (``records_as_runs``'s shape: the records' tags
+    and factors), their metrics the ``PROBE_COLUMNS`` (fractions)."""
+    from multion.experiments.records import records_as_runs
+
+    by_job = {r["run_name"]: r for r in records_as_runs(records)}
+    runs = []
+    for f in files:
+        metrics = {}
+        for name, r in f["probes"].items():
+            metrics[f"{name} acc"], metrics[f"{name} majority"] = r["accuracy"], r["baseline"]
+        runs.append(dict(by_job[f["job"]], metrics=metrics))
+    return runs
+
+
+def probe_table_markdown(runs: Sequence[Dict[str, Any]], contrast: Optional[str] = "loss/aux") -> str:
+    """The probes of a grid as markdown: held-out accuracy and majority baseline per row (mean ±
+    std over seeds, %) and, where ``contrast`` is a factor, its effect on each probe's accuracy
+    (Welch's t-interval over seeds, percentage points)."""
+    from multion.experiments.table import (
+        contrasts,
+        contrasts_markdown,
+        factor_keys,
+        sweep_table,
+        to_markdown,
+    )
+
+    out = [to_markdown(sweep_table(runs, PROBE_COLUMNS, sweep="probes"))]
+    if contrast and contrast in factor_keys(runs):
+        acc = [f"{name} acc" for name in PROBES]
+        out.append(contrasts_markdown(contrasts(runs, contrast, metrics=acc, sweep="probes")))
+    return "\n\n".join(out)
+
+
+def probe_grid(
+    record_dir: str, out_dir: str, settings: Dict[str, Any], device: str = "cpu", progress: bool = True
+) -> Tuple[str, str]:
+    """``probe_records``, then the grid's probe table (``probe_table_markdown``) written to
+    ``<out_dir>/table.md`` under a line that says what was probed how: ``(table, its path)``."""
+    files, records = probe_records(record_dir, out_dir, settings, device, progress=progress)
+    table = probe_table_markdown(probe_runs(files, records))
+    head = (
+        f"Linear probes on the GRU state of the records in {record_dir}: held-out accuracy and the majority "
+        f"class, %, mean ± std over seeds ({settings['num_episodes']} {settings['split']} episodes per record, "
+        f"{100 * float(settings['train_fraction']):g} % of them to fit, seed {settings['seed']}, precision "
+        f"{settings['precision']}; `multion probe records={record_dir}`)."
+    )
+    path = os.path.join(out_dir, "table.md")
+    with atomic_path(path, "probe table") as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(head + "\n\n" + table + "\n")
+    return table, path

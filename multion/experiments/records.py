@@ -28,7 +28,7 @@ import platform
 import re
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from multion.core.files import atomic_path
+from multion.core.files import atomic_path, read_format_json
 
 RECORD_FORMAT = "multion-record-v1"
 
@@ -58,7 +58,8 @@ def record_path(record_dir: str, name: str) -> str:
     return os.path.join(record_dir, f"{name}.json")
 
 
-def _machine() -> Dict[str, Any]:
+def machine_info() -> Dict[str, Any]:
+    """The CPU, cores, torch threads and versions a job ran with (a record's ``machine``)."""
     import torch
 
     cpu = platform.processor() or ""
@@ -145,7 +146,7 @@ def write_record(
         "overrides": list(overrides),
         "status": result.get("status"),
         "commit": commit or git_commit(),
-        "machine": _machine(),
+        "machine": machine_info(),
         "wall_s": round(float(wall_s), 1),
         "env_steps": int(result.get("env_steps") or 0),
         "run_id": result.get("run_id"),
@@ -184,14 +185,7 @@ def write_record(
 
 def read_record(path: str) -> Dict[str, Any]:
     """One record, checked: a file that is not one is named with what is wrong."""
-    try:
-        with open(path, encoding="utf-8") as f:
-            rec = json.load(f)
-    except (OSError, ValueError) as e:
-        raise ValueError(f"record {path} cannot be read: {e}") from None
-    if not isinstance(rec, dict) or rec.get("format") != RECORD_FORMAT:
-        raise ValueError(f"{path} is not a multion job record (expected format {RECORD_FORMAT!r})")
-    return rec
+    return read_format_json(path, RECORD_FORMAT, "multion job record")
 
 
 RECORD_INIT = "record:"

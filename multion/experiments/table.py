@@ -70,7 +70,8 @@ def find_sweep(uri: str, experiment: str, sweep: str, sweep_id: Optional[str] = 
     return parent, children
 
 
-def _factor_keys(children: Sequence[Dict]) -> List[str]:
+def factor_keys(children: Sequence[Dict]) -> List[str]:
+    """The swept factors of a sweep's runs (their ``factor.<key>`` tags), the seed left out, sorted."""
     keys = sorted({k[len("factor.") :] for c in children for k in c["tags"] if k.startswith("factor.")})
     return [k for k in keys if k not in SEED_KEYS]
 
@@ -83,7 +84,7 @@ def _row_key(run: Dict, factors: Sequence[str]) -> Tuple[str, ...]:
 
 def row_label(run: Dict, runs: Sequence[Dict]) -> str:
     """The label of ``run``'s row among ``runs`` (its non-seed factors, ``key=value`` joined)."""
-    factors = _factor_keys(runs)
+    factors = factor_keys(runs)
     if not factors:
         return f"{run['tags'].get('agent', '?')} + {run['tags'].get('aux_losses', '?')}"
     return " ".join(f"{k}={v}" for k, v in zip(factors, _row_key(run, factors)))
@@ -110,7 +111,7 @@ def sweep_table(children: Sequence[Dict], metrics: Sequence[str] = METRICS, swee
     if missing:
         lines = "; ".join(f"run {r!r} lacks {m!r}" for r, m in missing[:20])
         raise TableError(f"sweep {sweep!r}: {lines} (was it trained with eval_episodes=0?)")
-    factors = _factor_keys(finished)
+    factors = factor_keys(finished)
     groups: Dict[Tuple[str, ...], List[Dict]] = {}
     for c in finished:
         groups.setdefault(_row_key(c, factors), []).append(c)
@@ -164,6 +165,8 @@ def paper_table(paper: Any, sweep: str) -> Optional[str]:
 def _cell(r: Dict[str, Any], m: str, pm: str = " ± ") -> str:
     """``mean ± std`` of a row's metric; the mean alone for one run (its spread is unknown)."""
     mean, std = r[m]
+    if not math.isfinite(mean):
+        return "n/a"  # a value some run could not give (a probe without enough data)
     return f"{mean:.1f}{pm}{std:.1f}" if r["n"] > 1 else f"{mean:.1f}"
 
 
@@ -260,7 +263,7 @@ def contrasts(
     "level", "n", "n_base", metric: (diff, low, high, df)}]}``.
     """
     finished = [c for c in children if c["status"] == "FINISHED"]
-    factors = _factor_keys(finished)
+    factors = factor_keys(finished)
     if factor not in factors:
         raise TableError(
             f"contrast={factor!r} is not a factor of sweep {sweep!r}; its factors: {', '.join(factors) or 'none'}"
@@ -312,7 +315,10 @@ def contrasts_markdown(c: Dict[str, Any]) -> str:
         cis = []
         for m in c["metrics"]:
             d, lo, hi, _ = r[m]
-            cis.append(f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]" if math.isfinite(lo) else f"{d:+.1f} [n/a: < 2 seeds]")
+            if not math.isfinite(d):
+                cis.append("n/a")  # a side without a value
+            else:
+                cis.append(f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]" if math.isfinite(lo) else f"{d:+.1f} [n/a: < 2 seeds]")
         lines.append("| " + " | ".join([*r["key"], r["level"], *cis, f"{r['n']} vs {r['n_base']}"]) + " |")
     lines.append("\nΔ: difference of the means over seeds, percentage points; CI: Welch's t-interval over seeds.")
     return "\n".join(lines)

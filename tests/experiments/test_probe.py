@@ -1,11 +1,13 @@
 """Linear probes: a linearly decodable label is decoded, a random one is not; the split is by
-episode; the command on a tiny checkpoint."""
+episode; the penalty is validated; the command on a tiny checkpoint; a grid's records probed into
+files and a table, resumed."""
 
 from __future__ import annotations
 
 import json
 
 import numpy as np
+import pytest
 
 from multion.experiments.probe import L2_GRID, _fit_softmax, confusion, fit_linear_probe, probe, split_theta
 from tests.run_multion import run_multion
@@ -113,3 +115,105 @@ def test_probe_command_on_a_tiny_checkpoint(tmp_path):
     data = json.loads((tmp_path / "p.json").read_text())
     assert set(next(iter(data.values()))) == {"observed", "direction", "distance"}
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
+
+
+# -- the probes of a grid's records (``multion probe records=``) -----------------------------------
+SETTINGS = {"split": "val", "num_episodes": 4, "num_envs": 2, "train_fraction": 0.5, "seed": 0, "precision": "fp32"}
+
+
+@pytest.fixture(scope="module")
+def grid_records(tmp_path_factory):
+    """Four tiny trained jobs (no_map, with and without the three losses, seeds 0 and 1) written as
+    a grid's records with their weights, and one record without weights."""
+    from multion.experiments.records import write_record
+    from multion.train.trainer import Trainer
+    from tests.train.test_trainer import tiny_cfg
+
+    root = tmp_path_factory.mktemp("grid")
+    rec_dir = root / "records"
+    for aux, level in (((), "[]"), (("direction", "distance", "observed"), "[direction,distance,observed]")):
+        for seed in (0, 1):
+            cfg = tiny_cfg(root / f"{level}-{seed}", aux=aux, seed=seed, total_steps=24)
+            res = Trainer(cfg).train()
+            factors = {"loss/aux": level, "seed": str(seed)}
+            name = f"{'aux' if aux else 'noaux'}-s{seed}"
+            write_record(
+                str(rec_dir), name, config=cfg, result=res, factors=factors, checkpoint=res["checkpoint"], weights=True
+            )
+    write_record(str(rec_dir), "no-weights", config=cfg, result=res, factors={"loss/aux": "[]", "seed": "2"})
+    return rec_dir
+
+
+def test_a_grid_of_records_is_probed_into_files_and_a_table_that_a_rerun_reads_back(grid_records, tmp_path):
+    from multion.experiments.probe import PROBE_FORMAT, probe_grid, probe_records, read_probe_file
+
+    out = tmp_path / "probes"
+    table, path = probe_grid(str(grid_records), str(out), SETTINGS, progress=False)
+    files = {f.name for f in out.iterdir()}
+    assert files == {f"{n}.{e}" for n in ("aux-s0", "aux-s1", "noaux-s0", "noaux-s1") for e in ("json", "png")} | {
+        "table.md"
+    }
+    probes = {n: read_probe_file(str(out / f"{n}.json")) for n in ("aux-s0", "aux-s1", "noaux-s0", "noaux-s1")}
+    for n, p in probes.items():
+        assert p["format"] == PROBE_FORMAT and p["job"] == n and p["settings"] == SETTINGS
+        assert p["weights"].endswith(f"{n}.weights.pt") and set(p["probes"]) == {"observed", "direction", "distance"}
+    rows = [line.split(" | ")[0] for line in table.splitlines() if line.startswith("| [")]
+    assert rows == ["| []", *["| [direction,distance,observed]"] * 2]  # the table's two rows, the contrast's one
+    assert "| loss/aux | observed acc | observed majority | direction acc |" in table and "2 vs 2" in table
+    assert (out / "table.md").read_text().endswith(table + "\n") and path == str(out / "table.md")
+
+    # a rerun probes nothing again: it reads the files back and writes the same table
+    before = {n: (out / f"{n}.json").stat().st_mtime_ns for n in probes}
+    log = []
+    probe_records(str(grid_records), str(out), SETTINGS, log=log.append)
+    assert sum("probed already" in m for m in log) == 4 and any("no-weights" in m for m in log)
+    assert {n: (out / f"{n}.json").stat().st_mtime_ns for n in probes} == before
+    assert probe_grid(str(grid_records), str(out), SETTINGS, progress=False)[0] == table
+
+    # other settings over the same files: refused, naming the file and both settings
+    with pytest.raises(
+        ValueError, match=r"aux-s0.json was probed with .*'num_episodes': 4.*'num_episodes': 6.*remove the file"
+    ):
+        probe_records(str(grid_records), str(out), dict(SETTINGS, num_episodes=6), log=log.append)
+
+
+def test_the_probe_table_by_hand():
+    # two loss sets x two seeds of made-up probe files: the means, stds and the Welch contrast
+    from multion.experiments.probe import probe_runs, probe_table_markdown
+
+    def probes(obs, direction):
+        one = lambda acc: {"accuracy": acc, "baseline": 0.5}
+        return {"observed": one(obs), "direction": one(direction), "distance": one(float("nan"))}
+
+    records, files = [], []
+    for level, accs in (("[]", [(0.5, 0.2), (0.7, 0.4)]), ("[d]", [(0.9, 0.5), (0.8, 0.7)])):
+        for seed, (obs, direction) in enumerate(accs):
+            job = f"{level}-s{seed}"
+            records.append({"job": job, "factors": {"loss/aux": level, "seed": str(seed)}, "config": {"seed": seed}})
+            files.append({"job": job, "probes": probes(obs, direction)})
+    table = probe_table_markdown(probe_runs(files, records))
+    lines = table.splitlines()
+    assert lines[2] == "| [] | 60.0 ± 14.1 | 50.0 ± 0.0 | 30.0 ± 14.1 | 50.0 ± 0.0 | n/a | 50.0 ± 0.0 | 2 |"
+    assert lines[3] == "| [d] | 85.0 ± 7.1 | 50.0 ± 0.0 | 60.0 ± 14.1 | 50.0 ± 0.0 | n/a | 50.0 ± 0.0 | 2 |"
+    # observed: +25 points, se = sqrt(200/2 + 50/2) = 11.18, Welch df = 125^2 / (100^2 + 25^2) = 1.47
+    from scipy import stats
+
+    half = stats.t.ppf(0.975, 125**2 / (100**2 + 25**2)) * 125**0.5
+    contrast = next(line for line in lines if line.startswith("| [d] | +25.0"))
+    assert contrast.startswith(f"| [d] | +25.0 [{25 - half:+.1f}, {25 + half:+.1f}] | +30.0 [")
+    assert "| n/a | 2 vs 2 |" in contrast  # distance: no value on either side
+
+
+def test_a_folder_without_weights_has_nothing_to_probe(tmp_path):
+    from multion.experiments.probe import probe_records
+    from multion.experiments.records import write_record
+
+    write_record(str(tmp_path / "r"), "s0", config={"seed": 0}, result={"status": "FINISHED"}, factors={"seed": "0"})
+    with pytest.raises(ValueError, match=r"none of its 1 records holds weights .*record_weights=true"):
+        probe_records(str(tmp_path / "r"), str(tmp_path / "p"), SETTINGS)
+
+
+def test_probe_command_takes_checkpoints_or_records_not_both(tmp_path):
+    p = run_multion(["probe", "checkpoints=[a.pt]", f"records={tmp_path}"], tmp_path)
+    assert p.returncode != 0 and "give checkpoints=[one or more checkpoints] or records=" in p.stderr
+    assert "both are given" in p.stderr
