@@ -292,8 +292,11 @@ def _listed(m: Optional[np.ndarray]) -> Optional[List[List[int]]]:
 PROBE_FORMAT = "multion-probe-v1"
 #: The probe command's keys that make two probes of one record comparable; a probe file holds them.
 PROBE_SETTINGS = ("split", "num_episodes", "num_envs", "train_fraction", "seed", "precision")
-#: The columns of a probe table: per probe its held-out accuracy and its majority-class baseline.
-PROBE_COLUMNS = tuple(f"{name} {kind}" for name in PROBES for kind in ("acc", "majority"))
+#: The columns of a probe table: per probe its held-out accuracy, its majority-class baseline and
+#: the accuracy above that baseline.  Each agent's probe reads its own rollouts, so the majority
+#: class differs between agents (by 17 points between two NoMaps on 3-ON): the accuracy above it
+#: is the figure that compares them.
+PROBE_COLUMNS = tuple(f"{name} {kind}" for name in PROBES for kind in ("acc", "majority", "above majority"))
 
 
 def probe_file_path(out_dir: str, job: str) -> str:
@@ -393,14 +396,16 @@ def probe_runs(files: Sequence[Dict[str, Any]], records: Sequence[Dict[str, Any]
         metrics = {}
         for name, r in f["probes"].items():
             metrics[f"{name} acc"], metrics[f"{name} majority"] = r["accuracy"], r["baseline"]
+            metrics[f"{name} above majority"] = r["accuracy"] - r["baseline"]
         runs.append(dict(by_job[f["job"]], metrics=metrics))
     return runs
 
 
 def probe_table_markdown(runs: Sequence[Dict[str, Any]], contrast: Optional[str] = "loss/aux") -> str:
-    """The probes of a grid as markdown: held-out accuracy and majority baseline per row (mean ±
-    std over seeds, %) and, where ``contrast`` is a factor, its effect on each probe's accuracy
-    (Welch's t-interval over seeds, percentage points)."""
+    """The probes of a grid as markdown: per row held-out accuracy, the majority baseline and the
+    accuracy above it (mean ± std over seeds, %) and, where ``contrast`` is a factor, its effect on
+    each probe's accuracy and accuracy above the majority (Welch's t-interval over seeds,
+    percentage points)."""
     from multion.experiments.table import (
         contrasts,
         contrasts_markdown,
@@ -411,8 +416,8 @@ def probe_table_markdown(runs: Sequence[Dict[str, Any]], contrast: Optional[str]
 
     out = [to_markdown(sweep_table(runs, PROBE_COLUMNS, sweep="probes"))]
     if contrast and contrast in factor_keys(runs):
-        acc = [f"{name} acc" for name in PROBES]
-        out.append(contrasts_markdown(contrasts(runs, contrast, metrics=acc, sweep="probes")))
+        effects = [f"{name} {kind}" for kind in ("acc", "above majority") for name in PROBES]
+        out.append(contrasts_markdown(contrasts(runs, contrast, metrics=effects, sweep="probes")))
     return "\n\n".join(out)
 
 

@@ -159,7 +159,8 @@ def test_a_grid_of_records_is_probed_into_files_and_a_table_that_a_rerun_reads_b
         assert p["weights"].endswith(f"{n}.weights.pt") and set(p["probes"]) == {"observed", "direction", "distance"}
     rows = [line.split(" | ")[0] for line in table.splitlines() if line.startswith("| [")]
     assert rows == ["| []", *["| [direction,distance,observed]"] * 2]  # the table's two rows, the contrast's one
-    assert "| loss/aux | observed acc | observed majority | direction acc |" in table and "2 vs 2" in table
+    assert "| loss/aux | observed acc | observed majority | observed above majority | direction acc |" in table
+    assert "2 vs 2" in table
     assert (out / "table.md").read_text().endswith(table + "\n") and path == str(out / "table.md")
 
     # a rerun probes nothing again: it reads the files back and writes the same table
@@ -193,15 +194,23 @@ def test_the_probe_table_by_hand():
             files.append({"job": job, "probes": probes(obs, direction)})
     table = probe_table_markdown(probe_runs(files, records))
     lines = table.splitlines()
-    assert lines[2] == "| [] | 60.0 ± 14.1 | 50.0 ± 0.0 | 30.0 ± 14.1 | 50.0 ± 0.0 | n/a | 50.0 ± 0.0 | 2 |"
-    assert lines[3] == "| [d] | 85.0 ± 7.1 | 50.0 ± 0.0 | 60.0 ± 14.1 | 50.0 ± 0.0 | n/a | 50.0 ± 0.0 | 2 |"
+    assert lines[2] == (
+        "| [] | 60.0 ± 14.1 | 50.0 ± 0.0 | 10.0 ± 14.1 | 30.0 ± 14.1 | 50.0 ± 0.0 | -20.0 ± 14.1 | n/a | 50.0 ± 0.0 "
+        "| n/a | 2 |"
+    )
+    assert lines[3] == (
+        "| [d] | 85.0 ± 7.1 | 50.0 ± 0.0 | 35.0 ± 7.1 | 60.0 ± 14.1 | 50.0 ± 0.0 | 10.0 ± 14.1 | n/a | 50.0 ± 0.0 "
+        "| n/a | 2 |"
+    )
     # observed: +25 points, se = sqrt(200/2 + 50/2) = 11.18, Welch df = 125^2 / (100^2 + 25^2) = 1.47
     from scipy import stats
 
     half = stats.t.ppf(0.975, 125**2 / (100**2 + 25**2)) * 125**0.5
     contrast = next(line for line in lines if line.startswith("| [d] | +25.0"))
     assert contrast.startswith(f"| [d] | +25.0 [{25 - half:+.1f}, {25 + half:+.1f}] | +30.0 [")
-    assert "| n/a | 2 vs 2 |" in contrast  # distance: no value on either side
+    # then the same three above the majority (a constant 50 here: the same differences)
+    cells = contrast.split(" | ")
+    assert cells[3] == cells[6] == "n/a" and cells[1] == cells[4] and cells[2] == cells[5]  # distance: no value
 
 
 def test_a_folder_without_weights_has_nothing_to_probe(tmp_path):
