@@ -242,6 +242,7 @@ def plot_confusions(results: Dict[str, Dict[str, Dict[str, Any]]], out: str) -> 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     names = list(PROBES)
     fig, axes = plt.subplots(len(results), len(names), figsize=(4.2 * len(names), 3.8 * len(results)), squeeze=False)
@@ -253,9 +254,11 @@ def plot_confusions(results: Dict[str, Dict[str, Dict[str, Any]]], out: str) -> 
                 ax.set_title(f"{name}: not enough data")
                 ax.axis("off")
                 continue
-            m = r["confusion"].astype(float)
+            m = np.asarray(r["confusion"], dtype=float)
             m = m / np.maximum(m.sum(1, keepdims=True), 1)
             ax.imshow(m, vmin=0, vmax=1, cmap="Blues")
+            for axis in (ax.xaxis, ax.yaxis):  # class indices: whole numbers
+                axis.set_major_locator(MaxNLocator(integer=True))
             ax.set_title(f"{name}: acc {100 * r['accuracy']:.1f}% (majority {100 * r['baseline']:.1f}%)", fontsize=9)
             ax.set_xlabel("predicted")
             ax.set_ylabel("true")
