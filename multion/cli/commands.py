@@ -510,7 +510,7 @@ def table(cfg: DictConfig) -> None:
     texts = {"table.md": to_markdown(t, paper=paper), "table.tex": to_latex(t), "table.csv": to_csv(t)}
     if cfg.contrast:
         texts["contrast.md"] = contrasts_markdown(
-            contrasts(children, cfg.contrast, cfg.contrast_baseline, metrics=t["metrics"][:2], sweep=cfg.sweep)
+            contrasts(children, cfg.contrast, cfg.contrast_baseline, metrics=t["metrics"], sweep=cfg.sweep)
         )
     source = f"records in {records}" if records else f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')})"
     print(

@@ -171,7 +171,11 @@ def test_table_command_on_a_store_with_known_metrics(tmp_path):
     )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "| [] | 20.0 ± 14.1 | 20.0 ± 14.1 | 10.0 ± 7.1 | 10.0 ± 7.1 | 2 | 16.7 / 33.7 / 13.1 / 26.0 |" in p.stdout
-    assert "| [observed] | +40.0 [-20.8, +100.8] | +40.0 [-20.8, +100.8] | 2 vs 2 |" in p.stdout
+    # Success and Progress: +40 +/- t(0.975, df 2) x 14.14 = 60.8; SPL and PPL (half): +20 +/- 30.4
+    assert (
+        "| [observed] | +40.0 [-20.8, +100.8] | +40.0 [-20.8, +100.8] | +20.0 [-10.4, +50.4] | +20.0 [-10.4, +50.4] "
+        "| 2 vs 2 |" in p.stdout
+    )
     assert "Welch" in (tmp_path / "out" / "contrast.md").read_text()
 
 
