@@ -174,7 +174,7 @@ class Trainer:
         self.env_steps = 0
         self.episode_window: deque = deque(maxlen=int(cfg.stats_window))
         self.reward_window: deque = deque(maxlen=int(cfg.stats_window))
-        self._episode_reward = np.zeros(self.num_envs)
+        self.episode_reward = np.zeros(self.num_envs)
         folder = cfg.checkpoint_dir or os.path.join("checkpoints", time.strftime("%Y-%m-%d_%H-%M-%S"))
         self.checkpoint_dir = self.dist.broadcast_object(folder)  # rank 0's clock names it
         c["checkpoint_dir"] = cfg.checkpoint_dir = self.checkpoint_dir
@@ -205,15 +205,15 @@ class Trainer:
             actions, log_probs, values, state = self.agent.act(obs_t, state, st.episode_start[t])
             obs, reward, term, trunc, infos = self.env.step(actions.cpu().numpy())
             done = term | trunc
-            self._episode_reward += reward
+            self.episode_reward += reward
             if "final_info" in infos:
                 fin, mask = infos["final_info"], infos["_final_info"]
                 ended += int(np.count_nonzero(mask))
                 wrong += int(np.count_nonzero(mask & self.env.task.ended_by_wrong_found))
                 for i in np.flatnonzero(mask):
                     self.episode_window.append({k: float(fin[k][i]) for k in self.env.metrics})
-                    self.reward_window.append(float(self._episode_reward[i]))
-                    self._episode_reward[i] = 0.0
+                    self.reward_window.append(float(self.episode_reward[i]))
+                    self.episode_reward[i] = 0.0
             rewards = torch.from_numpy(reward).to(self.device)
             cut = trunc & ~term
             if self.ppo.bootstrap_truncated and cut.any():  # rewards[t] += gamma V(final obs); done stays

@@ -46,7 +46,7 @@ def rank_state(trainer: Any) -> Dict[str, Any]:
         "windows": {
             "episodes": list(trainer.episode_window),
             "rewards": list(trainer.reward_window),
-            "episode_reward": trainer._episode_reward.copy(),
+            "episode_reward": trainer.episode_reward.copy(),
         },
     }
 
@@ -140,4 +140,4 @@ def load_rank_state(trainer: Any, part: Dict[str, Any]) -> None:
     trainer.storage.load_state_dict(part["storage"])
     trainer.episode_window.extend(part["windows"]["episodes"])
     trainer.reward_window.extend(part["windows"]["rewards"])
-    trainer._episode_reward[:] = part["windows"]["episode_reward"]
+    trainer.episode_reward[:] = part["windows"]["episode_reward"]
