@@ -7,7 +7,7 @@
 # with argmax actions, the same episodes for every job (dataset seed 0 of the test split); records
 # and fp16 weights in docs/results/table2_3on.
 #   multion train -m ablation=table2_3on hydra/launcher=joblib hydra.launcher.n_jobs=2
-#   multion table docs/results/table2_3on paper=agents contrast=loss/aux
+#   multion table docs/results/table2_3on paper=agents 'contrast=[loss/aux,agent]'
 # The protocol (fixed 2026-12-17 before any job ran): docs/results.md, "Table 2 small".
 sweep_name: table2_3on
 threads: 1

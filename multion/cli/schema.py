@@ -133,11 +133,13 @@ class TableCommandConfig:
     paper: Any = False
     """Add the paper's published numbers as a column: true for a sweep named agents / aux_losses
     (or *_paper), or the table to take them from (agents: Table 2, aux_losses: Table 1)."""
-    contrast: Optional[str] = None
-    """A factor whose effect to show (e.g. loss/aux): per combination of the other factors, the
-    difference of each level's mean from the baseline's, with a 95 % Welch t-interval over seeds."""
-    contrast_baseline: Optional[str] = None
-    """The level of ``contrast`` to compare against; None: ``[]`` if it is a level, else the first."""
+    contrast: Any = None
+    """A factor whose effect to show (e.g. loss/aux), or a list of them (``[loss/aux,agent]``, one
+    contrast table each, all in contrast.md): per combination of the other factors, the difference
+    of each level's mean from the baseline's, with a 95 % Welch t-interval over seeds."""
+    contrast_baseline: Any = None
+    """The level of ``contrast`` to compare against (a list: one per factor, null for the default);
+    None: ``[]`` if it is a level, else the first in sorted order."""
     log_artifact: bool = True
     """Log the files (table.md / .tex / .csv, contrast.md) as artifacts of the sweep's parent run."""
 

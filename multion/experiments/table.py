@@ -301,6 +301,35 @@ def contrasts(
     }
 
 
+def contrast_factors(contrast: Any, baseline: Any = None) -> List[Tuple[str, Optional[str]]]:
+    """``contrast=`` and ``contrast_baseline=`` as ``(factor, baseline level)`` pairs.
+
+    ``contrast`` is one factor (``loss/aux``) or a list of them (``[loss/aux,agent]``: one contrast
+    table each); ``baseline`` is None (each factor's default), one level (with one factor) or a
+    list of levels, one per factor (None in it: that factor's default).
+    """
+    factors = [contrast] if isinstance(contrast, str) else list(contrast)
+    if not factors or not all(isinstance(f, str) and f for f in factors):
+        raise TableError(f"contrast={contrast!r} is invalid; valid: a factor (loss/aux) or a list ([loss/aux,agent])")
+    if baseline is None:
+        baselines: List[Optional[str]] = [None] * len(factors)
+    elif isinstance(baseline, str):
+        if len(factors) != 1:
+            raise TableError(
+                f"contrast_baseline={baseline!r} is one level for {len(factors)} factors ({', '.join(factors)}); "
+                f"give a list with one level (or null) per factor, or leave it out"
+            )
+        baselines = [baseline]
+    else:
+        baselines = [None if b is None else str(b) for b in baseline]
+        if len(baselines) != len(factors):
+            raise TableError(
+                f"contrast_baseline={list(baseline)!r} has {len(baselines)} levels for {len(factors)} factors "
+                f"({', '.join(factors)}); give one level (or null) per factor"
+            )
+    return list(zip(factors, baselines))
+
+
 def contrasts_markdown(c: Dict[str, Any]) -> str:
     """``contrasts`` as a markdown table (differences in percentage points)."""
     pct = f"{100 * c['level']:g} %"

@@ -245,3 +245,32 @@ def test_paper_table_names():
     assert paper_table("agents", "table2_small") == "agents"
     with pytest.raises(TableError, match=r"paper=True: no published table 'table2_small'.*paper=agents"):
         paper_table(True, "table2_small")
+
+
+def test_contrast_factors_and_both_contrasts_of_a_grid():
+    from multion.experiments.table import contrast_factors, contrasts
+
+    assert contrast_factors("loss/aux") == [("loss/aux", None)]
+    assert contrast_factors("loss/aux", "[d]") == [("loss/aux", "[d]")]
+    assert contrast_factors(["loss/aux", "agent"]) == [("loss/aux", None), ("agent", None)]
+    assert contrast_factors(["loss/aux", "agent"], [None, "pnm"]) == [("loss/aux", None), ("agent", "pnm")]
+    with pytest.raises(TableError, match=r"contrast_baseline='pnm' is one level for 2 factors \(loss/aux, agent\)"):
+        contrast_factors(["loss/aux", "agent"], "pnm")
+    with pytest.raises(TableError, match=r"has 1 levels for 2 factors"):
+        contrast_factors(["loss/aux", "agent"], ["pnm"])
+    with pytest.raises(TableError, match=r"contrast=\[\] is invalid; valid: a factor"):
+        contrast_factors([])
+
+    def r(agent, aux, seed, s):
+        x = run(f"{agent}{aux}{seed}", aux, seed, s)
+        x["tags"]["factor.agent"] = agent
+        return x
+
+    # the agent contrast per loss set: pnm - no_map, baseline no_map (the first level in sorted order)
+    runs = [r("no_map", "[]", 0, 0.1), r("no_map", "[]", 1, 0.3), r("pnm", "[]", 0, 0.4), r("pnm", "[]", 1, 0.6)]
+    (by_aux, by_agent) = (contrasts(runs, f, b, sweep="s") for f, b in contrast_factors(["loss/aux", "agent"]))
+    assert by_aux["rows"] == []  # one loss set: nothing to compare
+    assert by_agent["baseline"] == "no_map" and by_agent["others"] == ["loss/aux"]
+    (row,) = by_agent["rows"]
+    assert row["key"] == ("[]",) and row["level"] == "pnm"
+    assert row["eval/success"][0] == pytest.approx(30.0) and row["eval/success"][1] == pytest.approx(-30.8487, abs=1e-3)
