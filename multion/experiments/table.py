@@ -308,18 +308,18 @@ def contrast_factors(contrast: Any, baseline: Any = None) -> List[Tuple[str, Opt
     table each); ``baseline`` is None (each factor's default), one level (with one factor) or a
     list of levels, one per factor (None in it: that factor's default).
     """
-    factors = [contrast] if isinstance(contrast, str) else list(contrast)
+    factors = list(contrast) if isinstance(contrast, (list, tuple)) else [contrast]
     if not factors or not all(isinstance(f, str) and f for f in factors):
         raise TableError(f"contrast={contrast!r} is invalid; valid: a factor (loss/aux) or a list ([loss/aux,agent])")
     if baseline is None:
         baselines: List[Optional[str]] = [None] * len(factors)
-    elif isinstance(baseline, str):
+    elif not isinstance(baseline, (list, tuple)):
         if len(factors) != 1:
             raise TableError(
                 f"contrast_baseline={baseline!r} is one level for {len(factors)} factors ({', '.join(factors)}); "
                 f"give a list with one level (or null) per factor, or leave it out"
             )
-        baselines = [baseline]
+        baselines = [str(baseline)]
     else:
         baselines = [None if b is None else str(b) for b in baseline]
         if len(baselines) != len(factors):

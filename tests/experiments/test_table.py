@@ -260,6 +260,9 @@ def test_contrast_factors_and_both_contrasts_of_a_grid():
         contrast_factors(["loss/aux", "agent"], ["pnm"])
     with pytest.raises(TableError, match=r"contrast=\[\] is invalid; valid: a factor"):
         contrast_factors([])
+    with pytest.raises(TableError, match=r"contrast=5 is invalid; valid: a factor"):
+        contrast_factors(5)
+    assert contrast_factors("seed", 1) == [("seed", "1")]
 
     def r(agent, aux, seed, s):
         x = run(f"{agent}{aux}{seed}", aux, seed, s)
