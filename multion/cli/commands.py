@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import time
-from typing import Any, Optional
+from typing import Optional
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
@@ -478,11 +478,6 @@ def _records_dir(cfg: DictConfig) -> Optional[str]:
     return str(cfg.sweep)
 
 
-def _plain(value: Any) -> Any:
-    """A config value as plain Python (a list override arrives as an omegaconf ListConfig)."""
-    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
-
-
 def table(cfg: DictConfig) -> None:
     """Print (and save, and log to the parent run) the table of a sweep."""
     import tempfile
@@ -515,9 +510,11 @@ def table(cfg: DictConfig) -> None:
     t = sweep_table(children, sweep=cfg.sweep)
     texts = {"table.md": to_markdown(t, paper=paper), "table.tex": to_latex(t), "table.csv": to_csv(t)}
     if cfg.contrast:
-        texts["contrast.md"] = "\n\n".join(
-            contrasts_markdown(contrasts(children, factor, base, metrics=t["metrics"], sweep=cfg.sweep))
-            for factor, base in contrast_factors(_plain(cfg.contrast), _plain(cfg.contrast_baseline))
+        texts["contrast.md"] = contrasts_markdown(
+            [
+                contrasts(children, factor, base, metrics=t["metrics"], sweep=cfg.sweep)
+                for factor, base in contrast_factors(cfg.contrast, cfg.contrast_baseline)
+            ]
         )
     source = f"records in {records}" if records else f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')})"
     print(

@@ -308,12 +308,13 @@ def contrast_factors(contrast: Any, baseline: Any = None) -> List[Tuple[str, Opt
     table each); ``baseline`` is None (each factor's default), one level (with one factor) or a
     list of levels, one per factor (None in it: that factor's default).
     """
-    factors = list(contrast) if isinstance(contrast, (list, tuple)) else [contrast]
+    listed = lambda v: isinstance(v, Sequence) and not isinstance(v, str)  # noqa: E731 (a ListConfig too)
+    factors = list(contrast) if listed(contrast) else [contrast]
     if not factors or not all(isinstance(f, str) and f for f in factors):
         raise TableError(f"contrast={contrast!r} is invalid; valid: a factor (loss/aux) or a list ([loss/aux,agent])")
     if baseline is None:
         baselines: List[Optional[str]] = [None] * len(factors)
-    elif not isinstance(baseline, (list, tuple)):
+    elif not listed(baseline):
         if len(factors) != 1:
             raise TableError(
                 f"contrast_baseline={baseline!r} is one level for {len(factors)} factors ({', '.join(factors)}); "
@@ -330,24 +331,30 @@ def contrast_factors(contrast: Any, baseline: Any = None) -> List[Tuple[str, Opt
     return list(zip(factors, baselines))
 
 
-def contrasts_markdown(c: Dict[str, Any]) -> str:
-    """``contrasts`` as a markdown table (differences in percentage points)."""
-    pct = f"{100 * c['level']:g} %"
-    head = [
-        *c["others"],
-        c["factor"],
-        *(f"Δ {_metric_name(m)} vs {c['baseline']} [{pct} CI]" for m in c["metrics"]),
-        "seeds",
-    ]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in c["rows"]:
-        cis = []
-        for m in c["metrics"]:
-            d, lo, hi, _ = r[m]
-            if not math.isfinite(d):
-                cis.append("n/a")  # a side without a value
-            else:
-                cis.append(f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]" if math.isfinite(lo) else f"{d:+.1f} [n/a: < 2 seeds]")
-        lines.append("| " + " | ".join([*r["key"], r["level"], *cis, f"{r['n']} vs {r['n_base']}"]) + " |")
-    lines.append("\nΔ: difference of the means over seeds, percentage points; CI: Welch's t-interval over seeds.")
-    return "\n".join(lines)
+def contrasts_markdown(cs: Any) -> str:
+    """``contrasts`` (one, or a list: one table each) as markdown, differences in percentage points;
+    the note on what Δ and the interval are comes once, under the last table."""
+    tables = []
+    for c in [cs] if isinstance(cs, dict) else cs:
+        pct = f"{100 * c['level']:g} %"
+        head = [
+            *c["others"],
+            c["factor"],
+            *(f"Δ {_metric_name(m)} vs {c['baseline']} [{pct} CI]" for m in c["metrics"]),
+            "seeds",
+        ]
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for r in c["rows"]:
+            cis = []
+            for m in c["metrics"]:
+                d, lo, hi, _ = r[m]
+                if not math.isfinite(d):
+                    cis.append("n/a")  # a side without a value
+                else:
+                    cis.append(
+                        f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]" if math.isfinite(lo) else f"{d:+.1f} [n/a: < 2 seeds]"
+                    )
+            lines.append("| " + " | ".join([*r["key"], r["level"], *cis, f"{r['n']} vs {r['n_base']}"]) + " |")
+        tables.append("\n".join(lines))
+    note = "Δ: difference of the means over seeds, percentage points; CI: Welch's t-interval over seeds."
+    return "\n\n".join(tables) + "\n\n" + note

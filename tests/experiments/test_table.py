@@ -200,22 +200,24 @@ def test_welch_interval_by_hand():
     assert welch_interval([5.0, 5.0], [2.0, 2.0])[1:3] == (3.0, 3.0)
 
 
+def agent_run(agent, aux, seed, s):
+    """``run`` with an agent factor too."""
+    x = run(f"{agent}{aux}{seed}", aux, seed, s)
+    x["tags"]["factor.agent"] = agent
+    return x
+
+
 def test_contrasts_per_agent():
     from multion.experiments.table import contrasts, contrasts_markdown
 
-    def r(agent, aux, seed, s):
-        x = run(f"{agent}{aux}{seed}", aux, seed, s)
-        x["tags"]["factor.agent"] = agent
-        return x
-
     runs = [
-        r("no_map", "[]", 0, 0.1),
-        r("no_map", "[]", 1, 0.3),
-        r("no_map", "[d]", 0, 0.5),
-        r("no_map", "[d]", 1, 0.7),
-        r("pnm", "[]", 0, 0.2),
-        r("pnm", "[d]", 0, 0.2),
-        r("pnm", "[d]", 1, 0.4),
+        agent_run("no_map", "[]", 0, 0.1),
+        agent_run("no_map", "[]", 1, 0.3),
+        agent_run("no_map", "[d]", 0, 0.5),
+        agent_run("no_map", "[d]", 1, 0.7),
+        agent_run("pnm", "[]", 0, 0.2),
+        agent_run("pnm", "[d]", 0, 0.2),
+        agent_run("pnm", "[d]", 1, 0.4),
     ]
     c = contrasts(runs, "loss/aux", sweep="s")
     assert c["baseline"] == "[]" and c["others"] == ["agent"]
@@ -248,7 +250,7 @@ def test_paper_table_names():
 
 
 def test_contrast_factors_and_both_contrasts_of_a_grid():
-    from multion.experiments.table import contrast_factors, contrasts
+    from multion.experiments.table import contrast_factors, contrasts, contrasts_markdown
 
     assert contrast_factors("loss/aux") == [("loss/aux", None)]
     assert contrast_factors("loss/aux", "[d]") == [("loss/aux", "[d]")]
@@ -263,17 +265,23 @@ def test_contrast_factors_and_both_contrasts_of_a_grid():
     with pytest.raises(TableError, match=r"contrast=5 is invalid; valid: a factor"):
         contrast_factors(5)
     assert contrast_factors("seed", 1) == [("seed", "1")]
+    from omegaconf import OmegaConf  # the CLI passes the override as it comes: a ListConfig
 
-    def r(agent, aux, seed, s):
-        x = run(f"{agent}{aux}{seed}", aux, seed, s)
-        x["tags"]["factor.agent"] = agent
-        return x
+    cfg = OmegaConf.create({"contrast": ["loss/aux", "agent"], "base": [None, "pnm"]})
+    assert contrast_factors(cfg.contrast, cfg.base) == [("loss/aux", None), ("agent", "pnm")]
 
     # the agent contrast per loss set: pnm - no_map, baseline no_map (the first level in sorted order)
-    runs = [r("no_map", "[]", 0, 0.1), r("no_map", "[]", 1, 0.3), r("pnm", "[]", 0, 0.4), r("pnm", "[]", 1, 0.6)]
+    runs = [
+        agent_run(a, "[]", seed, s)
+        for a, seed, s in [("no_map", 0, 0.1), ("no_map", 1, 0.3), ("pnm", 0, 0.4), ("pnm", 1, 0.6)]
+    ]
     (by_aux, by_agent) = (contrasts(runs, f, b, sweep="s") for f, b in contrast_factors(["loss/aux", "agent"]))
     assert by_aux["rows"] == []  # one loss set: nothing to compare
     assert by_agent["baseline"] == "no_map" and by_agent["others"] == ["loss/aux"]
     (row,) = by_agent["rows"]
     assert row["key"] == ("[]",) and row["level"] == "pnm"
     assert row["eval/success"][0] == pytest.approx(30.0) and row["eval/success"][1] == pytest.approx(-30.8487, abs=1e-3)
+    md = contrasts_markdown([by_aux, by_agent])  # both tables, the note once at the end
+    assert md.count("| loss/aux | agent | Δ Success vs no_map [95 % CI] | seeds |") == 1
+    assert "| [] | pnm | +30.0 [-30.8, +90.8] | 2 vs 2 |" in md
+    assert md.count("Welch's t-interval") == 1 and md.endswith("Welch's t-interval over seeds.")
