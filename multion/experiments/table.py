@@ -331,6 +331,12 @@ def contrast_factors(contrast: Any, baseline: Any = None) -> List[Tuple[str, Opt
     return list(zip(factors, baselines))
 
 
+def _signed(x: float) -> str:
+    """A difference to one decimal with its sign; one that rounds to zero is ``0.0``, not ``-0.0``."""
+    s = f"{x:+.1f}"
+    return "0.0" if s in ("+0.0", "-0.0") else s
+
+
 def contrasts_markdown(cs: Any) -> str:
     """``contrasts`` (one, or a list: one table each) as markdown, differences in percentage points;
     the note on what Δ and the interval are comes once, under the last table."""
@@ -351,9 +357,8 @@ def contrasts_markdown(cs: Any) -> str:
                 if not math.isfinite(d):
                     cis.append("n/a")  # a side without a value
                 else:
-                    cis.append(
-                        f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]" if math.isfinite(lo) else f"{d:+.1f} [n/a: < 2 seeds]"
-                    )
+                    ci = f"[{_signed(lo)}, {_signed(hi)}]" if math.isfinite(lo) else "[n/a: < 2 seeds]"
+                    cis.append(f"{_signed(d)} {ci}")
             lines.append("| " + " | ".join([*r["key"], r["level"], *cis, f"{r['n']} vs {r['n_base']}"]) + " |")
         tables.append("\n".join(lines))
     note = "Δ: difference of the means over seeds, percentage points; CI: Welch's t-interval over seeds."
