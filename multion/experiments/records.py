@@ -26,6 +26,7 @@ import json
 import os
 import platform
 import re
+import shutil
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from multion.core.files import atomic_path, read_format_json
@@ -186,6 +187,37 @@ def write_record(
 def read_record(path: str) -> Dict[str, Any]:
     """One record, checked: a file that is not one is named with what is wrong."""
     return read_format_json(path, RECORD_FORMAT, "multion job record")
+
+
+def copy_record(src: str, record_dir: str, why: str, name: Optional[str] = None) -> str:
+    """Copy the record ``src`` (and its weights) into ``record_dir``, as the record ``name`` (by
+    default its own): a job that two grids share, such as Table 1's and Table 2's ProjNeuralMap
+    without and with all three losses, is run once and recorded in both.  ``why`` says what makes the
+    two jobs the same (it is appended to the record's note, after where it was copied from).
+    Returns the new record's path; a record already there is never overwritten."""
+    rec = read_record(src)
+    name = name or str(rec["job"])
+    dst = record_path(record_dir, name)
+    if os.path.exists(dst):
+        raise ValueError(f"{dst} exists already; copy_record never overwrites a record (remove it first)")
+    if not why.strip():
+        raise ValueError("copy_record needs why= (what makes the two grids' jobs the same), for the record's note")
+    os.makedirs(record_dir, exist_ok=True)
+    if rec.get("weights"):
+        wsrc = os.path.join(os.path.dirname(src), str(rec["weights"]))
+        if not os.path.isfile(wsrc):
+            raise ValueError(f"record {src} names weights {wsrc}, which do not exist")
+        wname = f"{name}.weights.pt"
+        with atomic_path(os.path.join(record_dir, wname), "weights") as tmp:
+            shutil.copyfile(wsrc, tmp)
+        rec["weights"] = wname
+    copied = f"Copied into {os.path.basename(os.path.normpath(record_dir))} from {src}: {why.strip()}"
+    rec["note"] = f"{rec['note']} {copied}" if rec.get("note") else copied
+    rec["job"] = name
+    with atomic_path(dst, "job record") as tmp, open(tmp, "w", encoding="utf-8") as f:
+        json.dump(rec, f, indent=None, separators=(",", ":"))
+        f.write("\n")
+    return dst
 
 
 RECORD_INIT = "record:"

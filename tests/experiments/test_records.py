@@ -175,3 +175,35 @@ def test_init_from_a_record_names_what_is_missing(tmp_path):
         record_init_weights(f"record:{d}", "s1")
     (d / "s1.weights.pt").write_bytes(b"")
     assert record_init_weights(f"record:{d}", "s1") == str(d / "s1.weights.pt")
+
+
+def test_copy_record_puts_a_shared_job_in_a_second_grid(tmp_path):
+    from multion.experiments.records import copy_record, read_record, record_init_weights
+
+    src_dir, dst_dir = tmp_path / "table2_2on", tmp_path / "table1_2on"
+    src_dir.mkdir()
+    job = "pnm-noaux-s0"
+    (src_dir / f"{job}.json").write_text(
+        json.dumps({"format": RECORD_FORMAT, "job": job, "weights": f"{job}.weights.pt", "note": "made afterwards."})
+    )
+    (src_dir / f"{job}.weights.pt").write_bytes(b"weights")
+    path = copy_record(str(src_dir / f"{job}.json"), str(dst_dir), "the same composed config (a test checks it)")
+    rec = read_record(path)
+    assert path == str(dst_dir / f"{job}.json") and rec["job"] == job and rec["weights"] == f"{job}.weights.pt"
+    copied = f"Copied into table1_2on from {src_dir / job}.json: the same composed config (a test checks it)"
+    assert rec["note"] == f"made afterwards. {copied}"
+    assert (dst_dir / f"{job}.weights.pt").read_bytes() == b"weights"
+    # a next stage starts from the copy
+    assert record_init_weights(f"record:{dst_dir}", job) == str(dst_dir / f"{job}.weights.pt")
+    with pytest.raises(ValueError, match=r"exists already; copy_record never overwrites"):
+        copy_record(str(src_dir / f"{job}.json"), str(dst_dir), "again")
+    renamed = read_record(copy_record(str(src_dir / f"{job}.json"), str(dst_dir), "why", name="s0"))
+    assert renamed["job"] == "s0" and renamed["weights"] == "s0.weights.pt" and (dst_dir / "s0.weights.pt").exists()
+    with pytest.raises(ValueError, match=r"needs why="):
+        copy_record(str(src_dir / f"{job}.json"), str(tmp_path / "x"), " ")
+    (src_dir / f"{job}.weights.pt").unlink()
+    with pytest.raises(ValueError, match=r"names weights .*which do not exist"):
+        copy_record(str(src_dir / f"{job}.json"), str(tmp_path / "y"), "why")
+    (src_dir / "bad.json").write_text("{}")
+    with pytest.raises(ValueError, match=r"bad.json is not a multion job record"):
+        copy_record(str(src_dir / "bad.json"), str(tmp_path / "z"), "why")
