@@ -333,6 +333,60 @@ def test_table2_on_the_3on_chain_fixes_its_protocol():
             assert mine == theirs
 
 
+def test_table1_on_the_3on_chain_shares_table2s_jobs():
+    """Table 1 small's follow-up grids (ProjNeuralMap x six loss sets x seeds 0-1, the two stages of
+    the 3-ON chain): named by the same factors as Table 2's, so that its jobs without and with all
+    three losses are Table 2's, config for config (their records are copied, not rerun); every other
+    job differs from them only in its loss set."""
+    from multion.experiments.sweep import _swept_keys
+
+    three = ["direction", "distance", "observed"]
+    six = [[], ["observed"], ["direction"], ["distance"], ["direction", "distance"], three]
+    with packaged_configs():
+        for mine_name, theirs_name in (("table1_2on", "table2_2on"), ("table1_3on", "table2_3on")):
+            assert (
+                _swept_keys(grid_of(mine_name)[0])
+                == _swept_keys(grid_of(theirs_name)[0])
+                == [
+                    "seed",
+                    "agent",
+                    "loss/aux",
+                ]
+            )
+            mine, theirs = jobs_of(mine_name), jobs_of(theirs_name)
+            assert [(list(j.loss.aux), j.seed) for j in mine] == [(a, s) for s in (0, 1) for a in six]
+            assert all(j.record_dir == f"docs/results/{mine_name}" and j.agent.map_size == 32 for j in mine)
+            shared = {(tuple(j.loss.aux), j.seed): j for j in theirs if j.agent.name == "proj_neural_map"}
+            for j in mine:
+                other = shared.get((tuple(j.loss.aux), j.seed)) or shared[((), j.seed)]
+                j.sweep_name, j.record_dir, j.loss.aux = other.sweep_name, other.record_dir, other.loss.aux
+                if mine_name == "table1_3on":
+                    assert j.init_from == "record:docs/results/table1_2on"
+                    j.init_from = other.init_from
+                assert j == other
+
+
+def test_the_oracle_grids_are_table2s_jobs_with_the_agent_changed():
+    """The oracle follow-up (OracleMap, OracleEgoMap x {none, all three} x seeds 0-1 on the 3-ON
+    chain): each job is Table 2 small's NoMap job of the same loss set and seed but for its agent,
+    its grid's name and folders: the same task, budget, recipe, oracle crop and labels."""
+    with packaged_configs():
+        for mine_name, theirs_name in (("oracle_2on", "table2_2on"), ("oracle_3on", "table2_3on")):
+            mine, theirs = jobs_of(mine_name), jobs_of(theirs_name)
+            assert [(j.agent.name, bool(j.loss.aux), j.seed) for j in mine] == [
+                (a, aux, s) for s in (0, 1) for a in ("oracle_map", "oracle_ego_map") for aux in (True, False)
+            ]
+            no_map = {(bool(j.loss.aux), j.seed): j for j in theirs if j.agent.name == "no_map"}
+            for j in mine:
+                other = no_map[(bool(j.loss.aux), j.seed)]
+                assert j.record_dir == f"docs/results/{mine_name}" and j.oracle.crop_size == 50
+                if mine_name == "oracle_3on":
+                    assert j.init_from == "record:docs/results/oracle_2on"
+                    j.init_from = other.init_from
+                j.sweep_name, j.record_dir, j.agent = other.sweep_name, other.record_dir, other.agent
+                assert j == other
+
+
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose
 
