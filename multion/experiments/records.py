@@ -195,13 +195,13 @@ def copy_record(src: str, record_dir: str, why: str, name: Optional[str] = None)
     without and with all three losses, is run once and recorded in both.  ``why`` says what makes the
     two jobs the same (it is appended to the record's note, after where it was copied from).
     Returns the new record's path; a record already there is never overwritten."""
+    if not why.strip():
+        raise ValueError("copy_record needs why= (what makes the two grids' jobs the same), for the record's note")
     rec = read_record(src)
     name = name or str(rec["job"])
     dst = record_path(record_dir, name)
     if os.path.exists(dst):
         raise ValueError(f"{dst} exists already; copy_record never overwrites a record (remove it first)")
-    if not why.strip():
-        raise ValueError("copy_record needs why= (what makes the two grids' jobs the same), for the record's note")
     os.makedirs(record_dir, exist_ok=True)
     if rec.get("weights"):
         wsrc = os.path.join(os.path.dirname(src), str(rec["weights"]))

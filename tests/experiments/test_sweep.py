@@ -344,15 +344,8 @@ def test_table1_on_the_3on_chain_shares_table2s_jobs():
     six = [[], ["observed"], ["direction"], ["distance"], ["direction", "distance"], three]
     with packaged_configs():
         for mine_name, theirs_name in (("table1_2on", "table2_2on"), ("table1_3on", "table2_3on")):
-            assert (
-                _swept_keys(grid_of(mine_name)[0])
-                == _swept_keys(grid_of(theirs_name)[0])
-                == [
-                    "seed",
-                    "agent",
-                    "loss/aux",
-                ]
-            )
+            factors = _swept_keys(grid_of(mine_name)[0])
+            assert factors == _swept_keys(grid_of(theirs_name)[0]) == ["seed", "agent", "loss/aux"]
             mine, theirs = jobs_of(mine_name), jobs_of(theirs_name)
             assert [(list(j.loss.aux), j.seed) for j in mine] == [(a, s) for s in (0, 1) for a in six]
             assert all(j.record_dir == f"docs/results/{mine_name}" and j.agent.map_size == 32 for j in mine)
