@@ -176,7 +176,11 @@ def write_record(
             info={"record": name, "summary": ev.get("summary")},
         )
         rec["weights"] = wname
-    path = record_path(record_dir, name)
+    return _write_json(record_path(record_dir, name), rec)
+
+
+def _write_json(path: str, rec: Dict[str, Any]) -> str:
+    """Write the record ``rec`` to ``path`` atomically, compact, numpy scalars as numbers."""
     plain = lambda o: o.item() if hasattr(o, "item") else str(o)  # numpy scalars; anything else as text
     with atomic_path(path, "job record") as tmp, open(tmp, "w", encoding="utf-8") as f:
         json.dump(rec, f, indent=None, separators=(",", ":"), default=plain)
@@ -214,10 +218,7 @@ def copy_record(src: str, record_dir: str, why: str, name: Optional[str] = None)
     copied = f"Copied into {os.path.basename(os.path.normpath(record_dir))} from {src}: {why.strip()}"
     rec["note"] = f"{rec['note']} {copied}" if rec.get("note") else copied
     rec["job"] = name
-    with atomic_path(dst, "job record") as tmp, open(tmp, "w", encoding="utf-8") as f:
-        json.dump(rec, f, indent=None, separators=(",", ":"))
-        f.write("\n")
-    return dst
+    return _write_json(dst, rec)
 
 
 RECORD_INIT = "record:"

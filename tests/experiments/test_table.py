@@ -287,6 +287,6 @@ def test_contrast_factors_and_both_contrasts_of_a_grid():
     assert md.count("Welch's t-interval") == 1 and md.endswith("Welch's t-interval over seeds.")
     # a difference that rounds to zero prints without a sign (never "-0.0"), the interval's ends keep theirs
     runs = [agent_run("pnm" if i % 2 else "no_map", "[]", i // 2, s) for i, s in enumerate([0.1, 0.1, 0.3, 0.2996])]
-    (row,) = contrasts(runs, "agent", sweep="s")["rows"]
-    assert row["eval/success"][0] == pytest.approx(-0.02)
-    assert "| [] | pnm | 0.0 [-60.8, +60.8] | 2 vs 2 |" in contrasts_markdown(contrasts(runs, "agent", sweep="s"))
+    near_zero = contrasts(runs, "agent", sweep="s")
+    assert near_zero["rows"][0]["eval/success"][0] == pytest.approx(-0.02)
+    assert "| [] | pnm | 0.0 [-60.8, +60.8] | 2 vs 2 |" in contrasts_markdown(near_zero)
