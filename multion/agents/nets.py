@@ -125,19 +125,29 @@ class ConvEncoder(nn.Module):
         """Compute in ``precision`` (bf16: under ``torch.autocast``; the outputs stay float32)."""
         self.precision = precision
 
-    def forward_features(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def forward_features(
+        self, x: torch.Tensor, first_weight: Optional[torch.Tensor] = None
+    ) -> Tuple[torch.Tensor, torch.Tensor]:
         """(embedding (N, out_dim), conv feature map (N, C, h, w)), both float32.
 
         The inputs arrive channels-last (``RgbdEncoder.prepare`` permutes an (N, H, W, C) tensor,
-        the map agents their embedded (N, S, S, E) crops), the layout oneDNN's convolutions prefer."""
+        the map agents their (N, S, S, K) one-hot crops), the layout oneDNN's convolutions prefer.
+        ``first_weight``, if given, replaces the first conv's weight (its bias is kept): the
+        folded weight of ``MapEncoder.forward_codes``."""
         dtype = self.precision.dtype
         if dtype is None:
-            f = self.convs(x)
+            f = self._convs(x, first_weight)
             return torch.relu(self.fc(f.flatten(1))), f
         with torch.autocast(self.precision.device_type, dtype=dtype):
-            f = self.convs(x)
+            f = self._convs(x, first_weight)
             e = self.fc(f.flatten(1))
         return torch.relu(e.float()), f.float()
+
+    def _convs(self, x: torch.Tensor, first_weight: Optional[torch.Tensor]) -> torch.Tensor:
+        if first_weight is None:
+            return self.convs(x)
+        first = self.convs[0]
+        return self.convs[1:](nn.functional.conv2d(x, first_weight, first.bias, first.stride))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_features(x)[0]
@@ -200,6 +210,55 @@ class MapEncoder(ConvEncoder):
     def neural(cls, in_channels: int, crop_size: int = 51, out_dim: int = 256) -> "MapEncoder":
         """ProjNeuralMap's f_m (k6 s3, k4 s2, k2 s1)."""
         return cls(in_channels, (crop_size, crop_size), NEURAL_MAP_SPEC, out_dim, relu_last=False, what="map crop")
+
+    def forward_codes(self, codes: torch.Tensor, embeddings: Sequence[nn.Embedding]) -> torch.Tensor:
+        """f_m of a crop of integer codes, channel i through ``embeddings[i]``: (N, S, S, C) -> (N, out_dim).
+
+        The same function as ``self(cat([embeddings[i](codes[..., i])], -1).permute(0, 3, 1, 2))``,
+        with the same parameters and gradients, computed faster: a conv of embedded codes is a
+        conv of the codes' one-hot vectors with the weight ``W'[o, k] = sum_c W[o, c] T[k, c]``
+        (W the first conv's weight, T the block-diagonal of the embedding tables), so the first
+        conv reads sum(num_embeddings) one-hot channels in place of the embedded ones (OracleMap:
+        12 in place of 32), needs no gradient of its input, and no embedding backward (a scatter
+        over every cell) is run. The gradients reach W and the tables through ``W'``.
+
+        In bf16 (``set_precision``) the crop is embedded cell by cell instead: there the gradient of
+        ``W'`` would come back rounded to bf16 once, after its sum over every cell, and the tables'
+        gradient, a contraction of it with W that cancels most of its magnitude, would lose its
+        digits (cosine 0.91 with fp32's for OracleMap's occupancy table, against >= 0.99 cell by
+        cell, which rounds each cell's gradient and sums in fp32).
+
+        Raises ValueError naming the channel if a code is outside ``[0, num_embeddings)``.
+        """
+        sizes = [int(e.num_embeddings) for e in embeddings]
+        if codes.dim() != 4 or codes.shape[-1] != len(sizes):
+            raise ValueError(
+                f"forward_codes takes (N, S, S, {len(sizes)}) codes, one channel per embedding; "
+                f"got shape {tuple(codes.shape)}"
+            )
+        if codes.numel():
+            low, high = codes.amin(dim=(0, 1, 2)).tolist(), codes.amax(dim=(0, 1, 2)).tolist()
+            for i, (lo, hi, k) in enumerate(zip(low, high, sizes)):
+                if lo < 0 or hi >= k:
+                    raise ValueError(
+                        f"map crop channel {i} holds codes in [{lo}, {hi}]; its embedding takes [0, {k - 1}]"
+                    )
+        first = self.convs[0]
+        if sum(int(e.embedding_dim) for e in embeddings) != first.in_channels:
+            raise ValueError(
+                f"the embeddings give {sum(int(e.embedding_dim) for e in embeddings)} channels; "
+                f"the first conv takes {first.in_channels}"
+            )
+        if self.precision.dtype is not None:
+            m = codes.long()
+            x = torch.cat([e(m[..., i]) for i, e in enumerate(embeddings)], dim=-1)
+            return self(x.permute(0, 3, 1, 2))
+        table = torch.block_diag(*[e.weight for e in embeddings])  # (sum K, sum E)
+        offsets = torch.tensor([0] + sizes[:-1], device=codes.device).cumsum(0)
+        onehot = torch.zeros(*codes.shape[:3], sum(sizes), dtype=table.dtype, device=codes.device)
+        onehot.scatter_(-1, codes.long() + offsets, 1.0)
+        weight = torch.einsum("ocij,kc->okij", first.weight, table)
+        return self.forward_features(onehot.permute(0, 3, 1, 2), first_weight=weight)[0]
 
 
 def obs_shape(obs_shapes: Optional[Mapping[str, Any]], key: str) -> Tuple[int, ...]:

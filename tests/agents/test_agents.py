@@ -98,6 +98,48 @@ def test_oracle_ego_map_embeds_unseen_seen_empty_and_the_8_classes():
     assert feats.shape[0] == B and not torch.allclose(feats[0], feats[1])  # unseen != seen and empty
 
 
+def _embedded_then_encoded(encoder, codes, embeddings):
+    """The slow, literal f_m of a code crop: each channel through its embedding, concatenated, then the convs."""
+    m = codes.long()
+    x = torch.cat([e(m[..., i]) for i, e in enumerate(embeddings)], dim=-1)
+    return encoder(x.permute(0, 3, 1, 2))
+
+
+@pytest.mark.parametrize("name", ["oracle_map", "oracle_ego_map"])
+def test_folded_map_embedding_equals_embedding_then_conv(name):
+    # forward_codes folds the embeddings into f_m's first conv; it must be the same function, with the same
+    # gradients, as embedding every cell and convolving (computed here in float64).
+    agent = make(name)
+    embeddings = (agent.object_embedding,)
+    if name == "oracle_map":
+        embeddings = (agent.occupancy_embedding, agent.object_embedding)
+    codes = random_obs(1, 5, seed=3)[name][0]  # (5, 20, 20, C) uint8
+    params = [*agent.map_encoder.parameters(), *(e.weight for e in embeddings)]
+    fast = agent.map_encoder.forward_codes(codes, embeddings)
+    fast_grads = torch.autograd.grad((fast * torch.linspace(-1, 1, fast.shape[1])).sum(), params)
+
+    slow_encoder, slow_embeddings = agent.map_encoder.double(), [e.double() for e in embeddings]
+    slow = _embedded_then_encoded(slow_encoder, codes, slow_embeddings)
+    slow_grads = torch.autograd.grad((slow * torch.linspace(-1, 1, slow.shape[1]).double()).sum(), params)
+
+    assert fast.dtype == torch.float32 and (slow > 0).any()
+    torch.testing.assert_close(fast.double(), slow, rtol=1e-5, atol=1e-5)
+    for p, g_fast, g_slow in zip(params, fast_grads, slow_grads):
+        assert g_slow.abs().max() > 0, p.shape
+        torch.testing.assert_close(g_fast.double(), g_slow, rtol=1e-4, atol=1e-5 * g_slow.abs().max().item())
+
+
+def test_folded_map_embedding_rejects_codes_outside_a_channels_table():
+    agent = make("oracle_map")
+    embeddings = (agent.occupancy_embedding, agent.object_embedding)
+    codes = random_obs(1, 2)["oracle_map"][0].clone()
+    codes[1, 4, 7, 0] = 3  # occupancy takes 0, 1, 2: a 3 would silently read the objects' first row
+    with pytest.raises(ValueError, match=r"channel 0 holds codes in \[0, 3\]; its embedding takes \[0, 2\]"):
+        agent.map_encoder.forward_codes(codes, embeddings)
+    with pytest.raises(ValueError, match=r"\(N, S, S, 2\) codes.*got shape \(2, 20, 20, 1\)"):
+        agent.map_encoder.forward_codes(codes[..., :1], embeddings)
+
+
 def test_default_hidden_sizes_and_resolution_error():
     assert AGENTS.make_config("no_map").hidden_size == 512
     assert AGENTS.make_config("proj_neural_map").hidden_size == 512
