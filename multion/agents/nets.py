@@ -131,7 +131,7 @@ class ConvEncoder(nn.Module):
         """(embedding (N, out_dim), conv feature map (N, C, h, w)), both float32.
 
         The inputs arrive channels-last (``RgbdEncoder.prepare`` permutes an (N, H, W, C) tensor,
-        the map agents their (N, S, S, K) one-hot crops), the layout oneDNN's convolutions prefer.
+        the map agents their (N, S, S, C) crops), the layout oneDNN's convolutions prefer.
         ``first_weight``, if given, replaces the first conv's weight (its bias is kept): the
         folded weight of ``MapEncoder.forward_codes``."""
         dtype = self.precision.dtype
@@ -214,7 +214,7 @@ class MapEncoder(ConvEncoder):
     def forward_codes(self, codes: torch.Tensor, embeddings: Sequence[nn.Embedding]) -> torch.Tensor:
         """f_m of a crop of integer codes, channel i through ``embeddings[i]``: (N, S, S, C) -> (N, out_dim).
 
-        The same function as ``self(cat([embeddings[i](codes[..., i])], -1).permute(0, 3, 1, 2))``,
+        The same function as ``self(embed_codes(codes, embeddings))``,
         with the same parameters and gradients, computed faster: a conv of embedded codes is a
         conv of the codes' one-hot vectors with the weight ``W'[o, k] = sum_c W[o, c] T[k, c]``
         (W the first conv's weight, T the block-diagonal of the embedding tables), so the first
@@ -236,29 +236,33 @@ class MapEncoder(ConvEncoder):
                 f"forward_codes takes (N, S, S, {len(sizes)}) codes, one channel per embedding; "
                 f"got shape {tuple(codes.shape)}"
             )
-        if codes.numel():
-            low, high = codes.amin(dim=(0, 1, 2)).tolist(), codes.amax(dim=(0, 1, 2)).tolist()
+        if codes.numel():  # one transfer of the per-channel (min, max): a single sync on a GPU
+            low, high = torch.stack([codes.amin(dim=(0, 1, 2)), codes.amax(dim=(0, 1, 2))]).tolist()
             for i, (lo, hi, k) in enumerate(zip(low, high, sizes)):
                 if lo < 0 or hi >= k:
                     raise ValueError(
                         f"map crop channel {i} holds codes in [{lo}, {hi}]; its embedding takes [0, {k - 1}]"
                     )
         first = self.convs[0]
-        if sum(int(e.embedding_dim) for e in embeddings) != first.in_channels:
-            raise ValueError(
-                f"the embeddings give {sum(int(e.embedding_dim) for e in embeddings)} channels; "
-                f"the first conv takes {first.in_channels}"
-            )
+        channels = sum(int(e.embedding_dim) for e in embeddings)
+        if channels != first.in_channels:
+            raise ValueError(f"the embeddings give {channels} channels; the first conv takes {first.in_channels}")
         if self.precision.dtype is not None:
-            m = codes.long()
-            x = torch.cat([e(m[..., i]) for i, e in enumerate(embeddings)], dim=-1)
-            return self(x.permute(0, 3, 1, 2))
+            return self(embed_codes(codes, embeddings))
         table = torch.block_diag(*[e.weight for e in embeddings])  # (sum K, sum E)
         offsets = torch.tensor([0] + sizes[:-1], device=codes.device).cumsum(0)
         onehot = torch.zeros(*codes.shape[:3], sum(sizes), dtype=table.dtype, device=codes.device)
         onehot.scatter_(-1, codes.long() + offsets, 1.0)
         weight = torch.einsum("ocij,kc->okij", first.weight, table)
         return self.forward_features(onehot.permute(0, 3, 1, 2), first_weight=weight)[0]
+
+
+def embed_codes(codes: torch.Tensor, embeddings: Sequence[nn.Embedding]) -> torch.Tensor:
+    """(N, S, S, C) integer codes -> (N, sum(embedding_dim), S, S) float, channel i through
+    ``embeddings[i]``, cell by cell (channels-last in memory): the literal input of f_m that
+    ``MapEncoder.forward_codes`` folds away in fp32."""
+    m = codes.long()
+    return torch.cat([e(m[..., i]) for i, e in enumerate(embeddings)], dim=-1).permute(0, 3, 1, 2)
 
 
 def obs_shape(obs_shapes: Optional[Mapping[str, Any]], key: str) -> Tuple[int, ...]:

@@ -12,7 +12,7 @@ result through f_m (k4 s2, k3 s1, k2 s1 -> Linear 256) into a GRU of hidden 768.
   Embedding(10, e).
 
 The crop arrives as uint8 (T, B, S, S, C). ``MapEncoder.forward_codes`` embeds it and runs f_m with the
-embeddings folded into f_m's first conv (the same function; OracleMap's update runs 1.8x faster).
+embeddings folded into f_m's first conv in fp32 (the same function, faster: docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from multion.agents import AGENTS, ProjNeuralMapAgent, check_sensors
-from multion.agents.nets import RGBD_SPEC, RgbdEncoder, min_input_size
+from multion.agents.nets import RGBD_SPEC, RgbdEncoder, embed_codes, min_input_size
 from multion.agents.policy import Policy
 
 torch.set_num_threads(2)
@@ -98,13 +98,6 @@ def test_oracle_ego_map_embeds_unseen_seen_empty_and_the_8_classes():
     assert feats.shape[0] == B and not torch.allclose(feats[0], feats[1])  # unseen != seen and empty
 
 
-def _embedded_then_encoded(encoder, codes, embeddings):
-    """The slow, literal f_m of a code crop: each channel through its embedding, concatenated, then the convs."""
-    m = codes.long()
-    x = torch.cat([e(m[..., i]) for i, e in enumerate(embeddings)], dim=-1)
-    return encoder(x.permute(0, 3, 1, 2))
-
-
 @pytest.mark.parametrize("name", ["oracle_map", "oracle_ego_map"])
 def test_folded_map_embedding_equals_embedding_then_conv(name):
     # forward_codes folds the embeddings into f_m's first conv; it must be the same function, with the same
@@ -119,7 +112,7 @@ def test_folded_map_embedding_equals_embedding_then_conv(name):
     fast_grads = torch.autograd.grad((fast * torch.linspace(-1, 1, fast.shape[1])).sum(), params)
 
     slow_encoder, slow_embeddings = agent.map_encoder.double(), [e.double() for e in embeddings]
-    slow = _embedded_then_encoded(slow_encoder, codes, slow_embeddings)
+    slow = slow_encoder(embed_codes(codes, slow_embeddings))  # the literal path, as bf16 runs it
     slow_grads = torch.autograd.grad((slow * torch.linspace(-1, 1, slow.shape[1]).double()).sum(), params)
 
     assert fast.dtype == torch.float32 and (slow > 0).any()
