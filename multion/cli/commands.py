@@ -371,6 +371,7 @@ def train(cfg: DictConfig) -> None:
             wall_s=time.time() - t_start,
             checkpoint=result.get("checkpoint"),
             weights=bool(cfg.get("record_weights")),
+            precision=trainer.precision.name,
         )
         print(f"record: {path}")
     if ctx is not None:

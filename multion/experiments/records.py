@@ -5,7 +5,9 @@ A machine can be replaced between two working stretches, and everything outside 
 sets ``docs/results/<grid>``) each finished job writes ``<folder>/<job>.json``:
 
 - ``job`` (the record's name: the job's swept factors, as its run name), ``factors``, ``overrides``;
-- ``config`` (the composed config), ``commit`` (the code's git commit), ``machine``, ``wall_s``;
+- ``config`` (the composed config), ``commit`` (the code's git commit), ``machine`` (the CPU,
+  cores, threads, versions and the precision the networks trained in: ``precision=auto`` resolves
+  per machine, so the config alone does not say), ``wall_s``;
 - ``env_steps`` and, for a chain, its ``stages``;
 - ``eval``: the split, the summary and every episode's metrics and FOUND log;
 - ``curve``: ``{metric: [[env step, value], ...]}`` of the headline training metrics
@@ -133,9 +135,12 @@ def write_record(
     weights: bool = False,
     commit: Optional[str] = None,
     note: Optional[str] = None,
+    precision: Optional[str] = None,
 ) -> str:
     """Write the record of a finished job (atomically); returns its path.  ``commit``: the code's
-    commit when it is not this process's (a record made afterwards from a run's files)."""
+    commit when it is not this process's (a record made afterwards from a run's files).
+    ``precision``: what the job's ``precision`` resolved to (``fp32`` or ``bf16``), kept in the
+    record's ``machine``; left out when not known (a record made afterwards)."""
     from multion.train.tracking import git_commit
 
     os.makedirs(record_dir, exist_ok=True)
@@ -147,7 +152,7 @@ def write_record(
         "overrides": list(overrides),
         "status": result.get("status"),
         "commit": commit or git_commit(),
-        "machine": machine_info(),
+        "machine": {**machine_info(), **({"precision": precision} if precision else {})},
         "wall_s": round(float(wall_s), 1),
         "env_steps": int(result.get("env_steps") or 0),
         "run_id": result.get("run_id"),

@@ -8,8 +8,17 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 
-from multion.experiments.records import RECORD_FORMAT, read_records, record_name, records_as_runs, training_curve
+from multion.core.precision import resolve_precision
+from multion.experiments.records import (
+    RECORD_FORMAT,
+    read_records,
+    record_name,
+    records_as_runs,
+    training_curve,
+    write_record,
+)
 from tests.experiments.test_sweep import TINY_SWEEP, run_sweep
 from tests.run_multion import run_multion
 
@@ -36,6 +45,8 @@ def test_a_grid_writes_records_that_a_fresh_clone_skips_and_tables_read(tmp_path
     assert set(rec["eval"]["per_episode"][0]) >= {"success", "spl", "found_log", "episode_id"}
     assert [s for s, _ in rec["curve"]["train/reward"]] == [16, 32]  # from the mlflow run, one point per update
     assert rec["weights"] == "s0.weights.pt" and rec["wall_s"] > 0
+    # what precision=auto resolved to on this machine: the config alone does not say
+    assert rec["machine"]["precision"] == resolve_precision(rec["config"]["precision"], torch.device("cpu"))
 
     # A fresh clone: no sweep folder, no mlflow store; the same grid skips the recorded jobs.
     p = run_sweep([*grid, f"tracking.uri={tmp_path / 'mlruns2'}", f"hydra.sweep.dir={tmp_path / 'sweep2'}"], tmp_path)
@@ -82,6 +93,18 @@ def test_a_grid_writes_records_that_a_fresh_clone_skips_and_tables_read(tmp_path
     )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "no_map (s1.weights.pt, 32 steps)" in p.stdout and "episodes by goals found" in p.stdout
+
+
+def test_a_record_keeps_the_precision_the_job_trained_in(tmp_path):
+    config = {"seed": 0, "precision": "auto", "eval_split": "val"}
+    result = {"status": "FINISHED", "env_steps": 16}
+    path = write_record(str(tmp_path), "bf", config=config, result=result, precision="bf16", commit="c")
+    rec = json.loads(open(path).read())
+    assert rec["machine"]["precision"] == "bf16" and rec["config"]["precision"] == "auto"
+    assert {"cpu", "cores", "torch_threads", "torch"} <= set(rec["machine"])
+    # a record made afterwards from a run's files does not know it, and says nothing
+    rec = json.loads(open(write_record(str(tmp_path), "later", config=config, result=result, commit="c")).read())
+    assert "precision" not in rec["machine"]
 
 
 def test_record_names_runs_and_curves_without_mlflow():
