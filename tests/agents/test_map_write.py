@@ -91,12 +91,17 @@ def test_agent_outputs_losses_and_gradients_equal_the_reference(seed, update, cr
     state = fast.initial_state(B)
     state["map"] = torch.rand(state["map"].shape, generator=torch.Generator().manual_seed(seed)) * 0.3
     outs = []
-    for agent in (fast, ref):
-        agent.zero_grad()
-        out = agent(obs, {k: v.clone() for k, v in state.items()}, starts)
-        loss = out.logits.logsumexp(-1).sum() + (out.value**2).sum() + out.features.pow(2).mean()
-        loss.backward()
-        outs.append((out, loss, {n: p.grad.clone() for n, p in agent.named_parameters() if p.grad is not None}))
+    # The two run f_o's convolutions on batches of different shapes; oneDNN picks a kernel per shape,
+    # and on some CPUs (an AMD EPYC with AVX512) two kernels' float32 sums differ by up to 2e-4 in a
+    # conv weight's gradient. torch's own kernels keep that difference at rounding level, so the
+    # comparison is of the map update, not of oneDNN's kernel choice.
+    with torch.backends.mkldnn.flags(enabled=False):
+        for agent in (fast, ref):
+            agent.zero_grad()
+            out = agent(obs, {k: v.clone() for k, v in state.items()}, starts)
+            loss = out.logits.logsumexp(-1).sum() + (out.value**2).sum() + out.features.pow(2).mean()
+            loss.backward()
+            outs.append((out, loss, {n: p.grad.clone() for n, p in agent.named_parameters() if p.grad is not None}))
     (of, lf, gf), (orf, lr, gr) = outs
     torch.testing.assert_close(of.logits, orf.logits)
     torch.testing.assert_close(of.value, orf.value)
