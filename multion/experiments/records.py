@@ -61,8 +61,9 @@ def record_path(record_dir: str, name: str) -> str:
     return os.path.join(record_dir, f"{name}.json")
 
 
-def machine_info() -> Dict[str, Any]:
-    """The CPU, cores, torch threads and versions a job ran with (a record's ``machine``)."""
+def machine_info(precision: Optional[str] = None) -> Dict[str, Any]:
+    """The CPU, cores, torch threads and versions a job ran with (a record's ``machine``), and the
+    ``precision`` its networks computed in when given (``precision=auto`` resolves per machine)."""
     import torch
 
     cpu = platform.processor() or ""
@@ -74,13 +75,16 @@ def machine_info() -> Dict[str, Any]:
                     break
     except OSError:
         pass
-    return {
+    info = {
         "cpu": cpu,
         "cores": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "python": platform.python_version(),
         "torch": torch.__version__,
     }
+    if precision:
+        info["precision"] = precision
+    return info
 
 
 def _dedupe(points: Sequence[Tuple[int, float]]) -> List[List[float]]:
@@ -152,7 +156,7 @@ def write_record(
         "overrides": list(overrides),
         "status": result.get("status"),
         "commit": commit or git_commit(),
-        "machine": {**machine_info(), **({"precision": precision} if precision else {})},
+        "machine": machine_info(precision),
         "wall_s": round(float(wall_s), 1),
         "env_steps": int(result.get("env_steps") or 0),
         "run_id": result.get("run_id"),
