@@ -301,6 +301,9 @@ class RecurrentActorCritic(Policy):
     """
 
     required_sensors = ("rgb", "depth", "target_class", "previous_action")
+    map_lesions: Tuple[str, ...] = ()
+    """The map lesions this agent takes (``multion.train.lesions``; its ``embed`` honours
+    ``map_lesion``): none for an agent without a map."""
 
     def __init__(
         self,
@@ -313,6 +316,8 @@ class RecurrentActorCritic(Policy):
         self.cfg = cfg
         self.camera = camera
         self.gru_impl = "auto"
+        self.map_lesion: Optional[str] = None
+        """The map lesion in force (one of ``map_lesions``; ``set_map_lesion``), None: intact."""
         """How the PPO update runs the GRU over a sequence (``multion.agents.gru.GRU_IMPLS``)."""
         self.hidden_size = int(cfg.hidden_size)
         if self.hidden_size < 1:
@@ -351,6 +356,22 @@ class RecurrentActorCritic(Policy):
                 m.set_precision(precision)
         return self
 
+    def set_map_lesion(self, name: Optional[str]) -> "RecurrentActorCritic":
+        """Act with the map lesion ``name`` (one of ``map_lesions``; None: intact). A lesion is an
+        evaluation of one step at a time: ``forward`` refuses a longer sequence while one is set."""
+        if name is not None and name not in self.map_lesions:
+            takes = ", ".join(self.map_lesions) or "none"
+            raise ValueError(f"agent {type(self).__name__} takes no map lesion {name!r}; its map lesions: {takes}")
+        self.map_lesion = name
+        return self
+
+    def _check_lesion_steps(self, episode_start: torch.Tensor) -> None:
+        if self.map_lesion is not None and episode_start.shape[0] != 1:
+            raise ValueError(
+                f"map lesion {self.map_lesion!r} acts one step at a time; got a sequence of {episode_start.shape[0]} "
+                "steps (lesions are for evaluation, not training)"
+            )
+
     # -- hooks for subclasses ------------------------------------------------------------------
     def build_inputs(self, obs_shapes: Optional[Mapping[str, Any]]) -> int:
         """Create the subclass's extra input modules; return their embedding size (0: none)."""
@@ -381,6 +402,21 @@ class RecurrentActorCritic(Policy):
         return state
 
     def forward(self, obs: Dict[str, torch.Tensor], state: State, episode_start: torch.Tensor) -> PolicyOutput:
+        starts = episode_start.bool()
+        x, new_state = self.gru_inputs(obs, state, starts)
+        out, hidden = self._run_gru(x, state["hidden"], starts)
+        return self.heads(out, {**new_state, "hidden": hidden})
+
+    def heads(self, out: torch.Tensor, state: State) -> PolicyOutput:
+        """The actor and the critic on the GRU outputs ``out`` (T, B, H); ``state`` is passed on."""
+        return PolicyOutput(logits=self.actor(out), value=self.critic(out).squeeze(-1), features=out, state=state)
+
+    def gru_inputs(
+        self, obs: Dict[str, torch.Tensor], state: State, episode_start: torch.Tensor
+    ) -> Tuple[torch.Tensor, State]:
+        """What the GRU reads at each of the T x B steps, (T, B, D) (f_o, the target and previous
+        action embeddings, the ``embed`` hook's inputs), and the updated non-GRU state entries
+        (a map); the memory lesion ``memory_window`` replays the GRU over a window of these."""
         T, B = episode_start.shape[:2]
         n = T * B
         starts = episode_start.bool()
@@ -394,10 +430,7 @@ class RecurrentActorCritic(Policy):
         extra, new_state = self.embed(flat, vis_features, state, starts)
         if extra is not None:
             parts.append(extra)
-        x = torch.cat(parts, dim=1).view(T, B, -1)
-        out, hidden = self._run_gru(x, state["hidden"], starts)
-        new_state = {**new_state, "hidden": hidden}
-        return PolicyOutput(logits=self.actor(out), value=self.critic(out).squeeze(-1), features=out, state=new_state)
+        return torch.cat(parts, dim=1).view(T, B, -1), new_state
 
     def _run_gru(self, x: torch.Tensor, h: torch.Tensor, starts: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """GRU over (T, B, D) with the hidden state zeroed where ``starts`` (T, B).

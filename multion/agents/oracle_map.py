@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
 from torch import nn
 
 from multion.agents.base import AGENTS
@@ -58,6 +59,8 @@ class OracleMapAgent(RecurrentActorCritic):
     """f_o + f_m(occupancy, objects of the full oracle crop) + target + previous action -> GRU."""
 
     required_sensors = ("rgb", "depth", "target_class", "previous_action", "oracle_map")
+    map_lesions = ("map_off",)
+    """``map_off``: f_m reads code 0 (outside the map / no object) in every cell."""
 
     def build_inputs(self, obs_shapes) -> int:
         e = int(self.cfg.map_embedding)
@@ -69,6 +72,9 @@ class OracleMapAgent(RecurrentActorCritic):
 
     def embed(self, obs, visual_features, state, episode_start):
         codes = obs["oracle_map"]  # (N, S, S, 2) uint8: occupancy, objects
+        if self.map_lesion == "map_off":
+            self._check_lesion_steps(episode_start)
+            codes = torch.zeros_like(codes)
         return self.map_encoder.forward_codes(codes, (self.occupancy_embedding, self.object_embedding)), {}
 
 
@@ -77,6 +83,9 @@ class OracleEgoMapAgent(RecurrentActorCritic):
     """f_o + f_m(objects seen so far: 0 unseen, 1 seen and empty, 2 + class id) + target + previous action -> GRU."""
 
     required_sensors = ("rgb", "depth", "target_class", "previous_action", "oracle_ego_map")
+    map_lesions = ("map_off", "map_memoryless")
+    """``map_off``: f_m reads code 0 (never seen) in every cell; ``map_memoryless``: the env's seen
+    mask holds only the cells in view at this step (``OracleMaps.seen_memory``, set by the lesion)."""
 
     def build_inputs(self, obs_shapes) -> int:
         e = int(self.cfg.map_embedding)
@@ -86,4 +95,9 @@ class OracleEgoMapAgent(RecurrentActorCritic):
         return self.map_encoder.out_dim
 
     def embed(self, obs, visual_features, state, episode_start):
-        return self.map_encoder.forward_codes(obs["oracle_ego_map"], (self.object_embedding,)), {}  # (N, S, S, 1)
+        codes = obs["oracle_ego_map"]  # (N, S, S, 1)
+        if self.map_lesion is not None:
+            self._check_lesion_steps(episode_start)
+            if self.map_lesion == "map_off":
+                codes = torch.zeros_like(codes)
+        return self.map_encoder.forward_codes(codes, (self.object_embedding,)), {}

@@ -165,6 +165,9 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
     """f_o + f_m(egocentric crop of the projected feature map) + target + previous action -> GRU."""
 
     required_sensors = ("rgb", "depth", "target_class", "previous_action", "gps", "compass")
+    map_lesions = ("map_off", "map_memoryless")
+    """``map_off``: no point is ever written, f_m reads an all-zero map; ``map_memoryless``: the
+    map is cleared before each step's write, f_m reads what the current frame writes."""
 
     def build_inputs(self, obs_shapes) -> int:
         cfg = self.cfg
@@ -315,6 +318,11 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         feats = self.grid_features(visual_features)  # (T * B, C, P)
         cells = self.project(obs["depth"], obs["gps"], obs["compass"])  # (T * B, P)
         grids = self.crop_grid(obs["gps"], obs["compass"])  # (T * B, S, S, 2)
+        if self.map_lesion is not None:  # an evaluation lesion (T = 1): the map before the write is empty
+            self._check_lesion_steps(episode_start)
+            state = {**state, "map": torch.zeros_like(state["map"])}
+            if self.map_lesion == "map_off":  # and every point goes to the dummy cell: nothing is written
+                cells = torch.full_like(cells, m * m)
         feats = feats.view(T, B, c, -1)
         cells = cells.view(T, B, -1)
         grids = grids.view(T, B, *grids.shape[1:])

@@ -227,9 +227,25 @@ def evaluate(cfg: DictConfig) -> None:
     from multion.core.registry import config_to_dict
     from multion.sim.envs.env import make_vector_env
     from multion.train.evaluate import evaluate as run_eval
-    from multion.train.evaluate import format_found_breakdown, format_table, found_breakdown, summarize, write_json
+    from multion.train.evaluate import (
+        format_found_breakdown,
+        format_leg_success,
+        format_table,
+        found_breakdown,
+        leg_success,
+        summarize,
+        write_json,
+    )
 
     env_cfg = config_to_dict(cfg)
+    from multion.train.lesions import parse_lesion
+
+    lesion = parse_lesion(cfg.lesion)
+    if not lesion.is_intact and not cfg.checkpoint:
+        raise ValueError(
+            f"lesion={lesion.name} lesions a learned agent: give checkpoint=<checkpoint or weights file> "
+            f"(agent={cfg.agent.name} has nothing to take away)"
+        )
     if cfg.checkpoint:
         # The checkpoint fixes the agent and what it perceives (sensors, camera, task rules);
         # the command line picks the episodes (dataset.*), the envs and the output.
@@ -254,9 +270,13 @@ def evaluate(cfg: DictConfig) -> None:
         t0 = time.perf_counter()
         env = make_vector_env(env_cfg, progress=cfg.progress)
         device = resolve_device(cfg.device)
-        policy = load_policy(ckpt, env, device, cfg.precision)
+        from multion.train.lesions import apply_lesion
+
+        policy = apply_lesion(lesion, load_policy(ckpt, env, device, cfg.precision), env, ckpt["agent_name"])
         agent = PolicyActor(policy, env.num_envs, device, deterministic=cfg.deterministic)
         name = f"{ckpt['agent_name']} ({os.path.basename(cfg.checkpoint)}, {ckpt['env_steps']} steps)"
+        if not lesion.is_intact:
+            name += f" @ {lesion.name}"
     else:
         agent = build_plugin(AGENTS, cfg.agent, seed=cfg.seed)
         t0 = time.perf_counter()
@@ -272,6 +292,8 @@ def evaluate(cfg: DictConfig) -> None:
         f"({len(env.sim.scenes)} scenes), agent {name}, seed {cfg.seed}"
     )
     print(format_table({name: summary}))
+    legs = leg_success(rows, env.episodes[0].num_goals)
+    print(format_leg_success(legs))
     print(format_found_breakdown(found_breakdown(rows)))
     steps = int(sum(r["episode_length"] for r in rows))
     print(f"setup {t1 - t0:.1f} s, {steps} steps in {t2 - t1:.1f} s ({steps / max(t2 - t1, 1e-9):.0f} env-steps/s)")
@@ -283,7 +305,9 @@ def evaluate(cfg: DictConfig) -> None:
             "agent": name,
             "config": config_to_dict(cfg),
             "dataset": config_to_dict(env_cfg["dataset"]),
+            "lesion": lesion.name,
             "summary": summary,
+            "legs": legs,
             "episodes": rows,
         },
     )
@@ -396,6 +420,10 @@ def train(cfg: DictConfig) -> None:
             rows["random"] = summarize(run_eval(env, rnd, n, seed=cfg.seed, progress=cfg.progress))
         print(f"\n{cfg.eval_episodes} {trainer.c['dataset']['num_goals']}-ON episodes of split {cfg.eval_split!r}:")
         print(format_table(rows))
+        if result["eval"].get("legs"):
+            from multion.train.evaluate import format_leg_success
+
+            print(format_leg_success(result["eval"]["legs"]))
         print(format_found_breakdown(found_breakdown(result["eval"]["episodes"])))
         print(f"per-episode metrics: {result['eval']['path']}")
 
@@ -581,6 +609,9 @@ def video(cfg: DictConfig) -> None:
 
     if os.path.splitext(cfg.out)[1].lower() not in (".gif", ".mp4"):
         raise ValueError(f"out={cfg.out}: the video must end in .gif or .mp4")
+    from multion.train.lesions import parse_lesion
+
+    parse_lesion(cfg.lesion)  # an unknown lesion is named before the episode is built
     load_checkpoint("checkpoint", cfg.checkpoint)  # a missing / unsafe file named with its key
     t0 = time.perf_counter()
     rec = record(cfg.checkpoint, cfg)
@@ -645,4 +676,65 @@ def _probe_records(cfg: DictConfig) -> None:
     out_dir = cfg.out_dir or os.path.normpath(str(cfg.records)) + "_probe"
     settings = {k: cfg[k] for k in PROBE_SETTINGS}
     table, path = probe_grid(str(cfg.records), out_dir, settings, cfg.device, progress=cfg.progress)
+    print(f"\n{table}\nwrote {path}")
+
+
+def compare(cfg: DictConfig) -> None:
+    """Paired comparisons: each evaluation after the first against the first, on the same episodes."""
+    from multion.experiments.paired import compare as run_compare
+    from multion.experiments.paired import compare_markdown, read_evaluation
+
+    paths = [str(p) for p in cfg.evals]
+    if len(paths) < 2:
+        raise ValueError(
+            f"evals={paths}: give two or more evaluations (eval files, job records, lesion records); "
+            "each after the first is compared with the first"
+        )
+    loaded = [read_evaluation(p) for p in paths]
+    base_label, base = loaded[0]
+    tables = []
+    for label, rows in loaded[1:]:
+        result = run_compare(base, rows, metrics=list(cfg.metrics), names=(f"A: {base_label}", f"B: {label}"))
+        tables.append(compare_markdown(result))
+    text = "\n\n".join(tables)
+    print(text)
+    if cfg.out:
+        with open(cfg.out, "w", encoding="utf-8") as f:
+            f.write(text + "\n")
+        print(f"wrote {cfg.out}")
+
+
+def lesion(cfg: DictConfig) -> None:
+    """A lesion study: each record's weights under each lesion, one lesion record each, and its table."""
+    import torch
+
+    from multion.core.threads import NumbaThreads
+    from multion.experiments.lesion_study import LESION_SETTINGS, lesion_table_markdown, read_study, run_study
+    from multion.train.lesions import lesion_names
+
+    out_dir = cfg.out_dir or os.path.normpath(str(cfg.records)) + "_lesions"
+    order = [le.name for le in lesion_names(cfg.lesions)]
+    if not cfg.table_only:
+        if cfg.threads:
+            torch.set_num_threads(int(cfg.threads))
+        settings = {k: cfg[k] for k in LESION_SETTINGS}
+        with NumbaThreads(int(cfg.threads)):
+            run_study(
+                str(cfg.records), out_dir, list(cfg.lesions), settings, cfg.device, cfg.shard, progress=cfg.progress
+            )
+    files = read_study(out_dir)
+    if not files:
+        raise ValueError(f"{out_dir}: no lesion records yet (run without table_only=true first)")
+    table = lesion_table_markdown(files, order)
+    head = (
+        f"Lesions of the records in {cfg.records} ({len(files)} lesion records in {out_dir}; per record the "
+        "metrics in %, "
+        "the per-leg success, and the paired difference from the same weights intact, on the same episodes: "
+        "95 % paired t-interval, exact McNemar p)."
+    )
+    path = os.path.join(out_dir, "table.md")
+    from multion.core.files import atomic_path
+
+    with atomic_path(path, "lesion table") as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(head + "\n\n" + table + "\n")
     print(f"\n{table}\nwrote {path}")

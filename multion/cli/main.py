@@ -51,6 +51,16 @@ COMMANDS: Dict[str, tuple] = {
         "evaluate",
         "run an agent over N episodes and print Success / Progress / SPL / PPL",
     ),
+    "compare": (
+        "multion.cli.commands",
+        "compare",
+        "paired comparison of evaluations on the same episodes: differences, 95 % CIs, McNemar p",
+    ),
+    "lesion": (
+        "multion.cli.commands",
+        "lesion",
+        "a lesion study of a grid's weights (map off, memoryless map, memory windows): multion lesion records=<folder>",
+    ),
     "pretrained": (
         "multion.cli.pretrained_command",
         "pretrained",

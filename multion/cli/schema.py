@@ -107,6 +107,58 @@ class EvalCommandConfig(EnvSchema):
     precision: str = "auto"
     """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else
     fp32), fp32 or bf16."""
+    lesion: Optional[str] = None
+    """With ``checkpoint``: act under a lesion (``multion.train.lesions``): intact, map_off,
+    map_memoryless, memory_window:K; None: intact."""
+
+
+@dataclass
+class CompareCommandConfig:
+    """``multion compare 'evals=[a.json,b.json]'``: paired comparisons of evaluations on the same episodes."""
+
+    evals: List[str] = field(default_factory=list)
+    """Two or more evaluations (``multion eval out=`` files, job records, lesion records); each after
+    the first is compared with the first."""
+    metrics: List[str] = field(default_factory=lambda: ["success", "progress", "spl", "ppl"])
+    """Per-episode metrics to compare (the legs follow them)."""
+    out: Optional[str] = None
+    """Also write the tables (markdown) here."""
+
+
+@dataclass
+class LesionCommandConfig:
+    """``multion lesion records=<folder> 'lesions=[intact,map_off]'``: a lesion study of a grid's weights."""
+
+    records: str = MISSING
+    """A folder of job records with weights (a grid written with ``record_weights=true``)."""
+    lesions: List[str] = field(default_factory=lambda: ["intact", "map_off", "map_memoryless"])
+    """Lesions to evaluate each record's weights under (where they apply to its agent): intact,
+    map_off, map_memoryless, memory_window:K."""
+    out_dir: Optional[str] = None
+    """Where the lesion records (``<job>--<lesion>.json``) and ``table.md`` go (default
+    ``<records>_lesions``); one there with the same settings and weights is read back, not played."""
+    split: Optional[str] = None
+    """Split of the episodes; None: each record's own evaluation split."""
+    num_episodes: Optional[int] = None
+    """Episodes per evaluation; None: as many as the record's own evaluation."""
+    num_envs: int = 8
+    """Envs stepped together."""
+    seed: int = 0
+    """Seed of the evaluation (the env reset)."""
+    deterministic: bool = True
+    """Argmax actions (the paper's evaluation)."""
+    precision: str = "fp32"
+    """Conv encoders' precision, one for the whole study: fp32, bf16 or auto (resolved per machine)."""
+    device: str = "cpu"
+    """Torch device."""
+    threads: int = 0
+    """torch and numba threads (0: their defaults); 1 for one process a core."""
+    shard: str = "0/1"
+    """``i/n``: play every n-th evaluation of the study from the i-th (n processes side by side)."""
+    table_only: bool = False
+    """Write ``table.md`` from the lesion records in ``out_dir`` and play nothing."""
+    progress: bool = True
+    """Show progress bars."""
 
 
 @dataclass
@@ -194,6 +246,9 @@ class VideoCommandConfig:
     precision: str = "auto"
     """Conv encoders' precision: auto (bf16 where the CPU has AMX / AVX512-BF16 or the GPU has bf16, else
     fp32), fp32 or bf16."""
+    lesion: Optional[str] = None
+    """Act under a lesion (``multion.train.lesions``): intact, map_off, map_memoryless,
+    memory_window:K; None: intact."""
 
 
 @dataclass
@@ -239,6 +294,8 @@ ConfigStore.instance().store(name="table_schema", node=TableCommandConfig)
 ConfigStore.instance().store(name="episodes_schema", node=EpisodesCommandConfig)
 ConfigStore.instance().store(name="train_schema", node=TrainCommandConfig)
 ConfigStore.instance().store(name="eval_schema", node=EvalCommandConfig)
+ConfigStore.instance().store(name="compare_schema", node=CompareCommandConfig)
+ConfigStore.instance().store(name="lesion_schema", node=LesionCommandConfig)
 
 
 # -- validation of a composed command config (before the command builds anything) --------------
@@ -289,6 +346,14 @@ COMMAND_RULES = {
     ],
     "table": [("format", "format")],
     "plot": [("window", ">=1")],
+    "lesion": [
+        ("num_episodes", "null|>=1"),
+        ("num_envs", ">=1"),
+        ("seed", "seed"),
+        ("threads", ">=0"),
+        ("device", "device"),
+        ("precision", _PRECISION),
+    ],
 }
 
 
@@ -369,6 +434,8 @@ OUTPUT_KEYS = {
     "video": [("out", "file"), ("strip", "file")],
     "probe": [("out", "file"), ("json_out", "file")],
     "table": [("out_dir", "folder")],
+    "compare": [("out", "file")],
+    "lesion": [("out_dir", "folder")],
 }
 
 

@@ -9,7 +9,8 @@ sets ``docs/results/<grid>``) each finished job writes ``<folder>/<job>.json``:
   cores, threads, versions and the precision the networks trained in: ``precision=auto`` resolves
   per machine, so the config alone does not say), ``wall_s``;
 - ``env_steps`` and, for a chain, its ``stages``;
-- ``eval``: the split, the summary and every episode's metrics and FOUND log;
+- ``eval``: the split, the summary, the per-leg success (``multion.train.evaluate.leg_success``)
+  and every episode's metrics and FOUND log;
 - ``curve``: ``{metric: [[env step, value], ...]}`` of the headline training metrics
   (``CURVE_KEYS``), from the job's mlflow run (the whole run, across resumes) or, without one,
   from the job's own history;
@@ -145,6 +146,7 @@ def write_record(
     commit when it is not this process's (a record made afterwards from a run's files).
     ``precision``: what the job's ``precision`` resolved to (``fp32`` or ``bf16``), kept in the
     record's ``machine``; left out when not known (a record made afterwards)."""
+    from multion.train.evaluate import leg_success
     from multion.train.tracking import git_commit
 
     os.makedirs(record_dir, exist_ok=True)
@@ -166,6 +168,7 @@ def write_record(
             "episodes": len(ev.get("episodes") or []),
             "deterministic": config.get("eval_deterministic", True),
             "summary": ev.get("summary"),
+            "legs": ev.get("legs") or (leg_success(ev["episodes"]) if ev.get("episodes") else None),
             "per_episode": _episodes(ev.get("episodes") or []),
         },
         "curve": training_curve(result.get("history") or [], config.get("tracking"), result.get("run_id")),

@@ -163,7 +163,11 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
         raise ValueError(f"episode={cfg.episode} is out of range: split {cfg.split!r} has {len(env.episodes)} episodes")
     env.episodes = [env.episodes[int(cfg.episode)]]
     device = resolve_device(cfg.device)
-    policy = load_policy(ckpt, env, device, cfg.precision)
+    from multion.train.lesions import apply_lesion, parse_lesion
+
+    policy = apply_lesion(
+        parse_lesion(cfg.get("lesion")), load_policy(ckpt, env, device, cfg.precision), env, ckpt["agent_name"]
+    )
     heads = torch.nn.ModuleDict()
     for key, aux_cfg in (train_cfg.get("loss", {}).get("aux") or {}).items():
         name = aux_cfg.get("name", key)

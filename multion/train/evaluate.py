@@ -71,14 +71,10 @@ def found_breakdown(rows: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
     lengths: Dict[int, List[float]] = {}
     after: List[int] = []
     for r, log in logs:
-        n = len(log["found_steps"])
+        n, end = episode_end(r)
         by_found[n] = by_found.get(n, 0) + 1
-        end = log["end"]
-        if end == "wrong_found":
-            g = log.get("wrong_found_goal")
-            end += "_at_no_goal" if g is None or g < 0 else ("_at_found_goal" if g < n else "_at_later_goal")
-            if n:
-                after.append(int(r["episode_length"]) - int(log["found_steps"][-1]))
+        if log["end"] == "wrong_found" and n:
+            after.append(int(r["episode_length"]) - int(log["found_steps"][-1]))
         ends[end] = ends.get(end, 0) + 1
         if log["end"] != "success":
             lengths.setdefault(n, []).append(float(r["episode_length"]))
@@ -89,6 +85,81 @@ def found_breakdown(rows: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
         "median_length": {n: float(np.median(v)) for n, v in sorted(lengths.items())},
         "median_steps_to_wrong_found": float(np.median(after)) if after else None,
     }
+
+
+def episode_end(row: Dict[str, Any]) -> Optional[tuple]:
+    """``(goals found, how it ended)`` of one of ``evaluate``'s episodes: ``success``,
+    ``time_limit`` or ``wrong_found_at_{found,later,no}_goal``; None without a FOUND log."""
+    log = row.get("found_log")
+    if not isinstance(log, dict):
+        return None
+    n = len(log["found_steps"])
+    end = log["end"]
+    if end == "wrong_found":
+        g = log.get("wrong_found_goal")
+        end += "_at_no_goal" if g is None or g < 0 else ("_at_found_goal" if g < n else "_at_later_goal")
+    return n, end
+
+
+def num_goals_of(rows: Sequence[Dict[str, Any]]) -> Optional[int]:
+    """The goals per episode of ``rows`` (k of k-ON), from their FOUND logs and progress (progress =
+    goals found / k); None when no episode found a goal."""
+    ks = set()
+    for r in rows:
+        e = episode_end(r)
+        if e is not None and e[0] and float(r.get("progress") or 0) > 0:
+            ks.add(int(round(e[0] / float(r["progress"]))))
+    if len(ks) > 1:
+        raise ValueError(f"the episodes have different numbers of goals ({sorted(ks)}); legs need one k")
+    return ks.pop() if ks else None
+
+
+def leg_success(rows: Sequence[Dict[str, Any]], num_goals: Optional[int] = None) -> Dict[str, Any]:
+    """Per-leg success of ``evaluate``'s episodes (with their FOUND logs).
+
+    Returns ``num_goals`` (k; inferred from the rows when not given), ``legs``: for leg j = 1..k,
+    ``reached`` (episodes that found goal j - 1: all of them for leg 1), ``found`` (those that went
+    on to find goal j) and ``p`` = found / reached (P(goal 1), then P(goal j | goal j - 1); None
+    where no episode reached the leg), and ``ends``: for each leg, how the episodes that ended on it
+    ended (``time_limit``, ``wrong_found_at_{found,later,no}_goal``)."""
+    ends_of = [e for e in (episode_end(r) for r in rows) if e is not None]
+    k = int(num_goals) if num_goals else (num_goals_of(rows) or max([n for n, _ in ends_of] + [1]))
+    found = [n for n, _ in ends_of]
+    legs, ends = [], {}
+    for j in range(1, k + 1):
+        reached = sum(n >= j - 1 for n in found)
+        got = sum(n >= j for n in found)
+        legs.append({"leg": j, "reached": reached, "found": got, "p": got / reached if reached else None})
+    for n, end in ends_of:
+        if end != "success":
+            leg = ends.setdefault(str(n + 1), {})
+            leg[end] = leg.get(end, 0) + 1
+    return {
+        "num_goals": k,
+        "episodes": len(ends_of),
+        "legs": legs,
+        "ends": {j: dict(sorted(v.items())) for j, v in sorted(ends.items())},
+    }
+
+
+def format_leg_success(legs: Dict[str, Any]) -> str:
+    """``leg_success`` as two lines of text."""
+    if not legs["episodes"]:
+        return "(no FOUND log in these results)"
+    parts = []
+    for leg in legs["legs"]:
+        j = leg["leg"]
+        name = "goal 1" if j == 1 else f"goal {j} after {j - 1}"
+        p = "-" if leg["p"] is None else f"{leg['p']:.2f}"
+        parts.append(f"{name} {p} ({leg['found']}/{leg['reached']})")
+    lines = ["per leg: " + ", ".join(parts)]
+    if legs["ends"]:
+        ended = "; ".join(
+            f"leg {j}: " + ", ".join(f"{k.replace('_', ' ')} {c}" for k, c in v.items())
+            for j, v in legs["ends"].items()
+        )
+        lines.append(f"ended on: {ended}")
+    return "\n".join(lines)
 
 
 def format_found_breakdown(b: Dict[str, Any]) -> str:
@@ -149,6 +220,7 @@ def evaluate_trainer(trainer: Any) -> Dict[str, Any]:
     )
     path = os.path.join(trainer.checkpoint_dir, "eval.json")
     os.makedirs(trainer.checkpoint_dir, exist_ok=True)
-    write_json(path, {"summary": summary, "episodes": rows})
+    legs = leg_success(rows, env.episodes[0].num_goals)
+    write_json(path, {"summary": summary, "legs": legs, "episodes": rows})
     trainer.tracker.log_artifact(path, "eval")
-    return {"summary": summary, "episodes": rows, "path": path}
+    return {"summary": summary, "legs": legs, "episodes": rows, "path": path}

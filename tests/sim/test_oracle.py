@@ -648,3 +648,21 @@ def test_seen_kernel_equals_the_numpy_reference(cfg):
         ref.update_seen(pos[envs], head[envs], envs=envs, reference=True)
         assert np.array_equal(fast.seen, ref.seen)
     assert fast.seen.sum() > 50  # the views did mark cells
+
+
+def test_a_memoryless_seen_mask_holds_only_the_current_view():
+    """``seen_memory = False`` (OracleEgoMap's map_memoryless lesion): after turning around, the mask
+    is exactly the one a fresh episode starting at that pose sees; the other envs are untouched."""
+    grid = _grid(400, 400)
+    maps = OracleMaps(OracleMapConfig(), [grid], 2)
+    agent = _pose(maps, 0, 20, 12)
+    for e in range(2):
+        maps.reset(e, 0, [], agent, 0.0)
+    maps.seen_memory = False
+    other = maps.seen[0].copy()
+    maps.update_seen(agent[None], np.array([math.pi]), envs=[1])
+    fresh, _ = _seen_setup()
+    fresh.reset(0, 0, [], agent, math.pi)
+    np.testing.assert_array_equal(maps.global_seen(1), fresh.global_seen(0))
+    assert not maps.global_seen(1)[16, 12]  # what was ahead before the turn is forgotten
+    np.testing.assert_array_equal(maps.seen[0], other)

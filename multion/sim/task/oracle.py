@@ -203,6 +203,10 @@ class OracleMaps:
         self.occupancy = self._occ_pad[:, 1:-1, 1:-1]
         self.objects = self._objects_pad[:, 1:-1, 1:-1]
         self.seen = self._seen_pad[:, 1:-1, 1:-1]
+        self.seen_memory = True
+        """False: each ``update_seen`` first clears the mask of the envs it updates, so the mask holds
+        only the cells in view at this step (the evaluation lesion ``map_memoryless`` of OracleEgoMap,
+        ``multion.train.lesions``; the labels then read the current view only as well)."""
         self.scene_of = np.full(self.num_envs, -1, dtype=np.int64)
 
         # Fixed window of candidate coarse offsets around the agent's cell for update_seen.
@@ -314,6 +318,8 @@ class OracleMaps:
             raise ValueError(f"positions {pos.shape} and headings {head.shape} need one row per env ({len(idx)})")
         if len(idx) == 0:
             return
+        if not self.seen_memory:  # the memoryless lesion: only what is in view now
+            self.seen[idx] = False
         scenes = self._check_reset(idx)
         cfg, cs = self.cfg, self.cfg.cell_size
         ar, ac = self.coarse_world_to_cell(scenes, pos)
