@@ -31,6 +31,8 @@ from multion.train.lesions import Lesion, LesionError, lesion_names
 LESION_FORMAT = "multion-lesion-v1"
 #: What an evaluation under a lesion depends on besides the weights and the lesion.
 LESION_SETTINGS = ("split", "num_episodes", "num_envs", "seed", "precision", "deterministic")
+#: The metrics every lesion record keeps per episode (``multion eval``'s).
+STUDY_METRICS = ("success", "progress", "spl", "ppl", "distance_to_goal", "episode_length", "collisions")
 
 
 def sha256_of(path: str) -> str:
@@ -75,6 +77,7 @@ def evaluate_under_lesion(
     ckpt = load_checkpoint_file(weights)
     n = int(settings["num_episodes"])
     env_cfg = checkpoint_env_config(ckpt, {"split": settings["split"], "num_episodes": n})
+    env_cfg["metrics"] = {k: {"name": k} for k in STUDY_METRICS}  # metrics only read episodes
     env = make_vector_env(env_cfg, num_envs=min(int(settings["num_envs"]), n), progress=False)
     dev = resolve_device(device)
     policy = load_policy(ckpt, env, dev, settings["precision"])

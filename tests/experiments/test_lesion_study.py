@@ -1,0 +1,112 @@
+"""A lesion study of a grid's records: one lesion record per (weights, lesion) that applies, read
+back on a rerun, refused under other settings; the intact arm equals ``multion eval`` of the same
+weights; the table pairs each lesion with the intact arm."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.run_multion import run_multion
+
+SETTINGS = {"split": "val", "num_episodes": 3, "num_envs": 2, "seed": 0, "precision": "fp32", "deterministic": True}
+LESIONS = ["intact", "map_off", "memory_window:2"]
+
+
+@pytest.fixture(scope="module")
+def records(tmp_path_factory):
+    """Two tiny trained jobs (no_map, proj_neural_map) written as a grid's records with weights."""
+    from multion.experiments.records import write_record
+    from multion.train.trainer import Trainer
+    from tests.train.test_trainer import tiny_cfg
+
+    root = tmp_path_factory.mktemp("lesion_grid")
+    for agent in ("no_map", "proj_neural_map"):
+        cfg = tiny_cfg(root / agent, agent=agent, aux=(), total_steps=12)
+        res = Trainer(cfg).train()
+        write_record(
+            str(root / "records"),
+            f"{agent}-s0",
+            config=cfg,
+            result=res,
+            factors={"agent": agent, "seed": "0"},
+            checkpoint=res["checkpoint"],
+            weights=True,
+        )
+    return root / "records"
+
+
+def test_a_study_writes_one_record_per_applicable_lesion_and_a_rerun_reads_them_back(records, tmp_path):
+    from multion.experiments.lesion_study import (
+        LESION_FORMAT,
+        lesion_table_markdown,
+        read_lesion_file,
+        run_study,
+        sha256_of,
+    )
+
+    out = tmp_path / "lesions"
+    log = []
+    files = run_study(str(records), str(out), LESIONS, SETTINGS, progress=False, log=log.append)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [
+        "no_map-s0--intact.json",
+        "no_map-s0--memory_window_2.json",
+        "proj_neural_map-s0--intact.json",
+        "proj_neural_map-s0--map_off.json",
+        "proj_neural_map-s0--memory_window_2.json",
+    ]
+    assert any("not applicable, not played: 1 (e.g. map_off x no_map-s0)" in m for m in log)
+    rec = read_lesion_file(str(out / "proj_neural_map-s0--map_off.json"))
+    assert rec["format"] == LESION_FORMAT and rec["lesion"] == "map_off" and rec["settings"] == SETTINGS
+    assert rec["weights_sha256"] == sha256_of(str(records / "proj_neural_map-s0.weights.pt"))
+    assert rec["machine"]["precision"] == "fp32" and len(rec["episodes"]) == 3
+    assert [leg["reached"] for leg in rec["legs"]["legs"]] == [3]  # 1-ON: one leg, all episodes
+
+    # the intact arm is what `multion eval` gives for the same weights and episodes
+    p = run_multion(
+        [
+            "eval",
+            f"checkpoint={records / 'proj_neural_map-s0.weights.pt'}",
+            "dataset.split=val",
+            "dataset.num_episodes=3",
+            "num_envs=2",
+            "precision=fp32",
+            "progress=false",
+            f"out={tmp_path / 'e.json'}",
+        ],
+        tmp_path,
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "per leg: goal 1" in p.stdout
+    ev = json.loads((tmp_path / "e.json").read_text())
+    intact = read_lesion_file(str(out / "proj_neural_map-s0--intact.json"))
+    key = ("episode_id", "success", "episode_length")
+    assert [[r[k] for k in key] for r in ev["episodes"]] == [[r[k] for k in key] for r in intact["episodes"]]
+    assert ev["lesion"] == "intact" and ev["legs"]["legs"][0]["reached"] == 3
+
+    # a rerun plays nothing again
+    before = {n: (out / n).stat().st_mtime_ns for n in names}
+    log.clear()
+    again = run_study(str(records), str(out), LESIONS, SETTINGS, progress=False, log=log.append)
+    assert sum("played already" in m for m in log) == 5 and {n: (out / n).stat().st_mtime_ns for n in names} == before
+    assert [f["summary"] for f in again] == [f["summary"] for f in files]
+    with pytest.raises(ValueError, match=r"was played with .*'num_episodes': 3.*'num_episodes': 4.*remove the file"):
+        run_study(str(records), str(out), LESIONS, dict(SETTINGS, num_episodes=4), progress=False, log=log.append)
+
+    table = lesion_table_markdown(files, LESIONS)
+    rows = [line for line in table.splitlines() if line.startswith("| proj_neural_map-s0 | map_off |")]
+    assert len(rows) == 1 and rows[0].count(" [") == 2  # ΔSuccess and ΔProgress with their intervals
+    assert "| agent=proj_neural_map | memory_window:2 | 1 |" in table
+
+
+def test_the_lesion_command_refuses_what_it_cannot_play(records, tmp_path):
+    p = run_multion(["lesion", f"records={records}", "lesions=[map_of]", f"out_dir={tmp_path}"], tmp_path)
+    assert p.returncode != 0 and "lesion=map_of is unknown; valid: intact, map_off" in p.stderr
+    p = run_multion(["lesion", f"records={tmp_path}", "lesions=[intact]", f"out_dir={tmp_path / 'x'}"], tmp_path)
+    assert p.returncode != 0 and "the folder holds no job record" in p.stderr
+    p = run_multion(
+        ["eval", "agent=random", "lesion=map_off", "dataset.num_episodes=1", f"out={tmp_path / 'r.json'}"], tmp_path
+    )
+    assert p.returncode != 0 and "lesion=map_off lesions a learned agent: give checkpoint=" in p.stderr
