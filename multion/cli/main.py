@@ -52,12 +52,12 @@ COMMANDS: Dict[str, tuple] = {
         "run an agent over N episodes and print Success / Progress / SPL / PPL",
     ),
     "compare": (
-        "multion.cli.commands",
+        "multion.cli.analysis_commands",
         "compare",
         "paired comparison of evaluations on the same episodes: differences, 95 % CIs, McNemar p",
     ),
     "lesion": (
-        "multion.cli.commands",
+        "multion.cli.analysis_commands",
         "lesion",
         "a lesion study of a grid's weights (map off, memoryless map, memory windows): multion lesion records=<folder>",
     ),
