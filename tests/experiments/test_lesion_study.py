@@ -110,3 +110,13 @@ def test_the_lesion_command_refuses_what_it_cannot_play(records, tmp_path):
         ["eval", "agent=random", "lesion=map_off", "dataset.num_episodes=1", f"out={tmp_path / 'r.json'}"], tmp_path
     )
     assert p.returncode != 0 and "lesion=map_off lesions a learned agent: give checkpoint=" in p.stderr
+
+
+def test_a_video_plays_a_lesioned_agent_and_refuses_a_lesion_it_does_not_take(records, tmp_path):
+    pnm, no_map = records / "proj_neural_map-s0.weights.pt", records / "no_map-s0.weights.pt"
+    common = ["episode=0", "max_steps=4", "strip=null", f"out={tmp_path / 'v.gif'}"]
+    p = run_multion(["video", f"checkpoint={pnm}", "lesion=map_off", *common], tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert (tmp_path / "v.gif").read_bytes()[:3] == b"GIF"
+    p = run_multion(["video", f"checkpoint={no_map}", "lesion=map_memoryless", *common], tmp_path)
+    assert p.returncode != 0 and "lesion=map_memoryless does not apply to agent no_map" in p.stderr

@@ -118,3 +118,18 @@ def test_the_compare_command(tmp_path):
     assert (tmp_path / "c.md").read_text().startswith("B: b against A: a, paired over 10 episodes")
     p = run_multion(["compare", f"evals=[{tmp_path / 'a.json'}]"], tmp_path)
     assert p.returncode != 0 and "give two or more evaluations" in p.stderr
+
+
+def test_a_job_record_keeps_the_per_leg_success_of_its_evaluation(tmp_path):
+    from multion.experiments.records import read_record, write_record
+
+    rows = [ep(0, 3), ep(1, 2), ep(2, 0)]
+    path = write_record(
+        str(tmp_path),
+        "job",
+        config={"eval_split": "test", "tracking": {"name": "none"}},
+        result={"status": "FINISHED", "eval": {"summary": {"success": 1 / 3}, "episodes": rows}},
+    )
+    legs = read_record(path)["eval"]["legs"]
+    assert [(g["reached"], g["found"]) for g in legs["legs"]] == [(3, 2), (2, 2), (2, 1)]
+    assert legs == json.loads(json.dumps(leg_success(rows)))
