@@ -148,6 +148,7 @@ def run_study(
     from multion.train.tracking import git_commit
 
     parsed = lesion_names(lesions)
+    i, n = parse_shard(shard)
     if not parsed:
         raise LesionError("lesions=[] is empty; give one or more (e.g. [intact,map_off,memory_window:16])")
     records = read_records(record_dir)
@@ -157,7 +158,6 @@ def run_study(
             f"records={record_dir}: none of its {len(records)} records holds weights (a grid writes them with "
             "record_weights=true); there is nothing to lesion"
         )
-    i, n = parse_shard(shard)
     jobs = plan(todo, parsed)
     skipped = [f"{lesion.name} x {rec['job']}" for lesion in parsed for rec in todo if (lesion, rec) not in jobs]
     if skipped and i == 0:

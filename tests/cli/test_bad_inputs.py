@@ -168,6 +168,16 @@ CASES = [
     ("table format", "table", ["aux_losses", "format=html"], "format"),
     ("table without mlflow", "table", ["aux_losses", "tracking=none"], "tracking"),
     ("plot window 0", "plot", ["aux_losses", "window=0"], "window"),
+    ("eval lesion typo", "eval", ["checkpoint={ckpt}", "lesion=map_of"], "lesion=map_of"),
+    ("eval lesion window 0", "eval", ["checkpoint={ckpt}", "lesion=memory_window:0"], "memory_window"),
+    ("eval lesion without checkpoint", "eval", ["agent=random", "lesion=map_off"], "lesion=map_off"),
+    ("video lesion typo", "video", ["checkpoint={ckpt}", "lesion=memoryless"], "lesion=memoryless"),
+    ("compare one file", "compare", ["evals=[{ckpt}]"], "evals="),
+    ("compare not an evaluation", "compare", ["evals=[{ckpt},{ckpt}]"], "not a JSON file"),
+    ("lesion no records", "lesion", ["records={root}/nowhere"], "nowhere"),
+    ("lesion typo", "lesion", ["records={root}", "lesions=[map_of]"], "lesion=map_of"),
+    ("lesion bad shard", "lesion", ["records={root}", "shard=2/2"], "shard=2/2"),
+    ("lesion num_envs 0", "lesion", ["records={root}", "num_envs=0"], "num_envs"),
 ]
 
 
