@@ -273,7 +273,7 @@ def evaluate(cfg: DictConfig) -> None:
         from multion.train.lesions import apply_lesion
 
         policy = apply_lesion(lesion, load_policy(ckpt, env, device, cfg.precision), env, ckpt["agent_name"])
-        agent = PolicyActor(policy, env.num_envs, device, deterministic=cfg.deterministic)
+        agent = PolicyActor(policy, env.num_envs, device, deterministic=cfg.deterministic, seed=cfg.seed)
         name = f"{ckpt['agent_name']} ({os.path.basename(cfg.checkpoint)}, {ckpt['env_steps']} steps)"
         if not lesion.is_intact:
             name += f" @ {lesion.name}"

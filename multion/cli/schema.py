@@ -93,7 +93,8 @@ class EvalCommandConfig(EnvSchema):
     agent: Any = MISSING
     """Agent to evaluate (``agent=follower``, ``agent=random``)."""
     seed: int = 0
-    """Seed of the agent (random actions) and of the episode order."""
+    """Seed of the agent (random actions), of a learned agent's sampled actions (``deterministic=false``)
+    and of the episode order."""
     out: str = "eval.json"
     """Per-episode metrics and the summary are written here."""
     progress: bool = True

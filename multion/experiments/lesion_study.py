@@ -82,7 +82,9 @@ def evaluate_under_lesion(
     dev = resolve_device(device)
     policy = load_policy(ckpt, env, dev, settings["precision"])
     acting = apply_lesion(lesion, policy, env, ckpt["agent_name"])
-    actor = PolicyActor(acting, env.num_envs, dev, deterministic=bool(settings["deterministic"]))
+    actor = PolicyActor(
+        acting, env.num_envs, dev, deterministic=bool(settings["deterministic"]), seed=int(settings["seed"])
+    )
     rows = evaluate(env, actor, min(n, len(env.episodes)), seed=int(settings["seed"]), progress=progress)
     return {
         "agent": ckpt["agent_name"],

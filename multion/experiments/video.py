@@ -183,6 +183,7 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     grid = env.sim.navgrids[env.sim.scene_index[0]]
     state = policy.initial_state(1, device)
     start = torch.ones(1, 1, dtype=torch.bool, device=device)
+    sampler = torch.Generator(device=device).manual_seed(int(cfg.seed))  # sampled actions: from seed
     frames, trajectory = [], [env.sim.positions[0].copy()]
     found, total_reward, info = 0, 0.0, {}
     max_steps = int(cfg.max_steps) if cfg.max_steps else 10**9
@@ -195,7 +196,7 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
             action = (
                 int(logits.argmax())
                 if cfg.deterministic
-                else int(torch.distributions.Categorical(logits=logits).sample())
+                else int(torch.multinomial(torch.softmax(logits.float(), -1), 1, generator=sampler))
             )
             feats = out.features[0]
             pred = p_obs = None

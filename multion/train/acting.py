@@ -27,14 +27,19 @@ def resolve_device(name: str) -> torch.device:
 
 
 class PolicyActor:
-    """Adapts a learned ``Policy`` to the evaluation loop's ``act(obs, task)`` interface."""
+    """Adapts a learned ``Policy`` to the evaluation loop's ``act(obs, task)`` interface.
+
+    ``deterministic``: argmax actions (the paper's evaluation); otherwise actions are sampled from
+    the policy with the actor's own generator, seeded by ``seed``, so a sampled evaluation is the
+    same for the same seed (and leaves torch's global RNG alone)."""
 
     learned = True
 
-    def __init__(self, policy, num_envs: int, device: torch.device, deterministic: bool = True):
+    def __init__(self, policy, num_envs: int, device: torch.device, deterministic: bool = True, seed: int = 0):
         self.policy = policy.eval()
         self.device = device
         self.deterministic = deterministic
+        self.generator = torch.Generator(device=device).manual_seed(int(seed))
         self.state = policy.initial_state(num_envs, device)
         self.start = torch.ones(num_envs, dtype=torch.bool, device=device)
 
@@ -45,8 +50,14 @@ class PolicyActor:
             self.start |= torch.as_tensor(np.asarray(done), device=self.device)
 
     def act(self, observations, task) -> np.ndarray:
-        actions, _, _, self.state = self.policy.act(
-            to_torch(observations, self.device), self.state, self.start, deterministic=self.deterministic
-        )
+        obs = to_torch(observations, self.device)
+        if self.deterministic:
+            actions, _, _, self.state = self.policy.act(obs, self.state, self.start, deterministic=True)
+        else:
+            with torch.inference_mode():
+                out = self.policy({k: v.unsqueeze(0) for k, v in obs.items()}, self.state, self.start.unsqueeze(0))
+            self.state = out.state
+            probs = torch.softmax(out.logits[0].float(), -1)
+            actions = torch.multinomial(probs, 1, generator=self.generator)[:, 0]
         self.start[:] = False
         return actions.cpu().numpy()

@@ -210,7 +210,9 @@ def evaluate_trainer(trainer: Any) -> Dict[str, Any]:
 
     cfg = trainer.cfg
     env = make_vector_env(trainer.c, num_envs=int(cfg.eval_envs), split=cfg.eval_split)
-    actor = PolicyActor(trainer.agent, env.num_envs, trainer.device, deterministic=bool(cfg.eval_deterministic))
+    actor = PolicyActor(
+        trainer.agent, env.num_envs, trainer.device, deterministic=bool(cfg.eval_deterministic), seed=trainer.seed
+    )
     rows = evaluate(
         env, actor, min(int(cfg.eval_episodes), len(env.episodes)), seed=trainer.seed, progress=cfg.progress
     )

@@ -120,3 +120,27 @@ def test_a_video_plays_a_lesioned_agent_and_refuses_a_lesion_it_does_not_take(re
     assert (tmp_path / "v.gif").read_bytes()[:3] == b"GIF"
     p = run_multion(["video", f"checkpoint={no_map}", "lesion=map_memoryless", *common], tmp_path)
     assert p.returncode != 0 and "lesion=map_memoryless does not apply to agent no_map" in p.stderr
+
+
+def test_a_sampled_evaluation_repeats_for_a_seed(records, tmp_path):
+    """``deterministic=false``: the actions are sampled from ``seed``; the same command twice plays
+    the same episodes step for step."""
+    out = []
+    for i in range(2):
+        p = run_multion(
+            [
+                "eval",
+                f"checkpoint={records / 'proj_neural_map-s0.weights.pt'}",
+                "deterministic=false",
+                "seed=0",
+                "dataset.num_episodes=3",
+                "num_envs=2",
+                "precision=fp32",
+                "progress=false",
+                f"out={tmp_path / f'{i}.json'}",
+            ],
+            tmp_path,
+        )
+        assert p.returncode == 0, p.stderr[-2000:]
+        out.append(json.loads((tmp_path / f"{i}.json").read_text())["episodes"])
+    assert out[0] == out[1]
