@@ -297,13 +297,21 @@ def evaluate(cfg: DictConfig) -> None:
     print(format_found_breakdown(found_breakdown(rows)))
     steps = int(sum(r["episode_length"] for r in rows))
     print(f"setup {t1 - t0:.1f} s, {steps} steps in {t2 - t1:.1f} s ({steps / max(t2 - t1, 1e-9):.0f} env-steps/s)")
+    played = config_to_dict(cfg)
+    extra = {}
+    if cfg.checkpoint:  # what was played: the checkpoint's agent and env, not this command's defaults
+        from multion.core.files import sha256_of
+
+        played.update(config_to_dict(env_cfg), agent=ckpt["config"]["agent"])
+        extra["checkpoint_sha256"] = sha256_of(str(cfg.checkpoint))
     write_json(
         cfg.out,
-        # "dataset": the episodes played (with checkpoint=, the checkpoint's own, split and overrides
-        # applied), which "config" (this command's) does not show
+        # "config": this command's keys with the env and the agent that were played (with checkpoint=,
+        # the checkpoint's, its split and dataset overrides applied); "dataset": the episodes played
         {
             "agent": name,
-            "config": config_to_dict(cfg),
+            **extra,
+            "config": played,
             "dataset": config_to_dict(env_cfg["dataset"]),
             "lesion": lesion.name,
             "summary": summary,

@@ -74,3 +74,14 @@ def read_format_json(path: str, fmt: str, what: str) -> dict:
     if not isinstance(data, dict) or data.get("format") != fmt:
         raise ValueError(f"{path} is not a {what} (expected format {fmt!r})")
     return data
+
+
+def sha256_of(path: str) -> str:
+    """The sha256 of a file's bytes, hex (the identity of a weights file or a checkpoint)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

@@ -17,7 +17,6 @@ seeds of the paired differences.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -25,7 +24,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from multion.core.files import atomic_path, read_format_json
+from multion.core.files import atomic_path, read_format_json, sha256_of
 from multion.train.lesions import Lesion, LesionError, lesion_names
 
 LESION_FORMAT = "multion-lesion-v1"
@@ -33,14 +32,6 @@ LESION_FORMAT = "multion-lesion-v1"
 LESION_SETTINGS = ("split", "num_episodes", "num_envs", "seed", "precision", "deterministic")
 #: The metrics every lesion record keeps per episode (``multion eval``'s).
 STUDY_METRICS = ("success", "progress", "spl", "ppl", "distance_to_goal", "episode_length", "collisions")
-
-
-def sha256_of(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def lesion_slug(lesion: Lesion) -> str:

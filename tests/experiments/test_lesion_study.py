@@ -85,6 +85,10 @@ def test_a_study_writes_one_record_per_applicable_lesion_and_a_rerun_reads_them_
     key = ("episode_id", "success", "episode_length")
     assert [[r[k] for k in key] for r in ev["episodes"]] == [[r[k] for k in key] for r in intact["episodes"]]
     assert ev["lesion"] == "intact" and ev["legs"]["legs"][0]["reached"] == 3
+    # the eval file says what was played: the checkpoint's agent and env, and the weights' sha256
+    assert ev["config"]["agent"]["name"] == "proj_neural_map" and ev["config"]["task"]["max_steps"] == 12
+    assert ev["config"]["dataset"]["num_goals"] == 1 and ev["config"]["dataset"]["split"] == "val"
+    assert ev["checkpoint_sha256"] == intact["weights_sha256"]
 
     # a rerun plays nothing again
     before = {n: (out / n).stat().st_mtime_ns for n in names}
