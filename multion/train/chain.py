@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import copy
 import os
+import re
 from typing import Any, Dict, List, Optional, Tuple
 
 #: Keys a stage cannot set: they belong to the job as a whole (or would break the weight transfer).
@@ -68,6 +69,10 @@ def _set(cfg: Dict[str, Any], path: str, value: Any) -> None:
     node[keys[-1]] = copy.deepcopy(value)
 
 
+#: A stage's name: one folder-name part (no separator, no "..": its folder stays in checkpoint_dir).
+STAGE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")
+
+
 def stage_name(stages: List[Dict[str, Any]], i: int) -> str:
     return str(stages[i].get("name") or f"stage{i}")
 
@@ -80,6 +85,12 @@ def stage_overrides(stage: Any, i: int) -> Dict[str, Any]:
         )
     if "total_steps" not in stage:
         raise ValueError(f"stages[{i}] has no total_steps: each stage names its own env steps")
+    name = stage.get("name")
+    if name is not None and not STAGE_NAME.fullmatch(str(name)):
+        raise ValueError(
+            f"stages[{i}].name={name!r} is invalid: a stage's folder <checkpoint_dir>/{i}-<name> must stay inside "
+            "checkpoint_dir; valid: letters, digits, '.', '_', '+', '-', starting with a letter or digit (e.g. 2on)"
+        )
     bad = [k for k in stage if k in JOB_KEYS]
     if bad:
         raise ValueError(

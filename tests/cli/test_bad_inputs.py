@@ -168,6 +168,7 @@ CASES = [
     ("table format", "table", ["aux_losses", "format=html"], "format"),
     ("table without mlflow", "table", ["aux_losses", "tracking=none"], "tracking"),
     ("plot window 0", "plot", ["aux_losses", "window=0"], "window"),
+    ("train stage name escapes", "train", ["stages=[{{name: ../../../x, total_steps: 128}}]"], "stages[0].name"),
     ("eval lesion typo", "eval", ["checkpoint={ckpt}", "lesion=map_of"], "lesion=map_of"),
     ("eval lesion window 0", "eval", ["checkpoint={ckpt}", "lesion=memory_window:0"], "memory_window"),
     ("eval lesion without checkpoint", "eval", ["agent=random", "lesion=map_off"], "lesion=map_off"),
