@@ -80,8 +80,35 @@ def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
         base["tracking"] = mine
     elif not named_here and theirs.get("name") == "mlflow":
         print(f"resume: tracking in the checkpoint's store ({uri or 'local ./mlruns'})")
+    _resume_into_its_folder(base, checkpoint)
     base["resume"] = checkpoint
     return base
+
+
+def _resume_into_its_folder(base: dict, checkpoint: str) -> None:
+    """A resumed run writes into the folder of the checkpoint it was given (a chain: the chain's
+    folder above a stage's), not wherever the checkpoint's config says (a copied run folder would
+    overwrite the original's files, a crafted checkpoint would choose where), unless the command
+    line gives ``checkpoint_dir=``; it says where it writes."""
+    if "checkpoint_dir" not in _overridden_paths():
+        folder = os.path.dirname(os.path.abspath(checkpoint))
+        if "stage" in base:  # a stage's checkpoint: <chain>/<i>-<name>/...; the job's folder is <chain>
+            from multion.train.chain import stage_name
+
+            stages = list((base.get("stage_base") or {}).get("stages") or base.get("stages") or [])
+            i = int(base["stage"])
+            if 0 <= i < len(stages) and os.path.basename(folder) == f"{i}-{stage_name(stages, i)}":
+                folder = os.path.dirname(folder)
+        named = (base.get("stage_base") or {}).get("checkpoint_dir") if "stage" in base else base.get("checkpoint_dir")
+        if named and os.path.abspath(str(named)) != folder:
+            print(
+                f"resume: the checkpoint's config names checkpoint_dir={named}; writing into {folder}, its own folder"
+            )
+        base["checkpoint_dir"] = folder
+        if isinstance(base.get("stage_base"), dict):
+            base["stage_base"]["checkpoint_dir"] = folder
+    record = f", the job's record into {base['record_dir']}" if base.get("record_dir") else ""
+    print(f"resume: checkpoints and eval.json go to {base['checkpoint_dir']}{record}")
 
 
 #: What ``multion eval checkpoint=`` takes from the checkpoint, never from the command line: the

@@ -198,6 +198,54 @@ def test_resume_tracks_where_this_command_says_not_where_the_checkpoint_does(tmp
     assert "trained 36 env steps" in p.stdout and len(read_runs(str(tmp_path / "mlruns"), "multion")) == 1
 
 
+def test_a_resume_writes_into_the_folder_of_its_checkpoint(tmp_path):
+    """A copied run folder, resumed, writes into the copy: the original's files are untouched, even
+    though the copy's checkpoint names the original's folder; checkpoint_dir= still chooses."""
+    import shutil
+
+    from multion.train.trainer import Trainer
+    from tests.train.test_trainer import tiny_cfg
+
+    Trainer(tiny_cfg(tmp_path / "base", total_steps=12)).train()
+    original = tmp_path / "base" / "ckpt"
+    shutil.copytree(original, tmp_path / "copy")
+    before = {f.name: f.read_bytes() for f in original.iterdir() if f.is_file()}
+    args = ["train", f"resume={tmp_path / 'copy' / 'latest.pt'}", "progress=false", f"hydra.run.dir={tmp_path}"]
+    p = run_cli([*args, "total_steps=24"], tmp_path)
+    assert "trained 24 env steps" in p.stdout
+    assert f"writing into {tmp_path / 'copy'}, its own folder" in p.stdout
+    assert f"resume: checkpoints and eval.json go to {tmp_path / 'copy'}" in p.stdout
+    assert {f.name: f.read_bytes() for f in original.iterdir() if f.is_file()} == before
+    import torch
+
+    assert torch.load(tmp_path / "copy" / "latest.pt", weights_only=False)["env_steps"] == 24
+    p = run_cli([*args, "total_steps=36", f"checkpoint_dir={tmp_path / 'elsewhere'}"], tmp_path)
+    assert "trained 36 env steps" in p.stdout and (tmp_path / "elsewhere" / "latest.pt").is_file()
+
+
+def test_a_resumed_chain_stage_writes_into_its_chain_folder(tmp_path, monkeypatch, capsys):
+    """A stage's checkpoint, <chain>/<i>-<name>/latest.pt, resumes into <chain> (the chain makes the
+    stage folders below it), whatever folder the checkpoint's config names."""
+    from multion.cli import commands
+
+    monkeypatch.setattr(commands, "_overridden_paths", lambda: [])
+    chain = tmp_path / "copied_chain"
+    stages = [{"name": "1on", "total_steps": 10}, {"total_steps": 20}]
+    base = {
+        "stages": stages,
+        "stage": 1,
+        "stage_base": {"checkpoint_dir": "/elsewhere"},
+        "checkpoint_dir": "/x/1-stage1",
+    }
+    commands._resume_into_its_folder(base, str(chain / "1-stage1" / "latest.pt"))
+    assert base["checkpoint_dir"] == str(chain) and base["stage_base"]["checkpoint_dir"] == str(chain)
+    assert f"resume: checkpoints and eval.json go to {chain}" in capsys.readouterr().out
+    # a stage checkpoint outside its stage folder: that folder is the chain's
+    base = {"stages": stages, "stage": 1, "stage_base": {"checkpoint_dir": "/elsewhere"}}
+    commands._resume_into_its_folder(base, str(tmp_path / "loose" / "latest.pt"))
+    assert base["stage_base"]["checkpoint_dir"] == str(tmp_path / "loose")
+
+
 def test_bad_input_is_named(tmp_path):
     p = run_cli(["train", "agent=no_mapp", f"hydra.run.dir={tmp_path}"], tmp_path, ok=False)
     assert p.returncode == 2 and "valid: follower, no_map, " in p.stderr and "did you mean 'no_map'?" in p.stderr
