@@ -22,6 +22,7 @@ import torch
 
 from multion.agents.build import build_agent
 from multion.sim.envs.config import ENV_WORLD_KEYS
+from multion.train.integrity import check_finite, check_seal
 
 CHECKPOINT_FORMAT = "multion-checkpoint-v1"
 
@@ -49,6 +50,22 @@ def checkpoint_env_config(
     return env_cfg
 
 
+def _tensor_shape(t: Any) -> str:
+    return "x".join(str(s) for s in t.shape) if torch.is_tensor(t) else type(t).__name__
+
+
+def state_dict_mismatch(have: Dict[str, Any], want: Dict[str, Any]) -> Optional[str]:
+    """The first difference between two state dicts, in words; ``None`` when they fit."""
+    missing = [k for k in want if k not in have]
+    extra = [k for k in have if k not in want]
+    if missing or extra:
+        return f"tensors {', '.join(missing[:3]) or '-'} missing there, {', '.join(extra[:3]) or '-'} not in this run"
+    for k, v in want.items():
+        if torch.is_tensor(v) and torch.is_tensor(have[k]) and have[k].shape != v.shape:
+            return f"{k} is {_tensor_shape(have[k])} there, {_tensor_shape(v)} here"
+    return None
+
+
 def load_policy(ckpt: Dict[str, Any], env, device: torch.device, precision: str = "auto"):
     """The checkpoint's learned agent for ``env`` (its observation spaces and camera, built from
     ``checkpoint_env_config``), weights loaded, in eval mode, its conv encoders in ``precision``
@@ -56,6 +73,13 @@ def load_policy(ckpt: Dict[str, Any], env, device: torch.device, precision: str 
     from multion.core.precision import Precision
 
     policy = build_agent(ckpt["config"]["agent"], env.single_observation_space, env.camera).to(device)
+    bad = state_dict_mismatch(ckpt["model"], policy.state_dict())
+    if bad:
+        src = ckpt.get("loaded_from", "the checkpoint")
+        raise ValueError(
+            f"checkpoint {src}: its {ckpt['agent_name']} weights do not fit the agent its own config builds "
+            f"({bad}); the file was edited or written by another version of the agent"
+        )
     policy.load_state_dict(ckpt["model"])
     policy.set_precision(Precision.resolve(precision, device))
     return policy.eval()
@@ -179,7 +203,9 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
     Loaded with ``weights_only=True``: nothing in the file runs.  Besides tensors and plain
     values only the types of ``checkpoint_safe_globals`` are accepted; a file that names any
     other type (a pickle that would build an object or call a function) is refused, naming it.
-    The format tag and the keys of ``CHECKPOINT_KEYS`` are checked before anything is used.
+    The format tag, the checksums of its tensors (``multion.train.integrity``: bytes changed in place
+    are refused, naming the tensor) and the keys of ``CHECKPOINT_KEYS`` are checked before anything
+    is used, and the weights must be finite.
     """
     import pickle
 
@@ -219,6 +245,7 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
             f"{path} is not a multion checkpoint (expected format {CHECKPOINT_FORMAT!r}, "
             f"or {WEIGHTS_FORMAT!r} for a weights file)"
         )
+    check_seal(ckpt, path)  # bytes changed in place: refused before anything is used
     keys = CHECKPOINT_KEYS if fmt == CHECKPOINT_FORMAT else WEIGHTS_KEYS
     missing = sorted(k for k in keys if k not in ckpt)
     wrong = sorted(k for k, t in keys.items() if k in ckpt and not isinstance(ckpt[k], t))
@@ -232,6 +259,8 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
         )
     if not isinstance(ckpt["config"].get("agent"), dict):
         raise ValueError(f"checkpoint {path} is damaged: its config has no agent")
+    check_finite(ckpt, path)
+    ckpt["loaded_from"] = path  # for errors further on that name the file
     return ckpt if fmt == CHECKPOINT_FORMAT else from_weights_file(ckpt)
 
 

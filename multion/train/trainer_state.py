@@ -23,6 +23,7 @@ import torch
 
 from multion.core.files import atomic_path
 from multion.train.checkpoint import CHECKPOINT_FORMAT, check_resumable, load_checkpoint_file, prune_checkpoints
+from multion.train.integrity import seal
 
 
 def seed_everything(seed: int) -> None:
@@ -84,7 +85,7 @@ def save_trainer_checkpoint(trainer: Any, name: Optional[str] = None) -> Optiona
     os.makedirs(trainer.checkpoint_dir, exist_ok=True)
     path = os.path.join(trainer.checkpoint_dir, name or f"ckpt_{trainer.update:06d}.pt")
     with atomic_path(path, "checkpoint") as tmp:
-        torch.save(trainer_state(trainer, ranks), tmp)
+        torch.save(seal(trainer_state(trainer, ranks)), tmp)
     trainer.last_checkpoint = path  # whole on disk: a failure from here on keeps it
     latest = os.path.join(trainer.latest_dir or trainer.checkpoint_dir, "latest.pt")
     if os.path.abspath(path) != os.path.abspath(latest):

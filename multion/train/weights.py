@@ -10,25 +10,11 @@ with a warning.  The files themselves: ``multion.train.weights_file``.
 from __future__ import annotations
 
 import warnings
-from typing import Any, Dict, Optional
+from typing import Any, Dict
 
 import torch
 
-
-def _shape(t: Any) -> str:
-    return "x".join(str(s) for s in t.shape) if torch.is_tensor(t) else type(t).__name__
-
-
-def _mismatch(have: Dict[str, Any], want: Dict[str, Any]) -> Optional[str]:
-    """The first difference between two state dicts, in words; ``None`` when they fit."""
-    missing = [k for k in want if k not in have]
-    extra = [k for k in have if k not in want]
-    if missing or extra:
-        return f"tensors {', '.join(missing[:3]) or '-'} missing there, {', '.join(extra[:3]) or '-'} not in this run"
-    for k, v in want.items():
-        if torch.is_tensor(v) and torch.is_tensor(have[k]) and have[k].shape != v.shape:
-            return f"{k} is {_shape(have[k])} there, {_shape(v)} here"
-    return None
+from multion.train.checkpoint import state_dict_mismatch
 
 
 def apply_init(
@@ -55,7 +41,7 @@ def apply_init(
                 f"init_from={spec} was trained on {key} observations of shape "
                 f"{'x'.join(map(str, theirs[key]))}; this run's are {'x'.join(map(str, shape))}"
             )
-    bad = _mismatch(src["model"], agent.state_dict())
+    bad = state_dict_mismatch(src["model"], agent.state_dict())
     if bad:
         raise ValueError(
             f"init_from={spec}: its {src['agent_name']} weights do not fit this run's agent ({bad}): "
@@ -64,7 +50,7 @@ def apply_init(
     agent.load_state_dict(src["model"])
     src_aux = sorted({k.split(".", 1)[0] for k in src["aux"]})
     run_aux = sorted(aux_losses.keys())
-    aux_loaded = src_aux == run_aux and _mismatch(src["aux"], aux_losses.state_dict()) is None
+    aux_loaded = src_aux == run_aux and state_dict_mismatch(src["aux"], aux_losses.state_dict()) is None
     if aux_loaded:
         aux_losses.load_state_dict(src["aux"])
     elif run_aux:

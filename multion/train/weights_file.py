@@ -16,6 +16,7 @@ from typing import Any, Dict, Optional
 import torch
 
 from multion.core.files import atomic_path
+from multion.train.integrity import seal
 
 WEIGHTS_FORMAT = "multion-weights-v1"
 
@@ -44,7 +45,7 @@ def export_weights(ckpt: Dict[str, Any], path: str, info: Optional[Dict[str, Any
     """Write ``ckpt``'s weights (fp16) with its config to ``path`` (atomically); returns ``path``."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with atomic_path(path, "weights file") as tmp:
-        torch.save(weights_payload(ckpt, info), tmp)
+        torch.save(seal(weights_payload(ckpt, info)), tmp)
     return path
 
 

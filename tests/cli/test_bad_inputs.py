@@ -37,6 +37,16 @@ def files(tmp_path_factory):
     ckpt["extra"] = _Payload(str(root / "RAN"))
     torch.save(ckpt, root / "evil.pt")
     (root / "plain_file").write_text("x")
+    from tests.train.test_integrity import _flip_in_member
+
+    (root / "flipped.pt").write_bytes(open(res["checkpoint"], "rb").read())
+    _flip_in_member(str(root / "flipped.pt"))  # bytes changed in place, as by a bad disk
+    nan = torch.load(res["checkpoint"], weights_only=False)
+    first = next(k for k, v in nan["model"].items() if v.is_floating_point())
+    nan["model"][first].view(-1)[0] = float("nan")
+    from multion.train.integrity import seal
+
+    torch.save(seal(nan), root / "nan.pt")
     for name, section, key, value in (
         ("gamma", "ppo", "gamma", 5.0),
         ("clip", "loss", "rl", {"name": "ppo", "clip": -0.2}),
@@ -179,6 +189,10 @@ CASES = [
     ("lesion typo", "lesion", ["records={root}", "lesions=[map_of]"], "lesion=map_of"),
     ("lesion bad shard", "lesion", ["records={root}", "shard=2/2"], "shard=2/2"),
     ("lesion num_envs 0", "lesion", ["records={root}", "num_envs=0"], "num_envs"),
+    ("eval flipped bytes", "eval", ["checkpoint={root}/flipped.pt", "num_envs=1"], "differs from its checksum"),
+    ("resume flipped bytes", "train", ["resume={root}/flipped.pt"], "flipped.pt is corrupt: tensor"),
+    ("eval nan weights", "eval", ["checkpoint={root}/nan.pt", "num_envs=1"], "holds non-finite weights"),
+    ("video nan weights", "video", ["checkpoint={root}/nan.pt"], "non-finite weights"),
 ]
 
 
