@@ -505,6 +505,12 @@ def generate_apartment(seed: int, cfg: ProceduralSceneConfig, scene_id: Optional
 _ID_RE = re.compile(r"^procedural/(train|val|test)/(\d+)$")
 
 
+def procedural_split(scene_id: str) -> Optional[str]:
+    """The split of a procedural scene id (``procedural/val/3`` -> ``val``); None for any other id."""
+    m = _ID_RE.match(str(scene_id))
+    return m.group(1) if m else None
+
+
 @SCENE_SOURCES.register("procedural", ProceduralSceneConfig)
 class ProceduralSceneSource(SceneSource):
     """Scene ids ``procedural/<split>/<index>``, each generated from ``scene_seed(split, index)``."""

@@ -47,6 +47,12 @@ def files(tmp_path_factory):
     from multion.train.integrity import seal
 
     torch.save(seal(nan), root / "nan.pt")
+    from multion.sim.episodes.dataset import DatasetConfig, load_dataset
+    from multion.sim.episodes.files import save_episodes
+
+    small = {"name": "procedural", "min_rooms": 2, "max_rooms": 2, "min_area": 30, "max_area": 40}
+    eps, _, _ = load_dataset(DatasetConfig(split="test", num_episodes=2, num_goals=1, max_distance=6.0), small)
+    save_episodes(str(root / "test_eps.json.gz"), eps, scene=small)  # test episodes, played as val below
     for name, section, key, value in (
         ("gamma", "ppo", "gamma", 5.0),
         ("clip", "loss", "rl", {"name": "ppo", "clip": -0.2}),
@@ -193,6 +199,7 @@ CASES = [
     ("resume flipped bytes", "train", ["resume={root}/flipped.pt"], "flipped.pt is corrupt: tensor"),
     ("eval nan weights", "eval", ["checkpoint={root}/nan.pt", "num_envs=1"], "holds non-finite weights"),
     ("video nan weights", "video", ["checkpoint={root}/nan.pt"], "non-finite weights"),
+    ("eval test file as val", "eval", ["agent=follower", "dataset.path={root}/test_eps.json.gz"], "check_split"),
 ]
 
 

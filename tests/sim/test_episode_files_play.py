@@ -247,3 +247,39 @@ def test_challenge_like_file_without_its_scenes_still_names_the_missing_house(tm
     )
     with pytest.raises(ValueError, match=r"scene 'mp3d/QUCTc6BB5sX/QUCTc6BB5sX.glb' not found.*licence"):
         load_dataset(DatasetConfig(path=path, scenes_dir=str(tmp_path)), None)
+
+
+def test_a_file_of_another_split_is_refused_unless_the_run_says_so(tmp_path):
+    """Episodes on procedural/test/... scenes played as dataset.split=val would be reported as val
+    results: refused naming the file, an episode, its split and both ways out."""
+    small = {**SMALL, "num_test_scenes": 1}
+    eps, _, _ = load_dataset(DatasetConfig(split="test", **GEN), small)
+    path = tmp_path / "test_eps.json.gz"
+    save_episodes(str(path), eps, scene=small, navigation=NavigationConfig())
+    assert load_episode_file(str(path)).episodes[0].scene_id == "procedural/test/0"
+    with pytest.raises(
+        ValueError,
+        match=rf"episode file {path}: episode '{eps[0].episode_id}' and 2 more plays a test scene, but "
+        r"dataset.split=val; .* Set dataset.split=test, or dataset.check_split=false",
+    ):
+        load_dataset(DatasetConfig(path=str(path)), small)
+    back, _, _ = load_dataset(DatasetConfig(path=str(path), split="test"), small)
+    assert len(back) == 3
+    back, _, _ = load_dataset(DatasetConfig(path=str(path), check_split=False), small)  # as it is, said so
+    assert [e.scene_id for e in back] == [e.scene_id for e in eps]
+
+
+def test_file_splits_reads_procedural_ids_only():
+    from multion.sim.episodes.dataset import file_splits
+    from multion.sim.episodes.files import EpisodeFile
+    from multion.sim.procedural import procedural_split
+
+    assert procedural_split("procedural/train/12") == "train" and procedural_split("procedural/seed/3") is None
+    assert procedural_split("mp3d/abc/abc.glb") is None and procedural_split("procedural/val/x") is None
+
+    class E:
+        def __init__(self, i, sid):
+            self.episode_id, self.scene_id = i, sid
+
+    ef = EpisodeFile("f", [E(0, "procedural/val/0"), E(1, "procedural/train/2#floor1"), E(2, "house.glb")])
+    assert file_splits(ef) == {"val": ["0"], "train": ["1"]}

@@ -28,6 +28,7 @@ from multion.sim.episodes.files import EpisodeFile, load_episode_file
 from multion.sim.episodes.placement import place_episode
 from multion.sim.floors import base_scene_id, floor_scene, scene_floors
 from multion.sim.navigation import NavGrid, NavigationConfig
+from multion.sim.procedural import procedural_split
 from multion.sim.scene import Scene, build_scene_source
 
 #: Navigation keys that change the grid (and so the points a file's episodes may use).
@@ -62,6 +63,9 @@ class DatasetConfig:
     """A file's start or goal this close (m, floor plane) to the navigable area moves onto it."""
     strict: bool = False
     """Refuse an episode file with a point off the navigable area or an unplayable episode."""
+    check_split: bool = True
+    """Refuse an episode file whose procedural scenes (``procedural/<split>/...``) are of another
+    split than ``split`` (the run would report test or train episodes as ``split``'s)."""
 
 
 class SceneMismatchError(ValueError):
@@ -153,6 +157,31 @@ def file_scene_options(ef: EpisodeFile, scene_cfg: Any, nav_cfg: NavigationConfi
 
 
 # -- loading ---------------------------------------------------------------------------------
+def file_splits(ef: EpisodeFile) -> Dict[str, List[str]]:
+    """Split -> the ids of the episodes of ``ef`` on procedural scenes of that split (mesh scene
+    ids name no split)."""
+    out: Dict[str, List[str]] = {}
+    for ep in ef.episodes:
+        split = procedural_split(base_scene_id(ep.scene_id))
+        if split is not None:
+            out.setdefault(split, []).append(str(ep.episode_id))
+    return out
+
+
+def _check_file_split(ef: EpisodeFile, cfg: DatasetConfig) -> None:
+    if not cfg.check_split:
+        return
+    other = {s: ids for s, ids in file_splits(ef).items() if s != cfg.split}
+    if other:
+        split, ids = sorted(other.items(), key=lambda kv: -len(kv[1]))[0]
+        more = f" and {len(ids) - 1} more" if len(ids) > 1 else ""
+        raise ValueError(
+            f"episode file {ef.path}: episode {ids[0]!r}{more} plays a {split} scene, but dataset.split={cfg.split}; "
+            f"its results would be reported as {cfg.split}'s. Set dataset.split={split}, or dataset.check_split=false "
+            "to play it as it is"
+        )
+
+
 def _check_config(cfg: DatasetConfig) -> None:
     if cfg.num_episodes < 1:
         raise ValueError(f"dataset.num_episodes must be >= 1, got {cfg.num_episodes}")
@@ -257,6 +286,7 @@ def load_dataset(
         ef = load_episode_file(cfg.path)
         if not ef.episodes:
             raise ValueError(f"episode file {cfg.path} holds no episodes (its 'episodes' list is empty)")
+        _check_file_split(ef, cfg)
         procedural, mesh = file_scene_options(ef, scene_cfg, nav_cfg)
         floors = _Floors(lambda sid: resolve_scene_source(sid, cfg.scenes_dir, procedural, mesh), nav_cfg)
         episodes = _place_file_episodes(ef, cfg, floors)
