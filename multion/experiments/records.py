@@ -26,6 +26,7 @@ mlflow sweep (``records_as_runs`` gives them the same shape).
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import re
@@ -279,13 +280,54 @@ def read_records(record_dir: str) -> List[Dict[str, Any]]:
     return out
 
 
+#: How far a record's summary may lie from the mean of its per-episode results (they are rounded
+#: to 5 decimals in the record).
+SUMMARY_TOLERANCE = 1e-4
+
+
+def check_records(records: Sequence[Dict[str, Any]], record_dir: str) -> None:
+    """Refuse, naming the record and what is wrong, records that a table would misreport: a summary
+    metric that is not a finite number or that contradicts the mean of the record's own per-episode
+    results, a factor whose value is NaN or empty, or records of one folder with different factor
+    keys (two grids' records in one folder would share a table with blank cells)."""
+    for r in records:
+        name = os.path.join(record_dir, f"{r.get('job')}.json")
+        ev = r.get("eval") or {}
+        rows = ev.get("per_episode") or []
+        for m, v in (ev.get("summary") or {}).items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"record {name}: eval.summary.{m}={v!r} is not a finite number; the record is damaged")
+            vals = [e[m] for e in rows if isinstance(e, dict) and isinstance(e.get(m), (int, float))]
+            if rows and len(vals) == len(rows):
+                mean = sum(vals) / len(vals)
+                if abs(mean - v) > SUMMARY_TOLERANCE * max(1.0, abs(v)):
+                    raise ValueError(
+                        f"record {name}: eval.summary.{m}={v:g}, but its {len(rows)} per-episode results average "
+                        f"{mean:g}; the record was edited or damaged (rebuild it from its run, or remove it)"
+                    )
+        for k, v in (r.get("factors") or {}).items():
+            if str(v).strip().lower() in ("", "nan", "none", "null"):
+                raise ValueError(f"record {name}: factor {k}={v!r} is empty or NaN; a table cannot place it")
+    keys = {}
+    for r in records:
+        keys.setdefault(tuple(sorted((r.get("factors") or {}).keys())), r.get("job"))
+    if len(keys) > 1:
+        (ka, ja), (kb, jb) = list(keys.items())[:2]
+        raise ValueError(
+            f"{record_dir}: its records are of different grids: {ja}.json has factors {', '.join(ka) or 'none'}, "
+            f"{jb}.json has {', '.join(kb) or 'none'}; keep one grid's records per folder (join folders with ':')"
+        )
+
+
 def runs_of_record_dirs(spec: str) -> List[Dict[str, Any]]:
     """``records_as_runs`` of one folder of records, or of several joined by ``:`` (each run then has
     the factor ``grid``: its folder's name, so that a table or plot keeps the grids apart)."""
     dirs = [d for d in spec.split(":") if d]
     runs: List[Dict[str, Any]] = []
     for d in dirs:
-        found = records_as_runs(read_records(d))
+        records = read_records(d)
+        check_records(records, d)
+        found = records_as_runs(records)
         if len(dirs) > 1:
             for r in found:
                 r["tags"]["factor.grid"] = os.path.basename(os.path.normpath(d))

@@ -230,3 +230,39 @@ def test_copy_record_puts_a_shared_job_in_a_second_grid(tmp_path):
     (src_dir / "bad.json").write_text("{}")
     with pytest.raises(ValueError, match=r"bad.json is not a multion job record"):
         copy_record(str(src_dir / "bad.json"), str(tmp_path / "z"), "why")
+
+
+def _write(d, job, factors, summary, per_episode=None):
+    d.mkdir(exist_ok=True)
+    ev = {"summary": summary, **({"per_episode": per_episode} if per_episode is not None else {})}
+    rec = {"format": RECORD_FORMAT, "job": job, "factors": factors, "status": "FINISHED", "config": {}, "eval": ev}
+    (d / f"{job}.json").write_text(json.dumps(rec))
+
+
+def test_table_refuses_records_it_would_misreport(tmp_path):
+    """A summary that contradicts the record's own episodes, a NaN metric, a NaN factor, and two grids'
+    records in one folder are refused naming the record, through the real command too."""
+    from multion.experiments.records import runs_of_record_dirs
+
+    eps = [{"success": 1.0}, {"success": 0.0}, {"success": 0.0}, {"success": 1.0}]
+    good = tmp_path / "good"
+    _write(good, "s0", {"seed": "0"}, {"success": 0.5}, eps)
+    _write(good, "s1", {"seed": "1"}, {"success": 0.50004}, eps)  # the records' rounding: kept
+    assert len(runs_of_record_dirs(str(good))) == 2
+    cases = [
+        ("edited", {"seed": "0"}, {"success": 0.75}, eps, r"eval.summary.success=0.75, but its 4 per-episode results"),
+        ("nan", {"seed": "0"}, {"success": float("nan")}, eps, r"eval.summary.success=nan is not a finite number"),
+        ("nanseed", {"seed": "nan"}, {"success": 0.5}, eps, r"factor seed='nan' is empty or NaN"),
+    ]
+    for name, factors, summary, rows, message in cases:
+        d = tmp_path / name
+        _write(d, "s0", factors, summary, rows)
+        with pytest.raises(ValueError, match=rf"record {d}/s0.json: {message}"):
+            runs_of_record_dirs(str(d))
+    mixed = tmp_path / "mixed"
+    _write(mixed, "a", {"seed": "0"}, {"success": 0.5})
+    _write(mixed, "b", {"seed": "0", "agent": "no_map"}, {"success": 0.5})
+    with pytest.raises(ValueError, match=r"records are of different grids: a.json has factors seed, b.json has agent"):
+        runs_of_record_dirs(str(mixed))
+    p = run_multion(["table", str(tmp_path / "edited")], tmp_path)
+    assert p.returncode != 0 and "per-episode results average 0.5" in p.stderr.splitlines()[-1]
