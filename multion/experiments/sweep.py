@@ -42,6 +42,7 @@ from multion.experiments.sweep_files import (
     JOBS_DIR,
     SWEEP_FILE,
     command_line,
+    job_started_path,
     read_jobs,
     read_sweep,
     resume_hint,
@@ -98,6 +99,17 @@ def _grid(config: DictConfig) -> Optional[List[List[str]]]:
     return [list(job) for batch in batches for job in batch]
 
 
+def _check_launcher(config: DictConfig) -> None:
+    """The launcher's own values a launcher would refuse only after the sweep started (joblib's
+    ``n_jobs=0``: "has no meaning"), refused naming the key."""
+    launcher = config.hydra.get("launcher") or {}
+    n = launcher.get("n_jobs") if hasattr(launcher, "get") else None
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n == 0):
+        raise ValueError(
+            f"hydra.launcher.n_jobs={n!r} is invalid; valid: the number of jobs run at once, >= 1 (or -1: one per core)"
+        )
+
+
 class SweepCallback(Callback):
     """Parent mlflow run of a multirun (see the module doc)."""
 
@@ -115,6 +127,7 @@ class SweepCallback(Callback):
             raise SystemExit(f"the sweep in {sweep_dir} could not start ({type(e).__name__}: {first})") from None
 
     def _start_sweep(self, config: DictConfig, sweep_dir: Path, grid: List[List[str]]) -> None:
+        _check_launcher(config)
         from multion.core.registry import config_to_dict
         from multion.experiments import sweep_state
         from multion.train.tracking import NullTracker, build_tracker
@@ -184,9 +197,22 @@ class SweepCallback(Callback):
         info = read_sweep(sweep_dir)
         jobs = read_jobs(sweep_dir)
         recorded = {j["job"] for j in jobs}
+        launched = (sweep_dir / ".submitit").exists() or any(
+            job_started_path(sweep_dir, n).exists() for n in range(len(info.get("grid") or []))
+        )
         for num, overrides in enumerate(info.get("grid") or []):
             if num not in recorded and signum is not None:  # the sweep stopped before it
                 jobs.append({"job": num, "overrides": overrides, "status": "NOT_STARTED", "run_id": None})
+            elif num not in recorded and not launched:  # the launcher raised before starting any job
+                jobs.append(
+                    {
+                        "job": num,
+                        "overrides": overrides,
+                        "status": "NOT_STARTED",
+                        "run_id": None,
+                        "note": "not started: the launcher stopped before starting any job (its error is above)",
+                    }
+                )
             elif num not in recorded:  # its process ended without writing its outcome
                 jobs.append(
                     {
@@ -231,6 +257,14 @@ class SweepCallback(Callback):
             tracker.log_artifact(str(path))
             tracker.end("KILLED" if stopped else "FAILED" if failed else "FINISHED")
         hint = resume_hint(info, sweep_dir)
+        if not launched and signum is None and not recorded:
+            # The launcher raised before any job began (a value no job's config accepts): the CLI's
+            # one line names it; a rerun hint would repeat it.
+            print(
+                f"sweep {info.get('sweep')!r}: none of its {len(jobs)} jobs was started; the error printed by "
+                "the command stopped the launcher: fix it and run the command again"
+            )
+            return
         if signum is not None:
             from multion.train.stops import TrainingStopped
 

@@ -105,6 +105,11 @@ def job_record_path(sweep_dir: Any, job: int) -> Path:
     return Path(sweep_dir) / JOBS_DIR / f"{int(job):04d}.json"
 
 
+def job_started_path(sweep_dir: Any, job: int) -> Path:
+    """A job's mark that its process began (``prepare_job``): a job without it was never started."""
+    return Path(sweep_dir) / JOBS_DIR / f"{int(job):04d}.started"
+
+
 def write_json(path: Path, obj: Any, what: str) -> Path:
     """Write ``obj`` as JSON to ``path`` whole (atomically: a reader never sees half of it; a full
     disk is a ``DiskFullError`` naming ``what``)."""

@@ -49,6 +49,7 @@ from multion.experiments.sweep_files import (
     SWEEP_FILE,
     command_line,
     job_record_path,
+    job_started_path,
     known_sweeps,
     quote_override,
     read_info,
@@ -417,6 +418,12 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
         print(f"job {num}: continues from {latest}")
     _install_job_signals(ctx["sweep_dir"])
     STATE.job = (num, time.time())
+    try:
+        started = job_started_path(ctx["sweep_dir"], num)
+        started.parent.mkdir(parents=True, exist_ok=True)
+        started.write_text(f"{os.getpid()} {time.strftime('%Y-%m-%dT%H:%M:%S')}\n")
+    except OSError:
+        pass  # a mark for the summary only: the job's own record says more
     return True
 
 

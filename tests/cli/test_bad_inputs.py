@@ -199,6 +199,8 @@ CASES = [
     ("resume flipped bytes", "train", ["resume={root}/flipped.pt"], "flipped.pt is corrupt: tensor"),
     ("eval nan weights", "eval", ["checkpoint={root}/nan.pt", "num_envs=1"], "holds non-finite weights"),
     ("video nan weights", "video", ["checkpoint={root}/nan.pt"], "non-finite weights"),
+    ("sweep one bad value", "train", ["-m", "seed=0,abc"], "seed=0,abc"),
+    ("sweep n_jobs 0", "train", ["-m", "seed=0,1", "hydra/launcher=joblib", "hydra.launcher.n_jobs=0"], "n_jobs=0"),
     ("eval test file as val", "eval", ["agent=follower", "dataset.path={root}/test_eps.json.gz"], "check_split"),
 ]
 
@@ -212,6 +214,8 @@ def test_bad_input_is_one_line(files, tmp_path, name, command, args, key):
     args = [a.format(root=files["root"], ckpt=files["ckpt"]) for a in args]
     if command == "train":
         args = T + args
+    if "-m" in args:  # a sweep: Hydra takes -m before the overrides
+        args = ["-m", *(a for a in args if a != "-m")]
     p = run_multion([command, *args, f"hydra.run.dir={tmp_path}"], tmp_path, timeout=300)
     err = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode != 0, f"accepted: {p.stdout[-2000:]}{p.stderr[-2000:]}"
