@@ -34,20 +34,9 @@ import shutil
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from multion.core.files import atomic_path, read_format_json
+from multion.train.trainer_state import CURVE_KEYS
 
 RECORD_FORMAT = "multion-record-v1"
-
-#: The training metrics a record keeps the curve of.
-CURVE_KEYS = (
-    "train/success",
-    "train/progress",
-    "train/spl",
-    "train/ppl",
-    "train/reward",
-    "train/episode_length",
-    "diag/wrong_found",
-    "train/stage",
-)
 
 
 def record_name(factors: Dict[str, str], fallback: str = "job") -> str:
@@ -172,7 +161,11 @@ def write_record(
             "legs": ev.get("legs") or (leg_success(ev["episodes"]) if ev.get("episodes") else None),
             "per_episode": _episodes(ev.get("episodes") or []),
         },
-        "curve": training_curve(result.get("history") or [], config.get("tracking"), result.get("run_id")),
+        "curve": training_curve(
+            list(result.get("history_before") or []) + list(result.get("history") or []),
+            config.get("tracking"),
+            result.get("run_id"),
+        ),
     }
     if result.get("stages"):
         rec["stages"] = result["stages"]

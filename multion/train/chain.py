@@ -212,8 +212,12 @@ def run_chain(
         trainer.latest_dir = chain_dir
         if run_id is not None:
             trainer.continue_run_id = run_id
+        if i > first:  # its checkpoints keep the curve of the stages before (a resume of it restores it)
+            from multion.train.trainer_state import curve_points
+
+            trainer.past_curve = curve_points(history)
         result = trainer.train(resume=resume if i == first else None)
-        history += result["history"]
+        history += (list(result.get("history_before") or []) if i == first else []) + result["history"]
         run_id = result.get("run_id") or run_id
         done.append(
             {"stage": i, "name": stage_name(stages, i), "env_steps": trainer.env_steps, "status": result["status"]}
@@ -229,5 +233,6 @@ def run_chain(
             with atomic_path(os.path.join(c["checkpoint_dir"], "final.pt"), "checkpoint") as tmp:
                 shutil.copyfile(last, tmp)
     result["stages"] = done
-    result["history"] = history
+    result["history"] = history  # every stage's, the curve before a resume included
+    result["history_before"] = []
     return trainer, result

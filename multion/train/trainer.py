@@ -185,6 +185,8 @@ class Trainer:
         self.parent_run_id = parent_run_id
         self.last_checkpoint: Optional[str] = None
         self.step_offset = 0
+        self.history: List[Dict[str, float]] = []  # this process's updates (train())
+        self.past_curve: List[Dict[str, Any]] = []  # the curve before them (a resume, a chain's stages)
         """Env steps of the stages before this one in a chain (``multion.train.chain``): metrics are
         logged at ``step_offset + env_steps``."""
         self.latest_dir: Optional[str] = None
@@ -394,6 +396,7 @@ class Trainer:
             run_id=self.continue_run_id or (getattr(self, "resumed_run_id", None) if resume else None),
         )
         history: List[Dict[str, float]] = []
+        self.history = history  # checkpoints keep its curve
         every = int(self.cfg.checkpoint_every)
         bar = tqdm(
             total=self.planned_steps,
@@ -501,6 +504,7 @@ class Trainer:
             self.tracker.log_artifact(self.last_checkpoint, "checkpoints")
         result = {
             "history": history,
+            "history_before": list(self.past_curve),  # the curve points before this process's updates
             "checkpoint": self.last_checkpoint,
             "status": status,
             "run_id": getattr(self.tracker, "run_id", None),

@@ -52,6 +52,31 @@ def rank_state(trainer: Any) -> Dict[str, Any]:
     }
 
 
+#: The training metrics whose curve a run keeps across resumes (in its checkpoints) and a job's
+#: record holds.
+CURVE_KEYS = (
+    "train/success",
+    "train/progress",
+    "train/spl",
+    "train/ppl",
+    "train/reward",
+    "train/episode_length",
+    "diag/wrong_found",
+    "train/stage",
+)
+
+
+def curve_points(history: List[Dict[str, Any]]) -> List[Dict[str, Any]]:
+    """The entries of a training history cut to their step and ``CURVE_KEYS`` (what a checkpoint
+    keeps of the updates before it, a few KB per thousand updates)."""
+    out = []
+    for h in history:
+        point = {k: float(h[k]) for k in CURVE_KEYS if k in h}
+        if point:
+            out.append({"step": int(h.get("step", h.get("env_steps", 0))), **point})
+    return out
+
+
 def trainer_state(trainer: Any, rank_states: Optional[List[Dict[str, Any]]] = None) -> Dict[str, Any]:
     """The checkpoint's contents: the shared state, rank 0's state at the top level and the other
     ranks' states under ``other_ranks`` (``rank_states``: every rank's, rank 0 first; default this
@@ -71,6 +96,8 @@ def trainer_state(trainer: Any, rank_states: Optional[List[Dict[str, Any]]] = No
         "num_envs": trainer.num_envs,
         "other_ranks": ranks[1:],
         "run_id": getattr(trainer.tracker, "run_id", None),
+        # the curve so far (before a resume too): a record without an mlflow run keeps all of it
+        "curve": curve_points(list(trainer.past_curve) + list(trainer.history)),
     }
 
 
@@ -112,6 +139,7 @@ def restore_trainer(trainer: Any, path: str) -> None:
     trainer.update = int(ckpt["update"])
     trainer.env_steps = int(ckpt["env_steps"])
     trainer.resumed_run_id = ckpt.get("run_id")
+    trainer.past_curve = list(ckpt.get("curve") or [])
     world, envs = int(ckpt.get("world_size", 1)), int(ckpt.get("num_envs", trainer.num_envs))
     if world == trainer.dist.world_size and envs == trainer.num_envs:
         load_rank_state(trainer, ckpt if trainer.rank == 0 else ckpt["other_ranks"][trainer.rank - 1])

@@ -141,6 +141,8 @@ def test_a_chain_trains_each_stage_from_the_last_ones_weights_and_resumes_at_its
     assert two["config"]["init_from"] == str(tmp_path / "chain" / "0-one" / "final.pt")
     latest = load_checkpoint_file(str(tmp_path / "chain" / "latest.pt"))
     assert latest["config"]["stage"] == 1 and latest["env_steps"] == 36
+    # the last stage's checkpoint keeps the curve of the whole chain (a resume without mlflow keeps it)
+    assert [p["step"] for p in two["curve"]] == [h["step"] for h in res["history"]] == [12, 24, 36, 48, 60]
 
     # The same chain stopped after stage 0 and two updates of stage 1, then resumed from latest.pt,
     # ends with the same weights as the run straight through.

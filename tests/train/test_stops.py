@@ -40,9 +40,16 @@ def test_sigterm_checkpoints_ends_killed_and_resumes_exactly(tmp_path):
     ckpt = os.path.join(cfg["checkpoint_dir"], "ckpt_000002.pt")
     assert os.path.isfile(ckpt) and not os.path.exists(os.path.join(cfg["checkpoint_dir"], LOCK_FILE))
     assert [r["status"] for r in read_runs(store, "stops")] == ["KILLED"]
-    rest = Trainer(copy.deepcopy(cfg)).train(resume=ckpt)["history"]
+    res = Trainer(copy.deepcopy(cfg)).train(resume=ckpt)
+    rest = res["history"]
     assert [h["env_steps"] for h in rest] == [36, 48]
     assert losses(rest) == losses(full[2:])
+    # the curve before the resume comes from the checkpoint: a record without mlflow keeps all of it
+    from multion.experiments.records import training_curve
+
+    assert [p["step"] for p in res["history_before"]] == [12, 24]
+    whole = training_curve(res["history_before"] + rest)
+    assert whole == training_curve(full) and [s for s, _ in whole["train/reward"]] == [12, 24, 36, 48]
 
 
 def test_a_stop_during_the_final_evaluation_names_the_finished_checkpoint(tmp_path):
