@@ -7,7 +7,7 @@ import os
 import shutil
 import uuid
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Any, Iterator
 
 from multion.core.memory import format_bytes
 
@@ -60,17 +60,40 @@ def atomic_path(path: str, what: str = "file") -> Iterator[str]:
         raise
 
 
+def parse_json(text: str, path: str, what: str = "JSON file") -> Any:
+    """``json.loads(text)``, any failure a ``ValueError`` naming ``path``: bad syntax, an integer
+    longer than Python converts (4300 digits), or nesting deeper than the parser's recursion."""
+    import json
+
+    try:
+        return json.loads(text)
+    except RecursionError:
+        raise ValueError(
+            f"{what} {path} is refused: it nests lists or objects deeper than a JSON reader follows; "
+            "no multion file nests more than a few levels"
+        ) from None
+    except ValueError as e:  # JSONDecodeError, an over-long integer
+        raise ValueError(f"{what} {path} is not valid JSON: {e}") from None
+
+
+def load_json(path: str, what: str = "JSON file") -> Any:
+    """The JSON value in ``path``; a file that cannot be read or parsed raises ``ValueError``
+    naming it (``what``: its name for people)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{what} {path} is not UTF-8 text: {e}") from None
+    except OSError as e:
+        raise ValueError(f"{what} {path} cannot be read: {e.strerror or e}") from None
+    return parse_json(text, path, what)
+
+
 def read_format_json(path: str, fmt: str, what: str) -> dict:
     """The JSON object in ``path`` whose ``format`` is ``fmt`` (a file format of multion's, such as
     a job record's); a file that cannot be read, or that is not one (``what``: its name for people,
     "multion job record"), raises ``ValueError`` naming the file and what is wrong."""
-    import json
-
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{what} {path} cannot be read: {e}") from None
+    data = load_json(path, what)
     if not isinstance(data, dict) or data.get("format") != fmt:
         raise ValueError(f"{path} is not a {what} (expected format {fmt!r})")
     return data

@@ -20,12 +20,13 @@ files that did not play the same episodes are refused, naming what differs.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
+
+from multion.core.files import load_json
 
 #: The metrics a comparison shows by default (those of the paper's tables).
 PAIRED_METRICS = ("success", "progress", "spl", "ppl")
@@ -40,9 +41,8 @@ def read_evaluation(path: str) -> Tuple[str, List[Dict[str, Any]]]:
     if not os.path.isfile(path):
         raise CompareError(f"{path}: no such file")
     try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        data = load_json(path, "evaluation")
+    except ValueError as e:
         raise CompareError(f"{path}: not a JSON file ({e})") from None
     if not isinstance(data, dict):
         raise CompareError(f"{path}: not an evaluation (a JSON object with its episodes)")

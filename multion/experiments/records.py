@@ -257,17 +257,18 @@ def record_init_weights(spec: str, name: str) -> str:
 
 def read_records(record_dir: str) -> List[Dict[str, Any]]:
     """Every record in ``record_dir`` (``*.json`` with the record format; other JSON files there,
-    such as a table's, are left out), sorted by name."""
+    such as a table's, are left out; a ``*.json`` that is not JSON at all is named), sorted by name."""
     if not os.path.isdir(record_dir):
         raise ValueError(f"{record_dir}: no such folder of job records")
+    from multion.core.files import load_json
+
     out = []
     for f in sorted(os.listdir(record_dir)):
         if not f.endswith(".json"):
             continue
-        try:
-            out.append(read_record(os.path.join(record_dir, f)))
-        except ValueError:
-            continue
+        data = load_json(os.path.join(record_dir, f), "JSON file")  # unreadable, not JSON: named, not skipped
+        if isinstance(data, dict) and data.get("format") == RECORD_FORMAT:
+            out.append(data)  # other JSON there (a table's, a lesion record) is left out
     if not out:
         raise ValueError(f"{record_dir}: the folder holds no job record (<job>.json files written with record_dir=)")
     return out

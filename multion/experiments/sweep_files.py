@@ -90,15 +90,33 @@ def resume_hint(info: Dict[str, Any], sweep_dir: Any) -> str:
 
 
 def read_sweep(sweep_dir: Any) -> Dict[str, Any]:
+    from multion.core.files import load_json
+
     p = Path(sweep_dir) / SWEEP_FILE
-    return json.loads(p.read_text()) if p.exists() else {}
+    return _object(load_json(str(p), "sweep file"), p, "sweep file") if p.exists() else {}
+
+
+def _object(data: Any, path: Path, what: str, keys: Sequence[str] = ()) -> Dict[str, Any]:
+    """``data`` when it is a JSON object holding ``keys``; else a ``ValueError`` naming ``path``."""
+    missing = [k for k in keys if not isinstance(data, dict) or k not in data]
+    if not isinstance(data, dict) or missing:
+        held = "a JSON object" if isinstance(data, dict) else f"a JSON {type(data).__name__}"
+        lacks = f" without {', '.join(missing)}" if isinstance(data, dict) else ""
+        raise ValueError(f"{what} {path} is damaged: it holds {held}{lacks}, not multion's {what}")
+    return data
 
 
 def read_jobs(sweep_dir: Any) -> List[Dict[str, Any]]:
+    from multion.core.files import load_json
+
     d = Path(sweep_dir) / JOBS_DIR
     if not d.is_dir():
         return []
-    return sorted((json.loads(p.read_text()) for p in d.glob("*.json")), key=lambda j: j["job"])
+    jobs = [_object(load_json(str(p), "sweep job record"), p, "sweep job record", ("job",)) for p in d.glob("*.json")]
+    bad = next((j for j in jobs if isinstance(j["job"], bool) or not isinstance(j["job"], int)), None)
+    if bad is not None:
+        raise ValueError(f"a sweep job record in {d} is damaged: its job is {bad['job']!r}, not a job number")
+    return sorted(jobs, key=lambda j: j["job"])
 
 
 def job_record_path(sweep_dir: Any, job: int) -> Path:

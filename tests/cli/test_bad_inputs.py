@@ -53,6 +53,11 @@ def files(tmp_path_factory):
     small = {"name": "procedural", "min_rooms": 2, "max_rooms": 2, "min_area": 30, "max_area": 40}
     eps, _, _ = load_dataset(DatasetConfig(split="test", num_episodes=2, num_goals=1, max_distance=6.0), small)
     save_episodes(str(root / "test_eps.json.gz"), eps, scene=small)  # test episodes, played as val below
+    deep = "[" * 200_000 + "]" * 200_000  # deeper than Python's JSON parser recurses
+    (root / "deep.json").write_text(deep)
+    (root / "huge.json").write_text('{"episodes": ' + "9" * 5000 + "}")
+    (root / "deep_records").mkdir()
+    (root / "deep_records" / "s0.json").write_text(deep)
     for name, section, key, value in (
         ("gamma", "ppo", "gamma", 5.0),
         ("clip", "loss", "rl", {"name": "ppo", "clip": -0.2}),
@@ -201,6 +206,10 @@ CASES = [
     ("video nan weights", "video", ["checkpoint={root}/nan.pt"], "non-finite weights"),
     ("sweep one bad value", "train", ["-m", "seed=0,abc"], "seed=0,abc"),
     ("sweep n_jobs 0", "train", ["-m", "seed=0,1", "hydra/launcher=joblib", "hydra.launcher.n_jobs=0"], "n_jobs=0"),
+    ("compare deep json", "compare", ["evals=[{root}/deep.json,{root}/deep.json]"], "deep.json is refused: it nests"),
+    ("compare huge integer", "compare", ["evals=[{root}/huge.json,{root}/huge.json]"], "huge.json is not valid JSON"),
+    ("table deep record", "table", ["{root}/deep_records"], "s0.json is refused: it nests"),
+    ("eval deep episode file", "eval", ["agent=follower", "dataset.path={root}/deep.json"], "episode file"),
     ("eval test file as val", "eval", ["agent=follower", "dataset.path={root}/test_eps.json.gz"], "check_split"),
 ]
 

@@ -23,6 +23,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
+from multion.core.files import parse_json
 from multion.sim.episodes.episode import CATEGORY_TO_ID, Episode, EpisodeFileError
 from multion.sim.floors import base_scene_id
 from multion.sim.scene import GoalObject, goal_class_id
@@ -135,9 +136,13 @@ def _read_json(path: str) -> Any:
             "files (content/<scene>.json.gz, as the challenge's datasets are)"
         )
     try:
-        return json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
         raise EpisodeFileError(f"episode file {path} is not valid JSON: {e}") from None
+    try:
+        return parse_json(text, path, "episode file")
+    except ValueError as e:
+        raise EpisodeFileError(str(e)) from None
 
 
 def _vector(path: str, eid: str, key: str, value: Any, n: int) -> np.ndarray:
