@@ -92,14 +92,15 @@ def _resume_into_its_folder(base: dict, checkpoint: str) -> None:
     line gives ``checkpoint_dir=``; it says where it writes."""
     if "checkpoint_dir" not in _overridden_paths():
         folder = os.path.dirname(os.path.abspath(checkpoint))
-        if "stage" in base:  # a stage's checkpoint: <chain>/<i>-<name>/...; the job's folder is <chain>
+        staged = base.get("stage") is not None
+        if staged:  # a stage's checkpoint: <chain>/<i>-<name>/...; the job's folder is <chain>
             from multion.train.chain import stage_name
 
             stages = list((base.get("stage_base") or {}).get("stages") or base.get("stages") or [])
             i = int(base["stage"])
             if 0 <= i < len(stages) and os.path.basename(folder) == f"{i}-{stage_name(stages, i)}":
                 folder = os.path.dirname(folder)
-        named = (base.get("stage_base") or {}).get("checkpoint_dir") if "stage" in base else base.get("checkpoint_dir")
+        named = (base.get("stage_base") or {}).get("checkpoint_dir") if staged else base.get("checkpoint_dir")
         if named and os.path.abspath(str(named)) != folder:
             print(
                 f"resume: the checkpoint's config names checkpoint_dir={named}; writing into {folder}, its own folder"

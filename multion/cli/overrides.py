@@ -599,6 +599,29 @@ def _check_group_options(loader, overrides) -> None:
             )
 
 
+def _check_deletions(loader, overrides, command: str) -> None:
+    """Refuse ``~<group>`` and ``~<top-level key>``: the command needs them (without the agent group
+    a train run would fall back to a default agent, without ``dataset`` an eval fails only after
+    its episodes ran).  Deleting one entry of a mapping (``~loss.aux.direction``) stays allowed."""
+    for o in overrides:
+        if not o.is_delete():
+            continue
+        key = o.get_key_element().lstrip("~")
+        if key.startswith("hydra") or _under_hydra(key):
+            continue
+        options = sorted(loader.get_group_options(key) or [])
+        if options:
+            raise ValueError(
+                f"~{key} deletes the config group '{key}', which multion {command} needs; choose one of its "
+                f"options instead ({key}=<option>; valid: {', '.join(options)})"
+            )
+        if "." not in key and "/" not in key:
+            raise ValueError(
+                f"~{key} deletes '{key}', which multion {command} needs; set its values instead "
+                f"({key}=<value>, or {key}.<field>=<value> for a section)"
+            )
+
+
 def check(
     config_name: str,
     args: Sequence[str],
@@ -633,4 +656,5 @@ def check(
     search_path = _search_path(parsed.config_path or config_path, parsed.config_dir, task_function or check)
     user = ConfigLoaderImpl(search_path)
     _check_group_options(user, overrides)
+    _check_deletions(user, overrides, config_name)
     _check_files(config_name, parsed, overrides, user, config_path)
