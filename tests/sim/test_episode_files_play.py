@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from multion.sim.episodes.dataset import DatasetConfig, SceneMismatchError, load_dataset
+from multion.sim.episodes.episode import resolve_scene_source
 from multion.sim.episodes.files import load_episode_file, save_episodes
 from multion.sim.navigation import NavigationConfig
 from tests.sim.house_meshes import STOREY, WALL_T, house, to_z_up, write_episodes
@@ -247,6 +248,20 @@ def test_challenge_like_file_without_its_scenes_still_names_the_missing_house(tm
     )
     with pytest.raises(ValueError, match=r"scene 'mp3d/QUCTc6BB5sX/QUCTc6BB5sX.glb' not found.*licence"):
         load_dataset(DatasetConfig(path=path, scenes_dir=str(tmp_path)), None)
+
+
+def test_a_relative_scene_id_that_climbs_out_of_the_scenes_folder_is_refused(tmp_path, meshes):
+    """'../x.glb' would load a file outside dataset.scenes_dir (and the current folder), even if it
+    exists: refused naming the id; the same house named inside the folder loads."""
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    ep = {"start": (0.0, 0.155, 0.0), "goals": [("cylinder_red", (3.0, 0.155, 0.0))]}
+    path = write_episodes(tmp_path / "up.json.gz", [{**ep, "scene_id": f"../../{meshes.name}/house.glb"}])
+    with pytest.raises(ValueError, match=r"scene '\.\./\.\./.*house.glb' is refused: a relative scene id stays"):
+        load_dataset(DatasetConfig(path=path, scenes_dir=str(scenes)), None)
+    with pytest.raises(ValueError, match="climbs out of it"):
+        resolve_scene_source("a/../../house.glb", str(scenes))
+    assert resolve_scene_source(str(meshes / "house.glb"), str(scenes)).scene_id  # absolute: the user's own file
 
 
 def test_a_file_of_another_split_is_refused_unless_the_run_says_so(tmp_path):

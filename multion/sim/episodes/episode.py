@@ -437,6 +437,12 @@ def resolve_scene_source(
     expanded = os.path.expanduser(scene_id)
     if os.path.isabs(expanded):
         candidates = [expanded]
+    elif ".." in os.path.normpath(expanded).split(os.sep):
+        raise SceneError(
+            f"scene {scene_id!r} is refused: a relative scene id stays inside its scenes folder "
+            f"(dataset.scenes_dir={scenes_dir!r}) or the current folder, and this one climbs out of it with '..'; "
+            "name the mesh by a path inside the scenes folder, or by an absolute path"
+        )
     else:
         candidates = [os.path.join(os.path.expanduser(str(scenes_dir)), expanded), expanded]
     candidates = list(dict.fromkeys(os.path.abspath(c) for c in candidates))
