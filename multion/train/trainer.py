@@ -383,6 +383,8 @@ class Trainer:
         else:
             obs, _ = self.env.reset(seed=self.rank_seed)
             self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
+        if self.is_main:  # before the first update: where this run writes
+            print(f"checkpoints -> {os.path.abspath(self.checkpoint_dir)}")
         if self.dist.enabled and self.is_main:
             print(
                 f"data-parallel training: {self.dist.world_size} ranks ({self.dist.source}, {self.dist.backend}) x "

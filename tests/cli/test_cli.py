@@ -215,6 +215,7 @@ def test_a_resume_writes_into_the_folder_of_its_checkpoint(tmp_path):
     assert "trained 24 env steps" in p.stdout
     assert f"writing into {tmp_path / 'copy'}, its own folder" in p.stdout
     assert f"resume: checkpoints and eval.json go to {tmp_path / 'copy'}" in p.stdout
+    assert f"checkpoints -> {tmp_path / 'copy'}" in p.stdout  # the trainer says it before the first update
     assert {f.name: f.read_bytes() for f in original.iterdir() if f.is_file()} == before
     import torch
 
