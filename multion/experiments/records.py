@@ -194,9 +194,49 @@ def _write_json(path: str, rec: Dict[str, Any]) -> str:
     return path
 
 
+#: A record's fields that readers use, with the JSON type each must have (``None``: may be null).
+RECORD_SCHEMA: Dict[str, Tuple[type, ...]] = {
+    "job": (str,),
+    "factors": (dict,),
+    "status": (str, type(None)),
+    "env_steps": (int,),
+    "config": (dict,),
+    "eval": (dict,),
+    "eval.summary": (dict, type(None)),
+    "eval.per_episode": (list,),
+    "curve": (dict,),
+}
+
+
+def check_record_schema(rec: Dict[str, Any], path: str) -> Dict[str, Any]:
+    """``rec`` when each field of ``RECORD_SCHEMA`` it holds has its type (``job`` must be
+    there); else a ``ValueError`` naming the file, the field, its type and the one expected."""
+    names = {str: "a string", dict: "an object", list: "a list", int: "an integer", type(None): "null"}
+    for key, types in RECORD_SCHEMA.items():
+        node: Any = rec
+        parts = key.split(".")
+        for part in parts:
+            node = node.get(part, KeyError) if isinstance(node, dict) else KeyError
+        if node is KeyError:
+            if key == "job":
+                raise ValueError(f"record {path} is damaged: it has no {key!r}")
+            continue
+        if isinstance(node, bool) or not isinstance(node, types):
+            raise ValueError(
+                f"record {path} is damaged: {key} is {names.get(type(node), type(node).__name__)}, expected "
+                + " or ".join(names[t] for t in types)
+            )
+    rows = (rec.get("eval") or {}).get("per_episode") or []
+    bad = next((i for i, e in enumerate(rows) if not isinstance(e, dict)), None)
+    if bad is not None:
+        raise ValueError(f"record {path} is damaged: eval.per_episode[{bad}] is not an object")
+    return rec
+
+
 def read_record(path: str) -> Dict[str, Any]:
-    """One record, checked: a file that is not one is named with what is wrong."""
-    return read_format_json(path, RECORD_FORMAT, "multion job record")
+    """One record, checked: a file that is not one, or whose fields have the wrong types, is named
+    with what is wrong."""
+    return check_record_schema(read_format_json(path, RECORD_FORMAT, "multion job record"), path)
 
 
 def copy_record(src: str, record_dir: str, why: str, name: Optional[str] = None) -> str:
@@ -268,7 +308,7 @@ def read_records(record_dir: str) -> List[Dict[str, Any]]:
             continue
         data = load_json(os.path.join(record_dir, f), "JSON file")  # unreadable, not JSON: named, not skipped
         if isinstance(data, dict) and data.get("format") == RECORD_FORMAT:
-            out.append(data)  # other JSON there (a table's, a lesion record) is left out
+            out.append(check_record_schema(data, os.path.join(record_dir, f)))  # other JSON there is left out
     if not out:
         raise ValueError(f"{record_dir}: the folder holds no job record (<job>.json files written with record_dir=)")
     return out

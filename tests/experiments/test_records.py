@@ -266,3 +266,27 @@ def test_table_refuses_records_it_would_misreport(tmp_path):
         runs_of_record_dirs(str(mixed))
     p = run_multion(["table", str(tmp_path / "edited")], tmp_path)
     assert p.returncode != 0 and "per-episode results average 0.5" in p.stderr.splitlines()[-1]
+
+
+def test_a_record_whose_fields_have_the_wrong_types_is_named(tmp_path):
+    from multion.experiments.records import read_record
+
+    base = {"format": RECORD_FORMAT, "job": "s0", "factors": {}, "config": {}, "eval": {"per_episode": []}}
+    cases = [
+        ({"job": 3}, "job is an integer, expected a string"),
+        ({"eval": {"per_episode": "x"}}, "eval.per_episode is a string, expected a list"),
+        ({"eval": {"summary": [1], "per_episode": []}}, "eval.summary is a list, expected an object or null"),
+        ({"eval": {"per_episode": [{"success": 1.0}, 5]}}, r"eval.per_episode\[1\] is not an object"),
+        ({"env_steps": True}, "env_steps is bool, expected an integer"),
+        ({"eval": None}, "eval is null, expected an object"),
+    ]
+    for change, message in cases:
+        path = tmp_path / "s0.json"
+        path.write_text(json.dumps({**base, **change}))
+        with pytest.raises(ValueError, match=rf"record {path} is damaged: {message}"):
+            read_record(str(path))
+        with pytest.raises(ValueError, match="is damaged"):
+            read_records(str(tmp_path))
+    path.write_text(json.dumps({k: v for k, v in base.items() if k != "job"}))
+    with pytest.raises(ValueError, match="is damaged: it has no 'job'"):
+        read_record(str(path))
