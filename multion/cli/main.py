@@ -162,6 +162,15 @@ def describe_error(cmd: str, e: BaseException, args: List[str]) -> Tuple[str, in
         return _one_line(text.replace("\nTo append to your config use", "; to add a key use")), 2
     from multion.core.registry import RegistryError
 
+    if isinstance(first, MemoryError):
+        sizes = [a for a in args if "=" in a and re.fullmatch(r"[+-]?\d+(\.\d+)?", a.split("=", 1)[1].strip())]
+        sizes.sort(key=lambda a: -abs(float(a.split("=", 1)[1])))
+        named = f"; the largest sizes on the command line: {', '.join(sizes[:3])}" if sizes else ""
+        return (
+            f"out of memory: {_one_line(str(first)) or 'an allocation failed'}. A config value asks for more than "
+            f"this machine holds{named}; make it smaller"
+        ), 1
+
     if isinstance(
         first, (ValueError, FileNotFoundError, PermissionError, RegistryError, RuntimeError, OSError, KeyError)
     ) and type(first).__module__.split(".")[0] in ("builtins", "multion"):

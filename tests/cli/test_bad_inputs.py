@@ -210,6 +210,7 @@ CASES = [
     ("compare huge integer", "compare", ["evals=[{root}/huge.json,{root}/huge.json]"], "huge.json is not valid JSON"),
     ("table deep record", "table", ["{root}/deep_records"], "s0.json is refused: it nests"),
     ("eval deep episode file", "eval", ["agent=follower", "dataset.path={root}/deep.json"], "episode file"),
+    ("oracle crop too large", "train", ["oracle.crop_size=200000"], "oracle.crop_size must be an integer in [3, 512]"),
     ("delete the agent group", "train", ["~agent"], "~agent deletes the config group 'agent'"),
     ("delete the dataset", "eval", ["~dataset"], "~dataset deletes 'dataset'"),
     ("eval test file as val", "eval", ["agent=follower", "dataset.path={root}/test_eps.json.gz"], "check_split"),

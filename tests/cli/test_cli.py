@@ -327,3 +327,16 @@ def test_output_folders_are_made_and_checked_before_the_work(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(ConfigError, match=r"strip=.*file/s.png: cannot write in .*file"):
         check_outputs("video", {"out": str(tmp_path / "v.gif"), "strip": str(tmp_path / "file" / "s.png")})
+
+
+def test_an_out_of_memory_error_names_the_largest_sizes_of_the_command_line():
+    """Whatever allocation fails, the one line says it is memory and names the command line's
+    largest numeric values (the likely cause), not 'internal error'."""
+    from multion.cli.main import describe_error
+
+    err = MemoryError("Unable to allocate 298. GiB for an array with shape (200000, 200000) and data type int64")
+    msg, code = describe_error("train", err, ["agent=no_map", "num_envs=4", "renderer.width=900", "ppo.lr=1e-4"])
+    assert code == 1 and msg.startswith("out of memory: Unable to allocate 298. GiB")
+    assert "the largest sizes on the command line: renderer.width=900, num_envs=4" in msg
+    assert "internal error" not in msg and "ppo.lr" not in msg
+    assert describe_error("eval", MemoryError(), [])[0].startswith("out of memory: an allocation failed.")

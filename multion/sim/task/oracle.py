@@ -53,6 +53,11 @@ _LOS_STEP_FRACTION = 0.5
 _EPS = 1e-9
 
 
+#: The largest oracle crop (cells a side): the agents' map input and its per-env buffers grow with
+#: its square (the reference's is 50).
+MAX_CROP_SIZE = 512
+
+
 @dataclass
 class OracleMapConfig:
     """Geometry of the oracle maps, of the view cone that marks cells as seen, and of the labels."""
@@ -84,8 +89,11 @@ def validate_oracle_config(cfg: OracleMapConfig) -> None:
     require_finite(cfg, ("cell_size", "fov", "view_range"), "oracle")
     if not cfg.cell_size > 0:
         raise ValueError(f"oracle.cell_size must be > 0 (metres), got {cfg.cell_size}")
-    if not (_is_int(cfg.crop_size) and cfg.crop_size >= 3):
-        raise ValueError(f"oracle.crop_size must be an integer >= 3 (cells), got {cfg.crop_size!r}")
+    if not (_is_int(cfg.crop_size) and 3 <= cfg.crop_size <= MAX_CROP_SIZE):
+        raise ValueError(
+            f"oracle.crop_size must be an integer in [3, {MAX_CROP_SIZE}] (cells; the reference's is 50), "
+            f"got {cfg.crop_size!r}"
+        )
     if not 0 < cfg.fov <= 360:
         raise ValueError(f"oracle.fov must be in (0, 360] degrees, got {cfg.fov}")
     if not cfg.view_range > 0:
