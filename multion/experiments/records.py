@@ -52,26 +52,41 @@ def record_path(record_dir: str, name: str) -> str:
     return os.path.join(record_dir, f"{name}.json")
 
 
+def _version(module: str) -> Optional[str]:
+    try:
+        from importlib.metadata import version
+
+        return version(module)
+    except Exception:  # noqa: BLE001 - not installed
+        return None
+
+
+def machine_label(machine: Dict[str, Any]) -> str:
+    """A record's machine in a few words: the CPU model and, where the record lists them, whether it
+    has AMX or AVX512-BF16 (the flags that make ``precision=auto`` bf16)."""
+    cpu = str(machine.get("cpu") or "unknown CPU")
+    flags = machine.get("cpu_flags")
+    if flags is None:
+        return cpu
+    bf16 = [f for f in ("amx_bf16", "avx512_bf16") if f in flags]
+    return f"{cpu} ({', '.join(bf16) if bf16 else 'no AMX / AVX512-BF16'})"
+
+
 def machine_info(precision: Optional[str] = None) -> Dict[str, Any]:
     """The CPU, cores, torch threads and versions a job ran with (a record's ``machine``), and the
     ``precision`` its networks computed in when given (``precision=auto`` resolves per machine)."""
     import torch
 
-    cpu = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    from multion.core.machine import cpu_model, numeric_cpu_flags
+
     info = {
-        "cpu": cpu,
+        "cpu": cpu_model(),
+        "cpu_flags": numeric_cpu_flags(),
         "cores": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "python": platform.python_version(),
         "torch": torch.__version__,
+        "numba": _version("numba"),
     }
     if precision:
         info["precision"] = precision
@@ -167,6 +182,8 @@ def write_record(
             result.get("run_id"),
         ),
     }
+    if result.get("parts"):  # each stretch of the run: a resumed job has more than one
+        rec["parts"] = result["parts"]
     if result.get("stages"):
         rec["stages"] = result["stages"]
     if note:

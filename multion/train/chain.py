@@ -186,6 +186,7 @@ def run_chain(
     run_id = None
     trainer = result = None
     history: List[Dict[str, Any]] = []
+    parts: List[Dict[str, Any]] = []
     prev_planned = 0
     done: List[Dict[str, Any]] = [
         {"stage": i, "name": stage_name(stages, i), "env_steps": planned_steps(c), "status": "FINISHED"}
@@ -216,8 +217,10 @@ def run_chain(
             from multion.train.trainer_state import curve_points
 
             trainer.past_curve = curve_points(history)
+            trainer.past_parts = list(parts)
         result = trainer.train(resume=resume if i == first else None)
         history += (list(result.get("history_before") or []) if i == first else []) + result["history"]
+        parts = list(result.get("parts") or [])  # the stages so far, each stretch of each
         run_id = result.get("run_id") or run_id
         done.append(
             {"stage": i, "name": stage_name(stages, i), "env_steps": trainer.env_steps, "status": result["status"]}
@@ -235,4 +238,5 @@ def run_chain(
     result["stages"] = done
     result["history"] = history  # every stage's, the curve before a resume included
     result["history_before"] = []
+    result["parts"] = parts
     return trainer, result

@@ -51,7 +51,7 @@ from multion.train.gradients import minibatch_gradient, sum_terms
 from multion.train.rollout import add_truncation_bootstrap, linear_decay
 from multion.train.stops import StopSignals, TrainingStopped
 from multion.train.tracking import TrackingStoreError
-from multion.train.trainer_state import restore_trainer, save_trainer_checkpoint, seed_everything
+from multion.train.trainer_state import restore_trainer, run_parts, save_trainer_checkpoint, seed_everything
 
 
 class NonFiniteLossError(RuntimeError):
@@ -187,6 +187,8 @@ class Trainer:
         self.step_offset = 0
         self.history: List[Dict[str, float]] = []  # this process's updates (train())
         self.past_curve: List[Dict[str, Any]] = []  # the curve before them (a resume, a chain's stages)
+        self.past_parts: List[Dict[str, Any]] = []  # the run's stretches before this process's
+        self.part_start: Optional[tuple] = None  # (global env step, time) this process's stretch began
         """Env steps of the stages before this one in a chain (``multion.train.chain``): metrics are
         logged at ``step_offset + env_steps``."""
         self.latest_dir: Optional[str] = None
@@ -383,6 +385,7 @@ class Trainer:
         else:
             obs, _ = self.env.reset(seed=self.rank_seed)
             self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
+        self.part_start = (self.step_offset + self.env_steps, time.time())
         if self.is_main:  # before the first update: where this run writes
             print(f"checkpoints -> {os.path.abspath(self.checkpoint_dir)}")
         if self.dist.enabled and self.is_main:
@@ -507,6 +510,7 @@ class Trainer:
         result = {
             "history": history,
             "history_before": list(self.past_curve),  # the curve points before this process's updates
+            "parts": run_parts(self),  # each stretch of the run (a resume: more than one), where it ran
             "checkpoint": self.last_checkpoint,
             "status": status,
             "run_id": getattr(self.tracker, "run_id", None),

@@ -77,6 +77,34 @@ def curve_points(history: List[Dict[str, Any]]) -> List[Dict[str, Any]]:
     return out
 
 
+def current_part(trainer: Any) -> Dict[str, Any]:
+    """This process's stretch of the run so far: the env steps it began and reached (the run's,
+    a chain's earlier stages included), its wall time and where it ran (a record lists every part
+    of a resumed run)."""
+    import time
+
+    import torch
+
+    from multion.core.machine import cpu_model, numeric_cpu_flags
+
+    start = getattr(trainer, "part_start", None) or (trainer.step_offset + trainer.env_steps, time.time())
+    return {
+        "from_step": int(start[0]),
+        "to_step": int(trainer.step_offset + trainer.env_steps),
+        "wall_s": round(time.time() - start[1], 1),
+        "cpu": cpu_model(),
+        "cpu_flags": numeric_cpu_flags(),
+        "precision": trainer.precision.name,
+        "threads": torch.get_num_threads(),
+    }
+
+
+def run_parts(trainer: Any) -> List[Dict[str, Any]]:
+    """The run's parts: those before this process (its checkpoint's, a chain's earlier stages) and
+    this process's so far."""
+    return [*trainer.past_parts, current_part(trainer)]
+
+
 def trainer_state(trainer: Any, rank_states: Optional[List[Dict[str, Any]]] = None) -> Dict[str, Any]:
     """The checkpoint's contents: the shared state, rank 0's state at the top level and the other
     ranks' states under ``other_ranks`` (``rank_states``: every rank's, rank 0 first; default this
@@ -98,6 +126,7 @@ def trainer_state(trainer: Any, rank_states: Optional[List[Dict[str, Any]]] = No
         "run_id": getattr(trainer.tracker, "run_id", None),
         # the curve so far (before a resume too): a record without an mlflow run keeps all of it
         "curve": curve_points(list(trainer.past_curve) + list(trainer.history)),
+        "parts": run_parts(trainer),  # where and how long each stretch of the run ran
     }
 
 
@@ -140,6 +169,7 @@ def restore_trainer(trainer: Any, path: str) -> None:
     trainer.env_steps = int(ckpt["env_steps"])
     trainer.resumed_run_id = ckpt.get("run_id")
     trainer.past_curve = list(ckpt.get("curve") or [])
+    trainer.past_parts = list(ckpt.get("parts") or [])
     world, envs = int(ckpt.get("world_size", 1)), int(ckpt.get("num_envs", trainer.num_envs))
     if world == trainer.dist.world_size and envs == trainer.num_envs:
         load_rank_state(trainer, ckpt if trainer.rank == 0 else ckpt["other_ranks"][trainer.rank - 1])

@@ -101,7 +101,16 @@ def test_a_record_keeps_the_precision_the_job_trained_in(tmp_path):
     path = write_record(str(tmp_path), "bf", config=config, result=result, precision="bf16", commit="c")
     rec = json.loads(open(path).read())
     assert rec["machine"]["precision"] == "bf16" and rec["config"]["precision"] == "auto"
-    assert {"cpu", "cores", "torch_threads", "torch"} <= set(rec["machine"])
+    assert {"cpu", "cpu_flags", "cores", "torch_threads", "torch", "numba"} <= set(rec["machine"])
+    from multion.core.machine import NUMERIC_CPU_FLAGS
+    from multion.core.precision import cpu_flags
+
+    assert rec["machine"]["cpu_flags"] == [f for f in NUMERIC_CPU_FLAGS if f in cpu_flags()]
+    from multion.experiments.records import machine_label
+
+    assert machine_label({"cpu": "X", "cpu_flags": ["avx2", "avx512_bf16"]}) == "X (avx512_bf16)"
+    assert machine_label({"cpu": "X", "cpu_flags": []}) == "X (no AMX / AVX512-BF16)"
+    assert machine_label({"cpu": "X"}) == "X"  # an older record: flags unknown
     # a record made afterwards from a run's files does not know it, and says nothing
     rec = json.loads(open(write_record(str(tmp_path), "later", config=config, result=result, commit="c")).read())
     assert "precision" not in rec["machine"]

@@ -143,6 +143,7 @@ def test_a_chain_trains_each_stage_from_the_last_ones_weights_and_resumes_at_its
     assert latest["config"]["stage"] == 1 and latest["env_steps"] == 36
     # the last stage's checkpoint keeps the curve of the whole chain (a resume without mlflow keeps it)
     assert [p["step"] for p in two["curve"]] == [h["step"] for h in res["history"]] == [12, 24, 36, 48, 60]
+    assert [(p["from_step"], p["to_step"]) for p in res["parts"]] == [(0, 24), (24, 60)]  # one per stage
 
     # The same chain stopped after stage 0 and two updates of stage 1, then resumed from latest.pt,
     # ends with the same weights as the run straight through.

@@ -50,6 +50,10 @@ def test_sigterm_checkpoints_ends_killed_and_resumes_exactly(tmp_path):
     assert [p["step"] for p in res["history_before"]] == [12, 24]
     whole = training_curve(res["history_before"] + rest)
     assert whole == training_curve(full) and [s for s, _ in whole["train/reward"]] == [12, 24, 36, 48]
+    # where and how each stretch ran: the checkpoint's part (0 -> 24), then this process's (24 -> 48)
+    parts = res["parts"]
+    assert [(p["from_step"], p["to_step"]) for p in parts] == [(0, 24), (24, 48)]
+    assert all(p["precision"] == "fp32" and p["threads"] >= 1 and p["wall_s"] >= 0 and "cpu" in p for p in parts)
 
 
 def test_a_stop_during_the_final_evaluation_names_the_finished_checkpoint(tmp_path):
