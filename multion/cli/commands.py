@@ -553,6 +553,7 @@ def table(cfg: DictConfig) -> None:
         contrasts_markdown,
         find_sweep,
         paper_table,
+        provenance,
         sweep_table,
         to_csv,
         to_latex,
@@ -573,7 +574,8 @@ def table(cfg: DictConfig) -> None:
         uri, experiment = _sweep_store(cfg, "table")
         parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
     t = sweep_table(children, sweep=cfg.sweep)
-    texts = {"table.md": to_markdown(t, paper=paper), "table.tex": to_latex(t), "table.csv": to_csv(t)}
+    where = provenance(children)  # machines, precisions, commits: what the rows may mix
+    texts = {"table.md": to_markdown(t, paper=paper) + f"\n\n{where}", "table.tex": to_latex(t), "table.csv": to_csv(t)}
     if cfg.contrast:
         texts["contrast.md"] = contrasts_markdown(
             [
@@ -587,6 +589,8 @@ def table(cfg: DictConfig) -> None:
         + (f", not finished: {', '.join(t['unfinished'])}" if t["unfinished"] else "")
     )
     print(texts[formats[cfg.format]])
+    if cfg.format != "markdown":
+        print(where)
     if "contrast.md" in texts:
         print("\n" + texts["contrast.md"])
     log = bool(cfg.log_artifact) and parent is not None

@@ -246,6 +246,64 @@ def welch_interval(a: Sequence[float], b: Sequence[float], level: float = 0.95) 
     return diff, diff - half, diff + half, df
 
 
+#: Most relabellings ``permutation_p`` enumerates (C(20, 10) = 184,756: ten seeds a side).
+MAX_PERMUTATIONS = 200_000
+
+
+def permutation_p(a: Sequence[float], b: Sequence[float]) -> float:
+    """The exact two-sided permutation p of ``mean(a) - mean(b)``: the share of the ways to split the
+    pooled values into groups of ``len(a)`` and ``len(b)`` whose difference is at least as far from
+    zero as the observed one (the observed split counted).  Distribution-free; its smallest value is
+    ``2 / C(n_a + n_b, n_a)`` (0.1 for three seeds against three).  ``nan`` with an empty side or
+    more than ``MAX_PERMUTATIONS`` splits."""
+    from itertools import combinations
+
+    na, nb = len(a), len(b)
+    if na == 0 or nb == 0 or math.comb(na + nb, na) > MAX_PERMUTATIONS:
+        return math.nan
+    pooled = [float(v) for v in (*a, *b)]
+    total = sum(pooled)
+    observed = abs(sum(a) / na - sum(b) / nb)
+    hits = count = 0
+    for idx in combinations(range(na + nb), na):
+        sa = sum(pooled[i] for i in idx)
+        d = abs(sa / na - (total - sa) / nb)
+        hits += d >= observed - 1e-9 * max(1.0, observed)
+        count += 1
+    return hits / count
+
+
+def run_precision(run: Dict) -> str:
+    """What a run's networks computed in: its record's ``machine.precision``, else its ``precision``
+    tag (an mlflow run), else ``unknown``."""
+    rec = run.get("record") or {}
+    return str((rec.get("machine") or {}).get("precision") or run.get("tags", {}).get("precision") or "unknown")
+
+
+def provenance(children: Sequence[Dict]) -> str:
+    """One line: the machines, precisions and commits the finished runs came from, with counts."""
+    from collections import Counter
+
+    from multion.experiments.records import machine_label
+
+    finished = [c for c in children if c["status"] == "FINISHED"]
+    machines: Counter = Counter()
+    commits: Counter = Counter()
+    for c in finished:
+        rec = c.get("record") or {}
+        machines[machine_label(rec["machine"]) if rec.get("machine") else "unknown machine"] += 1
+        commits[str(rec.get("commit") or c.get("tags", {}).get("git_commit") or "unknown")[:7]] += 1
+    precisions = Counter(run_precision(c) for c in finished)
+
+    def fmt(counter: Counter) -> str:
+        return ", ".join(f"{k} ×{n}" for k, n in sorted(counter.items(), key=lambda kv: (-kv[1], kv[0])))
+
+    return (
+        f"provenance of {len(finished)} runs: machines {fmt(machines)}; precisions {fmt(precisions)}; "
+        f"commits {fmt(commits)}"
+    )
+
+
 def contrasts(
     children: Sequence[Dict],
     factor: str,
@@ -285,11 +343,12 @@ def contrasts(
         if lvl == baseline or (key, baseline) not in cells:
             continue
         runs, base = cells[(key, lvl)], cells[(key, baseline)]
-        row: Dict[str, Any] = {"key": key, "level": lvl, "n": len(runs), "n_base": len(base)}
+        row: Dict[str, Any] = {"key": key, "level": lvl, "n": len(runs), "n_base": len(base), "perm_p": {}}
         for m in metrics:
-            row[m] = welch_interval(
-                [100.0 * float(r["metrics"][m]) for r in runs], [100.0 * float(r["metrics"][m]) for r in base], level
-            )
+            xs, ys = [100.0 * float(r["metrics"][m]) for r in runs], [100.0 * float(r["metrics"][m]) for r in base]
+            row[m] = welch_interval(xs, ys, level)
+            row["perm_p"][m] = permutation_p(xs, ys)
+        row["precisions"] = (sorted({run_precision(r) for r in runs}), sorted({run_precision(r) for r in base}))
         rows.append(row)
     return {
         "factor": factor,
@@ -347,8 +406,11 @@ def contrasts_markdown(cs: Any) -> str:
             *c["others"],
             c["factor"],
             *(f"Δ {_metric_name(m)} vs {c['baseline']} [{pct} CI]" for m in c["metrics"]),
+            "perm. p (Success)" if "eval/success" in c["metrics"] else "perm. p",
             "seeds",
         ]
+        pm = "eval/success" if "eval/success" in c["metrics"] else c["metrics"][0]
+        mixed = []
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in c["rows"]:
             cis = []
@@ -359,7 +421,23 @@ def contrasts_markdown(cs: Any) -> str:
                 else:
                     ci = f"[{_signed(lo)}, {_signed(hi)}]" if math.isfinite(lo) else "[n/a: < 2 seeds]"
                     cis.append(f"{_signed(d)} {ci}")
-            lines.append("| " + " | ".join([*r["key"], r["level"], *cis, f"{r['n']} vs {r['n_base']}"]) + " |")
-        tables.append("\n".join(lines))
-    note = "Δ: difference of the means over seeds, percentage points; CI: Welch's t-interval over seeds."
+            p = (r.get("perm_p") or {}).get(pm, math.nan)
+            lines.append(
+                "| "
+                + " | ".join([*r["key"], r["level"], *cis, "n/a" if not math.isfinite(p) else f"{p:.3g}"])
+                + f" | {r['n']} vs {r['n_base']} |"
+            )
+            arms = r.get("precisions")
+            if arms and (len(set(arms[0]) | set(arms[1])) > 1):
+                where = " ".join([*r["key"], r["level"]]).strip()
+                mixed.append(
+                    f"Warning: {where} vs {c['baseline']}: the arms ran in different precisions "
+                    f"({', '.join(arms[0])} against {', '.join(arms[1])}); the difference carries that too."
+                )
+        tables.append("\n".join(lines + ([""] + mixed if mixed else [])))
+    note = (
+        "Δ: difference of the means over seeds, percentage points; CI: Welch's t-interval over seeds (a normal "
+        "model; with 3 seeds a side about 4 degrees of freedom); perm. p: the exact two-sided permutation p over "
+        "seeds, distribution-free (with 3 against 3 seeds it cannot go below 0.1)."
+    )
     return "\n\n".join(tables) + "\n\n" + note

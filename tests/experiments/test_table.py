@@ -1,5 +1,7 @@
 """Sweep tables from run records whose metrics are known (worked by hand), and bad input."""
 
+import math
+
 import pytest
 
 from multion.experiments.table import TableError, mean_std, sweep_table, to_csv, to_latex, to_markdown
@@ -174,7 +176,7 @@ def test_table_command_on_a_store_with_known_metrics(tmp_path):
     # Success and Progress: +40 +/- t(0.975, df 2) x 14.14 = 60.8; SPL and PPL (half): +20 +/- 30.4
     assert (
         "| [observed] | +40.0 [-20.8, +100.8] | +40.0 [-20.8, +100.8] | +20.0 [-10.4, +50.4] | +20.0 [-10.4, +50.4] "
-        "| 2 vs 2 |" in p.stdout
+        "| 0.333 | 2 vs 2 |" in p.stdout
     )
     assert "Welch" in (tmp_path / "out" / "contrast.md").read_text()
 
@@ -227,8 +229,8 @@ def test_contrasts_per_agent():
     assert b["key"] == ("pnm",) and b["eval/success"][0] == pytest.approx(10.0)
     md = contrasts_markdown(c)
     assert (
-        "| no_map | [d] | +40.0 [-20.8, +100.8] | 2 vs 2 |" in md
-        and "| pnm | [d] | +10.0 [n/a: < 2 seeds] | 2 vs 1 |" in md
+        "| no_map | [d] | +40.0 [-20.8, +100.8] | 0.333 | 2 vs 2 |" in md
+        and "| pnm | [d] | +10.0 [n/a: < 2 seeds] | 1 | 2 vs 1 |" in md
     )
     with pytest.raises(
         TableError, match=r"contrast='seedz' is not a factor of sweep 's'; its factors: agent, loss/aux"
@@ -282,11 +284,49 @@ def test_contrast_factors_and_both_contrasts_of_a_grid():
     assert row["key"] == ("[]",) and row["level"] == "pnm"
     assert row["eval/success"][0] == pytest.approx(30.0) and row["eval/success"][1] == pytest.approx(-30.8487, abs=1e-3)
     md = contrasts_markdown([by_aux, by_agent])  # both tables, the note once at the end
-    assert md.count("| loss/aux | agent | Δ Success vs no_map [95 % CI] | seeds |") == 1
-    assert "| [] | pnm | +30.0 [-30.8, +90.8] | 2 vs 2 |" in md
-    assert md.count("Welch's t-interval") == 1 and md.endswith("Welch's t-interval over seeds.")
+    assert md.count("| loss/aux | agent | Δ Success vs no_map [95 % CI] | perm. p (Success) | seeds |") == 1
+    assert "| [] | pnm | +30.0 [-30.8, +90.8] | 0.333 | 2 vs 2 |" in md
+    assert md.count("Welch's t-interval") == 1 and md.endswith("(with 3 against 3 seeds it cannot go below 0.1).")
     # a difference that rounds to zero prints without a sign (never "-0.0"), the interval's ends keep theirs
     runs = [agent_run("pnm" if i % 2 else "no_map", "[]", i // 2, s) for i, s in enumerate([0.1, 0.1, 0.3, 0.2996])]
     near_zero = contrasts(runs, "agent", sweep="s")
     assert near_zero["rows"][0]["eval/success"][0] == pytest.approx(-0.02)
-    assert "| [] | pnm | 0.0 [-60.8, +60.8] | 2 vs 2 |" in contrasts_markdown(near_zero)
+    assert "| [] | pnm | 0.0 [-60.8, +60.8] | 1 | 2 vs 2 |" in contrasts_markdown(near_zero)
+
+
+def test_permutation_p_by_hand():
+    """Three seeds against three: 20 ways to split six values; only the two extreme splits are as
+    far apart as fully separated arms, so p = 2/20, the smallest such a grid can give."""
+    from multion.experiments.table import permutation_p
+
+    assert permutation_p([1, 2, 3], [4, 5, 6]) == pytest.approx(0.1)
+    assert permutation_p([4, 5, 6], [1, 2, 3]) == pytest.approx(0.1)  # two-sided
+    assert permutation_p([1, 2, 3], [1, 2, 3]) == 1.0
+    # [1, 2, 4] vs [3, 5, 6]: |7/3 - 14/3| = 7/3; splits at least that far apart: {1,2,3}/{4,5,6} (3),
+    # {1,2,4}/{3,5,6} (7/3) and their mirror images -> 4 of 20
+    assert permutation_p([1, 2, 4], [3, 5, 6]) == pytest.approx(0.2)
+    assert math.isnan(permutation_p([], [1.0])) and math.isnan(permutation_p(list(range(12)), list(range(12))))
+
+
+def test_provenance_and_a_contrast_whose_arms_ran_in_different_precisions():
+    from multion.experiments.table import contrasts, contrasts_markdown, provenance
+
+    def rec_run(aux, seed, s, precision, cpu, flags, commit):
+        r = agent_run("no_map", aux, seed, s)
+        r["record"] = {"machine": {"cpu": cpu, "cpu_flags": flags, "precision": precision}, "commit": commit}
+        return r
+
+    runs = [
+        rec_run("[]", 0, 0.1, "fp32", "AMD EPYC", ["avx2"], "aaaaaaa1"),
+        rec_run("[]", 1, 0.3, "fp32", "AMD EPYC", ["avx2"], "aaaaaaa1"),
+        rec_run("[d]", 0, 0.5, "bf16", "AMD EPYC", ["avx2", "avx512_bf16"], "bbbbbbb2"),
+        rec_run("[d]", 1, 0.7, "fp32", "Xeon", [], "aaaaaaa1"),
+    ]
+    assert provenance(runs) == (
+        "provenance of 4 runs: machines AMD EPYC (no AMX / AVX512-BF16) ×2, AMD EPYC (avx512_bf16) ×1, "
+        "Xeon (no AMX / AVX512-BF16) ×1; precisions fp32 ×3, bf16 ×1; commits aaaaaaa ×3, bbbbbbb ×1"
+    )
+    md = contrasts_markdown(contrasts(runs, "loss/aux", sweep="s"))
+    assert "Warning: no_map [d] vs []: the arms ran in different precisions (bf16, fp32 against fp32)" in md
+    same = [rec_run("[]", 0, 0.1, "fp32", "X", [], "c"), rec_run("[d]", 0, 0.5, "fp32", "X", [], "c")]
+    assert "Warning" not in contrasts_markdown(contrasts(same, "loss/aux", sweep="s"))
