@@ -326,12 +326,23 @@ def evaluate(cfg: DictConfig) -> None:
     steps = int(sum(r["episode_length"] for r in rows))
     print(f"setup {t1 - t0:.1f} s, {steps} steps in {t2 - t1:.1f} s ({steps / max(t2 - t1, 1e-9):.0f} env-steps/s)")
     played = config_to_dict(cfg)
-    extra = {}
+    from multion.core.files import sha256_of
+    from multion.experiments.records import machine_info
+
+    extra: dict = {}
+    precision = None
     if cfg.checkpoint:  # what was played: the checkpoint's agent and env, not this command's defaults
-        from multion.core.files import sha256_of
+        from multion.train.weights_file import resolve_weights_path
 
         played.update(config_to_dict(env_cfg), agent=ckpt["config"]["agent"])
-        extra["checkpoint_sha256"] = sha256_of(str(cfg.checkpoint))
+        extra["checkpoint_sha256"] = sha256_of(resolve_weights_path(str(cfg.checkpoint)))
+        from multion.core.precision import Precision
+
+        precision = Precision.resolve(cfg.precision, device).name  # what the networks computed in
+    episode_file = config_to_dict(env_cfg["dataset"]).get("path")
+    if episode_file:  # the episodes played are that file's: its hash says which
+        extra["episodes_sha256"] = sha256_of(str(episode_file))
+    extra["machine"] = machine_info(precision)  # where it was played
     write_json(
         cfg.out,
         # "config": this command's keys with the env and the agent that were played (with checkpoint=,

@@ -297,6 +297,10 @@ def test_episodes_command_writes_a_file_that_eval_reads(tmp_path):
         tmp_path,
     )
     assert "| follower | 100.0 | 100.0 |" in p.stdout
+    from multion.core.files import sha256_of
+
+    ev = json.loads((tmp_path / "e.json").read_text())
+    assert ev["episodes_sha256"] == sha256_of(str(out)) and "checkpoint_sha256" not in ev  # which episodes
 
 
 def test_group_options_are_checked_before_composition():

@@ -89,6 +89,7 @@ def test_a_study_writes_one_record_per_applicable_lesion_and_a_rerun_reads_them_
     assert ev["config"]["agent"]["name"] == "proj_neural_map" and ev["config"]["task"]["max_steps"] == 12
     assert ev["config"]["dataset"]["num_goals"] == 1 and ev["config"]["dataset"]["split"] == "val"
     assert ev["checkpoint_sha256"] == intact["weights_sha256"]
+    assert ev["machine"]["precision"] == "fp32" and "cpu_flags" in ev["machine"]  # where and how it played
 
     # a rerun plays nothing again
     before = {n: (out / n).stat().st_mtime_ns for n in names}

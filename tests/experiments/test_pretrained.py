@@ -51,5 +51,12 @@ def test_multion_pretrained_lists_and_a_model_plays_episodes(tmp_path):
     )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "no_map (pretrained:learn_1on, 641024 steps)" in p.stdout and "| Success |" in p.stdout
+    import json
+
+    from multion.core.files import sha256_of
+    from multion.pretrained import pretrained_path
+
+    ev = json.loads((tmp_path / "e.json").read_text())  # the shipped file's hash, not the spec's
+    assert ev["checkpoint_sha256"] == sha256_of(pretrained_path("learn_1on"))
     p = run_multion(["eval", "checkpoint=pretrained:nosuch", "dataset.num_episodes=2"], tmp_path)
     assert p.returncode != 0 and "pretrained:nosuch is not a shipped model" in p.stderr
