@@ -16,12 +16,14 @@ from __future__ import annotations
 import os
 import random
 import shutil
+import time
 from typing import Any, Dict, List, Optional
 
 import numpy as np
 import torch
 
 from multion.core.files import atomic_path
+from multion.core.machine import cpu_model, numeric_cpu_flags
 from multion.train.checkpoint import CHECKPOINT_FORMAT, check_resumable, load_checkpoint_file, prune_checkpoints
 from multion.train.integrity import seal
 
@@ -81,12 +83,6 @@ def current_part(trainer: Any) -> Dict[str, Any]:
     """This process's stretch of the run so far: the env steps it began and reached (the run's,
     a chain's earlier stages included), its wall time and where it ran (a record lists every part
     of a resumed run)."""
-    import time
-
-    import torch
-
-    from multion.core.machine import cpu_model, numeric_cpu_flags
-
     start = getattr(trainer, "part_start", None) or (trainer.step_offset + trainer.env_steps, time.time())
     return {
         "from_step": int(start[0]),
