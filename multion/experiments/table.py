@@ -273,6 +273,37 @@ def permutation_p(a: Sequence[float], b: Sequence[float]) -> float:
     return hits / count
 
 
+def episode_interval(
+    runs: Sequence[Dict], base: Sequence[Dict], metric: str = "success", level: float = 0.95
+) -> Tuple[float, float]:
+    """The interval of the difference that the evaluation's episodes alone give, the seeds held fixed:
+    each arm's per-episode mean over its seeds, differenced episode by episode, and a paired
+    t-interval over the episodes (percentage points).  Evaluation noise only: it says how much the
+    choice of episodes moves the difference, not how much a new seed would.  ``(nan, nan)`` unless
+    every run is a record holding the same episodes."""
+    from scipy import stats
+
+    def per_episode(r: Dict) -> Optional[Dict[Tuple[str, str], float]]:
+        rows = ((r.get("record") or {}).get("eval") or {}).get("per_episode") or []
+        out = {(str(e.get("scene_id")), str(e.get("episode_id"))): e.get(metric) for e in rows}
+        return out if rows and all(isinstance(v, (int, float)) for v in out.values()) else None
+
+    tables = [per_episode(r) for r in (*runs, *base)]
+    if not runs or not base or any(t is None for t in tables) or len({frozenset(t) for t in tables}) != 1:
+        return math.nan, math.nan
+    keys = sorted(tables[0])
+    a = [sum(t[k] for t in tables[: len(runs)]) / len(runs) for k in keys]
+    b = [sum(t[k] for t in tables[len(runs) :]) / len(base) for k in keys]
+    d = [100.0 * (x - y) for x, y in zip(a, b)]
+    n = len(d)
+    if n < 2:
+        return math.nan, math.nan
+    mean = sum(d) / n
+    sd = math.sqrt(sum((v - mean) ** 2 for v in d) / (n - 1))
+    half = float(stats.t.ppf(0.5 + level / 2.0, n - 1)) * sd / math.sqrt(n)
+    return mean - half, mean + half
+
+
 def run_precision(run: Dict) -> str:
     """What a run's networks computed in: its record's ``machine.precision``, else its ``precision``
     tag (an mlflow run), else ``unknown``."""
@@ -349,6 +380,7 @@ def contrasts(
             row[m] = welch_interval(xs, ys, level)
             row["perm_p"][m] = permutation_p(xs, ys)
         row["precisions"] = (sorted({run_precision(r) for r in runs}), sorted({run_precision(r) for r in base}))
+        row["episode_ci"] = episode_interval(runs, base, "success", level)  # evaluation noise only
         rows.append(row)
     return {
         "factor": factor,
@@ -407,6 +439,7 @@ def contrasts_markdown(cs: Any) -> str:
             c["factor"],
             *(f"Δ {_metric_name(m)} vs {c['baseline']} [{pct} CI]" for m in c["metrics"]),
             "perm. p (Success)" if "eval/success" in c["metrics"] else "perm. p",
+            "episodes-only CI (Success)",
             "seeds",
         ]
         pm = "eval/success" if "eval/success" in c["metrics"] else c["metrics"][0]
@@ -422,9 +455,11 @@ def contrasts_markdown(cs: Any) -> str:
                     ci = f"[{_signed(lo)}, {_signed(hi)}]" if math.isfinite(lo) else "[n/a: < 2 seeds]"
                     cis.append(f"{_signed(d)} {ci}")
             p = (r.get("perm_p") or {}).get(pm, math.nan)
+            elo, ehi = r.get("episode_ci") or (math.nan, math.nan)
+            eci = f"[{_signed(elo)}, {_signed(ehi)}]" if math.isfinite(elo) else "n/a"
             lines.append(
                 "| "
-                + " | ".join([*r["key"], r["level"], *cis, "n/a" if not math.isfinite(p) else f"{p:.3g}"])
+                + " | ".join([*r["key"], r["level"], *cis, "n/a" if not math.isfinite(p) else f"{p:.3g}", eci])
                 + f" | {r['n']} vs {r['n_base']} |"
             )
             arms = r.get("precisions")
@@ -438,6 +473,8 @@ def contrasts_markdown(cs: Any) -> str:
     note = (
         "Δ: difference of the means over seeds, percentage points; CI: Welch's t-interval over seeds (a normal "
         "model; with 3 seeds a side about 4 degrees of freedom); perm. p: the exact two-sided permutation p over "
-        "seeds, distribution-free (with 3 against 3 seeds it cannot go below 0.1)."
+        "seeds, distribution-free (with 3 against 3 seeds it cannot go below 0.1); episodes-only CI: where every "
+        "run played the same episodes, the paired t-interval over episodes of the arms' per-episode means over "
+        "seeds, evaluation noise only (it leaves out the seeds' spread)."
     )
     return "\n\n".join(tables) + "\n\n" + note

@@ -176,7 +176,7 @@ def test_table_command_on_a_store_with_known_metrics(tmp_path):
     # Success and Progress: +40 +/- t(0.975, df 2) x 14.14 = 60.8; SPL and PPL (half): +20 +/- 30.4
     assert (
         "| [observed] | +40.0 [-20.8, +100.8] | +40.0 [-20.8, +100.8] | +20.0 [-10.4, +50.4] | +20.0 [-10.4, +50.4] "
-        "| 0.333 | 2 vs 2 |" in p.stdout
+        "| 0.333 | n/a | 2 vs 2 |" in p.stdout
     )
     assert "Welch" in (tmp_path / "out" / "contrast.md").read_text()
 
@@ -229,8 +229,8 @@ def test_contrasts_per_agent():
     assert b["key"] == ("pnm",) and b["eval/success"][0] == pytest.approx(10.0)
     md = contrasts_markdown(c)
     assert (
-        "| no_map | [d] | +40.0 [-20.8, +100.8] | 0.333 | 2 vs 2 |" in md
-        and "| pnm | [d] | +10.0 [n/a: < 2 seeds] | 1 | 2 vs 1 |" in md
+        "| no_map | [d] | +40.0 [-20.8, +100.8] | 0.333 | n/a | 2 vs 2 |" in md
+        and "| pnm | [d] | +10.0 [n/a: < 2 seeds] | 1 | n/a | 2 vs 1 |" in md
     )
     with pytest.raises(
         TableError, match=r"contrast='seedz' is not a factor of sweep 's'; its factors: agent, loss/aux"
@@ -284,14 +284,15 @@ def test_contrast_factors_and_both_contrasts_of_a_grid():
     assert row["key"] == ("[]",) and row["level"] == "pnm"
     assert row["eval/success"][0] == pytest.approx(30.0) and row["eval/success"][1] == pytest.approx(-30.8487, abs=1e-3)
     md = contrasts_markdown([by_aux, by_agent])  # both tables, the note once at the end
-    assert md.count("| loss/aux | agent | Δ Success vs no_map [95 % CI] | perm. p (Success) | seeds |") == 1
-    assert "| [] | pnm | +30.0 [-30.8, +90.8] | 0.333 | 2 vs 2 |" in md
-    assert md.count("Welch's t-interval") == 1 and md.endswith("(with 3 against 3 seeds it cannot go below 0.1).")
+    head = "| loss/aux | agent | Δ Success vs no_map [95 % CI] | perm. p (Success) | episodes-only CI (Success) |"
+    assert md.count(head + " seeds |") == 1
+    assert "| [] | pnm | +30.0 [-30.8, +90.8] | 0.333 | n/a | 2 vs 2 |" in md
+    assert md.count("Welch's t-interval") == 1 and md.endswith("(it leaves out the seeds' spread).")
     # a difference that rounds to zero prints without a sign (never "-0.0"), the interval's ends keep theirs
     runs = [agent_run("pnm" if i % 2 else "no_map", "[]", i // 2, s) for i, s in enumerate([0.1, 0.1, 0.3, 0.2996])]
     near_zero = contrasts(runs, "agent", sweep="s")
     assert near_zero["rows"][0]["eval/success"][0] == pytest.approx(-0.02)
-    assert "| [] | pnm | 0.0 [-60.8, +60.8] | 1 | 2 vs 2 |" in contrasts_markdown(near_zero)
+    assert "| [] | pnm | 0.0 [-60.8, +60.8] | 1 | n/a | 2 vs 2 |" in contrasts_markdown(near_zero)
 
 
 def test_permutation_p_by_hand():
@@ -330,3 +331,24 @@ def test_provenance_and_a_contrast_whose_arms_ran_in_different_precisions():
     assert "Warning: no_map [d] vs []: the arms ran in different precisions (bf16, fp32 against fp32)" in md
     same = [rec_run("[]", 0, 0.1, "fp32", "X", [], "c"), rec_run("[d]", 0, 0.5, "fp32", "X", [], "c")]
     assert "Warning" not in contrasts_markdown(contrasts(same, "loss/aux", sweep="s"))
+
+
+def test_the_episodes_only_interval_by_hand():
+    """Two seeds a side on the same 4 episodes: per-episode means A = (1, .5, 1, 0), B = (0, .5, 0, 0),
+    differences (100, 0, 100, 0) points: mean 50, sd 57.735, half-width t(.975, 3) x 57.735 / 2."""
+    from scipy import stats
+
+    from multion.experiments.table import episode_interval
+
+    def run(successes):
+        eps = [{"scene_id": "s", "episode_id": str(i), "success": v} for i, v in enumerate(successes)]
+        return {"record": {"eval": {"per_episode": eps}}}
+
+    a = [run([1, 1, 1, 0]), run([1, 0, 1, 0])]
+    b = [run([0, 1, 0, 0]), run([0, 0, 0, 0])]
+    half = float(stats.t.ppf(0.975, 3)) * 57.73502691896258 / 2
+    lo, hi = episode_interval(a, b)
+    assert lo == pytest.approx(50 - half) and hi == pytest.approx(50 + half)
+    other = [run([1, 1, 1])]  # other episodes: no such interval
+    assert all(math.isnan(v) for v in episode_interval(a, other))
+    assert all(math.isnan(v) for v in episode_interval(a, [{"metrics": {}}]))  # not a record
