@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import time
 from collections import deque
 from typing import Any, Dict, List, Optional
@@ -493,6 +494,8 @@ class Trainer:
             ) from None
         except BaseException as e:
             stop.restore()
+            if self.dist.enabled:  # torchrun's SIGTERM to every rank must not cut this message short
+                signal.signal(signal.SIGTERM, signal.SIG_IGN)
             # Stopped (Ctrl-C, a signal, a lost rank): KILLED; any other exception: FAILED.
             status = "KILLED" if isinstance(e, (KeyboardInterrupt, SystemExit)) else "FAILED"
             bar.close()
