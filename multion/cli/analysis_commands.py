@@ -1,9 +1,12 @@
-"""The commands that compare evaluations: ``multion compare`` (paired, on the same episodes) and
+"""The commands that read what runs produced and analyse it: ``multion table`` and ``multion plot``
+(a sweep's or a folder of records' table, contrasts and learning curves), ``multion probe``
+(linear probes on checkpoints' GRU state), ``multion compare`` (paired, on the same episodes) and
 ``multion lesion`` (a grid's weights under lesions, one lesion record each, and the study's table)."""
 
 from __future__ import annotations
 
 import os
+from typing import Optional
 
 from omegaconf import DictConfig
 
@@ -66,4 +69,174 @@ def lesion(cfg: DictConfig) -> None:
 
     with atomic_path(path, "lesion table") as tmp, open(tmp, "w", encoding="utf-8") as f:
         f.write(head + "\n\n" + table + "\n")
+    print(f"\n{table}\nwrote {path}")
+
+
+def _sweep_store(cfg: DictConfig, command: str) -> tuple:
+    """``(uri, experiment)`` of the mlflow store a sweep command reads."""
+    from multion.core.registry import config_to_dict
+
+    tr = config_to_dict(cfg.tracking)
+    if tr.get("name") != "mlflow":
+        raise ValueError(f"multion {command} reads mlflow runs: use tracking=mlflow (tracking.uri=<store>)")
+    return tr.get("uri") or "", tr.get("experiment") or "multion"
+
+
+def _records_dir(cfg: DictConfig) -> Optional[str]:
+    """The folder(s) of job records a table / plot reads: a sweep argument that is a folder holding
+    records (``multion table docs/results/<grid>``), or several joined by ``:``; None: an mlflow
+    sweep of that name."""
+    from multion.experiments.records import read_records
+
+    dirs = [d for d in str(cfg.sweep).split(":") if d]
+    if not dirs or not all(os.path.isdir(d) for d in dirs):
+        return None
+    for d in dirs:
+        read_records(d)  # a folder without records: named
+    return str(cfg.sweep)
+
+
+def table(cfg: DictConfig) -> None:
+    """Print (and save, and log to the parent run) the table of a sweep."""
+    import tempfile
+
+    from multion.experiments.table import (
+        contrast_factors,
+        contrasts,
+        contrasts_markdown,
+        find_sweep,
+        paper_table,
+        provenance,
+        sweep_table,
+        to_csv,
+        to_latex,
+        to_markdown,
+    )
+    from multion.train.tracking import log_artifacts_to_run
+
+    formats = {"markdown": "table.md", "latex": "table.tex", "csv": "table.csv"}
+    if cfg.format not in formats:
+        raise ValueError(f"format={cfg.format!r} is invalid; valid: {', '.join(formats)}")
+    records = _records_dir(cfg)
+    paper = paper_table(cfg.paper, os.path.basename(os.path.normpath(records.split(":")[0])) if records else cfg.sweep)
+    if records:  # a folder of job records (docs/results/<grid>): no mlflow store needed
+        from multion.experiments.records import runs_of_record_dirs
+
+        parent, children = None, runs_of_record_dirs(records)
+    else:
+        uri, experiment = _sweep_store(cfg, "table")
+        parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
+    t = sweep_table(children, sweep=cfg.sweep)
+    where = provenance(children)  # machines, precisions, commits: what the rows may mix
+    texts = {"table.md": to_markdown(t, paper=paper) + f"\n\n{where}", "table.tex": to_latex(t), "table.csv": to_csv(t)}
+    if cfg.contrast:
+        texts["contrast.md"] = contrasts_markdown(
+            [
+                contrasts(children, factor, base, metrics=t["metrics"], sweep=cfg.sweep)
+                for factor, base in contrast_factors(cfg.contrast, cfg.contrast_baseline)
+            ]
+        )
+    source = f"records in {records}" if records else f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')})"
+    print(
+        f"{source}: {sum(r['n'] for r in t['rows'])} finished runs"
+        + (f", not finished: {', '.join(t['unfinished'])}" if t["unfinished"] else "")
+    )
+    print(texts[formats[cfg.format]])
+    if cfg.format != "markdown":
+        print(where)
+    if "contrast.md" in texts:
+        print("\n" + texts["contrast.md"])
+    log = bool(cfg.log_artifact) and parent is not None
+    if not (cfg.out_dir or log):
+        return
+    with tempfile.TemporaryDirectory(prefix="multion-table-") as tmp:
+        out_dir = cfg.out_dir or tmp
+        os.makedirs(out_dir, exist_ok=True)
+        paths = []
+        for name, text in texts.items():
+            paths.append(os.path.join(out_dir, name))
+            with open(paths[-1], "w") as f:
+                f.write(text + "\n")
+        if cfg.out_dir:
+            print(f"wrote {', '.join(paths)}")
+        if log:
+            log_artifacts_to_run(uri, parent["run_id"], paths, "table")
+
+
+def plot(cfg: DictConfig) -> None:
+    """Write the learning curves of a sweep (mean +/- std over seeds per factor combination)."""
+    from multion.experiments.plots import group_curves, plot_learning_curves
+    from multion.experiments.table import TableError, find_sweep, row_label
+    from multion.train.tracking import log_artifacts_to_run
+
+    records = _records_dir(cfg)
+    if records:  # a folder of job records: their curves
+        from multion.experiments.records import record_curve, runs_of_record_dirs
+
+        parent, children = None, runs_of_record_dirs(records)
+        groups, lacking = {}, []
+        for run in children:
+            curve = record_curve(run["record"], cfg.metric)
+            if curve:
+                groups.setdefault(row_label(run, children), []).append(curve)
+            else:
+                lacking.append(run["run_name"])
+    else:
+        uri, experiment = _sweep_store(cfg, "plot")
+        parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
+        groups, lacking = group_curves(uri, children, cfg.metric, lambda run: row_label(run, children))
+    if not groups:
+        raise TableError(f"sweep {cfg.sweep!r}: no run has the metric {cfg.metric!r} (runs: {', '.join(lacking)})")
+    if lacking:
+        print(f"runs without {cfg.metric!r} (left out): {', '.join(lacking)}")
+    title = f"records {records}" if records else f"sweep {cfg.sweep} ({parent['tags'].get('sweep_id')})"
+    plot_learning_curves(dict(sorted(groups.items())), cfg.metric, cfg.out, window=cfg.window, title=title)
+    print(f"wrote {cfg.out}: {len(groups)} curves, {sum(len(v) for v in groups.values())} runs")
+    if cfg.log_artifact and parent is not None:
+        log_artifacts_to_run(uri, parent["run_id"], [cfg.out], "plots")
+
+
+def probe(cfg: DictConfig) -> None:
+    """Fit linear probes (observed / direction / distance) on the GRU state of each checkpoint, or
+    of each record's weights in a folder of job records (``records=``), with the grid's table."""
+    import json
+
+    from multion.experiments.probe import collect, format_results, plain_results, plot_confusions
+    from multion.experiments.probe import probe as fit_probes
+
+    if bool(cfg.records) == bool(cfg.checkpoints):
+        given = "both are given" if cfg.records else "checkpoints=[...] is empty"
+        raise ValueError(f"give checkpoints=[one or more checkpoints] or records=<folder of job records>: {given}")
+    if not 0 < cfg.train_fraction < 1:
+        raise ValueError(f"train_fraction={cfg.train_fraction} must be in (0, 1)")
+    if cfg.num_episodes < 2:
+        raise ValueError(f"num_episodes={cfg.num_episodes}: need at least 2 (probe-train and held-out episodes)")
+    if cfg.records:
+        return _probe_records(cfg)
+    results = {}
+    for path in cfg.checkpoints:
+        n, envs, seed = int(cfg.num_episodes), int(cfg.num_envs), int(cfg.seed)
+        data = collect(path, cfg.split, n, envs, seed, cfg.device, progress=cfg.progress, precision=cfg.precision)
+        label = str(path) if str(path) not in results else f"{path} ({len(results) + 1})"
+        results[label] = fit_probes(data, float(cfg.train_fraction), int(cfg.seed))
+    print(
+        f"\nlinear probes on the GRU state, {cfg.num_episodes} episodes of split {cfg.split!r} per checkpoint "
+        f"(held-out accuracy %, majority-class baseline in brackets):"
+    )
+    print(format_results(results))
+    plot_confusions(results, cfg.out)
+    print(f"wrote {cfg.out}")
+    if cfg.json_out:
+        with open(cfg.json_out, "w") as f:
+            json.dump({k: plain_results(res) for k, res in results.items()}, f, indent=1)
+        print(f"wrote {cfg.json_out}")
+
+
+def _probe_records(cfg: DictConfig) -> None:
+    """``multion probe records=<folder>``: probe each record's weights, then the grid's table."""
+    from multion.experiments.probe import PROBE_SETTINGS, probe_grid
+
+    out_dir = cfg.out_dir or os.path.normpath(str(cfg.records)) + "_probe"
+    settings = {k: cfg[k] for k in PROBE_SETTINGS}
+    table, path = probe_grid(str(cfg.records), out_dir, settings, cfg.device, progress=cfg.progress)
     print(f"\n{table}\nwrote {path}")

@@ -24,7 +24,11 @@ COMMANDS: Dict[str, tuple] = {
         "generate k-ON episodes on a split and write a MultiON json.gz file",
     ),
     "train": ("multion.cli.commands", "train", "train an agent with PPO (+ auxiliary losses), tracked in mlflow"),
-    "table": ("multion.cli.commands", "table", "the paper-style table of a sweep from mlflow: multion table <sweep>"),
+    "table": (
+        "multion.cli.analysis_commands",
+        "table",
+        "the paper-style table of a sweep from mlflow: multion table <sweep>",
+    ),
     "sweep_status": (
         "multion.cli.sweep_commands",
         "sweep_status",
@@ -36,13 +40,13 @@ COMMANDS: Dict[str, tuple] = {
         "let a sweep's jobs in training finish and start no new one: multion sweep_drain <sweep>",
     ),
     "plot": (
-        "multion.cli.commands",
+        "multion.cli.analysis_commands",
         "plot",
         "learning curves of a sweep (mean +/- std over seeds) as a PNG: multion plot <sweep>",
     ),
     "video": ("multion.cli.commands", "video", "a GIF / MP4 of one episode: RGB, depth, maps, predicted target"),
     "probe": (
-        "multion.cli.commands",
+        "multion.cli.analysis_commands",
         "probe",
         "linear probes (observed / direction / distance) on checkpoints' GRU state",
     ),
