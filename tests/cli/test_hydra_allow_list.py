@@ -1,4 +1,4 @@
-"""What a user may set under ``hydra.*`` (``multion.cli.overrides.HYDRA_SETTINGS`` / ``HYDRA_CHOICES``),
+"""What a user may set under ``hydra.*`` (``multion.cli.hydra_settings.HYDRA_SETTINGS`` / ``HYDRA_CHOICES``),
 whichever flag chose the config: an override, a preset under ``--config-dir``, a file chosen with
 ``--config-path`` / ``--config-name``, a sweep's values.  Refusals go through the real ``multion``
 command line (one line naming the key and where it came from, no traceback, nothing run or
