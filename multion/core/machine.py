@@ -3,6 +3,7 @@ what it computes or how fast (bf16 matmuls, vector widths)."""
 
 from __future__ import annotations
 
+import functools
 import platform
 from typing import List
 
@@ -13,8 +14,9 @@ from multion.core.precision import cpu_flags
 NUMERIC_CPU_FLAGS = ("amx_bf16", "amx_tile", "avx512_bf16", "avx512f", "avx512_vnni", "avx2", "fma")
 
 
+@functools.lru_cache(maxsize=1)
 def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
+    """The CPU's model name (``/proc/cpuinfo``, read once; ``platform.processor()`` elsewhere)."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
             for line in f:

@@ -137,20 +137,14 @@ def run_study(
 ) -> List[Dict[str, Any]]:
     """Evaluate every record's weights in ``record_dir`` under each of ``lesions`` that applies;
     returns the lesion records of this shard (read back where they exist already)."""
-    from multion.experiments.records import machine_info, read_records
+    from multion.experiments.records import machine_info, records_with_weights
     from multion.train.tracking import git_commit
 
     parsed = lesion_names(lesions)
     i, n = parse_shard(shard)
     if not parsed:
         raise LesionError("lesions=[] is empty; give one or more (e.g. [intact,map_off,memory_window:16])")
-    records = read_records(record_dir)
-    todo = [r for r in records if r.get("weights")]
-    if not todo:
-        raise ValueError(
-            f"records={record_dir}: none of its {len(records)} records holds weights (a grid writes them with "
-            "record_weights=true); there is nothing to lesion"
-        )
+    todo, records = records_with_weights(record_dir, "lesion")
     jobs = plan(todo, parsed)
     skipped = [f"{lesion.name} x {rec['job']}" for lesion in parsed for rec in todo if (lesion, rec) not in jobs]
     if skipped and i == 0:

@@ -326,17 +326,11 @@ def probe_records(
     and its confusion matrices to ``<out_dir>/<job>.png``.  A record probed already with the same
     ``settings`` is read back, not probed again (a grid probed across sittings, or on a fresh
     clone, resumes); one probed with other settings is an error naming both."""
-    from multion.experiments.records import machine_info, read_records
+    from multion.experiments.records import machine_info, records_with_weights
     from multion.train.tracking import git_commit
 
     settings = {k: settings[k] for k in PROBE_SETTINGS}
-    records = read_records(record_dir)
-    todo = [r for r in records if r.get("weights")]
-    if not todo:
-        raise ValueError(
-            f"records={record_dir}: none of its {len(records)} records holds weights (a grid writes them with "
-            "record_weights=true); there is nothing to probe"
-        )
+    todo, records = records_with_weights(record_dir, "probe")
     if len(todo) < len(records):
         log(f"records without weights, not probed: {', '.join(r['job'] for r in records if not r.get('weights'))}")
     os.makedirs(out_dir, exist_ok=True)

@@ -370,6 +370,19 @@ def check_records(records: Sequence[Dict[str, Any]], record_dir: str) -> None:
         )
 
 
+def records_with_weights(record_dir: str, purpose: str) -> Tuple[List[Dict[str, Any]], List[Dict[str, Any]]]:
+    """``(records with weights, all records)`` of ``record_dir``, for a tool that plays the weights
+    (``purpose``: "lesion", "probe"); none with weights is a ``ValueError`` saying how to get them."""
+    records = read_records(record_dir)
+    todo = [r for r in records if r.get("weights")]
+    if not todo:
+        raise ValueError(
+            f"records={record_dir}: none of its {len(records)} records holds weights (a grid writes them with "
+            f"record_weights=true); there is nothing to {purpose}"
+        )
+    return todo, records
+
+
 def runs_of_record_dirs(spec: str) -> List[Dict[str, Any]]:
     """``records_as_runs`` of one folder of records, or of several joined by ``:`` (each run then has
     the factor ``grid``: its folder's name, so that a table or plot keeps the grids apart)."""
