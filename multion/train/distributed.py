@@ -19,6 +19,7 @@ bucketing is small; one coalesced all-reduce per minibatch is what DDP computes,
 
 from __future__ import annotations
 
+import atexit
 import datetime
 import os
 import signal
@@ -257,6 +258,10 @@ def setup(
             timeout=datetime.timedelta(seconds=dc.timeout_s),
         )
     d = Distributed(info, backend, device)
+    # A script that never calls close(): the group is left at exit, not torn down with gloo's
+    # threads still running (which can abort the process: "terminate called without an active
+    # exception").
+    atexit.register(d.close)
     signal.signal(signal.SIGTERM, _stop_on_sigterm(d.rank))
     return d
 

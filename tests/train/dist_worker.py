@@ -69,6 +69,11 @@ def main() -> None:
         load_rollout_slice(trainer, data, slice(rank * n, (rank + 1) * n))
         grads, loss = synced_gradient(trainer)
         torch.save({"grads": grads, "loss": loss}, os.path.join(out, f"grad_rank{rank}.pt"))
+        # Leave the group before exiting: a rank that exits with gloo's threads still connected to
+        # a peer can abort in C++ ("terminate called without an active exception").
+        trainer.env.close()
+        trainer.dist.barrier()
+        trainer.dist.close()
     elif mode == "train":  # train <config.json> <out_dir> [resume=<ckpt>] [tag=<name>] [stop=<updates>]
         cfg_path, out = sys.argv[2], sys.argv[3]
         opts = dict(a.split("=", 1) for a in sys.argv[4:])
