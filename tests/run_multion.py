@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Dict, Optional, Sequence
 
@@ -20,6 +21,8 @@ def multion_argv(args: Sequence[str]) -> list:
 
 def multion_env(extra: Optional[Dict[str, str]] = None) -> dict:
     env = dict(os.environ, MULTION_PLUGINS="")
+    # what mlflow logs goes to one file for the suite (multion.cli.library_log), not ~/.cache
+    env.setdefault("MULTION_LOG", os.path.join(tempfile.gettempdir(), "multion-tests-library.log"))
     env.pop("HYDRA_FULL_ERROR", None)
     env.update(extra or {})
     return env

@@ -218,6 +218,12 @@ def main(argv: Optional[List[str]] = None) -> None:
         )
         raise SystemExit(2)
     args = argv[1:]
+    note = lambda: ""  # noqa: E731 - with --debug the libraries log to the terminal
+    if not debug:
+        from multion.cli.library_log import library_note, route_library_logs
+
+        route_library_logs(cmd)
+        note = library_note
     try:
         _run(cmd, args)
     except SystemExit as e:
@@ -225,7 +231,7 @@ def main(argv: Optional[List[str]] = None) -> None:
             raise
         if debug:
             raise
-        print(f"multion {cmd}: {_one_line(str(e.code))}", file=sys.stderr)
+        print(f"multion {cmd}: {_one_line(str(e.code))}{note()}", file=sys.stderr)
         raise SystemExit(getattr(e, "exit_code", 1)) from None
     except KeyboardInterrupt as e:
         if debug:
@@ -237,7 +243,7 @@ def main(argv: Optional[List[str]] = None) -> None:
         if debug:
             raise
         message, code = describe_error(cmd, e, args)
-        print(f"multion {cmd}: {message}", file=sys.stderr)
+        print(f"multion {cmd}: {message}{note()}", file=sys.stderr)
         raise SystemExit(code) from None
 
 

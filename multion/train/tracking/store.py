@@ -61,15 +61,26 @@ def resolve_tracking_uri(uri: str = "") -> Tuple[str, Optional[str]]:
     uri = (uri or "").strip()
     if not uri or "://" not in uri:
         folder = Path(uri or DEFAULT_STORE_DIR).expanduser().resolve()
-        folder.mkdir(parents=True, exist_ok=True)
+        _make_store_folder(folder, uri)
         return f"sqlite:///{folder / DB_FILE}", (folder / ARTIFACT_DIR).as_uri()
     if uri.startswith("sqlite:///"):
         path, sep, query = uri[len("sqlite:///") :].partition("?")
         if path and path != ":memory:":
             db = Path(path).expanduser().resolve()  # a relative path is against the current dir
-            db.parent.mkdir(parents=True, exist_ok=True)
+            _make_store_folder(db.parent, uri)
             return f"sqlite:///{db}{sep}{query}", (db.parent / ARTIFACT_DIR).as_uri()
     return uri, None
+
+
+def _make_store_folder(folder: Path, uri: str) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        why = write_failure(e) or e.strerror or str(e)
+        raise TrackingStoreError(
+            f"tracking.uri={uri}: cannot make the mlflow store's folder {folder} ({why}); "
+            "point tracking.uri at a folder this user can write, or use tracking=none"
+        ) from None
 
 
 _DB_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")
@@ -95,8 +106,14 @@ def mlflow_client(tracking_uri: str):
             warnings.simplefilter("ignore", SADeprecationWarning)
         except ImportError:  # pragma: no cover - sqlalchemy ships with mlflow
             pass
-        with _sqlite_init_lock(tracking_uri):
-            client = MlflowClient(tracking_uri=tracking_uri)  # opens (and migrates) the store
+        try:
+            with _sqlite_init_lock(tracking_uri):
+                client = MlflowClient(tracking_uri=tracking_uri)  # opens (and migrates) the store
+        except Exception as e:
+            unwritable = unwritable_store_error(tracking_uri, e)
+            if unwritable is None:
+                raise
+            raise unwritable from None
         try:
             from sqlalchemy.orm import configure_mappers
 
@@ -280,11 +297,55 @@ def local_store_path(tracking_uri: Optional[str]) -> Optional[Path]:
     return Path(raw[len("file://") :] if raw.startswith("file://") else raw)
 
 
+_FULL = ("database or disk is full", "no space left on device")
+_READ_ONLY = ("readonly database", "read-only database", "read-only file system")
+
+
+def write_failure(error: BaseException) -> Optional[str]:
+    """``"the disk is full"`` / ``"it is read-only"`` when ``error`` (or an exception it was raised
+    from) says a local store could not be written, else ``None``: sqlite's "database or disk is
+    full" and "attempt to write a readonly database", and the OS's ENOSPC, EDQUOT and EROFS."""
+    import errno
+
+    seen: set = set()
+    e: Optional[BaseException] = error
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        text = str(e).lower()
+        code = getattr(e, "errno", None) if isinstance(e, OSError) else None
+        if code in (errno.ENOSPC, errno.EDQUOT) or any(t in text for t in _FULL):
+            return "the disk is full"
+        if code == errno.EROFS or any(t in text for t in _READ_ONLY):
+            return "it is read-only"
+        e = e.__cause__ or e.__context__
+    return None
+
+
+def unwritable_store_error(tracking_uri: Optional[str], error: BaseException) -> Optional[TrackingStoreError]:
+    """The one-line error of a local store that cannot be written when a run starts (``None`` when
+    ``error`` says something else): where it is, why, and what to do."""
+    why = write_failure(error)
+    path = local_store_path(tracking_uri)
+    if why is None or path is None:
+        return None
+    fix = "free space there" if why == "the disk is full" else "make it writable"
+    return TrackingStoreError(
+        f"tracking.uri={tracking_uri}: the mlflow store cannot be written ({why}: {path.parent}); "
+        f"{fix}, point tracking.uri at another folder, or use tracking=none"
+    )
+
+
 def store_failure(tracking_uri: Optional[str], run_id: Optional[str], error: BaseException) -> TrackingStoreError:
     """The one-line error of a local store that failed while ``run_id`` logged to it."""
     path = local_store_path(tracking_uri)
     gone = path is not None and not path.exists()
-    why = f"{path} no longer exists (deleted or moved while the run trained)" if gone else short_error(error)
+    full = write_failure(error)
+    if gone:
+        why = f"{path} no longer exists (deleted or moved while the run trained)"
+    elif full is not None and path is not None:
+        why = f"it cannot be written any more ({full}: {path.parent}; {short_error(error)})"
+    else:
+        why = short_error(error)
     return TrackingStoreError(f"the mlflow store {tracking_uri} failed under run {run_id}: {why}")
 
 

@@ -82,6 +82,7 @@ from multion.train.tracking.store import (
     short_error,
     store_failure,
     tag_experiment_kind,
+    unwritable_store_error,
 )
 
 
@@ -276,6 +277,9 @@ class MlflowTracker(Tracker):
             with self._http():
                 run_id = self._start(cfg, nested, params, tags, run_name, parent_run_id, run_id, artifact_location)
         except Exception as e:
+            unwritable = unwritable_store_error(self.tracking_uri, e)
+            if unwritable is not None:
+                raise unwritable from None
             if not is_unreachable(e):
                 raise
             raise RuntimeError(
