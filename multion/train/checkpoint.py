@@ -196,6 +196,53 @@ def _check_expansion(path: str) -> None:
         )
 
 
+def count_problems(ckpt: Dict[str, Any]) -> List[str]:
+    """What does not add up among a checkpoint's counts: its update and env steps against the env
+    steps per update (``steps_per_update`` since ``step_base``), those against its config's
+    ``ppo.num_steps`` x ``num_envs`` x ranks, and its ranks' states against ``world_size``.
+    Checkpoints written before ``step_base`` existed are checked for what they hold."""
+    out: List[str] = []
+    update, steps = ckpt["update"], ckpt["env_steps"]
+    if update < 0 or steps < 0:
+        out.append(f"negative counts (update {update}, env_steps {steps})")
+    world = ckpt.get("world_size", 1)
+    others = ckpt.get("other_ranks", [])
+    if isinstance(world, int) and isinstance(others, list) and len(others) != world - 1:
+        out.append(f"world_size {world} but the states of {len(others) + 1} rank(s)")
+    cfg, envs = ckpt["config"], ckpt.get("num_envs")
+    if isinstance(envs, int) and isinstance(cfg.get("num_envs"), int) and cfg["num_envs"] != envs:
+        out.append(f"num_envs {envs} but its config's num_envs={cfg['num_envs']}")
+    per, base = ckpt.get("steps_per_update"), ckpt.get("step_base")
+    if per is None or base is None:
+        return out
+    num_steps = (cfg.get("ppo") or {}).get("num_steps")
+    if isinstance(num_steps, int) and isinstance(envs, int) and isinstance(world, int):
+        want = num_steps * envs * world
+        if per != want:
+            out.append(
+                f"steps_per_update {per} but its config's ppo.num_steps={num_steps} x num_envs={envs} x "
+                f"{world} rank(s) = {want}"
+            )
+    if not (isinstance(base, list) and len(base) == 2 and all(isinstance(b, int) for b in base)):
+        out.append(f"step_base {base!r} is not [update, env steps]")
+    elif not 0 <= base[0] <= update or steps != base[1] + (update - base[0]) * per:
+        out.append(
+            f"env_steps {steps} but update {update} gives {base[1] + (update - base[0]) * per} "
+            f"({per} env steps per update since update {base[0]} at {base[1]} env steps)"
+        )
+    return out
+
+
+def check_counts(ckpt: Dict[str, Any], path: str) -> None:
+    """Refuse a checkpoint whose counts disagree with each other (``count_problems``)."""
+    problems = count_problems(ckpt)
+    if problems:
+        raise ValueError(
+            f"checkpoint {path} is inconsistent: {'; '.join(problems)}. It was edited or damaged; "
+            "resume from another checkpoint of the run"
+        )
+
+
 def load_checkpoint_file(path: str) -> Dict[str, Any]:
     """Read a multion checkpoint or weights file (``path``, or ``pretrained:<name>``), with a clear
     error for a missing, corrupt, foreign or unsafe file.
@@ -205,7 +252,8 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
     other type (a pickle that would build an object or call a function) is refused, naming it.
     The format tag, the checksums of its tensors (``multion.train.integrity``: bytes changed in place
     are refused, naming the tensor) and the keys of ``CHECKPOINT_KEYS`` are checked before anything
-    is used, and the weights must be finite.
+    is used, its counts must agree with each other (``count_problems``) and the weights must be
+    finite.
     """
     import pickle
 
@@ -259,6 +307,8 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
         )
     if not isinstance(ckpt["config"].get("agent"), dict):
         raise ValueError(f"checkpoint {path} is damaged: its config has no agent")
+    if fmt == CHECKPOINT_FORMAT:
+        check_counts(ckpt, path)
     check_finite(ckpt, path)
     ckpt["loaded_from"] = path  # for errors further on that name the file
     return ckpt if fmt == CHECKPOINT_FORMAT else from_weights_file(ckpt)

@@ -173,6 +173,9 @@ class Trainer:
         """Env steps at which the lr / clip schedules reach 0 (``ppo.decay_steps``, else planned_steps)."""
         self.update = 0
         self.env_steps = 0
+        self.step_base = (0, 0)
+        """(update, env steps) since which every update has been ``steps_per_update`` env steps (a
+        resume on other ranks x envs moves it): a checkpoint's counts are checked against it."""
         self.episode_window: deque = deque(maxlen=int(cfg.stats_window))
         self.reward_window: deque = deque(maxlen=int(cfg.stats_window))
         self.episode_reward = np.zeros(self.num_envs)
@@ -186,12 +189,12 @@ class Trainer:
         self.parent_run_id = parent_run_id
         self.last_checkpoint: Optional[str] = None
         self.step_offset = 0
+        """Env steps of the stages before this one in a chain (``multion.train.chain``): metrics are
+        logged at ``step_offset + env_steps``."""
         self.history: List[Dict[str, float]] = []  # this process's updates (train())
         self.past_curve: List[Dict[str, Any]] = []  # the curve before them (a resume, a chain's stages)
         self.past_parts: List[Dict[str, Any]] = []  # the run's stretches before this process's
         self.part_start: Optional[tuple] = None  # (global env step, time) this process's stretch began
-        """Env steps of the stages before this one in a chain (``multion.train.chain``): metrics are
-        logged at ``step_offset + env_steps``."""
         self.latest_dir: Optional[str] = None
         """Where ``latest.pt`` goes; None: ``checkpoint_dir`` (a chain: the chain's folder)."""
         self.continue_run_id: Optional[str] = None

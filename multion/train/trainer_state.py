@@ -115,6 +115,8 @@ def trainer_state(trainer: Any, rank_states: Optional[List[Dict[str, Any]]] = No
         "optimizer": trainer.optimizer.state_dict(),
         "update": trainer.update,
         "env_steps": trainer.env_steps,
+        "steps_per_update": trainer.steps_per_update,
+        "step_base": list(trainer.step_base),
         **ranks[0],
         "world_size": len(ranks),
         "num_envs": trainer.num_envs,
@@ -167,7 +169,11 @@ def restore_trainer(trainer: Any, path: str) -> None:
     trainer.past_curve = list(ckpt.get("curve") or [])
     trainer.past_parts = list(ckpt.get("parts") or [])
     world, envs = int(ckpt.get("world_size", 1)), int(ckpt.get("num_envs", trainer.num_envs))
-    if world == trainer.dist.world_size and envs == trainer.num_envs:
+    same_shape = world == trainer.dist.world_size and envs == trainer.num_envs
+    # a checkpoint from before step_base, or a resume on another shape: counted from here on
+    base = ckpt.get("step_base") if same_shape else None
+    trainer.step_base = (int(base[0]), int(base[1])) if base else (trainer.update, trainer.env_steps)
+    if same_shape:
         load_rank_state(trainer, ckpt if trainer.rank == 0 else ckpt["other_ranks"][trainer.rank - 1])
         return
     # N ranks -> M ranks (or other envs per rank): the learning state carries over exactly;

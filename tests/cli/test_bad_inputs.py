@@ -65,6 +65,9 @@ def files(tmp_path_factory):
         bad = torch.load(res["checkpoint"], weights_only=False)  # the run's own checkpoint: plain values
         bad["config"].setdefault(section, {})[key] = value  # a value the command line refuses
         torch.save(bad, root / f"{name}.pt")
+    edited = torch.load(res["checkpoint"], weights_only=False)
+    edited["update"] += 7  # a count edited by hand: the seal covers tensors, the counts check this
+    torch.save(edited, root / "edited.pt")
     (root / EVIL_DIR / "preset").mkdir(parents=True)
     (root / EVIL_DIR / "preset" / "evil.yaml").write_text(
         "# @package _global_\nhydra:\n  callbacks:\n    pwn:\n      _target_: os.system\n"
@@ -213,6 +216,14 @@ CASES = [
     ("oracle crop too large", "train", ["oracle.crop_size=200000"], "oracle.crop_size must be an integer in [3, 512]"),
     ("delete the agent group", "train", ["~agent"], "~agent deletes the config group 'agent'"),
     ("delete the dataset", "eval", ["~dataset"], "~dataset deletes 'dataset'"),
+    ("resume edited counts", "train", ["resume={root}/edited.pt"], "edited.pt is inconsistent: env_steps"),
+    ("eval edited counts", "eval", ["checkpoint={root}/edited.pt"], "edited.pt is inconsistent"),
+    (
+        "store folder unmakeable",
+        "train",
+        ["tracking=mlflow", "tracking.uri={root}/plain_file/store"],
+        "cannot make the mlflow store's folder",
+    ),
     ("eval test file as val", "eval", ["agent=follower", "dataset.path={root}/test_eps.json.gz"], "check_split"),
 ]
 

@@ -143,3 +143,61 @@ def test_weights_that_do_not_fit_their_agent_are_refused_naming_the_file(trained
             load_policy(ckpt, env, torch.device("cpu"), "fp32")
     finally:
         env.close()
+
+
+# -- counts that must agree ------------------------------------------------------------------------
+def test_a_checkpoint_carries_counts_that_agree(trained):
+    ckpt = load_checkpoint_file(trained)
+    per = ckpt["config"]["ppo"]["num_steps"] * ckpt["num_envs"] * ckpt["world_size"]
+    assert ckpt["steps_per_update"] == per == 6 * 2 * 1
+    assert ckpt["step_base"] == [0, 0] and ckpt["env_steps"] == ckpt["update"] * per == 12
+
+
+@pytest.mark.parametrize(
+    "edit, says",
+    [
+        (
+            {"update": 5},
+            "env_steps 12 but update 5 gives 60 (12 env steps per update since update 0 at 0 env steps)",
+        ),
+        ({"env_steps": 13}, "env_steps 13 but update 1 gives 12"),
+        (
+            {"steps_per_update": 24},
+            "steps_per_update 24 but its config's ppo.num_steps=6 x num_envs=2 x 1 rank(s) = 12",
+        ),
+        ({"num_envs": 4}, "num_envs 4 but its config's num_envs=2"),
+        ({"world_size": 2}, "world_size 2 but the states of 1 rank(s)"),
+        ({"step_base": [3, 0]}, "env_steps 12 but update 1 gives"),
+        ({"update": -1, "env_steps": -12}, "negative counts (update -1, env_steps -12)"),
+    ],
+)
+def test_counts_that_disagree_are_refused_naming_the_file_and_the_fields(trained, tmp_path, edit, says):
+    payload = torch.load(trained, weights_only=False)
+    payload.update(edit)  # not a tensor: the seal does not cover it, the counts check does
+    bad = tmp_path / "edited.pt"
+    torch.save(payload, bad)
+    with pytest.raises(ValueError) as e:
+        load_checkpoint_file(str(bad))
+    text = str(e.value)
+    assert text.startswith(f"checkpoint {bad} is inconsistent: ") and says in text, text
+    assert text.endswith("It was edited or damaged; resume from another checkpoint of the run")
+
+
+def test_a_checkpoint_from_before_step_base_loads_and_its_resume_counts_from_there(trained, tmp_path):
+    payload = torch.load(trained, weights_only=False)
+    del payload["step_base"], payload["steps_per_update"]
+    old = tmp_path / "old.pt"
+    torch.save(payload, old)
+    assert load_checkpoint_file(str(old))["update"] == 1
+    tr = Trainer(tiny_cfg(tmp_path, total_steps=36, checkpoint_dir=str(tmp_path / "again")))
+    res = tr.train(resume=str(old))
+    new = load_checkpoint_file(res["checkpoint"])
+    assert new["step_base"] == [1, 12] and new["update"] == 3 and new["env_steps"] == 36
+
+
+def test_a_resume_on_other_envs_moves_the_step_base(trained, tmp_path):
+    tr = Trainer(tiny_cfg(tmp_path, total_steps=60, num_envs=4, checkpoint_dir=str(tmp_path / "four")))
+    res = tr.train(resume=trained)  # 12 env steps per update -> 24
+    new = load_checkpoint_file(res["checkpoint"])
+    assert new["steps_per_update"] == 24 and new["step_base"] == [1, 12]
+    assert new["update"] == 4 and new["env_steps"] == 12 + 3 * 24  # 72 planned: whole updates of 24
