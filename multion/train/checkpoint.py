@@ -199,7 +199,8 @@ def _check_expansion(path: str) -> None:
 def count_problems(ckpt: Dict[str, Any]) -> List[str]:
     """What does not add up among a checkpoint's counts: its update and env steps against the env
     steps per update (``steps_per_update`` since ``step_base``), those against its config's
-    ``ppo.num_steps`` x ``num_envs`` x ranks, and its ranks' states against ``world_size``.
+    ``ppo.num_steps`` x ``num_envs`` x ranks, its agent against its config's, and its ranks'
+    states against ``world_size``.
     Checkpoints written before ``step_base`` existed are checked for what they hold."""
     out: List[str] = []
     update, steps = ckpt["update"], ckpt["env_steps"]
@@ -210,6 +211,9 @@ def count_problems(ckpt: Dict[str, Any]) -> List[str]:
     if isinstance(world, int) and isinstance(others, list) and len(others) != world - 1:
         out.append(f"world_size {world} but the states of {len(others) + 1} rank(s)")
     cfg, envs = ckpt["config"], ckpt.get("num_envs")
+    named = (cfg.get("agent") or {}).get("name")
+    if named is not None and named != ckpt["agent_name"]:
+        out.append(f"agent_name {ckpt['agent_name']!r} but its config's agent.name={named!r}")
     if isinstance(envs, int) and isinstance(cfg.get("num_envs"), int) and cfg["num_envs"] != envs:
         out.append(f"num_envs {envs} but its config's num_envs={cfg['num_envs']}")
     per, base = ckpt.get("steps_per_update"), ckpt.get("step_base")

@@ -167,6 +167,7 @@ def test_a_checkpoint_carries_counts_that_agree(trained):
         ),
         ({"num_envs": 4}, "num_envs 4 but its config's num_envs=2"),
         ({"world_size": 2}, "world_size 2 but the states of 1 rank(s)"),
+        ({"agent_name": "proj_neural_map"}, "agent_name 'proj_neural_map' but its config's agent.name='no_map'"),
         ({"step_base": [3, 0]}, "env_steps 12 but update 1 gives"),
         ({"update": -1, "env_steps": -12}, "negative counts (update -1, env_steps -12)"),
     ],
