@@ -246,6 +246,29 @@ def welch_interval(a: Sequence[float], b: Sequence[float], level: float = 0.95) 
     return diff, diff - half, diff + half, df
 
 
+def interaction_interval(
+    a1: Sequence[float], a0: Sequence[float], b1: Sequence[float], b0: Sequence[float], level: float = 0.95
+) -> Tuple[float, float, float, float]:
+    """``(estimate, low, high, df)`` of the interaction ``(mean(a1) - mean(a0)) - (mean(b1) - mean(b0))``:
+    how much more a factor changes arm ``a`` than arm ``b`` (Table 2's claim: the auxiliary losses'
+    gain for the map agent minus NoMap's).  Welch's interval of a contrast of four independent
+    means: its variance is the sum of each cell's s²/n, its degrees of freedom Welch-Satterthwaite's.
+    Needs two values in each cell (else the interval is ``nan``)."""
+    from scipy import stats
+
+    cells = (a1, a0, b1, b0)
+    est = sum((1 if i in (0, 3) else -1) * sum(c) / len(c) for i, c in enumerate(cells))
+    if any(len(c) < 2 for c in cells):
+        return est, math.nan, math.nan, math.nan
+    vs = [mean_std(c)[1] ** 2 / len(c) for c in cells]
+    se = math.sqrt(sum(vs))
+    if se == 0.0:
+        return est, est, est, math.inf
+    df = sum(vs) ** 2 / sum(v**2 / (len(c) - 1) for v, c in zip(vs, cells))
+    half = float(stats.t.ppf(0.5 + level / 2.0, df)) * se
+    return est, est - half, est + half, df
+
+
 #: Most relabellings ``permutation_p`` enumerates (C(20, 10) = 184,756: ten seeds a side).
 MAX_PERMUTATIONS = 200_000
 

@@ -352,3 +352,15 @@ def test_the_episodes_only_interval_by_hand():
     other = [run([1, 1, 1])]  # other episodes: no such interval
     assert all(math.isnan(v) for v in episode_interval(a, other))
     assert all(math.isnan(v) for v in episode_interval(a, [{"metrics": {}}]))  # not a record
+
+
+def test_interaction_interval_by_hand():
+    from multion.experiments.table import interaction_interval
+
+    # (2 - 0) - (1 - 0) = 1; variance 2/2 + 0 + 2/2 + 0 = 2; df = 2**2 / (1/1 + 1/1) = 2; t(0.975, 2) = 4.302653
+    est, lo, hi, df = interaction_interval([1.0, 3.0], [0.0, 0.0], [0.0, 2.0], [0.0, 0.0])
+    assert est == pytest.approx(1.0) and df == pytest.approx(2.0)
+    assert lo == pytest.approx(1.0 - 4.302653 * math.sqrt(2.0), abs=1e-5)
+    assert hi == pytest.approx(1.0 + 4.302653 * math.sqrt(2.0), abs=1e-5)
+    assert math.isnan(interaction_interval([1.0], [0.0, 1.0], [0.0, 1.0], [0.0, 1.0])[1])  # one seed: no interval
+    assert interaction_interval([3.0, 3.0], [1.0, 1.0], [2.0, 2.0], [1.0, 1.0])[1:3] == (1.0, 1.0)
