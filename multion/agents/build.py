@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any, Optional
 
 from multion.agents.base import AGENTS
+from multion.agents.policy import check_feature_size
 from multion.core.build import check_required_sensors
 from multion.core.registry import config_to_dict
 from multion.core.types import CameraSpec
@@ -27,4 +28,6 @@ def build_agent(
         raise ValueError(f"agent {d['name']!r} is not a learned agent: it cannot be trained (use it with multion eval)")
     if required_check:
         check_required_sensors("agent", d["name"], cls.required_sensors, list(observation_space.spaces))
-    return cls(AGENTS.make_config(d["name"], d), observation_space, seed=seed, camera=camera)
+    agent = cls(AGENTS.make_config(d["name"], d), observation_space, seed=seed, camera=camera)
+    check_feature_size(agent, d["name"])
+    return agent

@@ -32,7 +32,7 @@ from numba import njit
 from torch import nn
 
 from multion.agents.gru import resolve_gru_impl, unrolled_gru
-from multion.agents.policy import Policy, PolicyOutput, State
+from multion.agents.policy import Policy, PolicyOutput, State, StateSpec
 from multion.core.build import check_required_sensors
 from multion.core.precision import FP32, Precision
 from multion.core.types import CameraSpec
@@ -316,12 +316,13 @@ class RecurrentActorCritic(Policy):
         self.cfg = cfg
         self.camera = camera
         self.gru_impl = "auto"
+        """How the PPO update runs the GRU over a sequence (``multion.agents.gru.GRU_IMPLS``)."""
         self.map_lesion: Optional[str] = None
         """The map lesion in force (one of ``map_lesions``; ``set_map_lesion``), None: intact."""
-        """How the PPO update runs the GRU over a sequence (``multion.agents.gru.GRU_IMPLS``)."""
         self.hidden_size = int(cfg.hidden_size)
         if self.hidden_size < 1:
             raise ValueError(f"hidden_size must be >= 1, got {cfg.hidden_size}")
+        self.feature_size = self.hidden_size  # the auxiliary heads read the GRU's outputs
         if seed is None:
             self._build(obs_shapes)
         else:
@@ -347,6 +348,11 @@ class RecurrentActorCritic(Policy):
                 nn.init.zeros_(p)
         self.actor = layer_init(nn.Linear(self.hidden_size, NUM_ACTIONS), 0.01)
         self.critic = layer_init(nn.Linear(self.hidden_size, 1), 1.0)
+
+    supported_precisions = ("fp32", "bf16")
+
+    def set_gru_impl(self, impl: str) -> None:
+        self.gru_impl = impl
 
     def set_precision(self, precision: Precision) -> "RecurrentActorCritic":
         """Run every conv encoder (f_o, f_m) in ``precision`` (``multion.core.precision``); the GRU,
@@ -395,11 +401,18 @@ class RecurrentActorCritic(Policy):
         """Zero non-GRU recurrent state (e.g. ProjNeuralMap's map)."""
         return {}
 
+    def extra_state_spec(self) -> Dict[str, StateSpec]:
+        """The layout of ``extra_state``'s tensors (every key it returns)."""
+        return {}
+
     # -- Policy ---------------------------------------------------------------------------------
     def initial_state(self, batch_size: int, device: torch.device = torch.device("cpu")) -> State:
         state = {"hidden": torch.zeros(1, batch_size, self.hidden_size, device=device)}
         state.update(self.extra_state(batch_size, device))
         return state
+
+    def state_spec(self) -> Dict[str, StateSpec]:
+        return {"hidden": StateSpec(batch_dim=1), **self.extra_state_spec()}  # (layers, B, H)
 
     def forward(self, obs: Dict[str, torch.Tensor], state: State, episode_start: torch.Tensor) -> PolicyOutput:
         starts = episode_start.bool()

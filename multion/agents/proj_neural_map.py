@@ -75,6 +75,7 @@ from multion.agents.base import AGENTS
 from multion.agents.map_crop import fused_write_crop
 from multion.agents.map_write import cumulative_max_write
 from multion.agents.nets import MapEncoder, RecurrentActorCritic
+from multion.agents.policy import StateSpec
 from multion.core.types import CameraSpec
 
 
@@ -245,6 +246,9 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
     def extra_state(self, batch_size, device):
         m = self.map_size
         return {"map": torch.zeros(batch_size, self.map_channels, m, m, device=device)}
+
+    def extra_state_spec(self):
+        return {"map": StateSpec(batch_dim=0)}  # (B, C, M, M), cleared at an episode start
 
     # -- geometry (public so that it can be tested by hand) --------------------------------------
     def project(self, depth: torch.Tensor, gps: torch.Tensor, compass: torch.Tensor) -> torch.Tensor:

@@ -336,9 +336,7 @@ def evaluate(cfg: DictConfig) -> None:
 
         played.update(config_to_dict(env_cfg), agent=ckpt["config"]["agent"])
         extra["checkpoint_sha256"] = sha256_of(resolve_weights_path(str(cfg.checkpoint)))
-        from multion.core.precision import Precision
-
-        precision = Precision.resolve(cfg.precision, device).name  # what the networks computed in
+        precision = policy.precision_in_use  # what the networks computed in
     episode_file = config_to_dict(env_cfg["dataset"]).get("path")
     if episode_file:  # the episodes played are that file's: its hash says which
         extra["episodes_sha256"] = sha256_of(str(episode_file))

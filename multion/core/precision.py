@@ -87,3 +87,18 @@ class Precision:
 
 FP32 = Precision()
 """Full precision everywhere (what an agent computes in until it is told otherwise)."""
+
+
+def precision_for(name: str, device: torch.device, supported: tuple, who: str) -> Precision:
+    """The ``Precision`` a component that computes in ``supported`` (e.g. ``("fp32",)``) runs in
+    for the config value ``name``: ``auto`` falls back to fp32 where the machine's choice is not
+    supported; an explicit unsupported value is refused naming ``who`` and what it supports."""
+    resolved = Precision.resolve(name, device)
+    if resolved.name in supported:
+        return resolved
+    if name == "auto" and "fp32" in supported:
+        return Precision("fp32", device.type)
+    raise ValueError(
+        f"precision={name}: {who} computes in {', '.join(supported)} only; use precision="
+        + (" or ".join(dict.fromkeys([*supported, "auto"])))
+    )

@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import re
-from typing import Any, Callable, Dict, Generic, Iterator, List, Optional, Type, TypeVar
+from typing import Any, Callable, Dict, Generic, Iterator, List, Optional, Tuple, Type, TypeVar
 
 from hydra.core.config_store import ConfigStore
 
@@ -39,13 +39,27 @@ class Registry(Generic[T]):
         multi: the group is a set (sensors, metrics, aux losses): several options are selected
             at once (``sensors=[rgb,depth]``) and each lands under its own key
             (``cfg.sensors.rgb``, ``cfg.sensors.depth``).
+        contract: what a registered class must hold beyond ``base``: ``f(cls)`` returns what it
+            lacks (one line) or ``None``; a class that lacks something is refused at registration.
+        required: method names of ``base`` a registered class must override (``base``'s versions
+            raise ``NotImplementedError``); an ``abc`` base's abstract methods are required too.
     """
 
-    def __init__(self, kind: str, group: Optional[str] = None, base: Optional[type] = None, multi: bool = False):
+    def __init__(
+        self,
+        kind: str,
+        group: Optional[str] = None,
+        base: Optional[type] = None,
+        multi: bool = False,
+        contract: Optional[Callable[[type], Optional[str]]] = None,
+        required: Tuple[str, ...] = (),
+    ):
         self.kind = kind
         self.group = group
         self.base = base
         self.multi = multi
+        self.contract = contract
+        self.required = tuple(required)
         self._classes: Dict[str, Type[T]] = {}
         self._configs: Dict[str, Optional[type]] = {}
 
@@ -73,6 +87,14 @@ class Registry(Generic[T]):
                 )
             if self.base is not None and not issubclass(cls, self.base):
                 raise RegistryError(f"{self.kind} {name!r}: {cls.__name__} must subclass {self.base.__name__}")
+            problem = self.contract(cls) if self.contract is not None else None
+            missing = [m for m in self.required if self.base is not None and getattr(cls, m) is getattr(self.base, m)]
+            missing += sorted(getattr(cls, "__abstractmethods__", ()))  # an abc base's abstract methods
+            if problem is None and missing:
+                methods = ", ".join(f"{m}()" for m in missing)
+                problem = f"it does not implement {methods} ({self.base.__name__}'s contract)"
+            if problem:
+                raise RegistryError(f"{self.kind} {name!r}: {cls.__module__}.{cls.__qualname__} is refused: {problem}")
             self._classes[name] = cls
             self._configs[name] = config
             cls.registry_name = name  # type: ignore[attr-defined]

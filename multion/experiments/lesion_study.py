@@ -58,7 +58,6 @@ def evaluate_under_lesion(
     """Play ``settings['num_episodes']`` episodes of ``settings['split']`` with the weights (a
     checkpoint or a weights file) under ``lesion``: ``rows``, ``summary``, ``legs``, ``breakdown``,
     ``steps``, ``precision``, ``agent``."""
-    from multion.core.precision import Precision
     from multion.sim.envs.env import make_vector_env
     from multion.train.acting import PolicyActor, resolve_device
     from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
@@ -84,7 +83,7 @@ def evaluate_under_lesion(
         "legs": leg_success(rows, env.episodes[0].num_goals),
         "breakdown": found_breakdown(rows),
         "steps": int(sum(r["episode_length"] for r in rows)),
-        "precision": Precision.resolve(settings["precision"], dev).name,
+        "precision": policy.precision_in_use,
     }
 
 

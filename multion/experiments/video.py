@@ -171,7 +171,7 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     heads = torch.nn.ModuleDict()
     for key, aux_cfg in (train_cfg.get("loss", {}).get("aux") or {}).items():
         name = aux_cfg.get("name", key)
-        heads[key] = AUX_LOSSES.get(name)(AUX_LOSSES.make_config(name, aux_cfg), policy.hidden_size)
+        heads[key] = AUX_LOSSES.get(name)(AUX_LOSSES.make_config(name, aux_cfg), policy.feature_size)
     heads.load_state_dict(ckpt["aux"])
     heads.to(device).eval()
     oracle = env.task.oracle

@@ -114,4 +114,4 @@ class Metric:
         raise NotImplementedError
 
 
-METRICS: Registry = Registry("metric", group="metrics", base=Metric, multi=True)
+METRICS: Registry = Registry("metric", group="metrics", base=Metric, multi=True, required=("compute",))

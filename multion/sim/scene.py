@@ -205,7 +205,7 @@ class SceneSource:
 
 from multion.core.registry import Registry  # noqa: E402  (registry instance beside its base)
 
-SCENE_SOURCES: Registry = Registry("scene source", group="scene", base=SceneSource)
+SCENE_SOURCES: Registry = Registry("scene source", group="scene", base=SceneSource, required=("scene_ids", "load"))
 
 
 def build_scene_source(cfg: Any) -> "SceneSource":

@@ -82,7 +82,7 @@ class Sensor:
         raise NotImplementedError
 
 
-SENSORS: Registry = Registry("sensor", group="sensors", base=Sensor, multi=True)
+SENSORS: Registry = Registry("sensor", group="sensors", base=Sensor, multi=True, required=("observation_space", "get"))
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:

@@ -39,7 +39,7 @@ from typing import Any, Dict, List, Optional
 
 import torch
 
-from multion.agents.policy import Policy, PolicyOutput, State
+from multion.agents.policy import Policy, PolicyOutput, State, StateSpec
 
 INTACT = "intact"
 MAP_LESIONS = ("map_off", "map_memoryless")
@@ -179,6 +179,16 @@ class MemoryWindowPolicy(Policy):
         self.window = int(window)
         self.required_sensors = tuple(inner.required_sensors)
         self.hidden_size = int(inner.hidden_size)
+        self.feature_size = int(inner.feature_size)
+        self.precision_in_use = inner.precision_in_use
+
+    def state_spec(self) -> Dict[str, StateSpec]:
+        # the K window states (K, B, H); the steps since the episode began, counted by forward
+        return {
+            **self.inner.state_spec(),
+            "window_states": StateSpec(batch_dim=1),
+            "window_length": StateSpec(batch_dim=0, reset="none"),
+        }
 
     def initial_state(self, batch_size: int, device: torch.device = torch.device("cpu")) -> State:
         state = dict(self.inner.initial_state(batch_size, device))

@@ -11,12 +11,11 @@ value) belong to the first step of the next rollout.  ``episode_start[t]`` marks
 the first observation of an episode (the policy then zeroes the env's state before step t);
 with auto-resetting envs ``episode_start[t + 1] == dones[t]``.
 
-Recurrent state and its batch dimension (one rule, documented in ``multion.agents.policy``):
-the batch of envs is on dim 0 of every state tensor, except GRU hidden states
-``(layers, B, H)`` which have it on dim 1.  ``state_batch_dim`` decides by name: a key that
-starts with ``"h"`` (``"h"``, ``"hidden"``, ``"h_gru"``) is a hidden state (dim 1), any other
-key has the batch on dim 0; a ``batch_dims`` mapping ``{key: dim}`` overrides the rule per key.
-The storage checks that the chosen dim has size ``num_envs`` and says so when it does not.
+Recurrent state and its batch dimension: the agent declares each state tensor's layout
+(``Policy.state_spec``: ``{key: StateSpec(batch_dim=...)}``, e.g. 1 for a GRU hidden state
+``(layers, B, H)``, 0 for a map ``(B, C, M, M)``); the storage is given that spec and indexes each
+tensor on its declared dim.  Nothing is inferred from a key's name: a state tensor without a
+declared layout is refused, and the storage checks that the declared dim has size ``num_envs``.
 """
 
 from __future__ import annotations
@@ -26,6 +25,9 @@ from typing import Dict, Iterator, Mapping, Optional, Tuple, Union
 import numpy as np
 import torch
 from gymnasium import spaces
+
+from multion.agents.policy import PolicyOutput, batch_dims
+from multion.losses.base import LossBatch
 
 Array = Union[np.ndarray, torch.Tensor]
 State = Dict[str, torch.Tensor]
@@ -97,16 +99,18 @@ def add_truncation_bootstrap(rewards: Array, truncated: Array, final_values: Arr
 
 
 # -- recurrent state helpers ----------------------------------------------------------------
-def state_batch_dim(key: str, batch_dims: Optional[Mapping[str, int]] = None) -> int:
-    """The dim holding the envs in state tensor ``key`` (see the module docstring)."""
-    if batch_dims is not None and key in batch_dims:
-        return int(batch_dims[key])
-    return 1 if key.startswith("h") else 0
+def state_batch_dim(key: str, batch_dims: Mapping[str, int]) -> int:
+    """The dim holding the envs in state tensor ``key``, as its agent declared it (``batch_dims``:
+    ``{key: dim}``, from ``multion.agents.policy.batch_dims(agent.state_spec())``)."""
+    if key not in batch_dims:
+        raise ValueError(
+            f"state {key!r} has no declared layout (declared: {', '.join(sorted(batch_dims)) or 'none'}); "
+            "the agent's state_spec() must name every tensor its initial_state() returns"
+        )
+    return int(batch_dims[key])
 
 
-def select_state(
-    state: Mapping[str, torch.Tensor], envs: torch.Tensor, batch_dims: Optional[Mapping[str, int]] = None
-) -> State:
+def select_state(state: Mapping[str, torch.Tensor], envs: torch.Tensor, batch_dims: Mapping[str, int]) -> State:
     """The state of the envs ``envs`` (an index tensor), each entry indexed on its batch dim."""
     return {k: v.index_select(state_batch_dim(k, batch_dims), envs.to(v.device)) for k, v in state.items()}
 
@@ -170,8 +174,9 @@ class RolloutStorage:
         observation_space: the env's ``gymnasium.spaces.Dict`` (per-env spaces); each key gets
             a buffer (T + 1, N, *shape) of the space's dtype (uint8 images stay uint8).
         state: the policy's ``initial_state(num_envs)``; cloned, it is the state at t = 0.
+        state_spec: the policy's ``state_spec()`` (``{key: StateSpec}``, or ``{key: batch dim}``):
+            where each state tensor holds its envs.
         device: where the buffers live.
-        batch_dims: per-key override of the state batch-dim rule (``state_batch_dim``).
 
     Buffers: ``obs[k]`` (T+1, N, ...), ``actions`` (T, N) long, ``log_probs`` (T, N),
     ``values`` (T+1, N), ``rewards`` (T, N), ``dones`` (T, N) bool, ``episode_start``
@@ -184,8 +189,8 @@ class RolloutStorage:
         num_envs: int,
         observation_space: spaces.Dict,
         state: Mapping[str, torch.Tensor],
+        state_spec: Mapping[str, object],
         device: Union[str, torch.device] = "cpu",
-        batch_dims: Optional[Mapping[str, int]] = None,
     ):
         if num_steps < 1 or num_envs < 1:
             raise ValueError(f"num_steps and num_envs must be >= 1, got {num_steps} and {num_envs}")
@@ -193,7 +198,8 @@ class RolloutStorage:
         self.stats_fn = None
         """Optional ``f(advantages) -> (mean, std)`` for their normalisation (default: this rollout's)."""
         self.device = torch.device(device)
-        self.batch_dims = dict(batch_dims or {})
+        self.batch_dims = batch_dims(state_spec)
+        """``{state key: the dim holding the envs}``, from ``state_spec``."""
         T, N, dev = self.num_steps, self.num_envs, self.device
         self.obs: Dict[str, torch.Tensor] = {}
         for key, space in observation_space.spaces.items():
@@ -218,9 +224,8 @@ class RolloutStorage:
             dim = state_batch_dim(k, self.batch_dims)
             if v.dim() <= dim or v.shape[dim] != self.num_envs:
                 raise ValueError(
-                    f"state {k!r} of shape {tuple(v.shape)} should hold {self.num_envs} envs on dim {dim} "
-                    f"(keys starting with 'h' are GRU hidden states (layers, B, H) with the batch on dim 1, "
-                    f"others have it on dim 0; pass batch_dims={{{k!r}: d}} to override)"
+                    f"state {k!r} of shape {tuple(v.shape)} should hold {self.num_envs} envs on dim {dim}, "
+                    "the batch_dim its agent's state_spec() declares"
                 )
             new[k] = v.detach().to(self.device).clone()
         self.initial_state = new
@@ -324,7 +329,7 @@ class RolloutStorage:
         a dict: ``obs`` {k: (T, B, ...)}, ``state`` (those envs' state at t = 0),
         ``episode_start`` (T, B), ``actions``, ``old_log_probs``, ``old_values``,
         ``advantages`` (normalised over the whole rollout unless ``normalize_advantage=False``),
-        ``returns`` (all (T, B)) and
+        ``returns``, ``rewards``, ``dones`` (all (T, B)) and
         ``env_indices`` (B,).
         """
         if num_minibatches < 1 or self.num_envs % num_minibatches != 0:
@@ -343,6 +348,8 @@ class RolloutStorage:
                 "state": select_state(self.initial_state, idx, self.batch_dims),
                 "episode_start": self.episode_start[:T].index_select(1, idx),
                 "actions": self.actions.index_select(1, idx),
+                "rewards": self.rewards.index_select(1, idx),
+                "dones": self.dones.index_select(1, idx),
                 "old_log_probs": self.log_probs.index_select(1, idx),
                 "old_values": self.values[:T].index_select(1, idx),
                 "advantages": advantages.index_select(1, idx),
@@ -393,3 +400,23 @@ class RolloutStorage:
             )
         self._set_state(state)
         self.advantages = self.returns = None
+
+
+def loss_batch(mb: Mapping[str, object], out: PolicyOutput, clip: float) -> LossBatch:
+    """The ``LossBatch`` of a minibatch (``recurrent_minibatches``' dict) and the policy's output on
+    it: what the RL loss and the auxiliary losses receive."""
+    return LossBatch(
+        obs=mb["obs"],  # type: ignore[arg-type]
+        logits=out.logits,
+        values=out.value,
+        features=out.features,
+        actions=mb["actions"],  # type: ignore[arg-type]
+        old_log_probs=mb["old_log_probs"],  # type: ignore[arg-type]
+        old_values=mb["old_values"],  # type: ignore[arg-type]
+        advantages=mb["advantages"],  # type: ignore[arg-type]
+        returns=mb["returns"],  # type: ignore[arg-type]
+        rewards=mb["rewards"],  # type: ignore[arg-type]
+        dones=mb["dones"],  # type: ignore[arg-type]
+        episode_start=mb["episode_start"],  # type: ignore[arg-type]
+        clip=float(clip),
+    )

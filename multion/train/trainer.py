@@ -41,7 +41,7 @@ from multion.agents.build import build_agent
 from multion.agents.gru import resolve_gru_impl
 from multion.core.build import check_required_sensors
 from multion.core.files import DiskFullError
-from multion.core.precision import Precision
+from multion.core.precision import precision_for
 from multion.core.registry import config_to_dict
 from multion.train import distributed
 from multion.train.acting import resolve_device
@@ -49,7 +49,7 @@ from multion.train.checkpoint import acquire_checkpoint_lock, release_checkpoint
 from multion.train.config import TrainConfig, planned_env_steps
 from multion.train.distributed import RANK_SEED_STRIDE, rank_env_config, share_of_cores
 from multion.train.gradients import minibatch_gradient, sum_terms
-from multion.train.rollout import add_truncation_bootstrap, linear_decay
+from multion.train.rollout import add_truncation_bootstrap, linear_decay, loss_batch
 from multion.train.stops import StopSignals, TrainingStopped
 from multion.train.tracking import TrackingStoreError
 from multion.train.trainer_state import restore_trainer, run_parts, save_trainer_checkpoint, seed_everything
@@ -123,10 +123,13 @@ class Trainer:
         )
         sensors = list(self.env.single_observation_space.spaces)
         self.agent = build_agent(cfg.agent, self.env.single_observation_space, self.env.camera).to(self.device)
-        self.precision = Precision.resolve(cfg.precision, self.device)
-        """The conv encoders' precision on this machine (a runtime fact: the config keeps ``auto``)."""
+        self.precision = precision_for(
+            cfg.precision, self.device, tuple(self.agent.supported_precisions), f"agent {self.agent_name!r}"
+        )
+        """The agent's precision on this machine (a runtime fact: the config keeps ``auto``)."""
         self.agent.set_precision(self.precision)
-        self.agent.gru_impl = resolve_gru_impl(cfg.gru_impl, self.device.type)
+        self.agent.precision_in_use = self.precision.name
+        self.agent.set_gru_impl(resolve_gru_impl(cfg.gru_impl, self.device.type))
         rl = config_to_dict(cfg.loss.rl) or {"name": "ppo"}
         self.rl_loss = RL_LOSSES.get(rl["name"])(RL_LOSSES.make_config(rl["name"], rl)).to(self.device)
         self.aux_losses = torch.nn.ModuleDict()
@@ -134,7 +137,9 @@ class Trainer:
             cls = AUX_LOSSES.get(aux_cfg.get("name", key))
             check_required_sensors("auxiliary loss", key, cls.required_sensors, sensors)
             self.aux_losses[key] = cls(
-                AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg), self.agent.hidden_size
+                AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg),
+                self.agent.feature_size,
+                int(self.env.single_action_space.n),
             )
             self.aux_losses[key].check_observation_space(self.env.single_observation_space, f"loss.aux.{key}")
         self.init_info: Optional[Dict[str, Any]] = None  # what init_from loaded (weights only)
@@ -158,6 +163,7 @@ class Trainer:
             self.num_envs,
             self.env.single_observation_space,
             self.agent.initial_state(self.num_envs, self.device),
+            state_spec=self.agent.state_spec(),
             device=self.device,
         )
         if self.dist.enabled and self.ppo.normalize_advantage:  # normalised over all ranks' rollouts
@@ -267,24 +273,13 @@ class Trainer:
         from multion.losses import weight_at
 
         out = self.agent(mb["obs"], mb["state"], mb["episode_start"])
-        T, B = out.value.shape
-        total, logs = self.rl_loss(
-            out.logits.reshape(T * B, -1),
-            out.value.reshape(-1),
-            mb["actions"].reshape(-1),
-            mb["old_log_probs"].reshape(-1),
-            mb["old_values"].reshape(-1),
-            mb["advantages"].reshape(-1),
-            mb["returns"].reshape(-1),
-            clip,
-        )
+        batch = loss_batch(mb, out, clip)
+        total, logs = self.rl_loss(batch)
         logs = {f"loss/{k}": float(v) for k, v in logs.items()}
         terms = {"ppo": total}
-        feats = out.features.reshape(T * B, -1)
-        flat_obs = {k: v.reshape(T * B, *v.shape[2:]) for k, v in mb["obs"].items()}
         for name, aux in self.aux_losses.items():
             w = weight_at(aux.weight, data_step, self.aux_until_step)
-            a_loss, a_logs = aux(feats, flat_obs)
+            a_loss, a_logs = aux(batch)
             if w > 0:
                 terms[f"aux/{name}"] = w * a_loss
             for k, v in a_logs.items():

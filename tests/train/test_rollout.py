@@ -8,7 +8,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from multion.agents.policy import Policy, PolicyOutput
+from multion.agents.policy import Policy, PolicyOutput, StateSpec
 from multion.train.rollout import (
     RolloutStorage,
     add_truncation_bootstrap,
@@ -149,13 +149,16 @@ def make_state(offset=0.0):
     env = torch.arange(N, dtype=torch.float32) + offset
     return {
         "hidden": env[None, :, None].expand(L, N, H).clone(),  # GRU hidden: batch on dim 1
-        "map": env[:, None, None].expand(N, 2, 2).clone(),  # anything else: batch on dim 0
+        "map": env[:, None, None].expand(N, 2, 2).clone(),  # a map: batch on dim 0
     }
+
+
+SPEC = {"hidden": StateSpec(batch_dim=1), "map": StateSpec(batch_dim=0)}
 
 
 def filled_storage(seed=0):
     rng = np.random.default_rng(seed)
-    st = RolloutStorage(T, N, SPACE, make_state())
+    st = RolloutStorage(T, N, SPACE, make_state(), SPEC)
     st.set_first(make_obs(0), np.ones(N, bool))
     for t in range(T):
         dones = rng.random(N) < 0.3
@@ -269,7 +272,7 @@ def test_indivisible_minibatches_and_missing_compute_are_errors():
     st = filled_storage()
     with pytest.raises(ValueError, match=r"num_envs \(6\).*num_minibatches \(4\)"):
         next(st.recurrent_minibatches(4))
-    fresh = RolloutStorage(T, N, SPACE, make_state())
+    fresh = RolloutStorage(T, N, SPACE, make_state(), SPEC)
     with pytest.raises(RuntimeError, match="compute"):
         next(fresh.recurrent_minibatches(2))
 
@@ -286,15 +289,19 @@ def test_after_update_carries_last_obs_and_state():
 
 def test_state_is_copied_and_batch_dims_checked():
     state = make_state()
-    st = RolloutStorage(T, N, SPACE, state)
+    st = RolloutStorage(T, N, SPACE, state, SPEC)
     state["hidden"].fill_(-1)  # the storage keeps its own copy
     assert torch.all(st.initial_state["hidden"][:, 1] == 1)
-    assert state_batch_dim("hidden") == 1 and state_batch_dim("h") == 1 and state_batch_dim("map") == 0
-    assert state_batch_dim("heading_map", {"heading_map": 0}) == 0
-    with pytest.raises(ValueError, match="'map'.*dim 0"):
-        RolloutStorage(T, N, SPACE, {"map": torch.zeros(2, N)})
-    # an override puts the batch where the policy says
-    st = RolloutStorage(T, N, SPACE, {"map": torch.arange(N).float()[None].expand(2, N)}, batch_dims={"map": 1})
+    assert st.batch_dims == {"hidden": 1, "map": 0}
+    # the declared dim, whatever the name: a "history" (B, 16) is cut on dim 0, a (16, B) "h" on dim 1
+    assert state_batch_dim("history", {"history": 0}) == 0 and state_batch_dim("h", {"h": 1}) == 1
+    with pytest.raises(ValueError, match="'map'.*on dim 0, the batch_dim its agent's state_spec"):
+        RolloutStorage(T, N, SPACE, {"map": torch.zeros(2, N)}, {"map": StateSpec(0)})
+    with pytest.raises(ValueError, match="state 'extra' has no declared layout"):
+        RolloutStorage(T, N, SPACE, {"extra": torch.zeros(N)}, {"map": StateSpec(0)})
+    st = RolloutStorage(T, N, SPACE, {"history": torch.arange(N).float()[:, None].expand(N, 16)}, {"history": 0})
+    assert select_state(st.initial_state, torch.tensor([3]), st.batch_dims)["history"].tolist() == [[3.0] * 16]
+    st = RolloutStorage(T, N, SPACE, {"map": torch.arange(N).float()[None].expand(2, N)}, {"map": StateSpec(1)})
     assert select_state(st.initial_state, torch.tensor([3]), st.batch_dims)["map"].tolist() == [[3.0], [3.0]]
 
 
@@ -302,7 +309,7 @@ def test_state_is_copied_and_batch_dims_checked():
 class ToyGruPolicy(Policy):
     """GRU over a tiny encoding + a dim-0 step counter state; follows the Policy interface."""
 
-    hidden_size = 8
+    feature_size = 8
 
     def __init__(self):
         super().__init__()
@@ -313,6 +320,9 @@ class ToyGruPolicy(Policy):
 
     def initial_state(self, batch_size, device=torch.device("cpu")):
         return {"hidden": torch.zeros(1, batch_size, 8, device=device), "steps": torch.zeros(batch_size, device=device)}
+
+    def state_spec(self):
+        return {"hidden": StateSpec(batch_dim=1), "steps": StateSpec(batch_dim=0)}
 
     def forward(self, obs, state, episode_start):
         h, steps = state["hidden"], state["steps"]
@@ -332,7 +342,7 @@ def test_replaying_minibatches_reproduces_the_acted_log_probs():
     rng = np.random.default_rng(0)
     policy = ToyGruPolicy()
     state = policy.initial_state(N)
-    st = RolloutStorage(T, N, SPACE, state)
+    st = RolloutStorage(T, N, SPACE, state, policy.state_spec())
     obs = {k: v.copy() for k, v in make_obs(0).items()}
     obs["depth"] = rng.random((N, 4, 4, 1)).astype(np.float32)
     st.set_first(obs)
@@ -360,7 +370,7 @@ def test_state_dict_round_trip_restores_what_the_next_rollout_reads():
     st = filled_storage()
     st.after_update(make_state(offset=50.0))
     sd = st.state_dict()
-    other = RolloutStorage(T, N, SPACE, make_state())
+    other = RolloutStorage(T, N, SPACE, make_state(), SPEC)
     other.load_state_dict(sd)
     for k in SPACE.spaces:
         assert torch.equal(other.obs[k][0], st.obs[k][0]) and other.obs[k].dtype == st.obs[k].dtype

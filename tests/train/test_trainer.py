@@ -283,7 +283,9 @@ def test_bootstrap_truncated_adds_gamma_times_the_value_of_the_final_observation
                 }
                 with torch.no_grad():
                     value = on.agent(
-                        obs, select_state(states[t], torch.tensor([i])), torch.zeros(1, 1, dtype=torch.bool)
+                        obs,
+                        select_state(states[t], torch.tensor([i]), on.storage.batch_dims),
+                        torch.zeros(1, 1, dtype=torch.bool),
                     ).value
                 assert diff == pytest.approx(gamma * float(value), abs=1e-5)
                 cuts += 1

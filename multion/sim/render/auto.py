@@ -44,3 +44,7 @@ class AutoRenderer(Renderer):
         chosen = RENDERERS.config_class(name)
         keys = {f.name for f in fields(chosen)} - {"name"}
         return RENDERERS.get(name)(chosen(**{k: getattr(cfg, k) for k in keys}), scenes)
+
+    def render(self, *args, **kwargs):  # pragma: no cover - no AutoRenderer instance exists
+        """Never called: ``AutoRenderer(...)`` is the chosen backend's renderer, which renders."""
+        raise TypeError("AutoRenderer is a factory: AutoRenderer(cfg, scenes) returns the chosen backend's renderer")

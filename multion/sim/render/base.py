@@ -104,4 +104,4 @@ class Renderer:
         raise NotImplementedError
 
 
-RENDERERS: Registry = Registry("renderer", group="renderer", base=Renderer)
+RENDERERS: Registry = Registry("renderer", group="renderer", base=Renderer, required=("render",))
