@@ -12,13 +12,24 @@ from multion.losses.aux import (
     ObservedLoss,
     ObservedLossConfig,
 )
-from multion.losses.base import AUX_LOSSES, RL_LOSSES, AuxLoss, label_vector, masked_cross_entropy, weight_at
+from multion.losses.base import (
+    AUX_LOSSES,
+    RL_LOSSES,
+    AuxLoss,
+    LossBatch,
+    RLLoss,
+    label_vector,
+    masked_cross_entropy,
+    weight_at,
+)
 from multion.losses.ppo import PpoLoss, PpoLossConfig
 
 __all__ = [
     "AUX_LOSSES",
     "RL_LOSSES",
     "AuxLoss",
+    "LossBatch",
+    "RLLoss",
     "weight_at",
     "label_vector",
     "masked_cross_entropy",

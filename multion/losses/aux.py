@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from multion.losses.base import AUX_LOSSES, AuxLoss, Logs, label_vector, masked_cross_entropy
+from multion.losses.base import AUX_LOSSES, AuxLoss, Logs, LossBatch, label_vector, masked_cross_entropy
 
 __all__ = [
     "ObservedLoss",
@@ -52,12 +52,12 @@ class _LinearHeadLoss(AuxLoss):
     only_observed: bool = True
     """Count only steps whose label is >= 0 (the target has been observed)."""
 
-    def __init__(self, cfg, hidden_size: int):
-        super().__init__(cfg, hidden_size)
+    def __init__(self, cfg, feature_size: int, num_actions: int = 4):
+        super().__init__(cfg, feature_size, num_actions)
         init = getattr(cfg, "init", "orthogonal")
         if init not in HEAD_INITS:
             raise ValueError(f"loss.aux.{self.uuid}.init={init!r} is invalid: valid: {', '.join(HEAD_INITS)}")
-        self.head = nn.Linear(self.hidden_size, self.num_classes)
+        self.head = nn.Linear(self.feature_size, self.num_classes)
         if init == "orthogonal":  # the reference's heads: orthogonal weight (gain 1), zero bias
             nn.init.orthogonal_(self.head.weight)
             nn.init.zeros_(self.head.bias)
@@ -79,7 +79,11 @@ class _LinearHeadLoss(AuxLoss):
                 f"{classes} classes (labels 0..{classes - 1}); set {key}.num_bins={classes}"
             )
 
-    def forward(self, features: torch.Tensor, obs: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Logs]:
+    def forward(self, batch: LossBatch) -> Tuple[torch.Tensor, Logs]:
+        return self.head_loss(batch.flat_features, batch.flat_obs)
+
+    def head_loss(self, features: torch.Tensor, obs: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Logs]:
+        """The loss on M steps: ``features`` (M, F), ``obs`` {key: (M, ...)}."""
         labels = label_vector(obs, self.label_key, features.shape[0])
         mask = labels >= 0 if self.only_observed else None
         return masked_cross_entropy(self.head(features), labels, mask)

@@ -18,9 +18,8 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 import torch
-from torch import nn
 
-from multion.losses.base import RL_LOSSES, Logs
+from multion.losses.base import RL_LOSSES, Logs, LossBatch, RLLoss
 
 
 @dataclass
@@ -37,14 +36,27 @@ class PpoLossConfig:
 
 
 @RL_LOSSES.register("ppo", PpoLossConfig)
-class PpoLoss(nn.Module):
-    """PPO's clipped surrogate + clipped value loss + entropy bonus on M flattened steps."""
+class PpoLoss(RLLoss):
+    """PPO's clipped surrogate + clipped value loss + entropy bonus on a batch's T * B steps."""
 
     def __init__(self, cfg: Optional[PpoLossConfig] = None):
-        super().__init__()
-        self.cfg = cfg if cfg is not None else PpoLossConfig()
+        super().__init__(cfg if cfg is not None else PpoLossConfig())
 
-    def forward(
+    def forward(self, batch: LossBatch) -> Tuple[torch.Tensor, Logs]:
+        """The objective on ``batch`` at its clip range (``objective`` on its flattened steps)."""
+        f = batch.flat
+        return self.objective(
+            f(batch.logits),
+            f(batch.values),
+            f(batch.actions),
+            f(batch.old_log_probs),
+            f(batch.old_values),
+            f(batch.advantages),
+            f(batch.returns),
+            batch.clip,
+        )
+
+    def objective(
         self,
         logits: torch.Tensor,
         values: torch.Tensor,

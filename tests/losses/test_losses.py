@@ -16,6 +16,7 @@ from multion.losses import (
     AuxLoss,
     DirectionLoss,
     DistanceLoss,
+    LossBatch,
     ObservedLoss,
     PpoLoss,
     PpoLossConfig,
@@ -37,7 +38,7 @@ def test_ppo_ratio_one_zero_advantage_gives_zero_policy_loss():
     actions = torch.randint(0, 4, (6,))
     logp = torch.distributions.Categorical(logits=logits).log_prob(actions)
     values = torch.randn(6)
-    loss, logs = ppo()(logits, values, actions, logp, values, torch.zeros(6), values, clip=0.2)
+    loss, logs = ppo().objective(logits, values, actions, logp, values, torch.zeros(6), values, clip=0.2)
     assert logs["policy_loss"] == pytest.approx(0.0, abs=1e-7)
     assert logs["value_loss"] == pytest.approx(0.0, abs=1e-7)  # returns == values
     assert logs["approx_kl"] == pytest.approx(0.0, abs=1e-7)
@@ -63,7 +64,9 @@ def test_ppo_clipped_surrogate_hand_computed():
     actions = torch.tensor([0, 1, 0, 1])
     old_logp = math.log(0.5) - torch.log(ratios)
     values = torch.zeros(4)
-    loss, logs = ppo(entropy_coef=0.0, value_coef=0.0)(logits, values, actions, old_logp, values, adv, values, clip=0.2)
+    loss, logs = ppo(entropy_coef=0.0, value_coef=0.0).objective(
+        logits, values, actions, old_logp, values, adv, values, clip=0.2
+    )
     assert logs["policy_loss"] == pytest.approx(0.05, abs=1e-6)
     assert logs["clip_fraction"] == pytest.approx(0.75)
     kl = [r - 1 - math.log(r) for r in (1.5, 0.5, 1.1, 0.5)]
@@ -81,9 +84,13 @@ def test_ppo_clip_argument_overrides_config():
     old_logp = torch.tensor([math.log(0.5) - math.log(1.5)])
     z, adv = torch.zeros(1), torch.ones(1)
     loss_fn = ppo(entropy_coef=0.0)
-    assert loss_fn(logits, z, actions, old_logp, z, adv, z, clip=0.2)[1]["policy_loss"] == pytest.approx(-1.2, abs=1e-6)
-    assert loss_fn(logits, z, actions, old_logp, z, adv, z, clip=0.6)[1]["policy_loss"] == pytest.approx(-1.5, abs=1e-6)
-    assert loss_fn(logits, z, actions, old_logp, z, adv, z)[1]["policy_loss"] == pytest.approx(-1.2, abs=1e-6)
+    assert loss_fn.objective(logits, z, actions, old_logp, z, adv, z, clip=0.2)[1]["policy_loss"] == pytest.approx(
+        -1.2, abs=1e-6
+    )
+    assert loss_fn.objective(logits, z, actions, old_logp, z, adv, z, clip=0.6)[1]["policy_loss"] == pytest.approx(
+        -1.5, abs=1e-6
+    )
+    assert loss_fn.objective(logits, z, actions, old_logp, z, adv, z)[1]["policy_loss"] == pytest.approx(-1.2, abs=1e-6)
 
 
 def test_ppo_value_clipping_hand_computed():
@@ -96,14 +103,14 @@ def test_ppo_value_clipping_hand_computed():
     logits, actions, logp = torch.zeros(2, 3), torch.tensor([0, 1]), torch.full((2,), -math.log(3))
     old_v, new_v, ret = torch.tensor([1.0, 1.0]), torch.tensor([2.0, 1.1], requires_grad=True), torch.tensor([3.0, 0.0])
     adv = torch.zeros(2)
-    loss, logs = ppo(entropy_coef=0.0)(logits, new_v, actions, logp, old_v, adv, ret, clip=0.2)
+    loss, logs = ppo(entropy_coef=0.0).objective(logits, new_v, actions, logp, old_v, adv, ret, clip=0.2)
     assert logs["value_loss"] == pytest.approx(1.1125, abs=1e-6)
     assert loss.item() == pytest.approx(0.5 * 1.1125, abs=1e-6)
     loss.backward()
     # sample 0's clipped branch wins and is flat in V: no gradient; sample 1: 0.5 * 0.5 * 2 * 1.1 / 2
     assert new_v.grad[0].item() == 0.0
     assert new_v.grad[1].item() == pytest.approx(0.5 * 0.5 * 2 * 1.1 / 2, abs=1e-6)
-    _, logs = ppo(clip_value_loss=False)(logits, new_v, actions, logp, old_v, adv, ret, clip=0.2)
+    _, logs = ppo(clip_value_loss=False).objective(logits, new_v, actions, logp, old_v, adv, ret, clip=0.2)
     assert logs["value_loss"] == pytest.approx(0.5525, abs=1e-6)
 
 
@@ -112,7 +119,7 @@ def test_ppo_entropy_of_uniform_logits_and_total():
     logits, actions = torch.zeros(3, A), torch.tensor([0, 2, 4])
     logp = torch.full((3,), -math.log(A))
     v, ret = torch.zeros(3), torch.tensor([1.0, -1.0, 2.0])
-    loss, logs = ppo()(logits, v, actions, logp, v, torch.zeros(3), ret, clip=0.2)
+    loss, logs = ppo().objective(logits, v, actions, logp, v, torch.zeros(3), ret, clip=0.2)
     assert logs["entropy"] == pytest.approx(math.log(A), abs=1e-6)
     # value loss: V unchanged so clipping is inactive: 0.5 * mean(1, 1, 4) = 1.0
     assert logs["value_loss"] == pytest.approx(1.0, abs=1e-6)
@@ -132,7 +139,7 @@ H = 8
 
 
 def build(name, **overrides):
-    return AUX_LOSSES.build(name, AUX_LOSSES.make_config(name, overrides), H)
+    return AUX_LOSSES.build(name, AUX_LOSSES.make_config(name, overrides), H, 4)
 
 
 @pytest.mark.parametrize(
@@ -149,14 +156,14 @@ def test_direction_distance_count_only_observed_steps(name, cls, key, classes):
     labels = torch.tensor([[3], [-1], [7], [-1], [0], [11]])
     observed = labels.reshape(-1) >= 0
     feats = torch.randn(6, H, requires_grad=True)
-    loss, logs = loss_fn(feats, {key: labels})
+    loss, logs = loss_fn.head_loss(feats, {key: labels})
     expected = nn.functional.cross_entropy(loss_fn.head(feats[observed]), labels.reshape(-1)[observed])
     assert loss.item() == pytest.approx(expected.item(), abs=1e-6)
     assert logs["count"] == 4 and logs["loss"] == pytest.approx(loss.item())
     # Changing the unobserved steps' features (hence their logits) does not change the loss ...
     feats2 = feats.detach().clone()
     feats2[~observed] = 100 * torch.randn(2, H)
-    assert loss_fn(feats2, {key: labels})[0].item() == pytest.approx(loss.item(), abs=1e-6)
+    assert loss_fn.head_loss(feats2, {key: labels})[0].item() == pytest.approx(loss.item(), abs=1e-6)
     # ... and they get no gradient.
     loss.backward()
     assert torch.all(feats.grad[~observed] == 0) and torch.all(feats.grad[observed].abs().sum(-1) > 0)
@@ -169,7 +176,7 @@ def test_accuracy_on_counted_steps():
         loss_fn.head.bias.zero_()
         loss_fn.head.bias[3] = 1.0  # argmax is always class 3
     labels = torch.tensor([3, 3, 5, -1, -1])  # counted: 3, 3, 5 -> 2 right of 3
-    _, logs = loss_fn(torch.randn(5, H), {"direction_label": labels})
+    _, logs = loss_fn.head_loss(torch.randn(5, H), {"direction_label": labels})
     assert logs["accuracy"] == pytest.approx(2 / 3) and logs["count"] == 3
     # the unobserved steps would be "wrong" if they counted, and would be 2/5
 
@@ -181,7 +188,7 @@ def test_observed_counts_every_step():
         loss_fn.head.weight.zero_()
         loss_fn.head.bias.copy_(torch.tensor([0.0, 1.0]))  # always predicts "observed"
     labels = torch.tensor([[0], [1], [1], [0]])
-    loss, logs = loss_fn(torch.randn(4, H), {"observed_label": labels})
+    loss, logs = loss_fn.head_loss(torch.randn(4, H), {"observed_label": labels})
     assert logs["count"] == 4 and logs["accuracy"] == pytest.approx(0.5)
     # CE with logits (0, 1): -log softmax = log(1 + e) - 1 for class 1, log(1 + e) for class 0
     expected = math.log(1 + math.e) - 0.5
@@ -192,7 +199,7 @@ def test_observed_counts_every_step():
 def test_all_unobserved_minibatch_gives_zero_with_working_backward(name, key):
     loss_fn = build(name)
     feats = torch.randn(5, H, requires_grad=True)
-    loss, logs = loss_fn(feats, {key: torch.full((5, 1), -1)})
+    loss, logs = loss_fn.head_loss(feats, {key: torch.full((5, 1), -1)})
     assert loss.item() == 0.0 and logs["count"] == 0 and logs["accuracy"] == 0.0
     assert loss.requires_grad
     (loss * loss_fn.weight).backward()
@@ -203,9 +210,9 @@ def test_all_unobserved_minibatch_gives_zero_with_working_backward(name, key):
 def test_label_out_of_range_and_missing_sensor_are_explained():
     loss_fn = build("direction", num_bins=4)
     with pytest.raises(ValueError, match="num_bins"):
-        loss_fn(torch.randn(2, H), {"direction_label": torch.tensor([1, 9])})
+        loss_fn.head_loss(torch.randn(2, H), {"direction_label": torch.tensor([1, 9])})
     with pytest.raises(KeyError, match="direction_label"):
-        loss_fn(torch.randn(2, H), {"distance_label": torch.tensor([1, 2])})
+        loss_fn.head_loss(torch.randn(2, H), {"distance_label": torch.tensor([1, 2])})
 
 
 @pytest.mark.parametrize("name,key,classes", [("direction", "direction_label", 12), ("distance", "distance_label", 36)])
@@ -237,7 +244,7 @@ def test_aux_heads_are_initialised_as_the_reference_or_as_torch(name):
     # The reference (habitat_baselines/rl/ppo/policy.py, fc_seen / fc_direction / fc_distance):
     # nn.init.orthogonal_ (gain 1) and a zero bias; init=torch keeps nn.Linear's own.
     def make(**over):
-        return AUX_LOSSES.build(name, AUX_LOSSES.make_config(name, over), 64)
+        return AUX_LOSSES.build(name, AUX_LOSSES.make_config(name, over), 64, 4)
 
     torch.manual_seed(0)
     assert make().cfg.init == "orthogonal"
@@ -284,27 +291,105 @@ class ToyProgressLoss(AuxLoss):
 
     required_sensors = ("progress_label",)
 
-    def __init__(self, cfg, hidden_size):
-        super().__init__(cfg, hidden_size)
-        self.head = nn.Linear(hidden_size, cfg.max_goals)
+    def __init__(self, cfg, feature_size, num_actions):
+        super().__init__(cfg, feature_size, num_actions)
+        self.head = nn.Linear(feature_size, cfg.max_goals)
 
-    def forward(self, features, obs):
-        labels = label_vector(obs, "progress_label", features.shape[0])
-        return masked_cross_entropy(self.head(features), labels)
+    def forward(self, batch):
+        labels = label_vector(batch.flat_obs, "progress_label", batch.num_steps * batch.num_envs)
+        return masked_cross_entropy(self.head(batch.flat_features), labels)
+
+
+def batch_of(features, obs, **over):
+    """A LossBatch around (T, B, F) ``features`` and (T, B, ...) ``obs`` (the rest zeros)."""
+    T, B = features.shape[:2]
+    z = torch.zeros(T, B)
+    fields = dict(
+        obs=obs,
+        logits=torch.zeros(T, B, 4),
+        values=z,
+        features=features,
+        actions=torch.zeros(T, B, dtype=torch.long),
+        old_log_probs=z,
+        old_values=z,
+        advantages=z,
+        returns=z,
+        rewards=z,
+        dones=torch.zeros(T, B, dtype=torch.bool),
+        episode_start=torch.zeros(T, B, dtype=torch.bool),
+        clip=0.2,
+    )
+    fields.update(over)
+    return LossBatch(**fields)
 
 
 def test_user_registered_aux_loss_trains():
     torch.manual_seed(0)
     loss_fn = build("test_toy_progress")
     assert isinstance(loss_fn, ToyProgressLoss) and loss_fn.weight == 0.1
-    feats = torch.randn(32, H)
-    labels = (feats[:, 0] > 0).long() + (feats[:, 1] > 0).long()  # learnable from the features
-    obs = {"progress_label": labels[:, None]}
+    feats = torch.randn(4, 8, H)
+    labels = (feats[..., 0] > 0).long() + (feats[..., 1] > 0).long()  # learnable from the features
+    batch = batch_of(feats, {"progress_label": labels[..., None]})
     opt = torch.optim.Adam(loss_fn.parameters(), lr=0.05)
-    first, _ = loss_fn(feats, obs)
+    first, _ = loss_fn(batch)
     for _ in range(100):
         opt.zero_grad()
-        loss, logs = loss_fn(feats, obs)
+        loss, logs = loss_fn(batch)
         (weight_at(loss_fn.weight, 0, None) * loss).backward()
         opt.step()
     assert loss.item() < 0.5 * first.item() and logs["count"] == 32 and logs["accuracy"] > 0.8
+
+
+# -- one batch for every loss: the numbers of the flat-step formulas ------------------------------
+def test_the_losses_on_a_batch_give_the_numbers_of_their_flat_formulas():
+    """A fixed (T, B) minibatch through ``forward(batch)`` gives exactly what the flat-step
+    formulas (``PpoLoss.objective``, ``head_loss``) give on its T * B steps in (T, B) order."""
+    g = torch.Generator().manual_seed(3)
+    T, B = 3, 4
+    logits = torch.randn(T, B, 4, generator=g)
+    values, old_values = torch.randn(T, B, generator=g), torch.randn(T, B, generator=g)
+    actions = torch.randint(0, 4, (T, B), generator=g)
+    old_logp = torch.log_softmax(torch.randn(T, B, 4, generator=g), -1).gather(-1, actions[..., None])[..., 0]
+    adv, ret = torch.randn(T, B, generator=g), torch.randn(T, B, generator=g)
+    feats = torch.randn(T, B, H, generator=g)
+    labels = torch.randint(-1, 12, (T, B, 1), generator=g)
+    batch = batch_of(
+        feats,
+        {"direction_label": labels},
+        logits=logits,
+        values=values,
+        actions=actions,
+        old_log_probs=old_logp,
+        old_values=old_values,
+        advantages=adv,
+        returns=ret,
+        clip=0.15,
+    )
+    p = ppo()
+    got, got_logs = p(batch)
+    f = lambda x: x.reshape(T * B, *x.shape[2:])  # noqa: E731
+    want, want_logs = p.objective(f(logits), f(values), f(actions), f(old_logp), f(old_values), f(adv), f(ret), 0.15)
+    assert got.item() == want.item() and got_logs == want_logs
+    d = build("direction")
+    got, got_logs = d(batch)
+    want, want_logs = d.head_loss(f(feats), {"direction_label": f(labels)})
+    assert got.item() == want.item() and got_logs == want_logs
+    assert batch.num_steps == T and batch.num_envs == B and batch.flat(feats).shape == (T * B, H)
+
+
+def test_a_loss_that_leaves_forward_out_is_refused_at_registration():
+    from multion.core.registry import RegistryError
+
+    class NoForward(AuxLoss):
+        pass
+
+    with pytest.raises(RegistryError, match=r"auxiliary loss 'test_no_forward': .*NoForward is refused: it does not "):
+        AUX_LOSSES.register("test_no_forward")(NoForward)
+    assert "test_no_forward" not in AUX_LOSSES
+
+    class NoObjective(torch.nn.Module):
+        def forward(self, batch):
+            return batch
+
+    with pytest.raises(RegistryError, match="rl loss 'test_bare_rl': NoObjective must subclass RLLoss"):
+        RL_LOSSES.register("test_bare_rl")(NoObjective)
