@@ -1,5 +1,5 @@
 """An auxiliary loss in one file: predict the agent's heading (12 bins of 30 degrees) from the
-GRU features, supervised by the ``compass`` sensor.
+policy's features, supervised by the ``compass`` sensor.
 
     PYTHONPATH=examples MULTION_PLUGINS=heading_loss multion train 'loss/aux=[direction,distance,observed,heading]'
 """
@@ -27,11 +27,11 @@ class HeadingLoss(AuxLoss):
 
     required_sensors = ("compass",)
 
-    def __init__(self, cfg, hidden_size):
-        super().__init__(cfg, hidden_size)
-        self.head = nn.Linear(hidden_size, cfg.num_bins)
+    def __init__(self, cfg, feature_size, num_actions):
+        super().__init__(cfg, feature_size, num_actions)
+        self.head = nn.Linear(feature_size, cfg.num_bins)
 
-    def forward(self, features, obs):
-        angle = obs["compass"].reshape(-1) % (2 * math.pi)  # [0, 2 pi)
+    def forward(self, batch):  # a LossBatch: (T, B) tensors; flat_*: (T * B, ...)
+        angle = batch.flat_obs["compass"].reshape(-1) % (2 * math.pi)  # [0, 2 pi)
         labels = (angle / (2 * math.pi) * self.cfg.num_bins).long().clamp(max=self.cfg.num_bins - 1)
-        return masked_cross_entropy(self.head(features), labels)  # (loss, {"loss", "accuracy", "count"})
+        return masked_cross_entropy(self.head(batch.flat_features), labels)  # (loss, {"loss", "accuracy", "count"})

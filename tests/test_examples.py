@@ -54,6 +54,61 @@ def test_plugins_train_through_the_cli(tmp_path):
     assert any(k.startswith("heading.head") for k in ck["aux"]) and any(k.startswith("pose.") for k in ck["model"])
 
 
+def test_plugins_doc_shows_the_contract_examples_verbatim():
+    doc = (ROOT / "docs" / "plugins.md").read_text()
+    for name in ["frame_stack_agent.py", "inverse_dynamics_loss.py"]:
+        assert (EXAMPLES / name).read_text().strip() in doc, f"docs/plugins.md does not show examples/{name} as it is"
+
+
+def test_a_bare_policy_agent_and_an_action_conditioned_loss_train_and_evaluate(tmp_path):
+    """The agent inherits nothing of the built-ins (its state "history" is (B, K, E), envs on dim 0,
+    cut into 2 minibatches of 1 env), the loss reads actions and episode starts."""
+    plugins = {"PYTHONPATH": str(EXAMPLES), "MULTION_PLUGINS": "frame_stack_agent,inverse_dynamics_loss"}
+    small = [o for o in TINY if not o.startswith(("ppo.num_minibatches", "agent.hidden_size"))]
+    p = run_multion(
+        [
+            "train",
+            *small,
+            "agent=frame_stack",
+            "agent.frames=3",
+            "ppo.num_minibatches=2",
+            "loss/aux=[inverse_dynamics,observed]",
+            f"checkpoint_dir={tmp_path / 'ck'}",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        tmp_path,
+        ok=True,
+        timeout=600,
+        env=plugins,
+    )
+    assert "trained 8 env steps in 1 updates" in p.stdout
+    import torch
+
+    ck = torch.load(tmp_path / "ck" / "latest.pt", weights_only=False)
+    assert ck["agent_name"] == "frame_stack" and tuple(ck["storage"]["initial_state"]["history"].shape) == (2, 3, 64)
+    assert any(k.startswith("inverse_dynamics.head") for k in ck["aux"])
+    e = run_multion(
+        [
+            "eval",
+            f"checkpoint={tmp_path / 'ck' / 'latest.pt'}",
+            "dataset.num_episodes=2",
+            "num_envs=1",
+            "progress=false",
+            f"out={tmp_path / 'e.json'}",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        tmp_path,
+        ok=True,
+        timeout=600,
+        env=plugins,
+    )
+    assert "| frame_stack" in e.stdout
+    import json
+
+    played = json.loads((tmp_path / "e.json").read_text())
+    assert played["config"]["agent"]["name"] == "frame_stack" and len(played["episodes"]) == 2
+
+
 def test_unknown_plugin_module_is_named(tmp_path):
     p = run_multion(["train", "--cfg", "job"], tmp_path, timeout=300, env={"MULTION_PLUGINS": "no_such_plugin_module"})
     assert p.returncode != 0 and "no_such_plugin_module" in (p.stdout + p.stderr)
