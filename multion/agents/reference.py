@@ -68,8 +68,8 @@ class ShortestPathFollower(ReferenceAgent):
     def act(self, observations, task) -> np.ndarray:
         sim = task.sim
         n = task.num_envs
-        step = sim.nav_cfg.forward_step
-        turn = np.deg2rad(sim.nav_cfg.turn_angle)
+        step = sim.navigation.forward_step
+        turn = np.deg2rad(sim.navigation.turn_angle)
         m = int(round(2 * np.pi / turn))
         offsets = np.arange(m) - (np.arange(m) > m // 2) * m  # 0, 1, ..., -2, -1 turns
         actions = np.full(n, int(Action.FORWARD))

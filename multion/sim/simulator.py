@@ -33,16 +33,22 @@ class Action(IntEnum):
 
 
 class SimulatorBase(abc.ABC):
-    """The interface of the simulator plugins (``SIMULATORS``): N agents in scenes, their motion,
-    their sensors and one batched render per step.  The task (``multion.sim.task.multi_on``) drives a
-    simulator through these methods and attributes only; another backend (a habitat-sim adapter,
-    say) is one module that implements them, with one ``@SIMULATORS.register(name, Config)``,
-    picked by ``simulator=<name>``.
+    """The contract of the simulator plugins (``SIMULATORS``): N agents in scenes, their motion,
+    their sensors and their observations.  The env, the task (``multion.sim.task.multi_on``), the
+    reference agents and the tools drive a simulator through these methods and attributes only;
+    another backend (a habitat-sim adapter, a grid world: ``examples/grid_world_simulator.py``) is
+    one module that implements them, with one ``@SIMULATORS.register(name, Config)``, picked by
+    ``simulator=<name>``.  A class that leaves an abstract method out is refused when registered.
 
-    Attributes a simulator holds (the task reads them; the arrays are updated in place):
+    Built by the env with ``build`` (by default ``cls(scenes, num_envs, navigation=..., renderer=...,
+    sensors=..., navgrids=..., oracle=..., cfg=...)``; override ``build`` for another constructor).
+
+    Attributes a simulator holds (read by the task and the tools; the arrays are updated in place):
         scenes: the scenes the envs may live in (``Scene``).
         navgrids: one ``NavGrid`` per scene (the task's geodesic distances and episode checks).
+        navigation: the ``NavigationConfig`` (forward step, turn angle, agent radius).
         num_envs: N.
+        scene_index: (N,) int64, the scene each env is in (an index into ``scenes``).
         positions: (N, 3) float64 agent positions (y: the floor).
         headings: (N,) float64 yaw in radians.
         sensors: the configured sensors by name (``Sensor``).
@@ -50,10 +56,45 @@ class SimulatorBase(abc.ABC):
 
     scenes: List[Scene]
     navgrids: List[NavGrid]
+    navigation: NavigationConfig
     num_envs: int
+    scene_index: np.ndarray
     positions: np.ndarray
     headings: np.ndarray
     sensors: Dict[str, Any]
+
+    @classmethod
+    def build(
+        cls,
+        scenes: Sequence[Scene],
+        num_envs: int,
+        *,
+        navigation: NavigationConfig,
+        renderer: Any,
+        sensors: Any,
+        navgrids: Optional[Sequence[NavGrid]],
+        oracle: Any,
+        cfg: Any,
+    ) -> "SimulatorBase":
+        """The simulator of an env: ``scenes``, N envs, the env's typed ``navigation``, ``renderer``
+        and ``sensors`` configs (``SENSORS.typed_set``: build them with ``build_sensors``), prebuilt
+        ``navgrids`` (one per scene, or None), the ``OracleMapConfig`` the oracle sensors need (or
+        None) and the simulator's own registered config ``cfg``."""
+        return cls(
+            scenes,
+            num_envs,
+            navigation=navigation,
+            renderer=renderer,
+            sensors=sensors,
+            navgrids=navgrids,
+            oracle=oracle,
+            cfg=cfg,
+        )
+
+    def last_rgb(self) -> Optional[np.ndarray]:
+        """The (N, H, W, 3) uint8 colour images of the last ``observe`` (``None``: none rendered yet,
+        or a simulator without colour images); the single-env wrapper's ``render()``."""
+        return None
 
     @property
     @abc.abstractmethod
@@ -131,9 +172,9 @@ class Simulator(SimulatorBase):
         if not scenes:
             raise ValueError("Simulator needs at least one scene")
         self.scenes = list(scenes)
-        self.nav_cfg = navigation if navigation is not None else NavigationConfig()
+        self.navigation = navigation if navigation is not None else NavigationConfig()
         self.navgrids = (
-            list(navgrids) if navgrids is not None else [NavGrid.from_scene(s, self.nav_cfg) for s in self.scenes]
+            list(navgrids) if navgrids is not None else [NavGrid.from_scene(s, self.navigation) for s in self.scenes]
         )
         # no renderer config: "auto" (the heightmap renderer for scenes of boxes, open3d otherwise)
         rcfg = renderer if renderer is not None else RENDERERS.make_config("auto")
@@ -219,15 +260,18 @@ class Simulator(SimulatorBase):
             for s in np.unique(self.scene_index[fwd]):
                 idx = np.flatnonzero(fwd & (self.scene_index == s))
                 new, hit = self.navgrids[s].try_forward(
-                    self.positions[idx], self.headings[idx], self.nav_cfg.forward_step
+                    self.positions[idx], self.headings[idx], self.navigation.forward_step
                 )
                 self.positions[idx] = new
                 self.collided[idx] = hit
         turning = (a == Action.LEFT) | (a == Action.RIGHT)
         if turning.any():
             direction = np.where(a == Action.LEFT, 1.0, -1.0)
-            self.headings[turning] = turn(self.headings[turning], direction[turning], self.nav_cfg.turn_angle)
+            self.headings[turning] = turn(self.headings[turning], direction[turning], self.navigation.turn_angle)
         return self.collided.copy()
+
+    def last_rgb(self) -> Optional[np.ndarray]:
+        return None if self.last_render is None else self.last_render.rgb
 
     def render(self) -> RenderOutput:
         """Render all envs in one batched call."""

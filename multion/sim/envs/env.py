@@ -69,7 +69,7 @@ class MultiONVectorEnv(VectorEnv):
         self.episodes = list(episodes)
         self.num_envs = int(cfg.num_envs)
         self.oracle_cfg = cfg.oracle
-        self.sim = SIMULATORS.get(cfg.simulator.name)(
+        self.sim = SIMULATORS.get(cfg.simulator.name).build(
             scenes,
             self.num_envs,
             navigation=cfg.navigation,
@@ -245,8 +245,8 @@ class MultiONEnv(gymnasium.Env):
         return {k: v[0] for k, v in obs.items()}, float(reward[0]), bool(term[0]), bool(trunc[0]), info
 
     def render(self):
-        r = self.vec.sim.last_render
-        return None if r is None else r.rgb[0]
+        rgb = self.vec.sim.last_rgb()
+        return None if rgb is None else rgb[0]
 
 
 def make_vector_env(

@@ -35,7 +35,7 @@ from multion.sim.episodes.episode import Episode, leg_lengths
 from multion.sim.navigation import GeodesicField
 from multion.sim.scene import GOAL_CLASSES
 from multion.sim.sensors import TaskObservations
-from multion.sim.simulator import Action, Simulator
+from multion.sim.simulator import Action, SimulatorBase
 from multion.sim.task.oracle import OracleMapConfig, OracleMaps
 
 
@@ -74,7 +74,7 @@ class TaskConfig:
 
 
 class MultiONTask:
-    """Batched Multi-ON episodes on top of a ``Simulator``.
+    """Batched Multi-ON episodes on top of a simulator (any ``SimulatorBase``).
 
     Args:
         cfg: ``TaskConfig``.
@@ -83,7 +83,7 @@ class MultiONTask:
             them off (no oracle sensor may then be used).
     """
 
-    def __init__(self, cfg: TaskConfig, sim: Simulator, oracle_cfg: Optional[OracleMapConfig] = None):
+    def __init__(self, cfg: TaskConfig, sim: SimulatorBase, oracle_cfg: Optional[OracleMapConfig] = None):
         rewards = ("slack_reward", "success_reward", "distance_reward_scale")  # wrong_found_penalty: below
         require_finite(cfg, ("success_distance", *rewards), "task")
         if cfg.success_distance <= 0:
