@@ -60,6 +60,11 @@ COMMANDS: Dict[str, tuple] = {
         "compare",
         "paired comparison of evaluations on the same episodes: differences, 95 % CIs, McNemar p",
     ),
+    "report": (
+        "multion.cli.report_command",
+        "report",
+        "an evaluation as one offline HTML page: summary, episode table, paths, frames: multion report eval=<file>",
+    ),
     "lesion": (
         "multion.cli.analysis_commands",
         "lesion",

@@ -19,7 +19,7 @@ from multion.sim.episodes.dataset import DatasetConfig
 from multion.sim.navigation import NavigationConfig
 from multion.sim.task.multi_on import TaskConfig
 from multion.sim.task.oracle import OracleMapConfig
-from multion.train.config import TRAIN_RULES, TrainConfig
+from multion.train.config import TRAIN_RULES, LossConfig, TrainConfig
 
 
 @dataclass
@@ -114,6 +114,36 @@ class EvalCommandConfig(EnvSchema):
 
 
 @dataclass
+class ReportCommandConfig(EvalCommandConfig):
+    """``multion report eval=<file>``: an evaluation as one offline HTML page; with ``checkpoint`` it
+    replays the evaluation (or plays one, with the eval keys) for the paths and the frames."""
+
+    eval: Optional[str] = None
+    """An evaluation: a ``multion eval out=`` file or a job record (``record_dir=``); None: play
+    ``checkpoint`` with the eval keys (``dataset.*``, ``num_envs``, ``seed``, ...)."""
+    evals: List[str] = field(default_factory=list)
+    """Two evaluations of the same episodes, side by side (A, B), instead of ``eval``."""
+    checkpoints: List[Optional[str]] = field(default_factory=list)
+    """With ``evals``: the checkpoint (or weights file) that played each, to replay it (null: none)."""
+    out: str = "report.html"
+    """The page to write."""
+    eval_out: Optional[str] = None
+    """With ``checkpoint`` and no ``eval``: also write the evaluation played (as ``multion eval out=``)."""
+    frames: bool = True
+    """Keep frames (RGB, depth, target, action per step) of the chosen episodes of a replay."""
+    frames_per_outcome: int = 3
+    """Episodes whose frames are kept per way of ending (success, time limit, each wrong FOUND)."""
+    episodes: List[str] = field(default_factory=list)
+    """Episode ids (or ``scene|episode``) whose frames are kept as well."""
+    frame_height: int = 96
+    """Height in pixels of a kept frame (RGB and depth side by side)."""
+    jpeg_quality: int = 70
+    """JPEG quality of the frames (1..95)."""
+    title: Optional[str] = None
+    """The page's title; None: the agent (A vs B)."""
+
+
+@dataclass
 class CompareCommandConfig:
     """``multion compare 'evals=[a.json,b.json]'``: paired comparisons of evaluations on the same episodes."""
 
@@ -163,9 +193,26 @@ class LesionCommandConfig:
 
 
 @dataclass
+class LossSchema(LossConfig):
+    """``loss.*`` as the command line composes it: the RL and auxiliary losses as plain nodes (a
+    config group's option may be any plugin's dataclass), typed by ``TrainConfig.from_config``."""
+
+    rl: Any = None
+    aux: Dict[str, Any] = field(default_factory=dict)
+
+    def type_plugins(self) -> None:
+        pass
+
+
+@dataclass
 class TrainCommandConfig(EnvSchema, TrainConfig):
     """``multion train``: the world's keys (``EnvSchema``) and the training run's (``TrainConfig``,
-    owned by ``multion.train.config``: its defaults and rules are stated there)."""
+    owned by ``multion.train.config``: its defaults and rules are stated there). The plugin fields
+    are plain nodes here, which the config groups fill; ``TrainConfig.from_config`` types them."""
+
+    agent: Any = field(default_factory=lambda: {"name": "no_map"})
+    tracking: Any = field(default_factory=lambda: {"name": "none"})
+    loss: LossSchema = field(default_factory=LossSchema)
 
 
 @dataclass
@@ -296,6 +343,7 @@ ConfigStore.instance().store(name="episodes_schema", node=EpisodesCommandConfig)
 ConfigStore.instance().store(name="train_schema", node=TrainCommandConfig)
 ConfigStore.instance().store(name="eval_schema", node=EvalCommandConfig)
 ConfigStore.instance().store(name="compare_schema", node=CompareCommandConfig)
+ConfigStore.instance().store(name="report_schema", node=ReportCommandConfig)
 ConfigStore.instance().store(name="lesion_schema", node=LesionCommandConfig)
 
 
@@ -344,6 +392,15 @@ COMMAND_RULES = {
         ("train_fraction", "(0,1)"),
         ("device", "device"),
         ("precision", _PRECISION),
+    ],
+    "report": _ENV_RULES
+    + [
+        ("seed", "seed"),
+        ("device", "device"),
+        ("precision", _PRECISION),
+        ("frames_per_outcome", ">=0"),
+        ("frame_height", ">=1"),
+        ("jpeg_quality", ">=1"),
     ],
     "table": [("format", "format")],
     "plot": [("window", ">=1")],
@@ -436,6 +493,7 @@ OUTPUT_KEYS = {
     "probe": [("out", "file"), ("json_out", "file")],
     "table": [("out_dir", "folder")],
     "compare": [("out", "file")],
+    "report": [("out", "file"), ("eval_out", "file")],
     "lesion": [("out_dir", "folder")],
 }
 

@@ -41,7 +41,8 @@ def bins_to_crop_point(
     return c - y, c + x
 
 
-def _resize(img: np.ndarray, height: int) -> np.ndarray:
+def resize_to_height(img: np.ndarray, height: int) -> np.ndarray:
+    """``img`` scaled (nearest neighbour) to ``height`` pixels, its aspect kept."""
     from PIL import Image
 
     h, w = img.shape[:2]
@@ -49,7 +50,8 @@ def _resize(img: np.ndarray, height: int) -> np.ndarray:
     return np.asarray(Image.fromarray(img).resize((width, height), Image.NEAREST))
 
 
-def _depth_image(depth: np.ndarray) -> np.ndarray:
+def depth_image(depth: np.ndarray) -> np.ndarray:
+    """A depth sensor reading ((H, W) or (H, W, 1), normalised to [0, 1]) as a viridis RGB image."""
     import matplotlib
 
     d = np.clip(depth.reshape(depth.shape[:2]), 0.0, 1.0)
@@ -133,7 +135,7 @@ def compose(panels: Sequence[np.ndarray], text: str) -> np.ndarray:
     gap = np.full((PANEL, 4, 3), 255, np.uint8)
     row: List[np.ndarray] = []
     for p in panels:
-        row += [_resize(p, PANEL) if p.shape[0] != PANEL else p, gap]
+        row += [resize_to_height(p, PANEL) if p.shape[0] != PANEL else p, gap]
     return _caption(np.concatenate(row[:-1], axis=1), text)
 
 
@@ -210,7 +212,7 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
                 )
             if "observed" in heads:
                 p_obs = float(torch.softmax(heads["observed"].head(feats), -1)[0, 1])
-            true_pt, panels = None, [obs["rgb"][0], _depth_image(obs["depth"][0])]
+            true_pt, panels = None, [obs["rgb"][0], depth_image(obs["depth"][0])]
             panels.append(_topdown(grid, trajectory, episode.goals, found, head))
             if oracle is not None:
                 target = env.task.target_class[:1]
