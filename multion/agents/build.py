@@ -8,7 +8,6 @@ from typing import Any, Optional
 from multion.agents.base import AGENTS
 from multion.agents.policy import check_feature_size
 from multion.core.build import check_required_sensors
-from multion.core.registry import config_to_dict
 from multion.core.types import CameraSpec
 
 
@@ -22,12 +21,13 @@ def build_agent(
     """The learned agent named by ``agent_cfg`` for an env with ``observation_space`` (a gymnasium
     ``Dict`` space) and ``camera`` (``env.camera``; agents that place what they see, such as
     ProjNeuralMap, take the depth range and the field of view from it)."""
-    d = config_to_dict(agent_cfg)
-    cls = AGENTS.get(d["name"])
+    typed = AGENTS.typed(agent_cfg, where="agent")  # the registered config (as it is when already typed)
+    name = typed.name
+    cls = AGENTS.get(name)
     if not getattr(cls, "learned", False):
-        raise ValueError(f"agent {d['name']!r} is not a learned agent: it cannot be trained (use it with multion eval)")
+        raise ValueError(f"agent {name!r} is not a learned agent: it cannot be trained (use it with multion eval)")
     if required_check:
-        check_required_sensors("agent", d["name"], cls.required_sensors, list(observation_space.spaces))
-    agent = cls(AGENTS.make_config(d["name"], d), observation_space, seed=seed, camera=camera)
-    check_feature_size(agent, d["name"])
+        check_required_sensors("agent", name, cls.required_sensors, list(observation_space.spaces))
+    agent = cls(typed, observation_space, seed=seed, camera=camera)
+    check_feature_size(agent, name)
     return agent

@@ -547,13 +547,16 @@ def _run_training(cfg: DictConfig, tags: Optional[dict] = None, parent_run_id: O
     """Train one job: a ``Trainer``, or a chain of them when the config has ``stages``; returns the
     (last) trainer and its result."""
     from multion.core.registry import config_to_dict
-    from multion.train.trainer import Trainer
+    from multion.train.trainer import CALLER_FIELDS, Trainer
 
     if cfg.get("stages"):
         from multion.train.chain import run_chain
 
-        return run_chain(config_to_dict(cfg), tags=tags, parent_run_id=parent_run_id, resume=cfg.resume)
-    trainer = Trainer(cfg, tags=tags, parent_run_id=parent_run_id)
+        return run_chain(
+            config_to_dict(cfg), tags=tags, parent_run_id=parent_run_id, resume=cfg.resume, handled=tuple(CALLER_FIELDS)
+        )
+    # train() writes the record, a sweep names its parent run: what a bare Trainer refuses
+    trainer = Trainer(cfg, tags=tags, parent_run_id=parent_run_id, handled=tuple(CALLER_FIELDS))
     return trainer, trainer.train(resume=cfg.resume)
 
 

@@ -15,13 +15,20 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import re
-from typing import Any, Callable, Dict, Generic, Iterator, List, Optional, Tuple, Type, TypeVar
+from typing import Any, Callable, Dict, Generic, Iterator, List, Optional, Protocol, Tuple, Type, TypeVar
 
 from hydra.core.config_store import ConfigStore
 
 T = TypeVar("T")
 
 _SNAKE = re.compile(r"^[a-z][a-z0-9]*(_[a-z0-9]+)*$")
+
+
+class PluginConfig(Protocol):
+    """A registered plugin's typed config: its dataclass, whose ``name`` field says which plugin
+    it picks (``Registry.typed`` gives one from a mapping)."""
+
+    name: str
 
 
 class RegistryError(LookupError):

@@ -26,7 +26,7 @@ from __future__ import annotations
 import copy
 import os
 import re
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 #: Keys a stage cannot set: they belong to the job as a whole (or would break the weight transfer).
 JOB_KEYS = (
@@ -168,10 +168,11 @@ def run_chain(
     tags: Optional[Dict[str, str]] = None,
     parent_run_id: Optional[str] = None,
     resume: Optional[str] = None,
+    handled: Sequence[str] = (),
 ) -> Tuple[Any, Dict[str, Any]]:
     """Train every stage of ``cfg`` in turn (from ``resume``'s stage when given); returns the last
     stage's ``Trainer`` and its ``train`` result, with ``stages`` (each stage's name, steps and
-    status) added."""
+    status) added. ``handled``: the ``Trainer.CALLER_FIELDS`` the caller acts on (a record)."""
     import time
 
     from multion.train.trainer import Trainer
@@ -198,12 +199,13 @@ def run_chain(
         if i > 0:
             c["init_from"] = os.path.join(stage_dir(chain_dir, stages, i - 1), "final.pt")
         c["run_name"] = base.get("run_name")
+        c["resume"] = None  # the job's resume= is the first stage's (below), never a later stage's
         if trainer is not None and trainer.is_main:
             print(
                 f"\nstage {i} ({stage_name(stages, i)}): from stage {i - 1}'s final weights "
                 f"({c['init_from']}), {planned_steps(c)} env steps"
             )
-        trainer = Trainer(c, tags=tags, parent_run_id=parent_run_id)
+        trainer = Trainer(c, tags=tags, parent_run_id=parent_run_id, handled=handled)
         if i == first:  # the stages before, on this run's ranks
             offsets[i] = sum(planned_steps(b, trainer.dist.world_size) for b in configs[:i])
         else:  # the stage before ran here: its own planned steps (all ranks together)

@@ -15,12 +15,16 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Dict, List, Optional
 
+from multion.agents import AGENTS
 from multion.agents.gru import GRU_IMPLS
 from multion.core.precision import PRECISIONS
+from multion.core.registry import PluginConfig
 from multion.core.rules import check_rules, one_of, prefixed
+from multion.losses import AUX_LOSSES, RL_LOSSES
 from multion.sim.envs.config import ENV_WORLD_KEYS
 from multion.train.distributed import DISTRIBUTED_RULES, DistributedConfig
 from multion.train.gradients import GRAD_MODES
+from multion.train.tracking.tracker import TRACKERS
 
 #: The value rules of ``ppo.*`` (checked by ``PPOConfig`` itself and, in ``TRAIN_RULES``, by the
 #: command line before anything is built).
@@ -95,10 +99,11 @@ class PPOConfig:
 class LossConfig:
     """The training objective: an RL loss plus a set of auxiliary losses, each with its weight."""
 
-    rl: Any = None
-    """RL loss (``loss/rl=ppo``)."""
-    aux: Dict[str, Any] = field(default_factory=dict)
-    """Auxiliary losses (``loss/aux=[direction,distance,observed]``; ``loss/aux=[]`` for none)."""
+    rl: PluginConfig = field(default_factory=lambda: RL_LOSSES.make_config("ppo"))
+    """RL loss (``loss/rl=ppo``): its registered config."""
+    aux: Dict[str, PluginConfig] = field(default_factory=dict)
+    """Auxiliary losses by key (``loss/aux=[direction,distance,observed]``; ``loss/aux=[]`` for none):
+    their registered configs."""
     aux_until_step: Optional[int] = None
     """Auxiliary weights drop to 0 from this env step on (PPO alone afterwards); None: always on."""
     aux_grad_mode: str = "joint"
@@ -113,6 +118,13 @@ class LossConfig:
 
     def __post_init__(self) -> None:
         check_rules(LOSS_RULES, vars(self), prefix="loss.")
+        self.type_plugins()
+
+    def type_plugins(self) -> None:
+        """Mappings (from the command line or a caller) become their plugins' typed configs, keys
+        checked; typed ones stay as they are."""
+        self.rl = RL_LOSSES.typed(self.rl if self.rl is not None else {}, default="ppo", where="loss.rl")
+        self.aux = AUX_LOSSES.typed_set(self.aux or {}, where="loss.aux")
 
 
 #: The value rules of the training keys (the env's: ``multion.cli.schema``), checked by the command
@@ -142,12 +154,12 @@ TRAIN_RULES = [
 ENV_KEYS = (*ENV_WORLD_KEYS, "dataset")
 
 
-def _no_map() -> Dict[str, Any]:
-    return {"name": "no_map"}
+def _no_map() -> PluginConfig:
+    return AGENTS.make_config("no_map")
 
 
-def _no_tracking() -> Dict[str, Any]:
-    return {"name": "none"}
+def _no_tracking() -> PluginConfig:
+    return TRACKERS.make_config("none")
 
 
 @dataclass
@@ -157,14 +169,16 @@ class TrainConfig:
     The world (``scene``, ``simulator``, ``renderer``, ``sensors``, ``metrics``, ``navigation``,
     ``task``, ``oracle``, ``dataset``) is the env's config (``EnvConfig``); every other key is here."""
 
-    agent: Any = field(default_factory=_no_map)
-    """Agent to train (``agent=no_map``, ``proj_neural_map``, ``oracle_map``, ``oracle_ego_map``)."""
+    agent: PluginConfig = field(default_factory=_no_map)
+    """Agent to train (``agent=no_map``, ``proj_neural_map``, ``oracle_map``, ``oracle_ego_map``): its
+    registered config."""
     loss: LossConfig = field(default_factory=LossConfig)
     """RL loss, auxiliary losses and their schedule."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO optimisation."""
-    tracking: Any = field(default_factory=_no_tracking)
-    """Experiment tracking: mlflow (local ./mlruns by default, tracking.uri=...) or none."""
+    tracking: PluginConfig = field(default_factory=_no_tracking)
+    """Experiment tracking: mlflow (local ./mlruns by default, tracking.uri=...) or none: its
+    registered config."""
     num_envs: int = 4
     """Environments stepped together by each rank (one batched render per step)."""
     total_steps: int = 20_000
@@ -251,8 +265,8 @@ class TrainConfig:
         kw["ppo"] = to_dataclass(PPOConfig, c.get("ppo") or {}, "ppo")
         kw["loss"] = to_dataclass(LossConfig, c.get("loss") or {}, "loss")
         kw["distributed"] = to_dataclass(DistributedConfig, c.get("distributed") or {}, "distributed")
-        for key, default in (("agent", _no_map), ("tracking", _no_tracking)):
-            kw[key] = c.get(key) or default()
+        kw["agent"] = AGENTS.typed(c.get("agent") or {}, default="no_map", where="agent")
+        kw["tracking"] = TRACKERS.typed(c.get("tracking") or {}, default="none", where="tracking")
         return cls(**kw)
 
 

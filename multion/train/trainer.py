@@ -26,12 +26,13 @@ position, so ``resume=<path>`` continues as if the run had never stopped (``trai
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import signal
 import time
 from collections import deque
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
@@ -59,6 +60,30 @@ class NonFiniteLossError(RuntimeError):
     pass
 
 
+#: ``TrainConfig`` fields a ``Trainer`` does not act on itself, and what does: a caller that does
+#: names them in ``Trainer(..., handled=...)``; set without it, they are refused, not ignored.
+CALLER_FIELDS = {
+    "record_dir": "the job record is written by `multion train` (multion.cli.commands.train)",
+    "record_weights": "the record's weights are written by `multion train` with its record",
+    "sweep_name": "a sweep's parent run is named by `multion train -m`",
+}
+
+
+def check_honoured(cfg: TrainConfig, handled: Sequence[str] = ()) -> None:
+    """Refuse a config a ``Trainer`` would not honour: a chain (``stages``, outside one of its
+    stages) and any of ``CALLER_FIELDS`` set that the caller does not handle."""
+    if cfg.stages and cfg.stage is None:
+        raise ValueError(
+            f"stages: a Trainer trains one stage, and this config is a chain of {len(cfg.stages)}; run it "
+            "with multion.train.chain.run_chain(config) or `multion train stages=...`"
+        )
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    for name, who in CALLER_FIELDS.items():
+        value = getattr(cfg, name)
+        if value != defaults[name] and name not in handled:
+            raise ValueError(f"{name}={value!r}: a Trainer does not act on it ({who}); leave it unset here")
+
+
 class Trainer:
     """One training run: ``Trainer(cfg).train()``; ``cfg`` is the composed ``train`` config."""
 
@@ -68,6 +93,7 @@ class Trainer:
         tracker: Any = None,
         tags: Optional[Dict[str, str]] = None,
         parent_run_id: Optional[str] = None,
+        handled: Sequence[str] = (),
     ):
         from multion.losses import AUX_LOSSES, RL_LOSSES
         from multion.sim.envs.env import make_vector_env
@@ -75,11 +101,12 @@ class Trainer:
         from multion.train.tracking import NullTracker, build_tracker
 
         self.cfg = cfg = TrainConfig.from_config(config)
+        check_honoured(cfg, handled)
         """The run's typed config (every key it reads; the world's keys go to the env as they are)."""
         c = config_to_dict(config)
         self.c = c
         """The composed config as given (the env is built from it; checkpoints and records keep it)."""
-        self.agent_name = str(config_to_dict(cfg.agent)["name"])
+        self.agent_name = cfg.agent.name
         self.ppo = cfg.ppo
         self.loss_cfg = cfg.loss
         self.aux_until_step = cfg.loss.aux_until_step
@@ -130,17 +157,12 @@ class Trainer:
         self.agent.set_precision(self.precision)
         self.agent.precision_in_use = self.precision.name
         self.agent.set_gru_impl(resolve_gru_impl(cfg.gru_impl, self.device.type))
-        rl = config_to_dict(cfg.loss.rl) or {"name": "ppo"}
-        self.rl_loss = RL_LOSSES.get(rl["name"])(RL_LOSSES.make_config(rl["name"], rl)).to(self.device)
+        self.rl_loss = RL_LOSSES.get(cfg.loss.rl.name)(cfg.loss.rl).to(self.device)
         self.aux_losses = torch.nn.ModuleDict()
-        for key, aux_cfg in config_to_dict(cfg.loss.aux or {}).items():
-            cls = AUX_LOSSES.get(aux_cfg.get("name", key))
+        for key, aux_cfg in cfg.loss.aux.items():
+            cls = AUX_LOSSES.get(aux_cfg.name)
             check_required_sensors("auxiliary loss", key, cls.required_sensors, sensors)
-            self.aux_losses[key] = cls(
-                AUX_LOSSES.make_config(aux_cfg.get("name", key), aux_cfg),
-                self.agent.feature_size,
-                int(self.env.single_action_space.n),
-            )
+            self.aux_losses[key] = cls(aux_cfg, self.agent.feature_size, int(self.env.single_action_space.n))
             self.aux_losses[key].check_observation_space(self.env.single_observation_space, f"loss.aux.{key}")
         self.init_info: Optional[Dict[str, Any]] = None  # what init_from loaded (weights only)
         if cfg.init_from and not cfg.resume:  # a resumed run's checkpoint holds its weights
@@ -362,13 +384,15 @@ class Trainer:
 
     # -- the loop -----------------------------------------------------------------------------
     def train(self, resume: Optional[str] = None, stop_after_updates: Optional[int] = None) -> Dict[str, Any]:
-        """Train to ``total_steps`` (``stop_after_updates`` stops early, as a kill would).
+        """Train to ``total_steps`` (``stop_after_updates`` stops early, as a kill would), from the
+        checkpoint ``resume`` (default: the config's ``resume``) when one is given.
 
         The run holds its checkpoint folder's lock (``LOCK_FILE``) throughout: a second run given
         the same folder is refused.  A one-process run stopped by SIGTERM or Ctrl-C finishes the
         update in progress, writes a checkpoint, ends its mlflow run KILLED and raises
         ``TrainingStopped`` naming the ``resume=`` checkpoint; an exception ends it FAILED.
         """
+        resume = resume if resume is not None else self.cfg.resume  # the config's resume= resumes
         lock = acquire_checkpoint_lock(self.checkpoint_dir) if self.is_main else None
         try:
             return self._train(resume, stop_after_updates)

@@ -19,8 +19,22 @@ def test_a_dict_becomes_typed_with_the_commands_defaults():
     assert isinstance(t.loss, LossConfig) and t.total_steps == 64
     # the defaults are the train command's: the same class is its schema
     assert (t.num_envs, t.eval_envs, t.eval_episodes, t.keep_checkpoints) == (4, 4, 20, 3)
-    assert t.agent == {"name": "no_map"} and t.tracking == {"name": "none"}
+    from multion.agents import NoMapAgentConfig
+    from multion.losses import DirectionLossConfig, PpoLossConfig
+    from multion.train.tracking.tracker import NullTrackerConfig
+
+    # the plugins' fields are their registered configs, not mappings
+    assert t.agent == NoMapAgentConfig() and t.tracking == NullTrackerConfig() and t.loss.rl == PpoLossConfig()
     assert TrainConfig.from_config(t) is t
+    t = TrainConfig.from_config({"agent": {"name": "no_map", "hidden_size": 16}, "loss": {"aux": {"direction": {}}}})
+    assert t.agent == NoMapAgentConfig(hidden_size=16) and t.loss.aux == {"direction": DirectionLossConfig()}
+
+
+def test_a_plugin_key_that_does_not_exist_is_named():
+    with pytest.raises(Exception, match="hidden_sizee"):
+        TrainConfig.from_config({"agent": {"name": "no_map", "hidden_sizee": 16}})
+    with pytest.raises(Exception, match="unknown auxiliary loss 'directoin'"):
+        TrainConfig.from_config({"loss": {"aux": {"directoin": {}}}})
 
 
 def test_the_command_schema_is_the_typed_config_and_the_worlds_keys():
@@ -71,3 +85,30 @@ def test_the_trainer_reads_attributes_not_dict_keys():
         if isinstance(node, ast.Subscript) and is_c(node.value) and isinstance(node.ctx, ast.Load):
             reads.append(node.lineno)
     assert reads == [], f"dict-style config reads at lines {reads}"
+
+
+# -- one front door: a field a Trainer cannot honour is refused, not ignored -------------------
+def test_a_trainer_refuses_a_chain_and_the_fields_it_does_not_act_on(tmp_path):
+    from multion.train.trainer import CALLER_FIELDS, Trainer, check_honoured
+    from tests.train.test_trainer import tiny_cfg
+
+    with pytest.raises(ValueError, match=r"stages: a Trainer trains one stage, and this config is a chain of 2; run it"):
+        Trainer(tiny_cfg(tmp_path, stages=[{"total_steps": 12}, {"total_steps": 12}]))
+    for name, value in (("record_dir", str(tmp_path)), ("record_weights", True), ("sweep_name", "grid")):
+        with pytest.raises(ValueError, match=rf"{name}=.*: a Trainer does not act on it \(.*\); leave it unset here"):
+            Trainer(tiny_cfg(tmp_path, **{name: value}))
+        check_honoured(TrainConfig.from_config({name: value}), handled=tuple(CALLER_FIELDS))  # the CLI acts on it
+    # a stage of a chain (run_chain builds it) carries the chain's stages: it is one stage
+    check_honoured(TrainConfig.from_config({"stages": [{"total_steps": 12}], "stage": 0}))
+
+
+def test_resume_in_the_config_resumes(tmp_path):
+    from multion.train.checkpoint import load_checkpoint_file
+    from multion.train.trainer import Trainer
+    from tests.train.test_trainer import tiny_cfg
+
+    first = Trainer(tiny_cfg(tmp_path, total_steps=12, checkpoint_dir=str(tmp_path / "a"))).train()["checkpoint"]
+    again = Trainer(tiny_cfg(tmp_path, total_steps=24, checkpoint_dir=str(tmp_path / "a"), resume=first))
+    result = again.train()  # no resume= argument: the config's
+    assert again.update == 2 and load_checkpoint_file(result["checkpoint"])["step_base"] == [0, 0]
+    assert [h["step"] for h in result["history"]] == [24]  # only the update after the resume ran here

@@ -52,7 +52,7 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional
 
 import yaml
 
-from multion.core.registry import Registry, config_to_dict
+from multion.core.registry import Registry
 from multion.train.tracking.naming import git_commit, multion_version
 from multion.train.tracking.params import flatten_config, plain_config, plain_value
 from multion.train.tracking.pending import (
@@ -567,9 +567,9 @@ def check_reachable(cfg: Any = None, timeout_s: float = 5.0) -> None:
     server that is down is named before a run builds anything (``RuntimeError``)."""
     if cfg is None or isinstance(cfg, str):
         return
-    c = config_to_dict(cfg)
-    uri = str(c.get("uri") or "")
-    if c.get("name") != "mlflow" or uri.split(":", 1)[0].lower() not in ("http", "https"):
+    typed = TRACKERS.typed(cfg, where="tracking")
+    uri = str(getattr(typed, "uri", "") or "")
+    if typed.name != "mlflow" or uri.split(":", 1)[0].lower() not in ("http", "https"):
         return
     try:
         with http_env(uri, {"http_max_retries": 0, "http_backoff_factor": 0, "http_timeout_s": timeout_s}):
@@ -588,10 +588,6 @@ def build_tracker(cfg: Any = None) -> Tracker:
     if cfg is None:
         return NullTracker(NullTrackerConfig())
     if isinstance(cfg, str):
-        name, overrides = cfg, {}
-    else:
-        overrides = config_to_dict(cfg)
-        if "name" not in overrides:
-            raise ValueError(f"tracker config needs a 'name' ({', '.join(TRACKERS.names())}); got {overrides}")
-        name = overrides["name"]
-    return TRACKERS.build(name, TRACKERS.make_config(name, overrides))
+        return TRACKERS.build(cfg, TRACKERS.make_config(cfg))
+    typed = TRACKERS.typed(cfg, where="tracking")  # as it is when already typed; else keys checked
+    return TRACKERS.build(typed.name, typed)
