@@ -5,6 +5,12 @@ Importing a subpackage registers its plugins; ``multion.core.plugins.load_all()`
 
 __version__ = "0.1.0"
 
+from multion.core.threads import passive_openmp
+
+# before torch loads its OpenMP runtime: idle threads sleep instead of spinning, so that two
+# processes on one machine share its cores (multion.core.threads)
+passive_openmp()
+
 
 def _register_gymnasium_envs() -> None:
     """``gymnasium.make("multion/MultiON-v0", config=...)`` after ``import multion``."""

@@ -512,6 +512,28 @@ def train(cfg: DictConfig) -> None:
             print(format_leg_success(result["eval"]["legs"]))
         print(format_found_breakdown(found_breakdown(result["eval"]["episodes"])))
         print(f"per-episode metrics: {result['eval']['path']}")
+        page = final_report(result["eval"]["path"], cfg.tracking, result.get("run_id"))
+        if page:
+            print(f"report: {page}")
+
+
+def final_report(eval_path: str, tracking: Any, run_id: Optional[str]) -> Optional[str]:
+    """The report page of a run's final evaluation (``multion report`` of its eval.json, without a
+    replay: the summary and every episode), written beside it and logged to the run's ``eval``
+    artifacts; None (with a note) when it cannot be made: the run's results are kept either way."""
+    from multion.experiments.report import build_page, read_evaluation_file, write_page
+
+    path = os.path.join(os.path.dirname(eval_path), "report.html")
+    try:
+        write_page(path, build_page(read_evaluation_file(eval_path)))
+        if run_id and tracking is not None and getattr(tracking, "name", None) == "mlflow":
+            from multion.train.tracking.store import log_artifacts_to_run
+
+            log_artifacts_to_run(str(tracking.uri or ""), run_id, [path], "eval")
+    except Exception as e:  # noqa: BLE001 - a page that cannot be made must not fail a finished run
+        print(f"no report page ({type(e).__name__}: {e}); multion report eval={eval_path} makes one")
+        return None
+    return path
 
 
 def _record_name_of(cfg: DictConfig, ctx: Optional[dict]) -> tuple:

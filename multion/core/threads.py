@@ -1,6 +1,28 @@
-"""Thread counts of numba's parallel kernels (the renderers', the map agent's)."""
+"""Thread pools that share the machine: OpenMP's waiting policy, and numba's thread count for a
+block (the renderers', the map agent's kernels)."""
 
 from __future__ import annotations
+
+import os
+import sys
+
+#: What OpenMP's idle threads do (``OMP_WAIT_POLICY``) in a multion process unless the user set it.
+#: ``PASSIVE``: they sleep when a parallel region ends instead of spinning for the next one.
+#: Measured on a 2-core AMD EPYC: ``multion eval`` of ProjNeuralMap beside a ``multion train``
+#: kept 4 % of its quiet rate with torch's spinning threads (32 against 774 env-steps/s), 62 % with
+#: PASSIVE (478); alone, the two policies are within the run-to-run noise
+#: (``benchmarks/shared_machine.py``, docs/benchmarks.md).
+OMP_WAIT_POLICY = "PASSIVE"
+
+
+def passive_openmp() -> bool:
+    """Set ``OMP_WAIT_POLICY`` to ``OMP_WAIT_POLICY`` (this module's) for this process and the
+    processes it starts, unless the user set it; a no-op once torch is imported (its OpenMP runtime
+    has read the variable by then). Returns whether it set it."""
+    if "OMP_WAIT_POLICY" in os.environ or "torch" in sys.modules:
+        return False
+    os.environ["OMP_WAIT_POLICY"] = OMP_WAIT_POLICY
+    return True
 
 
 class NumbaThreads:

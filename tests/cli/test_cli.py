@@ -141,7 +141,11 @@ def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
     top = {a.path for a in client.list_artifacts(run["run_id"])}
     assert {"config.yaml", "checkpoints", "eval"} <= top
     assert [a.path for a in client.list_artifacts(run["run_id"], "checkpoints")] == ["checkpoints/ckpt_000002.pt"]
-    assert [a.path for a in client.list_artifacts(run["run_id"], "eval")] == ["eval/eval.json"]
+    # the final evaluation's report page (multion report of eval.json, no replay), beside it and logged
+    assert [a.path for a in client.list_artifacts(run["run_id"], "eval")] == ["eval/eval.json", "eval/report.html"]
+    page = (tmp_path / "ckpt" / "report.html").read_text()
+    eval_rows = json.loads((tmp_path / "ckpt" / "eval.json").read_text())["episodes"]
+    assert "<html" in page.lower() and page.count('<tr class="ep" ') == len(eval_rows) > 0
 
     ckpt = tmp_path / "ckpt" / "latest.pt"
     out_json = tmp_path / "ev.json"
