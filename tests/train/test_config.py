@@ -92,7 +92,7 @@ def test_a_trainer_refuses_a_chain_and_the_fields_it_does_not_act_on(tmp_path):
     from multion.train.trainer import CALLER_FIELDS, Trainer, check_honoured
     from tests.train.test_trainer import tiny_cfg
 
-    with pytest.raises(ValueError, match=r"stages: a Trainer trains one stage, and this config is a chain of 2; run it"):
+    with pytest.raises(ValueError, match=r"stages: a Trainer trains one stage, and this config is a chain of 2"):
         Trainer(tiny_cfg(tmp_path, stages=[{"total_steps": 12}, {"total_steps": 12}]))
     for name, value in (("record_dir", str(tmp_path)), ("record_weights", True), ("sweep_name", "grid")):
         with pytest.raises(ValueError, match=rf"{name}=.*: a Trainer does not act on it \(.*\); leave it unset here"):
