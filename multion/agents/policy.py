@@ -120,6 +120,18 @@ class Policy(nn.Module):
         return actions, dist.log_prob(actions), out.value[0], out.state
 
 
+def apply_precision(agent: Any, name: str, device: torch.device, who: str) -> Any:
+    """Tell ``agent`` the precision it computes in for the config value ``name`` (``precision_for``
+    of its ``supported_precisions``), and record it as its ``precision_in_use``; returns the
+    resolved ``multion.core.precision.Precision``."""
+    from multion.core.precision import precision_for
+
+    chosen = precision_for(name, device, tuple(agent.supported_precisions), who)
+    agent.set_precision(chosen)
+    agent.precision_in_use = chosen.name
+    return chosen
+
+
 # -- the contract, checked -------------------------------------------------------------------------
 #: What a learned agent must implement itself (``Policy``'s versions raise NotImplementedError).
 POLICY_METHODS = ("initial_state", "state_spec", "forward")

@@ -20,11 +20,14 @@ class DiskFullError(OSError):
 
 
 def is_disk_full(e: BaseException) -> bool:
-    """Whether ``e`` is a write that failed for want of space: ``ENOSPC`` / ``EDQUOT``, or torch's
-    zip writer reporting a failed write (it raises a ``RuntimeError`` without the errno)."""
+    """Whether ``e`` is a write that failed for want of space: ``ENOSPC`` / ``EDQUOT``, torch's
+    zip writer reporting a failed write (it raises a ``RuntimeError`` without the errno), or sqlite's
+    "database or disk is full" (an mlflow store; any exception class that carries sqlite's text)."""
     if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
         return True
     text = str(e)
+    if "database or disk is full" in text:
+        return True
     return isinstance(e, RuntimeError) and ("file write failed" in text or "No space left" in text)
 
 

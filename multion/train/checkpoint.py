@@ -70,7 +70,7 @@ def load_policy(ckpt: Dict[str, Any], env, device: torch.device, precision: str 
     """The checkpoint's learned agent for ``env`` (its observation spaces and camera, built from
     ``checkpoint_env_config``), weights loaded, in eval mode, its conv encoders in ``precision``
     (``auto|fp32|bf16``, ``multion.core.precision``)."""
-    from multion.core.precision import precision_for
+    from multion.agents.policy import apply_precision
 
     policy = build_agent(ckpt["config"]["agent"], env.single_observation_space, env.camera).to(device)
     bad = state_dict_mismatch(ckpt["model"], policy.state_dict())
@@ -81,10 +81,7 @@ def load_policy(ckpt: Dict[str, Any], env, device: torch.device, precision: str 
             f"({bad}); the file was edited or written by another version of the agent"
         )
     policy.load_state_dict(ckpt["model"])
-    supported = tuple(policy.supported_precisions)
-    chosen = precision_for(precision, device, supported, f"agent {ckpt['agent_name']!r}")
-    policy.set_precision(chosen)
-    policy.precision_in_use = chosen.name
+    apply_precision(policy, precision, device, f"agent {ckpt['agent_name']!r}")
     return policy.eval()
 
 

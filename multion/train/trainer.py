@@ -40,9 +40,9 @@ from tqdm.auto import tqdm
 
 from multion.agents.build import build_agent
 from multion.agents.gru import resolve_gru_impl
+from multion.agents.policy import apply_precision
 from multion.core.build import check_required_sensors
 from multion.core.files import DiskFullError
-from multion.core.precision import precision_for
 from multion.core.registry import config_to_dict
 from multion.train import distributed
 from multion.train.acting import resolve_device
@@ -150,12 +150,8 @@ class Trainer:
         )
         sensors = list(self.env.single_observation_space.spaces)
         self.agent = build_agent(cfg.agent, self.env.single_observation_space, self.env.camera).to(self.device)
-        self.precision = precision_for(
-            cfg.precision, self.device, tuple(self.agent.supported_precisions), f"agent {self.agent_name!r}"
-        )
+        self.precision = apply_precision(self.agent, cfg.precision, self.device, f"agent {self.agent_name!r}")
         """The agent's precision on this machine (a runtime fact: the config keeps ``auto``)."""
-        self.agent.set_precision(self.precision)
-        self.agent.precision_in_use = self.precision.name
         self.agent.set_gru_impl(resolve_gru_impl(cfg.gru_impl, self.device.type))
         self.rl_loss = RL_LOSSES.get(cfg.loss.rl.name)(cfg.loss.rl).to(self.device)
         self.aux_losses = torch.nn.ModuleDict()

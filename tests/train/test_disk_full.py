@@ -25,6 +25,7 @@ def test_what_counts_as_a_full_disk():
     assert is_disk_full(OSError(errno.ENOSPC, "No space left on device"))
     assert is_disk_full(OSError(errno.EDQUOT, "Disk quota exceeded"))
     assert is_disk_full(RuntimeError(TORCH_FULL))
+    assert is_disk_full(Exception("(sqlite3.OperationalError) database or disk is full"))  # an mlflow store
     assert not is_disk_full(OSError(errno.EACCES, "Permission denied"))
     assert not is_disk_full(RuntimeError("shape mismatch"))
 

@@ -297,15 +297,17 @@ def local_store_path(tracking_uri: Optional[str]) -> Optional[Path]:
     return Path(raw[len("file://") :] if raw.startswith("file://") else raw)
 
 
-_FULL = ("database or disk is full", "no space left on device")
 _READ_ONLY = ("readonly database", "read-only database", "read-only file system")
 
 
 def write_failure(error: BaseException) -> Optional[str]:
     """``"the disk is full"`` / ``"it is read-only"`` when ``error`` (or an exception it was raised
-    from) says a local store could not be written, else ``None``: sqlite's "database or disk is
-    full" and "attempt to write a readonly database", and the OS's ENOSPC, EDQUOT and EROFS."""
+    from) says a local store could not be written, else ``None``: a full disk as
+    ``multion.core.files.is_disk_full`` tells it (sqlite's "database or disk is full" included),
+    sqlite's "attempt to write a readonly database" and the OS's EROFS."""
     import errno
+
+    from multion.core.files import is_disk_full
 
     seen: set = set()
     e: Optional[BaseException] = error
@@ -313,7 +315,7 @@ def write_failure(error: BaseException) -> Optional[str]:
         seen.add(id(e))
         text = str(e).lower()
         code = getattr(e, "errno", None) if isinstance(e, OSError) else None
-        if code in (errno.ENOSPC, errno.EDQUOT) or any(t in text for t in _FULL):
+        if is_disk_full(e):
             return "the disk is full"
         if code == errno.EROFS or any(t in text for t in _READ_ONLY):
             return "it is read-only"
