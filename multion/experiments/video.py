@@ -143,10 +143,15 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     """Play episode ``cfg.episode`` of ``cfg.split`` with the checkpoint; return frames and stats."""
     import torch
 
-    from multion.losses import AUX_LOSSES
     from multion.sim.envs.env import make_vector_env
     from multion.train.acting import resolve_device
-    from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
+    from multion.train.checkpoint import (
+        checkpoint_env_config,
+        load_aux_heads,
+        load_checkpoint_file,
+        load_policy,
+        to_torch,
+    )
 
     ckpt = load_checkpoint_file(checkpoint)
     train_cfg = ckpt["config"]
@@ -170,12 +175,7 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     policy = apply_lesion(
         parse_lesion(cfg.get("lesion")), load_policy(ckpt, env, device, cfg.precision), env, ckpt["agent_name"]
     )
-    heads = torch.nn.ModuleDict()
-    for key, aux_cfg in (train_cfg.get("loss", {}).get("aux") or {}).items():
-        name = aux_cfg.get("name", key)
-        heads[key] = AUX_LOSSES.get(name)(AUX_LOSSES.make_config(name, aux_cfg), policy.feature_size)
-    heads.load_state_dict(ckpt["aux"])
-    heads.to(device).eval()
+    heads = load_aux_heads(ckpt, policy.feature_size, device)
     oracle = env.task.oracle
     k_dir = oracle.cfg.num_direction_bins if oracle is not None else 12
     crop_size = oracle.cfg.crop_size if oracle is not None else 50

@@ -6,7 +6,8 @@
   It reads weights files too (``multion.train.weights_file``: weights and config only, marked
   ``weights_only``), which can be evaluated and fine-tuned from but not resumed.
 * ``checkpoint_env_config`` / ``load_policy`` rebuild a checkpoint's env and its learned agent
-  (``multion eval``, ``video``, ``probe``).
+  (``multion eval``, ``video``, ``probe``); ``load_aux_heads`` its auxiliary losses' heads
+  (``video``, ``report``).
 * ``acquire_checkpoint_lock``: one run per checkpoint folder (a lock file with the pid and host;
   a dead pid's lock is taken over).
 """
@@ -83,6 +84,19 @@ def load_policy(ckpt: Dict[str, Any], env, device: torch.device, precision: str 
     policy.load_state_dict(ckpt["model"])
     apply_precision(policy, precision, device, f"agent {ckpt['agent_name']!r}")
     return policy.eval()
+
+
+def load_aux_heads(ckpt: Dict[str, Any], feature_size: int, device: torch.device) -> torch.nn.ModuleDict:
+    """The checkpoint's auxiliary losses (its ``loss.aux`` config, its ``aux`` weights), by their
+    key, in eval mode on ``device``; empty for a run trained without them."""
+    from multion.losses import AUX_LOSSES
+
+    heads = torch.nn.ModuleDict()
+    for key, aux_cfg in ((ckpt["config"].get("loss") or {}).get("aux") or {}).items():
+        name = aux_cfg.get("name", key)
+        heads[key] = AUX_LOSSES.get(name)(AUX_LOSSES.make_config(name, aux_cfg), feature_size)
+    heads.load_state_dict(ckpt["aux"])
+    return heads.to(device).eval()
 
 
 #: Keys every multion checkpoint holds (``Trainer.state_dict``), with the type each must have.
