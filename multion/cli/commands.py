@@ -25,7 +25,7 @@ def command_overrides() -> list:
         return []
 
 
-def _overridden_paths() -> list:
+def overridden_paths() -> list:
     """Dotted config paths the command line set: ``ppo.lr=1e-4`` -> ``ppo.lr``, ``loss/aux=[..]``
     -> ``loss.aux``, ``agent=oracle_map`` -> ``agent``."""
     paths = []
@@ -58,7 +58,7 @@ def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
     check_resumable(ckpt, checkpoint)  # before any env is built
     base = ckpt["config"]
     new = config_to_dict(cfg)
-    for path in _overridden_paths():
+    for path in overridden_paths():
         keys = path.split(".")
         src, dst = new, base
         try:
@@ -71,7 +71,7 @@ def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
     # A run goes to a tracking server only when this command names it: a checkpoint that names a
     # remote one (a shared checkpoint could name someone else's) is tracked as this command says.
     theirs, mine = base.get("tracking") or {}, new.get("tracking") or {}
-    named_here = any(p == "tracking" or p.startswith("tracking.") for p in _overridden_paths())
+    named_here = any(p == "tracking" or p.startswith("tracking.") for p in overridden_paths())
     uri = str(theirs.get("uri") or "")
     if not named_here and theirs.get("name") == "mlflow" and is_remote_uri(uri):
         print(
@@ -91,7 +91,7 @@ def _resume_into_its_folder(base: dict, checkpoint: str) -> None:
     folder above a stage's), not wherever the checkpoint's config says (a copied run folder would
     overwrite the original's files, a crafted checkpoint would choose where), unless the command
     line gives ``checkpoint_dir=``; it says where it writes."""
-    if "checkpoint_dir" not in _overridden_paths():
+    if "checkpoint_dir" not in overridden_paths():
         folder = os.path.dirname(os.path.abspath(checkpoint))
         staged = base.get("stage") is not None
         if staged:  # a stage's checkpoint: <chain>/<i>-<name>/...; the job's folder is <chain>
@@ -121,7 +121,7 @@ CHECKPOINT_FIXES = ("agent", *(k for k in ENV_WORLD_KEYS if k != "metrics"))
 def _overridden_keys(prefix: str) -> list:
     """Keys under ``prefix`` that the command line set (``dataset.num_episodes=50`` -> num_episodes)."""
     keys = []
-    for path in _overridden_paths():
+    for path in overridden_paths():
         if path.startswith(prefix + "."):
             keys.append(path[len(prefix) + 1 :].split(".")[0])
     return keys
@@ -295,7 +295,7 @@ def prepare_evaluation(cfg: DictConfig, dataset_keys: Optional[list] = None) -> 
     if cfg.checkpoint:
         # The checkpoint fixes the agent and what it perceives (sensors, camera, task rules);
         # the command line picks the episodes (dataset.*), the envs and the output.
-        given = [p for p in _overridden_paths() if p.split(".")[0] in CHECKPOINT_FIXES]
+        given = [p for p in overridden_paths() if p.split(".")[0] in CHECKPOINT_FIXES]
         if given:
             from multion.cli.schema import ConfigError
 

@@ -233,7 +233,7 @@ def test_a_resumed_chain_stage_writes_into_its_chain_folder(tmp_path, monkeypatc
     stage folders below it), whatever folder the checkpoint's config names."""
     from multion.cli import commands
 
-    monkeypatch.setattr(commands, "_overridden_paths", lambda: [])
+    monkeypatch.setattr(commands, "overridden_paths", lambda: [])
     chain = tmp_path / "copied_chain"
     stages = [{"name": "1on", "total_steps": 10}, {"total_steps": 20}]
     base = {
