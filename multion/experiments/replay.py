@@ -12,6 +12,7 @@ colours the depth) with the target the agent was told to find.
 from __future__ import annotations
 
 import base64
+import functools
 import io
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence, Set, Tuple
@@ -49,17 +50,49 @@ def image_uri(img: np.ndarray, fmt: str = "JPEG", quality: int = 70) -> str:
     return f"data:image/{fmt.lower()};base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+def shares(total: int, counts: Dict[str, int], unbounded: Optional[str] = None) -> Dict[str, int]:
+    """``total`` episodes spread over the ways of ending with ``counts`` episodes each, as evenly as
+    they allow (water-filling: each gets up to a common level, what is left goes one each in
+    ``sorted`` order of the ways); ``unbounded``: one more way, as if it had episodes without end."""
+    inf = total + 1
+    c = {k: (inf if k == unbounded else int(v)) for k, v in counts.items()}
+    if unbounded is not None:
+        c.setdefault(unbounded, inf)
+    level = 0
+    while level < total and sum(min(v, level + 1) for v in c.values()) <= total:
+        level += 1
+    out = {k: min(v, level) for k, v in c.items()}
+    left = total - sum(out.values())
+    for k in sorted(c):
+        if left <= 0:
+            break
+        if c[k] > level:
+            out[k] += 1
+            left -= 1
+    return out
+
+
 @dataclass
 class FrameChooser:
-    """Which episodes keep their frames: every one named, and the first ``per_outcome`` to end in
-    each way (``multion.train.evaluate.episode_end``: success, time limit, each wrong FOUND)."""
+    """Which episodes keep their frames: every one named, and either the first ``per_outcome`` to
+    end in each way (``multion.train.evaluate.episode_end``: success, time limit, each wrong FOUND)
+    or, with ``total``, ``total`` episodes in all spread evenly over the ways they end (``shares``;
+    a way with fewer episodes leaves its share to the others), the first of each way.
+
+    With ``total`` the ways' counts are known only at the end: ``wants`` keeps an episode while it
+    may still be among the chosen, ``discard`` names the kept ones that no longer can be (their
+    frames can go) and ``final`` those left over once every episode has ended."""
 
     per_outcome: int = 3
     """Episodes kept per way of ending, in the order they end."""
     named: Set[str] = field(default_factory=set)
     """Episode ids (or ``scene|episode`` keys) always kept."""
+    total: Optional[int] = None
+    """Episodes kept in all (besides the named), instead of ``per_outcome`` of each way."""
     counts: Dict[str, int] = field(default_factory=dict)
-    """Episodes kept so far per way of ending."""
+    """Episodes ended so far per way of ending (with ``total``), kept so far (without)."""
+    kept: Dict[str, List[EpisodeKey]] = field(default_factory=dict)
+    """With ``total``: the episodes kept so far per way of ending, in the order they ended."""
 
     def wants(self, row: Dict[str, Any]) -> bool:
         """Keep ``row``'s frames (and count it)."""
@@ -69,10 +102,35 @@ class FrameChooser:
         if key[1] in self.named or key_text(key) in self.named:
             return True
         end = (episode_end(row) or (0, "unknown"))[1]
+        if self.total is not None:
+            kept = self.kept.setdefault(end, [])
+            want = len(kept) < shares(self.total, self.counts, unbounded=end)[end]
+            self.counts[end] = self.counts.get(end, 0) + 1
+            if want:
+                kept.append(key)
+            return want
         if self.counts.get(end, 0) >= self.per_outcome:
             return False
         self.counts[end] = self.counts.get(end, 0) + 1
         return True
+
+    def discard(self) -> List[EpisodeKey]:
+        """The kept episodes that can no longer be chosen (each way's share only shrinks as the
+        others' episodes end); forgotten here."""
+        if self.total is None:
+            return []
+        return self._trim({end: shares(self.total, self.counts, unbounded=end)[end] for end in self.kept})
+
+    def final(self) -> List[EpisodeKey]:
+        """Once every episode has ended: the kept episodes beyond each way's share."""
+        return [] if self.total is None else self._trim(shares(self.total, self.counts))
+
+    def _trim(self, share: Dict[str, int]) -> List[EpisodeKey]:
+        out: List[EpisodeKey] = []
+        for end, kept in self.kept.items():
+            out += kept[share.get(end, 0) :]
+            del kept[share.get(end, 0) :]
+        return out
 
 
 def descend(distances: np.ndarray, cell: Tuple[int, int], stop: float) -> List[Tuple[int, int]]:
@@ -107,14 +165,16 @@ class _Running:
     targets: List[int] = field(default_factory=list)
     found: List[Dict[str, Any]] = field(default_factory=list)
     views: List[Tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    readouts: List[Dict[str, Any]] = field(default_factory=list)
 
 
 class ReplayRecorder:
     """A vector env (``MultiONVectorEnv``) that keeps what happened in each episode it plays:
     ``paths`` (per episode key: cells, actions, FOUND calls, goals, shortest path), ``frames``
-    (per chosen episode: one JPEG data URI of RGB | depth per step, the target of each step) and
-    ``scenes`` (per scene id: the top-down map as a PNG data URI and its size). Everything else
-    is the wrapped env's."""
+    (per chosen episode: one JPEG data URI of RGB | depth per step, the target of each step; with
+    a ``readout``, ``multion.experiments.readout.frame_panels``: the map the agent read and its
+    auxiliary heads against their labels at each step) and ``scenes`` (per scene id: the top-down
+    map as a PNG data URI and its size). Everything else is the wrapped env's."""
 
     def __init__(
         self,
@@ -123,9 +183,12 @@ class ReplayRecorder:
         frame_height: int = 96,
         quality: int = 70,
         keys: Optional[Set[EpisodeKey]] = None,
+        readout: Any = None,
     ):
         self.env = env
         self.chooser = chooser
+        self.readout = readout
+        """``multion.experiments.readout.AgentReadout`` observing the agent that plays (or None)."""
         self.frame_height = int(frame_height)
         self.quality = int(quality)
         self.keys = keys
@@ -157,6 +220,8 @@ class ReplayRecorder:
             run.targets.append(int(targets[i]))
             if self.chooser is not None:
                 run.views.append(self._view(self._obs, i))
+                if self.readout is not None:
+                    run.readouts.append(self._readout(self._obs, i))
         obs, reward, term, trunc, infos = env.step(actions)
         done = infos.get("_final_info", np.zeros(env.num_envs, bool))
         for i, run in enumerate(self._running):
@@ -188,6 +253,18 @@ class ReplayRecorder:
         depth = np.asarray(obs["depth"][i]).copy() if "depth" in obs else None
         return (None if rgb is None else rgb.copy()), depth
 
+    def _readout(self, obs: Dict[str, np.ndarray], i: int) -> Dict[str, Any]:
+        """The agent's readout of this step, with the label sensors the heads are trained on."""
+        got = self.readout.take(i)
+        keys = self.readout.label_keys.values()
+        got["labels"] = {k: int(np.asarray(obs[k][i]).reshape(-1)[0]) for k in keys if k in obs}
+        return got
+
+    def finish_frames(self) -> None:
+        """Once the evaluation is played: drop the frames the chooser did not choose after all."""
+        for key in self.chooser.final() if self.chooser is not None else []:
+            self.frames.pop(key, None)
+
     def _finish(self, run: _Running, row: Dict[str, Any]) -> None:
         key = episode_key(row)
         if self.keys is not None and key not in self.keys:
@@ -217,6 +294,13 @@ class ReplayRecorder:
                 "targets": [GOAL_CLASSES[t] for t in run.targets],
                 "actions": [ACTION_NAMES[a] for a in run.actions],
             }
+            if self.readout is not None:
+                from multion.experiments.readout import frame_panels
+
+                png = functools.partial(image_uri, fmt="PNG")  # small maps of a few colours: PNG is smaller
+                self.frames[key].update(frame_panels(run.readouts, self.readout.label_keys, png))
+        for gone in self.chooser.discard() if self.chooser is not None else []:
+            self.frames.pop(gone, None)
 
     def _shortest(self, run: _Running) -> List[Tuple[int, int]]:
         """The geodesic path from the start through the goals in order (the task's fields)."""

@@ -326,7 +326,8 @@ def _notes_html(evs: Sequence[Evaluation]) -> str:
         if ev.replay is None:
             notes.append(
                 f"<p class='note' id='no-frames-{name}'>{who}: frames and paths are unavailable — the report was "
-                "made without a checkpoint (give <code>checkpoint=</code> to replay the episodes).</p>"
+                "made without a replay (give <code>checkpoint=</code> to replay a learned agent's episodes; a "
+                "non-learned agent's file replays unless <code>replay=false</code>).</p>"
             )
         elif ev.replay.get("differs"):
             d = ev.replay["differs"]
@@ -405,6 +406,12 @@ tr[data-end=success] td:nth-child(5){color:#060}tr[data-end^=wrong] td:nth-child
 .side{background:#fff;border:1px solid #ddd;border-radius:6px;padding:8px}.side svg{background:#333;max-width:420px}
 .scrub{margin-top:6px}.scrub img{image-rendering:pixelated;height:192px;display:block}.scrub input{width:360px}
 .legend span{margin-right:10px;font-size:12px}
+.panels{display:flex;gap:8px;align-items:flex-start}.panels figure{margin:0}
+.panels img.agent-map{height:192px;width:192px;image-rendering:pixelated;display:block}
+.panels figcaption{font-size:11px;color:#555;max-width:192px}
+table.aux{border-collapse:collapse;margin-top:4px;font-size:12px}table.aux td,table.aux th{border:1px solid #ddd;
+padding:1px 6px}table.aux tr.right td:nth-child(2){color:#060}table.aux tr.wrong td:nth-child(2){color:#a00}
+.aux-summary{font-size:12px;color:#444;margin:2px 0}
 """
 
 _SCRIPT = r"""
@@ -500,15 +507,63 @@ function scrubber(frames, path, agent) {
   bar.type = "range"; bar.min = 0; bar.max = frames.images.length - 1; bar.value = 0;
   const cap = document.createElement("div");
   cap.className = "caption";
+  const row = document.createElement("div");
+  row.className = "panels";
+  row.appendChild(img);
+  let mapImg = null, auxRows = [];
+  if (frames.map) {
+    const fig = document.createElement("figure");
+    fig.className = "map-panel";
+    mapImg = document.createElement("img");
+    mapImg.className = "agent-map";
+    mapImg.alt = frames.map.name;
+    const fc = document.createElement("figcaption");
+    fc.textContent = frames.map.name;
+    fig.append(mapImg, fc);
+    row.appendChild(fig);
+  }
+  d.appendChild(row);
+  let auxBox = null;
+  if (frames.aux) {
+    auxBox = document.createElement("div");
+    const t = document.createElement("table");
+    t.className = "aux";
+    t.innerHTML = "<thead><tr><th>auxiliary head</th><th>predicted</th><th>p</th><th>label</th>" +
+      "<th>p(label)</th></tr></thead><tbody></tbody>";
+    for (const head of frames.aux) {
+      const tr = t.tBodies[0].insertRow();
+      tr.dataset.head = head.name;
+      for (let j = 0; j < 5; j++) tr.insertCell();
+      tr.cells[0].textContent = head.name;
+      auxRows.push([tr, head]);
+    }
+    auxBox.appendChild(t);
+    for (const head of frames.aux) {
+      const p = document.createElement("p");
+      p.className = "aux-summary";
+      p.textContent = head.summary;
+      auxBox.appendChild(p);
+    }
+  }
   const show = t => {
     img.src = frames.images[t];
+    if (mapImg) mapImg.src = frames.map.images[t];
+    for (const [tr, head] of auxRows) {
+      const s = head.steps[t], label = s[2];
+      tr.cells[1].textContent = s[0];
+      tr.cells[2].textContent = s[1];
+      tr.cells[3].textContent = label === null ? "no sensor" : label < 0 ? "not observed" : label;
+      tr.cells[4].textContent = s[3];
+      tr.className = label === null || label < 0 ? "" : label === s[0] ? "right" : "wrong";
+    }
     cap.textContent = "step " + t + " · target " + frames.targets[t] + " · action " + frames.actions[t];
     const c = path && path.cells[t];
     if (c) { agent.setAttribute("cx", c[1] + 0.5); agent.setAttribute("cy", c[0] + 0.5);
       agent.setAttribute("visibility", "visible"); }
   };
   bar.addEventListener("input", () => show(+bar.value));
-  d.append(img, bar, cap);
+  d.append(bar, cap);
+  if (auxBox) d.appendChild(auxBox);
   show(0);
   return d;
 }

@@ -1,7 +1,9 @@
 """``multion report``: the page holds every episode and the file's numbers, refuses evaluations of
 other episodes, and works in a real headless browser (Debian's chromium driven by playwright):
 no network request, no console error, the table filtered by outcome, an episode's frames; the
-slow test plays a tiny trained checkpoint through the command and checks its page the same way."""
+slow test plays a tiny trained checkpoint through the command and checks its page the same way
+(with its auxiliary heads' panel; tests/experiments/test_report_readout.py checks those panels'
+numbers and the maps against the agents' own outputs)."""
 
 from __future__ import annotations
 
@@ -314,4 +316,8 @@ def test_report_of_a_trained_checkpoint_in_a_browser(browser, tmp_path):
         assert requests == [] and errors == []
         assert page.query_selector('tr[data-key$="|val_5"][data-frames=yes]')
         check_page(page, data, tmp_path, with_frames=True)
+        # the checkpoint's auxiliary heads (no_map trained with all three) against their labels
+        heads = page.eval_on_selector_all("#detail table.aux tbody tr", "trs => trs.map(t => t.dataset.head)")
+        assert sorted(heads) == ["direction", "distance", "observed"]
+        assert not page.query_selector("#detail .map-panel")  # no_map reads no map
         assert errors == []
