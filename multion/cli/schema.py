@@ -128,11 +128,18 @@ class ReportCommandConfig(EvalCommandConfig):
     out: str = "report.html"
     """The page to write."""
     eval_out: Optional[str] = None
-    """With ``checkpoint`` and no ``eval``: also write the evaluation played (as ``multion eval out=``)."""
+    """With ``checkpoint`` (or ``agent=``) and no ``eval``: also write the evaluation played (as
+    ``multion eval out=``)."""
     frames: bool = True
     """Keep frames (RGB, depth, target, action per step) of the chosen episodes of a replay."""
     frames_per_outcome: int = 3
     """Episodes whose frames are kept per way of ending (success, time limit, each wrong FOUND)."""
+    frames_in_all: Optional[int] = None
+    """Episodes whose frames are kept in all (besides ``episodes``), spread evenly over the ways of
+    ending, instead of ``frames_per_outcome`` of each; None: ``frames_per_outcome``."""
+    replay: bool = True
+    """Replay a non-learned agent's eval file (its agent and env are in it) for paths and frames;
+    false: the tables only. A learned agent's file is replayed when its ``checkpoint`` is given."""
     episodes: List[str] = field(default_factory=list)
     """Episode ids (or ``scene|episode``) whose frames are kept as well."""
     frame_height: int = 96
@@ -399,6 +406,7 @@ COMMAND_RULES = {
         ("device", "device"),
         ("precision", _PRECISION),
         ("frames_per_outcome", ">=0"),
+        ("frames_in_all", "null|>=0"),
         ("frame_height", ">=1"),
         ("jpeg_quality", ">=1"),
     ],

@@ -225,6 +225,13 @@ CASES = [
         "cannot make the mlflow store's folder",
     ),
     ("eval test file as val", "eval", ["agent=follower", "dataset.path={root}/test_eps.json.gz"], "check_split"),
+    ("report frames_in_all negative", "report", ["agent=follower", "frames_in_all=-1"], "frames_in_all"),
+    (
+        "report frames per outcome and in all",
+        "report",
+        ["agent=follower", "frames_in_all=2", "frames_per_outcome=1"],
+        "frames_per_outcome=1 and frames_in_all=2: give one of them",
+    ),
 ]
 
 
