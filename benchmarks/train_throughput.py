@@ -21,6 +21,18 @@ policy calls it on about 2 % of its steps, and the episodes last about as long a
 All rates are env steps per second (medians over the reps), measured in the same process one
 after the other, so the ratios (rollout / env, e2e / env) are what to compare across machines.
 
+**The roofline.** Each agent's network work is counted with torch's FLOP counter
+(``torch.utils.flop_counter.FlopCounterMode``: matmuls and convolutions, forward and backward) over
+one ``act`` pass of the rollout and over one whole ``update_policy`` (every epoch and minibatch,
+with the clip factors' extra backward passes), and divided by the samples they processed: act
+MFLOP per env step, update MFLOP per sample (an env step is ``ppo.epochs`` samples of the update).
+The machine's roofline is the best rate of a square matmul at the same threads and precision
+(``torch.mm`` of 512-2048 square matrices, in bf16 under ``precision=bf16``), measured in the same
+run. Each phase's achieved GFLOP/s is its FLOPs per env step times its rate; ``% roof`` is that
+over the roofline. What the counter does not see (the numba map kernels, the env, gathers,
+copies, element-wise ops) costs time but adds no FLOPs: a low fraction says the phase is bound by
+that work, not by the network. ``--profile`` prints each phase's ten most expensive torch ops.
+
 Each agent runs once per precision (``--precisions fp32 bf16``: the conv encoders' ``precision``),
 GRU implementation (``--gru-impls unrolled packed``: ``gru_impl``, how the update runs the GRU) and
 number of minibatches (``--minibatches 4 2``: sequences per minibatch = envs / minibatches), and
@@ -104,6 +116,41 @@ def time_act(trainer) -> float:
     return T * trainer.num_envs / (time.perf_counter() - t0)
 
 
+def matmul_roofline(dtype: torch.dtype, sizes=(512, 1024, 2048), reps: int = 5) -> float:
+    """The best GFLOP/s of a square ``torch.mm`` at the current threads, in ``dtype``."""
+    best = 0.0
+    for n in sizes:
+        a = torch.randn(n, n).to(dtype)
+        b = torch.randn(n, n).to(dtype)
+        torch.mm(a, b)  # warm-up (oneDNN / BLAS kernels, page faults)
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            torch.mm(a, b)
+            best = max(best, 2 * n**3 / (time.perf_counter() - t0) / 1e9)
+    return best
+
+
+def count_flops(fn) -> float:
+    """FLOPs of the matmuls and convolutions that ``fn()`` runs (forward and backward)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return float(counter.get_total_flops())
+
+
+def profile_phase(name: str, fn, rows: int = 10) -> str:
+    """The table of the ``rows`` torch ops of ``fn()`` with the most self CPU time."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        fn()
+    table = prof.key_averages(group_by_input_shape=True).table(
+        sort_by="self_cpu_time_total", row_limit=rows, max_name_column_width=40, max_shapes_column_width=100
+    )
+    return f"# profile of {name}\n{table}"
+
+
 def bench_agent(agent: str, args, extra=()) -> Dict[str, float]:
     trainer = build_trainer(agent, args, extra)
     with torch.no_grad():  # episodes as long as in training (the module docstring)
@@ -128,6 +175,17 @@ def bench_agent(agent: str, args, extra=()) -> Dict[str, float]:
         rates["update"].append(n / u)
         rates["e2e"].append(n / (r + u))
     out = {k: statistics.median(v) for k, v in rates.items()}
+    # FLOPs per env step of acting and of the update (an env step is ppo.epochs update samples)
+    out["act_flops"] = count_flops(lambda: time_act(trainer)) / n
+    trainer.collect_rollout()  # an update consumes its rollout's advantages
+    out["update_flops"] = count_flops(lambda: trainer.update_policy(clip)) / n
+    out["profiles"] = []
+    if args.profile:
+        label = f"{agent} {' '.join(extra)}"
+        out["profiles"] = [
+            profile_phase(f"act, {label}", lambda: time_act(trainer)),
+            profile_phase(f"update, {label}", lambda: (trainer.collect_rollout(), trainer.update_policy(clip))),
+        ]
     out["params"] = sum(p.numel() for p in trainer.agent.parameters())
     out["precision"] = trainer.precision.name
     out["gru_impl"] = trainer.agent.gru_impl
@@ -196,6 +254,7 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="config overrides for every row (e.g. preset=learn_2on agent.crop_size=25)",
     )
+    p.add_argument("--profile", action="store_true", help="print each phase's ten most expensive torch ops")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     from multion.core.precision import BF16_CPU_FLAGS, cpu_flags
@@ -209,10 +268,14 @@ def main() -> None:
     )
     print(
         "| agent | renderer | map update | grid | precision | GRU | minibatches | params | env | act | rollout "
-        "| update | end-to-end | rollout/env | e2e/env |"
+        "| update | end-to-end | rollout/env | e2e/env | act MFLOP | act GFLOP/s | act % roof "
+        "| update MFLOP | update GFLOP/s | update % roof |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     from multion.agents import nets
+
+    rooflines: Dict[str, float] = {}  # GFLOP/s per resolved precision, measured when first needed
+    profiles: List[str] = []
 
     packed = nets.RecurrentActorCritic._run_gru
     for agent in args.agents:
@@ -241,14 +304,29 @@ def main() -> None:
                     *args.set,
                 ],
             )
+            if r["precision"] not in rooflines:
+                dtype = torch.bfloat16 if r["precision"] == "bf16" else torch.float32
+                rooflines[r["precision"]] = matmul_roofline(dtype)
+            roof = rooflines[r["precision"]]
+            act_g, upd_g = r["act_flops"] * r["act"] / 1e9, r["update_flops"] * r["update"] / 1e9
             print(
                 f"| {agent} | {renderer} | {update} | {grid} | {r['precision']} | "
                 f"{'spans' if impl == 'spans' else r['gru_impl']} | {mbs} | "
                 f"{r['params'] / 1e6:.2f} M | {r['env']:.0f} | {r['act']:.0f} | {r['rollout']:.0f} | "
-                f"{r['update']:.0f} | {r['e2e']:.0f} | {r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} |",
+                f"{r['update']:.0f} | {r['e2e']:.0f} | {r['rollout'] / r['env']:.2f} | {r['e2e'] / r['env']:.2f} | "
+                f"{r['act_flops'] / 1e6:.1f} | {act_g:.1f} | {100 * act_g / roof:.0f} | "
+                f"{r['update_flops'] / 1e6:.1f} | {upd_g:.1f} | {100 * upd_g / roof:.0f} |",
                 flush=True,
             )
+            profiles += r["profiles"]
     nets.RecurrentActorCritic._run_gru = packed
+    print(
+        "# roofline (best square torch.mm, same threads): "
+        + ", ".join(f"{k} {v:.1f} GFLOP/s" for k, v in rooflines.items())
+        + "; MFLOP per env step (the update's: all its epochs)"
+    )
+    for text in profiles:
+        print("\n" + text)
 
 
 if __name__ == "__main__":

@@ -93,6 +93,19 @@ def _taps_kernel(grid, m, mode, cells, weights):  # pragma: no cover - jitted
 
 
 @njit(inline="always")
+def _crop_cell(g, run, m, nearest, tap_cells, tap_w, row):  # pragma: no cover - jitted
+    """``row`` (C,) = the crop cell at grid point ``g`` (2,) of the channels-last map ``run`` (X, C)."""
+    _taps(g[0], g[1], m, nearest, tap_cells, tap_w)
+    row[:] = 0.0
+    for k in range(1 if nearest else 4):
+        w = tap_w[k]
+        if w != 0.0:
+            x = tap_cells[k]
+            for c in range(row.shape[0]):
+                row[c] += w * run[x, c]
+
+
+@njit(inline="always")
 def _to_bf16(v):  # pragma: no cover - jitted
     """float32 bits (uint32) -> bfloat16 bits (uint16), rounded to nearest even (finite values)."""
     return np.uint16((v + np.uint32(0x7FFF) + ((v >> np.uint32(16)) & np.uint32(1))) >> np.uint32(16))
@@ -106,7 +119,6 @@ def _forward_kernel(feat, cells, starts, init, grids, m, mode, out32, out16, end
     T, B, P, C = feat.shape
     X = init.shape[1]
     Q = grids.shape[2]
-    K = 1 if mode == 1 else 4
     bf16 = out32.shape[0] == 0
     for b in prange(B):
         run = init[b].copy()
@@ -143,20 +155,12 @@ def _forward_kernel(feat, cells, starts, init, grids, m, mode, out32, out16, end
                         src[x, c] = sid
                         end[b, sid, c] = T + 1
             for q in range(Q):
-                _taps(grids[t, b, q, 0], grids[t, b, q, 1], m, mode == 1, tap_cells, tap_w)
-                row[:] = 0.0
-                for k in range(K):
-                    w = tap_w[k]
-                    if w != 0.0:
-                        x = tap_cells[k]
-                        for c in range(C):
-                            row[c] += w * run[x, c]
+                _crop_cell(grids[t, b, q], run, m, mode == 1, tap_cells, tap_w, row)
                 if bf16:
                     for c in range(C):
                         out16[t, b, q, c] = _to_bf16(row_bits[c])
                 else:
-                    for c in range(C):
-                        out32[t, b, q, c] = row[c]
+                    out32[t, b, q] = row
         last[b] = run
 
 
@@ -260,6 +264,46 @@ def _backward_kernel(g32, g16, glast, cells, grids, m, mode, end, end_init, gfea
                 ginit[b, x, c] = out_init[x, c] + acc[x, c]
 
 
+@njit(parallel=True, cache=True)
+def _steps_kernel(feat, cells, starts, init, grids, m, mode, out32, out16, last):  # pragma: no cover - jitted
+    """The forward of ``_forward_kernel`` without its gradient bookkeeping (acting): feat (T, B, P, C),
+    cells (T, B, P), starts (T, B), init (B, X, C), grids (T, B, Q, 2); out: the crops (T, B, Q, C) in
+    ``out32`` or, if it is empty, ``out16`` (bfloat16 bits), and ``last`` (B, X, C), the map after
+    the last step (``init`` is read, never written)."""
+    T, B, P, C = feat.shape
+    X = init.shape[1]
+    Q = grids.shape[2]
+    bf16 = out32.shape[0] == 0
+    for b in prange(B):
+        run = last[b]
+        if starts[0, b]:
+            run[:] = 0.0
+        else:
+            run[:] = init[b]
+        tap_cells = np.zeros(4, np.int64)
+        tap_w = np.zeros(4, np.float32)
+        row = np.zeros(C, np.float32)
+        row_bits = row.view(np.uint32)
+        for t in range(T):
+            if t > 0 and starts[t, b]:
+                run[:] = 0.0
+            for p in range(P):
+                x = cells[t, b, p]
+                if x >= X:
+                    continue
+                for c in range(C):
+                    v = feat[t, b, p, c]
+                    if v > run[x, c]:
+                        run[x, c] = v
+            for q in range(Q):
+                _crop_cell(grids[t, b, q], run, m, mode == 1, tap_cells, tap_w, row)
+                if bf16:
+                    for c in range(C):
+                        out16[t, b, q, c] = _to_bf16(row_bits[c])
+                else:
+                    out32[t, b, q] = row
+
+
 _EMPTY32 = np.zeros((0, 0, 0, 0), np.float32)
 _EMPTY16 = np.zeros((0, 0, 0, 0), np.uint16)
 
@@ -300,7 +344,7 @@ class _FusedWriteCrop(torch.autograd.Function):
             )
         ctx.save_for_backward(cells, grids, end, end_init)
         ctx.shape = (T, B, C, P, X, int(map_size), _mode_id(mode))
-        return crops, last.transpose(1, 2).contiguous()
+        return crops, last.transpose(1, 2)
 
     @staticmethod
     def backward(ctx, grad_crops, grad_last):  # noqa: D102
@@ -365,11 +409,59 @@ def fused_write_crop(
 
     Returns:
         ``(crops, last)``: crops (T, B, S * S, C) channels-last, the crop of the map after step
-        t's writes; last (B, C, M * M) float32, the map after step T - 1; both differentiable
-        w.r.t. ``features`` and ``init_map``.
+        t's writes; last (B, C, M * M) float32, the map after step T - 1, channels-last in memory
+        (a transposed view of (B, M * M, C)); both differentiable w.r.t. ``features`` and
+        ``init_map``.
+
+    ``features`` and ``init_map`` are read channels-last: passed as transposed views of
+    (T, B, P, C) and (B, M * M, C) tensors, they are not copied. Without gradients (acting) the
+    same values come from one pass with no gradient bookkeeping (``write_crop_steps``).
     """
     if dtype not in (torch.float32, torch.bfloat16):
         raise ValueError(f"fused_write_crop: dtype {dtype} is invalid: valid: torch.float32, torch.bfloat16")
     T, B = starts.shape
     g = grids.reshape(T, B, -1, 2)
+    if not torch.is_grad_enabled() or not (features.requires_grad or init_map.requires_grad):
+        return write_crop_steps(features, cells, starts, init_map, g, map_size, mode, dtype)
     return _FusedWriteCrop.apply(features, cells, starts, init_map, g, map_size, mode, dtype)
+
+
+def write_crop_steps(
+    features: torch.Tensor,
+    cells: torch.Tensor,
+    starts: torch.Tensor,
+    init_map: torch.Tensor,
+    grids: torch.Tensor,
+    map_size: int,
+    mode: str = "bilinear",
+    dtype: torch.dtype = torch.float32,
+) -> Tuple[torch.Tensor, torch.Tensor]:
+    """``fused_write_crop`` without gradients, in one parallel pass over the envs (acting): the
+    same arguments and results, ``init_map`` left as it was. Channels-last inputs (transposed
+    views, as ``fused_write_crop`` says) are read in place; others are copied once."""
+    T, B = starts.shape
+    C, X = init_map.shape[1], init_map.shape[2]
+    feat = features.detach().float().transpose(2, 3).contiguous()  # (T, B, P, C): a no-op on a view
+    init = init_map.detach().float().transpose(1, 2).contiguous()  # (B, X, C)
+    g = grids.detach().reshape(T, B, -1, 2).float().contiguous()
+    crops = torch.empty(T, B, g.shape[2], C, dtype=dtype)
+    out32, out16 = (
+        (_EMPTY32, crops.view(torch.int16).numpy().view(np.uint16))
+        if dtype == torch.bfloat16
+        else (crops.numpy(), _EMPTY16)
+    )
+    last = torch.empty(B, X, C)
+    with NumbaThreads(torch.get_num_threads()):
+        _steps_kernel(
+            feat.numpy(),
+            cells.contiguous().numpy(),
+            starts.contiguous().numpy(),
+            init.numpy(),
+            g.numpy(),
+            int(map_size),
+            _mode_id(mode),
+            out32,
+            out16,
+            last.numpy(),
+        )
+    return crops, last.transpose(1, 2)

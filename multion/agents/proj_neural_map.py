@@ -57,8 +57,13 @@ cost is **B x C x M x M x 4 bytes per step** (float32), i.e. for the defaults (C
 M = 64) 16 x 32 x 64 x 64 x 4 B = 8.4 MB per step for 16 envs, **1.07 GB for a 128-step
 sequence of all 16 envs** (268 MB per minibatch of 4 envs, the reference's 4 minibatches).
 The reference's 275 x 275 map would need 19.8 GB for the same sequence, which is why M is
-configurable and defaults to 64 cells (51 m, a procedural house). When gradients are off
-(acting), the map is updated in place on one copy per call.
+configurable and defaults to 64 cells (51 m, a procedural house).
+
+**Acting** (no gradient, ``map_update="fused"`` on a CPU): one parallel numba pass per call,
+``map_crop.write_crop_steps``, copies the incoming map once, writes the step's points and samples
+the crop from it; the state's map is channels-last in memory ((B, C, M, M) with (B, M, M, C)
+strides), so neither the kernels nor f_m copy it to change its layout. ``"fast"`` and
+``"reference"`` act step by step with ``scatter_reduce`` and ``grid_sample``.
 """
 
 from __future__ import annotations
@@ -237,15 +242,19 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         return self.grid_shape[0] * self.grid_shape[1]
 
     def grid_features(self, visual_features: torch.Tensor) -> torch.Tensor:
-        """f_o's (N, C, h, w) features on the projection grid, (N, C, P) (upsampled if needed)."""
+        """f_o's (N, C, h, w) features on the projection grid, (N, C, P) (upsampled if needed);
+        channels-last in memory (a transposed view of (N, P, C)), the layout the map kernels read."""
         f = self.feature_proj(visual_features)
         if tuple(f.shape[-2:]) != self.grid_shape:
             f = F.interpolate(f, size=self.grid_shape, mode="bilinear", align_corners=False)
-        return f.flatten(2)
+        n, c = f.shape[:2]
+        return f.permute(0, 2, 3, 1).reshape(n, -1, c).transpose(1, 2)
 
     def extra_state(self, batch_size, device):
         m = self.map_size
-        return {"map": torch.zeros(batch_size, self.map_channels, m, m, device=device)}
+        # channels-last in memory: the map kernels read and write (B, M * M, C) without a copy
+        shape = (batch_size, self.map_channels, m, m)
+        return {"map": torch.zeros(shape, device=device).contiguous(memory_format=torch.channels_last)}
 
     def extra_state_spec(self):
         return {"map": StateSpec(batch_dim=0)}  # (B, C, M, M), cleared at an episode start
@@ -331,15 +340,18 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         cells = cells.view(T, B, -1)
         grids = grids.view(T, B, *grids.shape[1:])
         update = self.cfg.map_update
-        if torch.is_grad_enabled() and update == "fused" and feats.device.type == "cpu":
+        if update == "fused" and feats.device.type == "cpu":
+            # acting (no gradient): one parallel pass, write_crop_steps; the update: the fused node
             s = self.crop_size
             # f_m computes in bf16 under precision=bf16: the kernel writes the crops in it directly
             dtype = self.map_encoder.precision.dtype or torch.float32
+            init = state["map"].permute(0, 2, 3, 1).reshape(B, m * m, c)  # a view if channels-last
             crops, last = fused_write_crop(
-                feats, cells, episode_start, state["map"].flatten(2), grids, m, self.cfg.crop_mode, dtype
+                feats, cells, episode_start, init.transpose(1, 2), grids, m, self.cfg.crop_mode, dtype
             )
             crops = crops.view(T * B, s, s, c).permute(0, 3, 1, 2)  # channels-last (N, C, S, S)
-            return self.map_encoder(crops), {"map": last.view(B, c, m, m)}
+            last = last.transpose(1, 2).reshape(B, m, m, c).permute(0, 3, 1, 2)  # channels-last (B, C, M, M)
+            return self.map_encoder(crops), {"map": last}
         if torch.is_grad_enabled() and update in ("fused", "fast"):
             maps, last = cumulative_max_write(feats, cells, episode_start, state["map"].flatten(2))
             crops = self.read(maps.view(T * B, c, m, m), grids.flatten(0, 1))

@@ -10,7 +10,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from multion.agents.map_crop import crop_taps, fused_write_crop
+from multion.agents.map_crop import crop_taps, fused_write_crop, write_crop_steps
 from multion.agents.map_write import cumulative_max_write
 
 
@@ -89,3 +89,46 @@ def test_crop_taps_reproduce_grid_sample(mode):
     assert (weights == 0).any()  # some taps fell off the map
     with pytest.raises(ValueError, match="crop mode 'bicubic' is invalid"):
         crop_taps(grids, M, "bicubic")
+
+
+@pytest.mark.parametrize("mode", ["bilinear", "nearest"])
+def test_acting_pass_equals_the_fused_forward_and_leaves_the_incoming_map_alone(mode):
+    """``write_crop_steps`` (no gradient: acting) gives the fused node's crops and last map, for
+    resets at t = 0 and later, from channels-last views and from ordinary tensors alike."""
+    feats, cells, starts, init, grids, (T, B, C, P, M, S) = sequence(5)
+    grids = grids.view(T, B, S, S, 2)
+    starts[0, 1] = True
+    starts[0, 2] = False
+    ref_crops, ref_last = fused_write_crop(feats, cells, starts, init, grids, M, mode)
+    before = init.detach().clone()
+    crops, last = write_crop_steps(feats.detach(), cells, starts, init.detach(), grids, M, mode)
+    torch.testing.assert_close(crops, ref_crops.detach(), atol=0, rtol=0)
+    torch.testing.assert_close(last, ref_last.detach(), atol=0, rtol=0)
+    assert torch.equal(init.detach(), before)
+    # channels-last views in, the same values out, and fused_write_crop takes this pass without gradients
+    feats_cl = feats.detach().transpose(2, 3).contiguous().transpose(2, 3)
+    init_cl = init.detach().transpose(1, 2).contiguous().transpose(1, 2)
+    with torch.no_grad():
+        crops2, last2 = fused_write_crop(feats_cl, cells, starts, init_cl, grids, M, mode)
+    assert torch.equal(crops2, crops) and torch.equal(last2, last)
+    c16, _ = write_crop_steps(feats.detach(), cells, starts, init.detach(), grids, M, mode, torch.bfloat16)
+    assert c16.dtype == torch.bfloat16 and torch.equal(c16, crops.bfloat16())
+
+
+def test_acting_pass_equals_grid_sample_on_the_step_by_step_map():
+    """One step at a time, carrying the map: the crops of ``F.grid_sample`` on the scatter-max map."""
+    feats, cells, starts, init, grids, (T, B, C, P, M, S) = sequence(6)
+    feats, init = feats.detach(), init.detach()
+    grids = grids.view(T, B, S, S, 2)
+    run = init.clone()
+    state = init
+    for t in range(T):
+        run = run * (~starts[t]).float().view(B, 1, 1)
+        padded = torch.cat([run, run.new_zeros(B, C, 1)], 2)
+        padded = padded.scatter_reduce(2, cells[t].unsqueeze(1).expand(-1, C, -1), feats[t], "amax")
+        run = padded[..., : M * M]
+        ref = F.grid_sample(run.view(B, C, M, M), grids[t], align_corners=False).flatten(2).transpose(1, 2)
+        step = slice(t, t + 1)
+        crops, state = write_crop_steps(feats[step], cells[step], starts[step], state, grids[step], M)
+        torch.testing.assert_close(crops[0], ref, atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(state, run)
