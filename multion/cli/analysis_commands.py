@@ -105,6 +105,8 @@ def table(cfg: DictConfig) -> None:
         contrasts,
         contrasts_markdown,
         find_sweep,
+        interactions,
+        interactions_markdown,
         paper_table,
         provenance,
         sweep_table,
@@ -130,12 +132,15 @@ def table(cfg: DictConfig) -> None:
     where = provenance(children)  # machines, precisions, commits: what the rows may mix
     texts = {"table.md": to_markdown(t, paper=paper) + f"\n\n{where}", "table.tex": to_latex(t), "table.csv": to_csv(t)}
     if cfg.contrast:
+        pairs = contrast_factors(cfg.contrast, cfg.contrast_baseline)
         texts["contrast.md"] = contrasts_markdown(
-            [
-                contrasts(children, factor, base, metrics=t["metrics"], sweep=cfg.sweep)
-                for factor, base in contrast_factors(cfg.contrast, cfg.contrast_baseline)
-            ]
+            [contrasts(children, factor, base, metrics=t["metrics"], sweep=cfg.sweep) for factor, base in pairs]
         )
+        if len(pairs) == 2:  # two factors: how much the first one's effect differs across the second's levels
+            (factor, base), (across, across_base) = pairs
+            it = interactions(children, factor, across, base, across_base, metrics=t["metrics"], sweep=cfg.sweep)
+            if it["rows"]:
+                texts["contrast.md"] += "\n\n" + interactions_markdown(it)
     source = f"records in {records}" if records else f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')})"
     print(
         f"{source}: {sum(r['n'] for r in t['rows'])} finished runs"

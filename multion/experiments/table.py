@@ -415,6 +415,92 @@ def contrasts(
     }
 
 
+def interactions(
+    children: Sequence[Dict],
+    factor: str,
+    across: str,
+    baseline: Optional[str] = None,
+    across_baseline: Optional[str] = None,
+    metrics: Sequence[str] = ("eval/success",),
+    level: float = 0.95,
+    sweep: str = "",
+) -> Dict[str, Any]:
+    """How much more ``factor`` changes the runs at each level of ``across`` than at its
+    ``across_baseline`` level (Table 2's claim: the losses' gain for the map agent minus NoMap's),
+    within each combination of the other factors: ``interaction_interval`` of the four cells' seeds.
+
+    The baselines default as in ``contrasts``. Returns ``{"factor", "across", "baseline",
+    "across_baseline", "others", "metrics", "level", "rows": [{"key", "level", "across_level", "n":
+    (the four cells' seeds), metric: (estimate, low, high, df)}]}``.
+    """
+    by_factor = contrasts(children, factor, baseline, metrics, level, sweep)
+    by_across = contrasts(children, across, across_baseline, metrics, level, sweep)
+    base, across_base = by_factor["baseline"], by_across["baseline"]
+    others = [f for f in by_factor["others"] if f != across]
+    cells: Dict[Tuple[Tuple[str, ...], str, str], List[float]] = {}
+    finished = [c for c in children if c["status"] == "FINISHED"]
+    for c in finished:
+        key = (
+            _row_key(c, others) if others else (),
+            c["tags"].get(f"factor.{factor}", ""),
+            c["tags"].get(f"factor.{across}", ""),
+        )
+        cells.setdefault(key, []).append(c)
+    rows = []
+    for key, lvl, alvl in sorted(cells):
+        if lvl == base or alvl == across_base:
+            continue
+        four = [(key, lvl, alvl), (key, base, alvl), (key, lvl, across_base), (key, base, across_base)]
+        if any(k not in cells for k in four):
+            continue
+        row: Dict[str, Any] = {"key": key, "level": lvl, "across_level": alvl, "n": [len(cells[k]) for k in four]}
+        for m in metrics:
+            values = [[100.0 * float(r["metrics"][m]) for r in cells[k]] for k in four]
+            row[m] = interaction_interval(*values, level=level)
+        rows.append(row)
+    return {
+        "factor": factor,
+        "across": across,
+        "baseline": base,
+        "across_baseline": across_base,
+        "others": others,
+        "metrics": list(metrics),
+        "level": level,
+        "rows": rows,
+    }
+
+
+def interactions_markdown(it: Dict[str, Any]) -> str:
+    """``interactions`` as markdown, in percentage points."""
+    pct = f"{100 * it['level']:g} %"
+    f, a = it["factor"], it["across"]
+    head = [
+        *it["others"],
+        f,
+        a,
+        *(f"interaction {_metric_name(m)} [{pct} CI]" for m in it["metrics"]),
+        "seeds",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in it["rows"]:
+        cis = []
+        for m in it["metrics"]:
+            est, lo, hi, _ = r[m]
+            cis.append(
+                f"{_signed(est)} " + (f"[{_signed(lo)}, {_signed(hi)}]" if math.isfinite(lo) else "[n/a: < 2 seeds]")
+            )
+        lines.append(
+            "| " + " | ".join([*r["key"], r["level"], r["across_level"], *cis, " / ".join(map(str, r["n"]))]) + " |"
+        )
+    note = (
+        f"Interaction: ({f} = level − {it['baseline']}) at {a} = its level, minus the same at {a} = "
+        f"{it['across_baseline']}, percentage points; CI: Welch's interval of that contrast of four means "
+        "(the four cells' s²/n summed, Welch–Satterthwaite degrees of freedom); seeds: of the four cells, in "
+        "that order."
+    )
+    return "\n".join(lines) + "\n\n" + note
+
+
 def contrast_factors(contrast: Any, baseline: Any = None) -> List[Tuple[str, Optional[str]]]:
     """``contrast=`` and ``contrast_baseline=`` as ``(factor, baseline level)`` pairs.
 

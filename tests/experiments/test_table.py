@@ -364,3 +364,36 @@ def test_interaction_interval_by_hand():
     assert hi == pytest.approx(1.0 + 4.302653 * math.sqrt(2.0), abs=1e-5)
     assert math.isnan(interaction_interval([1.0], [0.0, 1.0], [0.0, 1.0], [0.0, 1.0])[1])  # one seed: no interval
     assert interaction_interval([3.0, 3.0], [1.0, 1.0], [2.0, 2.0], [1.0, 1.0])[1:3] == (1.0, 1.0)
+
+
+def test_interaction_of_two_factors_by_hand():
+    """(pnm[d] - pnm[]) - (no_map[d] - no_map[]) = (30 - 30) - (60 - 20) = -40 points; every cell's
+    two seeds differ by 20 points, so each s^2 / n is 100, se = 20, df = 400^2 / (4 * 100^2) = 4."""
+    from scipy import stats
+
+    from multion.experiments.table import interactions, interactions_markdown
+
+    runs = [
+        agent_run(a, aux, seed, s)
+        for a, aux, values in [
+            ("no_map", "[]", (0.1, 0.3)),
+            ("no_map", "[d]", (0.5, 0.7)),
+            ("pnm", "[]", (0.2, 0.4)),
+            ("pnm", "[d]", (0.2, 0.4)),
+        ]
+        for seed, s in enumerate(values)
+    ]
+    it = interactions(runs, "loss/aux", "agent", sweep="s")
+    assert (it["baseline"], it["across_baseline"], it["others"]) == ("[]", "no_map", [])
+    (row,) = it["rows"]
+    est, lo, hi, df = row["eval/success"]
+    half = stats.t.ppf(0.975, 4) * 20.0
+    assert (row["level"], row["across_level"], row["n"]) == ("[d]", "pnm", [2, 2, 2, 2])
+    assert est == pytest.approx(-40.0) and df == pytest.approx(4.0)
+    assert (lo, hi) == (pytest.approx(-40.0 - half), pytest.approx(-40.0 + half))
+    md = interactions_markdown(it)
+    assert f"| [d] | pnm | -40.0 [{-40 - half:+.1f}, {-40 + half:+.1f}] | 2 / 2 / 2 / 2 |" in md
+    # one seed in a cell: the estimate without an interval
+    single = interactions(runs[:-1], "loss/aux", "agent", sweep="s")
+    assert single["rows"][0]["eval/success"][0] == pytest.approx(-50.0)
+    assert "[n/a: < 2 seeds]" in interactions_markdown(single)
