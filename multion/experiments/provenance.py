@@ -36,14 +36,16 @@ UNKNOWN = "unknown"
 NOT_RESUMED = "—"
 BEGIN = "<!-- provenance:begin"
 END = "<!-- provenance:end -->"
-COLUMNS = ("job", "commit", "CPU", "CPU flags", "precision", "threads", "wall", "resumed from step")
+COLUMNS = ("job", "commit", "CPU", "CPU flags", "precision", "threads", "wall", "resumed from step", "starts from")
 LEGEND = (
     "`unknown`: the record does not hold that fact. CPU flags: those of "
     "`multion.core.machine.NUMERIC_CPU_FLAGS` the CPU has (`none`: it has none of them). Threads: "
     "the job's own (its parts', else its config's `threads`; an evaluation's: its process's). Wall: "
     "each part of a resumed job where the record lists its parts; `(last part)`: a resumed job whose "
     "record holds only the time of the process that finished it. Resumed from step: `—` where the "
-    "job was not resumed."
+    "job was not resumed. Starts from: the weights a chain's later stage started from (`init_from`), "
+    "named by their record, whose own row (in that grid's table) says where the earlier stage ran; "
+    "`—`: from scratch."
 )
 
 
@@ -151,7 +153,19 @@ def provenance_row(rec: Dict[str, Any]) -> Dict[str, str]:
         "threads": threads,
         "wall": wall,
         "resumed from step": _resumed_from(rec, parts) if is_job else NOT_RESUMED,
+        "starts from": _starts_from(config.get("init_from")) if is_job else NOT_RESUMED,
     }
+
+
+def _starts_from(init_from: Any) -> str:
+    """``init_from`` as ``<grid>/<job>`` for a record's weights file, the value itself otherwise."""
+    if not init_from:
+        return NOT_RESUMED
+    text = str(init_from).replace("\\", "/")
+    if text.endswith(".weights.pt"):
+        parts = text[: -len(".weights.pt")].split("/")
+        return "/".join(parts[-2:])
+    return text
 
 
 def render_folder(folder: str, name: Optional[str] = None, link_from: Optional[str] = None) -> str:

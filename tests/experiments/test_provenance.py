@@ -1,3 +1,4 @@
+# ruff: noqa: E501 (the expected appendix table is one line per record)
 """The provenance appendix (``multion.experiments.provenance``): its table on a few hand-made
 records, and the appendix of ``docs/results.md`` against what the committed records give."""
 
@@ -38,7 +39,11 @@ RECORDS = {
         "commit": "fedcba9876543210",
         "machine": {"cpu": "AMD EPYC", "torch_threads": 2},
         "wall_s": 3000.0,
-        "config": {"threads": 1, "resume": "runs/1/checkpoints/latest.pt"},
+        "config": {
+            "threads": 1,
+            "resume": "runs/1/checkpoints/latest.pt",
+            "init_from": "docs/results/g2/a-s1.weights.pt",
+        },
     },
     # a two-stage chain, not resumed: its second part starts at the stage boundary
     "b-s0": {
@@ -47,7 +52,7 @@ RECORDS = {
         "commit": "aaaaaaa1111111",
         "machine": {"cpu": "Intel Xeon", "cpu_flags": [], "precision": "fp32"},
         "wall_s": 600.0,
-        "config": {"threads": 0, "resume": None},
+        "config": {"threads": 0, "resume": None, "init_from": "pretrained:learn_2on"},
         "stages": [{"stage": 0, "env_steps": 500}, {"stage": 1, "env_steps": 500}],
         "parts": [
             {**XEON, "from_step": 0, "to_step": 500, "wall_s": 300.0},
@@ -71,13 +76,13 @@ RECORDS = {
 EXPECTED = """\
 ### `grid`
 
-| job | commit | CPU | CPU flags | precision | threads | wall | resumed from step |
-|---|---|---|---|---|---|---|---|
-| [a-s0](grid/a-s0.json) | 0123456 | AMD EPYC 9B14 | avx512_bf16, avx512f, avx2, fma | bf16 | 1 | 20 + 30 min | 300000 |
-| [a-s1](grid/a-s1.json) | fedcba9 | AMD EPYC | unknown | unknown | 1 | 50 min (last part) | unknown |
-| [b-s0](grid/b-s0.json) | aaaaaaa | Intel Xeon | none | fp32 | unknown | 5 + 5 min | — |
-| [c-s0](grid/c-s0.json) | unknown | unknown | unknown | unknown | unknown | unknown | — |
-| [d-s0 / map_off](grid/d-s0--map_off.json) | bbbbbbb | AMD EPYC | unknown | fp32 | 1 | 2 min | — |"""
+| job | commit | CPU | CPU flags | precision | threads | wall | resumed from step | starts from |
+|---|---|---|---|---|---|---|---|---|
+| [a-s0](grid/a-s0.json) | 0123456 | AMD EPYC 9B14 | avx512_bf16, avx512f, avx2, fma | bf16 | 1 | 20 + 30 min | 300000 | — |
+| [a-s1](grid/a-s1.json) | fedcba9 | AMD EPYC | unknown | unknown | 1 | 50 min (last part) | unknown | g2/a-s1 |
+| [b-s0](grid/b-s0.json) | aaaaaaa | Intel Xeon | none | fp32 | unknown | 5 + 5 min | — | pretrained:learn_2on |
+| [c-s0](grid/c-s0.json) | unknown | unknown | unknown | unknown | unknown | unknown | — | — |
+| [d-s0 / map_off](grid/d-s0--map_off.json) | bbbbbbb | AMD EPYC | unknown | fp32 | 1 | 2 min | — | — |"""
 
 
 @pytest.fixture
