@@ -114,8 +114,13 @@ class ConvEncoder(nn.Module):
                 layers.append(nn.ReLU(inplace=True))
             c = out_c
         self.convs = nn.Sequential(*layers)
+        self.spec = tuple(tuple(int(v) for v in layer) for layer in spec)
+        self.input_size = (h, w)
         self.feature_shape = (c, oh, ow)
         """(channels, h, w) of the conv feature map."""
+        self.feature_layer: Optional[int] = None
+        """The conv (1-based) whose output ``forward_features`` returns as the feature map; None:
+        the last (``set_feature_layer``)."""
         self.fc = layer_init(nn.Linear(c * oh * ow, out_dim))
         self.out_dim = out_dim
         self.precision: Precision = FP32
@@ -124,6 +129,21 @@ class ConvEncoder(nn.Module):
     def set_precision(self, precision: Precision) -> None:
         """Compute in ``precision`` (bf16: under ``torch.autocast``; the outputs stay float32)."""
         self.precision = precision
+
+    def layer_shape(self, layer: int) -> Tuple[int, int, int]:
+        """(channels, h, w) of conv ``layer``'s output (1-based)."""
+        if not 1 <= layer <= len(self.spec):
+            raise ValueError(f"conv layer {layer} is invalid: this encoder has convs 1 to {len(self.spec)}")
+        h0, w0 = self.input_size
+        sub = self.spec[:layer]
+        return (sub[-1][0], conv_output_size(h0, sub), conv_output_size(w0, sub))
+
+    def set_feature_layer(self, layer: Optional[int]) -> None:
+        """Return conv ``layer``'s output (after its ReLU, 1-based; None: the last conv's) as
+        ``forward_features``' feature map; the embedding is unchanged."""
+        if layer is not None:
+            self.layer_shape(layer)  # validates
+        self.feature_layer = None if layer is None or layer == len(self.spec) else int(layer)
 
     def forward_features(
         self, x: torch.Tensor, first_weight: Optional[torch.Tensor] = None
@@ -136,18 +156,26 @@ class ConvEncoder(nn.Module):
         folded weight of ``MapEncoder.forward_codes``."""
         dtype = self.precision.dtype
         if dtype is None:
-            f = self._convs(x, first_weight)
-            return torch.relu(self.fc(f.flatten(1))), f
+            f, tapped = self._convs(x, first_weight)
+            return torch.relu(self.fc(f.flatten(1))), tapped
         with torch.autocast(self.precision.device_type, dtype=dtype):
-            f = self._convs(x, first_weight)
+            f, tapped = self._convs(x, first_weight)
             e = self.fc(f.flatten(1))
-        return torch.relu(e.float()), f.float()
+        return torch.relu(e.float()), tapped.float()
 
-    def _convs(self, x: torch.Tensor, first_weight: Optional[torch.Tensor]) -> torch.Tensor:
-        if first_weight is None:
-            return self.convs(x)
-        first = self.convs[0]
-        return self.convs[1:](nn.functional.conv2d(x, first_weight, first.bias, first.stride))
+    def _convs(self, x: torch.Tensor, first_weight: Optional[torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor]:
+        """(the last conv's output, the feature map: ``feature_layer``'s output, else the same)."""
+        layers = list(self.convs)
+        if first_weight is not None:
+            first = layers.pop(0)
+            x = nn.functional.conv2d(x, first_weight, first.bias, first.stride)
+        if self.feature_layer is None:
+            f = nn.Sequential(*layers)(x) if first_weight is not None else self.convs(x)
+            return f, f
+        # conv k's ReLU is module 2k - 1 of the Sequential (conv, ReLU, conv, ReLU, ...)
+        stop = 2 * self.feature_layer - (1 if first_weight is None else 2)
+        tapped = nn.Sequential(*layers[: stop + 1])(x)
+        return nn.Sequential(*layers[stop + 1 :])(tapped), tapped
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_features(x)[0]
@@ -207,9 +235,12 @@ class MapEncoder(ConvEncoder):
         return cls(in_channels, (crop_size, crop_size), ORACLE_MAP_SPEC, out_dim, relu_last=False, what="map crop")
 
     @classmethod
-    def neural(cls, in_channels: int, crop_size: int = 51, out_dim: int = 256) -> "MapEncoder":
-        """ProjNeuralMap's f_m (k6 s3, k4 s2, k2 s1)."""
-        return cls(in_channels, (crop_size, crop_size), NEURAL_MAP_SPEC, out_dim, relu_last=False, what="map crop")
+    def neural(
+        cls, in_channels: int, crop_size: int = 51, out_dim: int = 256, spec: Optional[ConvSpec] = None
+    ) -> "MapEncoder":
+        """ProjNeuralMap's f_m (k6 s3, k4 s2, k2 s1, or ``spec``)."""
+        spec = NEURAL_MAP_SPEC if spec is None else spec
+        return cls(in_channels, (crop_size, crop_size), spec, out_dim, relu_last=False, what="map crop")
 
     def forward_codes(self, codes: torch.Tensor, embeddings: Sequence[nn.Embedding]) -> torch.Tensor:
         """f_m of a crop of integer codes, channel i through ``embeddings[i]``: (N, S, S, C) -> (N, out_dim).

@@ -70,7 +70,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -129,6 +129,33 @@ class ProjNeuralMapAgentConfig:
     visual_relu_last: bool = True
     """ReLU after f_o's last conv: the reference's ProjNeuralMap CNN has it, and the max-merge
     into a zero-initialised map needs non-negative features."""
+    projection_layer: Optional[int] = None
+    """f_o's conv (1, 2 or 3) whose post-ReLU features are projected into the map; None: the last
+    (the reference's). At 64 x 64 conv 1 gives a 15 x 15 grid of 32 channels, conv 3 only 4 x 4."""
+    map_encoder_spec: Optional[List[List[int]]] = None
+    """f_m's convs as ``[[out_channels, kernel, stride], ...]``; None: the reference's k6 s3, k4 s2,
+    k2 s1 (32, 64, 32 channels), which leave 32 x 1 x 1 of a 25-cell crop."""
+
+
+def map_encoder_spec(cfg: ProjNeuralMapAgentConfig) -> Optional[Tuple[Tuple[int, int, int], ...]]:
+    """``agent.map_encoder_spec`` as f_m's conv spec (None: the reference's), refused unless it is
+    a list of ``[out_channels, kernel, stride]`` triples of positive integers."""
+    spec = cfg.map_encoder_spec
+    if spec is None:
+        return None
+    rows = list(spec) if isinstance(spec, (list, tuple)) or hasattr(spec, "__len__") else None
+    ok = bool(rows) and all(
+        hasattr(r, "__len__")
+        and len(r) == 3
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in r)
+        for r in rows
+    )
+    if not ok:
+        raise ValueError(
+            f"agent.map_encoder_spec must be null or a list of [out_channels, kernel, stride] triples of "
+            f"positive integers (e.g. [[32, 4, 2], [64, 3, 2], [32, 2, 1]]), got {spec!r}"
+        )
+    return tuple((int(a), int(b), int(c)) for a, b, c in rows)
 
 
 MAP_UPDATES = ("fused", "fast", "reference")
@@ -212,7 +239,15 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
                 "agent.visual_relu_last must be true for proj_neural_map: the map is a max over "
                 "features merged into zeros, which needs non-negative features"
             )
-        c, h, w = self.visual.feature_shape
+        if cfg.projection_layer is not None:
+            n = len(self.visual.spec)
+            if not (isinstance(cfg.projection_layer, int) and 1 <= cfg.projection_layer <= n):
+                raise ValueError(
+                    f"agent.projection_layer must be null or an integer in 1..{n} (f_o's convs), "
+                    f"got {cfg.projection_layer!r}"
+                )
+        self.visual.set_feature_layer(cfg.projection_layer)
+        c, h, w = self.visual.layer_shape(cfg.projection_layer or len(self.visual.spec))
         self.map_channels = int(cfg.map_channels)
         self.map_size = int(cfg.map_size)
         self.crop_size = int(cfg.crop_size)
@@ -233,7 +268,7 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         self.register_buffer("pixel_index", (py[:, None] * W + px[None, :]).flatten(), persistent=False)
         self.register_buffer("ray_right", right[None, :].expand(h, w).flatten().float(), persistent=False)
         self.register_buffer("ray_up", up[:, None].expand(h, w).flatten().float(), persistent=False)
-        self.map_encoder = MapEncoder.neural(self.map_channels, self.crop_size)
+        self.map_encoder = MapEncoder.neural(self.map_channels, self.crop_size, spec=map_encoder_spec(cfg))
         return self.map_encoder.out_dim
 
     @property
