@@ -71,10 +71,15 @@ def validate_navigation_config(cfg: NavigationConfig) -> None:
 
 
 # -- motion helpers ---------------------------------------------------------------------------
-def wrap_angle(angles) -> np.ndarray:
-    """Wrap radians to (-pi, pi]."""
+def wrap_angle(angles, closed: str = "upper") -> np.ndarray:
+    """Wrap radians to (-pi, pi] (``closed="upper"``: headings) or to [-pi, pi) (``"lower"``: the
+    compass reading, ``-wrap_angle(-a)``), float64."""
     a = np.asarray(angles, dtype=np.float64)
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    if closed == "upper":
+        return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    if closed == "lower":
+        return np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    raise ValueError(f"wrap_angle: closed={closed!r} is invalid; valid: upper ((-pi, pi]), lower ([-pi, pi))")
 
 
 def forward_vectors(headings) -> np.ndarray:

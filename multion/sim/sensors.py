@@ -20,6 +20,7 @@ from gymnasium import spaces
 from numba import njit, prange
 
 from multion.core.registry import Registry
+from multion.sim.navigation import wrap_angle
 from multion.sim.scene import GOAL_CLASSES
 
 
@@ -83,11 +84,6 @@ class Sensor:
 
 
 SENSORS: Registry = Registry("sensor", group="sensors", base=Sensor, multi=True, required=("observation_space", "get"))
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap angles (radians) to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 @dataclass
@@ -213,7 +209,7 @@ class CompassSensor(Sensor):
         return spaces.Box(-np.pi, np.pi, (1,), np.float32)
 
     def get(self, inp: SensorInput) -> np.ndarray:
-        return wrap_angle(inp.headings - inp.start_headings).astype(np.float32)[:, None]
+        return wrap_angle(inp.headings - inp.start_headings, closed="lower").astype(np.float32)[:, None]
 
 
 def build_sensors(sensor_cfgs: Any, ctx: SensorContext) -> Dict[str, Sensor]:

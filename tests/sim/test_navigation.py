@@ -322,3 +322,17 @@ def test_timing_house_grid(capsys):
         )
     assert g.components().max() == 1  # every room reachable through its doorway
     assert np.isfinite(field.distances[g.navigable]).all()
+
+
+def test_one_wrap_angle_with_either_end_closed():
+    """Headings wrap to (-pi, pi], the compass to [-pi, pi): the same values as the formulas each
+    used before they shared one function, and each end where it says."""
+    from multion.sim.navigation import wrap_angle
+
+    a = np.concatenate([np.random.default_rng(0).uniform(-20, 20, 1000), [math.pi, -math.pi, 3 * math.pi, 0.0]])
+    assert np.array_equal(wrap_angle(a), np.pi - np.mod(np.pi - a, 2.0 * np.pi))
+    assert np.array_equal(wrap_angle(a, closed="lower"), (a + np.pi) % (2 * np.pi) - np.pi)
+    assert wrap_angle(math.pi) == math.pi and wrap_angle(-math.pi) == math.pi
+    assert wrap_angle(math.pi, closed="lower") == -math.pi and wrap_angle(-math.pi, closed="lower") == -math.pi
+    with pytest.raises(ValueError, match=r"closed='both' is invalid; valid: upper"):
+        wrap_angle(0.0, closed="both")
