@@ -38,22 +38,14 @@ def compare(cfg: DictConfig) -> None:
 
 def lesion(cfg: DictConfig) -> None:
     """A lesion study: each record's weights under each lesion, one lesion record each, and its table."""
-    import torch
-
-    from multion.core.threads import NumbaThreads
     from multion.experiments.lesion_study import LESION_SETTINGS, lesion_table_markdown, read_study, run_study
     from multion.train.lesions import lesion_names
 
     out_dir = cfg.out_dir or os.path.normpath(str(cfg.records)) + "_lesions"
     order = [le.name for le in lesion_names(cfg.lesions)]
-    if not cfg.table_only:
-        if cfg.threads:
-            torch.set_num_threads(int(cfg.threads))
+    if not cfg.table_only:  # the process's threads are cfg.threads (multion.cli.main applies them)
         settings = {k: cfg[k] for k in LESION_SETTINGS}
-        with NumbaThreads(int(cfg.threads)):
-            run_study(
-                str(cfg.records), out_dir, list(cfg.lesions), settings, cfg.device, cfg.shard, progress=cfg.progress
-            )
+        run_study(str(cfg.records), out_dir, list(cfg.lesions), settings, cfg.device, cfg.shard, progress=cfg.progress)
     files = read_study(out_dir)
     if not files:
         raise ValueError(f"{out_dir}: no lesion records yet (run without table_only=true first)")

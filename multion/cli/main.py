@@ -297,6 +297,10 @@ def _run(cmd: str, args: List[str]) -> None:
                 if cmd == "train" and _failed_sweep_job(e):  # the grid goes on; the sweep's end names it
                     return None
                 raise
+            if cmd != "train" and "threads" in cfg:  # train sizes its pools in the trainer
+                from multion.core.threads import apply_threads
+
+                apply_threads(int(cfg.threads))
             return fn(cfg)
         except (Exception, KeyboardInterrupt, SystemExit) as e:  # noqa: BLE001
             if isinstance(e, SystemExit) and (e.code is None or e.code == 0):

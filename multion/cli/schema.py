@@ -111,6 +111,8 @@ class EvalCommandConfig(EnvSchema):
     lesion: Optional[str] = None
     """With ``checkpoint``: act under a lesion (``multion.train.lesions``): intact, map_off,
     map_memoryless, memory_window:K; None: intact."""
+    threads: int = 0
+    """torch and numba threads of this process (0: their defaults, every core); 1 beside other jobs."""
 
 
 @dataclass
@@ -304,6 +306,8 @@ class VideoCommandConfig:
     lesion: Optional[str] = None
     """Act under a lesion (``multion.train.lesions``): intact, map_off, map_memoryless,
     memory_window:K; None: intact."""
+    threads: int = 0
+    """torch and numba threads of this process (0: their defaults, every core); 1 beside other jobs."""
 
 
 @dataclass
@@ -328,6 +332,8 @@ class ProbeCommandConfig:
     """Fraction of the episodes the probes are fitted on."""
     seed: int = 0
     """Seed of the rollout and of the episode split."""
+    threads: int = 0
+    """torch and numba threads of this process (0: their defaults, every core); 1 beside other jobs."""
     out: str = "probes.png"
     """Confusion matrices (one row per checkpoint)."""
     json_out: Optional[str] = "probes.json"
@@ -374,7 +380,7 @@ _TRAIN_RULES = [r for r in _ENV_RULES if r[0] not in ("num_envs", "dataset.split
 #: The value rules of each command, by dotted key (``*``: every child).
 COMMAND_RULES = {
     "train": _TRAIN_RULES,
-    "eval": _ENV_RULES + [("seed", "seed"), ("device", "device"), ("precision", _PRECISION)],
+    "eval": _ENV_RULES + [("seed", "seed"), ("device", "device"), ("precision", _PRECISION), ("threads", ">=0")],
     "episodes": [
         ("dataset.num_episodes", ">=1"),
         ("dataset.num_goals", ">=1"),
@@ -390,6 +396,7 @@ COMMAND_RULES = {
         ("max_steps", "null|>=1"),
         ("device", "device"),
         ("precision", _PRECISION),
+        ("threads", ">=0"),
     ],
     "probe": [
         ("split", "split"),
@@ -399,12 +406,14 @@ COMMAND_RULES = {
         ("train_fraction", "(0,1)"),
         ("device", "device"),
         ("precision", _PRECISION),
+        ("threads", ">=0"),
     ],
     "report": _ENV_RULES
     + [
         ("seed", "seed"),
         ("device", "device"),
         ("precision", _PRECISION),
+        ("threads", ">=0"),
         ("frames_per_outcome", ">=0"),
         ("frames_in_all", "null|>=0"),
         ("frame_height", ">=1"),

@@ -25,6 +25,20 @@ def passive_openmp() -> bool:
     return True
 
 
+def apply_threads(n: int) -> None:
+    """Size this process's torch and numba thread pools to ``n`` (``n <= 0``: leave their
+    defaults): the ``threads`` key of every command that plays episodes (``multion train`` sizes
+    torch's in its trainer, and numba's kernels follow torch's count)."""
+    n = int(n)
+    if n <= 0:
+        return
+    import numba
+    import torch
+
+    torch.set_num_threads(n)
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+
+
 class NumbaThreads:
     """Sets numba's thread count for a block and restores it; ``n <= 0`` keeps numba's default.
 
