@@ -8,7 +8,7 @@ May import ``multion.core`` and ``multion.sim`` types; never ``multion.train``,
 ``multion.experiments`` or ``multion.cli``.
 """
 
-from multion.agents import base, no_map, oracle_map, policy, proj_neural_map, reference  # noqa: F401  (registration)
+from multion.agents import base, explorer, no_map, oracle_map, policy, proj_neural_map, reference  # noqa: F401  (registration)
 from multion.agents.base import AGENTS
 from multion.agents.nets import RecurrentActorCritic, check_sensors
 from multion.agents.no_map import NoMapAgent, NoMapAgentConfig

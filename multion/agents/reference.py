@@ -1,4 +1,5 @@
-"""Non-learned reference agents: a uniform random policy and a shortest-path follower.
+"""Non-learned reference agents: a uniform random policy and a shortest-path follower (and the
+descent step they share with the frontier explorer, ``multion.agents.explorer``).
 
 The follower walks down the geodesic field of the current goal (privileged information from
 the task) and calls FOUND once within reach: on the default 3-ON config it must score Success
@@ -66,25 +67,24 @@ class ShortestPathFollower(ReferenceAgent):
     """
 
     def act(self, observations, task) -> np.ndarray:
-        sim = task.sim
-        n = task.num_envs
-        step = sim.navigation.forward_step
-        turn = np.deg2rad(sim.navigation.turn_angle)
-        m = int(round(2 * np.pi / turn))
-        offsets = np.arange(m) - (np.arange(m) > m // 2) * m  # 0, 1, ..., -2, -1 turns
-        actions = np.full(n, int(Action.FORWARD))
         found_distance = float(getattr(self.cfg, "found_distance", 1.4))
-        for e in range(n):
-            f = task.current_field(e)
-            pos = sim.positions[e]
-            if f.lookup(pos) <= found_distance:
-                actions[e] = int(Action.FOUND)
-                continue
-            headings = sim.headings[e] + offsets * turn
-            grid = sim.navgrids[sim.scene_index[e]]
-            new, hit = grid.try_forward(np.repeat(pos[None], m, 0), headings, step)
-            value = np.where(hit, np.inf, f.lookup(new))
-            best = int(np.argmin(value + 1e-3 * np.abs(offsets)))  # ties: fewest turns
-            k = offsets[best]
-            actions[e] = int(Action.FORWARD) if k == 0 else int(Action.LEFT) if k > 0 else int(Action.RIGHT)
-        return actions
+        fields = [task.current_field(e) for e in range(task.num_envs)]
+        return np.array([greedy_step(task.sim, e, f, found_distance) for e, f in enumerate(fields)])
+
+
+def greedy_step(sim, e: int, field, found_distance: float) -> int:
+    """Env ``e``'s action down ``field`` (a ``GeodesicField``): FOUND within ``found_distance``;
+    else the turn towards (the shorter way), or the step along, the reachable heading whose
+    forward step lands lowest in the field (ties: the fewest turns)."""
+    pos = sim.positions[e]
+    if float(field.lookup(pos[None])[0]) <= found_distance:
+        return int(Action.FOUND)
+    turn = np.deg2rad(sim.navigation.turn_angle)
+    m = int(round(2 * np.pi / turn))
+    offsets = np.arange(m) - (np.arange(m) > m // 2) * m  # 0, 1, ..., -2, -1 turns
+    headings = sim.headings[e] + offsets * turn
+    grid = sim.navgrids[sim.scene_index[e]]
+    new, hit = grid.try_forward(np.repeat(pos[None], m, 0), headings, sim.navigation.forward_step)
+    value = np.where(hit, np.inf, field.lookup(new))
+    k = offsets[int(np.argmin(value + 1e-3 * np.abs(offsets)))]
+    return int(Action.FORWARD) if k == 0 else int(Action.LEFT) if k > 0 else int(Action.RIGHT)

@@ -1,0 +1,80 @@
+"""The scripted frontier explorer (``multion.agents.explorer``): its frontier by hand, FOUND only
+at a target it has seen, memory against the current view only, and a clear refusal without the
+task's seen mask."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from multion.agents import AGENTS
+from multion.agents.explorer import frontier_cells
+from multion.sim.envs.env import make_vector_env
+from multion.sim.simulator import Action
+from multion.train.evaluate import evaluate, summarize
+
+ENV = {
+    "scene": {"name": "procedural", "min_rooms": 2, "max_rooms": 3, "min_area": 30.0, "max_area": 45.0},
+    "dataset": {"split": "val", "num_episodes": 8, "num_scenes": 2, "num_goals": 2, "max_distance": 6.0},
+    "renderer": {"name": "open3d", "width": 16, "height": 16},
+    "sensors": {"rgb": {"name": "rgb"}},
+    "task": {"max_steps": 300},
+}
+
+
+def explorer(**cfg):
+    return AGENTS.get("explorer")(AGENTS.make_config("explorer", cfg))
+
+
+def test_frontier_is_the_seen_free_cells_next_to_unseen_free_ones():
+    free = np.ones((4, 5), bool)
+    free[:, 2] = False  # a wall down the middle column
+    seen = np.zeros((4, 5), bool)
+    seen[:, :2] = True  # the left room seen
+    seen[0, 3] = True  # one cell of the right room
+    want = np.zeros((4, 5), bool)
+    want[0, 3] = True  # next to unseen free (1, 3) and (0, 4); the left room borders only the wall
+    assert np.array_equal(frontier_cells(seen, free), want)
+    assert not frontier_cells(np.ones((3, 3), bool), np.ones((3, 3), bool)).any()  # all seen: none
+
+
+class Watching:
+    """The explorer, asserting at every FOUND that a cell of the current target's class is in the
+    seen mask and within reach of the current goal."""
+
+    def __init__(self, agent):
+        self.agent, self.founds = agent, 0
+
+    def reset(self, done=None):
+        self.agent.reset(done)
+
+    def act(self, observations, task):
+        actions = self.agent.act(observations, task)
+        o = task.oracle
+        for e in np.flatnonzero(actions == int(Action.FOUND)):
+            h, w = o.coarse_shape[int(task.sim.scene_index[e])]
+            assert (o.seen[e, :h, :w] & (o.objects[e, :h, :w] == task.target_class[e] + 1)).any()
+            assert task.current_field(int(e)).lookup(task.sim.positions[e][None])[0] <= 1.4
+            self.founds += 1
+        return actions
+
+
+def test_the_explorer_finds_goals_it_has_seen_and_memory_helps():
+    env = make_vector_env(ENV, num_envs=4)
+    watched = Watching(explorer())
+    rows = evaluate(env, watched, 8, progress=False)
+    with_memory = summarize(rows)
+    assert watched.founds > 0 and with_memory["progress"] >= 0.5
+    assert not any(r["found_log"]["wrong_found_goal"] is not None for r in rows)  # never a wrong FOUND
+    env = make_vector_env(ENV, num_envs=4)
+    forgetful = explorer(memory=False)
+    without = summarize(evaluate(env, Watching(forgetful), 8, progress=False))
+    assert env.task.oracle.seen_memory is False  # the mask holds the current view only
+    assert without["progress"] <= with_memory["progress"]
+
+
+def test_the_explorer_needs_the_task_seen_mask():
+    from types import SimpleNamespace
+
+    with pytest.raises(ValueError, match="agent=explorer reads the task's seen mask"):
+        explorer().act({}, SimpleNamespace(oracle=None, num_envs=1))
