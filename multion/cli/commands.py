@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Dict, Optional
@@ -340,6 +341,7 @@ def evaluation_payload(cfg: DictConfig, setup: EvalSetup, rows: list) -> Dict[st
     from multion.core.registry import config_to_dict
     from multion.experiments.records import machine_info
     from multion.train.evaluate import leg_success, summarize
+    from multion.train.tracking.naming import git_commit
 
     played = config_to_dict(cfg)
     extra: dict = {}
@@ -354,6 +356,8 @@ def evaluation_payload(cfg: DictConfig, setup: EvalSetup, rows: list) -> Dict[st
     if episode_file:  # the episodes played are that file's: its hash says which
         extra["episodes_sha256"] = sha256_of(str(episode_file))
     extra["machine"] = machine_info(precision)  # where it was played
+    extra["commit"] = git_commit()  # with what code
+    extra["command"] = " ".join(sys.argv)  # "multion eval <overrides>" (multion.cli.main sets argv)
     # "config": this command's keys with the env and the agent that were played (with checkpoint=,
     # the checkpoint's, its split and dataset overrides applied); "dataset": the episodes played
     return {
@@ -385,6 +389,8 @@ def evaluate(cfg: DictConfig) -> None:
     rows = run_eval(env, setup.agent, setup.num_episodes, seed=cfg.seed, progress=cfg.progress)
     t2 = time.perf_counter()
     payload = evaluation_payload(cfg, setup, rows)
+    steps = int(sum(r["episode_length"] for r in rows))
+    payload["timing"] = {"setup_s": round(setup.setup_s, 1), "play_s": round(t2 - t1, 1), "env_steps": steps}
     print(
         f"\n{len(rows)} {env.episodes[0].num_goals}-ON episodes of split {cfg.dataset.split!r} "
         f"({len(env.sim.scenes)} scenes), agent {name}, seed {cfg.seed}"
@@ -392,7 +398,6 @@ def evaluate(cfg: DictConfig) -> None:
     print(format_table({name: payload["summary"]}))
     print(format_leg_success(payload["legs"]))
     print(format_found_breakdown(found_breakdown(rows)))
-    steps = int(sum(r["episode_length"] for r in rows))
     print(
         f"setup {setup.setup_s:.1f} s, {steps} steps in {t2 - t1:.1f} s ({steps / max(t2 - t1, 1e-9):.0f} env-steps/s)"
     )

@@ -29,7 +29,12 @@ def test_multion_eval_runs_with_the_threads_it_is_given(tmp_path, threads):
     out = tmp_path / "eval.json"
     args = ["eval", "agent=random", "dataset.num_episodes=2", "num_envs=2", f"threads={threads}", f"out={out}"]
     run_multion(args, tmp_path, ok=True)
-    assert json.loads(out.read_text())["machine"]["torch_threads"] == threads
+    rec = json.loads(out.read_text())
+    assert rec["machine"]["torch_threads"] == threads
+    # the file says with what code, from what command line and how long it took
+    assert rec["command"] == "multion " + " ".join(args)
+    assert rec["commit"] == "unknown" or len(rec["commit"]) == 40
+    assert rec["timing"]["env_steps"] == sum(r["episode_length"] for r in rec["episodes"])
 
 
 def test_a_negative_thread_count_is_refused_naming_the_key(tmp_path):
