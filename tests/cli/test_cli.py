@@ -253,7 +253,8 @@ def test_a_resumed_chain_stage_writes_into_its_chain_folder(tmp_path, monkeypatc
 
 def test_bad_input_is_named(tmp_path):
     p = run_cli(["train", "agent=no_mapp", f"hydra.run.dir={tmp_path}"], tmp_path, ok=False)
-    assert p.returncode == 2 and "valid: explorer, follower, no_map, " in p.stderr and "did you mean 'no_map'?" in p.stderr
+    assert p.returncode == 2 and "valid: explorer, follower, no_map, " in p.stderr
+    assert "did you mean 'no_map'?" in p.stderr
     p = run_cli(["eval", f"checkpoint={tmp_path / 'nope.pt'}", f"hydra.run.dir={tmp_path}"], tmp_path, ok=False)
     assert p.returncode != 0 and "does not exist" in (p.stdout + p.stderr)
     p = run_cli(["trian"], tmp_path, ok=False)

@@ -72,9 +72,16 @@ def test_completion_rebuilds_the_env_from_the_checkpoint_and_keeps_the_episodes(
         main(["--complete", str(path)])
 
 
-@pytest.mark.parametrize("path", sorted(glob.glob(os.path.join(ROOT, "docs", "results", "pretrained", "*.json"))))
-def test_every_committed_pretrained_eval_file_says_what_it_played(path):
+EVAL_FILES = [
+    *glob.glob(os.path.join(ROOT, "docs", "results", "pretrained", "*.json")),
+    *glob.glob(os.path.join(ROOT, "docs", "results", "explorers", "*.json")),
+]
+
+
+@pytest.mark.parametrize("path", sorted(EVAL_FILES), ids=lambda p: os.path.relpath(p, ROOT))
+def test_every_committed_eval_file_says_what_it_played(path):
     with open(path) as f:
         rec = json.load(f)
     assert disagreements(rec) == []
-    assert len(rec["checkpoint_sha256"]) == 64
+    if rec["config"].get("checkpoint"):  # a learned agent's: which weights
+        assert len(rec["checkpoint_sha256"]) == 64
