@@ -308,40 +308,51 @@ _EMPTY32 = np.zeros((0, 0, 0, 0), np.float32)
 _EMPTY16 = np.zeros((0, 0, 0, 0), np.uint16)
 
 
+class _KernelArgs:
+    """What both forward kernels read and write, channels-last: feat (T, B, P, C), init (B, X, C)
+    (no-op copies of transposed views), cells, starts, grids (T, B, Q, 2), the crops (T, B, Q, C)
+    in ``dtype`` with their float32 / bfloat16-bits views ``out32`` / ``out16``, and ``last``."""
+
+    def __init__(self, features, cells, starts, init_map, grids, dtype):
+        T, B = starts.shape
+        self.feat = features.detach().float().transpose(2, 3).contiguous()
+        self.init = init_map.detach().float().transpose(1, 2).contiguous()
+        self.cells = cells.contiguous()
+        self.starts = starts.contiguous()
+        self.grids = grids.detach().reshape(T, B, -1, 2).float().contiguous()
+        self.crops = torch.empty(T, B, self.grids.shape[2], self.init.shape[2], dtype=dtype)
+        self.out32, self.out16 = (
+            (_EMPTY32, self.crops.view(torch.int16).numpy().view(np.uint16))
+            if dtype == torch.bfloat16
+            else (self.crops.numpy(), _EMPTY16)
+        )
+        self.last = torch.empty(B, *self.init.shape[1:])
+
+
 class _FusedWriteCrop(torch.autograd.Function):
     @staticmethod
     def forward(ctx, features, cells, starts, init_map, grids, map_size, mode, dtype):  # noqa: D102 - module doc
         T, B, C, P = features.shape
         X = init_map.shape[-1]
-        Q = grids.shape[2]
-        feat = features.detach().float().transpose(2, 3).contiguous()  # (T, B, P, C)
-        init = init_map.detach().float().transpose(1, 2).contiguous()  # (B, X, C)
-        cells = cells.contiguous()
-        grids = grids.detach().float().contiguous()
-        crops = torch.empty(T, B, Q, C, dtype=dtype)
-        out32, out16 = (
-            (_EMPTY32, crops.view(torch.int16).numpy().view(np.uint16))
-            if dtype == torch.bfloat16
-            else (crops.numpy(), _EMPTY16)
-        )
+        a = _KernelArgs(features, cells, starts, init_map, grids, dtype)
         end = torch.full((B, T * P, C), -1, dtype=torch.int32)
         end_init = torch.full((B, X, C), T + 1, dtype=torch.int32)
-        last = torch.empty(B, X, C)
         with NumbaThreads(torch.get_num_threads()):
             _forward_kernel(
-                feat.numpy(),
-                cells.numpy(),
-                starts.contiguous().numpy(),
-                init.numpy(),
-                grids.numpy(),
+                a.feat.numpy(),
+                a.cells.numpy(),
+                a.starts.numpy(),
+                a.init.numpy(),
+                a.grids.numpy(),
                 int(map_size),
                 _mode_id(mode),
-                out32,
-                out16,
+                a.out32,
+                a.out16,
                 end.numpy(),
                 end_init.numpy(),
-                last.numpy(),
+                a.last.numpy(),
             )
+        cells, grids, crops, last = a.cells, a.grids, a.crops, a.last
         ctx.save_for_backward(cells, grids, end, end_init)
         ctx.shape = (T, B, C, P, X, int(map_size), _mode_id(mode))
         return crops, last.transpose(1, 2)
@@ -439,29 +450,19 @@ def write_crop_steps(
     """``fused_write_crop`` without gradients, in one parallel pass over the envs (acting): the
     same arguments and results, ``init_map`` left as it was. Channels-last inputs (transposed
     views, as ``fused_write_crop`` says) are read in place; others are copied once."""
-    T, B = starts.shape
-    C, X = init_map.shape[1], init_map.shape[2]
-    feat = features.detach().float().transpose(2, 3).contiguous()  # (T, B, P, C): a no-op on a view
-    init = init_map.detach().float().transpose(1, 2).contiguous()  # (B, X, C)
-    g = grids.detach().reshape(T, B, -1, 2).float().contiguous()
-    crops = torch.empty(T, B, g.shape[2], C, dtype=dtype)
-    out32, out16 = (
-        (_EMPTY32, crops.view(torch.int16).numpy().view(np.uint16))
-        if dtype == torch.bfloat16
-        else (crops.numpy(), _EMPTY16)
-    )
-    last = torch.empty(B, X, C)
+    a = _KernelArgs(features, cells, starts, init_map, grids, dtype)
     with NumbaThreads(torch.get_num_threads()):
         _steps_kernel(
-            feat.numpy(),
-            cells.contiguous().numpy(),
-            starts.contiguous().numpy(),
-            init.numpy(),
-            g.numpy(),
+            a.feat.numpy(),
+            a.cells.numpy(),
+            a.starts.numpy(),
+            a.init.numpy(),
+            a.grids.numpy(),
             int(map_size),
             _mode_id(mode),
-            out32,
-            out16,
-            last.numpy(),
+            a.out32,
+            a.out16,
+            a.last.numpy(),
         )
+    crops, last = a.crops, a.last
     return crops, last.transpose(1, 2)
