@@ -165,17 +165,16 @@ class ConvEncoder(nn.Module):
 
     def _convs(self, x: torch.Tensor, first_weight: Optional[torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor]:
         """(the last conv's output, the feature map: ``feature_layer``'s output, else the same)."""
-        layers = list(self.convs)
-        if first_weight is not None:
-            first = layers.pop(0)
-            x = nn.functional.conv2d(x, first_weight, first.bias, first.stride)
-        if self.feature_layer is None:
-            f = nn.Sequential(*layers)(x) if first_weight is not None else self.convs(x)
-            return f, f
-        # conv k's ReLU is module 2k - 1 of the Sequential (conv, ReLU, conv, ReLU, ...)
-        stop = 2 * self.feature_layer - (1 if first_weight is None else 2)
-        tapped = nn.Sequential(*layers[: stop + 1])(x)
-        return nn.Sequential(*layers[stop + 1 :])(tapped), tapped
+        tap = None if self.feature_layer is None else 2 * self.feature_layer - 1  # conv k's ReLU
+        tapped = None
+        for i, layer in enumerate(self.convs):  # conv, ReLU, conv, ReLU, ...
+            if i == 0 and first_weight is not None:
+                x = nn.functional.conv2d(x, first_weight, layer.bias, layer.stride)
+            else:
+                x = layer(x)
+            if i == tap:
+                tapped = x
+        return x, x if tapped is None else tapped
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_features(x)[0]
