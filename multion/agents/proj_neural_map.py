@@ -143,14 +143,15 @@ def map_encoder_spec(cfg: ProjNeuralMapAgentConfig) -> Optional[Tuple[Tuple[int,
     spec = cfg.map_encoder_spec
     if spec is None:
         return None
-    rows = list(spec) if isinstance(spec, (list, tuple)) or hasattr(spec, "__len__") else None
-    ok = bool(rows) and all(
-        hasattr(r, "__len__")
-        and len(r) == 3
-        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in r)
-        for r in rows
-    )
-    if not ok:
+
+    def triple(row) -> bool:
+        return len(row) == 3 and all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in row)
+
+    try:
+        rows = [list(r) for r in spec]
+    except TypeError:
+        rows = []
+    if not rows or not all(triple(r) for r in rows):
         raise ValueError(
             f"agent.map_encoder_spec must be null or a list of [out_channels, kernel, stride] triples of "
             f"positive integers (e.g. [[32, 4, 2], [64, 3, 2], [32, 2, 1]]), got {spec!r}"
