@@ -297,7 +297,7 @@ def _run(cmd: str, args: List[str]) -> None:
                 if cmd == "train" and _failed_sweep_job(e):  # the grid goes on; the sweep's end names it
                     return None
                 raise
-            if cmd != "train" and "threads" in cfg:  # train sizes its pools in the trainer
+            if "threads" in cfg:  # every command's pools from its one key (0: their defaults)
                 from multion.core.threads import apply_threads
 
                 apply_threads(int(cfg.threads))

@@ -27,8 +27,9 @@ def passive_openmp() -> bool:
 
 def apply_threads(n: int) -> None:
     """Size this process's torch and numba thread pools to ``n`` (``n <= 0``: leave their
-    defaults): the ``threads`` key of every command that plays episodes (``multion train`` sizes
-    torch's in its trainer, and numba's kernels follow torch's count)."""
+    defaults): the ``threads`` key of every command that has one, applied by ``multion.cli.main``
+    before the command runs (the trainer sets torch's again, and splits the cores between
+    distributed ranks when ``threads=0``)."""
     n = int(n)
     if n <= 0:
         return
