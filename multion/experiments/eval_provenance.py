@@ -31,6 +31,10 @@ COMPLETION_NOTE = (
 )
 
 
+#: The machine block of a file that did not record where it was played (the shape ``machine_info`` writes).
+UNKNOWN_MACHINE = {"cpu": "unknown", "provenance": "not recorded when the file was written"}
+
+
 def disagreements(record: Dict[str, Any]) -> List[str]:
     """What the ``config`` / ``dataset`` blocks of an eval file say that its episodes contradict."""
     out: List[str] = []
@@ -88,7 +92,7 @@ def complete(record: Dict[str, Any], checkpoint: str, date: str) -> Dict[str, An
     out["config"] = {**command_keys, **env, "agent": ckpt["config"]["agent"]}
     out["dataset"] = env["dataset"]
     out["checkpoint_sha256"] = sha256_of(resolve_weights_path(checkpoint))
-    out.setdefault("machine", "unknown (not recorded when the file was written)")
+    out.setdefault("machine", UNKNOWN_MACHINE)
     out["provenance_note"] = COMPLETION_NOTE.format(date=date, checkpoint=checkpoint)
     return out
 

@@ -56,7 +56,7 @@ def test_completion_rebuilds_the_env_from_the_checkpoint_and_keeps_the_episodes(
     assert new["config"]["task"]["max_steps"] == 150 and new["config"]["agent"]["name"] == "no_map"
     assert new["config"]["checkpoint"] == "x.pt" and new["config"]["seed"] == 0
     assert new["checkpoint_sha256"] == sha256_of(pretrained_path("learn_1on"))
-    assert new["machine"].startswith("unknown") and "pretrained:learn_1on" in new["provenance_note"]
+    assert new["machine"]["cpu"] == "unknown" and "pretrained:learn_1on" in new["provenance_note"]
     assert new["episodes"] == old["episodes"] and new["summary"] == old["summary"]
     assert disagreements(new) == []
     # the command line: rewrite a file, then check it
@@ -83,5 +83,6 @@ def test_every_committed_eval_file_says_what_it_played(path):
     with open(path) as f:
         rec = json.load(f)
     assert disagreements(rec) == []
+    assert isinstance(rec["machine"], dict) and rec["machine"].get("cpu")  # what readers of the block expect
     if rec["config"].get("checkpoint"):  # a learned agent's: which weights
         assert len(rec["checkpoint_sha256"]) == 64
