@@ -380,6 +380,31 @@ def test_the_oracle_grids_are_table2s_jobs_with_the_agent_changed():
                 assert j == other
 
 
+def test_the_map_agent_selection_is_table2s_map_jobs_with_the_agent_changed():
+    """Issue 43's selection, stage A (docs/results.md, "Follow-up: choosing the map agent"): the two
+    ProjNeuralMap-small variants x seeds 1, 2 with the three losses, each job Table 2 small's first-
+    stage ProjNeuralMap-small + aux job of the same seed but for its agent, its grid's folders and
+    the precision pinned to fp32 (table2_2on's records of those seeds trained in fp32)."""
+    FIT = [[32, 4, 2], [64, 3, 2], [32, 2, 1]]  # f_m's strides for the 25-cell crop
+    with packaged_configs():
+        mine, theirs = jobs_of("select_pnm_2on"), jobs_of("table2_2on")
+        assert [(j.agent.name, j.agent.map_encoder_spec, j.agent.projection_layer, j.seed) for j in mine] == [
+            ("proj_neural_map", spec, layer, s) for s in (1, 2) for spec, layer in ((FIT, None), (FIT, 1))
+        ]
+        small = {j.seed: j for j in theirs if j.agent.name == "proj_neural_map" and j.loss.aux}
+        for j in mine:
+            other = small[j.seed]
+            assert j.record_dir == "docs/results/select_pnm_2on" and j.precision == "fp32"
+            assert other.precision == "auto"
+            j.sweep_name, j.record_dir, j.agent, j.precision = (
+                other.sweep_name,
+                other.record_dir,
+                other.agent,
+                other.precision,
+            )
+            assert j == other
+
+
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose
 
