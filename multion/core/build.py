@@ -20,7 +20,12 @@ def build_plugin(registry: Registry, cfg: Any, *args: Any, **kwargs: Any) -> Any
 
 
 def to_dataclass(cls: Type[T], cfg: Any, where: str = "") -> T:
-    """A plain config dataclass from a mapping / DictConfig, naming unknown keys."""
+    """The config dataclass ``cls`` of ``cfg``: ``cfg`` itself when it is one, its defaults for
+    ``None``, else one built from the mapping / DictConfig with its keys checked (an unknown key is
+    refused, naming ``where`` and the valid keys). The one coercion of a plain config: the
+    component that calls it receives the result and never coerces again."""
+    if isinstance(cfg, cls):
+        return cfg
     d = config_to_dict(cfg)
     fields = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(d) - fields)

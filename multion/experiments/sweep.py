@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 from hydra.experimental.callback import Callback
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from multion.experiments.sweep_files import (
     JOBS_DIR,
@@ -128,7 +128,6 @@ class SweepCallback(Callback):
 
     def _start_sweep(self, config: DictConfig, sweep_dir: Path, grid: List[List[str]]) -> None:
         _check_launcher(config)
-        from multion.core.registry import config_to_dict
         from multion.experiments import sweep_state
         from multion.train.tracking import NullTracker, build_tracker
 
@@ -144,7 +143,7 @@ class SweepCallback(Callback):
             "sweep_id": sweep_id,
             "factors": factors,
             "parent_run_id": None,
-            "tracking": config_to_dict(config.get("tracking")),
+            "tracking": OmegaConf.to_container(config.tracking, resolve=True) if config.get("tracking") else {},
             "grid": grid,
             "started": now,
             "command": command_line(),

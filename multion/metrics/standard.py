@@ -28,7 +28,6 @@ from typing import Any, Dict, Iterable, List, Mapping, Union
 
 import numpy as np
 
-from multion.core.registry import config_to_dict
 from multion.metrics.base import METRICS, EpisodeStats, Metric
 
 __all__ = [
@@ -200,8 +199,15 @@ def build_metrics(cfg_mapping: Any) -> Dict[str, Metric]:
     metric (the key when it has none); an unknown name raises ``RegistryError`` listing the
     known ones, and a mismatching key/name is an error since the key is the log name.
     """
+    if cfg_mapping is None:
+        return {}
+    if not isinstance(cfg_mapping, Mapping):
+        raise TypeError(
+            f"metrics: a mapping of metric key -> config (e.g. {{'success': {{'name': 'success'}}}}), "
+            f"got {type(cfg_mapping).__name__}"
+        )
     metrics: Dict[str, Metric] = {}
-    for key, node in config_to_dict(cfg_mapping).items():
+    for key, node in cfg_mapping.items():
         name = getattr(node, "name", None) if not isinstance(node, Mapping) else node.get("name")
         name = key if name is None else name
         if name != key:

@@ -13,14 +13,13 @@ Building the navigability grid is not done here.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from dataclasses import dataclass
 from typing import Any, List, Optional, Tuple
 
 import numpy as np
 
-from multion.core.registry import config_to_dict
+from multion.core.build import to_dataclass
 from multion.sim import floors as _floors
 from multion.sim.scene import PATTERN_CHECKER, PATTERN_PLAIN, SCENE_SOURCES, Scene, SceneError, SceneSource
 
@@ -309,14 +308,7 @@ def load_mesh_scene(
 
 
 def _coerce_config(cfg: Any) -> MeshSceneConfig:
-    if isinstance(cfg, MeshSceneConfig):
-        return cfg
-    values = config_to_dict(cfg)
-    names = {f.name for f in dataclasses.fields(MeshSceneConfig)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ValueError(f"unknown mesh scene config key(s) {unknown}; valid keys: {sorted(names)}")
-    return MeshSceneConfig(**values)
+    return to_dataclass(MeshSceneConfig, cfg, "the mesh scene config")
 
 
 @SCENE_SOURCES.register("mesh", MeshSceneConfig)

@@ -16,14 +16,13 @@ bit-identical arrays.
 from __future__ import annotations
 
 import colorsys
-import dataclasses
 import re
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from multion.core.registry import config_to_dict
+from multion.core.build import to_dataclass
 from multion.core.rules import SPLITS
 from multion.sim.scene import (
     PATTERN_CHECKER,
@@ -85,14 +84,7 @@ class ProceduralSceneConfig:
 
 
 def _coerce_config(cfg: Any) -> ProceduralSceneConfig:
-    if isinstance(cfg, ProceduralSceneConfig):
-        return cfg
-    values = config_to_dict(cfg)
-    names = {f.name for f in dataclasses.fields(ProceduralSceneConfig)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ValueError(f"unknown procedural scene config key(s) {unknown}; valid keys: {sorted(names)}")
-    return ProceduralSceneConfig(**values)
+    return to_dataclass(ProceduralSceneConfig, cfg, "the procedural scene config")
 
 
 def validate_config(cfg: ProceduralSceneConfig) -> None:

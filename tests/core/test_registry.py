@@ -91,3 +91,19 @@ def test_multi_group_stores_under_own_key():
     reg.register("gee", GConfig)(type("GeeGadget", (), {}))
     entry = ConfigStore.instance().repo["test_gadgets"]["gee.yaml"]
     assert entry.package == "test_gadgets.gee"
+
+
+def test_to_dataclass_types_a_plain_config_once():
+    """core.build.to_dataclass: an instance is passed through as it is (not copied, not re-checked),
+    None gives the defaults, a mapping or OmegaConf node is built with its keys checked, and an
+    unknown key is refused naming where it was and the valid keys."""
+    from omegaconf import OmegaConf
+
+    from multion.core.build import to_dataclass
+
+    typed = FooConfig(size=4)
+    assert to_dataclass(FooConfig, typed, "widget") is typed
+    assert to_dataclass(FooConfig, None, "widget") == FooConfig()
+    assert to_dataclass(FooConfig, OmegaConf.create({"size": 5}), "widget") == FooConfig(size=5)
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['sise'\] in widget; valid keys: \['name', 'size'\]"):
+        to_dataclass(FooConfig, {"sise": 5}, "widget")

@@ -208,6 +208,8 @@ def test_build_metrics_from_hydra_style_mapping():
         build_metrics({"spl": {"name": "ppl"}})
     with pytest.raises(RegistryError, match="Valid keys"):
         build_metrics({"spl": {"name": "spl", "typo": 1}})
+    with pytest.raises(TypeError, match=r"metrics: a mapping of metric key -> config .* got ListConfig"):
+        build_metrics(OmegaConf.create(["spl", "ppl"]))
 
 
 def test_summarize_means_over_episodes():

@@ -222,6 +222,8 @@ def test_episodes_on_the_upper_floor_play_there(tmp_path, meshes, capsys):
     assert env.task.stats.distance_to_goal[1] == pytest.approx(eps[1].reference_lengths[0], abs=1e-6)
     # written back, a floor's episodes keep the file's scene id and find their floor again
     save_episodes(str(tmp_path / "back.json.gz"), eps)
+    with pytest.raises(TypeError, match=r"save_episodes: navigation= must be a config dataclass or a mapping"):
+        save_episodes(str(tmp_path / "bad.json.gz"), eps, navigation={"cell_size": object()})
     assert [e.scene_id for e in load_episode_file(str(tmp_path / "back.json.gz")).episodes] == ["two.glb"] * 2
     again, _, _ = load_dataset(DatasetConfig(path=str(tmp_path / "back.json.gz"), scenes_dir=str(meshes)), None)
     assert [e.scene_id for e in again] == ["two.glb", "two.glb#floor1"]

@@ -266,8 +266,11 @@ def test_registered_and_builds_from_registry():
     cfg = SCENE_SOURCES.make_config("procedural", {"num_val_scenes": 3})
     src = SCENE_SOURCES.build("procedural", cfg)
     assert src.scene_ids("val") == ["procedural/val/0", "procedural/val/1", "procedural/val/2"]
-    # a plain mapping (as a composed Hydra config gives) works too
+    # a plain mapping (as a composed Hydra config gives) works too, a typed one is kept as it is
     assert ProceduralSceneSource(dataclasses.asdict(cfg)).cfg == cfg
+    assert ProceduralSceneSource(cfg).cfg is cfg
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['min_room'\] in the procedural scene config; valid keys"):
+        ProceduralSceneSource({"min_room": 2})
 
 
 def test_scene_ids_and_load():

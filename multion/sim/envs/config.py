@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional
 
+from multion.core.build import to_dataclass
 from multion.core.registry import config_to_dict
 
 #: The parts of an env config besides its episodes (``dataset``) and ``num_envs``: what a trained
@@ -19,17 +20,6 @@ ENV_WORLD_KEYS = ("scene", "simulator", "renderer", "sensors", "navigation", "ta
 
 DEFAULT_SENSORS = ("rgb", "depth", "target_class", "previous_action")
 DEFAULT_METRICS = ("success", "progress", "spl", "ppl", "distance_to_goal", "episode_length", "collisions")
-
-
-def _typed(cls, value: Any, where: str):
-    """``cls`` from a mapping (keys checked) or as it is; ``None``: its defaults."""
-    from multion.core.build import to_dataclass
-
-    if value is None:
-        return cls()
-    if isinstance(value, cls):
-        return value
-    return to_dataclass(cls, value, where)
 
 
 @dataclass
@@ -79,15 +69,15 @@ class EnvConfig:
         oracle = c.get("oracle")
         return cls(
             scene=SCENE_SOURCES.typed(c.get("scene") or {}, default="procedural", where="scene"),
-            dataset=_typed(DatasetConfig, c.get("dataset"), "dataset"),
+            dataset=to_dataclass(DatasetConfig, c.get("dataset"), "dataset"),
             simulator=SIMULATORS.typed(c.get("simulator") or {}, default="batched", where="simulator"),
             renderer=RENDERERS.typed(c.get("renderer") or {}, default="auto", where="renderer"),
             sensors=SENSORS.typed_set(
                 sensors if sensors is not None else {k: {"name": k} for k in DEFAULT_SENSORS}, "sensors"
             ),
-            navigation=_typed(NavigationConfig, c.get("navigation"), "navigation"),
-            task=_typed(TaskConfig, c.get("task"), "task"),
-            oracle=None if oracle is False else _typed(OracleMapConfig, oracle, "oracle"),
+            navigation=to_dataclass(NavigationConfig, c.get("navigation"), "navigation"),
+            task=to_dataclass(TaskConfig, c.get("task"), "task"),
+            oracle=None if oracle is False else to_dataclass(OracleMapConfig, oracle, "oracle"),
             metrics=METRICS.typed_set(
                 metrics if metrics is not None else {k: {"name": k} for k in DEFAULT_METRICS}, "metrics"
             ),

@@ -22,14 +22,14 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import multion.sim.mesh_scene  # noqa: F401,E402 - registers scene=mesh (compared and loaded here)
 import multion.sim.procedural  # noqa: F401,E402 - registers scene=procedural
-from multion.core.registry import config_to_dict
+from multion.core.build import to_dataclass
 from multion.sim.episodes.episode import Episode, EpisodeGeneratorConfig, generate_episodes, resolve_scene_source
 from multion.sim.episodes.files import EpisodeFile, load_episode_file
 from multion.sim.episodes.placement import place_episode
 from multion.sim.floors import base_scene_id, floor_scene, scene_floors
 from multion.sim.navigation import NavGrid, NavigationConfig
 from multion.sim.procedural import procedural_split
-from multion.sim.scene import Scene, build_scene_source
+from multion.sim.scene import SCENE_SOURCES, Scene, build_scene_source
 
 #: Navigation keys that change the grid (and so the points a file's episodes may use).
 GRID_KEYS = ("cell_size", "agent_radius", "agent_height", "step_height")
@@ -97,10 +97,16 @@ def _mismatch(recorded: Dict[str, Any], run: Dict[str, Any]) -> List[str]:
     return [k for k in recorded if k in run and _differs(recorded[k], run[k])]
 
 
-def _full(cfg: Dict[str, Any]) -> Dict[str, Any]:
-    """A scene config with its kind's defaults filled in (keys a newer version wrote dropped)."""
-    from multion.sim.scene import SCENE_SOURCES
+def _run_scene(scene_cfg: Any) -> Dict[str, Any]:
+    """The run's scene config, typed once (its keys checked), as the dict a file records."""
+    typed = SCENE_SOURCES.typed(scene_cfg or {}, default="procedural", where="scene")
+    if typed is None:  # a scene source that takes no config
+        return {"name": getattr(scene_cfg, "name", None) or dict(scene_cfg).get("name")}
+    return dataclasses.asdict(typed)
 
+
+def _full(cfg: Dict[str, Any]) -> Dict[str, Any]:
+    """A recorded scene config with its kind's defaults filled in (keys a newer version wrote dropped)."""
     name = cfg.get("name", "procedural")
     try:
         cls = SCENE_SOURCES.config_class(name)
@@ -109,7 +115,7 @@ def _full(cfg: Dict[str, Any]) -> Dict[str, Any]:
     if cls is None:
         return dict(cfg)
     names = {f.name for f in dataclasses.fields(cls)}
-    return {**config_to_dict(cls()), **{k: v for k, v in cfg.items() if k in names}}
+    return {**dataclasses.asdict(cls()), **{k: v for k, v in cfg.items() if k in names}}
 
 
 def _options(keys: List[str], values: Dict[str, Any], prefix: str) -> str:
@@ -123,7 +129,7 @@ def file_scene_options(ef: EpisodeFile, scene_cfg: Any, nav_cfg: NavigationConfi
         SceneMismatchError: the file records a scene config of the run's kind (or a navigation
             config) that differs from the run's, naming the keys and both values.
     """
-    run = _full(config_to_dict(scene_cfg) or {"name": "procedural"})
+    run = _run_scene(scene_cfg)
     run_name = run.get("name", "procedural")
     procedural = run if run_name == "procedural" else None
     mesh = run if run_name == "mesh" else None
@@ -145,7 +151,7 @@ def file_scene_options(ef: EpisodeFile, scene_cfg: Any, nav_cfg: NavigationConfi
         elif rec_name == "mesh":
             mesh = rec
     if ef.navigation:
-        nav = config_to_dict(nav_cfg)
+        nav = dataclasses.asdict(to_dataclass(NavigationConfig, nav_cfg, "navigation"))
         recorded = {k: ef.navigation[k] for k in GRID_KEYS if k in ef.navigation}
         keys = _mismatch(recorded, nav)
         if keys:

@@ -431,8 +431,8 @@ def resolve_scene_source(
         from multion.sim.procedural import ProceduralSceneSource
 
         return ProceduralSceneSource(procedural_cfg).load(scene_id)
-    from multion.core.registry import config_to_dict
-    from multion.sim.mesh_scene import load_mesh_scene
+    from multion.core.build import to_dataclass
+    from multion.sim.mesh_scene import MeshSceneConfig, load_mesh_scene
 
     expanded = os.path.expanduser(scene_id)
     if os.path.isabs(expanded):
@@ -458,13 +458,9 @@ def resolve_scene_source(
             f"scene {scene_id!r} not found: looked for {' and '.join(candidates)} (scenes_dir={scenes_dir!r}). "
             f"Point dataset.scenes_dir= at the folder holding it, or use procedural scenes.{hint}"
         )
-    opts = config_to_dict(mesh_cfg)
+    opts = to_dataclass(MeshSceneConfig, mesh_cfg, "the mesh scene config")
     return load_mesh_scene(
-        found[0],
-        up_axis=opts.get("up_axis", "y"),
-        scale=opts.get("scale", 1.0),
-        floor_height=opts.get("floor_height"),
-        scene_id=scene_id,
+        found[0], up_axis=opts.up_axis, scale=opts.scale, floor_height=opts.floor_height, scene_id=scene_id
     )
 
 

@@ -14,6 +14,7 @@ those options and names any option of the run that contradicts them.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import gzip
 import json
 import os
@@ -68,12 +69,18 @@ class EpisodeFile:
     """The navigation config (cell size, agent radius, ...) they were generated with."""
 
 
-def _plain(cfg: Any) -> Optional[Dict[str, Any]]:
+def _plain(cfg: Any, key: str) -> Optional[Dict[str, Any]]:
+    """A typed config (or a mapping of plain values) as the JSON object the file records."""
     if cfg is None:
         return None
-    from multion.core.registry import config_to_dict
-
-    return json.loads(json.dumps(config_to_dict(cfg)))  # JSON types only
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        cfg = dataclasses.asdict(cfg)
+    try:
+        return json.loads(json.dumps(dict(cfg)))  # JSON types only
+    except (TypeError, ValueError) as e:
+        raise TypeError(
+            f"save_episodes: {key}= must be a config dataclass or a mapping of plain values ({e})"
+        ) from None
 
 
 def save_episodes(path: str, episodes: Sequence[Episode], scene: Any = None, navigation: Any = None) -> None:
@@ -94,7 +101,11 @@ def save_episodes(path: str, episodes: Sequence[Episode], scene: Any = None, nav
         "category_to_mp3d_category_id": dict(CATEGORY_TO_ID),
         "episodes": [_episode_to_json(ep) for ep in episodes],
     }
-    record = {k: v for k, v in (("scene", _plain(scene)), ("navigation", _plain(navigation))) if v is not None}
+    record = {
+        k: v
+        for k, v in (("scene", _plain(scene, "scene")), ("navigation", _plain(navigation, "navigation")))
+        if v is not None
+    }
     if record:
         data["multion"] = record
     text = json.dumps(data)

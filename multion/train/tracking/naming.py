@@ -15,11 +15,11 @@ Tags: ``run_tags`` of the config, and the code version every run is tagged with 
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional
 
-from multion.core.registry import config_to_dict
 from multion.train.tracking.params import plain_config
 
 
@@ -37,8 +37,11 @@ def aux_set_name(aux: Any) -> str:
 
 
 def run_name_of(cfg: Any) -> Optional[str]:
-    """The run name of a ``train`` config: ``<agent>-<aux set>-s<seed>``; ``None`` without an agent."""
-    c = config_to_dict(cfg) if cfg is not None else {}
+    """The run name of a ``train`` config (a composed mapping or a ``TrainConfig``):
+    ``<agent>-<aux set>-s<seed>``; ``None`` without an agent."""
+    if cfg is None:
+        return None
+    c = cfg if isinstance(cfg, Mapping) else dataclasses.asdict(cfg)
     agent = c.get("agent")
     agent = agent.get("name") if isinstance(agent, Mapping) else agent
     if agent is None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Dict, Mapping
 
-from multion.core.registry import config_to_dict
+from omegaconf import OmegaConf
 
 
 def _is_scalar(value: Any) -> bool:
@@ -22,7 +22,7 @@ def plain_value(obj: Any) -> Any:
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         obj = dataclasses.asdict(obj)
     elif type(obj).__module__.startswith("omegaconf"):
-        obj = config_to_dict(obj) if isinstance(obj, Mapping) else list(obj)
+        obj = OmegaConf.to_container(obj, resolve=True) if isinstance(obj, Mapping) else list(obj)
     if isinstance(obj, Mapping):
         return {str(k): plain_value(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -39,7 +39,10 @@ def plain_value(obj: Any) -> Any:
 
 def plain_config(cfg: Any) -> dict:
     """A plain nested dict from a mapping, dataclass or OmegaConf node."""
-    return plain_value(config_to_dict(cfg))
+    plain = plain_value(cfg if cfg is not None else {})
+    if not isinstance(plain, dict):
+        raise TypeError(f"plain_config: a mapping, dataclass or OmegaConf node, got {type(cfg).__name__}")
+    return plain
 
 
 def flatten_config(nested: Any, prefix: str = "", sep: str = ".") -> Dict[str, Any]:
