@@ -475,7 +475,7 @@ def train(cfg: DictConfig) -> None:
     if record and trainer.is_main and result["status"] == "FINISHED":
         from multion.experiments.records import write_record
 
-        result["env_steps"] = trainer.step_offset + trainer.env_steps
+        result["env_steps"] = trainer.progress.global_step
         path = write_record(
             os.path.dirname(record[1]),
             record[0],

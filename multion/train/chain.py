@@ -26,7 +26,11 @@ from __future__ import annotations
 import copy
 import os
 import re
+import shutil
+import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+from multion.core.files import atomic_path
 
 #: Keys a stage cannot set: they belong to the job as a whole (or would break the weight transfer).
 JOB_KEYS = (
@@ -173,8 +177,6 @@ def run_chain(
     """Train every stage of ``cfg`` in turn (from ``resume``'s stage when given); returns the last
     stage's ``Trainer`` and its ``train`` result, with ``stages`` (each stage's name, steps and
     status) added. ``handled``: the ``Trainer.CALLER_FIELDS`` the caller acts on (a record)."""
-    import time
-
     from multion.train.trainer import Trainer
 
     base = chain_base(cfg)
@@ -210,7 +212,7 @@ def run_chain(
             offsets[i] = sum(planned_steps(b, trainer.dist.world_size) for b in configs[:i])
         else:  # the stage before ran here: its own planned steps (all ranks together)
             offsets[i] = offsets[i - 1] + prev_planned
-        trainer.step_offset = offsets[i]
+        trainer.progress.step_offset = offsets[i]
         prev_planned = trainer.planned_steps
         trainer.latest_dir = chain_dir
         if run_id is not None:
@@ -218,8 +220,8 @@ def run_chain(
         if i > first:  # its checkpoints keep the curve of the stages before (a resume of it restores it)
             from multion.train.trainer_state import curve_points
 
-            trainer.past_curve = curve_points(history)
-            trainer.past_parts = list(parts)
+            trainer.progress.past_curve = curve_points(history)
+            trainer.progress.past_parts = list(parts)
         result = trainer.train(resume=resume if i == first else None)
         history += (list(result.get("history_before") or []) if i == first else []) + result["history"]
         parts = list(result.get("parts") or [])  # the stages so far, each stretch of each
@@ -231,10 +233,6 @@ def run_chain(
             break
         last = result.get("checkpoint") or (resume if i == first else None)  # a resumed stage already done
         if trainer.is_main and last:
-            import shutil
-
-            from multion.core.files import atomic_path
-
             with atomic_path(os.path.join(c["checkpoint_dir"], "final.pt"), "checkpoint") as tmp:
                 shutil.copyfile(last, tmp)
     result["stages"] = done

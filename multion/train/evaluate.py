@@ -217,9 +217,7 @@ def evaluate_trainer(trainer: Any) -> Dict[str, Any]:
         env, actor, min(int(cfg.eval_episodes), len(env.episodes)), seed=trainer.seed, progress=cfg.progress
     )
     summary = summarize(rows)
-    trainer.tracker.log_metrics(
-        {f"eval/{k}": v for k, v in summary.items()}, step=trainer.step_offset + trainer.env_steps
-    )
+    trainer.tracker.log_metrics({f"eval/{k}": v for k, v in summary.items()}, step=trainer.progress.global_step)
     path = os.path.join(trainer.checkpoint_dir, "eval.json")
     os.makedirs(trainer.checkpoint_dir, exist_ok=True)
     legs = leg_success(rows, env.episodes[0].num_goals)

@@ -31,7 +31,6 @@ import math
 import os
 import signal
 import time
-from collections import deque
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -46,14 +45,28 @@ from multion.core.files import DiskFullError
 from multion.core.registry import config_to_dict
 from multion.train import distributed
 from multion.train.acting import resolve_device
-from multion.train.checkpoint import acquire_checkpoint_lock, release_checkpoint_lock
+from multion.train.checkpoint import (
+    CHECKPOINT_FORMAT,
+    acquire_checkpoint_lock,
+    check_resumable,
+    load_checkpoint_file,
+    release_checkpoint_lock,
+)
 from multion.train.config import TrainConfig, planned_env_steps
 from multion.train.distributed import RANK_SEED_STRIDE, rank_env_config, share_of_cores
 from multion.train.gradients import minibatch_gradient, sum_terms
 from multion.train.rollout import add_truncation_bootstrap, linear_decay, loss_batch
 from multion.train.stops import StopSignals, TrainingStopped
 from multion.train.tracking import TrackingStoreError
-from multion.train.trainer_state import restore_trainer, run_parts, save_trainer_checkpoint, seed_everything
+from multion.train.trainer_state import (
+    EpisodeWindows,
+    RunProgress,
+    refresh_latest,
+    rng_state,
+    seed_everything,
+    set_rng_state,
+    write_checkpoint,
+)
 
 
 class NonFiniteLossError(RuntimeError):
@@ -195,14 +208,10 @@ class Trainer:
         resumed on another number of ranks keeps its schedule."""
         self.decay_steps = int(self.ppo.decay_steps) if self.ppo.decay_steps is not None else self.planned_steps
         """Env steps at which the lr / clip schedules reach 0 (``ppo.decay_steps``, else planned_steps)."""
-        self.update = 0
-        self.env_steps = 0
-        self.step_base = (0, 0)
-        """(update, env steps) since which every update has been ``steps_per_update`` env steps (a
-        resume on other ranks x envs moves it): a checkpoint's counts are checked against it."""
-        self.episode_window: deque = deque(maxlen=int(cfg.stats_window))
-        self.reward_window: deque = deque(maxlen=int(cfg.stats_window))
-        self.episode_reward = np.zeros(self.num_envs)
+        self.progress = RunProgress()
+        """The counters, the curve before this process and the run's stretches (checkpointed)."""
+        self.windows = EpisodeWindows.new(int(cfg.stats_window), self.num_envs)
+        """The last episodes this rank finished (checkpointed per rank)."""
         folder = cfg.checkpoint_dir or os.path.join("checkpoints", time.strftime("%Y-%m-%d_%H-%M-%S"))
         self.checkpoint_dir = self.dist.broadcast_object(folder)  # rank 0's clock names it
         c["checkpoint_dir"] = cfg.checkpoint_dir = self.checkpoint_dir
@@ -212,18 +221,30 @@ class Trainer:
         self.extra_tags = dict(tags or {})
         self.parent_run_id = parent_run_id
         self.last_checkpoint: Optional[str] = None
-        self.step_offset = 0
-        """Env steps of the stages before this one in a chain (``multion.train.chain``): metrics are
-        logged at ``step_offset + env_steps``."""
         self.history: List[Dict[str, float]] = []  # this process's updates (train())
-        self.past_curve: List[Dict[str, Any]] = []  # the curve before them (a resume, a chain's stages)
-        self.past_parts: List[Dict[str, Any]] = []  # the run's stretches before this process's
-        self.part_start: Optional[tuple] = None  # (global env step, time) this process's stretch began
         self.latest_dir: Optional[str] = None
         """Where ``latest.pt`` goes; None: ``checkpoint_dir`` (a chain: the chain's folder)."""
         self.continue_run_id: Optional[str] = None
         """An mlflow run this run continues (a chain's later stages): its params are not logged again."""
         self._null_tracker = isinstance(self.tracker, NullTracker)
+
+    @property
+    def update(self) -> int:
+        """Updates done (``progress.update``)."""
+        return self.progress.update
+
+    @update.setter
+    def update(self, value: int) -> None:
+        self.progress.update = int(value)
+
+    @property
+    def env_steps(self) -> int:
+        """Env steps done by this stage, all ranks together (``progress.env_steps``)."""
+        return self.progress.env_steps
+
+    @env_steps.setter
+    def env_steps(self, value: int) -> None:
+        self.progress.env_steps = int(value)
 
     # -- rollout ------------------------------------------------------------------------------
     def collect_rollout(self) -> Dict[str, float]:
@@ -237,15 +258,13 @@ class Trainer:
             actions, log_probs, values, state = self.agent.act(obs_t, state, st.episode_start[t])
             obs, reward, term, trunc, infos = self.env.step(actions.cpu().numpy())
             done = term | trunc
-            self.episode_reward += reward
+            self.windows.add(reward)
             if "final_info" in infos:
                 fin, mask = infos["final_info"], infos["_final_info"]
                 ended += int(np.count_nonzero(mask))
                 wrong += int(np.count_nonzero(mask & self.env.task.ended_by_wrong_found))
                 for i in np.flatnonzero(mask):
-                    self.episode_window.append({k: float(fin[k][i]) for k in self.env.metrics})
-                    self.reward_window.append(float(self.episode_reward[i]))
-                    self.episode_reward[i] = 0.0
+                    self.windows.end(i, {k: float(fin[k][i]) for k in self.env.metrics})
             rewards = torch.from_numpy(reward).to(self.device)
             cut = trunc & ~term
             if self.ppo.bootstrap_truncated and cut.any():  # rewards[t] += gamma V(final obs); done stays
@@ -369,14 +388,93 @@ class Trainer:
         out["update_time"] = time.perf_counter() - t0
         return out
 
-    # -- checkpoints (what they hold and how they restore a run: trainer_state) ---------------
+    # -- checkpoints (what they hold and how they restore a run) --------------------------------
+    def rank_state(self) -> Dict[str, Any]:
+        """What only this rank knows: its RNGs, its envs mid-episode, its next rollout's start, its
+        episode windows."""
+        return {
+            "rng": rng_state(self.generator),
+            "env": self.env.get_state(),
+            "storage": self.storage.state_dict(),
+            "windows": self.windows.state_dict(),
+        }
+
+    def load_rank_state(self, part: Dict[str, Any]) -> None:
+        """Restore one rank's part of a checkpoint (``rank_state``'s dict)."""
+        set_rng_state(part["rng"], self.generator)
+        self.env.set_state(part["env"])
+        self.storage.load_state_dict(part["storage"])
+        self.windows.load_state_dict(part["windows"])
+
+    def state_dict(self, rank_states: Optional[List[Dict[str, Any]]] = None) -> Dict[str, Any]:
+        """A checkpoint's contents: the shared state, rank 0's state at the top level and the other
+        ranks' under ``other_ranks`` (``rank_states``: every rank's, rank 0 first; default this rank's
+        alone). A checkpoint written by another number of ranks or envs per rank restores the
+        learning state exactly and starts the episodes afresh (``load_checkpoint``)."""
+        ranks = rank_states if rank_states is not None else [self.rank_state()]
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "config": self.c,
+            "agent_name": self.agent_name,
+            "model": self.agent.state_dict(),
+            "aux": self.aux_losses.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "steps_per_update": self.steps_per_update,
+            **self.progress.state_dict(self.history, self.precision.name),
+            **ranks[0],
+            "world_size": len(ranks),
+            "num_envs": self.num_envs,
+            "other_ranks": ranks[1:],
+            "run_id": getattr(self.tracker, "run_id", None),
+        }
+
     def save_checkpoint(self, name: Optional[str] = None) -> Optional[str]:
-        """Write a checkpoint (rank 0; every rank must call this: it gathers their states)."""
-        return save_trainer_checkpoint(self, name)
+        """Write ``<checkpoint_dir>/<name or ckpt_<update>.pt>`` and refresh ``latest.pt`` (in
+        ``latest_dir`` if set), then prune to ``keep_checkpoints``. Every rank must call it (it
+        gathers their states); rank 0 writes and returns the path, the others return None."""
+        ranks = self.dist.gather_objects(self.rank_state())
+        if not self.is_main:
+            return None
+        path = os.path.join(self.checkpoint_dir, name or f"ckpt_{self.update:06d}.pt")
+        write_checkpoint(self.state_dict(ranks), path)
+        self.last_checkpoint = path  # whole on disk: a failure from here on keeps it
+        refresh_latest(path, self.latest_dir or self.checkpoint_dir, self.cfg.keep_checkpoints)
+        return path
 
     def load_checkpoint(self, path: str) -> None:
-        """Restore this run from ``path`` exactly (``trainer_state.restore_trainer``)."""
-        restore_trainer(self, path)
+        """Restore this run from ``path``: exactly, when it was written by as many ranks x envs per
+        rank as this run has; else the learning state exactly and fresh episodes."""
+        ckpt = load_checkpoint_file(path)
+        check_resumable(ckpt, path)
+        if ckpt["agent_name"] != self.agent_name:
+            raise ValueError(
+                f"checkpoint {path} holds agent {ckpt['agent_name']!r}, this run trains {self.agent_name!r}"
+            )
+        try:
+            self.agent.load_state_dict(ckpt["model"])
+            self.aux_losses.load_state_dict(ckpt["aux"])
+        except RuntimeError as e:
+            raise ValueError(f"checkpoint {path} does not fit this agent / aux-loss config: {e}") from None
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        world, envs = int(ckpt.get("world_size", 1)), int(ckpt.get("num_envs", self.num_envs))
+        same_shape = world == self.dist.world_size and envs == self.num_envs
+        self.progress.load_state_dict(ckpt, same_shape)
+        if same_shape:
+            self.load_rank_state(ckpt if self.rank == 0 else ckpt["other_ranks"][self.rank - 1])
+            return
+        # N ranks -> M ranks (or other envs per rank): the learning state carries over exactly;
+        # the episodes in flight belonged to envs that no longer exist, so each rank starts anew.
+        if self.is_main:
+            print(
+                f"checkpoint {path} was written by {world} rank(s) x {envs} envs; resuming on "
+                f"{self.dist.world_size} rank(s) x {self.num_envs} envs: model, optimizer, step count and "
+                "schedules restored, episodes start afresh"
+            )
+        seed = self.rank_seed + self.update
+        seed_everything(seed)
+        self.generator.manual_seed(seed)
+        obs, _ = self.env.reset(seed=seed)
+        self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
 
     # -- the loop -----------------------------------------------------------------------------
     def train(self, resume: Optional[str] = None, stop_after_updates: Optional[int] = None) -> Dict[str, Any]:
@@ -404,7 +502,7 @@ class Trainer:
         else:
             obs, _ = self.env.reset(seed=self.rank_seed)
             self.storage.set_first(obs, torch.ones(self.num_envs, dtype=torch.bool))
-        self.part_start = (self.step_offset + self.env_steps, time.time())
+        self.progress.begin_part()
         if self.is_main:  # before the first update: where this run writes
             print(f"checkpoints -> {os.path.abspath(self.checkpoint_dir)}")
         if self.dist.enabled and self.is_main:
@@ -417,7 +515,7 @@ class Trainer:
             tags={**run_tags(c), "precision": self.precision.name, "gru_impl": self.agent.gru_impl, **self.extra_tags},
             run_name=self.cfg.run_name or run_name_of(c),
             parent_run_id=self.parent_run_id,
-            run_id=self.continue_run_id or (getattr(self, "resumed_run_id", None) if resume else None),
+            run_id=self.continue_run_id or (self.progress.resumed_run_id if resume else None),
         )
         history: List[Dict[str, float]] = []
         self.history = history  # checkpoints keep its curve
@@ -465,8 +563,8 @@ class Trainer:
                 logs.update(self.episode_stats())
                 if self.cfg.stage is not None:
                     logs["train/stage"] = int(self.cfg.stage)
-                self.tracker.log_metrics(logs, step=self.step_offset + self.env_steps)
-                history.append(dict(logs, env_steps=self.env_steps, step=self.step_offset + self.env_steps))
+                self.tracker.log_metrics(logs, step=self.progress.global_step)
+                history.append(dict(logs, env_steps=self.env_steps, step=self.progress.global_step))
                 bar.update(self.steps_per_update)
                 bar.set_postfix(
                     {
@@ -530,8 +628,8 @@ class Trainer:
             self.tracker.log_artifact(self.last_checkpoint, "checkpoints")
         result = {
             "history": history,
-            "history_before": list(self.past_curve),  # the curve points before this process's updates
-            "parts": run_parts(self),  # each stretch of the run (a resume: more than one), where it ran
+            "history_before": list(self.progress.past_curve),  # the curve points before this process's updates
+            "parts": self.progress.parts(self.precision.name),  # each stretch of the run, where it ran
             "checkpoint": self.last_checkpoint,
             "status": status,
             "run_id": getattr(self.tracker, "run_id", None),
@@ -571,13 +669,8 @@ class Trainer:
     def episode_stats(self) -> Dict[str, float]:
         """``train/reward`` and ``train/<metric>`` over the last episodes (of all ranks)."""
         keys = ["reward", *self.env.metrics]
-        n = len(self.episode_window)
-        local = {}
-        if n:
-            local["reward"] = float(np.mean(self.reward_window))
-            for k in self.env.metrics:
-                local[k] = float(np.mean([e[k] for e in self.episode_window]))
-        stats, episodes = self.dist.reduce_weighted(local, n, keys)
+        local = self.windows.means(self.env.metrics)
+        stats, episodes = self.dist.reduce_weighted(local, len(self.windows.episodes), keys)
         if not stats:
             return {}
         return {**{f"train/{k}": v for k, v in stats.items()}, "train/episodes": episodes}
