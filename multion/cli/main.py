@@ -1,7 +1,8 @@
 """``multion <command> [hydra overrides...]``: one console script, one Hydra app per command.
 
 Each command has ``configs/<command>.yaml`` (installed as ``multion.configs``) and a function
-in ``multion.cli.commands``.  Everything after the command name is passed to Hydra, so
+in a module of ``multion.cli`` (``COMMANDS`` names it: ``commands`` for the small ones, a module of
+its own beside its helpers for the larger ones).  Everything after the command name is passed to Hydra, so
 overrides, ``--cfg job``, ``--help`` and multirun ``-m`` work as in any Hydra app.
 """
 
@@ -23,7 +24,7 @@ COMMANDS: Dict[str, tuple] = {
         "episodes",
         "generate k-ON episodes on a split and write a MultiON json.gz file",
     ),
-    "train": ("multion.cli.commands", "train", "train an agent with PPO (+ auxiliary losses), tracked in mlflow"),
+    "train": ("multion.cli.train_command", "train", "train an agent with PPO (+ auxiliary losses), tracked in mlflow"),
     "table": (
         "multion.cli.analysis_commands",
         "table",
@@ -51,7 +52,7 @@ COMMANDS: Dict[str, tuple] = {
         "linear probes (observed / direction / distance) on checkpoints' GRU state",
     ),
     "eval": (
-        "multion.cli.commands",
+        "multion.cli.eval_command",
         "evaluate",
         "run an agent over N episodes and print Success / Progress / SPL / PPL",
     ),

@@ -131,7 +131,7 @@ def play(cfg: DictConfig, checkpoint: Optional[str], ev: Any = None) -> tuple:
     the evaluation (``evaluation_payload``) and its ``paths``, ``frames``, ``scenes``; with ``ev``
     (an ``Evaluation`` read from a file) on that file's episodes, with ``differs`` (its episodes
     the replay did not reproduce)."""
-    from multion.cli.commands import evaluation_payload, prepare_evaluation
+    from multion.cli.eval_command import evaluation_payload, prepare_evaluation
     from multion.experiments.replay import ReplayRecorder, check_same_rows, schedule_keys
     from multion.train.evaluate import evaluate as run_eval
 

@@ -76,7 +76,7 @@ class NonFiniteLossError(RuntimeError):
 #: ``TrainConfig`` fields a ``Trainer`` does not act on itself, and what does: a caller that does
 #: names them in ``Trainer(..., handled=...)``; set without it, they are refused, not ignored.
 CALLER_FIELDS = {
-    "record_dir": "the job record is written by `multion train` (multion.cli.commands.train)",
+    "record_dir": "the job record is written by `multion train` (multion.cli.train_command.train)",
     "record_weights": "the record's weights are written by `multion train` with its record",
     "sweep_name": "a sweep's parent run is named by `multion train -m`",
 }

@@ -231,9 +231,9 @@ def test_a_resume_writes_into_the_folder_of_its_checkpoint(tmp_path):
 def test_a_resumed_chain_stage_writes_into_its_chain_folder(tmp_path, monkeypatch, capsys):
     """A stage's checkpoint, <chain>/<i>-<name>/latest.pt, resumes into <chain> (the chain makes the
     stage folders below it), whatever folder the checkpoint's config names."""
-    from multion.cli import commands
+    from multion.cli import train_command
 
-    monkeypatch.setattr(commands, "overridden_paths", lambda: [])
+    monkeypatch.setattr(train_command, "overridden_paths", lambda: [])
     chain = tmp_path / "copied_chain"
     stages = [{"name": "1on", "total_steps": 10}, {"total_steps": 20}]
     base = {
@@ -242,12 +242,12 @@ def test_a_resumed_chain_stage_writes_into_its_chain_folder(tmp_path, monkeypatc
         "stage_base": {"checkpoint_dir": "/elsewhere"},
         "checkpoint_dir": "/x/1-stage1",
     }
-    commands._resume_into_its_folder(base, str(chain / "1-stage1" / "latest.pt"))
+    train_command._resume_into_its_folder(base, str(chain / "1-stage1" / "latest.pt"))
     assert base["checkpoint_dir"] == str(chain) and base["stage_base"]["checkpoint_dir"] == str(chain)
     assert f"resume: checkpoints and eval.json go to {chain}" in capsys.readouterr().out
     # a stage checkpoint outside its stage folder: that folder is the chain's
     base = {"stages": stages, "stage": 1, "stage_base": {"checkpoint_dir": "/elsewhere"}}
-    commands._resume_into_its_folder(base, str(tmp_path / "loose" / "latest.pt"))
+    train_command._resume_into_its_folder(base, str(tmp_path / "loose" / "latest.pt"))
     assert base["stage_base"]["checkpoint_dir"] == str(tmp_path / "loose")
 
 
