@@ -15,6 +15,7 @@ passive_openmp()
 def _register_gymnasium_envs() -> None:
     """``gymnasium.make("multion/MultiON-v0", config=...)`` after ``import multion``."""
     try:
+        # lazy: after passive_openmp() above, which must run before any library loads
         import gymnasium
     except ImportError:  # pragma: no cover - gymnasium is a dependency
         return

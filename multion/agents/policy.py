@@ -17,8 +17,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar, Dict, Mapping, Optional, Tuple
 
+import numpy as np
 import torch
 from torch import nn
+
+from multion.core.precision import precision_for
 
 State = Dict[str, torch.Tensor]
 
@@ -124,8 +127,6 @@ def apply_precision(agent: Any, name: str, device: torch.device, who: str) -> An
     """Tell ``agent`` the precision it computes in for the config value ``name`` (``precision_for``
     of its ``supported_precisions``), and record it as its ``precision_in_use``; returns the
     resolved ``multion.core.precision.Precision``."""
-    from multion.core.precision import precision_for
-
     chosen = precision_for(name, device, tuple(agent.supported_precisions), who)
     agent.set_precision(chosen)
     agent.precision_in_use = chosen.name
@@ -162,8 +163,6 @@ def check_feature_size(agent: Any, name: str) -> None:
 
 
 def _sample_obs(space: Any, steps: int, envs: int, seed: int) -> Dict[str, torch.Tensor]:
-    import numpy as np
-
     space.seed(seed)
     per_step = [[space.sample() for _ in range(envs)] for _ in range(steps)]
     return {k: torch.as_tensor(np.stack([np.stack([o[k] for o in row]) for row in per_step])) for k in space.spaces}

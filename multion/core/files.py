@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import errno
+import hashlib
+import json
 import os
 import shutil
 import uuid
@@ -66,8 +68,6 @@ def atomic_path(path: str, what: str = "file") -> Iterator[str]:
 def parse_json(text: str, path: str, what: str = "JSON file") -> Any:
     """``json.loads(text)``, any failure a ``ValueError`` naming ``path``: bad syntax, an integer
     longer than Python converts (4300 digits), or nesting deeper than the parser's recursion."""
-    import json
-
     try:
         return json.loads(text)
     except RecursionError:
@@ -104,8 +104,6 @@ def read_format_json(path: str, fmt: str, what: str) -> dict:
 
 def sha256_of(path: str) -> str:
     """The sha256 of a file's bytes, hex (the identity of a weights file or a checkpoint)."""
-    import hashlib
-
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):

@@ -11,6 +11,7 @@ def available_memory(device: str = "cpu") -> Optional[int]:
     (free pages where there is no such file), the free memory of a CUDA device; None if unknown."""
     kind = str(device).split(":")[0]
     if kind == "cuda":
+        # lazy: torch only for a CUDA device; core.memory stays light (core.files imports it)
         import torch
 
         if not torch.cuda.is_available():

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numbers
 from typing import Any, Callable, Dict, List, Sequence, Tuple, Type
 
+import numpy as np
+
 SPLITS = ("train", "val", "test")
 
 
@@ -33,8 +35,6 @@ def _finite(v: Any) -> bool:
 def require_finite(cfg: Any, keys: Sequence[str], section: str) -> None:
     """Raise ``ValueError`` naming ``<section>.<key>`` for the first of ``keys`` whose value in
     ``cfg`` (attributes) is not a finite number (NaN, inf, text, a bool)."""
-    import numpy as np
-
     for key in keys:
         v = getattr(cfg, key)
         if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v):

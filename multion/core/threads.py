@@ -33,6 +33,7 @@ def apply_threads(n: int) -> None:
     n = int(n)
     if n <= 0:
         return
+    # lazy: imported by `import multion` (CLI startup): numba and torch load only when a count is set
     import numba
     import torch
 
@@ -51,6 +52,7 @@ class NumbaThreads:
 
     def __enter__(self) -> "NumbaThreads":
         if self.n > 0:
+            # lazy: as in apply_threads
             import numba
 
             self.prev = numba.get_num_threads()
@@ -59,6 +61,7 @@ class NumbaThreads:
 
     def __exit__(self, *exc) -> bool:
         if self.n > 0:
+            # lazy: as in apply_threads
             import numba
 
             numba.set_num_threads(self.prev)
