@@ -119,6 +119,7 @@ class _UpwardCaster:
     def covered_share(self, face_ids: np.ndarray, samples: int = HEADROOM_SAMPLES) -> float:
         """Area share of the faces ``face_ids`` with geometry less than ``LEVEL_HEADROOM`` above
         them (points sampled by area, a fixed seed: the same share on every run)."""
+        # lazy: open3d is heavy; floors loads with the plugins at every command's start
         import open3d as o3d
 
         if self._scene is None:
@@ -147,6 +148,7 @@ class _UpwardCaster:
 def _largest_patch(vertices: np.ndarray, faces: np.ndarray, area: np.ndarray) -> float:
     """Area of the largest connected piece of the triangles ``faces`` (vertices closer than
     0.1 mm are one)."""
+    # lazy: scipy.sparse is heavy; floors loads with the plugins at every command's start
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 

@@ -168,6 +168,7 @@ def _check_file(path: str) -> None:
 
 
 def _load_geometry(path: str) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
+    # lazy: trimesh is heavy; mesh_scene loads with the plugins at every command's start
     import trimesh
 
     _check_file(path)

@@ -25,9 +25,12 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 import numpy as np
+import skfmm
 from scipy import ndimage
 
+from multion.core.memory import available_memory, format_bytes
 from multion.core.rules import require_finite
+from multion.sim.floors import check_navigable_share
 from multion.sim.scene import Scene, SceneError
 
 # A downward ray may hit the floor this far below ``floor_height`` (mesh noise, slanted floors).
@@ -146,8 +149,6 @@ GRID_BUILD_BYTES_PER_CELL = 800
 def _check_grid_fits(scene: Scene, width: int, height: int, cell_size: float, extent: np.ndarray) -> None:
     """Refuse a grid whose build would take more memory than the machine has, naming the scene,
     its extent and ``navigation.cell_size`` (a mesh in millimetres read as metres spans km)."""
-    from multion.core.memory import available_memory, format_bytes
-
     need = float(width) * float(height) * GRID_BUILD_BYTES_PER_CELL
     have = available_memory("cpu")
     if have is not None and need > have:
@@ -218,6 +219,7 @@ class NavGrid:
         cells (0.15 m) to the nearest blocked one, so a 0.9 m doorway keeps ~0.6 m of navigable
         width and any gap wider than ~0.3 m stays passable.
         """
+        # lazy: open3d is heavy; navigation loads with the plugins at every command's start
         import open3d as o3d
 
         cfg = cfg if cfg is not None else NavigationConfig()
@@ -293,8 +295,6 @@ class NavGrid:
                 f"check floor_height and that faces point outward / up"
             )
         if "path" in scene.info:  # a mesh file: say so when its floor looks wrong
-            from multion.sim.floors import check_navigable_share
-
             check_navigable_share(scene, float(navigable.sum()) * cs * cs)
         return cls(navigable, origin, cs, floor, scene_id=scene.scene_id, free=free)
 
@@ -411,8 +411,6 @@ class NavGrid:
         circle of one cell around the goal; ``skfmm.distance`` (second order, obstacles masked)
         marches outwards from it and the cell is added back.  Unreachable cells are ``inf``.
         """
-        import skfmm
-
         goal = np.asarray(goal_point, dtype=np.float64).reshape(3)
         if not self.is_navigable(goal[None])[0]:
             raise ValueError(

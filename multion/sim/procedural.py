@@ -224,6 +224,7 @@ def _spanning_doors(rng, n, walls, need_len):
 # geometry
 # ---------------------------------------------------------------------------------------------
 def _unit_box() -> Tuple[np.ndarray, np.ndarray]:
+    # lazy: trimesh is heavy; procedural loads with the plugins at every command's start
     import trimesh
 
     box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))

@@ -21,6 +21,8 @@ from typing import Any, Dict, List, Optional
 
 import numpy as np
 
+from multion.core.build import build_plugin
+
 #: Goal classes in class-id order (the challenge's ``default.phys_scene_config.json``).
 GOAL_CLASSES: tuple = ("red", "green", "blue", "yellow", "white", "pink", "black", "cyan")
 #: Base colours of the challenge's cylinder meshes (sRGB, 0-255), in class-id order.
@@ -210,6 +212,4 @@ SCENE_SOURCES: Registry = Registry("scene source", group="scene", base=SceneSour
 
 def build_scene_source(cfg: Any) -> "SceneSource":
     """The ``SceneSource`` picked by ``cfg`` (``cfg.name`` = procedural, mesh, ...)."""
-    from multion.core.build import build_plugin
-
     return build_plugin(SCENE_SOURCES, cfg)

@@ -29,9 +29,11 @@ def save_overview(
     max_depth: float = 10.0,
 ) -> None:
     """Write a PNG with the agent's RGB and depth views beside the top-down map."""
+    # lazy: matplotlib is heavy, and its Agg backend is set before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: pyplot only after matplotlib.use("Agg") above
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 5.2))

@@ -25,8 +25,11 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from multion.core.plugins import load_all
+from multion.core.sharding import shard as shard_indices
 from multion.metrics import build_metrics, compute_metrics
 from multion.sim.envs.config import EnvConfig, with_split
+from multion.sim.episodes.dataset import load_dataset
 from multion.sim.episodes.episode import Episode
 from multion.sim.scene import Scene
 from multion.sim.simulator import SIMULATORS
@@ -265,9 +268,6 @@ def make_vector_env(
     and ``split`` override the config's.  ``shard=(rank, world_size)`` keeps that rank's share
     of the scenes (``multion.core.sharding.shard``).
     """
-    from multion.core.plugins import load_all
-    from multion.sim.episodes.dataset import load_dataset
-
     load_all()
     cfg = EnvConfig.from_config(config)  # the one coercion of the world's config
     if num_envs is not None:
@@ -275,8 +275,6 @@ def make_vector_env(
     cfg = with_split(cfg, split)
     episodes, scenes, grids = load_dataset(cfg.dataset, cfg.scene, cfg.navigation, progress=progress)
     if shard is not None:  # rank r of a data-parallel job: its own subset of the scenes
-        from multion.core.sharding import shard as shard_indices
-
         rank, world = shard
         keep = shard_indices(episodes, [e.scene_id for e in episodes], rank, world)
         episodes = [episodes[i] for i in keep]

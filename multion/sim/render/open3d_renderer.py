@@ -91,6 +91,7 @@ class Open3DRenderer(Renderer):
     def __init__(self, cfg: Open3DRendererConfig, scenes: List[Scene]):
         super().__init__(cfg, scenes)
         check_renderer_config(cfg)
+        # lazy: open3d is heavy; the renderers load with the plugins at every command's start
         import open3d as o3d
 
         self._o3d = o3d
