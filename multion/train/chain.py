@@ -156,6 +156,7 @@ def chain_base(cfg: Dict[str, Any]) -> Dict[str, Any]:
 
 def planned_steps(cfg: Dict[str, Any], world_size: int = 1) -> int:
     """Env steps a stage runs on ``world_size`` ranks (``Trainer.planned_steps``)."""
+    # lazy: imports torch; chain stays light (cli.schema imports it to check a chain)
     from multion.train.config import PPOConfig, TrainConfig, planned_env_steps
 
     ppo = cfg.get("ppo") or {}
@@ -177,6 +178,7 @@ def run_chain(
     """Train every stage of ``cfg`` in turn (from ``resume``'s stage when given); returns the last
     stage's ``Trainer`` and its ``train`` result, with ``stages`` (each stage's name, steps and
     status) added. ``handled``: the ``Trainer.CALLER_FIELDS`` the caller acts on (a record)."""
+    # lazy: imports torch (see planned_steps)
     from multion.train.trainer import Trainer
 
     base = chain_base(cfg)
@@ -218,6 +220,7 @@ def run_chain(
         if run_id is not None:
             trainer.continue_run_id = run_id
         if i > first:  # its checkpoints keep the curve of the stages before (a resume of it restores it)
+            # lazy: imports torch (see planned_steps)
             from multion.train.trainer_state import curve_points
 
             trainer.progress.past_curve = curve_points(history)

@@ -15,15 +15,22 @@
 from __future__ import annotations
 
 import os
+import pickle
 import re
+import socket
+import uuid
+import zipfile
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
 
 from multion.agents.build import build_agent
+from multion.agents.policy import apply_precision
+from multion.losses import AUX_LOSSES
 from multion.sim.envs.config import ENV_WORLD_KEYS
 from multion.train.integrity import check_finite, check_seal
+from multion.train.weights_file import WEIGHTS_FORMAT, WEIGHTS_KEYS, from_weights_file, resolve_weights_path
 
 CHECKPOINT_FORMAT = "multion-checkpoint-v1"
 
@@ -71,8 +78,6 @@ def load_policy(ckpt: Dict[str, Any], env, device: torch.device, precision: str 
     """The checkpoint's learned agent for ``env`` (its observation spaces and camera, built from
     ``checkpoint_env_config``), weights loaded, in eval mode, its conv encoders in ``precision``
     (``auto|fp32|bf16``, ``multion.core.precision``)."""
-    from multion.agents.policy import apply_precision
-
     policy = build_agent(ckpt["config"]["agent"], env.single_observation_space, env.camera).to(device)
     bad = state_dict_mismatch(ckpt["model"], policy.state_dict())
     if bad:
@@ -89,8 +94,6 @@ def load_policy(ckpt: Dict[str, Any], env, device: torch.device, precision: str 
 def load_aux_heads(ckpt: Dict[str, Any], feature_size: int, device: torch.device) -> torch.nn.ModuleDict:
     """The checkpoint's auxiliary losses (its ``loss.aux`` config, its ``aux`` weights), by their
     key, in eval mode on ``device``; empty for a run trained without them."""
-    from multion.losses import AUX_LOSSES
-
     heads = torch.nn.ModuleDict()
     for key, aux_cfg in ((ckpt["config"].get("loss") or {}).get("aux") or {}).items():
         name = aux_cfg.get("name", key)
@@ -120,6 +123,7 @@ def checkpoint_safe_globals() -> List[Any]:
     numpy RNG state, the envs' state, the reward window).  Python's ``random`` state is a tuple of
     ints and the rest are tensors, dicts, lists and plain values, which ``weights_only`` loads."""
     try:
+        # lazy: a name that depends on numpy's version (numpy._core from numpy 2, numpy.core before)
         from numpy._core import multiarray
     except ImportError:  # pragma: no cover - numpy < 2
         from numpy.core import multiarray  # type: ignore[no-redef]
@@ -187,8 +191,7 @@ MAX_CHECKPOINT_PICKLE_BYTES = 16 * 2**20
 def _check_expansion(path: str) -> None:
     """Refuse, before unpickling, a checkpoint whose pickle exceeds ``MAX_CHECKPOINT_PICKLE_BYTES``
     or whose members (tensors included) expand to more than the memory available."""
-    import zipfile
-
+    # lazy: looked up per call: tests patch multion.core.memory.available_memory
     from multion.core.memory import available_memory, format_bytes
 
     if not zipfile.is_zipfile(path):
@@ -273,10 +276,6 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
     is used, its counts must agree with each other (``count_problems``) and the weights must be
     finite.
     """
-    import pickle
-
-    from multion.train.weights_file import resolve_weights_path
-
     path = resolve_weights_path(path)  # pretrained:<name>: the package's file
     if not os.path.isfile(path):
         raise FileNotFoundError(f"checkpoint {os.path.abspath(path)} does not exist")
@@ -285,8 +284,6 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
         with torch.serialization.safe_globals(checkpoint_safe_globals()):
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
-        import re
-
         refused = _refused_globals(path) or re.findall(r"GLOBAL ([\w.]+)", str(e))
         if refused or "weights only" in str(e).lower():
             detail = re.search(r"WeightsUnpickler error: \s*(.+)", str(e))
@@ -303,7 +300,6 @@ def load_checkpoint_file(path: str) -> Dict[str, Any]:
     except Exception as e:  # noqa: BLE001 - torch raises many kinds for a broken file
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise ValueError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}: {first})") from None
-    from multion.train.weights_file import WEIGHTS_FORMAT, WEIGHTS_KEYS, from_weights_file
 
     fmt = ckpt.get("format") if isinstance(ckpt, dict) else None
     if fmt not in (CHECKPOINT_FORMAT, WEIGHTS_FORMAT):
@@ -350,8 +346,6 @@ def _pid_alive(pid: int) -> bool:
 def checkpoint_lock_holder(folder: str) -> Optional[tuple]:
     """``(pid, host)`` of a live run that holds ``folder``'s lock; ``None``: free, or the lock of a
     process that died (stale: the next run takes it over), or this process's own."""
-    import socket
-
     try:
         with open(os.path.join(folder, LOCK_FILE), encoding="utf-8") as f:
             words = f.read().split()
@@ -386,9 +380,6 @@ def check_checkpoint_dir(folder: str) -> None:
 
 def acquire_checkpoint_lock(folder: str) -> str:
     """Lock ``folder`` for this process (``check_checkpoint_dir`` first); the lock file's path."""
-    import socket
-    import uuid
-
     check_checkpoint_dir(folder)
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, LOCK_FILE)

@@ -17,8 +17,9 @@ from typing import Any, Dict, List, Optional
 
 from multion.agents import AGENTS
 from multion.agents.gru import GRU_IMPLS
+from multion.core.build import to_dataclass
 from multion.core.precision import PRECISIONS
-from multion.core.registry import PluginConfig
+from multion.core.registry import PluginConfig, config_to_dict
 from multion.core.rules import check_rules, one_of, prefixed
 from multion.losses import AUX_LOSSES, RL_LOSSES
 from multion.sim.envs.config import ENV_WORLD_KEYS
@@ -249,9 +250,6 @@ class TrainConfig:
     def from_config(cls, config: Any) -> "TrainConfig":
         """The typed config of a composed ``train`` config (the world's keys left to ``EnvConfig``):
         an unknown key or a value out of its range is refused, naming it and what would be valid."""
-        from multion.core.build import to_dataclass
-        from multion.core.registry import config_to_dict
-
         if isinstance(config, TrainConfig):
             return config
         c = config_to_dict(config)

@@ -20,6 +20,7 @@ bucketing is small; one coalesced all-reduce per minibatch is what DDP computes,
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import datetime
 import os
 import signal
@@ -27,8 +28,11 @@ from dataclasses import dataclass
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import torch
+import torch.distributed as dist
 
+from multion.core.plugins import load_all
 from multion.core.rules import check_rules, one_of
+from multion.sim.envs.config import EnvConfig
 
 BACKENDS = ("auto", "gloo", "nccl")
 
@@ -109,8 +113,6 @@ class Distributed:
     # -- collectives (identity with one rank) --------------------------------------------------
     def all_reduce_sum_(self, t: torch.Tensor) -> torch.Tensor:
         if self.enabled:
-            import torch.distributed as dist
-
             dist.all_reduce(t, op=dist.ReduceOp.SUM)
         return t
 
@@ -169,7 +171,6 @@ class Distributed:
         """The maximum over ranks of each value (one collective for all of them)."""
         if not self.enabled:
             return [float(v) for v in values]
-        import torch.distributed as dist
 
         t = torch.tensor([float(v) for v in values], dtype=torch.float64)
         dist.all_reduce(t, op=dist.ReduceOp.MAX)
@@ -179,7 +180,6 @@ class Distributed:
         """Copy rank 0's parameters and buffers to every rank."""
         if not self.enabled:
             return
-        import torch.distributed as dist
 
         for t in list(module.parameters()) + list(module.buffers()):
             dist.broadcast(t.data, src=0)
@@ -188,7 +188,6 @@ class Distributed:
         """Every rank's ``obj`` on rank 0 (``None`` elsewhere)."""
         if not self.enabled:
             return [obj]
-        import torch.distributed as dist
 
         out = [None] * self.world_size if self.is_main else None
         dist.gather_object(obj, out, dst=0)
@@ -198,7 +197,6 @@ class Distributed:
         """Rank 0's ``obj`` on every rank."""
         if not self.enabled:
             return obj
-        import torch.distributed as dist
 
         box = [obj]
         dist.broadcast_object_list(box, src=0)
@@ -206,14 +204,10 @@ class Distributed:
 
     def barrier(self) -> None:
         if self.enabled:
-            import torch.distributed as dist
-
             dist.barrier()
 
     def close(self) -> None:
         if self.enabled:
-            import torch.distributed as dist
-
             if dist.is_initialized():
                 dist.destroy_process_group()
 
@@ -233,7 +227,6 @@ def setup(
     info = launch_info(environ)
     if info.world_size == 1:
         return Distributed(info, "none", device)
-    import torch.distributed as dist
 
     env = os.environ if environ is None else environ
     if device.type == "cuda":
@@ -308,11 +301,6 @@ def share_of_cores() -> int:
 def rank_env_config(config: Any, local_rank: int) -> Any:
     """The world's config for one rank of a data-parallel job on a shared machine: the renderer gets
     its share of the cores (unless set) and, when it renders on CUDA, this rank's GPU."""
-    import dataclasses
-
-    from multion.core.plugins import load_all
-    from multion.sim.envs.config import EnvConfig
-
     load_all()
     env = EnvConfig.from_config(config)
     r, changes = env.renderer, {}

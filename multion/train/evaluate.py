@@ -205,6 +205,7 @@ def evaluate_trainer(trainer: Any) -> Dict[str, Any]:
     """A training run's final evaluation: ``eval_episodes`` of ``eval_split`` with the trained
     agent (argmax unless ``eval_deterministic=false``), logged as ``eval/*`` at the run's last
     step and written to ``<checkpoint_dir>/eval.json`` (an mlflow artifact too)."""
+    # lazy: the env and torch; evaluate stays light (paired, report import it); tests patch acting.PolicyActor
     from multion.sim.envs.env import make_vector_env
     from multion.train.acting import PolicyActor
 

@@ -27,6 +27,7 @@ import torch
 from gymnasium import spaces
 
 from multion.agents.policy import PolicyOutput, batch_dims
+from multion.core.memory import available_memory, format_bytes
 from multion.losses.base import LossBatch
 
 Array = Union[np.ndarray, torch.Tensor]
@@ -150,8 +151,6 @@ def check_rollout_fits(
     """Refuse, before anything is allocated, a rollout whose buffers need more than
     ``ROLLOUT_MEMORY_SHARE`` of ``device``'s available memory (``available`` bytes, measured when
     None; unknown memory passes), naming ``ppo.num_steps`` and the largest value that fits."""
-    from multion.core.memory import available_memory, format_bytes
-
     have = available_memory(str(device)) if available is None else int(available)
     need = rollout_nbytes(num_steps, num_envs, observation_space)
     if have is None or need <= ROLLOUT_MEMORY_SHARE * have:

@@ -5,7 +5,9 @@ ends the process with 128 + the signal number and the ``resume=`` line.
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 from typing import Any, Callable, Dict, List, Optional
 
@@ -71,8 +73,6 @@ class StopSignals:
     stops at once (after the loop, when nothing is left to checkpoint)."""
 
     def __init__(self, enabled: bool = True, hooks: Optional[StopHooks] = None):
-        import threading
-
         self.hooks = hooks if hooks is not None else HOOKS
         self.enabled = enabled and threading.current_thread() is threading.main_thread()
         self.signum: Optional[int] = None
@@ -81,8 +81,6 @@ class StopSignals:
         self._old: Dict[int, Any] = {}
 
     def install(self) -> "StopSignals":
-        import signal
-
         if self.enabled and not self._old:
             for s in (signal.SIGTERM, signal.SIGINT, *self.hooks.extra_signals):
                 self._old[s] = signal.signal(s, self._handle)
@@ -98,21 +96,15 @@ class StopSignals:
         return self
 
     def restore(self) -> None:
-        import signal
-
         for s, old in self._old.items():
             signal.signal(s, old)
         self._old = {}
 
     @property
     def name(self) -> str:
-        import signal
-
         return signal.Signals(self.signum).name if self.signum else ""
 
     def _handle(self, signum, frame) -> None:  # noqa: ARG002
-        import signal
-        import sys
 
         for listener in self.hooks.listeners:
             listener(signum)

@@ -14,7 +14,7 @@ from typing import Any, Dict
 
 import torch
 
-from multion.train.checkpoint import state_dict_mismatch
+from multion.train.checkpoint import load_checkpoint_file, state_dict_mismatch
 
 
 def apply_init(
@@ -23,8 +23,6 @@ def apply_init(
     """Load the weights of ``spec`` (``init_from``) into ``agent`` (and ``aux_losses`` when the loss
     set matches); a ``ValueError`` in one line naming both sides when they do not fit.  Returns what
     was loaded (``source``, ``env_steps``, ``aux``: loaded or not)."""
-    from multion.train.checkpoint import load_checkpoint_file
-
     try:
         src = load_checkpoint_file(spec)
     except (FileNotFoundError, ValueError) as e:

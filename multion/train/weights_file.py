@@ -16,6 +16,7 @@ from typing import Any, Dict, Optional
 import torch
 
 from multion.core.files import atomic_path
+from multion.pretrained import pretrained_path
 from multion.train.integrity import seal
 
 WEIGHTS_FORMAT = "multion-weights-v1"
@@ -59,7 +60,5 @@ def from_weights_file(ckpt: Dict[str, Any]) -> Dict[str, Any]:
 def resolve_weights_path(spec: str) -> str:
     """A path for ``spec``: itself, or the package's file of ``pretrained:<name>``."""
     if isinstance(spec, str) and spec.startswith("pretrained:"):
-        from multion.pretrained import pretrained_path
-
         return pretrained_path(spec.split(":", 1)[1])
     return spec

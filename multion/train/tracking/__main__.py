@@ -3,6 +3,7 @@ upload pending files (``multion.train.tracking.pending.replay_pending``)."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from typing import Optional, Sequence
 
@@ -10,8 +11,6 @@ from multion.train.tracking.pending import replay_pending
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    import argparse
-
     parser = argparse.ArgumentParser(
         prog="python -m multion.train.tracking",
         description="Upload pending files: the logging calls a run kept while its mlflow server was unreachable.",

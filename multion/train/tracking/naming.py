@@ -20,6 +20,7 @@ import subprocess
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional
 
+import multion
 from multion.train.tracking.params import plain_config
 
 
@@ -132,8 +133,6 @@ def git_commit() -> str:
 def multion_version() -> str:
     """``multion.__version__`` (``"unknown"`` if it cannot be read)."""
     try:
-        import multion
-
         return str(multion.__version__)
     except Exception:  # pragma: no cover - the package always has a version
         return "unknown"

@@ -33,11 +33,14 @@ and ``uri``), sent by ``apply_op``; the same dicts are what the pending file kee
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import os
 import warnings
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+from multion.core.files import is_disk_full
 
 MAX_PARAM_VAL_LENGTH = 6000
 MAX_TAG_VAL_LENGTH = 8000
@@ -95,12 +98,14 @@ def mlflow_client(tracking_uri: str):
     configured once per process, so doing it here with that warning silenced makes the store
     usable under strict warning filters.
     """
+    # lazy: mlflow is heavy; tracking loads with the plugins at every command's start
     from mlflow import MlflowClient
 
     if tracking_uri.split(":", 1)[0].split("+", 1)[0] not in _DB_SCHEMES:
         return MlflowClient(tracking_uri=tracking_uri)
     with warnings.catch_warnings():
         try:
+            # lazy: mlflow's dependency, loaded with mlflow
             from sqlalchemy.exc import SADeprecationWarning
 
             warnings.simplefilter("ignore", SADeprecationWarning)
@@ -115,6 +120,7 @@ def mlflow_client(tracking_uri: str):
                 raise
             raise unwritable from None
         try:
+            # lazy: mlflow's dependency, loaded with mlflow
             from sqlalchemy.orm import configure_mappers
 
             configure_mappers()
@@ -131,6 +137,7 @@ def _sqlite_init_lock(tracking_uri: str):
     if not tracking_uri.startswith("sqlite:///"):
         yield
         return
+    # lazy: POSIX only
     import fcntl
 
     db = Path(tracking_uri[len("sqlite:///") :].partition("?")[0])
@@ -214,12 +221,14 @@ def is_unreachable(exc: BaseException) -> bool:
     connection refused / reset, a timeout, or retries used up on 5xx answers."""
     kinds: List[type] = [ConnectionError, TimeoutError]
     try:
+        # lazy: mlflow's dependencies, not multion's
         import requests.exceptions as rex
 
         kinds += [rex.ConnectionError, rex.Timeout, rex.RetryError, rex.ChunkedEncodingError]
     except ImportError:  # pragma: no cover - requests ships with mlflow
         pass
     try:
+        # lazy: mlflow's dependencies, not multion's
         import urllib3.exceptions as uex
 
         kinds += [uex.MaxRetryError, uex.NewConnectionError, uex.ProtocolError, uex.TimeoutError]
@@ -305,10 +314,6 @@ def write_failure(error: BaseException) -> Optional[str]:
     from) says a local store could not be written, else ``None``: a full disk as
     ``multion.core.files.is_disk_full`` tells it (sqlite's "database or disk is full" included),
     sqlite's "attempt to write a readonly database" and the OS's EROFS."""
-    import errno
-
-    from multion.core.files import is_disk_full
-
     seen: set = set()
     e: Optional[BaseException] = error
     while e is not None and id(e) not in seen:
@@ -358,6 +363,7 @@ class MissingArtifact(FileNotFoundError):
 
 def apply_op(client: Any, op: Mapping[str, Any]) -> None:
     """Send one logging call (an op, as a tracker makes it and a pending file keeps it) to ``client``."""
+    # lazy: mlflow is heavy; tracking loads with the plugins at every command's start
     from mlflow.entities import Metric, Param, RunTag
 
     run_id, kind = op["run_id"], op["op"]

@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any, Dict, Iterable, List, Mapping, Optional
 
 import yaml
+from tqdm import tqdm
 
 from multion.core.registry import Registry
 from multion.train.tracking.naming import git_commit, multion_version
@@ -90,8 +91,6 @@ def _note(message: str) -> None:
     """One line for the user on stderr, on its own line above a running progress bar."""
     line = f"multion: {message}"
     try:
-        from tqdm import tqdm
-
         tqdm.write(line, file=sys.stderr)
     except ImportError:  # pragma: no cover - tqdm is a dependency
         print(line, file=sys.stderr, flush=True)
@@ -384,6 +383,7 @@ class MlflowTracker(Tracker):
     # -- logging ----------------------------------------------------------------------------
     def log_metrics(self, metrics: Mapping[str, Any], step: int) -> None:
         self._require_active()
+        # lazy: mlflow is heavy; tracking loads with the plugins at every command's start
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
