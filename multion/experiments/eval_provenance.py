@@ -20,9 +20,12 @@ the one its command names).
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import re
 from typing import Any, Dict, List, Optional, Sequence
+
+from multion.core.files import sha256_of
 
 COMPLETION_NOTE = (
     "config and dataset rebuilt on {date} from the checkpoint {checkpoint} (its training env with "
@@ -78,7 +81,7 @@ def checkpoint_named(record: Dict[str, Any]) -> Optional[str]:
 def complete(record: Dict[str, Any], checkpoint: str, date: str) -> Dict[str, Any]:
     """``record`` with its env rebuilt from ``checkpoint`` (module docstring); its episodes and
     summary are left as they are."""
-    from multion.core.files import sha256_of
+    # lazy: train.checkpoint and weights_file import torch, for --complete only
     from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file
     from multion.train.weights_file import resolve_weights_path
 
@@ -103,7 +106,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--complete", nargs="*", default=[], metavar="[CHECKPOINT=]FILE")
     p.add_argument("--date", default=None, help="the date written in provenance_note (default: today)")
     args = p.parse_args(argv)
-    import datetime
 
     date = args.date or datetime.date.today().isoformat()
     for spec in args.complete:

@@ -24,8 +24,16 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from multion.agents import AGENTS
 from multion.core.files import atomic_path, read_format_json, sha256_of
-from multion.train.lesions import Lesion, LesionError, lesion_names
+from multion.experiments.paired import compare, format_p
+from multion.experiments.records import machine_info, records_with_weights
+from multion.sim.envs.env import make_vector_env
+from multion.train.acting import PolicyActor, resolve_device
+from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
+from multion.train.evaluate import evaluate, found_breakdown, leg_success, summarize
+from multion.train.lesions import MAP_LESIONS, Lesion, LesionError, apply_lesion, lesion_names
+from multion.train.tracking import git_commit
 
 LESION_FORMAT = "multion-lesion-v1"
 #: What an evaluation under a lesion depends on besides the weights and the lesion.
@@ -58,12 +66,6 @@ def evaluate_under_lesion(
     """Play ``settings['num_episodes']`` episodes of ``settings['split']`` with the weights (a
     checkpoint or a weights file) under ``lesion``: ``rows``, ``summary``, ``legs``, ``breakdown``,
     ``steps``, ``precision``, ``agent``."""
-    from multion.sim.envs.env import make_vector_env
-    from multion.train.acting import PolicyActor, resolve_device
-    from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
-    from multion.train.evaluate import evaluate, found_breakdown, leg_success, summarize
-    from multion.train.lesions import apply_lesion
-
     ckpt = load_checkpoint_file(weights)
     n = int(settings["num_episodes"])
     env_cfg = checkpoint_env_config(ckpt, {"split": settings["split"], "num_episodes": n})
@@ -90,9 +92,6 @@ def evaluate_under_lesion(
 def applicable(agent_name: str, lesion: Lesion) -> bool:
     """Whether ``lesion`` applies to the registered agent ``agent_name`` (by its class: its
     ``map_lesions``; a window needs the recurrent ``gru_inputs`` / ``heads`` hooks)."""
-    from multion.agents import AGENTS
-    from multion.train.lesions import MAP_LESIONS
-
     cls = AGENTS.get(agent_name)
     if lesion.is_intact:
         return True
@@ -136,9 +135,6 @@ def run_study(
 ) -> List[Dict[str, Any]]:
     """Evaluate every record's weights in ``record_dir`` under each of ``lesions`` that applies;
     returns the lesion records of this shard (read back where they exist already)."""
-    from multion.experiments.records import machine_info, records_with_weights
-    from multion.train.tracking import git_commit
-
     parsed = lesion_names(lesions)
     i, n = parse_shard(shard)
     if not parsed:
@@ -230,8 +226,6 @@ def _group_of(factors: Dict[str, Any]) -> str:
 
 def lesion_table_markdown(files: Sequence[Dict[str, Any]], lesion_order: Optional[Sequence[str]] = None) -> str:
     """The study's tables (see the module docstring): per record and lesion, then per agent over seeds."""
-    from multion.experiments.paired import compare, format_p
-
     by_job: Dict[str, Dict[str, Dict[str, Any]]] = {}
     for f in files:
         by_job.setdefault(f["job"], {})[f["lesion"]] = f

@@ -27,6 +27,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from multion.core.files import load_json
+from multion.train.evaluate import episode_end, num_goals_of
 
 #: The metrics a comparison shows by default (those of the paper's tables).
 PAIRED_METRICS = ("success", "progress", "spl", "ppl")
@@ -89,6 +90,7 @@ def pair_rows(
 
 def paired_interval(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> Dict[str, float]:
     """Mean of ``b - a`` and its paired t-interval: ``diff``, ``low``, ``high``, ``n``."""
+    # lazy: scipy.stats is heavy; paired is light (report, lesion_study import it)
     from scipy import stats
 
     d = np.asarray(b, float) - np.asarray(a, float)
@@ -103,6 +105,7 @@ def paired_interval(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> Dict[s
 def mcnemar(a: np.ndarray, b: np.ndarray) -> Dict[str, Any]:
     """Exact McNemar test of two paired 0/1 outcomes: ``only_a``, ``only_b`` (discordant counts)
     and the two-sided ``p``."""
+    # lazy: scipy.stats is heavy; paired is light (report, lesion_study import it)
     from scipy import stats
 
     a, b = np.asarray(a, bool), np.asarray(b, bool)
@@ -117,8 +120,6 @@ def _is_binary(x: np.ndarray) -> bool:
 
 
 def _goals_found(row: Dict[str, Any]) -> int:
-    from multion.train.evaluate import episode_end
-
     end = episode_end(row)
     if end is None:
         raise CompareError(f"episode {row.get('episode_id')}: no FOUND log (found_log) to count its legs")
@@ -146,7 +147,6 @@ def compare(
         if _is_binary(x) and _is_binary(y):
             row.update(mcnemar(x, y))
         rows.append(row)
-    from multion.train.evaluate import num_goals_of
 
     if all(isinstance(r.get("found_log"), dict) for p in pairs for r in p):
         ga = np.array([_goals_found(p[0]) for p in pairs])

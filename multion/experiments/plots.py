@@ -56,9 +56,11 @@ def plot_learning_curves(
 ) -> str:
     """Write a PNG of ``metric`` against env steps: per group its mean line, a +/- std band and
     thin per-run lines; ``references`` draws labelled horizontal lines (e.g. the random agent)."""
+    # lazy: matplotlib is heavy, and its Agg backend is set before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: pyplot only after matplotlib.use("Agg") above
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
@@ -90,6 +92,7 @@ def group_curves(
 ) -> Tuple[Dict[str, List[Curve]], List[str]]:
     """``({label(run): [curve per run]}, [names of the runs without the metric])`` for ``runs``
     (as ``tracking.read_runs`` gives them) of the store ``uri``."""
+    # lazy: multion.train.tracking pulls in hydra and omegaconf; plots stays light
     from multion.train.tracking import metric_history
 
     groups: Dict[str, List[Curve]] = {}
@@ -108,6 +111,7 @@ def curves_from_mlflow(
 ) -> Dict[str, List[Curve]]:
     """``{group label: [curve per run]}`` of ``metric`` for every run in ``stores`` (mlflow URIs
     or store folders), grouped by the tags ``group_by``."""
+    # lazy: multion.train.tracking pulls in hydra and omegaconf; plots stays light
     from multion.train.tracking import read_runs
 
     groups: Dict[str, List[Curve]] = {}

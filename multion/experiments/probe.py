@@ -20,8 +20,15 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from multion.core.files import atomic_path, read_format_json
+from multion.experiments.records import machine_info, records_as_runs, records_with_weights
+from multion.experiments.table import contrasts, contrasts_markdown, factor_keys, sweep_table, to_markdown
+from multion.sim.envs.env import make_vector_env
+from multion.train.acting import resolve_device
+from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
+from multion.train.tracking import git_commit
 
 PROBES = {
     "observed": ("observed_label", 2),
@@ -42,12 +49,6 @@ def collect(
 ) -> Dict[str, np.ndarray]:
     """Roll out ``checkpoint`` on ``num_episodes`` episodes; per step: ``features`` (M, H), the
     labels ``observed``, ``direction``, ``distance`` (M,) and the ``episode`` index (M,)."""
-    from tqdm.auto import tqdm
-
-    from multion.sim.envs.env import make_vector_env
-    from multion.train.acting import resolve_device
-    from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch
-
     ckpt = load_checkpoint_file(checkpoint)
     # the label sensors too, even if the agent trained without them
     env_cfg = checkpoint_env_config(
@@ -110,6 +111,7 @@ def _fit_softmax(
     l2 > 0; scipy's L-BFGS finds it with the analytic gradient, from zeros or from ``start`` (the
     optimum of a nearby penalty: the same optimum, sooner), so there is no seed.  The products run
     in float32, the optimiser in float64."""
+    # lazy: scipy.optimize is heavy, for the fit only
     from scipy.optimize import minimize
 
     n, d = x.shape
@@ -238,9 +240,11 @@ def probe(
 
 def plot_confusions(results: Dict[str, Dict[str, Dict[str, Any]]], out: str) -> str:
     """One row per checkpoint, one column per probe: row-normalised confusion matrices."""
+    # lazy: matplotlib is heavy, and its Agg backend is set before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: pyplot only after matplotlib.use("Agg") above
     import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
 
@@ -326,9 +330,6 @@ def probe_records(
     and its confusion matrices to ``<out_dir>/<job>.png``.  A record probed already with the same
     ``settings`` is read back, not probed again (a grid probed across sittings, or on a fresh
     clone, resumes); one probed with other settings is an error naming both."""
-    from multion.experiments.records import machine_info, records_with_weights
-    from multion.train.tracking import git_commit
-
     settings = {k: settings[k] for k in PROBE_SETTINGS}
     todo, records = records_with_weights(record_dir, "probe")
     if len(todo) < len(records):
@@ -385,8 +386,6 @@ def probe_records(
 def probe_runs(files: Sequence[Dict[str, Any]], records: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
     """The probe files as runs for the table code (``records_as_runs``'s shape: the records' tags
     and factors), their metrics the ``PROBE_COLUMNS`` (fractions)."""
-    from multion.experiments.records import records_as_runs
-
     by_job = {r["run_name"]: r for r in records_as_runs(records)}
     runs = []
     for f in files:
@@ -403,14 +402,6 @@ def probe_table_markdown(runs: Sequence[Dict[str, Any]], contrast: Optional[str]
     accuracy above it (mean ± std over seeds, %) and, where ``contrast`` is a factor, its effect on
     each probe's accuracy and accuracy above the majority (Welch's t-interval over seeds,
     percentage points)."""
-    from multion.experiments.table import (
-        contrasts,
-        contrasts_markdown,
-        factor_keys,
-        sweep_table,
-        to_markdown,
-    )
-
     out = [to_markdown(sweep_table(runs, PROBE_COLUMNS, sweep="probes"))]
     if contrast and contrast in factor_keys(runs):
         effects = [f"{name} {kind}" for kind in ("acc", "above majority") for name in PROBES]

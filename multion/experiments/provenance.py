@@ -32,6 +32,8 @@ import re
 import sys
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from multion.core.files import load_json
+
 UNKNOWN = "unknown"
 NOT_RESUMED = "—"
 BEGIN = "<!-- provenance:begin"
@@ -50,6 +52,7 @@ LEGEND = (
 
 
 def _formats() -> Tuple[str, ...]:
+    # lazy: these modules import torch; the provenance check stays light
     from multion.experiments.lesion_study import LESION_FORMAT
     from multion.experiments.probe import PROBE_FORMAT
     from multion.experiments.records import RECORD_FORMAT
@@ -61,8 +64,6 @@ def read_folder(folder: str) -> List[Tuple[str, Dict[str, Any]]]:
     """``(file path, record)`` of every record in ``folder`` (job, lesion or probe records; other
     JSON there, such as a table's, is left out), sorted by file name.  A folder without one is a
     ``ValueError`` naming it."""
-    from multion.core.files import load_json
-
     if not os.path.isdir(folder):
         raise ValueError(f"{folder}: no such folder of records")
     formats = _formats()

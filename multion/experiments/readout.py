@@ -24,6 +24,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 import torch
 
+from multion.agents.proj_neural_map import ProjNeuralMapAgent
 from multion.sim.scene import GOAL_COLORS_U8
 
 #: The maps a step may show, by kind: what the page calls each.
@@ -56,8 +57,6 @@ class AgentReadout:
     hands env ``i``'s over once (``{}`` when no step was observed since)."""
 
     def __init__(self, policy: Any, heads: Optional[Dict[str, Any]] = None):
-        from multion.agents.proj_neural_map import ProjNeuralMapAgent
-
         self.agent = unwrap(policy)
         self.heads = {k: v for k, v in (heads or {}).items() if head_of(v) is not None}
         self.label_keys = {k: v.label_key for k, v in self.heads.items()}
@@ -98,6 +97,7 @@ class AgentReadout:
 def neural_map_image(crop: np.ndarray, vmax: float) -> np.ndarray:
     """A crop's channel max (S, S) as a heat map (magma, 0 .. ``vmax``: the episode's largest
     value, so that steps compare), the agent's cell marked white."""
+    # lazy: matplotlib is heavy, for the map image only
     import matplotlib
 
     x = np.clip(crop / vmax, 0.0, 1.0) if vmax > 0 else np.zeros_like(crop)

@@ -31,10 +31,18 @@ import os
 import platform
 import re
 import shutil
+from importlib.metadata import version
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from multion.core.files import atomic_path, read_format_json
+import torch
+
+from multion.core.files import atomic_path, load_json, read_format_json
+from multion.core.machine import cpu_model, numeric_cpu_flags
+from multion.train.checkpoint import load_checkpoint_file
+from multion.train.evaluate import leg_success
+from multion.train.tracking import git_commit, job_run_name, metric_history, run_tags
 from multion.train.trainer_state import CURVE_KEYS
+from multion.train.weights_file import export_weights
 
 RECORD_FORMAT = "multion-record-v1"
 
@@ -42,8 +50,6 @@ RECORD_FORMAT = "multion-record-v1"
 def record_name(factors: Dict[str, str], fallback: str = "job") -> str:
     """A record's file stem for a job with swept ``factors`` (as its run name; ``fallback`` when
     nothing is swept), with every character a file name should not hold replaced by ``_``."""
-    from multion.train.tracking import job_run_name
-
     name = job_run_name(factors) or fallback
     return re.sub(r"[^A-Za-z0-9=,.+_-]", "_", name)
 
@@ -54,8 +60,6 @@ def record_path(record_dir: str, name: str) -> str:
 
 def _version(module: str) -> Optional[str]:
     try:
-        from importlib.metadata import version
-
         return version(module)
     except Exception:  # noqa: BLE001 - not installed
         return None
@@ -75,10 +79,6 @@ def machine_label(machine: Dict[str, Any]) -> str:
 def machine_info(precision: Optional[str] = None) -> Dict[str, Any]:
     """The CPU, cores, torch threads and versions a job ran with (a record's ``machine``), and the
     ``precision`` its networks computed in when given (``precision=auto`` resolves per machine)."""
-    import torch
-
-    from multion.core.machine import cpu_model, numeric_cpu_flags
-
     info = {
         "cpu": cpu_model(),
         "cpu_flags": numeric_cpu_flags(),
@@ -108,8 +108,6 @@ def training_curve(
     (all of it, across resumes and a chain's stages), else from ``history`` (``step`` or
     ``env_steps`` of each entry)."""
     if run_id and tracking and tracking.get("name") == "mlflow":
-        from multion.train.tracking import metric_history
-
         try:
             curve = {k: _dedupe(metric_history(tracking.get("uri") or "", run_id, k)) for k in CURVE_KEYS}
             curve = {k: v for k, v in curve.items() if v}
@@ -151,9 +149,6 @@ def write_record(
     commit when it is not this process's (a record made afterwards from a run's files).
     ``precision``: what the job's ``precision`` resolved to (``fp32`` or ``bf16``), kept in the
     record's ``machine``; left out when not known (a record made afterwards)."""
-    from multion.train.evaluate import leg_success
-    from multion.train.tracking import git_commit
-
     os.makedirs(record_dir, exist_ok=True)
     ev = result.get("eval") or {}
     rec: Dict[str, Any] = {
@@ -189,9 +184,6 @@ def write_record(
     if note:
         rec["note"] = note
     if weights and checkpoint:
-        from multion.train.checkpoint import load_checkpoint_file
-        from multion.train.weights_file import export_weights
-
         wname = f"{name}.weights.pt"
         export_weights(
             load_checkpoint_file(checkpoint),
@@ -317,7 +309,6 @@ def read_records(record_dir: str) -> List[Dict[str, Any]]:
     such as a table's, are left out; a ``*.json`` that is not JSON at all is named), sorted by name."""
     if not os.path.isdir(record_dir):
         raise ValueError(f"{record_dir}: no such folder of job records")
-    from multion.core.files import load_json
 
     out = []
     for f in sorted(os.listdir(record_dir)):
@@ -411,8 +402,6 @@ def is_record_dir(path: str) -> bool:
 def records_as_runs(records: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
     """Records in the shape ``tracking.read_runs`` gives runs (``run_id``, ``run_name``, ``status``,
     ``tags`` with ``factor.<key>``, ``metrics`` with ``eval/<metric>``), for the table code."""
-    from multion.train.tracking import run_tags
-
     runs = []
     for r in records:
         tags = {k: str(v) for k, v in run_tags(r.get("config") or {}).items()}

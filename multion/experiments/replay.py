@@ -18,9 +18,11 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence, Set, Tuple
 
 import numpy as np
+from PIL import Image
 
 from multion.experiments.video import ACTION_NAMES, depth_image, resize_to_height
 from multion.sim.scene import GOAL_CLASSES, GOAL_COLORS_U8
+from multion.train.evaluate import episode_end
 
 #: An episode's key in an evaluation: (scene id, episode id), as ``multion compare`` pairs them.
 EpisodeKey = Tuple[str, str]
@@ -39,8 +41,6 @@ def key_text(key: EpisodeKey) -> str:
 
 def image_uri(img: np.ndarray, fmt: str = "JPEG", quality: int = 70) -> str:
     """An (H, W, 3) uint8 image as a ``data:`` URI (JPEG or PNG)."""
-    from PIL import Image
-
     buf = io.BytesIO()
     im = Image.fromarray(np.ascontiguousarray(img))
     if fmt == "PNG":
@@ -96,8 +96,6 @@ class FrameChooser:
 
     def wants(self, row: Dict[str, Any]) -> bool:
         """Keep ``row``'s frames (and count it)."""
-        from multion.train.evaluate import episode_end
-
         key = episode_key(row)
         if key[1] in self.named or key_text(key) in self.named:
             return True
@@ -295,6 +293,7 @@ class ReplayRecorder:
                 "actions": [ACTION_NAMES[a] for a in run.actions],
             }
             if self.readout is not None:
+                # lazy: readout imports torch; replay stays light (report imports it)
                 from multion.experiments.readout import frame_panels
 
                 png = functools.partial(image_uri, fmt="PNG")  # small maps of a few colours: PNG is smaller
@@ -318,6 +317,7 @@ class ReplayRecorder:
         sid = str(run.episode.scene_id)
         if sid in self.scenes:
             return
+        # lazy: sim.viz pulls in the navigation grid (scipy); replay stays light
         from multion.sim.viz import topdown_image
 
         img = topdown_image(self._grid(run.scene))

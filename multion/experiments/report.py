@@ -24,7 +24,10 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence
 
+from multion.core.files import atomic_path, load_json
+from multion.experiments.paired import CompareError, compare, format_p, pair_rows, read_evaluation
 from multion.experiments.replay import episode_key, key_text
+from multion.train.evaluate import episode_end, found_breakdown, leg_success, summarize
 
 #: The summary's metrics: (key, name, formatted as % or as a plain number).
 SUMMARY_METRICS = (
@@ -75,10 +78,6 @@ class Evaluation:
 
 def read_evaluation_file(path: str) -> Evaluation:
     """An eval file or a job record as an ``Evaluation`` (``ReportError`` naming the file)."""
-    from multion.core.files import load_json
-    from multion.experiments.paired import CompareError, read_evaluation
-    from multion.train.evaluate import found_breakdown, leg_success, summarize
-
     try:
         label, rows = read_evaluation(path)
     except CompareError as e:
@@ -108,8 +107,6 @@ def check_same_episodes(a: Evaluation, b: Evaluation) -> None:
     """Refuse two evaluations that did not play the same episodes, naming both files: their
     (scene, episode) ids (``multion.experiments.paired.pair_rows``) and their episode files'
     hashes where both give one."""
-    from multion.experiments.paired import CompareError, pair_rows
-
     ha, hb = a.info.get("episodes_sha256"), b.info.get("episodes_sha256")
     if ha and hb and ha != hb:
         raise ReportError(
@@ -136,15 +133,11 @@ def _esc(v: Any) -> str:
 
 def outcome_of(row: Dict[str, Any]) -> str:
     """How ``row``'s episode ended (a key of ``OUTCOMES``)."""
-    from multion.train.evaluate import episode_end
-
     e = episode_end(row)
     return e[1] if e is not None else "unknown"
 
 
 def goals_found_of(row: Dict[str, Any]) -> Optional[int]:
-    from multion.train.evaluate import episode_end
-
     e = episode_end(row)
     return None if e is None else e[0]
 
@@ -199,8 +192,6 @@ def _info_html(ev: Evaluation) -> str:
 
 
 def _compare_html(a: Evaluation, b: Evaluation) -> str:
-    from multion.experiments.paired import compare, format_p
-
     result = compare(a.rows, b.rows, names=("A", "B"))
     rows = []
     for r in result["rows"]:
@@ -369,8 +360,6 @@ def build_page(a: Evaluation, b: Optional[Evaluation] = None, title: Optional[st
 
 def write_page(path: str, text: str) -> None:
     """Write the page atomically (a reader never sees half of it)."""
-    from multion.core.files import atomic_path
-
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with atomic_path(path, "report") as tmp, open(tmp, "w", encoding="utf-8") as f:
         f.write(text)

@@ -35,7 +35,11 @@ import uuid
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.experimental.callback import Callback
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from multion.experiments.sweep_files import (
@@ -48,7 +52,8 @@ from multion.experiments.sweep_files import (
     resume_hint,
     write_json,
 )
-from multion.train.tracking import job_run_name
+from multion.train.stops import TrainingStopped
+from multion.train.tracking import NullTracker, build_tracker, job_run_name
 
 
 def _sweep_dir(config: DictConfig) -> Path:
@@ -74,8 +79,6 @@ def _swept_keys(config: DictConfig) -> List[str]:
     A key the ablation sweeps stays a factor when the command line narrows it to one value
     (``ablation=table2_3on agent=no_map seed=0`` runs a part of that grid): a job's factors, and so
     its run and record names, do not depend on which part of its grid a command ran."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
     args = list(config.hydra.overrides.task)
     params = config.hydra.sweeper.get("params") or {}
     args = [f"{k}={v}" for k, v in params.items()] + args
@@ -88,9 +91,6 @@ def _swept_keys(config: DictConfig) -> List[str]:
 
 def _grid(config: DictConfig) -> Optional[List[List[str]]]:
     """Every job's overrides, as Hydra's basic sweeper will launch them (``None`` for another sweeper)."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
     if not str(config.hydra.sweeper.get("_target_", "")).endswith("BasicSweeper"):
         return None
     params = config.hydra.sweeper.get("params") or {}
@@ -128,8 +128,8 @@ class SweepCallback(Callback):
 
     def _start_sweep(self, config: DictConfig, sweep_dir: Path, grid: List[List[str]]) -> None:
         _check_launcher(config)
+        # lazy: sweep_state / sweep_progress import torch (train.config); the CLI's error path imports sweep
         from multion.experiments import sweep_state
-        from multion.train.tracking import NullTracker, build_tracker
 
         previous = sweep_state.previous_sweep(sweep_dir, grid)  # sweep_resume=: its sweep.json, checked
         sweep_dir.mkdir(parents=True, exist_ok=True)
@@ -182,11 +182,13 @@ class SweepCallback(Callback):
             print(e, file=sys.stderr)
 
     def on_job_end(self, config: DictConfig, job_return: Any, **kwargs: Any) -> None:
+        # lazy: imports torch (see _start_sweep)
         from multion.experiments import sweep_state
 
         sweep_state.job_ended(config)  # a job stopped outside training: recorded STOPPED (and requeued)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        # lazy: imports torch (see _start_sweep)
         from multion.experiments import sweep_state
 
         self._ended = True
@@ -225,6 +227,7 @@ class SweepCallback(Callback):
                     }
                 )
         jobs.sort(key=lambda j: j["job"])
+        # lazy: imports torch (see _start_sweep)
         from multion.experiments.sweep_progress import earlier_budget
 
         grid = info.get("grid") or []
@@ -265,8 +268,6 @@ class SweepCallback(Callback):
             )
             return
         if signum is not None:
-            from multion.train.stops import TrainingStopped
-
             raise TrainingStopped(
                 f"sweep {info.get('sweep')!r} stopped by {sweep_state.signal_name(signum)}: "
                 f"{len(jobs) - len(failed)} of {len(jobs)} jobs finished; continue with: {hint}",
@@ -284,9 +285,6 @@ class SweepCallback(Callback):
 def job_context() -> Optional[Dict[str, Any]]:
     """The running multirun job's parent run id, tags and run name (``None`` outside a multirun)."""
     try:
-        from hydra.core.hydra_config import HydraConfig
-        from hydra.types import RunMode
-
         hc = HydraConfig.get()
         if hc.mode != RunMode.MULTIRUN:
             return None

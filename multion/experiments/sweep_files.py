@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from multion.core.files import atomic_path, load_json
+
 RESUME_KEY = "sweep_resume"
 EXTEND_KEY = "sweep_extend"
 DEFAULT_ROOT = "multirun"
@@ -90,8 +92,6 @@ def resume_hint(info: Dict[str, Any], sweep_dir: Any) -> str:
 
 
 def read_sweep(sweep_dir: Any) -> Dict[str, Any]:
-    from multion.core.files import load_json
-
     p = Path(sweep_dir) / SWEEP_FILE
     return _object(load_json(str(p), "sweep file"), p, "sweep file") if p.exists() else {}
 
@@ -107,8 +107,6 @@ def _object(data: Any, path: Path, what: str, keys: Sequence[str] = ()) -> Dict[
 
 
 def read_jobs(sweep_dir: Any) -> List[Dict[str, Any]]:
-    from multion.core.files import load_json
-
     d = Path(sweep_dir) / JOBS_DIR
     if not d.is_dir():
         return []
@@ -131,8 +129,6 @@ def job_started_path(sweep_dir: Any, job: int) -> Path:
 def write_json(path: Path, obj: Any, what: str) -> Path:
     """Write ``obj`` as JSON to ``path`` whole (atomically: a reader never sees half of it; a full
     disk is a ``DiskFullError`` naming ``what``)."""
-    from multion.core.files import atomic_path
-
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(str(path), what) as tmp:
         Path(tmp).write_text(json.dumps(obj, indent=2, default=str))

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 from multion.experiments.sweep_files import SWEEP_FILE, read_info, resume_hint
+from multion.train.checkpoint import checkpoint_lock_holder, load_checkpoint_file
 from multion.train.config import PPOConfig, TrainConfig, planned_env_steps
 
 # -- the state of a sweep (multion sweep_status) -----------------------------------------------------
@@ -18,8 +19,6 @@ _CKPT = re.compile(r"ckpt_(\d+)\.pt")
 
 def checkpoint_progress(path: Path) -> Optional[Dict[str, Any]]:
     """``step``, ``planned`` and ``steps_per_update`` of a checkpoint (``None``: unreadable)."""
-    from multion.train.checkpoint import load_checkpoint_file
-
     try:
         ckpt = load_checkpoint_file(str(path))
     except (OSError, ValueError):
@@ -66,8 +65,6 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
     (with its step), ``failed`` or ``not started``, its step of its planned steps, its recent
     steps/s and ETA, and the sweep's ETA (remaining steps / the current throughput: the running
     jobs' steps/s together, else one job at a time at their mean)."""
-    from multion.train.checkpoint import checkpoint_lock_holder
-
     sweep_dir = Path(sweep_dir)
     info = read_info(sweep_dir)
     if info is None:

@@ -32,15 +32,21 @@ the periodic ``ckpt_*.pt`` for the recent steps/s) and its checkpoint lock (a li
 
 from __future__ import annotations
 
+import importlib.resources
+import logging
 import os
 import re
 import signal
+import socket
 import sys
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
+
+import yaml
 
 from multion.experiments.sweep_files import (
     DEFAULT_ROOT,
@@ -60,6 +66,9 @@ from multion.experiments.sweep_files import (
     write_job_record,
 )
 from multion.experiments.sweep_progress import checkpoint_progress
+from multion.train import stops as trainer_stops
+from multion.train.checkpoint import checkpoint_lock_holder
+from multion.train.stops import TrainingStopped
 
 
 # -- this process's state ----------------------------------------------------------------------------
@@ -122,9 +131,6 @@ def _writes_records(args: List[str]) -> bool:
         if "=" in a
     ):
         return True
-    import importlib.resources
-
-    import yaml
 
     for a in args:
         key, _, name = a.partition("=")
@@ -295,10 +301,6 @@ def _remove_marks(sweep_dir: Any) -> None:
 def _training_pids(sweep_dir: Path) -> List[int]:
     """This host's live processes, other than this one, that hold a job's checkpoint lock in
     ``sweep_dir`` (the jobs training now in joblib workers or local submitit processes)."""
-    import socket
-
-    from multion.train.checkpoint import checkpoint_lock_holder
-
     pids = []
     for lock_dir in sorted(sweep_dir.glob("*/checkpoints")):
         holder = checkpoint_lock_holder(str(lock_dir))
@@ -351,10 +353,6 @@ def stopping_signal(sweep_dir: Any) -> Optional[int]:
 def install_sweep_signals(sweep_dir: Any = None) -> None:
     """In the sweep's process: SIGTERM / SIGINT stop the sweep (``_sweep_handler``); a job in
     training checkpoints first (``Trainer``'s stop signals). A resumed sweep's stop mark goes."""
-    import threading
-
-    from multion.train import stops as trainer_stops
-
     if sweep_dir is not None:
         STATE.sweep_dir = str(sweep_dir)
         _remove_marks(sweep_dir)
@@ -428,8 +426,6 @@ def prepare_job(ctx: Dict[str, Any], cfg: Any) -> bool:
 
 
 def _install_job_signals(sweep_dir: Any) -> None:
-    from multion.train import stops as trainer_stops
-
     trainer_stops.HOOKS.listen(STATE.note_signal)
     # A stop that came while this job set up (the sweep marked it): training stops after one update.
     trainer_stops.HOOKS.pending[:] = [lambda: stopping_signal(sweep_dir)]
@@ -462,8 +458,6 @@ def requeue(signum: int) -> str:
     try:
         owner.checkpoint_and_try_requeue(signum)
     except SystemExit as e:  # requeued: leave now, past the commands' error handling
-        import logging
-
         code = e.code if isinstance(e.code, int) else 1
         sys.stdout.flush()
         sys.stderr.flush()
@@ -476,8 +470,6 @@ def requeue(signum: int) -> str:
 
 def job_outcome(status: str, error: Optional[BaseException]) -> Tuple[str, Dict[str, Any]]:
     """A job's recorded status: ``STOPPED`` (with its update, step and signal) for a stop by a signal."""
-    from multion.train.stops import TrainingStopped
-
     if not isinstance(error, TrainingStopped):
         return status, {}
     extra: Dict[str, Any] = {"signal": signal_name(error.signum)}
@@ -508,8 +500,6 @@ def job_ended(config: Any) -> None:
     """After a job (``SweepCallback.on_job_end``, with the job's config): a job that a signal stopped
     outside training (its final evaluation) wrote no outcome: it is recorded ``STOPPED``, and
     requeued in a submitit job."""
-    from multion.train import stops as trainer_stops
-
     trainer_stops.HOOKS.pending.clear()
     cur, STATE.job = STATE.job, None
     if cur is None or (STATE.signum is None and STATE.requeue is None):

@@ -18,6 +18,8 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections import Counter
+from itertools import combinations
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 METRICS = ("eval/success", "eval/progress", "eval/spl", "eval/ppl")
@@ -47,6 +49,7 @@ class TableError(ValueError):
 
 def find_sweep(uri: str, experiment: str, sweep: str, sweep_id: Optional[str] = None) -> Tuple[Dict, List[Dict]]:
     """The parent run of the newest sweep named ``sweep`` (or of ``sweep_id``) and its children."""
+    # lazy: multion.train.tracking pulls in hydra and omegaconf; table stays light
     from multion.train.tracking import read_runs
 
     runs = read_runs(uri, experiment)
@@ -231,6 +234,7 @@ def welch_interval(a: Sequence[float], b: Sequence[float], level: float = 0.95) 
     values on each side (else the interval is ``nan``); when both samples are constant the
     interval is the difference itself (df ``inf``).
     """
+    # lazy: scipy.stats is heavy; table stays light
     from scipy import stats
 
     diff = sum(a) / len(a) - sum(b) / len(b)
@@ -254,6 +258,7 @@ def interaction_interval(
     gain for the map agent minus NoMap's).  Welch's interval of a contrast of four independent
     means: its variance is the sum of each cell's s²/n, its degrees of freedom Welch-Satterthwaite's.
     Needs two values in each cell (else the interval is ``nan``)."""
+    # lazy: scipy.stats is heavy; table stays light
     from scipy import stats
 
     cells = (a1, a0, b1, b0)
@@ -279,8 +284,6 @@ def permutation_p(a: Sequence[float], b: Sequence[float]) -> float:
     zero as the observed one (the observed split counted).  Distribution-free; its smallest value is
     ``2 / C(n_a + n_b, n_a)`` (0.1 for three seeds against three).  ``nan`` with an empty side or
     more than ``MAX_PERMUTATIONS`` splits."""
-    from itertools import combinations
-
     na, nb = len(a), len(b)
     if na == 0 or nb == 0 or math.comb(na + nb, na) > MAX_PERMUTATIONS:
         return math.nan
@@ -304,6 +307,7 @@ def episode_interval(
     t-interval over the episodes (percentage points).  Evaluation noise only: it says how much the
     choice of episodes moves the difference, not how much a new seed would.  ``(nan, nan)`` unless
     every run is a record holding the same episodes."""
+    # lazy: scipy.stats is heavy; table stays light
     from scipy import stats
 
     def per_episode(r: Dict) -> Optional[Dict[Tuple[str, str], float]]:
@@ -336,8 +340,7 @@ def run_precision(run: Dict) -> str:
 
 def provenance(children: Sequence[Dict]) -> str:
     """One line: the machines, precisions and commits the finished runs came from, with counts."""
-    from collections import Counter
-
+    # lazy: records imports torch (train.trainer_state); table stays light
     from multion.experiments.records import machine_label
 
     finished = [c for c in children if c["status"] == "FINISHED"]

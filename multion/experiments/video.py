@@ -19,6 +19,7 @@ import os
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
+from PIL import Image, ImageDraw
 
 from multion.sim.scene import GOAL_COLORS_U8
 
@@ -32,6 +33,7 @@ def bins_to_crop_point(
     """Crop (row, col) of the centre of a (direction, distance) bin pair: the inverse of the
     labels' binning (direction: ``K`` bins, ``oracle.direction_bins_centered`` or not, see
     ``multion.sim.task.labels.direction_bin_angle``; distance: cells)."""
+    # lazy: sim.task.labels pulls in numba; video stays light (replay, report import it)
     from multion.sim.task.labels import direction_bin_angle
 
     c = crop_size // 2
@@ -43,8 +45,6 @@ def bins_to_crop_point(
 
 def resize_to_height(img: np.ndarray, height: int) -> np.ndarray:
     """``img`` scaled (nearest neighbour) to ``height`` pixels, its aspect kept."""
-    from PIL import Image
-
     h, w = img.shape[:2]
     width = max(1, int(round(w * height / h)))
     return np.asarray(Image.fromarray(img).resize((width, height), Image.NEAREST))
@@ -52,6 +52,7 @@ def resize_to_height(img: np.ndarray, height: int) -> np.ndarray:
 
 def depth_image(depth: np.ndarray) -> np.ndarray:
     """A depth sensor reading ((H, W) or (H, W, 1), normalised to [0, 1]) as a viridis RGB image."""
+    # lazy: matplotlib is heavy, for the colour map only
     import matplotlib
 
     d = np.clip(depth.reshape(depth.shape[:2]), 0.0, 1.0)
@@ -59,8 +60,7 @@ def depth_image(depth: np.ndarray) -> np.ndarray:
 
 
 def _topdown(grid, trajectory: Sequence[np.ndarray], goals, found: int, heading: float) -> np.ndarray:
-    from PIL import Image, ImageDraw
-
+    # lazy: sim.viz pulls in the navigation grid (scipy); video stays light
     from multion.sim.viz import topdown_image
 
     img = Image.fromarray(topdown_image(grid))
@@ -98,8 +98,6 @@ def _topdown(grid, trajectory: Sequence[np.ndarray], goals, found: int, heading:
 def _egomap(
     crop: Dict[str, np.ndarray], true_point: Optional[Tuple[float, float]], pred_point: Optional[Tuple[float, float]]
 ) -> np.ndarray:
-    from PIL import Image, ImageDraw
-
     occ, obj, seen = crop["occupancy"], crop["objects"], crop["seen"]
     s = occ.shape[0]
     img = np.zeros((s, s, 3), np.uint8)
@@ -123,8 +121,6 @@ def _egomap(
 
 
 def _caption(frame: np.ndarray, text: str) -> np.ndarray:
-    from PIL import Image, ImageDraw
-
     bar = Image.new("RGB", (frame.shape[1], 22), (255, 255, 255))
     ImageDraw.Draw(bar).text((6, 5), text, fill=(0, 0, 0))
     return np.concatenate([frame, np.asarray(bar)], axis=0)
@@ -141,6 +137,7 @@ def compose(panels: Sequence[np.ndarray], text: str) -> np.ndarray:
 
 def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
     """Play episode ``cfg.episode`` of ``cfg.split`` with the checkpoint; return frames and stats."""
+    # lazy: torch and the env / checkpoint modules, for recording only; video stays light
     import torch
 
     from multion.sim.envs.env import make_vector_env
@@ -170,6 +167,7 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
         raise ValueError(f"episode={cfg.episode} is out of range: split {cfg.split!r} has {len(env.episodes)} episodes")
     env.episodes = [env.episodes[int(cfg.episode)]]
     device = resolve_device(cfg.device)
+    # lazy: train.lesions imports torch; video stays light
     from multion.train.lesions import apply_lesion, parse_lesion
 
     policy = apply_lesion(
@@ -239,6 +237,7 @@ def record(checkpoint: str, cfg: Any) -> Dict[str, Any]:
 
 
 def write_video(path: str, frames: Sequence[np.ndarray], fps: int) -> None:
+    # lazy: imageio is heavy, for writing a video only
     import imageio.v2 as imageio
 
     ext = os.path.splitext(path)[1].lower()
@@ -246,6 +245,7 @@ def write_video(path: str, frames: Sequence[np.ndarray], fps: int) -> None:
         imageio.mimsave(path, list(frames), duration=1.0 / fps, loop=0)
     elif ext == ".mp4":
         try:
+            # lazy: optional: imageio-ffmpeg is not an install requirement
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
             raise ValueError(
@@ -260,8 +260,6 @@ def write_video(path: str, frames: Sequence[np.ndarray], fps: int) -> None:
 
 def write_strip(path: str, frames: Sequence[np.ndarray], steps: Sequence[int]) -> List[int]:
     """A PNG of the frames at ``steps`` (clipped to the episode), stacked vertically."""
-    from PIL import Image
-
     chosen = sorted({min(max(int(s), 0), len(frames) - 1) for s in steps})
     Image.fromarray(np.concatenate([frames[s] for s in chosen], axis=0)).save(path)
     return chosen
