@@ -93,12 +93,14 @@ def table(cfg: DictConfig) -> None:
     import tempfile
 
     from multion.experiments.table import (
+        METRICS,
         contrast_factors,
         contrasts,
         contrasts_markdown,
         find_sweep,
         interactions,
         interactions_markdown,
+        leg_metrics,
         paper_table,
         provenance,
         sweep_table,
@@ -120,17 +122,19 @@ def table(cfg: DictConfig) -> None:
     else:
         uri, experiment = _sweep_store(cfg, "table")
         parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
-    t = sweep_table(children, sweep=cfg.sweep)
+    legs = leg_metrics(children) if cfg.legs else []
+    t = sweep_table(children, metrics=[*METRICS, *legs], sweep=cfg.sweep, partial=legs)
     where = provenance(children)  # machines, precisions, commits: what the rows may mix
     texts = {"table.md": to_markdown(t, paper=paper) + f"\n\n{where}", "table.tex": to_latex(t), "table.csv": to_csv(t)}
-    if cfg.contrast:
+    if cfg.contrast:  # over the legs every run has (a difference needs both arms' every seed)
+        compared = [*METRICS, *(leg_metrics(children, every=True) if cfg.legs else [])]
         pairs = contrast_factors(cfg.contrast, cfg.contrast_baseline)
         texts["contrast.md"] = contrasts_markdown(
-            [contrasts(children, factor, base, metrics=t["metrics"], sweep=cfg.sweep) for factor, base in pairs]
+            [contrasts(children, factor, base, metrics=compared, sweep=cfg.sweep) for factor, base in pairs]
         )
         if len(pairs) == 2:  # two factors: how much the first one's effect differs across the second's levels
             (factor, base), (across, across_base) = pairs
-            it = interactions(children, factor, across, base, across_base, metrics=t["metrics"], sweep=cfg.sweep)
+            it = interactions(children, factor, across, base, across_base, metrics=compared, sweep=cfg.sweep)
             if it["rows"]:
                 texts["contrast.md"] += "\n\n" + interactions_markdown(it)
     source = f"records in {records}" if records else f"sweep {cfg.sweep!r} ({parent['tags'].get('sweep_id')})"

@@ -251,6 +251,10 @@ class TableCommandConfig:
     None: ``[]`` if it is a level, else the first in sorted order."""
     log_artifact: bool = True
     """Log the files (table.md / .tex / .csv, contrast.md) as artifacts of the sweep's parent run."""
+    legs: bool = False
+    """Add a column per leg, P(goal 1) then P(goal j | goal j - 1) (in %, mean +/- std over seeds: the
+    legs of each job's final evaluation, where a multi-goal agent gains or loses), to the table and
+    to its contrasts."""
 
 
 @dataclass

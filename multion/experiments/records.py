@@ -39,7 +39,7 @@ import torch
 from multion.core.files import atomic_path, load_json, read_format_json
 from multion.core.machine import cpu_model, numeric_cpu_flags
 from multion.train.checkpoint import load_checkpoint_file
-from multion.train.evaluate import leg_success
+from multion.train.evaluate import leg_metric_values, leg_success
 from multion.train.tracking import git_commit, job_run_name, metric_history, run_tags
 from multion.train.trainer_state import CURVE_KEYS
 from multion.train.weights_file import export_weights
@@ -399,6 +399,13 @@ def is_record_dir(path: str) -> bool:
         return False
 
 
+def _leg_values(record: Dict[str, Any]) -> Dict[str, float]:
+    """A record's per-leg success as ``leg_<j>`` metrics (from its ``eval.legs``, else its episodes)."""
+    ev = record.get("eval") or {}
+    legs = ev.get("legs") or (leg_success(ev["per_episode"]) if ev.get("per_episode") else None)
+    return leg_metric_values(legs) if legs and legs.get("episodes") else {}
+
+
 def records_as_runs(records: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
     """Records in the shape ``tracking.read_runs`` gives runs (``run_id``, ``run_name``, ``status``,
     ``tags`` with ``factor.<key>``, ``metrics`` with ``eval/<metric>``), for the table code."""
@@ -413,7 +420,7 @@ def records_as_runs(records: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
                 "run_name": r["job"],
                 "status": r.get("status") or "FINISHED",
                 "tags": tags,
-                "metrics": {f"eval/{k}": v for k, v in summary.items()},
+                "metrics": {f"eval/{k}": v for k, v in {**summary, **_leg_values(r)}.items()},
                 "start_time": 0,
                 "record": r,
             }

@@ -1,7 +1,7 @@
 """An evaluation played again with a record of what happened in it (``multion report``).
 
 ``ReplayRecorder`` wraps the vector env that ``multion.train.evaluate.evaluate`` steps, so the
-episodes are played by the evaluation's own loop, agent and env (``multion.cli.commands.
+episodes are played by the evaluation's own loop, agent and env (``multion.cli.eval_command.
 prepare_evaluation``), and the rows it returns are an evaluation's rows. Beside them it keeps,
 for every episode, the agent's cells on the navigation grid, its actions, the FOUND calls (right
 or wrong), the goals and the shortest path through them; and, for the episodes a ``FrameChooser``

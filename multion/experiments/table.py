@@ -100,17 +100,27 @@ def mean_std(values: Sequence[float]) -> Tuple[float, float]:
     return mean, std
 
 
-def sweep_table(children: Sequence[Dict], metrics: Sequence[str] = METRICS, sweep: str = "") -> Dict[str, Any]:
-    """``{"columns": [...factor columns], "rows": [{"key", "n", "runs", metric: (mean, std)}]}``.
+def sweep_table(
+    children: Sequence[Dict], metrics: Sequence[str] = METRICS, sweep: str = "", partial: Sequence[str] = ()
+) -> Dict[str, Any]:
+    """``{"columns": [...factor columns], "rows": [{"key", "n", "runs", metric: (mean, std), "counts"}]}``.
 
-    Raises ``TableError`` when no child finished, or when a finished run lacks a metric (naming
-    the runs and the metric).
+    ``partial``: metrics (also in ``metrics``) some runs may lack (the legs); a row's value is then
+    over the runs that have it, and ``counts[metric]`` says how many (the cell shows "k of n").
+
+    Raises ``TableError`` when no child finished, or when a finished run lacks a metric not in
+    ``partial`` (naming the runs and the metric).
     """
     finished = [c for c in children if c["status"] == "FINISHED"]
     if not finished:
         states = ", ".join(f"{c['run_name']} ({c['status']})" for c in children) or "no runs at all"
         raise TableError(f"sweep {sweep!r} has no finished run: {states}")
-    missing = [(c["run_name"] or c["run_id"], m) for c in finished for m in metrics if m not in c["metrics"]]
+    missing = [
+        (c["run_name"] or c["run_id"], m)
+        for c in finished
+        for m in metrics
+        if m not in c["metrics"] and m not in partial
+    ]
     if missing:
         lines = "; ".join(f"run {r!r} lacks {m!r}" for r, m in missing[:20])
         raise TableError(f"sweep {sweep!r}: {lines} (was it trained with eval_episodes=0?)")
@@ -128,8 +138,11 @@ def sweep_table(children: Sequence[Dict], metrics: Sequence[str] = METRICS, swee
             "agent": runs[0]["tags"].get("agent", "?"),
             "aux_losses": runs[0]["tags"].get("aux_losses", "?"),
         }
+        row["counts"] = {}
         for m in metrics:
-            row[m] = mean_std([100.0 * float(r["metrics"][m]) for r in runs])
+            values = [100.0 * float(r["metrics"][m]) for r in runs if m in r["metrics"]]
+            row[m] = mean_std(values) if values else (float("nan"), float("nan"))
+            row["counts"][m] = len(values)
         rows.append(row)
     return {
         "columns": factors or ["agent", "aux_losses"],
@@ -139,8 +152,32 @@ def sweep_table(children: Sequence[Dict], metrics: Sequence[str] = METRICS, swee
     }
 
 
+#: The per-leg metric of leg j: P(goal 1) for j = 1, then P(goal j | goal j - 1) (the share of the
+#: episodes that found goal j - 1 that went on to find goal j; ``multion.train.evaluate.leg_success``).
+LEG_METRIC = "eval/leg_{}"
+
+
+def leg_metrics(children: Sequence[Dict], every: bool = False) -> List[str]:
+    """The per-leg metrics of the finished runs, in leg order: those some run has (``every``: those
+    every run has). A run has none where no episode reached the leg, or where its record predates
+    the FOUND logs the legs are counted from."""
+    finished = [c for c in children if c["status"] == "FINISHED"]
+    have = all if every else any
+    j, out = 1, []
+    while finished and have(LEG_METRIC.format(j) in c["metrics"] for c in finished):
+        out.append(LEG_METRIC.format(j))
+        j += 1
+    return out
+
+
 def _metric_name(m: str) -> str:
-    return {"eval/success": "Success", "eval/progress": "Progress", "eval/spl": "SPL", "eval/ppl": "PPL"}.get(m, m)
+    named = {"eval/success": "Success", "eval/progress": "Progress", "eval/spl": "SPL", "eval/ppl": "PPL"}
+    if m in named:
+        return named[m]
+    if m.startswith("eval/leg_") and m[len("eval/leg_") :].isdigit():
+        j = int(m[len("eval/leg_") :])
+        return "goal 1" if j == 1 else f"goal {j} after {j - 1}"
+    return m
 
 
 def _paper_row(table_name: str, row: Dict) -> Optional[Tuple[float, ...]]:
@@ -168,9 +205,13 @@ def paper_table(paper: Any, sweep: str) -> Optional[str]:
 def _cell(r: Dict[str, Any], m: str, pm: str = " ± ") -> str:
     """``mean ± std`` of a row's metric; the mean alone for one run (its spread is unknown)."""
     mean, std = r[m]
+    count = r.get("counts", {}).get(m, r["n"])
+    if not count:
+        return "–"  # no run of the row has it (a leg none of its runs' records can count)
     if not math.isfinite(mean):
         return "n/a"  # a value some run could not give (a probe without enough data)
-    return f"{mean:.1f}{pm}{std:.1f}" if r["n"] > 1 else f"{mean:.1f}"
+    text = f"{mean:.1f}{pm}{std:.1f}" if count > 1 else f"{mean:.1f}"
+    return text if count == r["n"] else f"{text} ({count} of {r['n']})"
 
 
 def to_markdown(t: Dict[str, Any], paper: Optional[str] = None) -> str:
@@ -221,7 +262,13 @@ def to_csv(t: Dict[str, Any]) -> str:
     w = csv.writer(buf)
     w.writerow([*t["columns"], *(f"{_metric_name(m)} {s}" for m in t["metrics"] for s in ("mean", "std")), "seeds"])
     for r in t["rows"]:
-        stats = [(f"{r[m][0]:.4f}", f"{r[m][1]:.4f}" if r["n"] > 1 else "") for m in t["metrics"]]
+        counts = r.get("counts", {})
+        stats = [
+            (f"{r[m][0]:.4f}", f"{r[m][1]:.4f}" if counts.get(m, r["n"]) > 1 else "")
+            if counts.get(m, r["n"])
+            else ("", "")
+            for m in t["metrics"]
+        ]
         w.writerow([*r["key"], *(v for pair in stats for v in pair), r["n"]])  # one run: no std
     return buf.getvalue()
 

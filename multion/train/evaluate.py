@@ -142,6 +142,12 @@ def leg_success(rows: Sequence[Dict[str, Any]], num_goals: Optional[int] = None)
     }
 
 
+def leg_metric_values(legs: Dict[str, Any]) -> Dict[str, float]:
+    """``leg_success``'s P per leg as metrics, ``{"leg_1": P(goal 1), "leg_2": P(goal 2 | goal 1),
+    ...}`` (logged as ``eval/leg_<j>``; a leg no episode reached has none)."""
+    return {f"leg_{leg['leg']}": float(leg["p"]) for leg in legs["legs"] if leg["p"] is not None}
+
+
 def format_leg_success(legs: Dict[str, Any]) -> str:
     """``leg_success`` as two lines of text."""
     if not legs["episodes"]:
@@ -218,10 +224,12 @@ def evaluate_trainer(trainer: Any) -> Dict[str, Any]:
         env, actor, min(int(cfg.eval_episodes), len(env.episodes)), seed=trainer.seed, progress=cfg.progress
     )
     summary = summarize(rows)
-    trainer.tracker.log_metrics({f"eval/{k}": v for k, v in summary.items()}, step=trainer.progress.global_step)
+    legs = leg_success(rows, env.episodes[0].num_goals)
+    trainer.tracker.log_metrics(
+        {f"eval/{k}": v for k, v in {**summary, **leg_metric_values(legs)}.items()}, step=trainer.progress.global_step
+    )
     path = os.path.join(trainer.checkpoint_dir, "eval.json")
     os.makedirs(trainer.checkpoint_dir, exist_ok=True)
-    legs = leg_success(rows, env.episodes[0].num_goals)
     write_json(path, {"summary": summary, "legs": legs, "episodes": rows})
     trainer.tracker.log_artifact(path, "eval")
     return {"summary": summary, "legs": legs, "episodes": rows, "path": path}

@@ -299,3 +299,31 @@ def test_a_record_whose_fields_have_the_wrong_types_is_named(tmp_path):
     path.write_text(json.dumps({k: v for k, v in base.items() if k != "job"}))
     with pytest.raises(ValueError, match="is damaged: it has no 'job'"):
         read_record(str(path))
+
+
+def test_a_records_legs_become_leg_metrics():
+    """records_as_runs: a record's per-leg success as eval/leg_<j> (from eval.legs, else counted from
+    its episodes' FOUND logs); a record whose episodes have no FOUND log gives none."""
+    from multion.experiments.records import records_as_runs
+
+    def ep(end, found, wrong=None):
+        return {"found_log": {"end": end, "found_steps": found, "wrong_found_goal": wrong}, "progress": len(found) / 2}
+
+    # 4 2-ON episodes: 3 find goal 1 (3/4), 1 of those 3 finds goal 2 (1/3)
+    episodes = [ep("success", [5, 9]), ep("time_limit", [4]), ep("wrong_found", [3], 1), ep("wrong_found", [], 1)]
+    summary = {"success": 0.25}
+    counted, given, bare = records_as_runs(
+        [
+            {"job": "a", "config": {}, "eval": {"summary": summary, "per_episode": episodes}},
+            {
+                "job": "b",
+                "config": {},
+                "eval": {"summary": summary, "legs": {"episodes": 4, "legs": [{"leg": 1, "p": 0.5}]}},
+            },
+            {"job": "c", "config": {}, "eval": {"summary": summary, "per_episode": [{"found_log": None}]}},
+        ]
+    )
+    assert counted["metrics"]["eval/leg_1"] == pytest.approx(0.75)
+    assert counted["metrics"]["eval/leg_2"] == pytest.approx(1 / 3)
+    assert given["metrics"] == {"eval/success": 0.25, "eval/leg_1": 0.5}
+    assert bare["metrics"] == {"eval/success": 0.25}

@@ -397,3 +397,33 @@ def test_interaction_of_two_factors_by_hand():
     single = interactions(runs[:-1], "loss/aux", "agent", sweep="s")
     assert single["rows"][0]["eval/success"][0] == pytest.approx(-50.0)
     assert "[n/a: < 2 seeds]" in interactions_markdown(single)
+
+
+def test_the_legs_columns_by_hand():
+    """legs=true: a column per leg, named "goal 1", "goal 2 after 1", over the runs that have it;
+    a row where some runs lack a leg says over how many it is ("k of n"), one where none has it "–";
+    the strict set (every run has it) is what the contrasts compare."""
+    from multion.experiments.table import leg_metrics
+
+    legs = {"eval/leg_1": 0.8, "eval/leg_2": 0.5}
+    runs = [
+        run("a1", "[]", 1, 0.2, **legs),
+        run("a2", "[]", 2, 0.4, **{"eval/leg_1": 0.6, "eval/leg_2": 0.25}),
+        run("b1", "[observed]", 1, 0.5, **{"eval/leg_1": 0.9}),  # no episode reached leg 2
+        run("b2", "[observed]", 2, 0.5),  # a record without FOUND logs
+    ]
+    assert leg_metrics(runs) == ["eval/leg_1", "eval/leg_2"]
+    assert leg_metrics(runs, every=True) == []
+    assert leg_metrics(runs[:2], every=True) == ["eval/leg_1", "eval/leg_2"]
+    cols = ["eval/success", "eval/leg_1", "eval/leg_2"]
+    t = sweep_table(runs, metrics=cols, partial=cols[1:])
+    ra, rb = t["rows"]
+    assert ra["eval/leg_1"][0] == pytest.approx(70.0) and ra["counts"] == {m: 2 for m in cols}
+    assert rb["counts"] == {"eval/success": 2, "eval/leg_1": 1, "eval/leg_2": 0}
+    md = to_markdown(t)
+    assert "| loss/aux | Success | goal 1 | goal 2 after 1 | seeds |" in md
+    assert "| [] | 30.0 ± 14.1 | 70.0 ± 14.1 | 37.5 ± 17.7 | 2 |" in md
+    assert "| [observed] | 50.0 ± 0.0 | 90.0 (1 of 2) | – | 2 |" in md
+    assert to_csv(t).splitlines()[2] == "[observed],50.0000,0.0000,90.0000,,,,2"
+    with pytest.raises(TableError, match="lacks 'eval/leg_1'"):
+        sweep_table(runs, metrics=cols)  # not partial: a missing leg is an error as any metric
