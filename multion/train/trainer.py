@@ -43,6 +43,8 @@ from multion.agents.policy import apply_precision
 from multion.core.build import check_required_sensors
 from multion.core.files import DiskFullError
 from multion.core.registry import config_to_dict
+from multion.losses import AUX_LOSSES, RL_LOSSES, weight_at
+from multion.sim.envs.env import make_vector_env
 from multion.train import distributed
 from multion.train.acting import resolve_device
 from multion.train.checkpoint import (
@@ -53,11 +55,19 @@ from multion.train.checkpoint import (
     release_checkpoint_lock,
 )
 from multion.train.config import TrainConfig, planned_env_steps
+from multion.train.diagnostics import rollout_diagnostics, rollout_sums
 from multion.train.distributed import RANK_SEED_STRIDE, rank_env_config, share_of_cores
+from multion.train.evaluate import evaluate_trainer
 from multion.train.gradients import minibatch_gradient, sum_terms
-from multion.train.rollout import add_truncation_bootstrap, linear_decay, loss_batch
+from multion.train.rollout import (
+    RolloutStorage,
+    add_truncation_bootstrap,
+    check_rollout_fits,
+    linear_decay,
+    loss_batch,
+)
 from multion.train.stops import StopSignals, TrainingStopped
-from multion.train.tracking import TrackingStoreError
+from multion.train.tracking import NullTracker, TrackingStoreError, build_tracker, run_name_of, run_tags
 from multion.train.trainer_state import (
     EpisodeWindows,
     RunProgress,
@@ -67,6 +77,7 @@ from multion.train.trainer_state import (
     set_rng_state,
     write_checkpoint,
 )
+from multion.train.weights import apply_init, observation_shapes
 
 
 class NonFiniteLossError(RuntimeError):
@@ -108,11 +119,6 @@ class Trainer:
         parent_run_id: Optional[str] = None,
         handled: Sequence[str] = (),
     ):
-        from multion.losses import AUX_LOSSES, RL_LOSSES
-        from multion.sim.envs.env import make_vector_env
-        from multion.train.rollout import RolloutStorage, check_rollout_fits
-        from multion.train.tracking import NullTracker, build_tracker
-
         self.cfg = cfg = TrainConfig.from_config(config)
         check_honoured(cfg, handled)
         """The run's typed config (every key it reads; the world's keys go to the env as they are)."""
@@ -175,8 +181,6 @@ class Trainer:
             self.aux_losses[key].check_observation_space(self.env.single_observation_space, f"loss.aux.{key}")
         self.init_info: Optional[Dict[str, Any]] = None  # what init_from loaded (weights only)
         if cfg.init_from and not cfg.resume:  # a resumed run's checkpoint holds its weights
-            from multion.train.weights import apply_init, observation_shapes
-
             self.init_info = apply_init(
                 cfg.init_from, self.agent, self.aux_losses, self.agent_name, observation_shapes(c)
             )
@@ -291,8 +295,6 @@ class Trainer:
         self._final_state = state
         self.env_steps += self.steps_per_update  # all ranks stepped in lockstep
         rollout_time = time.perf_counter() - t0
-        from multion.train.diagnostics import rollout_diagnostics, rollout_sums
-
         sums = rollout_sums(st.values[: self.ppo.num_steps], st.returns, st.actions, ended, wrong)
         return {
             "rollout_time": rollout_time,
@@ -307,8 +309,6 @@ class Trainer:
     def minibatch_terms(self, mb: Dict[str, Any], clip: float, data_step: int):
         """The objective's terms on one minibatch, ``{"ppo": .., "aux/<name>": weight x loss}`` (weights
         > 0 only; ``sum_terms`` adds them up), and its logs."""
-        from multion.losses import weight_at
-
         out = self.agent(mb["obs"], mb["state"], mb["episode_start"])
         batch = loss_batch(mb, out, clip)
         total, logs = self.rl_loss(batch)
@@ -494,8 +494,6 @@ class Trainer:
             release_checkpoint_lock(lock)
 
     def _train(self, resume: Optional[str], stop_after_updates: Optional[int]) -> Dict[str, Any]:
-        from multion.train.tracking import run_name_of, run_tags
-
         c = self.c
         if resume:
             self.load_checkpoint(resume)
@@ -677,6 +675,4 @@ class Trainer:
 
     def evaluate_final(self) -> Dict[str, Any]:
         """The run's final evaluation (``evaluate.evaluate_trainer``), logged and written to eval.json."""
-        from multion.train.evaluate import evaluate_trainer
-
         return evaluate_trainer(self)

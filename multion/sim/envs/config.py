@@ -51,6 +51,8 @@ class EnvConfig:
     def from_config(cls, config: Any = None) -> "EnvConfig":
         """The typed env config of a composed command config (unknown keys and bad values are
         refused here, naming the key)."""
+        # lazy: the plugins' modules (torch, numba, the renderers); train.config and the CLI import
+        # this module for its constants at startup
         from multion.metrics import METRICS
         from multion.sim.episodes.dataset import DatasetConfig
         from multion.sim.navigation import NavigationConfig

@@ -47,8 +47,12 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, Iterator, List, Optional, Sequence
 
 import numpy as np
+from tqdm import tqdm
 
+from multion.core.build import to_dataclass
+from multion.sim.mesh_scene import MeshSceneConfig, load_mesh_scene
 from multion.sim.navigation import GeodesicField, NavGrid, NavigationConfig, validate_navigation_config, wrap_angle
+from multion.sim.procedural import ProceduralSceneSource
 from multion.sim.scene import GOAL_CLASSES, GoalObject, Scene, SceneError, SceneSource
 
 #: Goals stand at least this far (metres, Euclidean in the floor plane) from the start and from
@@ -339,8 +343,6 @@ def generate_episodes(
     key = _split_key(split)
     indices: Any = range(int(num_episodes))
     if progress:
-        from tqdm import tqdm
-
         indices = tqdm(indices, desc=f"episodes {split}", unit="ep")
     episodes = []
     for i in indices:
@@ -428,11 +430,7 @@ def resolve_scene_source(
     """
     scene_id = str(scene_id)
     if scene_id.startswith("procedural/"):
-        from multion.sim.procedural import ProceduralSceneSource
-
         return ProceduralSceneSource(procedural_cfg).load(scene_id)
-    from multion.core.build import to_dataclass
-    from multion.sim.mesh_scene import MeshSceneConfig, load_mesh_scene
 
     expanded = os.path.expanduser(scene_id)
     if os.path.isabs(expanded):
