@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import os
 import time
-from typing import Any, Optional
+from typing import Any, Dict, Optional
 
 from omegaconf import DictConfig, OmegaConf
 
 from multion.cli.commands import load_checkpoint, overridden_paths
+from multion.experiments.sweep_progress import format_duration
 
 
 def resume_config(cfg: DictConfig, checkpoint: str) -> dict:
@@ -178,11 +179,14 @@ def train(cfg: DictConfig) -> None:
             + " + aux "
             + (",".join(cfg.loss.aux) if cfg.loss.aux else "none"): result["eval"]["summary"]
         }
+        random_s = None
         if cfg.compare_random:
+            t_random = time.time()
             env = make_vector_env(config_to_dict(cfg), num_envs=cfg.eval_envs, split=cfg.eval_split)
             rnd = AGENTS.get("random")(AGENTS.make_config("random"), seed=cfg.seed)
             n = min(cfg.eval_episodes, len(env.episodes))
             rows["random"] = summarize(run_eval(env, rnd, n, seed=cfg.seed, progress=cfg.progress))
+            random_s = time.time() - t_random
         print(f"\n{cfg.eval_episodes} {trainer.c['dataset']['num_goals']}-ON episodes of split {cfg.eval_split!r}:")
         print(format_table(rows))
         if result["eval"].get("legs"):
@@ -194,6 +198,31 @@ def train(cfg: DictConfig) -> None:
         page = final_report(result["eval"]["path"], cfg.tracking, result.get("run_id"))
         if page:
             print(f"report: {page}")
+        if not cfg.get("stages"):
+            print(wall_time_text(time.time() - t_start, trainer.progress.part_start, t_start, result, random_s))
+
+
+def wall_time_text(
+    total_s: float, part_start: Optional[tuple], t_start: float, result: Dict[str, Any], random_s: Optional[float]
+) -> str:
+    """Where a run's wall time went: the setup (scenes, episodes, agent; from the command's start to
+    the first update), the training (this process's stretch, with its env-steps/s), the final
+    evaluation, the random agent's and the rest (tracking, the report page)."""
+    part = (result.get("parts") or [{}])[-1]
+    train_s = float(part.get("wall_s") or 0.0)
+    steps = int(part.get("to_step", 0)) - int(part.get("from_step", 0))
+    setup_s = part_start[1] - t_start if part_start else 0.0
+    eval_s = float(result.get("eval_wall_s") or 0.0)
+    rest = total_s - setup_s - train_s - eval_s - (random_s or 0.0)
+    rate = f", {steps / train_s:.0f} env-steps/s" if train_s > 0 else ""
+    pieces = [
+        f"setup {format_duration(setup_s)} (scenes, episodes, agent)",
+        f"training {format_duration(train_s)} ({steps:,} env steps{rate})",
+        f"final evaluation {format_duration(eval_s)}",
+        *([f"random agent {format_duration(random_s)}"] if random_s is not None else []),
+        f"the rest {format_duration(max(rest, 0.0))} (tracking, report)",
+    ]
+    return f"wall time {format_duration(total_s)}: " + ", ".join(pieces)
 
 
 def final_report(eval_path: str, tracking: Any, run_id: Optional[str]) -> Optional[str]:

@@ -214,7 +214,8 @@ def _similar_rate(mine: Dict[str, str], rated: Sequence[Tuple[Dict[str, str], fl
     return sum(picked) / len(picked) if picked else None
 
 
-def _duration(seconds: Optional[float]) -> str:
+def format_duration(seconds: Optional[float]) -> str:
+    """``[<d>d ]h:mm:ss`` of ``seconds`` ("?" for None)."""
     if seconds is None:
         return "?"
     s = int(round(seconds))
@@ -247,7 +248,7 @@ def format_status(st: Dict[str, Any]) -> str:
                 r["state"],
                 step,
                 f"{r['rate']:.0f}" if r["rate"] else "-",
-                "-" if r["state"] == "finished" else _duration(r["eta_s"]),
+                "-" if r["state"] == "finished" else format_duration(r["eta_s"]),
                 r["overrides"],
                 r["note"],
             )
@@ -266,7 +267,7 @@ def format_status(st: Dict[str, Any]) -> str:
             if st["throughput"]
             else "no steps/s yet"
         )
-        lines.append(f"remaining {st['remaining_steps']} env steps; ETA {_duration(st['eta_s'])} ({how})")
+        lines.append(f"remaining {st['remaining_steps']} env steps; ETA {format_duration(st['eta_s'])} ({how})")
         if not any(r["state"] == "running" for r in jobs):
             lines.append(f"continue with: {resume_hint(info, st['dir'])}")
     return "\n".join(lines)

@@ -635,7 +635,9 @@ class Trainer:
         stop.immediate = True  # nothing left to checkpoint: a signal now stops at once
         try:
             if status == "FINISHED" and int(self.cfg.eval_episodes) > 0:
+                t_eval = time.time()
                 result["eval"] = self.evaluate_final()
+                result["eval_wall_s"] = time.time() - t_eval
         except BaseException as e:
             self.tracker.end("KILLED" if isinstance(e, (KeyboardInterrupt, SystemExit)) else "FAILED")
             if isinstance(e, KeyboardInterrupt) and stop.signum is not None:
