@@ -234,21 +234,13 @@ class Trainer:
 
     @property
     def update(self) -> int:
-        """Updates done (``progress.update``)."""
+        """Updates done (read-only: ``progress`` counts them)."""
         return self.progress.update
-
-    @update.setter
-    def update(self, value: int) -> None:
-        self.progress.update = int(value)
 
     @property
     def env_steps(self) -> int:
-        """Env steps done by this stage, all ranks together (``progress.env_steps``)."""
+        """Env steps done by this stage, all ranks together (read-only: ``progress`` counts them)."""
         return self.progress.env_steps
-
-    @env_steps.setter
-    def env_steps(self, value: int) -> None:
-        self.progress.env_steps = int(value)
 
     # -- rollout ------------------------------------------------------------------------------
     def collect_rollout(self) -> Dict[str, float]:
@@ -293,7 +285,7 @@ class Trainer:
             _, _, next_value, _ = self.agent.act(obs_t, state, st.episode_start[self.ppo.num_steps])
         st.compute(next_value, self.ppo.gamma, self.ppo.gae_lambda)
         self._final_state = state
-        self.env_steps += self.steps_per_update  # all ranks stepped in lockstep
+        self.progress.env_steps += self.steps_per_update  # all ranks stepped in lockstep
         rollout_time = time.perf_counter() - t0
         sums = rollout_sums(st.values[: self.ppo.num_steps], st.returns, st.actions, ended, wrong)
         return {
@@ -540,7 +532,7 @@ class Trainer:
                 t0 = time.perf_counter()
                 r = self.collect_rollout()
                 u = self.update_policy(clip)
-                self.update += 1
+                self.progress.update += 1
                 done_updates += 1
                 # The job is as fast as its slowest rank.
                 dt, rollout_time, update_time = self.dist.max(
