@@ -388,7 +388,26 @@ def runs_of_record_dirs(spec: str) -> List[Dict[str, Any]]:
                 r["tags"]["factor.grid"] = os.path.basename(os.path.normpath(d))
                 r["run_id"] = r["run_name"] = f"{r['tags']['factor.grid']}/{r['run_name']}"
         runs += found
+    if len(dirs) > 1:
+        _fill_unswept_factors(runs)
     return runs
+
+
+def _fill_unswept_factors(runs: Sequence[Dict[str, Any]]) -> None:
+    """Give a joined grid's run the value it had of a factor another grid sweeps and its own did not
+    (its grid fixed it to one value, so it is in the record's overrides but not its factors): a
+    table of both then places it in that factor's column instead of leaving the cell blank."""
+    keys = {k for r in runs for k in r["tags"] if k.startswith("factor.")}
+    for r in runs:
+        given = {}
+        for o in (r.get("record") or {}).get("overrides") or []:
+            key, sep, value = str(o).lstrip("+~").partition("=")
+            if sep:
+                given[key] = value
+        for k in keys:
+            name = k[len("factor.") :]
+            if k not in r["tags"] and name in given:
+                r["tags"][k] = given[name]
 
 
 def is_record_dir(path: str) -> bool:

@@ -190,6 +190,29 @@ def test_several_record_folders_are_kept_apart_as_grids(tmp_path):
     assert "factor.grid" not in runs_of_record_dirs(str(tmp_path / "base"))[0]["tags"]
 
 
+def test_a_joined_grid_that_fixed_a_factor_the_other_sweeps_is_placed_by_its_value(tmp_path):
+    """select_pnm_2on fixes loss/aux (one value, so not one of its records' factors) where table2_2on
+    sweeps it: joined, its runs take the value of their overrides, not a blank cell."""
+    from multion.experiments.records import runs_of_record_dirs
+
+    aux = "loss/aux=[direction,distance,observed]"
+    for grid, job, factors, overrides in (
+        ("table2", "pnm-aux-s1", {"seed": "1", "loss/aux": "[direction,distance,observed]"}, ["seed=1", aux]),
+        ("table2", "pnm-noaux-s1", {"seed": "1", "loss/aux": "[]"}, ["seed=1", "loss/aux=[]"]),
+        ("select", "fine-s1", {"seed": "1"}, ["seed=1", aux, "ablation=select"]),
+        ("select", "bare-s1", {"seed": "1"}, ["seed=1"]),  # no value to give: left out of the column
+    ):
+        _write(tmp_path / grid, job, factors, {"success": 0.5})
+        rec = json.loads((tmp_path / grid / f"{job}.json").read_text())
+        (tmp_path / grid / f"{job}.json").write_text(json.dumps({**rec, "overrides": overrides}))
+    runs = {r["run_name"]: r["tags"] for r in runs_of_record_dirs(f"{tmp_path / 'table2'}:{tmp_path / 'select'}")}
+    assert runs["select/fine-s1"]["factor.loss/aux"] == "[direction,distance,observed]"
+    assert runs["table2/pnm-noaux-s1"]["factor.loss/aux"] == "[]"
+    assert "factor.loss/aux" not in runs["select/bare-s1"]
+    assert "factor.ablation" not in runs["select/fine-s1"]  # only factors some grid sweeps
+    assert "factor.loss/aux" not in runs_of_record_dirs(str(tmp_path / "select"))[0]["tags"]  # one grid: as swept
+
+
 def test_init_from_a_record_names_what_is_missing(tmp_path):
     from multion.experiments.records import record_init_weights
 
