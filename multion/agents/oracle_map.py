@@ -67,7 +67,7 @@ def _square_crop(shape, key: str) -> int:
     return int(shape[0])
 
 
-def _input_window(input_crop, size: int, key: str) -> Optional[slice]:
+def input_window(input_crop, size: int, key: str) -> Optional[slice]:
     """The rows (and columns) of the task's ``size``-cell crop that f_m reads: the centred
     ``input_crop`` cells, so that the agent's cell (``size // 2``) is the window's ``input_crop // 2``;
     None for the whole crop."""
@@ -89,7 +89,7 @@ class _OracleCropAgent(RecurrentActorCritic):
 
     def _crop_size(self, obs_shapes) -> int:
         size = _square_crop(obs_shape(obs_shapes, self.map_key), self.map_key)
-        self._window = _input_window(self.cfg.input_crop, size, self.map_key)
+        self._window = input_window(self.cfg.input_crop, size, self.map_key)
         return size if self._window is None else int(self.cfg.input_crop)
 
     def _codes(self, obs) -> torch.Tensor:
