@@ -100,7 +100,7 @@ class _OracleCropAgent(RecurrentActorCritic):
 
 @AGENTS.register("oracle_map", OracleMapAgentConfig)
 class OracleMapAgent(_OracleCropAgent):
-    """f_o + f_m(occupancy, objects of the full oracle crop) + target + previous action -> GRU."""
+    """f_o + f_m(occupancy, objects of the oracle crop or its input_crop window) + target + previous action -> GRU."""
 
     required_sensors = ("rgb", "depth", "target_class", "previous_action", "oracle_map")
     map_key = "oracle_map"
