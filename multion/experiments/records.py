@@ -394,20 +394,30 @@ def runs_of_record_dirs(spec: str) -> List[Dict[str, Any]]:
 
 
 def _fill_unswept_factors(runs: Sequence[Dict[str, Any]]) -> None:
-    """Give a joined grid's run the value it had of a factor another grid sweeps and its own did not
-    (its grid fixed it to one value, so it is in the record's overrides but not its factors): a
-    table of both then places it in that factor's column instead of leaving the cell blank."""
+    """Give a joined grid's run the value it had of a factor another grid sweeps and its own did not:
+    the value its grid fixed (in the record's overrides, not its factors), else, for a scalar key of
+    the config (``ppo.lr``), the value it ran with. A table of both grids then places the run in
+    that factor's column instead of leaving the cell blank."""
     keys = {k for r in runs for k in r["tags"] if k.startswith("factor.")}
     for r in runs:
+        record = r.get("record") or {}
         given = {}
-        for o in (r.get("record") or {}).get("overrides") or []:
+        for o in record.get("overrides") or []:
             key, sep, value = str(o).lstrip("+~").partition("=")
             if sep:
                 given[key] = value
         for k in keys:
             name = k[len("factor.") :]
-            if k not in r["tags"] and name in given:
+            if k in r["tags"]:
+                continue
+            if name in given:
                 r["tags"][k] = given[name]
+                continue
+            value: Any = record.get("config") or {}
+            for part in name.split("."):
+                value = value.get(part) if isinstance(value, dict) else None
+            if isinstance(value, (int, float, str)) and not isinstance(value, bool):
+                r["tags"][k] = str(value)
 
 
 def is_record_dir(path: str) -> bool:

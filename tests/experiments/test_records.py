@@ -211,6 +211,14 @@ def test_a_joined_grid_that_fixed_a_factor_the_other_sweeps_is_placed_by_its_val
     assert "factor.loss/aux" not in runs["select/bare-s1"]
     assert "factor.ablation" not in runs["select/fine-s1"]  # only factors some grid sweeps
     assert "factor.loss/aux" not in runs_of_record_dirs(str(tmp_path / "select"))[0]["tags"]  # one grid: as swept
+    # a key the other grid sweeps and this one never set: the value its config ran with, if a scalar
+    _write(tmp_path / "lr", "s1-lr", {"seed": "1", "ppo.lr": "5e-4"}, {"success": 0.5})
+    rec = json.loads((tmp_path / "select" / "fine-s1.json").read_text())
+    rec["config"] = {"ppo": {"lr": 0.00025}, "loss": {"aux": ["direction"]}}
+    (tmp_path / "select" / "fine-s1.json").write_text(json.dumps(rec))
+    runs = {r["run_name"]: r["tags"] for r in runs_of_record_dirs(f"{tmp_path / 'lr'}:{tmp_path / 'select'}")}
+    assert runs["select/fine-s1"]["factor.ppo.lr"] == "0.00025" and runs["lr/s1-lr"]["factor.ppo.lr"] == "5e-4"
+    assert "factor.ppo.lr" not in runs["select/bare-s1"]  # its config holds no ppo.lr
 
 
 def test_init_from_a_record_names_what_is_missing(tmp_path):
