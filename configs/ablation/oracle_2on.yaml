@@ -6,8 +6,9 @@
 # docs/results/oracle_2on: table2_2on's jobs with the agent changed (the same task, budget, recipe and
 # auxiliary labels; the oracle crop is the reference's 50 cells, oracle.crop_size, which also sets the
 # distance label's classes, so it stays). The slow grid: OracleMap's update embeds a 50 x 50 x 2
-# crop; benchmarks/train_throughput.py measures it at 0.27x ProjNeuralMap-small's end-to-end rate
-# (OracleEgoMap 0.42x), about 10-11 h (6-7 h) per job on a 2-core AMD EPYC in fp32, one thread a job.
+# crop; benchmarks/train_throughput.py measures both oracle agents at 122-124 env-steps/s end to end at
+# one thread (docs/results/benchmark_oracle_small_2026-12-24.txt), about 3.4 h per job alone on a
+# 2-core AMD EPYC in fp32, more than a working stretch (the rows that fit one: oracle_small_2on).
 #   multion train -m ablation=oracle_2on hydra/launcher=joblib hydra.launcher.n_jobs=2
 #   multion table docs/results/oracle_2on
 sweep_name: oracle_2on

@@ -405,6 +405,45 @@ def test_the_map_agent_selection_is_table2s_map_jobs_with_the_agent_changed():
             assert j == other
 
 
+def test_the_map_agent_selection_stage_b_is_stage_as_choice_at_two_other_learning_rates():
+    """Stage B (committed after stage A's records): ProjNeuralMap-fine, stage A's choice, at ppo.lr
+    1.25e-4 and 5e-4 x seeds 1, 2, each job stage A's ProjNeuralMap-fine job of its seed but for its
+    learning rate and its grid's folders."""
+    with packaged_configs():
+        mine, theirs = jobs_of("select_pnm_lr_2on"), jobs_of("select_pnm_2on")
+        assert [(j.agent.projection_layer, j.ppo.lr, j.seed) for j in mine] == [
+            (1, lr, s) for s in (1, 2) for lr in (1.25e-4, 5e-4)
+        ]
+        fine = {j.seed: j for j in theirs if j.agent.projection_layer == 1}
+        for j in mine:
+            other = fine[j.seed]
+            assert j.record_dir == "docs/results/select_pnm_lr_2on" and j.precision == "fp32"
+            assert other.ppo.lr == 2.5e-4
+            j.sweep_name, j.record_dir, j.ppo.lr = other.sweep_name, other.record_dir, other.ppo.lr
+            assert j == other
+
+
+def test_the_small_oracle_rows_are_table2s_no_map_aux_jobs_with_the_agent_and_seed_changed():
+    """Issue 43's oracle rows (docs/results.md, "Follow-up: the oracle rows at CPU scale"): OracleMap
+    and OracleEgoMap reading the centred 25 cells of the task's 50-cell crop, with the three losses,
+    seeds 3, 4: each job is Table 2 small's first-stage NoMap + aux job but for its agent, its seed,
+    its grid's folders and the precision pinned to fp32; the task's crop (and so every label) is
+    the reference's."""
+    with packaged_configs():
+        mine = jobs_of("oracle_small_2on")
+        assert [(j.agent.name, j.agent.input_crop, j.seed) for j in mine] == [
+            (a, 25, s) for s in (3, 4) for a in ("oracle_map", "oracle_ego_map")
+        ]
+        no_map_aux = next(j for j in jobs_of("table2_2on") if j.agent.name == "no_map" and j.loss.aux)
+        for j in mine:
+            assert j.record_dir == "docs/results/oracle_small_2on" and j.precision == "fp32"
+            assert j.oracle.crop_size == 50 and sorted(j.loss.aux) == ["direction", "distance", "observed"]
+            other = no_map_aux.copy()
+            other.sweep_name, other.record_dir, other.agent = j.sweep_name, j.record_dir, j.agent
+            other.seed, other.precision = j.seed, j.precision
+            assert j == other
+
+
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose
 
