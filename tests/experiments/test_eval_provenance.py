@@ -75,6 +75,7 @@ def test_completion_rebuilds_the_env_from_the_checkpoint_and_keeps_the_episodes(
 EVAL_FILES = [
     *glob.glob(os.path.join(ROOT, "docs", "results", "pretrained", "*.json")),
     *glob.glob(os.path.join(ROOT, "docs", "results", "explorers", "*.json")),
+    os.path.join(ROOT, "docs", "results", "table2_3on_floors", "explorer.json"),  # its floors predate the fields
 ]
 
 
