@@ -231,7 +231,9 @@ def test_killing_a_rank_ends_the_job_clearly_and_keeps_the_last_checkpoint(tmp_p
     )
     try:
         deadline = time.time() + 300
-        while not (ckpt_dir / "ckpt_000002.pt").exists():
+        # the newest numbered checkpoint, not ckpt_000002.pt itself: keep_checkpoints rotates the
+        # older ones out, on a fast machine within the half second between two looks
+        while max((int(c.stem.split("_")[1]) for c in ckpt_dir.glob("ckpt_*.pt")), default=0) < 2:
             assert p.poll() is None, p.stdout.read()[-4000:]
             assert time.time() < deadline, "no second checkpoint within 300 s"
             time.sleep(0.5)
