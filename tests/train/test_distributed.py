@@ -57,13 +57,33 @@ def torchrun(args, nproc: int = 2, timeout: float = 600, **kw) -> subprocess.Pop
         f"--master_port={free_port()}",
         *args,
     ]
+    # its own session, so that a failed test can end the launcher and its workers together (killing
+    # the launcher alone leaves the ranks training on, orphaned)
     return subprocess.Popen(
-        cmd, cwd=kw.get("cwd", ROOT), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        cmd,
+        cwd=kw.get("cwd", ROOT),
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
     )
 
 
+def kill_group(p: subprocess.Popen) -> None:
+    """End a ``torchrun`` launcher and every rank it started."""
+    try:
+        os.killpg(p.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    p.wait()
+
+
 def finish(p: subprocess.Popen, timeout: float = 600) -> str:
-    out, _ = p.communicate(timeout=timeout)
+    try:
+        out, _ = p.communicate(timeout=timeout)
+    finally:
+        kill_group(p)
     assert p.returncode == 0, out[-4000:]
     return out
 
@@ -240,8 +260,7 @@ def test_killing_a_rank_ends_the_job_clearly_and_keeps_the_last_checkpoint(tmp_p
         os.kill(_rank_pid(1, str(ckpt_dir)), signal.SIGKILL)
         out, _ = p.communicate(timeout=300)
     finally:
-        if p.poll() is None:
-            p.kill()
+        kill_group(p)  # the launcher, and any rank still running if the test failed
     assert p.returncode != 0
     assert "training stopped: rank 0:" in out, out[-4000:]
     assert "the last checkpoint is intact" in out and f"resume={ckpt_dir / 'latest.pt'}" in out
