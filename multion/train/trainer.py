@@ -77,6 +77,7 @@ from multion.train.trainer_state import (
     set_rng_state,
     write_checkpoint,
 )
+from multion.train.update_logs import UpdateLogs
 from multion.train.weights import apply_init, observation_shapes
 
 
@@ -319,7 +320,7 @@ class Trainer:
     # -- update -------------------------------------------------------------------------------
     def update_policy(self, clip: float) -> Dict[str, float]:
         self.agent.train()
-        sums: Dict[str, float] = {}
+        update_logs = UpdateLogs()
         count = 0
         # The weights apply at the step count the rollout started from (the data's age).
         data_step = self.env_steps - self.steps_per_update
@@ -327,7 +328,6 @@ class Trainer:
         # Per-loss gradient norms (extra backward passes) on the first minibatch of every N-th update.
         diag_update = bool(every) and self.update % every == 0
         clip_every, factors = self.loss_cfg.aux_clip_every, None
-        counts: Dict[str, int] = {}
         t0 = time.perf_counter()
         for _ in range(self.ppo.epochs):
             for mb in self.storage.recurrent_minibatches(
@@ -360,23 +360,10 @@ class Trainer:
                 self.optimizer.step()
                 logs["loss/total"] = float(total.detach())
                 logs.update(grad_logs)
-                for k, v in logs.items():
-                    if k.endswith("/accuracy"):  # weighted by the steps each minibatch counted
-                        n = logs[k[: -len("accuracy")] + "count"]
-                        sums[k] = sums.get(k, 0.0) + (v * n if n > 0 else 0.0)
-                    else:
-                        sums[k] = sums.get(k, 0.0) + v
-                    counts[k] = counts.get(k, 0) + 1
+                update_logs.add(logs)
                 count += 1
         self.storage.after_update(self._final_state)
-        sums = self.dist.reduce_means(sums)  # same keys on every rank (same losses, same minibatches)
-        out = {}
-        for k, v in sums.items():
-            if k.endswith("/accuracy"):
-                n = sums[k[: -len("accuracy")] + "count"]
-                out[k] = v / n if n > 0 else float("nan")
-            else:  # a key some minibatches lack (per-loss norms) is the mean of those that have it
-                out[k] = v / counts[k]
+        out = update_logs.means(self.dist)
         out["update_time"] = time.perf_counter() - t0
         return out
 
