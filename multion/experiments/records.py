@@ -38,6 +38,7 @@ import torch
 
 from multion.core.files import atomic_path, load_json, read_format_json
 from multion.core.machine import cpu_model, numeric_cpu_flags
+from multion.experiments.sweep_progress import factor_values
 from multion.train.checkpoint import load_checkpoint_file
 from multion.train.evaluate import leg_metric_values, leg_success
 from multion.train.tracking import git_commit, job_run_name, metric_history, run_tags
@@ -399,13 +400,10 @@ def _fill_unswept_factors(runs: Sequence[Dict[str, Any]]) -> None:
     the config (``ppo.lr``), the value it ran with. A table of both grids then places the run in
     that factor's column instead of leaving the cell blank."""
     keys = {k for r in runs for k in r["tags"] if k.startswith("factor.")}
+    names = [k[len("factor.") :] for k in keys]
     for r in runs:
         record = r.get("record") or {}
-        given = {}
-        for o in record.get("overrides") or []:
-            key, sep, value = str(o).lstrip("+~").partition("=")
-            if sep:
-                given[key] = value
+        given = factor_values([str(o) for o in record.get("overrides") or []], names)
         for k in keys:
             name = k[len("factor.") :]
             if k in r["tags"]:

@@ -138,7 +138,7 @@ def sweep_status(sweep_dir: Any, window: int = 5) -> Dict[str, Any]:
     mean_rate = sum(rates) / len(rates) if rates else None
     factors = [f for f in (info.get("factors") or []) if f not in ("seed",)]
     values = {
-        r["job"]: _factor_values(
+        r["job"]: factor_values(
             records.get(r["job"], {}).get("overrides") or (grid[r["job"]] if r["job"] < len(grid) else []), factors
         )
         for r in rows
@@ -192,7 +192,8 @@ def earlier_budget(record: Mapping[str, Any], grid_overrides: Sequence[str]) -> 
     return (was, now) if was is not None and now is not None and was < now else None
 
 
-def _factor_values(overrides: Sequence[str], factors: Sequence[str]) -> Dict[str, str]:
+def factor_values(overrides: Sequence[str], factors: Sequence[str]) -> Dict[str, str]:
+    """The values ``overrides`` (``key=value``, ``+key=value``) give the keys in ``factors``."""
     out = {}
     for o in overrides:
         key, _, value = o.partition("=")
