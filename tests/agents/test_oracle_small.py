@@ -4,14 +4,10 @@ reaches the network, and the task's crop (and so its labels) is not changed."""
 
 from __future__ import annotations
 
-import functools
-
 import pytest
 import torch
-from hydra import compose, initialize_config_module
 
-from multion.agents import AGENTS
-from multion.core.registry import config_to_dict
+from tests.agents.packaged import packaged_agent
 
 CROP = 50
 SHAPES = {
@@ -22,20 +18,8 @@ SHAPES = {
 }
 
 
-@functools.lru_cache(maxsize=None)
-def composed_agent(config: str) -> dict:
-    """``agent=<config>``'s composed agent config (composed once per config: each composition takes
-    seconds)."""
-    from multion.cli.main import load_plugins
-
-    load_plugins()
-    with initialize_config_module("multion.configs", version_base=None):
-        return config_to_dict(compose("train", overrides=[f"agent={config}"]).agent)
-
-
 def agent_of(config: str, **overrides):
-    values = {**composed_agent(config), "hidden_size": 32, **overrides}
-    return AGENTS.get(values["name"])(AGENTS.make_config(values["name"], values), obs_shapes=SHAPES, seed=0)
+    return packaged_agent(config, SHAPES, **overrides)
 
 
 def codes_for(name: str, n: int, seed: int = 0) -> torch.Tensor:

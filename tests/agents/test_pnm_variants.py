@@ -8,22 +8,14 @@ import math
 
 import pytest
 import torch
-from hydra import compose, initialize_config_module
 
-from multion.agents import AGENTS
-from multion.core.registry import config_to_dict
+from tests.agents.packaged import packaged_agent
 
 SHAPES = {"rgb": (64, 64, 3), "depth": (64, 64, 1)}
 
 
 def agent_of(config: str, **overrides):
-    from multion.cli.main import load_plugins
-
-    load_plugins()  # the schema's config groups (tracking, ...) in hydra's ConfigStore
-    with initialize_config_module("multion.configs", version_base=None):
-        cfg = compose("train", overrides=[f"agent={config}"])
-    values = {**config_to_dict(cfg.agent), "hidden_size": 32, **overrides}
-    return AGENTS.get(values["name"])(AGENTS.make_config(values["name"], values), obs_shapes=SHAPES, seed=0)
+    return packaged_agent(config, SHAPES, **overrides)
 
 
 def obs(T=2, B=2, seed=0):
