@@ -6,9 +6,9 @@
 from __future__ import annotations
 
 import os
-from typing import Optional
+from typing import Any, Optional
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 
 def compare(cfg: DictConfig) -> None:
@@ -88,6 +88,12 @@ def _records_dir(cfg: DictConfig) -> Optional[str]:
     return str(cfg.sweep)
 
 
+def _where(cfg: DictConfig) -> Any:
+    """``where=`` as plain Python (lists, dicts), or None."""
+    where = cfg.get("where")
+    return OmegaConf.to_container(where) if isinstance(where, (DictConfig, ListConfig)) else where
+
+
 def table(cfg: DictConfig) -> None:
     """Print (and save, and log to the parent run) the table of a sweep."""
     import tempfile
@@ -103,6 +109,7 @@ def table(cfg: DictConfig) -> None:
         leg_metrics,
         paper_table,
         provenance,
+        select_runs,
         sweep_table,
         to_csv,
         to_latex,
@@ -122,6 +129,7 @@ def table(cfg: DictConfig) -> None:
     else:
         uri, experiment = _sweep_store(cfg, "table")
         parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
+    children = select_runs(children, _where(cfg))
     legs = leg_metrics(children) if cfg.legs else []
     t = sweep_table(children, metrics=[*METRICS, *legs], sweep=cfg.sweep, partial=legs)
     where = provenance(children)  # machines, precisions, commits: what the rows may mix
@@ -167,14 +175,14 @@ def table(cfg: DictConfig) -> None:
 def plot(cfg: DictConfig) -> None:
     """Write the learning curves of a sweep (mean +/- std over seeds per factor combination)."""
     from multion.experiments.plots import group_curves, plot_learning_curves
-    from multion.experiments.table import TableError, find_sweep, row_label
+    from multion.experiments.table import TableError, find_sweep, row_label, select_runs
     from multion.train.tracking import log_artifacts_to_run
 
     records = _records_dir(cfg)
     if records:  # a folder of job records: their curves
         from multion.experiments.records import record_curve, runs_of_record_dirs
 
-        parent, children = None, runs_of_record_dirs(records)
+        parent, children = None, select_runs(runs_of_record_dirs(records), _where(cfg))
         groups, lacking = {}, []
         for run in children:
             curve = record_curve(run["record"], cfg.metric)
@@ -185,6 +193,7 @@ def plot(cfg: DictConfig) -> None:
     else:
         uri, experiment = _sweep_store(cfg, "plot")
         parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
+        children = select_runs(children, _where(cfg))
         groups, lacking = group_curves(uri, children, cfg.metric, lambda run: row_label(run, children))
     if not groups:
         raise TableError(f"sweep {cfg.sweep!r}: no run has the metric {cfg.metric!r} (runs: {', '.join(lacking)})")

@@ -251,6 +251,10 @@ class TableCommandConfig:
     None: ``[]`` if it is a level, else the first in sorted order."""
     log_artifact: bool = True
     """Log the files (table.md / .tex / .csv, contrast.md) as artifacts of the sweep's parent run."""
+    where: Any = None
+    """Only the runs whose factors take these levels: a mapping of factor to a level or a list of
+    levels (``'where={seed:[1,2],agent:no_map}'``; a loss set in quotes,
+    ``'where={loss/aux:"[direction,distance,observed]"}'``); None: every run."""
     legs: bool = False
     """Add a column per leg, P(goal 1) then P(goal j | goal j - 1) (in %, mean +/- std over seeds: the
     legs of each job's final evaluation, where a multi-goal agent gains or loses), to the table and
@@ -276,6 +280,10 @@ class PlotCommandConfig:
     """PNG to write."""
     log_artifact: bool = True
     """Log the PNG to the sweep's parent run."""
+    where: Any = None
+    """Only the runs whose factors take these levels: a mapping of factor to a level or a list of
+    levels (``'where={seed:[1,2],agent:no_map}'``; a loss set in quotes,
+    ``'where={loss/aux:"[direction,distance,observed]"}'``); None: every run."""
 
 
 @dataclass

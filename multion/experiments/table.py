@@ -93,6 +93,63 @@ def row_label(run: Dict, runs: Sequence[Dict]) -> str:
     return " ".join(f"{k}={v}" for k, v in zip(factors, _row_key(run, factors)))
 
 
+def _level_text(value: Any) -> str:
+    """A factor level as its ``factor.<key>`` tag spells it: ``[direction,distance]`` for a list."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_level_text(v) for v in value) + "]"
+    return str(value)
+
+
+def _same_level(tag: str, wanted: str) -> bool:
+    if tag == wanted:
+        return True
+    try:  # 2.5e-4 and 0.00025 are one level
+        return float(tag) == float(wanted)
+    except ValueError:
+        return False
+
+
+def select_runs(runs: Sequence[Dict], where: Any) -> List[Dict]:
+    """The runs whose factors take the levels ``where`` names: a mapping of factor to a level, or to
+    a list of levels any of which will do (``{seed: [1, 2], agent: no_map}``; a list-valued level
+    such as a loss set is a string, ``{loss/aux: "[direction,distance,observed]"}``, or a list in
+    the list). None or an empty mapping keeps every run.
+
+    Raises ``TableError`` naming the key or level that matches nothing, and the valid ones.
+    """
+    if where is None:
+        return list(runs)
+    if not hasattr(where, "items"):
+        raise TableError(
+            f"where={where!r}: expected a mapping of factor to level(s), e.g. 'where={{seed:[1,2],agent:no_map}}'"
+        )
+    levels: Dict[str, List[str]] = {}
+    for r in runs:
+        for k, v in r["tags"].items():
+            if k.startswith("factor."):
+                levels.setdefault(k[len("factor.") :], [])
+                if v not in levels[k[len("factor.") :]]:
+                    levels[k[len("factor.") :]].append(v)
+    kept = list(runs)
+    for key, wanted in where.items():
+        key = str(key)
+        if key not in levels:
+            raise TableError(
+                f"where: no run has the factor {key!r}; the factors: {', '.join(sorted(levels)) or 'none'}"
+            )
+        options = [_level_text(w) for w in (wanted if isinstance(wanted, (list, tuple)) else [wanted])]
+        for w in options:
+            if not any(_same_level(v, w) for v in levels[key]):
+                raise TableError(
+                    f"where: {key}={w} matches no run; the levels of {key}: {', '.join(sorted(levels[key]))} "
+                    '(a list-valued level is written in quotes: where={loss/aux:"[direction,distance]"})'
+                )
+        kept = [r for r in kept if any(_same_level(r["tags"].get(f"factor.{key}", ""), w) for w in options)]
+    if not kept:
+        raise TableError(f"where={dict(where)}: no run takes all of these levels at once")
+    return kept
+
+
 def mean_std(values: Sequence[float]) -> Tuple[float, float]:
     n = len(values)
     mean = sum(values) / n

@@ -358,3 +358,27 @@ def test_a_records_legs_become_leg_metrics():
     assert counted["metrics"]["eval/leg_2"] == pytest.approx(1 / 3)
     assert given["metrics"] == {"eval/success": 0.25, "eval/leg_1": 0.5}
     assert bare["metrics"] == {"eval/success": 0.25}
+
+
+def test_table_and_plot_of_records_keep_the_runs_where_names(tmp_path):
+    """``where=`` narrows a table or a plot of record folders to some levels (stage A's two seeds
+    beside a grid that has three), and a level that matches nothing is named with the valid ones."""
+    d = tmp_path / "grid"
+    for agent in ("no_map", "pnm"):
+        for seed, success in ((0, 0.1), (1, 0.3), (2, 0.5)):
+            job = f"{agent}-s{seed}"
+            summary = {m: success + (agent == "pnm") * 0.2 for m in ("success", "progress", "spl", "ppl")}
+            _write(d, job, {"agent": agent, "seed": str(seed)}, summary)
+            rec = json.loads((d / f"{job}.json").read_text())
+            rec["curve"] = {"train/success": [[0, 0.0], [100, success]]}
+            (d / f"{job}.json").write_text(json.dumps(rec))
+    p = run_multion(["table", str(d), "where={seed:[1,2]}"], tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "4 finished runs" in p.stdout
+    rows = {ln.split("|")[1].strip(): ln.split("|")[2].strip() for ln in p.stdout.splitlines() if ln.startswith("| ")}
+    assert rows["no_map"] == "40.0 ± 14.1" and rows["pnm"] == "60.0 ± 14.1"  # seeds 1, 2 only
+    png = tmp_path / "c.png"
+    p = run_multion(["plot", str(d), "where={agent:pnm,seed:0}", f"out={png}"], tmp_path)
+    assert p.returncode == 0 and "1 curves, 1 runs" in p.stdout, p.stdout + p.stderr[-3000:]
+    p = run_multion(["table", str(d), "where={seed:3}"], tmp_path)
+    assert p.returncode != 0 and "seed=3 matches no run; the levels of seed: 0, 1, 2" in p.stderr

@@ -427,3 +427,29 @@ def test_the_legs_columns_by_hand():
     assert to_csv(t).splitlines()[2] == "[observed],50.0000,0.0000,90.0000,,,,2"
     with pytest.raises(TableError, match="lacks 'eval/leg_1'"):
         sweep_table(runs, metrics=cols)  # not partial: a missing leg is an error as any metric
+
+
+def test_where_keeps_the_runs_of_the_levels_it_names():
+    from multion.experiments.table import select_runs
+
+    arms = (("a", "[]"), ("b", "[direction,distance]"))
+    runs = [run(f"{a}{s}", aux, s, 0.1 * s) for a, aux in arms for s in (0, 1, 2)]
+    for r in runs:
+        r["tags"]["factor.ppo.lr"] = "2.5e-4" if r["run_name"] != "b2" else "5e-4"
+    names = lambda where: [r["run_name"] for r in select_runs(runs, where)]  # noqa: E731
+    assert names(None) == names({}) == ["a0", "a1", "a2", "b0", "b1", "b2"]
+    assert names({"seed": [1, 2]}) == ["a1", "a2", "b1", "b2"]  # an int level matches the tag "1"
+    assert names({"seed": 1, "loss/aux": "[]"}) == ["a1"]
+    assert names({"loss/aux": [["direction", "distance"]]}) == ["b0", "b1", "b2"]  # a list in the list
+    assert names({"loss/aux": "[direction,distance]", "seed": [0, 2]}) == ["b0", "b2"]
+    assert names({"ppo.lr": 0.00025}) == ["a0", "a1", "a2", "b0", "b1"]  # 2.5e-4 spelled either way
+    with pytest.raises(TableError, match=r"no run has the factor 'sed'; the factors: loss/aux, ppo.lr, seed"):
+        select_runs(runs, {"sed": 1})
+    with pytest.raises(TableError, match=r"seed=7 matches no run; the levels of seed: 0, 1, 2"):
+        select_runs(runs, {"seed": [1, 7]})
+    with pytest.raises(TableError, match=r"loss/aux=direction matches no run.*written in quotes"):
+        select_runs(runs, {"loss/aux": ["direction", "distance"]})  # alternatives, not the list level
+    with pytest.raises(TableError, match=r"no run takes all of these levels at once"):
+        select_runs(runs, {"ppo.lr": 5e-4, "loss/aux": "[]"})
+    with pytest.raises(TableError, match=r"expected a mapping of factor to level"):
+        select_runs(runs, ["seed=1"])
