@@ -175,7 +175,7 @@ def table(cfg: DictConfig) -> None:
 def plot(cfg: DictConfig) -> None:
     """Write the learning curves of a sweep (mean +/- std over seeds per factor combination)."""
     from multion.experiments.plots import group_curves, plot_learning_curves
-    from multion.experiments.table import TableError, find_sweep, row_label, select_runs
+    from multion.experiments.table import TableError, find_sweep, fixed_levels, row_label, select_runs
     from multion.train.tracking import log_artifacts_to_run
 
     records = _records_dir(cfg)
@@ -187,21 +187,28 @@ def plot(cfg: DictConfig) -> None:
         for run in children:
             curve = record_curve(run["record"], cfg.metric)
             if curve:
-                groups.setdefault(row_label(run, children), []).append(curve)
+                groups.setdefault(row_label(run, children, varying=True), []).append(curve)
             else:
                 lacking.append(run["run_name"])
     else:
         uri, experiment = _sweep_store(cfg, "plot")
         parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
         children = select_runs(children, _where(cfg))
-        groups, lacking = group_curves(uri, children, cfg.metric, lambda run: row_label(run, children))
+        groups, lacking = group_curves(uri, children, cfg.metric, lambda run: row_label(run, children, varying=True))
     if not groups:
         raise TableError(f"sweep {cfg.sweep!r}: no run has the metric {cfg.metric!r} (runs: {', '.join(lacking)})")
     if lacking:
         print(f"runs without {cfg.metric!r} (left out): {', '.join(lacking)}")
-    title = f"records {records}" if records else f"sweep {cfg.sweep} ({parent['tags'].get('sweep_id')})"
+    if records:  # the folders by name (docs/results/<grid>), not by path
+        title = "records " + " + ".join(os.path.basename(os.path.normpath(d)) for d in records.split(":") if d)
+    else:
+        title = f"sweep {cfg.sweep} ({parent['tags'].get('sweep_id')})"
+    fixed = fixed_levels(children)
+    if fixed and len(groups) > 1:  # what every curve shares, once, under the title
+        title += "\n" + " ".join(f"{k}={v}" for k, v in fixed.items())
     plot_learning_curves(dict(sorted(groups.items())), cfg.metric, cfg.out, window=cfg.window, title=title)
-    print(f"wrote {cfg.out}: {len(groups)} curves, {sum(len(v) for v in groups.values())} runs")
+    n_runs = sum(len(v) for v in groups.values())
+    print(f"wrote {cfg.out}: {len(groups)} curves, {n_runs} runs ({'; '.join(sorted(groups))})")
     if cfg.log_artifact and parent is not None:
         log_artifacts_to_run(uri, parent["run_id"], [cfg.out], "plots")
 

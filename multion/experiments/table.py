@@ -85,9 +85,24 @@ def _row_key(run: Dict, factors: Sequence[str]) -> Tuple[str, ...]:
     return (run["tags"].get("agent", "?"), run["tags"].get("aux_losses", "?"))
 
 
-def row_label(run: Dict, runs: Sequence[Dict]) -> str:
-    """The label of ``run``'s row among ``runs`` (its non-seed factors, ``key=value`` joined)."""
+def fixed_levels(runs: Sequence[Dict]) -> Dict[str, str]:
+    """The non-seed factors every one of ``runs`` has at the same level (a ``where=`` that kept one
+    level, a grid's fixed part), with that level."""
+    fixed = {}
+    for k in factor_keys(runs):
+        levels = {r["tags"].get(f"factor.{k}") for r in runs}
+        if len(levels) == 1 and None not in levels:
+            fixed[k] = levels.pop()
+    return fixed
+
+
+def row_label(run: Dict, runs: Sequence[Dict], varying: bool = False) -> str:
+    """The label of ``run``'s row among ``runs`` (its non-seed factors, ``key=value`` joined);
+    ``varying``: only the factors whose level differs among ``runs`` (a plot's legend)."""
     factors = factor_keys(runs)
+    if varying:
+        fixed = fixed_levels(runs)
+        factors = [k for k in factors if k not in fixed] or factors
     if not factors:
         return f"{run['tags'].get('agent', '?')} + {run['tags'].get('aux_losses', '?')}"
     return " ".join(f"{k}={v}" for k, v in zip(factors, _row_key(run, factors)))

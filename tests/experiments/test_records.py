@@ -380,5 +380,7 @@ def test_table_and_plot_of_records_keep_the_runs_where_names(tmp_path):
     png = tmp_path / "c.png"
     p = run_multion(["plot", str(d), "where={agent:pnm,seed:0}", f"out={png}"], tmp_path)
     assert p.returncode == 0 and "1 curves, 1 runs" in p.stdout, p.stdout + p.stderr[-3000:]
+    p = run_multion(["plot", str(d), "where={seed:[1,2]}", f"out={png}"], tmp_path)  # legend: the agent alone
+    assert p.returncode == 0 and "2 curves, 4 runs (agent=no_map; agent=pnm)" in p.stdout, p.stderr[-3000:]
     p = run_multion(["table", str(d), "where={seed:3}"], tmp_path)
     assert p.returncode != 0 and "seed=3 matches no run; the levels of seed: 0, 1, 2" in p.stderr
