@@ -414,19 +414,8 @@ def _fill_unswept_factors(runs: Sequence[Dict[str, Any]]) -> None:
             value: Any = record.get("config") or {}
             for part in name.split("."):
                 value = value.get(part) if isinstance(value, dict) else None
-            if isinstance(value, float):
-                r["tags"][k] = _float_level(value)
-            elif isinstance(value, (int, str)) and not isinstance(value, bool):
+            if isinstance(value, (int, float, str)) and not isinstance(value, bool):
                 r["tags"][k] = str(value)
-
-
-def _float_level(value: float) -> str:
-    """A float as a sweep's command line writes it: ``2.5e-4`` (not ``0.00025``) below 1e-3 or from
-    1e4 up, ``0.5`` between; the other grid's tags are spelled that way."""
-    if value != 0 and not 1e-3 <= abs(value) < 1e4:
-        mantissa, exponent = f"{value:.12e}".split("e")
-        return f"{mantissa.rstrip('0').rstrip('.')}e{int(exponent)}"
-    return f"{value:.12g}"
 
 
 def is_record_dir(path: str) -> bool:

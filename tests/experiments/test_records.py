@@ -217,16 +217,8 @@ def test_a_joined_grid_that_fixed_a_factor_the_other_sweeps_is_placed_by_its_val
     rec["config"] = {"ppo": {"lr": 0.00025}, "loss": {"aux": ["direction"]}}
     (tmp_path / "select" / "fine-s1.json").write_text(json.dumps(rec))
     runs = {r["run_name"]: r["tags"] for r in runs_of_record_dirs(f"{tmp_path / 'lr'}:{tmp_path / 'select'}")}
-    assert runs["select/fine-s1"]["factor.ppo.lr"] == "2.5e-4" and runs["lr/s1-lr"]["factor.ppo.lr"] == "5e-4"
+    assert runs["select/fine-s1"]["factor.ppo.lr"] == "0.00025" and runs["lr/s1-lr"]["factor.ppo.lr"] == "5e-4"
     assert "factor.ppo.lr" not in runs["select/bare-s1"]  # its config holds no ppo.lr
-
-
-def test_a_filled_float_level_is_written_as_a_command_line_writes_it():
-    from multion.experiments.records import _float_level
-
-    cases = {0.00025: "2.5e-4", 1.25e-4: "1.25e-4", 5e-4: "5e-4", 0.5: "0.5", 0.001: "0.001", 0.0: "0"}
-    cases.update({0.99: "0.99", 2.0: "2", 1e5: "1e5", 3e-7: "3e-7", -2.5e-4: "-2.5e-4", 0.1 + 0.2: "0.3"})
-    assert {v: _float_level(v) for v in cases} == cases
 
 
 def test_init_from_a_record_names_what_is_missing(tmp_path):
