@@ -98,14 +98,16 @@ def table(cfg: DictConfig) -> None:
     """Print (and save, and log to the parent run) the table of a sweep."""
     import tempfile
 
-    from multion.experiments.table import (
-        METRICS,
+    from multion.experiments.contrasts import (
         contrast_factors,
         contrasts,
         contrasts_markdown,
-        find_sweep,
         interactions,
         interactions_markdown,
+    )
+    from multion.experiments.table import (
+        METRICS,
+        find_sweep,
         leg_metrics,
         paper_table,
         provenance,

@@ -23,8 +23,9 @@ import torch
 from tqdm.auto import tqdm
 
 from multion.core.files import atomic_path, read_format_json
+from multion.experiments.contrasts import contrasts, contrasts_markdown
 from multion.experiments.records import machine_info, records_as_runs, records_with_weights
-from multion.experiments.table import contrasts, contrasts_markdown, factor_keys, sweep_table, to_markdown
+from multion.experiments.table import factor_keys, sweep_table, to_markdown
 from multion.sim.envs.env import make_vector_env
 from multion.train.acting import resolve_device
 from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy, to_torch

@@ -182,7 +182,7 @@ def test_table_command_on_a_store_with_known_metrics(tmp_path):
 
 
 def test_welch_interval_by_hand():
-    from multion.experiments.table import welch_interval
+    from multion.experiments.contrasts import welch_interval
 
     # a = [50, 70], b = [10, 30]: diff 40, se^2 = 200/2 + 200/2 = 200, df = 200^2 / (100^2 + 100^2) = 2,
     # t_{0.975, 2} = 4.302653 -> half width 4.302653 * 14.142136 = 60.8487
@@ -210,7 +210,7 @@ def agent_run(agent, aux, seed, s):
 
 
 def test_contrasts_per_agent():
-    from multion.experiments.table import contrasts, contrasts_markdown
+    from multion.experiments.contrasts import contrasts, contrasts_markdown
 
     runs = [
         agent_run("no_map", "[]", 0, 0.1),
@@ -252,7 +252,7 @@ def test_paper_table_names():
 
 
 def test_contrast_factors_and_both_contrasts_of_a_grid():
-    from multion.experiments.table import contrast_factors, contrasts, contrasts_markdown
+    from multion.experiments.contrasts import contrast_factors, contrasts, contrasts_markdown
 
     assert contrast_factors("loss/aux") == [("loss/aux", None)]
     assert contrast_factors("loss/aux", "[d]") == [("loss/aux", "[d]")]
@@ -298,7 +298,7 @@ def test_contrast_factors_and_both_contrasts_of_a_grid():
 def test_permutation_p_by_hand():
     """Three seeds against three: 20 ways to split six values; only the two extreme splits are as
     far apart as fully separated arms, so p = 2/20, the smallest such a grid can give."""
-    from multion.experiments.table import permutation_p
+    from multion.experiments.contrasts import permutation_p
 
     assert permutation_p([1, 2, 3], [4, 5, 6]) == pytest.approx(0.1)
     assert permutation_p([4, 5, 6], [1, 2, 3]) == pytest.approx(0.1)  # two-sided
@@ -310,7 +310,8 @@ def test_permutation_p_by_hand():
 
 
 def test_provenance_and_a_contrast_whose_arms_ran_in_different_precisions():
-    from multion.experiments.table import contrasts, contrasts_markdown, provenance
+    from multion.experiments.contrasts import contrasts, contrasts_markdown
+    from multion.experiments.table import provenance
 
     def rec_run(aux, seed, s, precision, cpu, flags, commit):
         r = agent_run("no_map", aux, seed, s)
@@ -338,7 +339,7 @@ def test_the_episodes_only_interval_by_hand():
     differences (100, 0, 100, 0) points: mean 50, sd 57.735, half-width t(.975, 3) x 57.735 / 2."""
     from scipy import stats
 
-    from multion.experiments.table import episode_interval
+    from multion.experiments.contrasts import episode_interval
 
     def run(successes):
         eps = [{"scene_id": "s", "episode_id": str(i), "success": v} for i, v in enumerate(successes)]
@@ -355,7 +356,7 @@ def test_the_episodes_only_interval_by_hand():
 
 
 def test_interaction_interval_by_hand():
-    from multion.experiments.table import interaction_interval
+    from multion.experiments.contrasts import interaction_interval
 
     # (2 - 0) - (1 - 0) = 1; variance 2/2 + 0 + 2/2 + 0 = 2; df = 2**2 / (1/1 + 1/1) = 2; t(0.975, 2) = 4.302653
     est, lo, hi, df = interaction_interval([1.0, 3.0], [0.0, 0.0], [0.0, 2.0], [0.0, 0.0])
@@ -371,7 +372,7 @@ def test_interaction_of_two_factors_by_hand():
     two seeds differ by 20 points, so each s^2 / n is 100, se = 20, df = 400^2 / (4 * 100^2) = 4."""
     from scipy import stats
 
-    from multion.experiments.table import interactions, interactions_markdown
+    from multion.experiments.contrasts import interactions, interactions_markdown
 
     runs = [
         agent_run(a, aux, seed, s)
