@@ -177,7 +177,14 @@ def table(cfg: DictConfig) -> None:
 def plot(cfg: DictConfig) -> None:
     """Write the learning curves of a sweep (mean +/- std over seeds per factor combination)."""
     from multion.experiments.plots import group_curves, plot_learning_curves
-    from multion.experiments.table import TableError, find_sweep, fixed_levels, row_label, select_runs
+    from multion.experiments.table import (
+        TableError,
+        find_sweep,
+        fixed_levels,
+        row_label,
+        select_runs,
+        varying_factors,
+    )
     from multion.train.tracking import log_artifacts_to_run
 
     records = _records_dir(cfg)
@@ -185,18 +192,20 @@ def plot(cfg: DictConfig) -> None:
         from multion.experiments.records import record_curve, runs_of_record_dirs
 
         parent, children = None, select_runs(runs_of_record_dirs(records), _where(cfg))
+        shown = varying_factors(children)
         groups, lacking = {}, []
         for run in children:
             curve = record_curve(run["record"], cfg.metric)
             if curve:
-                groups.setdefault(row_label(run, children, varying=True), []).append(curve)
+                groups.setdefault(row_label(run, children, shown), []).append(curve)
             else:
                 lacking.append(run["run_name"])
     else:
         uri, experiment = _sweep_store(cfg, "plot")
         parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
         children = select_runs(children, _where(cfg))
-        groups, lacking = group_curves(uri, children, cfg.metric, lambda run: row_label(run, children, varying=True))
+        shown = varying_factors(children)
+        groups, lacking = group_curves(uri, children, cfg.metric, lambda run: row_label(run, children, shown))
     if not groups:
         raise TableError(f"sweep {cfg.sweep!r}: no run has the metric {cfg.metric!r} (runs: {', '.join(lacking)})")
     if lacking:

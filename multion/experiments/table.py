@@ -94,13 +94,18 @@ def fixed_levels(runs: Sequence[Dict]) -> Dict[str, str]:
     return fixed
 
 
-def row_label(run: Dict, runs: Sequence[Dict], varying: bool = False) -> str:
+def varying_factors(runs: Sequence[Dict]) -> List[str]:
+    """The non-seed factors whose level differs among ``runs`` (a plot's legend); all of them when
+    none does (a single row keeps its name)."""
+    keys = factor_keys(runs)
+    fixed = fixed_levels(runs)
+    return [k for k in keys if k not in fixed] or keys
+
+
+def row_label(run: Dict, runs: Sequence[Dict], factors: Optional[Sequence[str]] = None) -> str:
     """The label of ``run``'s row among ``runs`` (its non-seed factors, ``key=value`` joined);
-    ``varying``: only the factors whose level differs among ``runs`` (a plot's legend)."""
-    factors = factor_keys(runs)
-    if varying:
-        fixed = fixed_levels(runs)
-        factors = [k for k in factors if k not in fixed] or factors
+    ``factors``: these factors only (``varying_factors(runs)``, computed once for every run)."""
+    factors = factor_keys(runs) if factors is None else factors
     if not factors:
         return f"{run['tags'].get('agent', '?')} + {run['tags'].get('aux_losses', '?')}"
     return " ".join(f"{k}={v}" for k, v in zip(factors, row_key(run, factors)))

@@ -457,16 +457,17 @@ def test_where_keeps_the_runs_of_the_levels_it_names():
 
 
 def test_a_plots_legend_names_only_the_factors_that_vary():
-    from multion.experiments.table import fixed_levels, row_label
+    from multion.experiments.table import fixed_levels, row_label, varying_factors
 
     runs = [run(f"a{s}", "[observed]", s, 0.1) for s in (0, 1)] + [run("b0", "[]", 0, 0.2)]
     for r, agent in zip(runs, ("pnm", "pnm", "no_map")):
         r["tags"]["factor.agent"] = agent
     same_aux = runs[:2]
     assert fixed_levels(runs) == {} and fixed_levels(same_aux) == {"agent": "pnm", "loss/aux": "[observed]"}
-    assert row_label(runs[0], runs) == row_label(runs[0], runs, varying=True) == "agent=pnm loss/aux=[observed]"
+    both = "agent=pnm loss/aux=[observed]"
+    assert row_label(runs[0], runs) == row_label(runs[0], runs, varying_factors(runs)) == both
     runs[2]["tags"]["factor.loss/aux"] = "[observed]"
     assert fixed_levels(runs) == {"loss/aux": "[observed]"}
-    assert row_label(runs[2], runs, varying=True) == "agent=no_map"
+    assert row_label(runs[2], runs, varying_factors(runs)) == "agent=no_map"
     assert row_label(runs[2], runs) == "agent=no_map loss/aux=[observed]"  # a table keeps its columns
-    assert row_label(same_aux[0], same_aux, varying=True) == "agent=pnm loss/aux=[observed]"  # one row: all
+    assert row_label(same_aux[0], same_aux, varying_factors(same_aux)) == both  # one row: all
