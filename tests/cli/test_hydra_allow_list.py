@@ -207,7 +207,8 @@ def test_documented_settings_pass(args):
 
 def test_packaged_sweeps_pass_the_composed_check(tmp_path):
     """The composed check (a user folder given) finds nothing to refuse in the package's own sweeps."""
-    for ablation in ("aux_losses", "recipe_1on_c"):  # recipe_1on_c sweeps +recipe_change (a group it adds)
+    # recipe_1on_c sweeps +recipe_change, table2b_3on +arm (groups they add)
+    for ablation in ("aux_losses", "recipe_1on_c", "table2b_3on"):
         check("train", ["--config-dir", str(tmp_path), "-m", f"ablation={ablation}", "hydra/launcher=slurm"])
 
 

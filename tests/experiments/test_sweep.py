@@ -444,6 +444,49 @@ def test_the_small_oracle_rows_are_table2s_no_map_aux_jobs_with_the_agent_and_se
             assert j == other
 
 
+def test_table2s_second_edition_is_table2s_grid_with_the_map_agent_its_lr_and_the_seeds_changed():
+    """Issue 43's Table 2 small, second edition (docs/results.md): each job of both stages is
+    Table 2 small's job of the same agent (ProjNeuralMap-small for the map arm), loss set and stage
+    but for the map agent (ProjNeuralMap-fine at stage B's learning rate; NoMap keeps the main
+    job's), the fresh seeds, the precision pinned to fp32 and the folders. The seed varies slowest,
+    the arm next (two jobs side by side are one agent's two loss sets); records are named as
+    table2_2on's are, and the second stage starts from the first's record of the same name."""
+    from multion.experiments.sweep import _swept_keys
+    from multion.train.tracking import job_run_name
+
+    aux = ["direction", "distance", "observed"]
+    with packaged_configs():
+        for stage, first in (("table2b_2on", "table2_2on"), ("table2b_3on", "table2_3on")):
+            mine, theirs = jobs_of(stage), jobs_of(first)
+            arms = [(j.agent.name, j.agent.get("projection_layer"), j.ppo.lr, sorted(j.loss.aux), j.seed) for j in mine]
+            assert arms == [
+                (agent, layer, lr, a, s)
+                for s in (3, 4, 5)
+                for agent, layer, lr in (("proj_neural_map", 1, 5e-4), ("no_map", None, 2.5e-4))
+                for a in (aux, [])
+            ]
+            c, grid = grid_of(stage)
+            factors = _swept_keys(c)
+            assert factors == ["seed", "arm", "loss/aux"]
+            swept = [{k: v for k, v in (o.split("=", 1) for o in job) if k.lstrip("+") in factors} for job in grid]
+            names = [job_run_name(job) for job in swept]
+            assert names[:2] == ["proj_neural_map_fine-direction+distance+observed-s3", "proj_neural_map_fine-noaux-s3"]
+            assert names[2:4] == ["no_map-direction+distance+observed-s3", "no_map-noaux-s3"]
+            base = {(j.agent.name, bool(j.loss.aux)): j for j in theirs if j.seed == 0}
+            fine = next(j for j in jobs_of("select_pnm_2on") if j.agent.get("projection_layer") == 1)
+            for j in mine:
+                assert j.record_dir == f"docs/results/{stage}" and j.precision == "fp32"
+                assert j.init_from == (None if stage == "table2b_2on" else "record:docs/results/table2b_2on")
+                key = (j.agent.name, bool(j.loss.aux))  # table2_2on's map agent is ProjNeuralMap-small
+                other = base[key].copy()
+                if j.agent.name == "proj_neural_map":  # the map agent: ProjNeuralMap-fine's own config
+                    assert j.agent == fine.agent
+                    other.agent, other.ppo.lr = j.agent, j.ppo.lr
+                other.sweep_name, other.record_dir, other.init_from = j.sweep_name, j.record_dir, j.init_from
+                other.seed, other.precision = j.seed, j.precision
+                assert j == other, (stage, key)
+
+
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose
 

@@ -354,6 +354,10 @@ def test_run_names():
     assert job_run_name({"loss/aux": "[]", "agent": "no_map", "seed": "1"}) == "no_map-noaux-s1"
     assert job_run_name({"ppo.max_grad_norm": "0.5", "+seed": "0"}) == "s0-ppo.max_grad_norm=0.5"
     assert job_run_name({}) is None  # nothing swept: named as a single run
+    # an arm (+arm=: an agent with its own recipe) is named where the agent is, so that a grid of
+    # arms names its jobs (and records) as a grid of agents does
+    arm = {"seed": "3", "loss/aux": "[direction,distance,observed]", "+arm": "no_map"}
+    assert job_run_name(arm) == "no_map-direction+distance+observed-s3"
 
 
 def test_experiment_kind_is_custom_model_development(store):

@@ -6,7 +6,8 @@ Run names (a run given ``run_name=`` keeps its own):
   ``oracle_map-noaux-s2`` (``run_name_of``).  Without a name mlflow would draw a random one, and
   since the trainer seeds Python's ``random`` first, every run of one seed would get the same.
 - A job of a sweep: its factors, the same parts first (``noaux-s1`` in ``ablation=aux_losses``,
-  ``no_map-direction+distance+observed-s1`` in ``ablation=agents``), then any other swept key as
+  ``no_map-direction+distance+observed-s1`` in ``ablation=agents``; an ``arm``, an agent with its
+  own recipe swept as ``+arm=``, stands where the agent does), then any other swept key as
   ``key=value`` (``job_run_name``); its parent run names the sweep.
 
 Tags: ``run_tags`` of the config, and the code version every run is tagged with (``git_commit``,
@@ -52,13 +53,15 @@ def run_name_of(cfg: Any) -> Optional[str]:
 
 
 def job_run_name(factors: Mapping[str, str]) -> Optional[str]:
-    """The run name of a sweep job from its swept overrides ``{key: value}`` (``agent``,
-    ``loss/aux``, ``seed`` as in ``run_name_of``, in that order, then ``key=value`` for the
-    others); ``None`` when nothing is swept (the job is then named as a single run)."""
+    """The run name of a sweep job from its swept overrides ``{key: value}`` (``agent``, or the
+    ``arm`` that stands for an agent and its recipe, then ``loss/aux``, ``seed`` as in
+    ``run_name_of``, in that order, then ``key=value`` for the others); ``None`` when nothing is
+    swept (the job is then named as a single run)."""
     items = {k.lstrip("+~"): str(v) for k, v in factors.items()}
     parts: List[str] = []
-    if "agent" in items:
-        parts.append(items.pop("agent"))
+    for agent_key in ("agent", "arm"):
+        if agent_key in items:
+            parts.append(items.pop(agent_key))
     if "loss/aux" in items:
         parts.append(aux_set_name(items.pop("loss/aux")))
     if "seed" in items:
