@@ -88,6 +88,7 @@ def test_preset_overrides_the_file_and_the_command_line_overrides_the_preset():
         assert (tr.dataset.num_goals, tr.eval_episodes, tr.ppo.num_steps, tr.checkpoint_every) == (goals, 200, 128, 20)
 
 
+@pytest.mark.slow  # a train and two evals as subprocesses under mlflow: about 40 s
 def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
     from multion.train.tracking import metric_history, read_runs, resolve_tracking_uri
 

@@ -243,6 +243,7 @@ SMALL = [
 ]
 
 
+@pytest.mark.slow  # an eval and a report as subprocesses: about 35 s
 def test_a_non_learned_agents_eval_file_replays_without_a_checkpoint(tmp_path):
     """``multion report eval=<follower's file>`` plays it again from the file alone (paths for every
     episode, frames for ``frames_in_all`` of them, the same numbers); ``agent=random`` plays one;

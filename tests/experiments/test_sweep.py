@@ -451,13 +451,18 @@ def test_table2s_second_edition_is_table2s_grid_with_the_map_agent_its_lr_and_th
     job's), the fresh seeds, the precision pinned to fp32 and the folders. The seed varies slowest,
     the arm next (two jobs side by side are one agent's two loss sets); records are named as
     table2_2on's are, and the second stage starts from the first's record of the same name."""
+    from hydra import compose
+
     from multion.experiments.sweep import _swept_keys
     from multion.train.tracking import job_run_name
 
     aux = ["direction", "distance", "observed"]
     with packaged_configs():
+        fine = next(j for j in jobs_of("select_pnm_2on") if j.agent.get("projection_layer") == 1)
         for stage, first in (("table2b_2on", "table2_2on"), ("table2b_3on", "table2_3on")):
-            mine, theirs = jobs_of(stage), jobs_of(first)
+            mine = jobs_of(stage)
+            seed0 = [job for job in grid_of(first)[1] if "seed=0" in job]  # the seed is no config's
+            theirs = [compose("train", overrides=[f"ablation={first}", *job]) for job in seed0]
             arms = [(j.agent.name, j.agent.get("projection_layer"), j.ppo.lr, sorted(j.loss.aux), j.seed) for j in mine]
             assert arms == [
                 (agent, layer, lr, a, s)
@@ -472,8 +477,8 @@ def test_table2s_second_edition_is_table2s_grid_with_the_map_agent_its_lr_and_th
             names = [job_run_name(job) for job in swept]
             assert names[:2] == ["proj_neural_map_fine-direction+distance+observed-s3", "proj_neural_map_fine-noaux-s3"]
             assert names[2:4] == ["no_map-direction+distance+observed-s3", "no_map-noaux-s3"]
-            base = {(j.agent.name, bool(j.loss.aux)): j for j in theirs if j.seed == 0}
-            fine = next(j for j in jobs_of("select_pnm_2on") if j.agent.get("projection_layer") == 1)
+            base = {(j.agent.name, bool(j.loss.aux)): j for j in theirs}
+            assert len(base) == 4
             for j in mine:
                 assert j.record_dir == f"docs/results/{stage}" and j.precision == "fp32"
                 assert j.init_from == (None if stage == "table2b_2on" else "record:docs/results/table2b_2on")

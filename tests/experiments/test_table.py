@@ -78,6 +78,7 @@ def test_bad_sweeps_are_named():
         sweep_table([run("a1", "[]", 1, 0.1), broken], sweep="s")
 
 
+@pytest.mark.slow  # the table command on a store, as subprocesses: about 30 s
 def test_table_command_on_a_store_with_known_metrics(tmp_path):
     """Runs logged into a temporary mlflow store with known eval metrics: the table's means and
     stds are the hand-computed ones, the newest sweep of the name wins, unfinished runs are named."""
