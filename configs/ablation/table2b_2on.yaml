@@ -10,7 +10,8 @@
 # the precision and the folders (tests/experiments/test_sweep.py checks it, config for config).
 # The seed varies slowest, the arm next: two jobs side by side are one agent's two loss sets. A
 # seed is a block: its jobs (both stages) run on one machine kind; run one seed at a time.
-#   multion train -m ablation=table2b_2on hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=3
+# One arm of one seed a working stretch (its two loss sets side by side, about 2 h a stretch):
+#   multion train -m ablation=table2b_2on hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=3 +arm=proj_neural_map_fine
 #   multion table docs/results/table2b_2on legs=true 'contrast=[loss/aux,arm]'
 # The protocol (fixed 2026-12-24 before any job ran): docs/results.md, "Table 2 small, second edition".
 sweep_name: table2b_2on

@@ -8,7 +8,8 @@
 # The table's evaluation: the same 200 TEST episodes as table2_3on's, argmax (dataset seed 0 of the
 # test split); records and fp16 weights in docs/results/table2b_3on. Run a seed's four first-stage
 # jobs, then its four second-stage jobs, on one machine kind.
-#   multion train -m ablation=table2b_3on hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=3
+# One arm of one seed a working stretch (its two loss sets side by side, about 2 h a stretch):
+#   multion train -m ablation=table2b_3on hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=3 +arm=proj_neural_map_fine
 #   multion table docs/results/table2b_3on paper=agents 'contrast=[loss/aux,arm]'
 # The protocol (fixed 2026-12-24 before any job ran): docs/results.md, "Table 2 small, second edition".
 sweep_name: table2b_3on
