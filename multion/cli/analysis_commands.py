@@ -176,7 +176,7 @@ def table(cfg: DictConfig) -> None:
 
 def plot(cfg: DictConfig) -> None:
     """Write the learning curves of a sweep (mean +/- std over seeds per factor combination)."""
-    from multion.experiments.plots import group_curves, plot_learning_curves
+    from multion.experiments.plots import curve_summary_markdown, group_curves, plot_learning_curves
     from multion.experiments.table import (
         TableError,
         find_sweep,
@@ -217,9 +217,12 @@ def plot(cfg: DictConfig) -> None:
     fixed = fixed_levels(children)
     if fixed and len(groups) > 1:  # what every curve shares, once, under the title
         title += "\n" + " ".join(f"{k}={v}" for k, v in fixed.items())
-    plot_learning_curves(dict(sorted(groups.items())), cfg.metric, cfg.out, window=cfg.window, title=title)
+    groups = dict(sorted(groups.items()))
+    plot_learning_curves(groups, cfg.metric, cfg.out, window=cfg.window, title=title)
     n_runs = sum(len(v) for v in groups.values())
-    print(f"wrote {cfg.out}: {len(groups)} curves, {n_runs} runs ({'; '.join(sorted(groups))})")
+    print(f"wrote {cfg.out}: {len(groups)} curves, {n_runs} runs ({'; '.join(groups)})")
+    if cfg.levels:
+        print("\n" + curve_summary_markdown(groups, cfg.metric, [float(v) for v in cfg.levels], window=cfg.window))
     if cfg.log_artifact and parent is not None:
         log_artifacts_to_run(uri, parent["run_id"], [cfg.out], "plots")
 

@@ -280,6 +280,10 @@ class PlotCommandConfig:
     """PNG to write."""
     log_artifact: bool = True
     """Log the PNG to the sweep's parent run."""
+    levels: List[float] = field(default_factory=list)
+    """Also print, per curve, the env steps at which its mean first reaches each of these levels
+    (``levels=[0.2,0.4]``) and its mean over the last tenth of the run and the tenth before, the
+    figures a page reads off the plot; []: the plot only."""
     where: Any = None
     """Only the runs whose factors take these levels: a mapping of factor to a level or a list of
     levels (``'where={seed:[1,2],agent:no_map}'``; a loss set in quotes,

@@ -46,6 +46,66 @@ def mean_std_on_grid(
     return steps, ys.mean(axis=0), ys.std(axis=0)
 
 
+def _on_logged_steps(curves: Sequence[Curve], window: int) -> Tuple[np.ndarray, np.ndarray]:
+    """``(steps, mean)``: the curves (each smoothed with ``window`` points) interpolated onto every
+    step any of them logged between the latest first step and the earliest last step, and their
+    mean there; curves logged at the same steps are averaged point for point, unchanged."""
+    curves = [sorted(c) for c in curves if len(c)]
+    if not curves:
+        raise ValueError("no curve has any point")
+    start = max(c[0][0] for c in curves)
+    stop = min(c[-1][0] for c in curves)
+    steps = np.unique([float(p[0]) for c in curves for p in c if start <= p[0] <= stop])
+    ys = [
+        np.interp(steps, [float(p[0]) for p in c], smooth(np.array([p[1] for p in c], dtype=np.float64), window))
+        for c in curves
+    ]
+    return steps, np.mean(ys, axis=0)
+
+
+def curve_summary(curves: Sequence[Curve], levels: Sequence[float], window: int = 1) -> Dict[str, object]:
+    """What a page reads off a group's mean curve: ``crossings`` (per level, the first logged step
+    at which the mean reaches it, None when it never does), ``last_tenth`` / ``tenth_before`` (the
+    mean over the last tenth of the steps every curve covers and over the tenth before it), ``stop``
+    (the last such step) and ``n`` (the curves)."""
+    steps, mean = _on_logged_steps(curves, window)
+    crossings: Dict[float, Optional[float]] = {}
+    for level in levels:
+        reached = np.flatnonzero(mean >= level)
+        crossings[float(level)] = float(steps[reached[0]]) if reached.size else None
+    start, stop = steps[0], steps[-1]
+    tenth = (stop - start) / 10.0
+    last = mean[steps >= stop - tenth]
+    before = mean[(steps >= stop - 2 * tenth) & (steps < stop - tenth)]
+    return {
+        "n": len([c for c in curves if len(c)]),
+        "crossings": crossings,
+        "last_tenth": float(last.mean()),
+        "tenth_before": float(before.mean()) if before.size else None,
+        "stop": float(stop),
+    }
+
+
+def curve_summary_markdown(
+    groups: Mapping[str, Sequence[Curve]], metric: str, levels: Sequence[float], window: int = 1
+) -> str:
+    """A markdown table of :func:`curve_summary` per group: the env steps (in millions) at which
+    its mean ``metric`` first reaches each level ("never" within the run), and its mean over the
+    last tenth of the run and the tenth before (a curve still rising has the first above the second)."""
+    head = [f"{metric} (mean of runs, smoothed over {window} points)", "runs"]
+    head += [f"reaches {level:g} at (M env steps)" for level in levels]
+    head += ["mean, last tenth", "mean, tenth before", "last step (M)"]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" + "---:|" * (len(head) - 1)]
+    for label, curves in groups.items():
+        s = curve_summary(curves, levels, window)
+        cells = [label, str(s["n"])]
+        cells += ["never" if v is None else f"{v / 1e6:.2f}" for v in s["crossings"].values()]
+        before = s["tenth_before"]
+        cells += [f"{s['last_tenth']:.2f}", "–" if before is None else f"{before:.2f}", f"{s['stop'] / 1e6:.2f}"]
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def plot_learning_curves(
     groups: Mapping[str, Sequence[Curve]],
     metric: str,

@@ -382,5 +382,8 @@ def test_table_and_plot_of_records_keep_the_runs_where_names(tmp_path):
     assert p.returncode == 0 and "1 curves, 1 runs" in p.stdout, p.stdout + p.stderr[-3000:]
     p = run_multion(["plot", str(d), "where={seed:[1,2]}", f"out={png}"], tmp_path)  # legend: the agent alone
     assert p.returncode == 0 and "2 curves, 4 runs (agent=no_map; agent=pnm)" in p.stdout, p.stderr[-3000:]
+    p = run_multion(["plot", str(d), "where={seed:[1,2]}", "levels=[0.3,0.5]", "window=1", f"out={png}"], tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]  # the mean of 0.3 and 0.5 at step 100 is 0.4
+    assert "| agent=no_map | 2 | 0.00 | never | 0.40 | – | 0.00 |" in p.stdout, p.stdout
     p = run_multion(["table", str(d), "where={seed:3}"], tmp_path)
     assert p.returncode != 0 and "seed=3 matches no run; the levels of seed: 0, 1, 2" in p.stderr
