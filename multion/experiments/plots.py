@@ -26,23 +26,35 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
     return (c[n] - c[lo]) / (n - lo)
 
 
-def mean_std_on_grid(
-    curves: Sequence[Curve], num_points: int = 200, window: int = 1
-) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(steps, mean, std)`` of ``curves`` on a common grid from the latest first step to the
-    earliest last step (each curve smoothed with ``window`` points first, then interpolated)."""
+def _on_common_span(
+    curves: Sequence[Curve], window: int, steps_for: Callable[[List[Curve], float, float], np.ndarray]
+) -> Tuple[np.ndarray, np.ndarray]:
+    """``(steps, ys)``: each curve smoothed with ``window`` points, then interpolated onto
+    ``steps_for(curves, start, stop)``, steps between the latest first step and the earliest last
+    step; ``ys`` has one row per curve."""
     curves = [sorted(c) for c in curves if len(c)]
     if not curves:
         raise ValueError("no curve has any point")
     start = max(c[0][0] for c in curves)
     stop = min(c[-1][0] for c in curves)
-    steps = np.linspace(start, stop, num_points) if stop > start else np.array([float(stop)])
-    ys = []
-    for c in curves:
-        x = np.array([p[0] for p in c], dtype=np.float64)
-        y = smooth(np.array([p[1] for p in c], dtype=np.float64), window)
-        ys.append(np.interp(steps, x, y))
-    ys = np.stack(ys)
+    steps = steps_for(curves, start, stop)
+    ys = [
+        np.interp(steps, [float(p[0]) for p in c], smooth(np.array([p[1] for p in c], dtype=np.float64), window))
+        for c in curves
+    ]
+    return steps, np.stack(ys)
+
+
+def mean_std_on_grid(
+    curves: Sequence[Curve], num_points: int = 200, window: int = 1
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(steps, mean, std)`` of ``curves`` on a common grid from the latest first step to the
+    earliest last step (each curve smoothed with ``window`` points first, then interpolated)."""
+
+    def grid(_curves, start, stop):
+        return np.linspace(start, stop, num_points) if stop > start else np.array([float(stop)])
+
+    steps, ys = _on_common_span(curves, window, grid)
     return steps, ys.mean(axis=0), ys.std(axis=0)
 
 
@@ -50,17 +62,12 @@ def _on_logged_steps(curves: Sequence[Curve], window: int) -> Tuple[np.ndarray, 
     """``(steps, mean)``: the curves (each smoothed with ``window`` points) interpolated onto every
     step any of them logged between the latest first step and the earliest last step, and their
     mean there; curves logged at the same steps are averaged point for point, unchanged."""
-    curves = [sorted(c) for c in curves if len(c)]
-    if not curves:
-        raise ValueError("no curve has any point")
-    start = max(c[0][0] for c in curves)
-    stop = min(c[-1][0] for c in curves)
-    steps = np.unique([float(p[0]) for c in curves for p in c if start <= p[0] <= stop])
-    ys = [
-        np.interp(steps, [float(p[0]) for p in c], smooth(np.array([p[1] for p in c], dtype=np.float64), window))
-        for c in curves
-    ]
-    return steps, np.mean(ys, axis=0)
+
+    def logged(curves_, start, stop):
+        return np.unique([float(p[0]) for c in curves_ for p in c if start <= p[0] <= stop])
+
+    steps, ys = _on_common_span(curves, window, logged)
+    return steps, ys.mean(axis=0)
 
 
 def curve_summary(curves: Sequence[Curve], levels: Sequence[float], window: int = 1) -> Dict[str, object]:
