@@ -546,7 +546,13 @@ def test_sweep_drain_lets_the_job_in_training_finish_and_starts_no_other(tmp_pat
         run, cwd=tmp_path, env=multion_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
     _wait_for(sweep / "0" / "checkpoints" / "latest.pt", proc)  # at update 5 of 60
-    p = run_multion(["sweep_drain", str(sweep)], tmp_path)
+    # the training is held while the drain looks, so that a fast machine cannot finish job 0 (and
+    # end its lock) before the drain starts up: the drain must find job 0 in training
+    os.kill(proc.pid, signal.SIGSTOP)
+    try:
+        p = run_multion(["sweep_drain", str(sweep)], tmp_path)
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
     assert p.returncode == 0, p.stderr[-3000:]
     assert "draining: job(s) 0 in training finish; job(s) 1 will not start" in p.stdout, p.stdout
     out = proc.communicate(timeout=600)[0]
