@@ -17,7 +17,9 @@ precision: fp32
 renderer:
   num_threads: 1
 record_dir: docs/results/oracle_small_2on
-record_weights: true
+# no weights kept: no later stage starts from these jobs, and OracleMap-small's fp16 weights are
+# 9 MB a job, over the repository's 8 MB a file
+record_weights: false
 eval_split: val
 eval_episodes: 200
 hydra:

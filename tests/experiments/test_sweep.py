@@ -437,10 +437,11 @@ def test_the_small_oracle_rows_are_table2s_no_map_aux_jobs_with_the_agent_and_se
         no_map_aux = next(j for j in jobs_of("table2_2on") if j.agent.name == "no_map" and j.loss.aux)
         for j in mine:
             assert j.record_dir == "docs/results/oracle_small_2on" and j.precision == "fp32"
+            assert not j.record_weights and no_map_aux.record_weights  # nothing chains from these rows
             assert j.oracle.crop_size == 50 and sorted(j.loss.aux) == ["direction", "distance", "observed"]
             other = no_map_aux.copy()
             other.sweep_name, other.record_dir, other.agent = j.sweep_name, j.record_dir, j.agent
-            other.seed, other.precision = j.seed, j.precision
+            other.seed, other.precision, other.record_weights = j.seed, j.precision, j.record_weights
             assert j == other
 
 
@@ -488,7 +489,7 @@ def test_table2s_second_edition_is_table2s_grid_with_the_map_agent_its_lr_and_th
                     assert j.agent == fine.agent
                     other.agent, other.ppo.lr = j.agent, j.ppo.lr
                 other.sweep_name, other.record_dir, other.init_from = j.sweep_name, j.record_dir, j.init_from
-                other.seed, other.precision = j.seed, j.precision
+                other.seed, other.precision, other.record_weights = j.seed, j.precision, j.record_weights
                 assert j == other, (stage, key)
 
 
