@@ -107,6 +107,8 @@ def table(cfg: DictConfig) -> None:
     )
     from multion.experiments.table import (
         METRICS,
+        TableError,
+        end_metrics,
         find_sweep,
         leg_metrics,
         paper_table,
@@ -133,11 +135,21 @@ def table(cfg: DictConfig) -> None:
         parent, children = find_sweep(uri, experiment, cfg.sweep, cfg.sweep_id)
     children = select_runs(children, _where(cfg))
     legs = leg_metrics(children) if cfg.legs else []
-    t = sweep_table(children, metrics=[*METRICS, *legs], sweep=cfg.sweep, partial=legs)
+    ends = end_metrics(children) if cfg.ends else []
+    if cfg.ends and not ends:
+        raise TableError(
+            f"ends=true: no finished run of {cfg.sweep!r} has the episodes' ends (eval/end_*; a record's "
+            "eval.legs or FOUND logs): they are counted from the FOUND logs, which these runs predate"
+        )
+    t = sweep_table(children, metrics=[*METRICS, *legs, *ends], sweep=cfg.sweep, partial=[*legs, *ends])
     where = provenance(children)  # machines, precisions, commits: what the rows may mix
     texts = {"table.md": to_markdown(t, paper=paper) + f"\n\n{where}", "table.tex": to_latex(t), "table.csv": to_csv(t)}
     if cfg.contrast:  # over the legs every run has (a difference needs both arms' every seed)
-        compared = [*METRICS, *(leg_metrics(children, every=True) if cfg.legs else [])]
+        compared = [
+            *METRICS,
+            *(leg_metrics(children, every=True) if cfg.legs else []),
+            *(end_metrics(children, every=True) if cfg.ends else []),
+        ]
         pairs = contrast_factors(cfg.contrast, cfg.contrast_baseline)
         texts["contrast.md"] = contrasts_markdown(
             [contrasts(children, factor, base, metrics=compared, sweep=cfg.sweep) for factor, base in pairs]

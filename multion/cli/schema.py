@@ -259,6 +259,11 @@ class TableCommandConfig:
     """Add a column per leg, P(goal 1) then P(goal j | goal j - 1) (in %, mean +/- std over seeds: the
     legs of each job's final evaluation, where a multi-goal agent gains or loses), to the table and
     to its contrasts."""
+    ends: bool = False
+    """Add a column per way an unfinished episode ends, as a share of the episodes (in %, summed
+    over the legs, mean +/- std over seeds): FOUND at a goal already found (a lapse of memory),
+    FOUND at a later goal's object (out of order), FOUND at no goal, and the step limit; with
+    Success they sum to 100. To the table and to its contrasts."""
 
 
 @dataclass

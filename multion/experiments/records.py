@@ -40,7 +40,7 @@ from multion.core.files import atomic_path, load_json, read_format_json
 from multion.core.machine import cpu_model, numeric_cpu_flags
 from multion.experiments.sweep_progress import factor_values
 from multion.train.checkpoint import load_checkpoint_file
-from multion.train.evaluate import leg_metric_values, leg_success
+from multion.train.evaluate import end_metric_values, leg_metric_values, leg_success
 from multion.train.tracking import git_commit, job_run_name, metric_history, run_tags
 from multion.train.trainer_state import CURVE_KEYS
 from multion.train.weights_file import export_weights
@@ -427,10 +427,11 @@ def is_record_dir(path: str) -> bool:
 
 
 def _leg_values(record: Dict[str, Any]) -> Dict[str, float]:
-    """A record's per-leg success as ``leg_<j>`` metrics (from its ``eval.legs``, else its episodes)."""
+    """A record's per-leg success as ``leg_<j>`` metrics and its episodes' ends as ``end_<kind>``
+    shares (from its ``eval.legs``, else its episodes)."""
     ev = record.get("eval") or {}
     legs = ev.get("legs") or (leg_success(ev["per_episode"]) if ev.get("per_episode") else None)
-    return leg_metric_values(legs) if legs and legs.get("episodes") else {}
+    return {**leg_metric_values(legs), **end_metric_values(legs)} if legs and legs.get("episodes") else {}
 
 
 def records_as_runs(records: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:

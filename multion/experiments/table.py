@@ -245,10 +245,33 @@ def leg_metrics(children: Sequence[Dict], every: bool = False) -> List[str]:
     return out
 
 
+#: The share of episodes that ended each way (``multion.train.evaluate.end_metric_values``), with
+#: the name a table gives it.
+END_METRICS = {
+    "eval/end_wrong_found_at_found_goal": "FOUND at a found goal",
+    "eval/end_wrong_found_at_later_goal": "FOUND at a later goal",
+    "eval/end_wrong_found_at_no_goal": "FOUND at no goal",
+    "eval/end_time_limit": "step limit",
+}
+
+
+def end_metrics(children: Sequence[Dict], every: bool = False) -> List[str]:
+    """The episode-end metrics (``END_METRICS``) of the finished runs: all of them when some run has
+    them (``every``: when every run has them), else none. A run lacks them where its record predates
+    the FOUND logs they are counted from."""
+    finished = [c for c in children if c["status"] == "FINISHED"]
+    have = all if every else any
+    if finished and have(all(m in c["metrics"] for m in END_METRICS) for c in finished):
+        return list(END_METRICS)
+    return []
+
+
 def metric_name(m: str) -> str:
     named = {"eval/success": "Success", "eval/progress": "Progress", "eval/spl": "SPL", "eval/ppl": "PPL"}
     if m in named:
         return named[m]
+    if m in END_METRICS:
+        return END_METRICS[m]
     if m.startswith("eval/leg_") and m[len("eval/leg_") :].isdigit():
         j = int(m[len("eval/leg_") :])
         return "goal 1" if j == 1 else f"goal {j} after {j - 1}"

@@ -148,6 +148,26 @@ def leg_metric_values(legs: Dict[str, Any]) -> Dict[str, float]:
     return {f"leg_{leg['leg']}": float(leg["p"]) for leg in legs["legs"] if leg["p"] is not None}
 
 
+#: The ways an unfinished episode ends (``episode_end``), in the order a table shows them.
+END_KINDS = ("wrong_found_at_found_goal", "wrong_found_at_later_goal", "wrong_found_at_no_goal", "time_limit")
+
+
+def end_metric_values(legs: Dict[str, Any]) -> Dict[str, float]:
+    """``leg_success``'s ends, summed over the legs, as shares of its episodes: ``{"end_<kind>":
+    share}`` for each of ``END_KINDS`` (0 where no episode ended so; logged as ``eval/end_<kind>``;
+    none without episodes or without the ends). With the success rate they sum to 1."""
+    n = int(legs.get("episodes") or 0)
+    if not n or "ends" not in legs:
+        return {}
+    counts = {k: 0 for k in END_KINDS}
+    for ended in (legs.get("ends") or {}).values():
+        for kind, c in ended.items():
+            if kind not in counts:
+                raise ValueError(f"unknown episode end {kind!r} in the legs' ends; known: {', '.join(END_KINDS)}")
+            counts[kind] += int(c)
+    return {f"end_{k}": c / n for k, c in counts.items()}
+
+
 def format_leg_success(legs: Dict[str, Any]) -> str:
     """``leg_success`` as two lines of text."""
     if not legs["episodes"]:
@@ -226,7 +246,8 @@ def evaluate_trainer(trainer: Any) -> Dict[str, Any]:
     summary = summarize(rows)
     legs = leg_success(rows, env.episodes[0].num_goals)
     trainer.tracker.log_metrics(
-        {f"eval/{k}": v for k, v in {**summary, **leg_metric_values(legs)}.items()}, step=trainer.progress.global_step
+        {f"eval/{k}": v for k, v in {**summary, **leg_metric_values(legs), **end_metric_values(legs)}.items()},
+        step=trainer.progress.global_step,
     )
     path = os.path.join(trainer.checkpoint_dir, "eval.json")
     os.makedirs(trainer.checkpoint_dir, exist_ok=True)

@@ -132,8 +132,12 @@ def test_train_then_eval_checkpoint_with_mlflow(tmp_path):
         "eval/spl",
         "eval/progress",
         "eval/ppl",
+        "eval/end_time_limit",
+        "eval/end_wrong_found_at_found_goal",
     ]:
         assert key in m, f"metric {key} missing; logged: {sorted(m)}"
+    ends = [v for k, v in m.items() if k.startswith("eval/end_")]  # with Success, every episode once
+    assert len(ends) == 4 and sum(ends) + m["eval/success"] == pytest.approx(1.0)
     assert [s for s, _ in metric_history(str(store), run["run_id"], "loss/policy_loss")] == [16, 32]
 
     from mlflow.tracking import MlflowClient

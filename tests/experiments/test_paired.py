@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from multion.experiments.paired import CompareError, compare, mcnemar, pair_rows, paired_interval, read_evaluation
-from multion.train.evaluate import leg_success
+from multion.train.evaluate import end_metric_values, leg_success
 from tests.run_multion import run_multion
 
 
@@ -63,6 +63,24 @@ def test_leg_success_by_hand():
     }
     none = leg_success([ep(0, 0)], num_goals=2)
     assert [g["p"] for g in none["legs"]] == [0.0, None]
+
+
+def test_end_metric_values_by_hand():
+    """The legs' ends summed over the legs as shares of the episodes; with Success they sum to 1."""
+    again, early = dict(end="wrong_found", wrong_goal=0), dict(end="wrong_found", wrong_goal=2)
+    rows = [ep(0, 3), ep(1, 2), ep(2, 1, **again), ep(3, 0), ep(4, 1, **early)]
+    legs = leg_success(rows)  # 1 success; time limit on legs 3 and 1; FOUND at goal 0 (found) and at goal 2 (later)
+    assert end_metric_values(legs) == {
+        "end_wrong_found_at_found_goal": pytest.approx(0.2),
+        "end_wrong_found_at_later_goal": pytest.approx(0.2),
+        "end_wrong_found_at_no_goal": 0.0,
+        "end_time_limit": pytest.approx(0.4),
+    }
+    assert sum(end_metric_values(legs).values()) + 1 / 5 == pytest.approx(1.0)
+    assert end_metric_values(leg_success([])) == {}  # no episodes, no shares
+    assert end_metric_values({"episodes": 4, "legs": []}) == {}  # legs without their ends: unknown, not 0
+    with pytest.raises(ValueError, match="unknown episode end 'crashed'"):
+        end_metric_values({"episodes": 1, "ends": {"1": {"crashed": 1}}})
 
 
 def test_compare_pairs_by_episode_and_compares_each_leg_on_the_episodes_both_reached():

@@ -356,7 +356,11 @@ def test_a_records_legs_become_leg_metrics():
     )
     assert counted["metrics"]["eval/leg_1"] == pytest.approx(0.75)
     assert counted["metrics"]["eval/leg_2"] == pytest.approx(1 / 3)
-    assert given["metrics"] == {"eval/success": 0.25, "eval/leg_1": 0.5}
+    # and their ends: the step limit on leg 2, FOUND at goal 1's object before finding goal 0 and after
+    assert counted["metrics"]["eval/end_time_limit"] == pytest.approx(0.25)
+    assert counted["metrics"]["eval/end_wrong_found_at_later_goal"] == pytest.approx(0.5)
+    assert counted["metrics"]["eval/end_wrong_found_at_found_goal"] == 0.0
+    assert given["metrics"] == {"eval/success": 0.25, "eval/leg_1": 0.5}  # legs without ends: no end metrics
     assert bare["metrics"] == {"eval/success": 0.25}
 
 
@@ -387,3 +391,35 @@ def test_table_and_plot_of_records_keep_the_runs_where_names(tmp_path):
     assert "| agent=no_map | 2 | 0.00 | never | 0.40 | – | 0.00 |" in p.stdout, p.stdout
     p = run_multion(["table", str(d), "where={seed:3}"], tmp_path)
     assert p.returncode != 0 and "seed=3 matches no run; the levels of seed: 0, 1, 2" in p.stderr
+    p = run_multion(["table", str(d), "ends=true"], tmp_path)  # no FOUND logs: said, not a column of blanks
+    assert p.returncode != 0 and "ends=true: no finished run of" in p.stderr and "FOUND logs" in p.stderr, p.stderr
+
+
+def test_the_ends_columns_of_records_through_the_command(tmp_path):
+    """``multion table <records> ends=true 'contrast=[agent]'``: each end's share of the episodes in %,
+    mean over seeds, and its difference in the contrast."""
+
+    def ep(success, end, found, wrong=None):
+        log = {"end": end, "found_steps": found, "wrong_found_goal": wrong}
+        return {"success": success, "progress": len(found) / 2, "spl": success, "ppl": 0.0, "found_log": log}
+
+    ok, limit = ep(1.0, "success", [3, 7]), ep(0.0, "time_limit", [3])
+    again = ep(0.0, "wrong_found", [3], 0)  # FOUND at goal 0's object after finding it
+    d = tmp_path / "grid"
+    cases = {"no_map": (ok, ok, limit, limit), "pnm": (ok, again, again, limit)}
+    for agent, eps in cases.items():
+        for seed in (0, 1):
+            summary = {m: sum(e[m] for e in eps) / 4 for m in ("success", "progress", "spl", "ppl")}
+            _write(d, f"{agent}-s{seed}", {"agent": agent, "seed": str(seed)}, summary, list(eps))
+    p = run_multion(["table", str(d), "ends=true", "contrast=agent"], tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "| PPL | FOUND at a found goal | FOUND at a later goal | FOUND at no goal | step limit | seeds |" in p.stdout
+    rows = {}  # the table's rows, then the contrast's
+    for ln in p.stdout.splitlines():
+        if ln.startswith("| "):
+            rows.setdefault(ln.split("|")[1].strip(), []).append([c.strip() for c in ln.split("|")[2:-1]])
+    cells = lambda agent: rows[agent][0]  # noqa: E731
+    assert cells("no_map")[0] == "50.0 ± 0.0" and cells("no_map")[4:] == ["0.0 ± 0.0"] * 3 + ["50.0 ± 0.0", "2"]
+    assert cells("pnm")[0] == "25.0 ± 0.0" and cells("pnm")[4:] == ["50.0 ± 0.0", *["0.0 ± 0.0"] * 2, "25.0 ± 0.0", "2"]
+    assert "Δ FOUND at a found goal vs no_map" in p.stdout
+    assert rows["pnm"][1][:1] == ["-25.0 [-25.0, -25.0]"] and "+50.0 [+50.0, +50.0]" in rows["pnm"][1]

@@ -431,6 +431,26 @@ def test_the_legs_columns_by_hand():
         sweep_table(runs, metrics=cols)  # not partial: a missing leg is an error as any metric
 
 
+def test_the_ends_columns_by_hand():
+    """ends=true's columns: all four ends or none (a record without FOUND logs has none), named as a
+    reader says them; every=True is what the contrasts compare."""
+    from multion.experiments.table import END_METRICS, end_metrics, metric_name
+
+    ends = {"eval/end_wrong_found_at_found_goal": 0.1, "eval/end_wrong_found_at_later_goal": 0.2}
+    ends.update({"eval/end_wrong_found_at_no_goal": 0.0, "eval/end_time_limit": 0.3})
+    runs = [run("a1", "[]", 1, 0.4, **ends), run("a2", "[]", 2, 0.4)]
+    assert end_metrics(runs) == list(END_METRICS) and end_metrics(runs, every=True) == []
+    assert end_metrics(runs[1:]) == []
+    assert [metric_name(m) for m in END_METRICS] == [
+        "FOUND at a found goal",
+        "FOUND at a later goal",
+        "FOUND at no goal",
+        "step limit",
+    ]
+    t = sweep_table(runs, metrics=["eval/success", *END_METRICS], partial=list(END_METRICS))
+    assert "| [] | 40.0 ± 0.0 | 10.0 (1 of 2) | 20.0 (1 of 2) | 0.0 (1 of 2) | 30.0 (1 of 2) | 2 |" in to_markdown(t)
+
+
 def test_where_keeps_the_runs_of_the_levels_it_names():
     from multion.experiments.table import select_runs
 
