@@ -10,8 +10,9 @@ episode. One already there with the same settings and weights is read back, not 
 (a study resumes across sittings and on a fresh clone); one with other settings is an error.
 
 ``lesion_table_markdown`` turns the files into the study's tables: per record and lesion the
-metrics, the per-leg success and the paired difference from the intact agent (95 % paired
-t-interval, exact McNemar p; ``multion.experiments.paired``), then per agent the mean ± std over
+metrics, the per-leg success, the ends, and the paired difference from the intact agent (95 %
+paired t-interval, exact McNemar p; ``multion.experiments.paired``; also for the share of
+episodes that ended with a FOUND at a goal already found), then per agent the mean ± std over
 seeds of the paired differences.
 """
 
@@ -26,12 +27,12 @@ import numpy as np
 
 from multion.agents import AGENTS
 from multion.core.files import atomic_path, read_format_json, sha256_of
-from multion.experiments.paired import compare, format_p
+from multion.experiments.paired import compare, format_p, pair_rows, paired_interval
 from multion.experiments.records import machine_info, records_with_weights
 from multion.sim.envs.env import make_vector_env
 from multion.train.acting import PolicyActor, resolve_device
 from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
-from multion.train.evaluate import evaluate, found_breakdown, leg_success, summarize
+from multion.train.evaluate import episode_end, evaluate, found_breakdown, leg_success, summarize
 from multion.train.lesions import MAP_LESIONS, Lesion, LesionError, apply_lesion, lesion_names
 from multion.train.tracking import git_commit
 
@@ -224,6 +225,12 @@ def _group_of(factors: Dict[str, Any]) -> str:
     return ", ".join(f"{k}={v}" for k, v in sorted(factors.items()) if k != "seed") or "all"
 
 
+def found_again(rows: Sequence[Dict[str, Any]]) -> np.ndarray:
+    """Per episode, 1 where it ended by calling FOUND in front of a goal it had already found (a
+    lapse of memory; ``episode_end``'s ``wrong_found_at_found_goal``), else 0."""
+    return np.array([float((episode_end(r) or (0, ""))[1] == "wrong_found_at_found_goal") for r in rows])
+
+
 def lesion_table_markdown(files: Sequence[Dict[str, Any]], lesion_order: Optional[Sequence[str]] = None) -> str:
     """The study's tables (see the module docstring): per record and lesion, then per agent over seeds."""
     by_job: Dict[str, Dict[str, Dict[str, Any]]] = {}
@@ -236,8 +243,9 @@ def lesion_table_markdown(files: Sequence[Dict[str, Any]], lesion_order: Optiona
     pct = lambda v: "–" if v is None else f"{100 * v:.1f}"  # noqa: E731
     lines = [
         "| record | lesion | Success | Progress | goal 1 | goal 2 after 1 | goal 3 after 2 | time limit "
-        "| ΔSuccess [95 % CI] | only intact / only lesioned | McNemar p | ΔProgress [95 % CI] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| FOUND at a found / later goal | ΔSuccess [95 % CI] | only intact / only lesioned | McNemar p "
+        "| ΔProgress [95 % CI] | ΔFOUND at a found goal [95 % CI] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     effects: Dict[Tuple[str, str], List[Tuple[float, float]]] = {}
     for job in sorted(by_job):
@@ -253,18 +261,18 @@ def lesion_table_markdown(files: Sequence[Dict[str, Any]], lesion_order: Optiona
             cells = [job, name, pct(s["success"]), pct(s["progress"])]
             cells += [pct(legs.get(j)) for j in (1, 2, 3)]
             cells.append(str(ends.get("time_limit", 0)))
+            cells.append(f"{ends.get('wrong_found_at_found_goal', 0)} / {ends.get('wrong_found_at_later_goal', 0)}")
+            ci = lambda r: f"{100 * r['diff']:+.1f} [{100 * r['low']:+.1f}, {100 * r['high']:+.1f}]"  # noqa: E731
             if base is not None and name != "intact":
-                c = {r["name"]: r for r in compare(base["episodes"], f["episodes"], names=("intact", name))["rows"]}
+                names = ("intact", name)
+                c = {r["name"]: r for r in compare(base["episodes"], f["episodes"], names=names)["rows"]}
                 sc, pc = c["success"], c["progress"]
-                cells += [
-                    f"{100 * sc['diff']:+.1f} [{100 * sc['low']:+.1f}, {100 * sc['high']:+.1f}]",
-                    f"{sc['only_a']} / {sc['only_b']}",
-                    format_p(sc["p"]),
-                    f"{100 * pc['diff']:+.1f} [{100 * pc['low']:+.1f}, {100 * pc['high']:+.1f}]",
-                ]
+                pairs = pair_rows(base["episodes"], f["episodes"], names)
+                again = paired_interval(found_again([a for a, _ in pairs]), found_again([b for _, b in pairs]))
+                cells += [ci(sc), f"{sc['only_a']} / {sc['only_b']}", format_p(sc["p"]), ci(pc), ci(again)]
                 effects.setdefault((_group_of(f["factors"]), name), []).append((sc["diff"], pc["diff"]))
             else:
-                cells += ["", "", "", ""]
+                cells += ["", "", "", "", ""]
             lines.append("| " + " | ".join(cells) + " |")
     if not effects:
         return "\n".join(lines)

@@ -102,8 +102,42 @@ def test_a_study_writes_one_record_per_applicable_lesion_and_a_rerun_reads_them_
 
     table = lesion_table_markdown(files, LESIONS)
     rows = [line for line in table.splitlines() if line.startswith("| proj_neural_map-s0 | map_off |")]
-    assert len(rows) == 1 and rows[0].count(" [") == 2  # ΔSuccess and ΔProgress with their intervals
+    assert len(rows) == 1 and rows[0].count(" [") == 3  # ΔSuccess, ΔProgress, ΔFOUND again, with intervals
     assert "| agent=proj_neural_map | memory_window:2 | 1 |" in table
+
+
+def test_the_lesion_table_pairs_the_found_again_count_by_hand():
+    """The FOUND-at-a-found-goal lapses of a lesioned arm against the intact one, paired by episode
+    (in another order): their counts, and the paired t-interval of the per-episode indicator."""
+    from scipy import stats
+
+    from multion.experiments.lesion_study import found_again, lesion_table_markdown
+
+    def ep(i, end, found, wrong=None):
+        log = {"end": end, "found_steps": found, "wrong_found_goal": wrong}
+        row = {"scene_id": "s", "episode_id": str(i), "success": float(end == "success"), "progress": len(found) / 3}
+        row.update(spl=row["success"], ppl=0.5, episode_length=20)
+        return {**row, "found_log": log}
+
+    again, later = ("wrong_found", [4], 0), ("wrong_found", [4], 2)
+    intact = [ep(0, *again), ep(1, *again), ep(2, *later), ep(3, "time_limit", [4]), ep(4, "success", [4, 9, 12])]
+    lesioned = [ep(4, "success", [4, 9, 12]), ep(3, *again), ep(2, *again), ep(1, *later), ep(0, *again)]
+    assert found_again(intact).tolist() == [1, 1, 0, 0, 0]
+
+    def file(lesion, rows):
+        from multion.train.evaluate import found_breakdown, leg_success, summarize
+
+        played = {"summary": summarize(rows), "legs": leg_success(rows, 3), "breakdown": found_breakdown(rows)}
+        return {"job": "pnm-s0", "lesion": lesion, "factors": {"seed": "0"}, "episodes": rows, **played}
+
+    table = lesion_table_markdown([file("intact", intact), file("map_off", lesioned)], ["intact", "map_off"])
+    row = next(ln for ln in table.splitlines() if ln.startswith("| pnm-s0 | map_off |"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    # paired by episode id: d = (0, -1, +1, +1, 0) -> +1 of 5 = +20 points, sd sqrt(0.7)
+    half = 100 * stats.t.ppf(0.975, 4) * 0.7**0.5 / 5**0.5
+    assert cells[8] == "3 / 1" and cells[-1] == f"+20.0 [{20 - half:+.1f}, {20 + half:+.1f}]"
+    intact_row = next(ln for ln in table.splitlines() if ln.startswith("| pnm-s0 | intact |"))
+    assert [c.strip() for c in intact_row.split("|")[1:-1]][8] == "2 / 1"
 
 
 def test_the_lesion_command_refuses_what_it_cannot_play(records, tmp_path):
