@@ -79,7 +79,7 @@ from torch import nn
 from multion.agents.base import AGENTS
 from multion.agents.map_crop import fused_write_crop
 from multion.agents.map_write import cumulative_max_write
-from multion.agents.nets import MapEncoder, RecurrentActorCritic
+from multion.agents.nets import NUM_CLASSES, MapEncoder, RecurrentActorCritic, flat_ids
 from multion.agents.policy import StateSpec
 from multion.core.types import CameraSpec
 
@@ -135,6 +135,12 @@ class ProjNeuralMapAgentConfig:
     map_encoder_spec: Optional[List[List[int]]] = None
     """f_m's convs as ``[[out_channels, kernel, stride], ...]``; None: the reference's k6 s3, k4 s2,
     k2 s1 (32, 64, 32 channels), which leave 32 x 1 x 1 of a 25-cell crop."""
+    target_gate: bool = False
+    """f_m reads the crop scaled channel by channel by a gate of the current target class,
+    ``crop * 2 sigmoid(g[target])`` (g: a learned (classes, channels) table, zero at the start, so
+    the gate starts at 1, the plain agent). The map holds every goal it has seen, the ones already
+    found too; the gate lets f_m weigh the features of the goal sought over the others before its
+    convolutions mix them. False: the reference's f_m, which does not see the target."""
 
 
 def map_encoder_spec(cfg: ProjNeuralMapAgentConfig) -> Optional[Tuple[Tuple[int, int, int], ...]]:
@@ -270,7 +276,20 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
         self.register_buffer("ray_right", right[None, :].expand(h, w).flatten().float(), persistent=False)
         self.register_buffer("ray_up", up[:, None].expand(h, w).flatten().float(), persistent=False)
         self.map_encoder = MapEncoder.neural(self.map_channels, self.crop_size, spec=map_encoder_spec(cfg))
+        if not isinstance(cfg.target_gate, bool):
+            raise ValueError(f"agent.target_gate must be true or false, got {cfg.target_gate!r}")
+        self.map_gate = nn.Embedding(NUM_CLASSES, self.map_channels) if cfg.target_gate else None
+        if self.map_gate is not None:
+            nn.init.zeros_(self.map_gate.weight)  # 2 sigmoid(0) = 1: f_m starts as the ungated one's
         return self.map_encoder.out_dim
+
+    def encode_map(self, crops: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """f_m of the (N, C, S, S) crops, each first scaled by its target's gate (``target_gate``);
+        ``target`` the N steps' target classes."""
+        if self.map_gate is not None:
+            gate = 2.0 * torch.sigmoid(self.map_gate(flat_ids(target, crops.shape[0])))
+            crops = crops * gate.to(crops.dtype)[:, :, None, None]
+        return self.map_encoder(crops)
 
     @property
     def points_per_frame(self) -> int:
@@ -387,14 +406,14 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
             )
             crops = crops.view(T * B, s, s, c).permute(0, 3, 1, 2)  # channels-last (N, C, S, S)
             last = last.transpose(1, 2).reshape(B, m, m, c).permute(0, 3, 1, 2)  # channels-last (B, C, M, M)
-            return self.map_encoder(crops), {"map": last}
+            return self.encode_map(crops, obs["target_class"]), {"map": last}
         if torch.is_grad_enabled() and update in ("fused", "fast"):
             maps, last = cumulative_max_write(feats, cells, episode_start, state["map"].flatten(2))
             crops = self.read(maps.view(T * B, c, m, m), grids.flatten(0, 1))
-            return self.map_encoder(crops), {"map": last.view(B, c, m, m)}
-        return self._embed_steps(feats, cells, grids, state, episode_start)
+            return self.encode_map(crops, obs["target_class"]), {"map": last.view(B, c, m, m)}
+        return self._embed_steps(feats, cells, grids, state, episode_start, obs["target_class"])
 
-    def _embed_steps(self, feats, cells, grids, state, episode_start):
+    def _embed_steps(self, feats, cells, grids, state, episode_start, target):
         """The step-by-step replay (acting, and the tested reference of the fast update)."""
         T, B = episode_start.shape
         m, c = self.map_size, self.map_channels
@@ -409,5 +428,5 @@ class ProjNeuralMapAgent(RecurrentActorCritic):
                 map_flat = map_flat.mul_(keep) if inplace else map_flat * keep
             map_flat = self.write(map_flat, feats[t].to(map_flat.dtype), cells[t], inplace=inplace)
             crops.append(self.read(map_flat[..., : m * m].view(B, c, m, m), grids[t]))
-        emb = self.map_encoder(torch.stack(crops, 0).flatten(0, 1))
+        emb = self.encode_map(torch.stack(crops, 0).flatten(0, 1), target)
         return emb, {"map": map_flat[..., : m * m].reshape(B, c, m, m)}

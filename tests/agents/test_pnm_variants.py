@@ -1,6 +1,7 @@
 """ProjNeuralMap's CPU-scale variants (issue 43): f_m's convs from ``agent.map_encoder_spec``, the
-projected features from an earlier conv of f_o (``agent.projection_layer``), and the configs
-``agent=proj_neural_map_fit`` / ``proj_neural_map_fine`` that use them."""
+projected features from an earlier conv of f_o (``agent.projection_layer``), f_m's crop gated by
+the target (``agent.target_gate``), and the configs ``agent=proj_neural_map_fit`` /
+``proj_neural_map_fine`` / ``proj_neural_map_gated`` that use them."""
 
 from __future__ import annotations
 
@@ -92,6 +93,67 @@ def test_acting_step_by_step_equals_the_sequence_for_the_fine_variant():
     torch.testing.assert_close(state["map"], seq.state["map"])
 
 
+def test_the_target_gate_starts_as_the_ungated_agent_and_scales_each_channel_by_its_targets_gate():
+    """``agent=proj_neural_map_gated``: with its zero-initialised gate table the agent computes what
+    ``proj_neural_map_fine`` with the same weights computes; with a table set by hand, f_m receives
+    the crop times 2 sigmoid(g[target]) per channel, each step its own target's row; the table gets
+    a gradient."""
+    gated, fine = agent_of("proj_neural_map_gated"), agent_of("proj_neural_map_fine")
+    assert gated.map_gate.weight.shape == (8, gated.map_channels) and fine.map_gate is None
+    missing = fine.load_state_dict(gated.state_dict(), strict=False)
+    assert missing.unexpected_keys == ["map_gate.weight"] and not missing.missing_keys
+    o, starts = obs(T=3), torch.zeros(3, 2, dtype=torch.bool)
+    starts[0] = True
+    with torch.no_grad():
+        a = gated(o, gated.initial_state(2), starts)
+        b = fine(o, fine.initial_state(2), starts)
+    torch.testing.assert_close(a.logits, b.logits)
+    torch.testing.assert_close(a.state["map"], b.state["map"])
+
+    seen = {}
+    for agent in (gated, fine):
+        agent.map_encoder.register_forward_pre_hook(lambda m, args, agent=agent: seen.__setitem__(agent, args[0]))
+    with torch.no_grad():
+        gated.map_gate.weight.copy_(torch.randn(8, gated.map_channels, generator=torch.Generator().manual_seed(1)))
+        gated(o, gated.initial_state(2), starts)
+        fine(o, fine.initial_state(2), starts)
+    target = o["target_class"].reshape(-1)
+    by_hand = seen[fine] * (2 * torch.sigmoid(gated.map_gate.weight[target]))[:, :, None, None]
+    torch.testing.assert_close(seen[gated], by_hand)
+
+    out = gated(o, gated.initial_state(2), starts)
+    out.logits.log_softmax(-1)[..., 1].sum().backward()
+    used = set(target.tolist())
+    grad = gated.map_gate.weight.grad
+    assert all(grad[k].abs().sum() > 0 for k in used) and all(grad[k].abs().sum() == 0 for k in set(range(8)) - used)
+
+
+@pytest.mark.parametrize("update", ["fused", "fast", "reference"])
+def test_the_gated_agent_acts_step_by_step_as_over_the_sequence(update):
+    """Each of the map's paths gates the crop (acting, and the update's with autograd): stepping
+    equals the sequence, and every path gives the fused one's logits."""
+    agent = agent_of("proj_neural_map_gated", map_update=update).eval()
+    with torch.no_grad():
+        agent.map_gate.weight.normal_(generator=torch.Generator().manual_seed(2))
+    fused = agent_of("proj_neural_map_gated").eval()
+    fused.load_state_dict(agent.state_dict())
+    o, B = obs(T=3), 2
+    starts = torch.zeros(3, B, dtype=torch.bool)
+    starts[0] = True
+    with torch.no_grad():
+        seq = agent(o, agent.initial_state(B), starts)
+        state, logits = agent.initial_state(B), []
+        for t in range(3):
+            step = agent({k: v[t : t + 1] for k, v in o.items()}, state, starts[t : t + 1])
+            state = step.state
+            logits.append(step.logits)
+        ref = fused(o, fused.initial_state(B), starts)
+    torch.testing.assert_close(torch.cat(logits), seq.logits, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(seq.logits, ref.logits, atol=1e-5, rtol=1e-4)
+    trained = agent(o, agent.initial_state(B), starts)  # with autograd: the update's path
+    torch.testing.assert_close(trained.logits.detach(), ref.logits, atol=1e-5, rtol=1e-4)
+
+
 @pytest.mark.parametrize(
     "overrides, message",
     [
@@ -100,6 +162,7 @@ def test_acting_step_by_step_equals_the_sequence_for_the_fine_variant():
         ({"map_encoder_spec": [[32, 4]]}, r"agent.map_encoder_spec must be null or a list of \[out_channels"),
         ({"map_encoder_spec": [[32, 4, 0]]}, r"agent.map_encoder_spec must be null or a list"),
         ({"map_encoder_spec": [[32, 30, 1]]}, r"map crop resolution 25x25 is too small"),
+        ({"target_gate": "yes"}, r"agent.target_gate must be true or false, got 'yes'"),
     ],
 )
 def test_bad_variant_keys_are_refused_with_what_is_valid(overrides, message):
