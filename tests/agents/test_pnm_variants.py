@@ -77,19 +77,26 @@ def test_the_map_gradient_of_the_fine_variant_reaches_f_o_through_its_first_conv
         assert conv.weight.grad is None or conv.weight.grad.abs().sum() == 0
 
 
-def test_acting_step_by_step_equals_the_sequence_for_the_fine_variant():
-    agent = agent_of("proj_neural_map_fine").eval()
-    o, B = obs(T=3), 2
-    starts = torch.zeros(3, B, dtype=torch.bool)
-    starts[0] = True
+def sequence_and_steps(agent, o, starts):
+    """The agent over the whole sequence, and stepped one step at a time (no gradient): the two
+    outputs, the stepped logits concatenated, and the stepped final state."""
+    B = starts.shape[1]
     with torch.no_grad():
         seq = agent(o, agent.initial_state(B), starts)
         state, logits = agent.initial_state(B), []
-        for t in range(3):
+        for t in range(starts.shape[0]):
             step = agent({k: v[t : t + 1] for k, v in o.items()}, state, starts[t : t + 1])
             state = step.state
             logits.append(step.logits)
-    torch.testing.assert_close(torch.cat(logits), seq.logits, atol=1e-5, rtol=1e-4)
+    return seq, torch.cat(logits), state
+
+
+def test_acting_step_by_step_equals_the_sequence_for_the_fine_variant():
+    agent = agent_of("proj_neural_map_fine").eval()
+    starts = torch.zeros(3, 2, dtype=torch.bool)
+    starts[0] = True
+    seq, stepped, state = sequence_and_steps(agent, obs(T=3), starts)
+    torch.testing.assert_close(stepped, seq.logits, atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(state["map"], seq.state["map"])
 
 
@@ -140,15 +147,10 @@ def test_the_gated_agent_acts_step_by_step_as_over_the_sequence(update):
     o, B = obs(T=3), 2
     starts = torch.zeros(3, B, dtype=torch.bool)
     starts[0] = True
+    seq, stepped, _ = sequence_and_steps(agent, o, starts)
     with torch.no_grad():
-        seq = agent(o, agent.initial_state(B), starts)
-        state, logits = agent.initial_state(B), []
-        for t in range(3):
-            step = agent({k: v[t : t + 1] for k, v in o.items()}, state, starts[t : t + 1])
-            state = step.state
-            logits.append(step.logits)
         ref = fused(o, fused.initial_state(B), starts)
-    torch.testing.assert_close(torch.cat(logits), seq.logits, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(stepped, seq.logits, atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(seq.logits, ref.logits, atol=1e-5, rtol=1e-4)
     trained = agent(o, agent.initial_state(B), starts)  # with autograd: the update's path
     torch.testing.assert_close(trained.logits.detach(), ref.logits, atol=1e-5, rtol=1e-4)
