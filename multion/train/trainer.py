@@ -77,7 +77,7 @@ from multion.train.trainer_state import (
     set_rng_state,
     write_checkpoint,
 )
-from multion.train.update_logs import UpdateLogs
+from multion.train.update_logs import UpdateLogs, iteration_logs, progress_postfix
 from multion.train.weights import apply_init, observation_shapes
 
 
@@ -526,35 +526,13 @@ class Trainer:
                     time.perf_counter() - t0, r["rollout_time"], u["update_time"]
                 )
 
-                logs = {k: v for k, v in {**r, **u}.items() if "/" in k}
-                logs.update(
-                    {
-                        "train/fps": self.steps_per_update / dt,
-                        "train/rollout_fps": self.steps_per_update / rollout_time,
-                        "train/update_fps": self.steps_per_update / update_time,
-                        "train/lr": lr,
-                        "train/clip": clip,
-                        "train/update": self.update,
-                    }
-                )
+                times = (dt, rollout_time, update_time)
+                logs = iteration_logs(r, u, self.steps_per_update, times, lr, clip, self.update, self.cfg.stage)
                 logs.update(self.episode_stats())
-                if self.cfg.stage is not None:
-                    logs["train/stage"] = int(self.cfg.stage)
                 self.tracker.log_metrics(logs, step=self.progress.global_step)
                 history.append(dict(logs, env_steps=self.env_steps, step=self.progress.global_step))
                 bar.update(self.steps_per_update)
-                bar.set_postfix(
-                    {
-                        "fps": f"{logs['train/fps']:.0f}",
-                        "R": f"{logs.get('train/reward', float('nan')):.2f}",
-                        "succ": f"{logs.get('train/success', float('nan')):.2f}",
-                        "pi": f"{logs['loss/policy_loss']:.3f}",
-                        "v": f"{logs['loss/value_loss']:.3f}",
-                        "ev": f"{logs['diag/explained_variance']:.2f}",
-                        "clipx": f"{logs['diag/clip_factor']:.2f}",
-                        "wrongF": f"{logs.get('diag/wrong_found', float('nan')):.2f}",
-                    }
-                )
+                bar.set_postfix(progress_postfix(logs))
                 if self.update % every == 0 or self.env_steps >= self.planned_steps:
                     self.save_checkpoint()
                 elif stop.signum is not None:

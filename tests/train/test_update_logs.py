@@ -39,3 +39,36 @@ def test_an_update_without_labelled_steps_has_no_accuracy_and_ranks_are_averaged
     other = {"loss/ppo": 4.0, "aux/o/accuracy": 0.0, "aux/o/count": 2.0}  # the other rank's sums
     out = logs.means(TwoRanks(other))
     assert out["loss/ppo"] == 3.0 and out["aux/o/accuracy"] == 0.5 and out["aux/o/count"] == 2.0
+
+
+def test_an_iterations_logs_and_its_progress_bar_by_hand():
+    from multion.train.update_logs import iteration_logs, progress_postfix
+
+    rollout = {"rollout_time": 2.0, "train/reward": 1.234, "diag/wrong_found": 0.5}
+    update = {"update_time": 6.0, "loss/policy_loss": -0.0125, "loss/value_loss": 0.5, "diag/clip_factor": 0.25}
+    logs = iteration_logs(rollout, update, 2048, (8.0, 2.0, 6.0), 2.5e-4, 0.1, 7, stage=1)
+    assert logs == {
+        "train/reward": 1.234,
+        "diag/wrong_found": 0.5,
+        "loss/policy_loss": -0.0125,
+        "loss/value_loss": 0.5,
+        "diag/clip_factor": 0.25,
+        "train/fps": 256.0,  # 2048 steps in 8 s; the times without a "/" are not logged
+        "train/rollout_fps": 1024.0,
+        "train/update_fps": 2048 / 6.0,
+        "train/lr": 2.5e-4,
+        "train/clip": 0.1,
+        "train/update": 7,
+        "train/stage": 1,
+    }
+    assert "train/stage" not in iteration_logs(rollout, update, 2048, (8.0, 2.0, 6.0), 2.5e-4, 0.1, 7)
+    assert progress_postfix(logs) == {
+        "fps": "256",
+        "R": "1.23",
+        "succ": "nan",  # no episode ended: no success logged yet
+        "pi": "-0.013",
+        "v": "0.500",
+        "ev": "nan",
+        "clipx": "0.25",
+        "wrongF": "0.50",
+    }
