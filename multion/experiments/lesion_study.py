@@ -27,12 +27,12 @@ import numpy as np
 
 from multion.agents import AGENTS
 from multion.core.files import atomic_path, read_format_json, sha256_of
-from multion.experiments.paired import compare, format_p, pair_rows, paired_interval
+from multion.experiments.paired import FOUND_AGAIN, compare, format_p
 from multion.experiments.records import machine_info, records_with_weights
 from multion.sim.envs.env import make_vector_env
 from multion.train.acting import PolicyActor, resolve_device
 from multion.train.checkpoint import checkpoint_env_config, load_checkpoint_file, load_policy
-from multion.train.evaluate import episode_end, evaluate, found_breakdown, leg_success, summarize
+from multion.train.evaluate import evaluate, found_breakdown, leg_success, summarize
 from multion.train.lesions import MAP_LESIONS, Lesion, LesionError, apply_lesion, lesion_names
 from multion.train.tracking import git_commit
 
@@ -225,12 +225,6 @@ def _group_of(factors: Dict[str, Any]) -> str:
     return ", ".join(f"{k}={v}" for k, v in sorted(factors.items()) if k != "seed") or "all"
 
 
-def found_again(rows: Sequence[Dict[str, Any]]) -> np.ndarray:
-    """Per episode, 1 where it ended by calling FOUND in front of a goal it had already found (a
-    lapse of memory; ``episode_end``'s ``wrong_found_at_found_goal``), else 0."""
-    return np.array([float((episode_end(r) or (0, ""))[1] == "wrong_found_at_found_goal") for r in rows])
-
-
 def lesion_table_markdown(files: Sequence[Dict[str, Any]], lesion_order: Optional[Sequence[str]] = None) -> str:
     """The study's tables (see the module docstring): per record and lesion, then per agent over seeds."""
     by_job: Dict[str, Dict[str, Dict[str, Any]]] = {}
@@ -264,12 +258,10 @@ def lesion_table_markdown(files: Sequence[Dict[str, Any]], lesion_order: Optiona
             cells.append(f"{ends.get('wrong_found_at_found_goal', 0)} / {ends.get('wrong_found_at_later_goal', 0)}")
             ci = lambda r: f"{100 * r['diff']:+.1f} [{100 * r['low']:+.1f}, {100 * r['high']:+.1f}]"  # noqa: E731
             if base is not None and name != "intact":
-                names = ("intact", name)
-                c = {r["name"]: r for r in compare(base["episodes"], f["episodes"], names=names)["rows"]}
-                sc, pc = c["success"], c["progress"]
-                pairs = pair_rows(base["episodes"], f["episodes"], names)
-                again = paired_interval(found_again([a for a, _ in pairs]), found_again([b for _, b in pairs]))
-                cells += [ci(sc), f"{sc['only_a']} / {sc['only_b']}", format_p(sc["p"]), ci(pc), ci(again)]
+                c = {r["name"]: r for r in compare(base["episodes"], f["episodes"], names=("intact", name))["rows"]}
+                sc, pc, again = c["success"], c["progress"], c.get(FOUND_AGAIN)
+                cells += [ci(sc), f"{sc['only_a']} / {sc['only_b']}", format_p(sc["p"]), ci(pc)]
+                cells.append(ci(again) if again else "–")  # episodes without FOUND logs: no lapse to count
                 effects.setdefault((_group_of(f["factors"]), name), []).append((sc["diff"], pc["diff"]))
             else:
                 cells += ["", "", "", "", ""]

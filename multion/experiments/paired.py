@@ -132,9 +132,9 @@ def compare(
     metrics: Sequence[str] = PAIRED_METRICS,
     names: Tuple[str, str] = ("A", "B"),
 ) -> Dict[str, Any]:
-    """``B`` against ``A`` on their common episodes: ``n`` and ``rows``, one per metric then per leg,
-    each with ``name``, ``a`` / ``b`` (means), ``diff``, ``low``, ``high``, ``n`` and, for a 0/1
-    outcome, ``only_a``, ``only_b``, ``p``."""
+    """``B`` against ``A`` on their common episodes: ``n`` and ``rows``, one per metric, then (with
+    FOUND logs) one per leg and one for the lapse ``FOUND_AGAIN``, each with ``name``, ``a`` / ``b``
+    (means), ``diff``, ``low``, ``high``, ``n`` and, for a 0/1 outcome, ``only_a``, ``only_b``, ``p``."""
     pairs = pair_rows(a, b, names)
     rows = []
     for m in metrics:
@@ -162,7 +162,20 @@ def compare(
             rows.append(
                 {"name": name, "a": float(x.mean()), "b": float(y.mean()), **paired_interval(x, y), **mcnemar(x, y)}
             )
+        x, y = found_again([p[0] for p in pairs]), found_again([p[1] for p in pairs])
+        row = {"name": FOUND_AGAIN, "a": float(x.mean()), "b": float(y.mean()), **paired_interval(x, y)}
+        rows.append({**row, **mcnemar(x, y)})
     return {"n": len(pairs), "names": list(names), "rows": rows}
+
+
+#: ``compare``'s row of the episodes that ended with a FOUND in front of a goal already found.
+FOUND_AGAIN = "FOUND at a found goal"
+
+
+def found_again(rows: Sequence[Dict[str, Any]]) -> np.ndarray:
+    """Per episode, 1 where it ended by calling FOUND in front of a goal it had already found (a
+    lapse of memory; ``episode_end``'s ``wrong_found_at_found_goal``), else 0."""
+    return np.array([float((episode_end(r) or (0, ""))[1] == "wrong_found_at_found_goal") for r in rows])
 
 
 def _pct(v: Optional[float]) -> str:

@@ -111,7 +111,8 @@ def test_the_lesion_table_pairs_the_found_again_count_by_hand():
     (in another order): their counts, and the paired t-interval of the per-episode indicator."""
     from scipy import stats
 
-    from multion.experiments.lesion_study import found_again, lesion_table_markdown
+    from multion.experiments.lesion_study import lesion_table_markdown
+    from multion.experiments.paired import found_again
 
     def ep(i, end, found, wrong=None):
         log = {"end": end, "found_steps": found, "wrong_found_goal": wrong}

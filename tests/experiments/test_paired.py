@@ -99,6 +99,11 @@ def test_compare_pairs_by_episode_and_compares_each_leg_on_the_episodes_both_rea
     g3 = rows["goal 3 after 2"]  # both found >= 2: episodes 1, 3; found 3: a 1 0, b 1 0
     assert (g3["n"], g3["diff"], g3["p"]) == (2, 0.0, 1.0)
     assert "p" not in rows["progress"]  # not a 0/1 outcome: no McNemar
+    assert (rows["FOUND at a found goal"]["diff"], rows["FOUND at a found goal"]["n"]) == (0.0, 5)  # no lapse
+    again = dict(end="wrong_found", wrong_goal=0)  # B's episode 2 calls FOUND again at goal 0's object
+    lapse = compare(a, [*b[:2], ep(2, 1, **again), *b[3:]])
+    row = {r["name"]: r for r in lapse["rows"]}["FOUND at a found goal"]
+    assert (row["a"], row["b"], row["only_a"], row["only_b"]) == (0.0, 0.2, 0, 1) and row["diff"] == pytest.approx(0.2)
 
 
 def test_evaluations_of_other_episodes_are_refused_naming_them():
