@@ -493,6 +493,35 @@ def test_table2s_second_edition_is_table2s_grid_with_the_map_agent_its_lr_and_th
                 assert j == other, (stage, key)
 
 
+def test_the_gate_selection_is_table2bs_map_aux_jobs_with_the_arm_seed_and_split_changed():
+    """Issue 43's gate selection (docs/results.md, "Follow-up: a map agent that reads its target"):
+    ProjNeuralMap-fine and the same agent with the target gate, both at 5e-4 with the three losses,
+    seeds 1, 2 varying slowest (the two jobs side by side are one seed's two arms). Each job of both
+    stages is the second edition's ProjNeuralMap-fine + aux job of its stage but for the gate, the
+    seed and the folders; the second stage starts from the first's records and plays VAL episodes,
+    where the table's plays test."""
+    aux = ["direction", "distance", "observed"]
+    with packaged_configs():
+        stages = (("select_gate_2on", "table2b_2on", "val"), ("select_gate_3on", "table2b_3on", "test"))
+        for stage, table, split in stages:
+            mine = jobs_of(stage)
+            assert [(j.agent.name, j.agent.target_gate, j.ppo.lr, sorted(j.loss.aux), j.seed) for j in mine] == [
+                ("proj_neural_map", gate, 5e-4, aux, s) for s in (1, 2) for gate in (False, True)
+            ]
+            fine_aux = next(
+                j for j in jobs_of(table) if j.agent.name == "proj_neural_map" and j.loss.aux and j.seed == 3
+            )
+            assert fine_aux.eval_split == split and not fine_aux.agent.target_gate
+            for j in mine:
+                assert j.record_dir == f"docs/results/{stage}" and j.precision == "fp32" and j.eval_split == "val"
+                assert j.init_from == (None if stage == "select_gate_2on" else "record:docs/results/select_gate_2on")
+                other = fine_aux.copy()
+                other.agent.target_gate = j.agent.target_gate
+                other.sweep_name, other.record_dir, other.init_from = j.sweep_name, j.record_dir, j.init_from
+                other.seed, other.eval_split = j.seed, j.eval_split
+                assert j == other, (stage, j.seed, j.agent.target_gate)
+
+
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose
 
