@@ -15,7 +15,11 @@ Each step, for each env, on the task's coarse map (the oracle's 0.8 m cells):
 ``memory=True`` reads the mask of everything seen this episode; ``memory=False`` the same
 explorer with the mask of the current view only (the env's ``OracleMaps.seen_memory`` switched
 off, as OracleEgoMap's ``map_memoryless`` lesion does): what it saw a step ago is gone, the
-target included. The follower (privileged: it knows where every goal is) bounds both from above.
+target included. ``memory_steps=K`` lies between the two: the explorer remembers the cells seen
+in its last ``K`` steps (the current view counted as one; ``K=1`` is ``memory=False``, ``K`` at
+least the step limit is ``memory=True``), the scripted counterpart of the learned agents'
+``memory_window:K`` lesion: how much of the room a map has needs a memory longer than ``K``
+steps. The follower (privileged: it knows where every goal is) bounds all of them from above.
 
 Navigation itself is privileged for all three (the geodesic fields of the task's navigation
 grid): what differs is only what the agent knows of the house, which is the quantity a map holds.
@@ -39,6 +43,9 @@ class FrontierExplorerConfig:
     name: str = "explorer"
     memory: bool = True
     """True: the frontier of everything seen this episode; False: of the current view only."""
+    memory_steps: Optional[int] = None
+    """With ``memory=True``: remember only the cells seen in the last this many steps (the current
+    view counted as one); None: the whole episode."""
     found_distance: float = 1.4
     """Call FOUND once the geodesic distance to a known target is below this (< task's 1.5 m)."""
     min_frontier_distance: float = 2.0
@@ -63,11 +70,40 @@ class FrontierExplorer(ReferenceAgent):
     def __init__(self, cfg=None, seed: int = 0):
         super().__init__(cfg, seed)
         self._goal: Dict[int, Tuple[int, int, object]] = {}  # env -> (row, col, field) of its frontier cell
+        window = getattr(cfg, "memory_steps", None) if cfg is not None else None
+        if window is not None:
+            if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+                raise ValueError(f"agent.memory_steps={window!r}: a whole number of steps, at least 1, or null")
+            if not bool(getattr(cfg, "memory", True)):
+                raise ValueError(
+                    f"agent.memory_steps={window} with agent.memory=false: a window needs the memory on "
+                    "(memory=false already is the current view only, memory_steps=1)"
+                )
+        self._window: Optional[int] = window
+        self._step: Optional[np.ndarray] = None  # (N,) steps of each env's episode seen so far
+        self._last_seen: Optional[np.ndarray] = None  # (N, H, W) the step each cell was last in view
 
     def reset(self, done: Optional[np.ndarray] = None) -> None:
         envs = list(self._goal) if done is None else [int(e) for e in np.flatnonzero(done)]
         for e in envs:
             self._goal.pop(e, None)
+        if self._step is not None:
+            if done is None:
+                self._step = self._last_seen = None
+            else:
+                self._step[np.asarray(done, bool)] = 0
+                self._last_seen[np.asarray(done, bool)] = np.iinfo(np.int64).min // 2
+
+    def _windowed_seen(self, oracle) -> np.ndarray:
+        """(N, H, W) bool: the cells in view in the env's last ``memory_steps`` steps (``oracle.seen``
+        holds the current view only once ``seen_memory`` is off)."""
+        if self._step is None or self._last_seen.shape != oracle.seen.shape:
+            self._step = np.zeros(oracle.seen.shape[0], np.int64)
+            self._last_seen = np.full(oracle.seen.shape, np.iinfo(np.int64).min // 2, np.int64)
+        self._step += 1
+        now = self._step[:, None, None]
+        self._last_seen = np.where(oracle.seen, now, self._last_seen)
+        return now - self._last_seen < self._window
 
     def act(self, observations, task) -> np.ndarray:
         oracle = getattr(task, "oracle", None)
@@ -77,9 +113,11 @@ class FrontierExplorer(ReferenceAgent):
                 "oracle block; it is on by default, so do not set oracle=null)"
             )
         memory = bool(getattr(self.cfg, "memory", True))
-        if not memory and oracle.seen_memory:
+        windowed = self._window is not None
+        if (windowed or not memory) and oracle.seen_memory:
             oracle.seen_memory = False  # from the next step on the mask holds the current view only
             oracle.update_seen(task.sim.positions, task.sim.headings)
+        seen_all = self._windowed_seen(oracle) if windowed else oracle.seen
         sim = task.sim
         found_distance = float(getattr(self.cfg, "found_distance", 1.4))
         min_dist = float(getattr(self.cfg, "min_frontier_distance", 2.0))
@@ -88,7 +126,7 @@ class FrontierExplorer(ReferenceAgent):
         for e in range(task.num_envs):
             s = int(sim.scene_index[e])
             h, w = oracle.coarse_shape[s]
-            seen = oracle.seen[e, :h, :w]
+            seen = seen_all[e, :h, :w]
             if (seen & (oracle.objects[e, :h, :w] == targets[e] + 1)).any():
                 self._goal.pop(e, None)
                 actions[e] = greedy_step(sim, e, task.current_field(e), found_distance)

@@ -78,3 +78,44 @@ def test_the_explorer_needs_the_task_seen_mask():
 
     with pytest.raises(ValueError, match="agent=explorer reads the task's seen mask"):
         explorer().act({}, SimpleNamespace(oracle=None, num_envs=1))
+
+
+def _played(agent, n=8):
+    env = make_vector_env(ENV, num_envs=4)
+    rows = evaluate(env, agent, n, progress=False)
+    return [{k: r[k] for k in ("episode_id", "scene_id", "success", "progress", "episode_length")} for r in rows]
+
+
+def test_a_one_step_window_is_the_current_view_and_a_long_one_the_whole_episode():
+    """``memory_steps=1`` plays exactly as ``memory=False``, ``memory_steps`` above the step limit
+    exactly as the whole episode's memory: the same episodes end alike, step for step."""
+    assert _played(explorer(memory_steps=1)) == _played(explorer(memory=False))
+    assert _played(explorer(memory_steps=ENV["task"]["max_steps"] + 1)) == _played(explorer())
+
+
+def test_the_window_remembers_the_cells_of_the_last_k_views_by_hand():
+    from types import SimpleNamespace
+
+    agent = explorer(memory_steps=2)
+    views = np.zeros((3, 2, 1, 3), bool)  # three steps, two envs, a 1 x 3 map
+    views[0, 0, 0, 0] = views[1, 0, 0, 1] = views[2, 0, 0, 2] = True  # env 0 looks left to right
+    views[:, 1, 0, 1] = True  # env 1 always sees the middle cell
+    got = [agent._windowed_seen(SimpleNamespace(seen=v)).copy() for v in views]
+    assert got[0][0, 0].tolist() == [True, False, False]
+    assert got[1][0, 0].tolist() == [True, True, False]
+    assert got[2][0, 0].tolist() == [False, True, True]  # the first cell is three views old: gone
+    assert all(g[1, 0].tolist() == [False, True, False] for g in got)
+    agent.reset(np.array([True, False]))  # env 0's episode starts again: it remembers nothing
+    got = agent._windowed_seen(SimpleNamespace(seen=np.zeros((2, 1, 3), bool)))
+    assert not got[0].any() and got[1, 0].tolist() == [False, True, False]
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True])
+def test_a_window_that_is_no_whole_number_of_steps_is_refused(bad):
+    with pytest.raises(ValueError, match=r"agent.memory_steps=.*at least 1, or null"):
+        explorer(memory_steps=bad)
+
+
+def test_a_window_without_memory_is_refused():
+    with pytest.raises(ValueError, match="memory_steps=4 with agent.memory=false"):
+        explorer(memory=False, memory_steps=4)
