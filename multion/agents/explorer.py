@@ -52,6 +52,9 @@ class FrontierExplorerConfig:
     """Frontier cells nearer than this (metres, geodesic) are skipped while farther ones exist."""
 
 
+_NEVER = np.iinfo(np.int64).min // 2  # a cell's last step in view before it was ever seen
+
+
 def frontier_cells(seen: np.ndarray, free: np.ndarray) -> np.ndarray:
     """(h, w) bool: seen free cells with an unseen free 4-neighbour."""
     unseen_free = free & ~seen
@@ -91,18 +94,19 @@ class FrontierExplorer(ReferenceAgent):
             if done is None:
                 self._step = self._last_seen = None
             else:
-                self._step[np.asarray(done, bool)] = 0
-                self._last_seen[np.asarray(done, bool)] = np.iinfo(np.int64).min // 2
+                started = np.asarray(done, bool)
+                self._step[started] = 0
+                self._last_seen[started] = _NEVER
 
     def _windowed_seen(self, oracle) -> np.ndarray:
         """(N, H, W) bool: the cells in view in the env's last ``memory_steps`` steps (``oracle.seen``
         holds the current view only once ``seen_memory`` is off)."""
         if self._step is None or self._last_seen.shape != oracle.seen.shape:
             self._step = np.zeros(oracle.seen.shape[0], np.int64)
-            self._last_seen = np.full(oracle.seen.shape, np.iinfo(np.int64).min // 2, np.int64)
+            self._last_seen = np.full(oracle.seen.shape, _NEVER, np.int64)
         self._step += 1
         now = self._step[:, None, None]
-        self._last_seen = np.where(oracle.seen, now, self._last_seen)
+        np.copyto(self._last_seen, np.broadcast_to(now, self._last_seen.shape), where=oracle.seen)
         return now - self._last_seen < self._window
 
     def act(self, observations, task) -> np.ndarray:
