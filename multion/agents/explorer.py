@@ -8,9 +8,14 @@ Each step, for each env, on the task's coarse map (the oracle's 0.8 m cells):
    down that goal's geodesic field, as the shortest-path follower does, and calls FOUND within
    ``found_distance``.
 2. **Otherwise it explores**: its frontier is the seen free cells next to an unseen free cell;
-   it walks to the frontier cell nearest to it (geodesic), skipping those within
-   ``min_frontier_distance`` while farther ones exist, and picks a new one when that cell stops
-   being a frontier or is reached. With no frontier left it turns in place.
+   it walks to the frontier cell nearest to it (geodesic; to the navigable point of the cell
+   nearest its centre), skipping those within ``min_frontier_distance`` while farther ones
+   exist, and picks a new one when that cell stops being a frontier. Once there (within one
+   cell) it turns to face the nearest unseen free neighbour of the cell; a cell still a
+   frontier then (its unseen side cannot be seen from it: a coarse cell astride a wall, whose
+   free part lies in the next room) is given up for the rest of the episode. Without the
+   giving up, two such cells hold the explorer walking between them until the step limit.
+   With no frontier left it turns in place.
 
 ``memory=True`` reads the mask of everything seen this episode; ``memory=False`` the same
 explorer with the mask of the current view only (the env's ``OracleMaps.seen_memory`` switched
@@ -73,6 +78,7 @@ class FrontierExplorer(ReferenceAgent):
     def __init__(self, cfg=None, seed: int = 0):
         super().__init__(cfg, seed)
         self._goal: Dict[int, Tuple[int, int, object]] = {}  # env -> (row, col, field) of its frontier cell
+        self._given_up: Dict[int, np.ndarray] = {}  # env -> (h, w) frontier cells given up this episode
         window = getattr(cfg, "memory_steps", None) if cfg is not None else None
         if window is not None:
             if isinstance(window, bool) or not isinstance(window, int) or window < 1:
@@ -87,9 +93,10 @@ class FrontierExplorer(ReferenceAgent):
         self._last_seen: Optional[np.ndarray] = None  # (N, H, W) the step each cell was last in view
 
     def reset(self, done: Optional[np.ndarray] = None) -> None:
-        envs = list(self._goal) if done is None else [int(e) for e in np.flatnonzero(done)]
+        envs = list({*self._goal, *self._given_up}) if done is None else [int(e) for e in np.flatnonzero(done)]
         for e in envs:
             self._goal.pop(e, None)
+            self._given_up.pop(e, None)
         if self._step is not None:
             if done is None:
                 self._step = self._last_seen = None
@@ -135,37 +142,72 @@ class FrontierExplorer(ReferenceAgent):
                 self._goal.pop(e, None)
                 actions[e] = greedy_step(sim, e, task.current_field(e), found_distance)
                 continue
-            field = self._frontier_field(oracle, sim, e, s, seen, min_dist)
-            if field is not None and np.isfinite(field.lookup(sim.positions[e][None])[0]):
-                actions[e] = greedy_step(sim, e, field, found_distance=-1.0)
+            actions[e] = self._explore(oracle, sim, e, s, seen, min_dist)
         return actions
 
-    def _frontier_field(self, oracle, sim, e: int, s: int, seen: np.ndarray, min_dist: float):
-        """The geodesic field of env ``e``'s current frontier cell (kept while it is one and not
-        reached; else the nearest, module doc), None without a reachable frontier."""
+    def _explore(self, oracle, sim, e: int, s: int, seen: np.ndarray, min_dist: float) -> int:
+        """Env ``e``'s action while its target is unknown (module doc, 2.)."""
         h, w = seen.shape
-        frontier = frontier_cells(seen, oracle.occupancy[s, :h, :w] == OCC_FREE)
-        grid = sim.navgrids[s]
+        given_up = self._given_up.get(e)
+        if given_up is None or given_up.shape != (h, w):
+            given_up = self._given_up[e] = np.zeros((h, w), bool)
+        free = oracle.occupancy[s, :h, :w] == OCC_FREE
+        frontier = frontier_cells(seen, free) & ~given_up
         pos = sim.positions[e]
         kept = self._goal.get(e)
         if kept is not None:
             r, c, field = kept
-            if frontier[r, c] and float(field.lookup(pos[None])[0]) > oracle.cfg.cell_size:
-                return field
+            if frontier[r, c]:
+                if float(field.lookup(pos[None])[0]) > oracle.cfg.cell_size:
+                    return greedy_step(sim, e, field, found_distance=-1.0)
+                turn = self._face_unseen(oracle, sim, e, s, r, c, seen, free)
+                if turn is not None:
+                    return turn
+                given_up[r, c] = True  # it faced the unseen side and the cell is still a frontier
+                frontier[r, c] = False
+            self._goal.pop(e, None)
+        field = self._pick_frontier(oracle, sim, e, s, frontier, min_dist)
+        if field is None or not np.isfinite(field.lookup(pos[None])[0]):
+            return int(Action.LEFT)
+        return greedy_step(sim, e, field, found_distance=-1.0)
+
+    @staticmethod
+    def _face_unseen(oracle, sim, e: int, s: int, r: int, c: int, seen: np.ndarray, free: np.ndarray):
+        """The turn towards the unseen free 4-neighbour of cell (r, c) that takes the fewest turns,
+        or None when the agent faces one (within half a turn) or the cell has none."""
+        h, w = seen.shape
+        cells = [(r + dr, c + dc) for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1))]
+        cells = [(i, j) for i, j in cells if 0 <= i < h and 0 <= j < w and free[i, j] and not seen[i, j]]
+        if not cells:
+            return None
+        pos = sim.positions[e]
+        rows, cols = np.array(cells).T
+        centres = oracle.coarse_cell_to_world(s, rows, cols, y=float(pos[1]))
+        want = np.arctan2(-(centres[:, 0] - pos[0]), -(centres[:, 2] - pos[2]))  # forward is (-sin, -cos)
+        diff = np.angle(np.exp(1j * (want - sim.headings[e])))  # wrapped to (-pi, pi]
+        k = int(np.argmin(np.abs(diff)))
+        if abs(diff[k]) <= np.deg2rad(sim.navigation.turn_angle) / 2:
+            return None
+        return int(Action.LEFT) if diff[k] > 0 else int(Action.RIGHT)
+
+    def _pick_frontier(self, oracle, sim, e: int, s: int, frontier: np.ndarray, min_dist: float):
+        """The geodesic field of the frontier cell nearest to env ``e`` (module doc), kept as its
+        current one; None without a reachable frontier."""
         rows, cols = np.nonzero(frontier)
         if rows.size == 0:
-            self._goal.pop(e, None)
             return None
-        points = oracle.coarse_cell_to_world(s, rows, cols, y=float(pos[1]))
-        ok = grid.is_navigable(points)
+        grid = sim.navgrids[s]
+        pos = sim.positions[e]
+        # each cell's navigable point nearest its centre, if that point lies in the cell
+        points, _ = grid.snap(oracle.coarse_cell_to_world(s, rows, cols, y=float(pos[1])))
+        in_r, in_c = oracle.coarse_world_to_cell(s, points)
+        ok = (in_r == rows) & (in_c == cols)
         if not ok.any():
-            self._goal.pop(e, None)
             return None
         rows, cols, points = rows[ok], cols[ok], points[ok]
         dist = grid.geodesic_field(grid.nearest_navigable(pos)).lookup(points)
         reachable = np.isfinite(dist)
         if not reachable.any():
-            self._goal.pop(e, None)
             return None
         far = reachable & (dist >= min_dist)
         pick = far if far.any() else reachable

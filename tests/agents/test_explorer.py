@@ -119,3 +119,77 @@ def test_a_window_that_is_no_whole_number_of_steps_is_refused(bad):
 def test_a_window_without_memory_is_refused():
     with pytest.raises(ValueError, match="memory_steps=4 with agent.memory=false"):
         explorer(memory=False, memory_steps=4)
+
+
+def _facing_case(heading_deg, seen_cells):
+    """The agent at the centre of cell (1, 1) of a free 3 x 3 coarse map (cell 1 m, origin 0),
+    heading ``heading_deg`` (0 faces -z, i.e. row 0; +90 faces -x, i.e. column 0), with
+    ``seen_cells`` seen."""
+    from types import SimpleNamespace
+
+    def coarse_cell_to_world(s, rows, cols, y=0.0):
+        return np.stack([np.asarray(cols, float), np.full(len(rows), y), np.asarray(rows, float)], -1)
+
+    oracle = SimpleNamespace(coarse_cell_to_world=coarse_cell_to_world)
+    sim = SimpleNamespace(
+        positions=np.array([[1.0, 0.0, 1.0]]),
+        headings=np.array([np.deg2rad(heading_deg)]),
+        navigation=SimpleNamespace(turn_angle=30.0),
+    )
+    seen = np.zeros((3, 3), bool)
+    for cell in seen_cells:
+        seen[cell] = True
+    return oracle, sim, seen, np.ones((3, 3), bool)
+
+
+def test_at_a_frontier_cell_the_explorer_turns_to_face_its_unseen_side_by_hand():
+    from multion.agents.explorer import FrontierExplorer
+
+    face = FrontierExplorer._face_unseen
+    all_but_north = [(1, 1), (2, 1), (1, 0), (1, 2)]  # unseen 4-neighbour: (0, 1), straight ahead at heading 0
+    for heading, want in ((0.0, None), (-90.0, Action.LEFT), (90.0, Action.RIGHT), (14.0, None), (-16.0, Action.LEFT)):
+        oracle, sim, seen, free = _facing_case(heading, all_but_north)
+        assert face(oracle, sim, 0, 0, 1, 1, seen, free) == (None if want is None else int(want)), heading
+    # two unseen neighbours: the one needing fewer turns (west, +90, from heading +60) wins
+    oracle, sim, seen, free = _facing_case(60.0, [(1, 1), (2, 1), (1, 2)])
+    assert face(oracle, sim, 0, 0, 1, 1, seen, free) == int(Action.LEFT)
+    oracle, sim, seen, free = _facing_case(60.0, [(1, 1), (0, 1), (2, 1), (1, 0), (1, 2)])
+    assert face(oracle, sim, 0, 0, 1, 1, seen, free) is None  # every neighbour seen: nothing to face
+
+
+class GivingUp:
+    """The explorer, asserting that its current frontier cell is never one it gave up on, and that
+    it gives a cell up only when it is within a cell of it."""
+
+    def __init__(self, agent):
+        self.agent, self.given_up = agent, 0
+
+    def reset(self, done=None):
+        self.agent.reset(done)
+
+    def act(self, observations, task):
+        before = {e: g.sum() for e, g in self.agent._given_up.items()}
+        actions = self.agent.act(observations, task)
+        for e, g in self.agent._given_up.items():
+            if e in self.agent._goal:
+                r, c, _ = self.agent._goal[e]
+                assert not g[r, c]
+            if g.sum() > before.get(e, 0):
+                self.given_up += 1
+        return actions
+
+
+def test_in_larger_houses_the_explorer_gives_up_frontier_cells_it_cannot_see_past():
+    """4-7-room houses: without giving up the frontier cells whose unseen side cannot be seen from
+    them, the explorer walked between two of them to the step limit in 3 of these 8 episodes."""
+    env_cfg = {
+        **ENV,
+        "scene": {"name": "procedural", "min_rooms": 4, "max_rooms": 7, "min_area": 40.0, "max_area": 150.0},
+        "dataset": {"split": "val", "num_episodes": 8, "num_goals": 3, "max_distance": 12.0},
+        "task": {"max_steps": 800},
+    }
+    env = make_vector_env(env_cfg, num_envs=8)
+    watched = GivingUp(explorer())
+    rows = evaluate(env, watched, 8, progress=False)
+    assert watched.given_up > 0
+    assert [r["found_log"]["end"] for r in rows] == ["success"] * 8
