@@ -142,11 +142,12 @@ class FrontierExplorer(ReferenceAgent):
                 self._goal.pop(e, None)
                 actions[e] = greedy_step(sim, e, task.current_field(e), found_distance)
                 continue
-            actions[e] = self._explore(oracle, sim, e, s, seen, min_dist)
+            actions[e] = self._explore(task, e, s, seen, min_dist)
         return actions
 
-    def _explore(self, oracle, sim, e: int, s: int, seen: np.ndarray, min_dist: float) -> int:
+    def _explore(self, task, e: int, s: int, seen: np.ndarray, min_dist: float) -> int:
         """Env ``e``'s action while its target is unknown (module doc, 2.)."""
+        oracle, sim = task.oracle, task.sim
         h, w = seen.shape
         given_up = self._given_up.get(e)
         if given_up is None or given_up.shape != (h, w):
@@ -166,7 +167,7 @@ class FrontierExplorer(ReferenceAgent):
                 given_up[r, c] = True  # it faced the unseen side and the cell is still a frontier
                 frontier[r, c] = False
             self._goal.pop(e, None)
-        field = self._pick_frontier(oracle, sim, e, s, frontier, min_dist)
+        field = self._pick_frontier(task, e, s, frontier, min_dist)
         if field is None or not np.isfinite(field.lookup(pos[None])[0]):
             return int(Action.LEFT)
         return greedy_step(sim, e, field, found_distance=-1.0)
@@ -190,9 +191,11 @@ class FrontierExplorer(ReferenceAgent):
             return None
         return int(Action.LEFT) if diff[k] > 0 else int(Action.RIGHT)
 
-    def _pick_frontier(self, oracle, sim, e: int, s: int, frontier: np.ndarray, min_dist: float):
+    def _pick_frontier(self, task, e: int, s: int, frontier: np.ndarray, min_dist: float):
         """The geodesic field of the frontier cell nearest to env ``e`` (module doc), kept as its
-        current one; None without a reachable frontier."""
+        current one; None without a reachable frontier. Fields come from the task's cache
+        (``MultiONTask.field``): the explorer's points are cell centres, which recur."""
+        oracle, sim = task.oracle, task.sim
         rows, cols = np.nonzero(frontier)
         if rows.size == 0:
             return None
@@ -205,13 +208,13 @@ class FrontierExplorer(ReferenceAgent):
         if not ok.any():
             return None
         rows, cols, points = rows[ok], cols[ok], points[ok]
-        dist = grid.geodesic_field(grid.nearest_navigable(pos)).lookup(points)
+        dist = task.field(s, grid.nearest_navigable(pos)).lookup(points)
         reachable = np.isfinite(dist)
         if not reachable.any():
             return None
         far = reachable & (dist >= min_dist)
         pick = far if far.any() else reachable
         i = int(np.flatnonzero(pick)[np.argmin(dist[pick])])
-        field = grid.geodesic_field(points[i])
+        field = task.field(s, points[i])
         self._goal[e] = (int(rows[i]), int(cols[i]), field)
         return field
