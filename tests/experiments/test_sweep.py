@@ -522,6 +522,56 @@ def test_the_gate_selection_is_table2bs_map_aux_jobs_with_the_arm_seed_and_split
                 assert j == other, (stage, j.seed, j.agent.target_gate)
 
 
+LARGE_HOUSES = {"min_rooms": 4, "max_rooms": 7, "min_area": 40.0, "max_area": 150.0}
+
+
+def test_the_large_house_presets_are_the_small_ones_with_only_the_houses_changed():
+    """preset=learn_2on_large / learn_3on_large (issue 43's larger houses): learn_2on's / learn_3on's
+    composed config, train and eval, but for the houses (4-7 rooms of 40-150 m^2), the legs (up to
+    12 m) and the step limits (600 for 2-ON, 800 for 3-ON; the 3-ON chain's first stage 600)."""
+    from hydra import compose
+
+    with packaged_configs():
+        for small, limit in (("learn_2on", 600), ("learn_3on", 800)):
+            for command in ("train", "eval"):
+                large = compose(command, overrides=[f"preset={small}_large"])
+                other = compose(command, overrides=[f"preset={small}"])
+                assert {k: large.scene[k] for k in LARGE_HOUSES} == LARGE_HOUSES
+                assert large.dataset.max_distance == 12.0 and large.task.max_steps == limit
+                for k in LARGE_HOUSES:
+                    other.scene[k] = large.scene[k]
+                other.dataset.max_distance, other.task.max_steps = 12.0, limit
+                if command == "train" and small == "learn_3on":
+                    assert [s.task.max_steps for s in large.stages if "task" in s] == [600]
+                    other.stages = large.stages
+                    assert [s.total_steps for s in large.stages] == [1500000, 1000000]
+                assert large == other, (small, command)
+
+
+def test_the_large_house_pilot_is_table2bs_aux_jobs_in_the_larger_houses():
+    """Issue 43's pilot in larger houses (docs/results.md, "A pilot in larger houses"): NoMap and
+    ProjNeuralMap-fine (its map 40 cells), both with the three losses, seed 1; each job is the
+    second edition's first-stage job of the same arm and loss set but for the houses
+    (preset=learn_2on_large), the map's size, the seed and the folders."""
+    aux = ["direction", "distance", "observed"]
+    with packaged_configs():
+        mine = jobs_of("pilot_large_2on")
+        arms = [(j.agent.name, j.agent.get("map_size"), j.ppo.lr, sorted(j.loss.aux), j.seed) for j in mine]
+        assert arms == [("proj_neural_map", 40, 5e-4, aux, 1), ("no_map", None, 2.5e-4, aux, 1)]
+        base = {j.agent.name: j for j in jobs_of("table2b_2on") if j.loss.aux and j.seed == 3}
+        for j in mine:
+            assert j.record_dir == "docs/results/pilot_large_2on" and j.precision == "fp32" and j.eval_split == "val"
+            assert j.total_steps == 1500000 and j.init_from is None and j.record_weights
+            other = base[j.agent.name].copy()
+            other.scene, other.dataset, other.task = j.scene, j.dataset, j.task
+            if j.agent.name == "proj_neural_map":
+                assert j.agent.map_size == 40 and other.agent.map_size == 32
+                other.agent.map_size = 40
+            other.sweep_name, other.record_dir, other.seed = j.sweep_name, j.record_dir, j.seed
+            assert j == other, j.agent.name
+            assert {k: j.scene[k] for k in LARGE_HOUSES} == LARGE_HOUSES and j.task.max_steps == 600
+
+
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose
 
