@@ -13,9 +13,9 @@ Each step, for each env, on the task's coarse map (the oracle's 0.8 m cells):
    exist, and picks a new one when that cell stops being a frontier. Once there (within one
    cell) it turns to face the nearest unseen free neighbour of the cell; a cell still a
    frontier then (its unseen side cannot be seen from it: a coarse cell astride a wall, whose
-   free part lies in the next room) is given up for the rest of the episode. Without the
-   giving up, two such cells hold the explorer walking between them until the step limit.
-   With no frontier left it turns in place.
+   free part lies in the next room) is given up for as long as the explorer remembers (below).
+   Without the giving up, two such cells hold the explorer walking between them until the step
+   limit. With no frontier left it turns in place.
 
 ``memory=True`` reads the mask of everything seen this episode; ``memory=False`` the same
 explorer with the mask of the current view only (the env's ``OracleMaps.seen_memory`` switched
@@ -24,7 +24,11 @@ target included. ``memory_steps=K`` lies between the two: the explorer remembers
 in its last ``K`` steps (the current view counted as one; ``K=1`` is ``memory=False``, ``K`` at
 least the step limit is ``memory=True``), the scripted counterpart of the learned agents'
 ``memory_window:K`` lesion: how much of the room a map has needs a memory longer than ``K``
-steps. The follower (privileged: it knows where every goal is) bounds all of them from above.
+steps. The cells it has given up are a memory too and obey the same span: kept for the episode
+with ``memory=True``, for ``K`` steps with ``memory_steps=K``, for the current step only with
+``memory=False``. What it keeps whatever its memory is the frontier cell it is walking to, while
+that cell is a frontier of its mask (a plan, as a learned agent's recurrent state holds one).
+The follower (privileged: it knows where every goal is) bounds all of them from above.
 
 Navigation itself is privileged for all three (the geodesic fields of the task's navigation
 grid): what differs is only what the agent knows of the house, which is the quantity a map holds.
@@ -71,6 +75,11 @@ def frontier_cells(seen: np.ndarray, free: np.ndarray) -> np.ndarray:
     return seen & free & near
 
 
+def cfg_memory(cfg) -> bool:
+    """``agent.memory`` (True without a config)."""
+    return bool(getattr(cfg, "memory", True)) if cfg is not None else True
+
+
 @AGENTS.register("explorer", FrontierExplorerConfig)
 class FrontierExplorer(ReferenceAgent):
     """Frontier exploration on the seen mask, then the known target's geodesic field (module doc)."""
@@ -78,7 +87,7 @@ class FrontierExplorer(ReferenceAgent):
     def __init__(self, cfg=None, seed: int = 0):
         super().__init__(cfg, seed)
         self._goal: Dict[int, Tuple[int, int, object]] = {}  # env -> (row, col, field) of its frontier cell
-        self._given_up: Dict[int, np.ndarray] = {}  # env -> (h, w) frontier cells given up this episode
+        self._given_up: Dict[int, np.ndarray] = {}  # env -> (h, w) the step each cell was given up at
         window = getattr(cfg, "memory_steps", None) if cfg is not None else None
         if window is not None:
             if isinstance(window, bool) or not isinstance(window, int) or window < 1:
@@ -89,6 +98,8 @@ class FrontierExplorer(ReferenceAgent):
                     "(memory=false already is the current view only, memory_steps=1)"
                 )
         self._window: Optional[int] = window
+        # how many steps a given-up cell stays given up (None: the episode); memory=False is K = 1
+        self._give_up_span: Optional[int] = window if window is not None else (None if cfg_memory(cfg) else 1)
         self._step: Optional[np.ndarray] = None  # (N,) steps of each env's episode seen so far
         self._last_seen: Optional[np.ndarray] = None  # (N, H, W) the step each cell was last in view
 
@@ -103,15 +114,30 @@ class FrontierExplorer(ReferenceAgent):
             else:
                 started = np.asarray(done, bool)
                 self._step[started] = 0
-                self._last_seen[started] = _NEVER
+                if self._last_seen is not None:
+                    self._last_seen[started] = _NEVER
+
+    def given_up(self, e: int) -> Optional[np.ndarray]:
+        """(h, w) bool: the frontier cells env ``e`` holds given up at its current step (module
+        doc), None before its first."""
+        at = self._given_up.get(e)
+        if at is None:
+            return None
+        span = self._give_up_span
+        return at != _NEVER if span is None else int(self._step[e]) - at < span
+
+    def _tick(self, num_envs: int) -> None:
+        """Count this step in each env's episode (``self._step``: 1 on an episode's first step)."""
+        if self._step is None or self._step.shape[0] != num_envs:
+            self._step = np.zeros(num_envs, np.int64)
+            self._last_seen = None
+        self._step += 1
 
     def _windowed_seen(self, oracle) -> np.ndarray:
         """(N, H, W) bool: the cells in view in the env's last ``memory_steps`` steps (``oracle.seen``
         holds the current view only once ``seen_memory`` is off)."""
-        if self._step is None or self._last_seen.shape != oracle.seen.shape:
-            self._step = np.zeros(oracle.seen.shape[0], np.int64)
+        if self._last_seen is None or self._last_seen.shape != oracle.seen.shape:
             self._last_seen = np.full(oracle.seen.shape, _NEVER, np.int64)
-        self._step += 1
         now = self._step[:, None, None]
         np.copyto(self._last_seen, np.broadcast_to(now, self._last_seen.shape), where=oracle.seen)
         return now - self._last_seen < self._window
@@ -128,6 +154,7 @@ class FrontierExplorer(ReferenceAgent):
         if (windowed or not memory) and oracle.seen_memory:
             oracle.seen_memory = False  # from the next step on the mask holds the current view only
             oracle.update_seen(task.sim.positions, task.sim.headings)
+        self._tick(task.num_envs)
         seen_all = self._windowed_seen(oracle) if windowed else oracle.seen
         sim = task.sim
         found_distance = float(getattr(self.cfg, "found_distance", 1.4))
@@ -149,9 +176,11 @@ class FrontierExplorer(ReferenceAgent):
         """Env ``e``'s action while its target is unknown (module doc, 2.)."""
         oracle, sim = task.oracle, task.sim
         h, w = seen.shape
-        given_up = self._given_up.get(e)
-        if given_up is None or given_up.shape != (h, w):
-            given_up = self._given_up[e] = np.zeros((h, w), bool)
+        given_up_at = self._given_up.get(e)
+        if given_up_at is None or given_up_at.shape != (h, w):
+            given_up_at = self._given_up[e] = np.full((h, w), _NEVER, np.int64)
+        now = int(self._step[e])
+        given_up = self.given_up(e)
         free = oracle.occupancy[s, :h, :w] == OCC_FREE
         frontier = frontier_cells(seen, free) & ~given_up
         pos = sim.positions[e]
@@ -164,7 +193,7 @@ class FrontierExplorer(ReferenceAgent):
                 turn = self._face_unseen(oracle, sim, e, s, r, c, seen, free)
                 if turn is not None:
                     return turn
-                given_up[r, c] = True  # it faced the unseen side and the cell is still a frontier
+                given_up_at[r, c] = now  # it faced the unseen side and the cell is still a frontier
                 frontier[r, c] = False
             self._goal.pop(e, None)
         field = self._pick_frontier(task, e, s, frontier, min_dist)

@@ -100,13 +100,18 @@ def test_the_window_remembers_the_cells_of_the_last_k_views_by_hand():
     views = np.zeros((3, 2, 1, 3), bool)  # three steps, two envs, a 1 x 3 map
     views[0, 0, 0, 0] = views[1, 0, 0, 1] = views[2, 0, 0, 2] = True  # env 0 looks left to right
     views[:, 1, 0, 1] = True  # env 1 always sees the middle cell
-    got = [agent._windowed_seen(SimpleNamespace(seen=v)).copy() for v in views]
+
+    def step(seen):  # one step of the agent's clock, then its windowed mask
+        agent._tick(seen.shape[0])
+        return agent._windowed_seen(SimpleNamespace(seen=seen)).copy()
+
+    got = [step(v) for v in views]
     assert got[0][0, 0].tolist() == [True, False, False]
     assert got[1][0, 0].tolist() == [True, True, False]
     assert got[2][0, 0].tolist() == [False, True, True]  # the first cell is three views old: gone
     assert all(g[1, 0].tolist() == [False, True, False] for g in got)
     agent.reset(np.array([True, False]))  # env 0's episode starts again: it remembers nothing
-    got = agent._windowed_seen(SimpleNamespace(seen=np.zeros((2, 1, 3), bool)))
+    got = step(np.zeros((2, 1, 3), bool))
     assert not got[0].any() and got[1, 0].tolist() == [False, True, False]
 
 
@@ -157,6 +162,18 @@ def test_at_a_frontier_cell_the_explorer_turns_to_face_its_unseen_side_by_hand()
     assert face(oracle, sim, 0, 0, 1, 1, seen, free) is None  # every neighbour seen: nothing to face
 
 
+def test_a_given_up_cell_is_remembered_as_long_as_the_explorer_remembers_by_hand():
+    """A cell given up at step 5 stays given up for the episode with the whole memory, for K steps
+    with ``memory_steps=K`` (steps 5, 6, 7 for K = 3), for its own step only with ``memory=False``."""
+    for agent, last in ((explorer(), 10**6), (explorer(memory_steps=3), 7), (explorer(memory=False), 5)):
+        agent._given_up[0] = np.full((2, 2), np.iinfo(np.int64).min // 2, np.int64)
+        agent._given_up[0][1, 0] = 5
+        for step in (5, 6, 7, 8, 10**6):
+            agent._step = np.array([step])
+            held = agent.given_up(0)
+            assert held.sum() == (1 if step <= last else 0) and (held[1, 0] or step > last), (agent._window, step)
+
+
 class GivingUp:
     """The explorer, asserting that its current frontier cell is never one it gave up on, and that
     it gives a cell up only when it is within a cell of it."""
@@ -168,13 +185,15 @@ class GivingUp:
         self.agent.reset(done)
 
     def act(self, observations, task):
-        before = {e: g.sum() for e, g in self.agent._given_up.items()}
+        from multion.agents.explorer import _NEVER
+
+        before = {e: (g != _NEVER).sum() for e, g in self.agent._given_up.items()}
         actions = self.agent.act(observations, task)
         for e, g in self.agent._given_up.items():
             if e in self.agent._goal:
                 r, c, _ = self.agent._goal[e]
-                assert not g[r, c]
-            if g.sum() > before.get(e, 0):
+                assert not self.agent.given_up(e)[r, c]
+            if (g != _NEVER).sum() > before.get(e, 0):
                 self.given_up += 1
         return actions
 
