@@ -550,9 +550,9 @@ def test_the_large_house_presets_are_the_small_ones_with_only_the_houses_changed
 
 def test_the_large_house_pilot_is_table2bs_aux_jobs_in_the_larger_houses():
     """Issue 43's pilot in larger houses (docs/results.md, "A pilot in larger houses"): NoMap and
-    ProjNeuralMap-fine (its map 40 cells), both with the three losses, seed 1; each job is the
-    second edition's first-stage job of the same arm and loss set but for the houses
-    (preset=learn_2on_large), the map's size, the seed and the folders."""
+    ProjNeuralMap-fine (its map 40 cells), both with the three losses, seed 1, 1M env steps; each
+    job is the second edition's first-stage job of the same arm and loss set but for the houses
+    (preset=learn_2on_large), the map's size, the seed, the budget and the folders."""
     aux = ["direction", "distance", "observed"]
     with packaged_configs():
         mine = jobs_of("pilot_large_2on")
@@ -561,13 +561,18 @@ def test_the_large_house_pilot_is_table2bs_aux_jobs_in_the_larger_houses():
         base = {j.agent.name: j for j in jobs_of("table2b_2on") if j.loss.aux and j.seed == 3}
         for j in mine:
             assert j.record_dir == "docs/results/pilot_large_2on" and j.precision == "fp32" and j.eval_split == "val"
-            assert j.total_steps == 1500000 and j.init_from is None and j.record_weights
+            assert j.total_steps == 1000000 and j.init_from is None and j.record_weights
             other = base[j.agent.name].copy()
             other.scene, other.dataset, other.task = j.scene, j.dataset, j.task
             if j.agent.name == "proj_neural_map":
                 assert j.agent.map_size == 40 and other.agent.map_size == 32
                 other.agent.map_size = 40
-            other.sweep_name, other.record_dir, other.seed = j.sweep_name, j.record_dir, j.seed
+            other.sweep_name, other.record_dir, other.seed, other.total_steps = (
+                j.sweep_name,
+                j.record_dir,
+                j.seed,
+                j.total_steps,
+            )
             assert j == other, j.agent.name
             assert {k: j.scene[k] for k in LARGE_HOUSES} == LARGE_HOUSES and j.task.max_steps == 600
 
