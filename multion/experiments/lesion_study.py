@@ -112,6 +112,31 @@ def plan(records: Sequence[Dict[str, Any]], lesions: Sequence[Lesion]) -> List[T
     ]
 
 
+def shard_of_plan(
+    jobs: Sequence[Tuple[Lesion, Dict[str, Any]]],
+    records: Sequence[Dict[str, Any]],
+    lesions: Sequence[Lesion],
+    i: int,
+    n: int,
+) -> List[Tuple[Lesion, Dict[str, Any]]]:
+    """Shard ``i`` of ``n`` of a study's ``jobs`` (``plan``'s order kept): the evaluation of the
+    r-th record under the l-th lesion goes to shard (l + r + r // n) mod n. Each record's lesions
+    are dealt round the shards (their counts at most one apart), and which shard gets a record's
+    extra one rotates from record to record, so the split stays even when a seed's records are
+    played already (records alternate by seed) or a lesion is added later. It depends on the plan
+    alone, so shards started at different times agree. (Every n-th job of the plan, the earlier
+    split, put each record wholly in one shard: with eight records, two seeds and two shards, one
+    shard had all of seed 3's, read back, and the other all of seed 4's to play.)"""
+    rank = {id(rec): r for r, rec in enumerate(records)}
+    order = {lesion.name: k for k, lesion in enumerate(lesions)}
+
+    def shard(lesion: Lesion, rec: Dict[str, Any]) -> int:
+        r = rank[id(rec)]
+        return (order[lesion.name] + r + r // n) % n
+
+    return [(lesion, rec) for lesion, rec in jobs if shard(lesion, rec) == i]
+
+
 def parse_shard(spec: Any) -> Tuple[int, int]:
     """``"i/n"`` -> (i, n), 0 <= i < n: this process plays every n-th evaluation of the plan from the i-th."""
     text = str(spec or "0/1")
@@ -147,7 +172,7 @@ def run_study(
         log(f"not applicable, not played: {len(skipped)} (e.g. {skipped[0]})")
     os.makedirs(out_dir, exist_ok=True)
     out = []
-    mine = jobs[i::n]
+    mine = shard_of_plan(jobs, todo, parsed, i, n)
     for k, (lesion, rec) in enumerate(mine):
         resolved = dict(settings)
         ev = rec.get("eval") or {}

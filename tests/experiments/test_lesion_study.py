@@ -106,6 +106,31 @@ def test_a_study_writes_one_record_per_applicable_lesion_and_a_rerun_reads_them_
     assert "| agent=proj_neural_map | memory_window:2 | 1 |" in table
 
 
+def test_the_shards_split_the_plan_evenly_when_a_seeds_records_are_played_already():
+    """Eight records alternating seed 3 / seed 4 under five lesions, two shards: the shards are
+    disjoint and cover the plan, and when seed 3's records are played already each shard has half
+    of what is left (10 and 10; every other job of the plan gave one shard all 20), and so when
+    seed 4's are. The split is the plan's alone, so it does not change with what is played."""
+    from multion.experiments.lesion_study import plan, shard_of_plan
+    from multion.train.lesions import lesion_names
+
+    records = [{"job": f"arm{k // 2}-s{3 + k % 2}", "config": {"agent": {"name": "proj_neural_map"}}} for k in range(8)]
+    lesions = lesion_names(["intact", "map_off", "map_memoryless", "memory_window:16", "memory_window:64"])
+    jobs = plan(records, lesions)
+    assert len(jobs) == 40
+    shards = [shard_of_plan(jobs, records, lesions, i, 2) for i in range(2)]
+    keys = [[(lesion.name, rec["job"]) for lesion, rec in shard] for shard in shards]
+    assert sorted(keys[0] + keys[1]) == sorted((lesion.name, rec["job"]) for lesion, rec in jobs)
+    assert not set(keys[0]) & set(keys[1])
+    for played in ("-s3", "-s4"):
+        left = [sum(not rec["job"].endswith(played) for _, rec in shard) for shard in shards]
+        assert left == [10, 10], played
+    assert [sum(not rec["job"].endswith("-s3") for _, rec in jobs[i::2]) for i in range(2)] == [0, 20]
+    # three shards: as even as 40 jobs allow, each record's lesions spread over all three
+    sizes = [len(shard_of_plan(jobs, records, lesions, i, 3)) for i in range(3)]
+    assert sorted(sizes) == [13, 13, 14]
+
+
 def test_the_lesion_table_pairs_the_found_again_count_by_hand():
     """The FOUND-at-a-found-goal lapses of a lesioned arm against the intact one, paired by episode
     (in another order): their counts, and the paired t-interval of the per-episode indicator."""
