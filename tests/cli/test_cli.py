@@ -325,7 +325,7 @@ def test_group_options_are_checked_before_composition():
         check("train", ["agent=no_map,nomap"])
     with pytest.raises(ValueError, match=r"sensors='dept'"):
         check("eval", ["sensors=[rgb,dept]"])
-    with pytest.raises(ValueError, match=r"preset='papr'.*learn_1on, learn_2on, learn_3on, none, paper"):
+    with pytest.raises(ValueError, match=r"preset='papr'.*learn_1on, learn_2on, learn_2on_large, learn_3on, learn_3on_large, none, paper"):
         check("train", ["preset=papr"])
 
 
