@@ -325,7 +325,8 @@ def test_group_options_are_checked_before_composition():
         check("train", ["agent=no_map,nomap"])
     with pytest.raises(ValueError, match=r"sensors='dept'"):
         check("eval", ["sensors=[rgb,dept]"])
-    with pytest.raises(ValueError, match=r"preset='papr'.*learn_1on, learn_2on, learn_2on_large, learn_3on, learn_3on_large, none, paper"):
+    presets = "learn_1on, learn_2on, learn_2on_large, learn_3on, learn_3on_large, none, paper"
+    with pytest.raises(ValueError, match=rf"preset='papr'.*{presets}"):
         check("train", ["preset=papr"])
 
 
