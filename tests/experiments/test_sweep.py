@@ -577,6 +577,27 @@ def test_the_large_house_pilot_is_table2bs_aux_jobs_in_the_larger_houses():
             assert {k: j.scene[k] for k in LARGE_HOUSES} == LARGE_HOUSES and j.task.max_steps == 600
 
 
+def test_the_curriculum_pilot_is_table2bs_first_stage_continued_in_the_larger_houses():
+    """Issue 43's second pilot in larger houses: each job is the second edition's first-stage job of
+    the same arm, loss set and seed, continued from that job's record (its name is the same) in
+    preset=learn_2on_large's houses for 500k env steps, but for the folders."""
+    from multion.experiments.sweep import _swept_keys
+
+    with packaged_configs():
+        mine = jobs_of("pilot_large_2on_from_small")
+        base = {(j.agent.name, bool(j.loss.aux), j.seed): j for j in jobs_of("table2b_2on")}
+        assert len(mine) == 8 and _swept_keys(grid_of("pilot_large_2on_from_small")[0]) == ["seed", "arm", "loss/aux"]
+        for j in mine:
+            assert j.init_from == "record:docs/results/table2b_2on" and j.total_steps == 500000
+            assert {k: j.scene[k] for k in LARGE_HOUSES} == LARGE_HOUSES and j.task.max_steps == 600
+            other = base[(j.agent.name, bool(j.loss.aux), j.seed)].copy()
+            assert other.init_from is None
+            other.scene, other.dataset, other.task = j.scene, j.dataset, j.task
+            other.sweep_name, other.record_dir, other.init_from = j.sweep_name, j.record_dir, j.init_from
+            other.total_steps = j.total_steps
+            assert j == other, (j.agent.name, j.seed)
+
+
 def test_named_ablations_expand_to_the_papers_grids():
     from hydra import compose
 
