@@ -75,7 +75,7 @@ def frontier_cells(seen: np.ndarray, free: np.ndarray) -> np.ndarray:
     return seen & free & near
 
 
-def cfg_memory(cfg) -> bool:
+def _memory_on(cfg) -> bool:
     """``agent.memory`` (True without a config)."""
     return bool(getattr(cfg, "memory", True)) if cfg is not None else True
 
@@ -99,7 +99,7 @@ class FrontierExplorer(ReferenceAgent):
                 )
         self._window: Optional[int] = window
         # how many steps a given-up cell stays given up (None: the episode); memory=False is K = 1
-        self._give_up_span: Optional[int] = window if window is not None else (None if cfg_memory(cfg) else 1)
+        self._give_up_span: Optional[int] = window if window is not None else (None if _memory_on(cfg) else 1)
         self._step: Optional[np.ndarray] = None  # (N,) steps of each env's episode seen so far
         self._last_seen: Optional[np.ndarray] = None  # (N, H, W) the step each cell was last in view
 
