@@ -75,11 +75,6 @@ def frontier_cells(seen: np.ndarray, free: np.ndarray) -> np.ndarray:
     return seen & free & near
 
 
-def _memory_on(cfg) -> bool:
-    """``agent.memory`` (True without a config)."""
-    return bool(getattr(cfg, "memory", True)) if cfg is not None else True
-
-
 @AGENTS.register("explorer", FrontierExplorerConfig)
 class FrontierExplorer(ReferenceAgent):
     """Frontier exploration on the seen mask, then the known target's geodesic field (module doc)."""
@@ -88,18 +83,19 @@ class FrontierExplorer(ReferenceAgent):
         super().__init__(cfg, seed)
         self._goal: Dict[int, Tuple[int, int, object]] = {}  # env -> (row, col, field) of its frontier cell
         self._given_up: Dict[int, np.ndarray] = {}  # env -> (h, w) the step each cell was given up at
+        self._memory = bool(getattr(cfg, "memory", True)) if cfg is not None else True
         window = getattr(cfg, "memory_steps", None) if cfg is not None else None
         if window is not None:
             if isinstance(window, bool) or not isinstance(window, int) or window < 1:
                 raise ValueError(f"agent.memory_steps={window!r}: a whole number of steps, at least 1, or null")
-            if not bool(getattr(cfg, "memory", True)):
+            if not self._memory:
                 raise ValueError(
                     f"agent.memory_steps={window} with agent.memory=false: a window needs the memory on "
                     "(memory=false already is the current view only, memory_steps=1)"
                 )
         self._window: Optional[int] = window
         # how many steps a given-up cell stays given up (None: the episode); memory=False is K = 1
-        self._give_up_span: Optional[int] = window if window is not None else (None if _memory_on(cfg) else 1)
+        self._give_up_span: Optional[int] = window if window is not None else (None if self._memory else 1)
         self._step: Optional[np.ndarray] = None  # (N,) steps of each env's episode seen so far
         self._last_seen: Optional[np.ndarray] = None  # (N, H, W) the step each cell was last in view
 
@@ -149,9 +145,8 @@ class FrontierExplorer(ReferenceAgent):
                 "agent=explorer reads the task's seen mask: the env needs its oracle maps (the env config's "
                 "oracle block; it is on by default, so do not set oracle=null)"
             )
-        memory = bool(getattr(self.cfg, "memory", True))
         windowed = self._window is not None
-        if (windowed or not memory) and oracle.seen_memory:
+        if (windowed or not self._memory) and oracle.seen_memory:
             oracle.seen_memory = False  # from the next step on the mask holds the current view only
             oracle.update_seen(task.sim.positions, task.sim.headings)
         self._tick(task.num_envs)
